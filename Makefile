@@ -1,0 +1,50 @@
+# facecloning — every set-up step a new machine needs is here. See README.md.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+REQUIREMENTS := requirements/engine.txt requirements/service.txt requirements/gateway.txt requirements/test.txt
+PIP_INSTALL := $(BIN)/pip install -q --disable-pip-version-check
+
+.PHONY: install test test-python test-frontend demo serve bench lint clean
+
+$(STAMP): pyproject.toml $(REQUIREMENTS) requirements/constraints.txt $(wildcard requirements/apt-*.txt)
+	bash scripts/install_system_deps.sh
+	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "facecloning needs Python 3.11 (set PYTHON=...)"'
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(PIP_INSTALL) pip==25.3
+	$(PIP_INSTALL) -c requirements/constraints.txt $(addprefix -r ,$(REQUIREMENTS))
+	$(PIP_INSTALL) --no-deps --no-build-isolation -e .
+	touch $@
+
+install: $(STAMP)
+
+## make test: install everything (apt, venv, pinned pip packages, npm) and run the whole suite.
+test: install
+	bash scripts/ensure_services.sh
+	$(MAKE) test-python
+	$(MAKE) test-frontend
+
+test-python: install
+	$(BIN)/python -m pytest
+
+test-frontend:
+	@if [ -f frontend/package.json ]; then bash scripts/test_frontend.sh; else echo "no frontend yet"; fi
+
+## make demo: the main job — runs the demo end to end and prints where the results are.
+demo: install
+	bash scripts/demo.sh
+
+serve: install
+	bash scripts/ensure_services.sh
+	bash scripts/serve.sh
+
+bench: install
+	for script in benchmarks/bench_*.py; do $(BIN)/python $$script || exit 1; done
+
+lint: install
+	$(BIN)/ruff check worker backend hardware_gateway tests benchmarks
+
+clean:
+	rm -rf $(VENV) var .pytest_cache

@@ -1,0 +1,1 @@
+"""facecloning backend: the FastAPI service (users, projects, scans, heads, materials, jobs, results)."""

@@ -1,0 +1,1 @@
+"""One module per `facecloning` sub-command; each defines `register(subparsers)`."""
