@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml $(REQUIREMENTS) requirements/constraints.txt $(wildcard
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(PIP_INSTALL) pip==25.3
 	$(PIP_INSTALL) -c requirements/constraints.txt $(addprefix -r ,$(REQUIREMENTS))
-	$(PIP_INSTALL) --no-deps --no-build-isolation -e .
+	$(PIP_INSTALL) --no-deps -e .
 	touch $@
 
 install: $(STAMP)

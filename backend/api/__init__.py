@@ -1,0 +1,1 @@
+"""The HTTP layer: dependencies, error handling and one router module per resource."""

@@ -1,0 +1,144 @@
+"""Typed FastAPI dependencies: the settings, a database session per request, the calling user.
+
+`CurrentUser` reads `Authorization: Bearer <token>`; `StreamUser` also accepts `?access_token=` for the
+SSE stream, because a browser's EventSource cannot set headers. Ownership lookups answer 404 for
+someone else's resource, exactly as for a missing one, so ids reveal nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Path, Query, Request
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from backend.core.config import Settings, get_settings
+from backend.core.security import hash_token
+from backend.db import session_factory
+from backend.models import ApiToken, Artifact, File, Job, Project, User
+
+# Ids are 32-bit integers in every supported database; bigger path ids are refused with 422.
+PathId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+def get_session(settings: SettingsDep) -> Iterator[Session]:
+    session = session_factory(settings)()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+
+
+class ApiError(HTTPException):
+    """An HTTP error carrying the stable `code` of docs/api.md."""
+
+    def __init__(
+        self, status_code: int, code: str, detail: str, headers: dict[str, str] | None = None
+    ) -> None:
+        super().__init__(status_code=status_code, detail=detail, headers=headers)
+        self.code = code
+
+
+def unauthorized(detail: str) -> ApiError:
+    return ApiError(401, "unauthorized", detail, headers={"WWW-Authenticate": "Bearer"})
+
+
+def not_found(what: str, ident: int) -> ApiError:
+    return ApiError(404, "not_found", f"{what} {ident} not found")
+
+
+def _user_for(session: Session, settings: Settings, token: str | None) -> User:
+    if not token:
+        raise unauthorized("missing bearer token (Authorization: Bearer <token>)")
+    row = session.scalar(
+        select(ApiToken).where(
+            ApiToken.token_hash == hash_token(token, settings.secret_key), ApiToken.revoked.is_(False)
+        )
+    )
+    if row is None:
+        raise unauthorized("invalid or revoked token")
+    return row.user
+
+
+def _bearer(request: Request) -> str | None:
+    header = request.headers.get("authorization", "")
+    scheme, _, token = header.partition(" ")
+    if header and scheme.lower() != "bearer":
+        raise unauthorized("the Authorization header must use the Bearer scheme")
+    return token.strip() or None
+
+
+def get_current_user(request: Request, session: SessionDep, settings: SettingsDep) -> User:
+    return _user_for(session, settings, _bearer(request))
+
+
+def get_stream_user(
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    access_token: Annotated[str | None, Query(max_length=200)] = None,
+) -> User:
+    return _user_for(session, settings, _bearer(request) or access_token)
+
+
+CurrentUser = Annotated[User, Depends(get_current_user)]
+StreamUser = Annotated[User, Depends(get_stream_user)]
+
+
+def get_admin(user: CurrentUser) -> User:
+    if not user.is_admin:
+        raise ApiError(403, "forbidden", "this needs an admin account")
+    return user
+
+
+AdminUser = Annotated[User, Depends(get_admin)]
+
+
+def owned_project(session: Session, user: User, project_id: int) -> Project:
+    project = session.get(Project, project_id)
+    if project is None or project.owner_id != user.id:
+        raise not_found("project", project_id)
+    return project
+
+
+def owned_file(session: Session, user: User, file_id: int) -> File:
+    row = session.get(File, file_id)
+    if row is None or session.get(Project, row.project_id).owner_id != user.id:
+        raise not_found("file", file_id)
+    return row
+
+
+def owned_job(session: Session, user: User, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None or session.get(Project, job.project_id).owner_id != user.id:
+        raise not_found("job", job_id)
+    return job
+
+
+def owned_artifact(session: Session, user: User, artifact_id: int) -> Artifact:
+    artifact = session.get(Artifact, artifact_id)
+    if artifact is None:
+        raise not_found("artifact", artifact_id)
+    owned_job(session, user, artifact.job_id)
+    return artifact
+
+
+class Page:
+    """`?limit=&offset=` for list endpoints."""
+
+    def __init__(
+        self,
+        limit: Annotated[int, Query(ge=1, le=200)] = 50,
+        offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    ) -> None:
+        self.limit, self.offset = limit, offset
+
+
+PageDep = Annotated[Page, Depends()]

@@ -1,0 +1,93 @@
+"""The one place the service reads its configuration from the environment.
+
+`Settings` (pydantic-settings) holds every knob of the API and the workers: where data lives, which
+database and Redis to use, limits and timeouts. Nothing else in `backend/` or `worker/tasks/` reads
+`os.environ`. Outside development the default secret key is refused, so a deployment cannot run with
+a key that is published in this repository.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEVELOPMENT_SECRET_KEY = "development-only-secret-key-do-not-deploy"
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+class Settings(BaseSettings):
+    """Service configuration; environment variables are the field names prefixed `FACECLONING_`,
+    except `DATABASE_URL` and `REDIS_URL`, which keep their conventional names."""
+
+    model_config = SettingsConfigDict(env_prefix="FACECLONING_", extra="ignore", populate_by_name=True)
+
+    environment: str = "development"
+    secret_key: str = DEVELOPMENT_SECRET_KEY
+    data_dir: Path = Path("var")
+    database_url: str | None = Field(default=None, validation_alias="DATABASE_URL")
+    redis_url: str = Field(default="redis://127.0.0.1:6379/0", validation_alias="REDIS_URL")
+    shared_data: Path = Field(default=REPO_ROOT.parent / "shared" / "data")
+    host: str = "127.0.0.1"
+    port: int = 8000
+    max_upload_mb: float = 200.0
+    cors_origins: str = "http://localhost:5173,http://127.0.0.1:5173"
+    auto_migrate: bool = True
+    # A running subtask refreshes its heartbeat this often; one silent for `stale_after_s` is taken
+    # as lost (its worker was killed) and requeued by any live worker's recovery loop.
+    heartbeat_s: float = 1.0
+    stale_after_s: float = 30.0
+    recovery_interval_s: float = 5.0
+    # A queued step whose message has not been picked up for this long is sent again (a Redis that
+    # restarted without persistence loses its queue); duplicates are harmless, claims are atomic.
+    lost_message_after_s: float = 900.0
+    # Longer than the longest job, so Redis never redelivers a message whose task is still running;
+    # lost work is recovered earlier, from the database heartbeats, by the recovery loop.
+    visibility_timeout_s: int = 12 * 3600
+    progress_min_interval_s: float = 0.2
+    frontend_dist: Path = REPO_ROOT / "frontend" / "dist"
+
+    @model_validator(mode="after")
+    def _refuse_default_secret(self) -> Settings:
+        if self.environment != "development" and self.secret_key == DEVELOPMENT_SECRET_KEY:
+            raise ValueError(
+                "FACECLONING_SECRET_KEY must be set to a private value when "
+                f"FACECLONING_ENVIRONMENT={self.environment!r} (the default key is for development only)"
+            )
+        if len(self.secret_key) < 16:
+            raise ValueError("FACECLONING_SECRET_KEY must be at least 16 characters")
+        return self
+
+    @property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'facecloning.db').resolve()}"
+
+    @property
+    def blob_dir(self) -> Path:
+        return self.data_dir / "blobs"
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.data_dir / "checkpoints"
+
+    @property
+    def scratch_dir(self) -> Path:
+        return self.data_dir / "scratch"
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def cors_origin_list(self) -> list[str]:
+        return [origin.strip() for origin in self.cors_origins.split(",") if origin.strip()]
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings, read from the environment once."""
+    return Settings()

@@ -1,0 +1,62 @@
+"""Database operations shared by routes and the admin CLI (users, tokens, paging, job creation)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import Response
+from sqlalchemy import Select, func, select
+from sqlalchemy.orm import Session
+
+from backend.core.config import Settings
+from backend.core.security import hash_token, new_token
+from backend.models import ApiToken, Job, JobEvent, JobStep, User
+
+
+class NameTaken(Exception):
+    pass
+
+
+def create_user(session: Session, settings: Settings, name: str, is_admin: bool = False) -> tuple[User, str]:
+    """A new user and their first token (returned in clear, once). Commits."""
+    if session.scalar(select(User).where(User.name == name)) is not None:
+        raise NameTaken(f"user {name!r} already exists")
+    user = User(name=name, is_admin=is_admin)
+    session.add(user)
+    session.flush()
+    token = create_token(session, settings, user)[1]
+    session.commit()
+    return user, token
+
+
+def create_token(session: Session, settings: Settings, user: User) -> tuple[ApiToken, str]:
+    token = new_token()
+    row = ApiToken(user_id=user.id, token_hash=hash_token(token, settings.secret_key))
+    session.add(row)
+    session.flush()
+    return row, token
+
+
+def paged(session: Session, query: Select[Any], limit: int, offset: int, response: Response) -> list[Any]:
+    """One page of `query`, with the total in `X-Total-Count`."""
+    total = session.scalar(select(func.count()).select_from(query.order_by(None).subquery()))
+    response.headers["X-Total-Count"] = str(total)
+    return list(session.scalars(query.limit(limit).offset(offset)))
+
+
+def create_job(
+    session: Session,
+    project_id: int,
+    kind: str,
+    params: dict[str, Any],
+    steps: list[tuple[str, dict[str, Any]]],
+) -> tuple[Job, list[int]]:
+    """The job row and its step rows, committed (the work is enqueued only after this)."""
+    job = Job(project_id=project_id, kind=kind, params=params, state="queued", steps_total=len(steps))
+    session.add(job)
+    session.flush()
+    rows = [JobStep(job_id=job.id, key=key, args=args) for key, args in steps]
+    session.add_all(rows)
+    session.add(JobEvent(job_id=job.id, kind="state", data={"state": "queued"}))
+    session.commit()
+    return job, [row.id for row in rows]

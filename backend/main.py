@@ -1,0 +1,105 @@
+"""The FastAPI application: routers under `/api`, one error model, CORS, and the frontend's build.
+
+Run with `uvicorn backend.main:app`. Every error leaves as `{"detail": str, "code": str}` (validation
+errors add `errors`). With `auto_migrate` (the default) the database is upgraded at start-up, so a
+fresh `FACECLONING_DATA_DIR` works at once. When `frontend/dist` exists it is served at `/`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from http import HTTPStatus
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from backend.api.routes import files, health, jobs, projects, users
+from backend.core.config import Settings, get_settings
+from backend.db import migrate
+from backend.schemas import ErrorOut
+
+CODES = {
+    400: "bad_request",
+    401: "unauthorized",
+    403: "forbidden",
+    404: "not_found",
+    405: "method_not_allowed",
+    409: "conflict",
+    411: "length_required",
+    413: "too_large",
+    415: "unsupported_media_type",
+    422: "validation_error",
+}
+
+
+def _error(
+    status: int, detail: str, code: str | None = None, headers: dict[str, str] | None = None, **extra: object
+) -> JSONResponse:
+    body = {
+        "detail": detail,
+        "code": code or CODES.get(status, HTTPStatus(status).phrase.lower().replace(" ", "_")),
+    }
+    return JSONResponse({**body, **extra}, status_code=status, headers=headers)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        for directory in (settings.blob_dir, settings.checkpoint_dir, settings.scratch_dir):
+            directory.mkdir(parents=True, exist_ok=True)
+        if settings.auto_migrate:
+            migrate(settings)
+        yield
+
+    app = FastAPI(
+        title="facecloning",
+        version="0.1.0",
+        lifespan=lifespan,
+        openapi_url="/api/openapi.json",
+        docs_url="/api/docs",
+        redoc_url=None,
+        responses={
+            status: {"model": ErrorOut, "description": code}
+            for status, code in [(401, "unauthorized"), (404, "not_found"), (422, "validation_error")]
+        },
+    )
+    app.dependency_overrides[get_settings] = lambda: settings
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(_request: Request, error: StarletteHTTPException) -> JSONResponse:
+        return _error(error.status_code, str(error.detail), getattr(error, "code", None), error.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(_request: Request, error: RequestValidationError) -> JSONResponse:
+        problems = [
+            {"loc": list(item.get("loc", ())), "msg": str(item.get("msg", ""))} for item in error.errors()
+        ]
+        first = problems[0] if problems else {"loc": [], "msg": "invalid request"}
+        where = ".".join(str(part) for part in first["loc"])
+        return _error(
+            422, f"{where}: {first['msg']}" if where else first["msg"], "validation_error", errors=problems
+        )
+
+    app.add_middleware(
+        CORSMiddleware,
+        allow_origins=settings.cors_origin_list,
+        allow_credentials=False,
+        allow_methods=["*"],
+        allow_headers=["Authorization", "Content-Type", "Last-Event-ID"],
+        expose_headers=["X-Total-Count", "Content-Disposition"],
+    )
+    for module in (health, users, projects, files, jobs):
+        app.include_router(module.router, prefix="/api")
+    if (settings.frontend_dist / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=settings.frontend_dist, html=True), name="frontend")
+    return app
+
+
+app = create_app()

@@ -1,0 +1,124 @@
+"""Content-addressed blob storage on a local (or shared, mounted) directory.
+
+A blob's name is the SHA-256 of its bytes, stored as `<root>/ab/cdef...`. Writers stream into a
+temporary file under `<root>/tmp/`, hashing as they go and stopping at a size limit, then `os.replace`
+it into place, so a reader never sees a half-written blob and an interrupted upload leaves at most a
+temporary file that `discard` (or `collect_garbage`) removes. Identical content is stored once.
+Garbage collection removes only blobs that no database row references.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import AsyncIterator, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+CHUNK_BYTES = 1 << 20
+
+
+class TooLarge(Exception):
+    """The stream exceeded the size limit; nothing was kept."""
+
+
+@dataclass
+class Staged:
+    """A fully received upload waiting to be validated and then committed (or discarded)."""
+
+    path: Path
+    sha256: str
+    size_bytes: int
+
+
+class BlobStore:
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.tmp = self.root / "tmp"
+        self.tmp.mkdir(parents=True, exist_ok=True)
+
+    def path(self, sha256: str) -> Path:
+        if len(sha256) != 64 or any(c not in "0123456789abcdef" for c in sha256):
+            raise ValueError(f"not a sha256 hex digest: {sha256!r}")
+        return self.root / sha256[:2] / sha256[2:]
+
+    def exists(self, sha256: str) -> bool:
+        return self.path(sha256).is_file()
+
+    async def stage_stream(self, chunks: AsyncIterator[bytes], max_bytes: int) -> Staged:
+        """Receive a stream into a temporary file, hashing it; raise `TooLarge` past `max_bytes`."""
+        digest = hashlib.sha256()
+        size = 0
+        fd, name = tempfile.mkstemp(dir=self.tmp, prefix="upload-")
+        try:
+            with os.fdopen(fd, "wb") as out:
+                async for chunk in chunks:
+                    size += len(chunk)
+                    if size > max_bytes:
+                        raise TooLarge(f"upload exceeds {max_bytes} bytes")
+                    digest.update(chunk)
+                    out.write(chunk)
+        except BaseException:
+            os.unlink(name)
+            raise
+        return Staged(Path(name), digest.hexdigest(), size)
+
+    def commit(self, staged: Staged) -> str:
+        """Move a staged file into its content address (atomic; a duplicate is simply dropped)."""
+        target = self.path(staged.sha256)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if target.exists():
+            staged.path.unlink(missing_ok=True)
+        else:
+            os.chmod(staged.path, 0o444)
+            os.replace(staged.path, target)
+        return staged.sha256
+
+    def discard(self, staged: Staged) -> None:
+        staged.path.unlink(missing_ok=True)
+
+    def put_file(self, source: Path) -> tuple[str, int]:
+        """Copy a local file into the store; returns (sha256, size)."""
+        digest = hashlib.sha256()
+        fd, name = tempfile.mkstemp(dir=self.tmp, prefix="put-")
+        size = 0
+        try:
+            with open(source, "rb") as src, os.fdopen(fd, "wb") as out:
+                while chunk := src.read(CHUNK_BYTES):
+                    digest.update(chunk)
+                    out.write(chunk)
+                    size += len(chunk)
+                out.flush()
+                os.fsync(out.fileno())
+        except BaseException:
+            os.unlink(name)
+            raise
+        return self.commit(Staged(Path(name), digest.hexdigest(), size)), size
+
+    def copy_to(self, sha256: str, destination: Path) -> Path:
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(self.path(sha256), destination)
+        return destination
+
+    def collect_garbage(self, referenced: Iterable[str], older_than_s: float = 3600.0) -> list[str]:
+        """Remove blobs not in `referenced` and stale temporary files; returns the removed digests.
+
+        `older_than_s` protects blobs written by a job that has not yet committed its rows."""
+        keep = set(referenced)
+        cutoff = time.time() - older_than_s
+        removed: list[str] = []
+        for entry in self.tmp.iterdir():
+            if entry.stat().st_mtime < cutoff:
+                entry.unlink(missing_ok=True)
+        for prefix in self.root.iterdir():
+            if prefix == self.tmp or not prefix.is_dir() or len(prefix.name) != 2:
+                continue
+            for blob in prefix.iterdir():
+                digest = prefix.name + blob.name
+                if digest not in keep and blob.stat().st_mtime < cutoff:
+                    blob.unlink()
+                    removed.append(digest)
+        return removed

@@ -1,0 +1,115 @@
+/**
+ * Colour mapping of per-vertex scalar fields (matching error, skin thickness) on the paper's scale.
+ *
+ * Bickel et al. show errors from blue (0 mm) to red (4 mm); the designer may move both ends. The
+ * colours come from three's `Lut` ("rainbow": blue, cyan, green, yellow, red). `Lut` stores its
+ * stops as sRGB-encoded triplets, while three's renderer expects vertex colours in linear sRGB, so
+ * every colour written into a vertex buffer is converted here, once, in `fieldToVertexColors`. The
+ * colour bar, by contrast, is a texture tagged as sRGB and takes the LUT output unconverted.
+ */
+import { Color } from 'three';
+import { Lut } from 'three/addons/math/Lut.js';
+
+/** The paper's error scale in mm: blue at 0, red at 4. */
+export const DEFAULT_ERROR_RANGE_MM = Object.freeze({ min: 0, max: 4 });
+
+/** How many colours the LUT holds; 256 makes the steps invisible on the bar and on the mesh. */
+export const LUT_COLOURS = 256;
+
+/** Colour of vertices whose value is not a finite number (not matched, outside the region). */
+export const MISSING_VALUE_SRGB = Object.freeze([0.55, 0.55, 0.55]);
+
+/**
+ * A LUT over [min, max]; values outside clamp to the end colours.
+ * @param {number} min
+ * @param {number} max
+ * @param {string} [colormap]
+ * @returns {Lut}
+ */
+export function makeLut(min, max, colormap = 'rainbow') {
+  if (!Number.isFinite(min) || !Number.isFinite(max) || !(max > min)) {
+    throw new RangeError(`colour range needs min < max, got ${min}..${max}`);
+  }
+  const lut = new Lut(colormap, LUT_COLOURS);
+  lut.setMin(min);
+  lut.setMax(max);
+  return lut;
+}
+
+/**
+ * The sRGB colour (components in [0, 1]) the scale gives a value.
+ * @param {Lut} lut
+ * @param {number} value
+ * @returns {[number, number, number]}
+ */
+export function srgbFor(lut, value) {
+  if (!Number.isFinite(value)) return [...MISSING_VALUE_SRGB];
+  const c = lut.getColor(value);
+  return [c.r, c.g, c.b];
+}
+
+/**
+ * Linear-sRGB vertex colours for a per-vertex field, ready for a `color` BufferAttribute.
+ * @param {ArrayLike<number>} values  (n,) one value per vertex, in the field's unit (mm)
+ * @param {Lut} lut
+ * @param {Float32Array} [out]  (3n,) reused when given (a range change recolours in place)
+ * @returns {Float32Array} (3n,) r, g, b per vertex, linear
+ */
+export function fieldToVertexColors(values, lut, out) {
+  const n = values.length;
+  const colors = out && out.length === 3 * n ? out : new Float32Array(3 * n);
+  const c = new Color();
+  for (let i = 0; i < n; i++) {
+    const [r, g, b] = srgbFor(lut, values[i]);
+    c.setRGB(r, g, b).convertSRGBToLinear();
+    colors[3 * i] = c.r;
+    colors[3 * i + 1] = c.g;
+    colors[3 * i + 2] = c.b;
+  }
+  return colors;
+}
+
+/**
+ * Hue of an sRGB colour in degrees [0, 360); `NaN` for greys. Shading scales a lit colour but keeps
+ * its hue, which is why pixel checks of a shaded mesh compare hues.
+ * @param {number} r  0..1 or 0..255 (only ratios matter)
+ * @param {number} g
+ * @param {number} b
+ * @returns {number}
+ */
+export function hueDegrees(r, g, b) {
+  const max = Math.max(r, g, b);
+  const min = Math.min(r, g, b);
+  const d = max - min;
+  if (d <= 1e-9 * Math.max(1, max)) return NaN;
+  let h;
+  if (max === r) h = ((g - b) / d) % 6;
+  else if (max === g) h = (b - r) / d + 2;
+  else h = (r - g) / d + 4;
+  h *= 60;
+  return h < 0 ? h + 360 : h;
+}
+
+/**
+ * Tick values for a colour bar: `count` evenly spaced values from min to max inclusive.
+ * @param {number} min
+ * @param {number} max
+ * @param {number} [count]
+ * @returns {number[]}
+ */
+export function ticks(min, max, count = 5) {
+  const out = [];
+  for (let i = 0; i < count; i++) out.push(min + ((max - min) * i) / (count - 1));
+  return out;
+}
+
+/**
+ * A tick label without trailing zeros: 0, 0.5, 1, ... 4 mm.
+ * @param {number} value
+ * @param {string} [unit]
+ * @returns {string}
+ */
+export function tickLabel(value, unit = 'mm') {
+  const rounded = Math.round(value * 100) / 100;
+  return `${rounded} ${unit}`;
+}

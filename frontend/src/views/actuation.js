@@ -1,0 +1,204 @@
+/**
+ * Actuation panel: one slider per actuator of the project's head (names, units, ranges and rest from
+ * the bundle's head definition), a simulated preview of the pose (a `simulate-pose` job on the
+ * service), and "send to head" through the hardware gateway with its connection state, the actual
+ * positions it reports, and an e-stop (button, or the Escape key anywhere on this page).
+ */
+import { GatewayClient, actualPositions } from '../gateway.js';
+import { openProgressStream } from '../stream.js';
+import { decodeMesh } from '../mesh.js';
+import { correspondenceDistance } from '../bundle.js';
+import { Viewer } from '../viewer/Viewer.js';
+import { describeError, formatNumber, h, messageBox } from '../ui.js';
+
+export const name = 'actuation';
+
+const GATEWAY_URL_KEY = 'facecloning.gateway.url';
+const GATEWAY_TOKEN_KEY = 'facecloning.gateway.token';
+const STATUS_PERIOD_MS = 1000;
+const LIVE_SEND_PERIOD_MS = 100;
+
+export async function render(app, [projectId]) {
+  const ctx = await app.projectContext(Number(projectId));
+  app.frame(ctx, 'actuation');
+  const bundle = await ctx.bundle().catch(() => null);
+  if (!bundle || !bundle.actuators.length) {
+    app.main.append(h('section', { class: 'card' }, h('h1', {}, 'Actuation'),
+      h('p', { class: 'message info' }, 'This project has no head definition yet: upload a bundle whose project.json lists the head\'s actuators.')));
+    return undefined;
+  }
+  const actuators = bundle.actuators;
+  const values = Object.fromEntries(actuators.map((a) => [a.name, a.rest]));
+  const actualCells = {};
+  const message = messageBox('actuation-message');
+  const gatewayMessage = messageBox('gateway-message');
+
+  const rows = actuators.map((a) => {
+    const id = `act-${a.name}`;
+    const step = (a.max - a.min) / 200;
+    const slider = h('input', {
+      id, type: 'range', min: a.min, max: a.max, step, value: a.rest, dataset: { actuator: a.name },
+      'aria-valuetext': `${a.rest} ${a.unit}`,
+    });
+    const number = h('input', { type: 'number', min: a.min, max: a.max, step, value: a.rest, 'aria-label': `${a.name} value in ${a.unit}`, size: 6 });
+    const set = (v, from) => {
+      const clamped = Math.min(a.max, Math.max(a.min, Number(v)));
+      if (!Number.isFinite(clamped)) return;
+      values[a.name] = clamped;
+      if (from !== slider) slider.value = String(clamped);
+      if (from !== number) number.value = String(Math.round(clamped * 1000) / 1000);
+      slider.setAttribute('aria-valuetext', `${formatNumber(clamped)} ${a.unit}`);
+      onPoseChanged();
+    };
+    slider.addEventListener('input', () => set(slider.value, slider));
+    number.addEventListener('change', () => set(number.value, number));
+    actualCells[a.name] = h('td', { class: 'actual', dataset: { actuator: a.name } }, '–');
+    return {
+      a, set,
+      row: h('tr', {},
+        h('th', { scope: 'row' }, h('label', { for: id }, a.name)),
+        h('td', { class: 'muted' }, `${a.min} … ${a.max} ${a.unit}`),
+        h('td', { class: 'slider' }, slider), h('td', {}, number, ` ${a.unit}`), actualCells[a.name]),
+    };
+  });
+
+  // --- gateway -------------------------------------------------------------------------------------
+  const urlInput = h('input', { id: 'gateway-url', value: localStorage.getItem(GATEWAY_URL_KEY) || 'http://127.0.0.1:8100', size: 28 });
+  const tokenInput = h('input', { id: 'gateway-token', type: 'password', value: localStorage.getItem(GATEWAY_TOKEN_KEY) || '', size: 24 });
+  const connection = h('span', { class: 'connection unknown', dataset: { testid: 'gateway-state' } }, 'not connected');
+  const liveBox = h('input', { id: 'live-send', type: 'checkbox' });
+  let gateway = null;
+  let statusTimer = null;
+
+  async function pollStatus() {
+    if (!gateway) return;
+    try {
+      const status = await gateway.status();
+      const estop = Boolean(status && (status.estop_latched || (status.head && status.head.estop_active)));
+      const connected = Boolean(status && status.connected);
+      const faults = (status && status.faults) || [];
+      connection.textContent = estop ? 'E-STOP active' : connected ? `connected${faults.length ? ` (faults: ${faults.join(', ')})` : ''}` : 'gateway up, head not connected';
+      connection.className = `connection ${estop ? 'estop' : connected ? 'ok' : 'warn'}`;
+      const actual = actualPositions(status);
+      for (const a of actuators) actualCells[a.name].textContent = a.name in actual ? formatNumber(actual[a.name]) : '–';
+    } catch (error) {
+      connection.textContent = `unreachable: ${error.message}`;
+      connection.className = 'connection error';
+    }
+  }
+
+  function connect() {
+    localStorage.setItem(GATEWAY_URL_KEY, urlInput.value.trim());
+    localStorage.setItem(GATEWAY_TOKEN_KEY, tokenInput.value);
+    gateway = new GatewayClient(urlInput.value.trim(), tokenInput.value);
+    clearInterval(statusTimer);
+    statusTimer = setInterval(pollStatus, STATUS_PERIOD_MS);
+    pollStatus();
+  }
+
+  async function send() {
+    if (!gateway) connect();
+    try {
+      await gateway.sendPose({ ...values });
+      gatewayMessage.show('Pose sent; the gateway moves the head within its slew limits.', 'ok');
+    } catch (error) { gatewayMessage.show(`Not sent: ${error.message}`, 'error'); }
+  }
+
+  async function estop() {
+    if (!gateway) connect();
+    try {
+      await gateway.estop();
+      gatewayMessage.show('E-stop sent.', 'ok');
+    } catch (error) { gatewayMessage.show(`E-stop failed: ${error.message}. Use the hardware button.`, 'error'); }
+    pollStatus();
+  }
+
+  async function reset() {
+    if (!gateway) connect();
+    try { await gateway.reset(); gatewayMessage.show('Faults reset.', 'ok'); } catch (error) { gatewayMessage.show(`Reset failed: ${error.message}`, 'error'); }
+    pollStatus();
+  }
+
+  let lastLiveSend = 0;
+  let liveTimer = null;
+  function onPoseChanged() {
+    if (!liveBox.checked || !gateway) return;
+    const wait = LIVE_SEND_PERIOD_MS - (Date.now() - lastLiveSend);
+    clearTimeout(liveTimer);
+    liveTimer = setTimeout(() => { lastLiveSend = Date.now(); gateway.sendPose({ ...values }).catch((e) => gatewayMessage.show(e.message, 'error')); }, Math.max(0, wait));
+  }
+
+  const onKey = (event) => { if (event.key === 'Escape') { event.preventDefault(); estop(); } };
+  window.addEventListener('keydown', onKey);
+
+  // --- simulated preview ---------------------------------------------------------------------------
+  const stage = h('div', { class: 'viewer-stage small', dataset: { testid: 'preview' } });
+  const previewState = h('span', { class: 'muted', dataset: { testid: 'preview-state' } }, '');
+  let viewer = null;
+  let stream = null;
+
+  async function preview() {
+    if (!ctx.bundleFile) return;
+    const actuation = actuators.map((a) => values[a.name]);
+    message.show('');
+    try {
+      const job = await app.api.createJob(ctx.id, 'simulate-pose', { bundle: ctx.bundleFile.id, poses: [{ name: 'preview', actuation }] });
+      previewState.textContent = `simulating (job #${job.id})…`;
+      if (stream) stream.close();
+      stream = openProgressStream(app.api.eventsUrl(job.id), {
+        token: app.api.token,
+        onEvent: (e) => { if (e.json && e.json.kind === 'progress') previewState.textContent = `simulating (job #${job.id}): ${e.json.data.stage} ${e.json.data.iteration ?? ''}`; },
+      });
+      await stream.done;
+      const done = await app.api.readJob(job.id);
+      if (done.state !== 'succeeded') { previewState.textContent = `job #${job.id} ${done.state}${done.error ? `: ${done.error}` : ''}`; return; }
+      const artifacts = await app.api.listArtifacts(job.id);
+      const surface = artifacts.find((a) => /\.ply$/i.test(a.name)) || artifacts.find((a) => /\.obj$/i.test(a.name));
+      if (!surface) { previewState.textContent = `job #${job.id} left no surface`; return; }
+      const mesh = decodeMesh(await app.api.artifactContent(surface.id));
+      if (!viewer) viewer = new Viewer(stage);
+      viewer.setSurface(0, mesh, 'preview');
+      const neutral = bundle.neutralPath && bundle.has(bundle.neutralPath) ? bundle.mesh(bundle.neutralPath) : null;
+      if (neutral && neutral.positions.length === mesh.positions.length) {
+        viewer.setRange(0, Math.max(1, Math.ceil(Math.max(...correspondenceDistance(mesh.positions, neutral.positions)))));
+        viewer.setField(0, correspondenceDistance(mesh.positions, neutral.positions), { title: 'displacement (mm)', unit: 'mm' });
+      }
+      viewer.frame();
+      previewState.textContent = `preview of job #${job.id}`;
+    } catch (error) {
+      message.show(describeError(error), 'error');
+      previewState.textContent = '';
+    }
+  }
+
+  app.main.append(h('div', { class: 'actuation-page' },
+    h('section', { class: 'card' },
+      h('h1', {}, 'Actuation'),
+      h('table', { class: 'actuators', dataset: { testid: 'actuators' } },
+        h('thead', {}, h('tr', {}, ...['actuator', 'range', 'command', 'value', 'actual'].map((t) => h('th', { scope: 'col' }, t)))),
+        h('tbody', {}, ...rows.map((r) => r.row))),
+      h('div', { class: 'row' },
+        h('button', { onclick: () => rows.forEach((r) => r.set(r.a.rest)) }, 'Rest pose'),
+        h('button', { onclick: preview, disabled: !ctx.bundleFile, dataset: { testid: 'preview-pose' } }, 'Simulate preview'), previewState),
+      message),
+    h('section', { class: 'card' },
+      h('h2', {}, 'Head (hardware gateway)'),
+      h('div', { class: 'row' }, h('label', { for: 'gateway-url' }, 'Gateway URL'), urlInput, h('label', { for: 'gateway-token' }, 'Token'), tokenInput,
+        h('button', { onclick: connect }, 'Connect'), connection),
+      h('div', { class: 'row' },
+        h('button', { class: 'primary', onclick: send, dataset: { testid: 'send-to-head' } }, 'Send to head'),
+        liveBox, h('label', { for: 'live-send' }, ' send while moving'),
+        h('button', { onclick: reset }, 'Reset faults'),
+        h('button', { class: 'estop', onclick: estop, dataset: { testid: 'estop' }, 'aria-keyshortcuts': 'Escape' }, 'E-STOP (Esc)')),
+      gatewayMessage),
+    h('section', { class: 'card' }, h('h2', {}, 'Simulated preview'), stage)));
+  if (localStorage.getItem(GATEWAY_URL_KEY)) connect();
+
+  return () => {
+    window.removeEventListener('keydown', onKey);
+    clearInterval(statusTimer);
+    clearTimeout(liveTimer);
+    if (stream) stream.close();
+    if (viewer) viewer.dispose();
+  };
+}

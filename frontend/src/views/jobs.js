@@ -1,0 +1,98 @@
+/**
+ * Jobs page: start a job with its parameters, and the history of the project's runs.
+ *
+ * The kinds come from the service (`GET /api/kinds`); a kind whose engine is not installed in this
+ * build is shown but cannot be started. Parameters are JSON, prefilled from the project's files
+ * (its bundle, its first target) so the common case is one click.
+ */
+import { describeError, formatDuration, formatTime, h, messageBox } from '../ui.js';
+
+export const name = 'jobs';
+
+const FINAL = new Set(['succeeded', 'failed', 'cancelled']);
+
+/** Default parameters of each kind for this project (docs/api.md, Jobs). */
+export function defaultParams(kind, ctx, bundle) {
+  const bundleId = ctx.bundleFile ? ctx.bundleFile.id : null;
+  const targets = bundle ? bundle.targets : [];
+  const scans = ctx.filesOf('scan');
+  const firstTarget = targets[0];
+  switch (kind) {
+    case 'simulate-pose': {
+      const pose = firstTarget
+        ? { name: firstTarget.name, target: firstTarget.name, ...(firstTarget.actuation ? { actuation: firstTarget.actuation } : {}) }
+        : { name: 'rest', actuation: bundle ? bundle.actuators.map((a) => a.rest) : [] };
+      if (firstTarget && !firstTarget.actuation && bundle) pose.actuation = bundle.actuators.map((a) => a.rest);
+      return { bundle: bundleId, poses: [pose] };
+    }
+    case 'fit-actuation': return { bundle: bundleId, targets: firstTarget ? [firstTarget.name] : [] };
+    case 'optimize': return { bundle: bundleId, method: 'adjoint', what: 'both' };
+    case 'mesh': return { bundle: bundleId };
+    case 'mold': return { bundle: bundleId, parts: 6 };
+    case 'errors': return { a: scans[0] ? scans[0].id : null, b: scans[1] ? scans[1].id : null, align: false };
+    case 'fit-material': return { samples: ctx.filesOf('material').map((f) => f.id), test: 'auto' };
+    case 'simulate': return { problem: (ctx.filesOf('problem')[0] || {}).id ?? null };
+    default: return {};
+  }
+}
+
+export async function render(app, [projectId]) {
+  const ctx = await app.projectContext(Number(projectId));
+  app.frame(ctx, 'jobs');
+  const [kinds, bundle] = await Promise.all([app.api.listKinds(), ctx.bundle().catch(() => null)]);
+  const kindSelect = h('select', { id: 'job-kind', name: 'kind' }, ...kinds.map((k) => h('option', {
+    value: k.kind, disabled: !k.available, title: k.detail || k.engine,
+  }, k.available ? k.kind : `${k.kind} (not installed)`)));
+  const params = h('textarea', { id: 'job-params', name: 'params', rows: 8, cols: 60, spellcheck: false, 'aria-describedby': 'job-message' });
+  const message = messageBox('job-message');
+  message.id = 'job-message';
+  const history = h('tbody', { dataset: { testid: 'job-history' } });
+
+  const preferred = ['simulate-pose', 'fit-actuation', 'optimize', 'mesh'].find((k) => kinds.some((x) => x.kind === k && x.available));
+  if (preferred) kindSelect.value = preferred;
+  const fill = () => { params.value = JSON.stringify(defaultParams(kindSelect.value, ctx, bundle), null, 2); };
+  kindSelect.addEventListener('change', fill);
+  fill();
+
+  const form = h('form', {
+    class: 'card',
+    onsubmit: async (event) => {
+      event.preventDefault();
+      let parsed;
+      try { parsed = JSON.parse(params.value); } catch (error) {
+        message.show(`Parameters are not valid JSON: ${error.message}`, 'error');
+        params.focus();
+        return;
+      }
+      try {
+        const job = await app.api.createJob(ctx.id, kindSelect.value, parsed);
+        location.hash = `#/projects/${ctx.id}/jobs/${job.id}`;
+      } catch (error) {
+        message.show(describeError(error), 'error');
+      }
+    },
+  }, h('h1', {}, 'Start a job'),
+  h('div', { class: 'row' }, h('label', { for: 'job-kind' }, 'Kind'), kindSelect),
+  h('label', { for: 'job-params' }, 'Parameters (JSON)'), params, message,
+  h('button', { type: 'submit', class: 'primary' }, 'Start job'));
+
+  async function refresh() {
+    const jobs = await app.api.listJobs(ctx.id);
+    history.replaceChildren(...(jobs.length ? jobs.map((job) => h('tr', { dataset: { jobId: String(job.id), state: job.state } },
+      h('td', {}, h('a', { href: `#/projects/${ctx.id}/jobs/${job.id}` }, `#${job.id}`)),
+      h('td', {}, job.kind), h('td', {}, h('span', { class: `state ${job.state}` }, job.state)),
+      h('td', {}, `${job.steps_done}/${job.steps_total}`),
+      h('td', {}, formatTime(job.created_at)),
+      h('td', {}, job.started_at && job.finished_at ? formatDuration((new Date(job.finished_at) - new Date(job.started_at)) / 1000) : '–'),
+      h('td', { class: 'muted' }, job.error || ''))) : [h('tr', {}, h('td', { colSpan: 7, class: 'empty' }, 'No runs yet.'))]));
+    return jobs;
+  }
+
+  app.main.append(form, h('section', { class: 'card' }, h('h2', {}, 'History'),
+    h('table', {}, h('thead', {}, h('tr', {}, ...['job', 'kind', 'state', 'steps', 'created', 'took', 'error'].map((t) => h('th', { scope: 'col' }, t)))), history)));
+  const jobs = await refresh();
+  // Keep the history live while something runs.
+  let timer = null;
+  if (jobs.some((j) => !FINAL.has(j.state))) timer = setInterval(() => refresh().catch(() => {}), 2000);
+  return () => clearInterval(timer);
+}

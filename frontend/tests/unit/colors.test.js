@@ -1,0 +1,86 @@
+// Colour mapping on the paper's error scale, pinned to the rainbow stops and the sRGB transfer function.
+import { describe, expect, it } from 'vitest';
+import {
+  DEFAULT_ERROR_RANGE_MM, fieldToVertexColors, hueDegrees, makeLut, srgbFor, tickLabel, ticks,
+} from '../../src/colors.js';
+
+// IEC 61966-2-1 sRGB decoding, written out here so the test does not trust three's conversion.
+const srgbToLinear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
+
+describe('error scale', () => {
+  const lut = makeLut(DEFAULT_ERROR_RANGE_MM.min, DEFAULT_ERROR_RANGE_MM.max);
+
+  it('puts blue at 0 mm, green at 2 mm and red at 4 mm', () => {
+    expect(srgbFor(lut, 0)).toEqual([0, 0, 1]);
+    expect(srgbFor(lut, 2)).toEqual([0, 1, 0]);
+    expect(srgbFor(lut, 4)).toEqual([1, 0, 0]);
+  });
+
+  it('passes cyan at 0.8 mm and yellow at 3.2 mm (the rainbow stops at 0.2 and 0.8)', () => {
+    const cyan = srgbFor(lut, 0.8);
+    const yellow = srgbFor(lut, 3.2);
+    [0, 1, 1].forEach((v, i) => expect(cyan[i]).toBeCloseTo(v, 2));
+    [1, 1, 0].forEach((v, i) => expect(yellow[i]).toBeCloseTo(v, 2));
+  });
+
+  it('clamps values outside the range to the end colours', () => {
+    expect(srgbFor(lut, -3)).toEqual([0, 0, 1]);
+    expect(srgbFor(lut, 40)).toEqual([1, 0, 0]);
+  });
+
+  it('moves with an adjusted range: 2 mm is red on a 0-2 mm scale', () => {
+    expect(srgbFor(makeLut(0, 2), 2)).toEqual([1, 0, 0]);
+    expect(srgbFor(makeLut(1, 3), 1)).toEqual([0, 0, 1]);
+  });
+
+  it('refuses an empty or reversed range', () => {
+    expect(() => makeLut(4, 4)).toThrow(RangeError);
+    expect(() => makeLut(4, 0)).toThrow(RangeError);
+    expect(() => makeLut(0, Number.NaN)).toThrow(RangeError);
+  });
+});
+
+describe('vertex colours', () => {
+  const lut = makeLut(0, 4);
+
+  it('are the linear-sRGB values of the LUT colours', () => {
+    const values = [0, 0.4, 1.3, 2, 4];
+    const colors = fieldToVertexColors(values, lut);
+    expect(colors).toHaveLength(15);
+    values.forEach((v, i) => {
+      const srgb = srgbFor(lut, v);
+      for (let k = 0; k < 3; k++) expect(colors[3 * i + k]).toBeCloseTo(srgbToLinear(srgb[k]), 5);
+    });
+    // 0.4 mm lies halfway from blue to cyan: green is ~0.5 in sRGB, ~0.21 once linear.
+    expect(srgbFor(lut, 0.4)[1]).toBeCloseTo(0.5, 1);
+    expect(colors[4]).toBeGreaterThan(0.19);
+    expect(colors[4]).toBeLessThan(0.24);
+  });
+
+  it('gives missing values a neutral grey instead of a scale colour', () => {
+    const colors = fieldToVertexColors([Number.NaN], lut);
+    expect(colors[0]).toBeCloseTo(colors[1], 6);
+    expect(colors[1]).toBeCloseTo(colors[2], 6);
+  });
+
+  it('reuses the output buffer when its size fits', () => {
+    const out = new Float32Array(6);
+    expect(fieldToVertexColors([0, 4], lut, out)).toBe(out);
+    expect(Array.from(out)).toEqual([0, 0, 1, 1, 0, 0]);
+  });
+});
+
+describe('hue and ticks', () => {
+  it('measures hue so that shading (scaling) does not change it', () => {
+    expect(hueDegrees(255, 0, 0)).toBe(0);
+    expect(hueDegrees(0, 128, 0)).toBe(120);
+    expect(hueDegrees(0, 0, 90)).toBe(240);
+    expect(hueDegrees(200, 200, 0)).toBe(60);
+    expect(hueDegrees(100, 100, 100)).toBeNaN();
+  });
+
+  it('labels the paper scale 0, 1, 2, 3, 4 mm', () => {
+    expect(ticks(0, 4).map((t) => tickLabel(t))).toEqual(['0 mm', '1 mm', '2 mm', '3 mm', '4 mm']);
+    expect(ticks(0, 2.5, 3).map((t) => tickLabel(t))).toEqual(['0 mm', '1.25 mm', '2.5 mm']);
+  });
+});

@@ -1,0 +1,10 @@
+// Vite builds the app into dist/ (served by the backend in the embedded setup); vitest runs the
+// unit tests in Node: the modules they cover (colours, mesh decoding, stream) need no DOM.
+import { defineConfig } from 'vite';
+
+export default defineConfig({
+  base: './',
+  build: { outDir: 'dist', emptyOutDir: true, chunkSizeWarningLimit: 1024 },
+  server: { port: 5173 },
+  test: { include: ['tests/unit/**/*.test.js'], environment: 'node' },
+});

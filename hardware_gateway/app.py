@@ -1,0 +1,206 @@
+"""The gateway's HTTP + WebSocket API (FastAPI), for the backend and the browser.
+
+Routes are thin: each authenticates the bearer token shared with the backend, hands the request to
+the `GatewayController` and turns a refusal into one error model, `{"detail", "code"}` (422 for a
+command that can never be valid, 409 for one the current state forbids, 503 while the head is
+unreachable, 401 without the token). `/api/ws` streams the status (actual positions, faults) at the
+poll rate; browsers cannot set headers on a WebSocket, so it also takes the token as `?token=`.
+"""
+
+# No `from __future__ import annotations`: FastAPI must evaluate the Annotated dependencies declared
+# inside create_app, which string annotations would hide from it.
+
+import asyncio
+import contextlib
+import secrets
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel, Field
+
+from hardware_gateway.audit import AuditLog
+from hardware_gateway.config import GatewaySettings
+from hardware_gateway.controller import ControllerTiming, GatewayController
+from hardware_gateway.head_client import HeadClient
+from hardware_gateway.register_map import RegisterMap, load_register_map
+from hardware_gateway.safety import CommandRejected
+
+# Refusals that depend on the current state rather than on the request itself.
+_STATUS_OF_CODE = {
+    "estop_latched": 409,
+    "sequence_playing": 409,
+    "stale": 409,
+    "reset_failed": 409,
+    "head_fault": 409,
+    "head_disconnected": 503,
+}
+WS_POLICY_VIOLATION = 1008
+
+
+class PoseRequest(BaseModel):
+    values: dict[str, Any] = Field(description="actuator name -> value in the actuator's unit")
+    issued_at_s: float | None = Field(
+        None, description="Unix time the pose was issued; older than the stale timeout is refused"
+    )
+
+
+class SequenceRequest(BaseModel):
+    actuators: list[str] | None = Field(
+        None, description="names of the frame columns; default all, in map order"
+    )
+    frames: list[Any] = Field(description="one list of values per frame, one value per actuator")
+    rate_hz: float | None = Field(None, description="frames per second (give this or times_s)")
+    times_s: list[float] | None = Field(None, description="time of each frame from the start")
+    start_at_s: float | None = Field(None, description="Unix time of frame 0; default now")
+
+
+def _error(status: int, code: str, detail: str, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"detail": detail, "code": code}, status_code=status, headers=headers)
+
+
+class Unauthorized(Exception):
+    """A request without the right bearer token."""
+
+
+def create_app(settings: GatewaySettings, register_map: RegisterMap | None = None) -> FastAPI:
+    """Build the gateway app; the controller starts with the app (lifespan) and stops with it."""
+    token = settings.effective_token()
+    register_map = register_map if register_map is not None else load_register_map(settings.register_map)
+    timing = ControllerTiming(
+        control_period_s=settings.control_period_s,
+        poll_period_s=settings.poll_period_s,
+        stale_after_s=settings.stale_after_s,
+        reconnect_min_s=settings.reconnect_min_s,
+        reconnect_max_s=settings.reconnect_max_s,
+    )
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        head = HeadClient(register_map, settings.head_host, settings.head_port, settings.request_timeout_s)
+        controller = GatewayController(register_map, head, AuditLog(settings.audit_log), timing)
+        await controller.start()
+        app.state.controller = controller
+        try:
+            yield
+        finally:
+            await controller.stop()
+
+    app = FastAPI(title="facecloning hardware gateway", version="0.1.0", lifespan=lifespan)
+    bearer = HTTPBearer(auto_error=False)
+
+    # The dependencies are coroutines on purpose: FastAPI runs plain `def` dependencies in a thread
+    # pool, three thread hops per request, which halved the sustainable pose rate.
+    async def authenticated(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
+        if credentials is None or not secrets.compare_digest(
+            credentials.credentials.encode(), token.encode()
+        ):
+            raise Unauthorized()
+
+    async def controller_of(request: Request) -> GatewayController:
+        return request.app.state.controller
+
+    async def source_of(request: Request) -> str:
+        return f"{request.client.host}:{request.client.port}" if request.client else "unknown"
+
+    Controller = Annotated[GatewayController, Depends(controller_of)]
+    Source = Annotated[str, Depends(source_of)]
+
+    @app.exception_handler(Unauthorized)
+    async def _unauthorized(_request: Request, _error_: Unauthorized) -> JSONResponse:
+        return _error(401, "unauthorized", "missing or wrong bearer token", {"WWW-Authenticate": "Bearer"})
+
+    @app.exception_handler(CommandRejected)
+    async def _rejected(_request: Request, error: CommandRejected) -> JSONResponse:
+        return _error(_STATUS_OF_CODE.get(error.code, 422), error.code, error.detail)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_request: Request, error: RequestValidationError) -> JSONResponse:
+        first = error.errors()[0] if error.errors() else {"loc": (), "msg": "invalid request"}
+        where = ".".join(str(part) for part in first.get("loc", ()))
+        return _error(422, "invalid_request", f"{where}: {first.get('msg')}")
+
+    @app.get("/api/health", operation_id="gateway_health")
+    async def health() -> dict[str, bool]:
+        """Liveness only (no state, no token), for process supervisors."""
+        return {"ok": True}
+
+    api = APIRouter(prefix="/api", dependencies=[Depends(authenticated)])
+
+    @api.get("/status", operation_id="gateway_status")
+    async def status(controller: Controller) -> dict[str, Any]:
+        return controller.status()
+
+    @api.get("/register-map", operation_id="gateway_register_map")
+    async def register_map_json(controller: Controller) -> dict[str, Any]:
+        return controller.map.as_json()
+
+    @api.put("/pose", operation_id="gateway_set_pose")
+    async def set_pose(body: PoseRequest, controller: Controller, source: Source) -> dict[str, Any]:
+        return await controller.set_pose(body.values, body.issued_at_s, source)
+
+    @api.post("/sequence", operation_id="gateway_play_sequence", status_code=202)
+    async def play_sequence(body: SequenceRequest, controller: Controller, source: Source) -> dict[str, Any]:
+        return await controller.play_sequence(
+            body.actuators, body.frames, body.rate_hz, body.times_s, body.start_at_s, source
+        )
+
+    @api.post("/stop", operation_id="gateway_stop")
+    async def stop(controller: Controller, source: Source) -> dict[str, Any]:
+        return await controller.stop_sequence(source)
+
+    @api.post("/estop", operation_id="gateway_estop")
+    async def estop(controller: Controller, source: Source) -> dict[str, Any]:
+        return await controller.estop(source)
+
+    @api.post("/reset", operation_id="gateway_reset")
+    async def reset(controller: Controller, source: Source) -> dict[str, Any]:
+        return await controller.reset(source)
+
+    @api.get("/audit", operation_id="gateway_audit")
+    async def audit(
+        controller: Controller, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+    ) -> list[dict[str, Any]]:
+        return list(controller.audit.recent)[-limit:]
+
+    app.include_router(api)
+
+    @app.websocket("/api/ws")
+    async def stream(
+        websocket: WebSocket, token_param: Annotated[str | None, Query(alias="token")] = None
+    ) -> None:
+        header = websocket.headers.get("authorization", "")
+        offered = header.removeprefix("Bearer ").strip() if header.startswith("Bearer ") else token_param
+        if offered is None or not secrets.compare_digest(offered.encode(), token.encode()):
+            await websocket.close(code=WS_POLICY_VIOLATION, reason="missing or wrong token")
+            return
+        controller: GatewayController = websocket.app.state.controller
+        await websocket.accept()
+        queue = controller.subscribe()
+        # Reading detects the browser leaving; its messages are otherwise ignored.
+        reader = asyncio.create_task(_drain(websocket))
+        try:
+            await websocket.send_json({"type": "status", **controller.status()})
+            while not reader.done():
+                getter = asyncio.create_task(queue.get())
+                done, _ = await asyncio.wait({getter, reader}, return_when=asyncio.FIRST_COMPLETED)
+                if getter not in done:
+                    getter.cancel()
+                    break
+                await websocket.send_json({"type": "status", **getter.result()})
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            controller.unsubscribe(queue)
+            reader.cancel()
+
+    return app
+
+
+async def _drain(websocket: WebSocket) -> None:
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+        while True:
+            await websocket.receive_text()

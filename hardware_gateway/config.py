@@ -1,0 +1,66 @@
+"""The gateway's settings: one pydantic-settings class, read from GATEWAY_* environment variables.
+
+The token shared with the backend (`GATEWAY_TOKEN`) is required: without it the gateway refuses to
+start unless `GATEWAY_MODE` is explicitly `development` or `demo`, where it falls back to a
+well-known development token and then only on a loopback address. Nothing else in the gateway reads
+the environment; the CLI passes its flags as overrides.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Literal
+
+from pydantic import SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from worker.engine.errors import InputError
+
+DEVELOPMENT_TOKEN = "facecloning-development-gateway-token"
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+class GatewaySettings(BaseSettings):
+    """Every knob of the gateway; times in seconds."""
+
+    model_config = SettingsConfigDict(env_prefix="GATEWAY_", extra="ignore")
+
+    mode: Literal["production", "development", "demo"] = "production"
+    token: SecretStr | None = None
+    host: str = "127.0.0.1"  # HTTP bind address: loopback unless deliberately exposed
+    port: int = 8100
+    head_host: str = "127.0.0.1"
+    head_port: int = 5020
+    register_map: Path | None = None  # None: the demo head's default map
+    control_period_s: float = 0.01
+    poll_period_s: float = 0.05
+    stale_after_s: float = 0.25
+    request_timeout_s: float = 0.3
+    reconnect_min_s: float = 0.1
+    reconnect_max_s: float = 2.0
+    audit_log: Path | None = REPO_ROOT / "var" / "gateway" / "audit.jsonl"
+
+    def effective_token(self) -> str:
+        """The bearer token requests must carry; raises InputError when it may not be defaulted."""
+        if self.token is not None and self.token.get_secret_value():
+            return self.token.get_secret_value()
+        if self.mode == "production":
+            raise InputError(
+                "GATEWAY_TOKEN is not set; set it to the token shared with the backend "
+                "(or GATEWAY_MODE=development for a local demo)"
+            )
+        if not _is_loopback(self.host):
+            raise InputError(
+                f"refusing the development token on non-loopback address {self.host}; set GATEWAY_TOKEN"
+            )
+        return DEVELOPMENT_TOKEN
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# `make test-frontend`: the browser app's suite. Installs the locked npm packages, runs the vitest unit
+# tests (colour mapping, mesh decoding, progress stream client), builds the app into frontend/dist, then
+# runs the Playwright end-to-end test in Debian's Chromium against the real backend + worker (started on
+# free ports with a temporary data directory by frontend/e2e/stack.mjs). Screenshots of every main view
+# land in frontend/test-results/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+command -v npm >/dev/null || { echo "test_frontend: npm (Node.js >= 20.19) is needed" >&2; exit 1; }
+[ -x /usr/bin/chromium ] || { echo "test_frontend: /usr/bin/chromium is missing (requirements/apt-frontend.txt; make install)" >&2; exit 1; }
+[ -x .venv/bin/facecloning ] || { echo "test_frontend: .venv is not installed (make install)" >&2; exit 1; }
+cd frontend
+npm ci --no-audit --no-fund --prefer-offline --loglevel=error
+npx vitest run
+npx vite build --logLevel warn
+node --test --test-reporter=spec e2e/app.test.mjs

@@ -1,0 +1,116 @@
+"""Failure behaviour: the head's connection drops mid-sequence, the gateway dies, a token is missing."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+
+import pytest
+
+from hardware_gateway.config import DEVELOPMENT_TOKEN, GatewaySettings
+from hardware_gateway.register_map import load_register_map
+from tests.gateway.conftest import CLI, REPO, GatewayProcess, HeadProcess, free_port, wait_until
+from worker.engine.errors import InputError
+
+
+def test_connection_dropped_mid_sequence_is_reported_stops_the_sequence_and_reconnects(tmp_path):
+    head = HeadProcess(free_port()).start()
+    gateway = GatewayProcess(head.port, tmp_path / "audit.jsonl").start()
+    try:
+        gateway.wait_connected()
+        frames = [[10.0 * (i % 2)] for i in range(90)]  # 3 s at 30 Hz
+        response = gateway.http.post(
+            "/api/sequence", json={"actuators": ["jaw_open"], "frames": frames, "rate_hz": 30}
+        )
+        assert response.status_code == 202, response.text
+        wait_until(lambda: gateway.status()["sequence"]["frame"] >= 10, 3, "the sequence to play")
+        head.kill()
+        lost_at = time.monotonic()
+        status = wait_until(
+            lambda: (s := gateway.status())["connected"] is False and s, 2, "the loss reported"
+        )
+        assert time.monotonic() - lost_at < 1.0
+        assert "head_disconnected" in status["faults"] and "lost the head" in status["lost_reason"]
+        status = wait_until(
+            lambda: (s := gateway.status())["sequence"]["state"] == "aborted" and s, 1, "abort"
+        )
+        stopped_at_frame = status["sequence"]["frame"]
+        assert stopped_at_frame < 89 and "lost the head" in status["sequence"]["reason"]
+        refused = gateway.http.put("/api/pose", json={"values": {"jaw_open": 5.0}})
+        assert refused.status_code == 503 and refused.json()["code"] == "head_disconnected"
+
+        head = HeadProcess(head.port).start()  # the controller comes back on the same address
+        status = gateway.wait_connected(timeout_s=3.0)  # backoff capped at GATEWAY_RECONNECT_MAX_S=0.4
+        assert status["reconnects"] == 1 and status["faults"] == []
+        time.sleep(0.2)
+        assert gateway.status()["sequence"] == {
+            **status["sequence"],
+            "frame": stopped_at_frame,
+        }  # not resumed
+        assert gateway.http.put("/api/pose", json={"values": {"jaw_open": 5.0}}).status_code == 200
+        wait_until(
+            lambda: abs(gateway.status()["actual"]["jaw_open"] - 5.0) < 0.01, 3, "motion after reconnect"
+        )
+        audit = [entry["command"] for entry in gateway.http.get("/api/audit").json()]
+        assert audit.count("link_up") == 2 and "link_lost" in audit
+    finally:
+        gateway.kill()
+        head.kill()
+
+
+def test_gateway_killed_head_reaches_safe_state_within_the_watchdog_timeout(tmp_path, head_thread):
+    register_map = load_register_map()
+    gateway = GatewayProcess(head_thread.port, tmp_path / "audit.jsonl").start()
+    try:
+        gateway.wait_connected()
+        assert gateway.http.put("/api/pose", json={"values": {"jaw_open": 20.0}}).status_code == 200
+        wait_until(lambda: head_thread.head.snapshot().actual["jaw_open"] > 19.9, 3, "the jaw to open")
+        assert head_thread.head.snapshot().heartbeat_alive
+    finally:
+        gateway.kill()
+    killed_at = time.monotonic()
+    state = wait_until(
+        lambda: (s := head_thread.head.snapshot()).safe_state and s, 2, "the head's safe state"
+    )
+    tripped_after_s = state.time_s - killed_at
+    timeout_s, period_s = register_map.watchdog_timeout_s, register_map.heartbeat_period_s
+    # The last beat came about one period before the kill; the head checks every 5 ms. The margins
+    # allow for a loaded machine (a late beat, a late tick), not for a missing watchdog.
+    assert timeout_s - 2 * period_s <= tripped_after_s <= timeout_s + 0.15
+    assert state.watchdog_tripped and not state.enabled
+    # Safe state = every actuator back to rest (first-order, 50 ms time constant).
+    wait_until(lambda: head_thread.head.snapshot().actual["jaw_open"] < 0.05, 1.0, "the jaw back at rest")
+
+
+def test_a_missing_token_is_refused_outside_development_mode():
+    with pytest.raises(InputError, match="GATEWAY_TOKEN is not set"):
+        GatewaySettings(_env_file=None, token=None).effective_token()
+    assert GatewaySettings(mode="development", token=None).effective_token() == DEVELOPMENT_TOKEN
+    with pytest.raises(InputError, match="non-loopback"):
+        GatewaySettings(mode="demo", token=None, host="0.0.0.0").effective_token()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GATEWAY_")}
+    result = subprocess.run(
+        [*CLI, "gateway", "--head", "127.0.0.1:5020", "--port", str(free_port())],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "GATEWAY_TOKEN is not set" in result.stderr
+
+
+@pytest.mark.parametrize("head", ["localhost", "127.0.0.1:notaport", ":5020"])
+def test_bad_head_address_is_one_line_exit_2(head):
+    result = subprocess.run(
+        [*CLI, "gateway", "--head", head],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "GATEWAY_TOKEN": "x"},
+    )
+    assert result.returncode == 2 and "--head must be HOST:PORT" in result.stderr
+    assert result.stderr.strip().count("\n") == 0

@@ -1,0 +1,112 @@
+"""Register map: the demo map matches the engine contract, and values encode to IEEE-754 / int16 bits."""
+
+from __future__ import annotations
+
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hardware_gateway.register_map import (
+    DEFAULT_REGISTER_MAP_PATH,
+    decode_block,
+    encode_block,
+    load_register_map,
+)
+from worker.engine.errors import InputError
+
+ENGINE_API = Path(__file__).resolve().parents[2] / "docs" / "engine-api.md"
+
+
+def contract_actuators() -> list[tuple[str, str, float, float, float]]:
+    """The 13-actuator table of docs/engine-api.md: (name, unit, min, max, rest), in order."""
+    section = ENGINE_API.read_text().split("## The demo head's 13 actuators")[1]
+    rows = re.findall(
+        r"^\| (\w+) \| (\w+) \| (-?[\d.]+) \| (-?[\d.]+) \| (-?[\d.]+) \|$", section, re.MULTILINE
+    )
+    return [(n, u, float(lo), float(hi), float(r)) for n, u, lo, hi, r in rows]
+
+
+def test_default_map_is_the_contract_table():
+    table = contract_actuators()
+    assert len(table) == 13
+    register_map = load_register_map()
+    assert [(a.name, a.unit, a.min, a.max, a.rest) for a in register_map.actuators] == table
+
+
+def test_float32_big_endian_words_are_ieee754():
+    jaw = load_register_map().actuator("jaw_open")
+    for value in (1.0, -6.0, 3.25, 12.0, 0.1):
+        high, low = struct.unpack(">HH", struct.pack(">f", value))
+        assert jaw.encode(value) == [high, low]
+        assert jaw.decode([high, low]) == struct.unpack(">f", struct.pack(">f", value))[0]
+    assert jaw.encode(1.0) == [0x3F80, 0x0000]
+
+
+def test_block_codec_and_wire_rounding_agree_with_per_value_pymodbus_conversion():
+    register_map = load_register_map()
+    rng = np.random.default_rng(7)
+    actuators = list(register_map.actuators)
+    values = [float(v) for v in rng.uniform(-6, 12, size=len(actuators))]
+    per_value = [register for a, v in zip(actuators, values, strict=True) for register in a.encode(v)]
+    assert encode_block(actuators, values) == per_value
+    assert decode_block(actuators, per_value) == [
+        a.decode(a.encode(v)) for a, v in zip(actuators, values, strict=True)
+    ]
+    assert [a.on_wire(v) for a, v in zip(actuators, values, strict=True)] == decode_block(
+        actuators, per_value
+    )
+
+
+def _map_text(actuator_extra: str = "", heartbeat: str = "period_s = 0.1\nwatchdog_timeout_s = 0.5") -> str:
+    text = DEFAULT_REGISTER_MAP_PATH.read_text()
+    text = text.replace("period_s = 0.1            # the gateway writes it this often\n", "")
+    text = text.replace(
+        "watchdog_timeout_s = 0.5  # the controller goes to its safe state after this long without a change",
+        heartbeat,
+    )
+    return text.replace('name = "jaw_open"', 'name = "jaw_open"\n' + actuator_extra, 1)
+
+
+def test_little_word_order_and_int16_scale(tmp_path):
+    path = tmp_path / "map.toml"
+    path.write_text(_map_text('word_order = "little"'))
+    jaw = load_register_map(path).actuator("jaw_open")
+    assert jaw.encode(1.0) == [0x0000, 0x3F80]
+    assert jaw.decode([0x0000, 0x3F80]) == 1.0
+    path.write_text(_map_text('type = "int16"\nscale = 0.01'))
+    jaw = load_register_map(path).actuator("jaw_open")
+    assert jaw.encode(3.25) == [325]
+    assert jaw.encode(-4.0) == [65536 - 400]  # two's complement on the wire
+    assert jaw.decode([65536 - 400]) == pytest.approx(-4.0)
+    assert jaw.on_wire(3.254) == pytest.approx(3.25)
+
+
+@pytest.mark.parametrize(
+    ("extra", "heartbeat", "message"),
+    [
+        ("address = 10", None, "used by both"),
+        ("min = 30.0", None, "not below max"),
+        ('type = "float64"', None, "expected float32 or int16"),
+        ("", "period_s = 0.3\nwatchdog_timeout_s = 0.5", "at most half"),
+    ],
+)
+def test_bad_maps_are_refused_with_a_reason(tmp_path, extra, heartbeat, message):
+    path = tmp_path / "map.toml"
+    text = _map_text(heartbeat=heartbeat) if heartbeat else _map_text()
+    if extra:
+        # Override a key of jaw_open by appending it after the first occurrence in its table.
+        key = extra.split(" =")[0]
+        text = re.sub(rf'(name = "jaw_open"\n(?:.*\n)*?){key} = .*\n', rf"\g<1>{extra}\n", text, count=1)
+        if key not in ("address", "min"):
+            text = text.replace('name = "jaw_open"\n', f'name = "jaw_open"\n{extra}\n', 1)
+    path.write_text(text)
+    with pytest.raises(InputError, match=message):
+        load_register_map(path)
+
+
+def test_missing_map_file_is_an_input_error(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        load_register_map(tmp_path / "nope.toml")

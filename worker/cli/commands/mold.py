@@ -1,0 +1,52 @@
+"""`facecloning mold RESULT_DIR|BUNDLE|MESH --parts 6 --out DIR`: printable injection mold for the skin.
+
+Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ...) and DIR/mold.json with
+volumes, the silicone volume to mix (ml), each part's demoldability and print bounding box. Exit 1
+when a part is not watertight or the volume checks fail.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "mold", help="injection mold (core + outer parts) for the skin, as STL files",
+        description="Build a 3D-printable injection mold for the skin tet mesh found in a result folder, "
+                    "a bundle (folder or zip) or a mesh file.",
+    )
+    parser.add_argument("source", type=Path, help="result folder, bundle, or skin tet mesh file")
+    parser.add_argument("--parts", type=int, default=6, help="number of outer parts (default 6)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--wall-mm", type=float, default=None, help="mold block margin around the skin")
+    parser.add_argument("--clearance-mm", type=float, default=None, help="gap around registration pins")
+    parser.add_argument("--draft-deg", type=float, default=None, help="draft tolerance of the demolding check")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from worker.engine.fabrication import MoldParameters, make_mold
+
+    params = MoldParameters()
+    if args.wall_mm is not None:
+        params.wall_mm = args.wall_mm
+    if args.clearance_mm is not None:
+        params.clearance_mm = args.clearance_mm
+    if args.draft_deg is not None:
+        params.draft_tolerance_deg = args.draft_deg
+    summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
+    for part in summary["parts"]:
+        check = part["demolding"]
+        print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, pull {_fmt(part['pull_direction'])}, "
+              f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
+              f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
+    print(f"silicone {summary['silicone_volume_ml']:.1f} ml (skin {summary['skin_volume_mm3'] / 1000:.1f} ml); "
+          f"reassembly error {summary['reassembly_relative_error']:.1e}; wrote {args.out}/mold.json")
+    ok = summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
+    return 0 if ok else 1
+
+
+def _fmt(vector: list[float]) -> str:
+    return "(" + ", ".join(f"{x:+.2f}" for x in vector) + ")"

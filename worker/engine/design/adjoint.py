@@ -1,0 +1,296 @@
+"""The adjoint method (beyond the paper): exact equilibrium per pose, gradients by adjoints.
+
+For parameters z = [alpha, p_act,1..m], every pose is solved to equilibrium g_f(x, X(alpha), p) = 0
+(Newton, warm-started from the previous iterate). The reduced objective
+J(z) = sum_i 1/2 |S_i x_i(z) - q_i|^2 + E_reg(alpha) then has the exact gradient
+dJ/dz = -lambda_i^T dg_f/dz + (S_D^T r)^T dx_D/dp with K_ff lambda_i = S_f^T r_i, one extra solve
+with the stiffness already factored for the last Newton step. The Gauss-Newton variant solves with
+all columns dg_f/dz at once to get the Jacobian of the residuals, and steps by a projected,
+Levenberg-damped Gauss-Newton with the parameter bounds as true bounds; `solver="lbfgsb"` uses
+SciPy's L-BFGS-B on (J, dJ/dz) instead. Per-pose work is independent and runs in worker processes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize as so
+import scipy.sparse as sp
+
+from worker.engine.progress import ProgressCallback, report
+
+from . import tolerances as tol
+from .equilibrium import free_dofs, solve_equilibrium
+from .problem import DesignProblem, point_errors_mm
+from .record import Checkpoint, ConvergenceRecord
+
+
+@dataclass
+class DesignResult:
+    """SciPy-style result: x (z), fun, nit, success, message; plus the per-pose equilibria x_mm,
+    the convergence rows, the number of equilibrium solves and the wall time."""
+
+    x: np.ndarray
+    fun: float
+    nit: int
+    success: bool
+    message: str
+    poses_x_mm: list[np.ndarray]
+    history: list[dict] = field(default_factory=list)
+    wall_seconds: float = 0.0
+    residual_norm_n: float = 0.0
+    method: str = "adjoint"
+
+
+def evaluate_pose(problem: DesignProblem, i: int, z: np.ndarray, x0: np.ndarray | None, mode: str) -> dict:
+    """Equilibrium of pose i at parameters z; mode 'value', 'gradient' (adjoint) or 'jacobian'.
+
+    Returns x (n, 3), r (3q,), residual_norm_n, converged, and for 'gradient' `grad` (n_alpha + n_p_i,)
+    of 1/2|r|^2, for 'jacobian' `jacobian` (3q, n_alpha + n_p_i) of r.
+    """
+    model, pose = problem.model, problem.poses[i]
+    rest = problem.rest(z)
+    p = problem.actuation(z, i)
+    fixed = pose.rig.fixed_nodes
+    eq = solve_equilibrium(model, rest, fixed, pose.rig.positions(p), x0)
+    r = pose.residual(eq.x_mm)
+    out = {"x": eq.x_mm, "r": r, "residual_norm_n": eq.residual_norm_n,
+           "converged": eq.converged and eq.factor is not None}
+    if mode == "value" or not out["converged"]:
+        return out
+    free = free_dofs(model.n_nodes, fixed)
+    fixed_dofs = (3 * fixed[:, None] + np.arange(3)).ravel()
+    s_f, s_d = pose.matching[:, free], pose.matching[:, fixed_dofs]
+    blocks = []
+    if problem.n_alpha:
+        blocks.append((model.mixed(eq.x_mm, rest) @ problem.field.jacobian)[free])
+    jd = None
+    if problem.optimize_actuation and pose.rig.n_params:
+        jd = pose.rig.jacobian(p)
+        blocks.append(sp.csr_matrix(eq.stiffness[free][:, fixed_dofs] @ jd))
+    if not blocks:
+        return out
+    dg = sp.hstack(blocks).tocsr()  # dg_f / dz_i  (n_free, n_alpha + n_p_i)
+    if mode == "gradient":
+        lam = eq.factor.solve(s_f.T @ r)
+        grad = -(dg.T @ lam)
+        if jd is not None:
+            grad[problem.n_alpha:] += jd.T @ (s_d.T @ r)
+        out["grad"] = grad
+    else:
+        dx = -eq.factor.solve(dg.toarray())
+        jac = np.asarray(s_f @ dx)
+        if jd is not None:
+            jac[:, problem.n_alpha:] += s_d @ jd
+        out["jacobian"] = jac
+    return out
+
+
+_WORKER_PROBLEM: DesignProblem | None = None
+
+
+def _init_worker(problem: DesignProblem) -> None:
+    global _WORKER_PROBLEM
+    import numba
+
+    numba.set_num_threads(1)  # processes already use the cores
+    _WORKER_PROBLEM = problem
+
+
+def _worker_evaluate(args):
+    return evaluate_pose(_WORKER_PROBLEM, *args)
+
+
+class PoseEvaluator:
+    """Runs evaluate_pose for every pose, serially or in `workers` spawned processes."""
+
+    def __init__(self, problem: DesignProblem, workers: int = 1):
+        self.problem = problem
+        self.pool = None
+        if workers > 1 and len(problem.poses) > 1:
+            self.pool = ProcessPoolExecutor(
+                max_workers=min(workers, len(problem.poses)), mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker, initargs=(problem,))
+
+    def __call__(self, z, xs, mode):
+        jobs = [(i, z, xs[i] if xs is not None else None, mode) for i in range(len(self.problem.poses))]
+        if self.pool is None:
+            return [evaluate_pose(self.problem, *job) for job in jobs]
+        return list(self.pool.map(_worker_evaluate, jobs))
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown()
+            self.pool = None
+
+
+def _scatter(problem: DesignProblem, i: int, local: np.ndarray) -> np.ndarray:
+    """Index map from pose i's local parameters (alpha, p_i) to the global vector z."""
+    idx = list(range(problem.n_alpha))
+    sl = problem.actuation_slices()[i]
+    idx += list(range(sl.start, sl.stop))
+    return np.asarray(idx[: len(local)], dtype=np.int64)
+
+
+def assemble_objective(problem: DesignProblem, z: np.ndarray, evals: list[dict], mode: str):
+    """Total objective, and with mode 'jacobian' the Gauss-Newton gradient and Hessian (z-space)."""
+    reg, greg, hreg = problem.regularization(z, derivatives=mode != "value")
+    value = reg + sum(0.5 * float(e["r"] @ e["r"]) for e in evals)
+    if mode == "value":
+        return value, None, None
+    n = problem.n_params
+    grad, hess = np.zeros(n), np.zeros((n, n))
+    grad[: problem.n_alpha] += greg
+    hess[: problem.n_alpha, : problem.n_alpha] += hreg
+    for i, e in enumerate(evals):
+        if mode == "gradient":
+            if "grad" in e:
+                idx = _scatter(problem, i, e["grad"])
+                grad[idx] += e["grad"]
+        elif "jacobian" in e:
+            jac = e["jacobian"]
+            idx = _scatter(problem, i, jac[0])
+            grad[idx] += jac.T @ e["r"]
+            hess[np.ix_(idx, idx)] += jac.T @ jac
+    return value, grad, hess
+
+
+def _errors(evals):
+    return np.concatenate([point_errors_mm(e["r"]) for e in evals])
+
+
+def _match(evals):
+    return sum(0.5 * float(e["r"] @ e["r"]) for e in evals)
+
+
+def optimize_adjoint(
+    problem: DesignProblem,
+    workers: int = 1,
+    solver: str = "gauss-newton",
+    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
+    callback: ProgressCallback | None = None,
+    checkpoint_dir=None,
+    stage: str = "optimize",
+) -> DesignResult:
+    """Minimize the reduced objective over z within the problem's bounds (see module docstring)."""
+    start = time.perf_counter()
+    lo, hi = problem.bounds()
+    z = np.clip(problem.initial(), lo, hi)
+    checkpoint = Checkpoint(checkpoint_dir, {"method": "adjoint", "solver": solver, "n": problem.n_params,
+                                             "z0": z.tolist(), "poses": [p.name for p in problem.poses],
+                                             "meta": problem.meta.get("signature")})
+    state = checkpoint.load()
+    record = ConvergenceRecord(state["rows"] if state else None)
+    xs = None
+    iteration = 0
+    if state:
+        z, xs, iteration = state["z"], list(state["xs"]), int(state["iteration"])
+    evaluator = PoseEvaluator(problem, workers)
+    try:
+        if solver == "lbfgsb":
+            return _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,
+                           start, stage, iteration)
+        evals = evaluator(z, xs, "jacobian")
+        if not all(e["converged"] for e in evals):
+            return _failed(problem, z, evals, record, start, "equilibrium failed at the initial parameters")
+        f, g, h = assemble_objective(problem, z, evals, "jacobian")
+        if not record.rows:
+            record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0)
+        damping = tol.PENALTY_DAMPING_START
+        message, success = "maximum iterations reached", False
+        while iteration < max_iterations:
+            if _match(evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(evals))):
+                message, success = "matching energy at floor", True
+                break
+            active = ((z <= lo + 1e-14) & (g > 0)) | ((z >= hi - 1e-14) & (g < 0))
+            freev = ~active
+            if not np.any(freev) or np.max(np.abs(g[freev])) <= tol.OPTIMIZER_GRADIENT_TOL:
+                message, success = "projected gradient vanished", True
+                break
+            accepted = False
+            for _ in range(8):
+                hf = h[np.ix_(freev, freev)]
+                hf = hf + damping * np.diag(np.maximum(np.diag(hf), 1e-30))
+                step = np.zeros_like(z)
+                try:
+                    step[freev] = np.linalg.solve(hf, -g[freev])
+                except np.linalg.LinAlgError:
+                    damping *= 100
+                    continue
+                t = 1.0
+                for _ls in range(12):
+                    trial = np.clip(z + t * step, lo, hi)
+                    trial_evals = evaluator(trial, [e["x"] for e in evals], "jacobian")
+                    if all(e["converged"] for e in trial_evals):
+                        f_t, g_t, h_t = assemble_objective(problem, trial, trial_evals, "jacobian")
+                        if f_t <= f + tol.ARMIJO_C * float(g @ (trial - z)):
+                            accepted = True
+                            break
+                    t *= tol.LINE_SEARCH_SHRINK
+                if accepted:
+                    break
+                damping *= 100
+            if not accepted:
+                message, success = "line search failed (no decrease possible)", _match(evals) < 1e-12
+                break
+            dz = float(np.max(np.abs(trial - z)))
+            z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
+            damping = max(damping / 10, tol.PENALTY_DAMPING_START)
+            iteration += 1
+            errs = _errors(evals)
+            row = record.add(iteration, f, errs, max(e["residual_norm_n"] for e in evals), dz)
+            checkpoint.save(record.rows, z=z, xs=np.stack([e["x"] for e in evals]), iteration=iteration)
+            report(callback, stage, iteration=iteration, total=max_iterations, objective=f,
+                   residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
+                   match_error_max_mm=row["match_error_max_mm"])
+            if dz <= tol.OPTIMIZER_STEP_TOL * (1 + np.max(np.abs(z))):
+                message, success = "step below tolerance", True
+                break
+        return DesignResult(z, f, iteration, success, message, [e["x"] for e in evals], record.rows,
+                            time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
+    finally:
+        evaluator.close()
+
+
+def _failed(problem, z, evals, record, start, message):
+    return DesignResult(z, np.inf, 0, False, message, [e["x"] for e in evals], record.rows,
+                        time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
+
+
+def _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start, stage,
+            iteration):
+    cache = {"xs": xs, "evals": None, "z": None}
+
+    def fun(zz):
+        evals = evaluator(zz, cache["xs"], "gradient")
+        if not all(e["converged"] for e in evals):
+            return np.inf, np.zeros_like(zz)
+        cache["xs"], cache["evals"], cache["z"] = [e["x"] for e in evals], evals, zz.copy()
+        f, g, _ = assemble_objective(problem, zz, evals, "gradient")
+        return f, g
+
+    counter = {"it": iteration, "z": z.copy()}
+
+    def step(intermediate):
+        counter["it"] += 1
+        evals = cache["evals"]
+        zz = intermediate.x
+        row = record.add(counter["it"], intermediate.fun, _errors(evals),
+                         max(e["residual_norm_n"] for e in evals), float(np.max(np.abs(zz - counter["z"]))))
+        counter["z"] = zz.copy()
+        checkpoint.save(record.rows, z=zz, xs=np.stack(cache["xs"]), iteration=counter["it"])
+        report(callback, stage, iteration=counter["it"], total=max_iterations, objective=intermediate.fun,
+               residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
+               match_error_max_mm=row["match_error_max_mm"])
+
+    res = so.minimize(fun, z, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
+                      callback=step, options={"maxiter": max_iterations, "ftol": 1e-30, "gtol": 1e-16,
+                                              "maxcor": 30})
+    evals = evaluator(res.x, cache["xs"], "value")
+    return DesignResult(res.x, float(res.fun), counter["it"], bool(res.success) or _match(evals) < 1e-12,
+                        str(res.message), [e["x"] for e in evals], record.rows, time.perf_counter() - start,
+                        max(e["residual_norm_n"] for e in evals), "adjoint")

@@ -1,0 +1,90 @@
+"""Convergence record and checkpoints shared by both optimizers.
+
+`ConvergenceRecord` keeps one row per iteration (objective, matching error mean/max in mm, residual
+force norm in N, step, elapsed seconds), writes it as JSON and plots it as PNG. `Checkpoint` saves the
+optimizer state every iteration into `checkpoint_dir` under a signature of the problem, so a rerun
+with the same arguments (a worker restarted after being killed) resumes where the last one stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+class ConvergenceRecord:
+    def __init__(self, rows: list[dict] | None = None):
+        self.rows: list[dict] = list(rows or [])
+        self._start = time.perf_counter() - (self.rows[-1]["time_s"] if self.rows else 0.0)
+
+    def add(self, iteration: int, objective: float, errors_mm: np.ndarray, residual_norm_n: float,
+            step: float) -> dict:
+        row = {
+            "iteration": int(iteration),
+            "objective": float(objective),
+            "match_error_mean_mm": float(np.mean(errors_mm)) if len(errors_mm) else 0.0,
+            "match_error_max_mm": float(np.max(errors_mm)) if len(errors_mm) else 0.0,
+            "residual_norm_n": float(residual_norm_n),
+            "step": float(step),
+            "time_s": time.perf_counter() - self._start,
+        }
+        self.rows.append(row)
+        return row
+
+    def save(self, out_dir: Path, stem: str = "convergence") -> list[Path]:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path_json = out_dir / f"{stem}.json"
+        path_json.write_text(json.dumps(self.rows, indent=1))
+        path_png = out_dir / f"{stem}.png"
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+        it = [r["iteration"] for r in self.rows]
+        axes[0].semilogy(it, [max(r["objective"], 1e-30) for r in self.rows], "o-")
+        axes[0].set_title("objective")
+        axes[1].semilogy(it, [max(r["match_error_max_mm"], 1e-16) for r in self.rows], "o-", label="max")
+        axes[1].semilogy(it, [max(r["match_error_mean_mm"], 1e-16) for r in self.rows], "s-", label="mean")
+        axes[1].set_title("matching error (mm)")
+        axes[1].legend()
+        axes[2].semilogy(it, [max(r["residual_norm_n"], 1e-30) for r in self.rows], "o-")
+        axes[2].set_title("residual force norm (N)")
+        for ax in axes:
+            ax.set_xlabel("iteration")
+        fig.tight_layout()
+        fig.savefig(path_png, dpi=90)
+        plt.close(fig)
+        return [path_json, path_png]
+
+
+class Checkpoint:
+    """State (arrays + record rows) under `directory`/design_<signature>.npz; no-op without a directory."""
+
+    def __init__(self, directory: str | Path | None, signature: dict):
+        self.path = None
+        if directory is not None:
+            key = hashlib.sha256(json.dumps(signature, sort_keys=True, default=str).encode()).hexdigest()[:16]
+            self.path = Path(directory) / f"design_{key}.npz"
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def load(self) -> dict | None:
+        if self.path is None or not self.path.exists():
+            return None
+        with np.load(self.path, allow_pickle=False) as data:
+            state = {k: data[k] for k in data.files}
+        state["rows"] = json.loads(str(state.pop("rows_json")))
+        return state
+
+    def save(self, rows: list[dict], **arrays: np.ndarray) -> None:
+        if self.path is None:
+            return
+        tmp = self.path.with_suffix(".tmp.npz")
+        np.savez(tmp, rows_json=np.array(json.dumps(rows)), **arrays)
+        tmp.replace(self.path)  # atomic: a kill mid-write leaves the previous checkpoint

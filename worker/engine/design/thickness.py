@@ -1,0 +1,193 @@
+"""The thickness parameterization of paper Sec. 6.2: a uv-parameterized outer surface, (u, v, h) per
+node, an MLS warping field w(u, v) from height samples alpha_i (eq. 14), and the linear map
+alpha -> rest positions X'(alpha) = r + w h n, whose Jacobian dX/dalpha is constant and precomputed.
+
+The outer surface is low-pass filtered (umbrella smoothing) and flattened to uv by projection on its
+best-fitting plane (the paper used "standard uv-mapping software"; a roughly area-preserving map is
+enough, and a face mask or a shell projects without folds). Every node gets the foot point r_a of its
+closest point on the filtered surface, the offset d_a = X_a - r_a (= h_a n_a) and the uv of the foot,
+so X'(1) reproduces the input mesh exactly. Outer-surface nodes and nodes near attachment links are
+frozen (their rows of dX/dalpha are zero): the outer surface never moves and the skin keeps its
+thickness where it is fixed to the head.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import trimesh
+from scipy.spatial import cKDTree
+
+from worker.engine.errors import InputError
+
+from . import tolerances as tol
+
+
+def smooth_surface(points: np.ndarray, triangles: np.ndarray, iterations: int, weight: float = 0.5) -> np.ndarray:
+    """Umbrella (Laplacian) low-pass filter of a triangle surface's vertices; boundary vertices kept."""
+    p = np.array(points, dtype=np.float64)
+    if iterations <= 0:
+        return p
+    mesh = trimesh.Trimesh(p, triangles, process=False)
+    edges = mesh.edges_unique
+    n = len(p)
+    adj = sp.coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                        shape=(n, n)).tocsr()
+    deg = np.asarray(adj.sum(1)).ravel()
+    boundary = np.zeros(n, dtype=bool)
+    boundary[np.unique(mesh.edges[trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)])] = True
+    for _ in range(iterations):
+        avg = adj @ p / np.maximum(deg, 1)[:, None]
+        p[~boundary] += weight * (avg[~boundary] - p[~boundary])
+    return p
+
+
+def planar_uv(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """uv of points projected on their best-fit plane: (uv (n, 2), origin (3,), axes (2, 3))."""
+    origin = points.mean(0)
+    _, _, vt = np.linalg.svd(points - origin, full_matrices=False)
+    axes = vt[:2]
+    return (points - origin) @ axes.T, origin, axes
+
+
+def mls_weights(query_uv: np.ndarray, samples_uv: np.ndarray, kernel_width: float) -> np.ndarray:
+    """Affine MLS shape functions phi (q, s): w(u) = sum_i phi_i(u) alpha_i minimizes eq. (14)
+    sum_i theta(|u - u_i|) (a(u) . (1, u_i, v_i) - alpha_i)^2 with a Gaussian theta; rows sum to one
+    (affine reproduction), so alpha = 1 leaves the shape unchanged."""
+    b = np.c_[np.ones(len(samples_uv)), samples_uv]  # (s, 3)
+    d2 = ((query_uv[:, None, :] - samples_uv[None, :, :]) ** 2).sum(-1)
+    theta = np.exp(-d2 / kernel_width**2)  # (q, s)
+    moment = np.einsum("qs,si,sj->qij", theta, b, b)
+    moment += 1e-12 * np.trace(moment, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+    bq = np.c_[np.ones(len(query_uv)), query_uv]
+    coef = np.linalg.solve(moment, bq[:, :, None])[:, :, 0]  # M^-1 b(u)
+    return theta * (coef @ b.T)
+
+
+def place_samples(
+    candidates_uv: np.ndarray, density: np.ndarray, count: int, seed: int = 0
+) -> np.ndarray:
+    """Pick `count` sample positions among candidate uv points, spaced by a user density map.
+
+    Greedy farthest-point selection in the metric scaled by density^(1/2) (denser where the map is
+    high), a deterministic stand-in for the paper's density-driven placement [Clarberg et al. 2005].
+    """
+    if count < 3:
+        raise InputError(f"the MLS warp needs at least 3 samples, got {count}")
+    if count > len(candidates_uv):
+        raise InputError(f"more MLS samples ({count}) than candidate positions ({len(candidates_uv)})")
+    density = np.asarray(density, dtype=np.float64)
+    if np.any(density < 0) or not np.any(density > 0):
+        raise InputError("the sample density map must be non-negative and not all zero")
+    scale = np.sqrt(density)
+    rng = np.random.default_rng(seed)
+    chosen = [int(np.argmax(density + 1e-9 * rng.random(len(density))))]
+    dist = np.full(len(candidates_uv), np.inf)
+    for _ in range(count - 1):
+        d = np.linalg.norm(candidates_uv - candidates_uv[chosen[-1]], axis=1) * scale
+        dist = np.minimum(dist, d)
+        dist[chosen] = -1
+        chosen.append(int(np.argmax(dist)))
+    return candidates_uv[chosen]
+
+
+@dataclass
+class ThicknessField:
+    """X'(alpha) = rest1 + jacobian @ (alpha - 1), flattened; see module docstring.
+
+    rest1_mm (n, 3) the unwarped rest shape; jacobian (3n, s) sparse dX/dalpha; phi (n, s) MLS shape
+    functions at every node's uv (zero rows for frozen nodes); offset_mm (n, 3) = h n; frozen (n,) bool;
+    samples_uv (s, 2); inner_nodes (k,) nodes on the inner surface, whose thickness is h_a w_a.
+    """
+
+    rest1_mm: np.ndarray
+    jacobian: sp.csr_matrix
+    phi: np.ndarray
+    offset_mm: np.ndarray
+    frozen: np.ndarray
+    samples_uv: np.ndarray
+    node_uv: np.ndarray
+    kernel_width: float
+    inner_nodes: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return self.samples_uv.shape[0]
+
+    def rest(self, alpha: np.ndarray) -> np.ndarray:
+        """Warped rest positions (n, 3) mm for sample heights alpha (s,)."""
+        return self.rest1_mm + (self.jacobian @ (np.asarray(alpha) - 1.0)).reshape(-1, 3)
+
+    def warp(self, alpha: np.ndarray) -> np.ndarray:
+        """w at every node (n,), 1 at frozen nodes."""
+        return 1.0 + self.phi @ (np.asarray(alpha) - 1.0)
+
+    def thickness_mm(self, alpha: np.ndarray) -> np.ndarray:
+        """Skin thickness |w h| at the inner-surface nodes (k,) mm."""
+        h = np.linalg.norm(self.offset_mm[self.inner_nodes], axis=1)
+        return self.warp(alpha)[self.inner_nodes] * h
+
+
+def build_thickness_field(
+    points_mm: np.ndarray,
+    outer_triangles: np.ndarray,
+    frozen_nodes: np.ndarray,
+    inner_nodes: np.ndarray,
+    n_samples: int,
+    density=None,
+    smoothing_iterations: int = 0,
+    seed: int = 0,
+    freeze_radius_mm: float = 0.0,
+) -> ThicknessField:
+    """Parameterize a skin mesh for thickness optimization.
+
+    points_mm (n, 3); outer_triangles (t, 3) node ids of the outer surface; frozen_nodes: the link nodes
+    (nodes within freeze_radius_mm of them are frozen too, and so are the outer-surface nodes);
+    inner_nodes: the inner surface (for the minimum thickness); density: None (uniform) or a callable
+    uv (q, 2) -> (q,) weights for the sample placement.
+    """
+    points = np.asarray(points_mm, dtype=np.float64)
+    n = len(points)
+    outer_nodes = np.unique(outer_triangles)
+    if n_samples > n:
+        raise InputError(f"more MLS samples ({n_samples}) than mesh nodes ({n})")
+    outer_pts = smooth_surface(points[outer_nodes], np.searchsorted(outer_nodes, outer_triangles),
+                               smoothing_iterations)
+    tris = np.searchsorted(outer_nodes, outer_triangles)
+    surface = trimesh.Trimesh(outer_pts, tris, process=False)
+    uv_outer, _, _ = planar_uv(outer_pts)
+    foot, _, tri_id = trimesh.proximity.closest_point(surface, points)
+    bary = trimesh.triangles.points_to_barycentric(surface.triangles[tri_id], foot)
+    node_uv = np.einsum("qk,qkd->qd", bary, uv_outer[tris[tri_id]])
+    offset = points - foot
+
+    frozen = np.zeros(n, dtype=bool)
+    frozen[outer_nodes] = True
+    frozen[np.asarray(frozen_nodes, dtype=np.int64)] = True
+    if freeze_radius_mm > 0 and len(frozen_nodes):
+        near = cKDTree(points[frozen_nodes]).query(points, distance_upper_bound=freeze_radius_mm)[0]
+        frozen |= np.isfinite(near)
+    free = ~frozen
+    if not np.any(free):
+        raise InputError("no free region: every node is on the outer surface or near an attachment link")
+    if n_samples > free.sum():
+        raise InputError(f"more MLS samples ({n_samples}) than free nodes ({int(free.sum())})")
+
+    # Samples live over the free region only: a sample whose kernel covers frozen nodes alone could
+    # not be identified from any deformation.
+    cand = node_uv[free]
+    dens = np.ones(len(cand)) if density is None else np.asarray(density(cand), dtype=np.float64)
+    samples = place_samples(cand, dens, n_samples, seed=seed)
+    area = np.ptp(cand[:, 0]) * np.ptp(cand[:, 1])
+    spacing = np.sqrt(max(area, 1e-12) / n_samples)
+    if area <= 1e-12:  # a 1-D free region (a bar): spacing along its length
+        spacing = max(np.ptp(cand[:, 0]), np.ptp(cand[:, 1])) / n_samples
+    width = tol.MLS_KERNEL_SPACING_FACTOR * spacing
+    phi = mls_weights(node_uv, samples, width)
+    phi[frozen] = 0.0
+    jac = (phi[:, None, :] * offset[:, :, None]).reshape(3 * n, n_samples)
+    jac[np.abs(jac) < 1e-14] = 0.0
+    return ThicknessField(points.copy(), sp.csr_matrix(jac), phi, offset, frozen, samples, node_uv, width,
+                          np.asarray(inner_nodes, dtype=np.int64))

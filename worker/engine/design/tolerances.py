@@ -1,0 +1,38 @@
+"""Named tolerances and default weights of design optimization, in one place.
+
+Values are relative where a scale exists (residuals relative to the first residual of a solve,
+objective decrease relative to the objective) and carry their unit in the name otherwise.
+"""
+
+# Equilibrium (Newton) solves inside the adjoint method: the reduced gradient is only as exact as
+# the equilibrium, so this is far below what a forward simulation needs.
+EQUILIBRIUM_RESIDUAL_REL = 1e-11
+EQUILIBRIUM_RESIDUAL_ABS_N = 1e-13
+EQUILIBRIUM_STEP_MM = 1e-12         # a Newton step this small means the rounding floor is reached
+EQUILIBRIUM_MAX_NEWTON = 60
+EQUILIBRIUM_LOAD_STEPS = 4
+
+# Outer optimization loops (adjoint Gauss-Newton and the paper's penalty Newton).
+OPTIMIZER_MAX_ITERATIONS = 60
+OPTIMIZER_STEP_TOL = 1e-10          # relative step in the parameters below which we stop
+OPTIMIZER_OBJECTIVE_FLOOR_MM2 = 1e-18  # matching energy (mm^2) at which a zero-residual fit is done
+OPTIMIZER_GRADIENT_TOL = 1e-14      # projected-gradient infinity norm (objective units / parameter)
+LINE_SEARCH_SHRINK = 0.5
+LINE_SEARCH_MAX = 30
+ARMIJO_C = 1e-4
+
+# Regularization (eq. 15) and fabrication penalties. gamma_undef multiplies W(X(p), X(1)) in N mm and
+# adds to an objective in mm^2, so it has unit mm/N; small, since it only has to keep elements valid.
+GAMMA_UNDEF_MM_N = 1e-6
+GAMMA_FABRICATION = 1e3             # weight of squared violations (alpha > 1, thickness < minimum, mm^2)
+GAMMA_ACTUATION_RANGE = 1e3         # penalty method: squared excursion of p_act outside its range
+
+# Penalty method (eq. 10): gamma = PENALTY_WEIGHT / k^2 with k the median stiffness diagonal (N/mm),
+# so a residual force of one k*mm costs PENALTY_WEIGHT times a matching error of one mm.
+PENALTY_WEIGHT = 1e3
+PENALTY_DAMPING_START = 1e-12       # Levenberg shift (relative to the Hessian diagonal) when needed
+
+# Thickness parameterization.
+ALPHA_MIN = 0.2                     # lowest warp factor a true bound allows (thinning to 20 %)
+ALPHA_MAX = 1.0                     # never thicker than the gap allows (paper: penalty above one)
+MLS_KERNEL_SPACING_FACTOR = 1.3     # Gaussian kernel width relative to the mean sample spacing

@@ -1,0 +1,103 @@
+"""Offscreen PNG renders of surfaces and error maps side by side (the layout of the paper's Fig. 9).
+
+Rendering is a plain orthographic projection drawn with matplotlib's Agg backend: triangles sorted
+back to front (painter's algorithm), Lambert-shaded grey for geometry, flat-coloured by the mean of
+their vertices' values on the error scale for maps, one shared colour bar. No display, no OpenGL:
+it runs on a headless worker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import tolerances
+from .output import error_colors
+
+
+@dataclass
+class Panel:
+    """One picture: a surface (vertices (n, 3) mm, faces (m, 3)), optionally coloured by values (n,)."""
+
+    vertices_mm: np.ndarray
+    faces: np.ndarray
+    title: str
+    values_mm: np.ndarray | None = None
+
+
+def view_basis(view_direction: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(3, 3) rows: screen right, screen up, towards the viewer."""
+    toward = np.asarray(view_direction, dtype=float)
+    toward /= np.linalg.norm(toward)
+    up = np.asarray(up, dtype=float) - toward * (toward @ up)
+    if np.linalg.norm(up) < 1e-9:
+        up = np.cross(toward, [1.0, 0.0, 0.0])
+    up /= np.linalg.norm(up)
+    return np.array([np.cross(up, toward), up, toward])
+
+
+def _draw(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, colormap: str) -> None:
+    from matplotlib.collections import PolyCollection
+
+    vertices = np.asarray(panel.vertices_mm, dtype=float)
+    faces = np.asarray(panel.faces)
+    screen = vertices @ basis.T
+    corners = screen[faces]
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    facing = normal[:, 2] / np.maximum(length, 1e-30)
+    # Light from the viewer, both sides lit (open surfaces show their back in the eye holes).
+    shade = 0.35 + 0.65 * np.abs(facing)
+    if panel.values_mm is None:
+        rgb = np.full((len(faces), 3), 0.82)
+    else:
+        values = np.asarray(panel.values_mm, dtype=float)[faces]
+        with np.errstate(invalid="ignore"):
+            mean = np.nanmean(values, axis=1) if np.isnan(values).any() else values.mean(axis=1)
+        rgb = error_colors(mean, vmin, vmax, colormap) / 255.0
+    rgb = np.clip(rgb * shade[:, None], 0.0, 1.0)
+    order = np.argsort(corners[:, :, 2].mean(axis=1))
+    collection = PolyCollection(corners[order, :, :2], facecolors=rgb[order], edgecolors="none",
+                                antialiased=False)
+    axis.add_collection(collection)
+    low, high = screen[:, :2].min(axis=0), screen[:, :2].max(axis=0)
+    pad = 0.03 * float((high - low).max())
+    axis.set_xlim(low[0] - pad, high[0] + pad)
+    axis.set_ylim(low[1] - pad, high[1] + pad)
+    axis.set_aspect("equal")
+    axis.set_axis_off()
+    axis.set_title(panel.title, fontsize=10)
+
+
+def render_panels(
+    path: str | Path,
+    panels: list[Panel],
+    view_direction: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0),
+    vmin_mm: float = tolerances.COLOR_SCALE_MIN_MM,
+    vmax_mm: float = tolerances.COLOR_SCALE_MAX_MM,
+    colormap: str = tolerances.COLORMAP,
+    colorbar_label: str = "distance (mm)",
+    panel_size_in: float = 3.2,
+    dpi: int = 110,
+) -> Path:
+    """Render panels left to right into one PNG, with a colour bar when any panel carries values."""
+    # A bare Figure renders through Agg without pyplot: no global backend state, no display.
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    basis = view_basis(np.asarray(view_direction), np.asarray(up))
+    figure = Figure(figsize=(panel_size_in * len(panels) + 0.9, panel_size_in * 1.2), dpi=dpi)
+    axes = figure.subplots(1, len(panels), squeeze=False)[0]
+    for axis, panel in zip(axes, panels, strict=True):
+        _draw(axis, panel, basis, vmin_mm, vmax_mm, colormap)
+    if any(panel.values_mm is not None for panel in panels):
+        mappable = ScalarMappable(Normalize(vmin_mm, vmax_mm), colormaps[colormap])
+        figure.colorbar(mappable, ax=list(axes), fraction=0.03, pad=0.02, label=colorbar_label)
+    path = Path(path)
+    figure.savefig(path)
+    return path

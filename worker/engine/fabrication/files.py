@@ -1,0 +1,194 @@
+"""The `facecloning mold` entry point: from a skin tet mesh (result folder, bundle, or file) to STL parts.
+
+`make_mold(source, out_dir, parts)` finds the skin's tetrahedral mesh, takes its boundary as the
+watertight skin (`skin.stl`), builds the mold (`mold.py`), checks every part (`demolding.py`) and
+writes one STL per part and `mold.json`: volumes, the silicone to mix (ml), each part's pull
+direction, demoldability and print bounding box, and the two volume checks (parts + cavity + channels
+reassemble the block; the cavity holds exactly the skin's volume).
+
+Node tags: the skin mesh's point data names them, either as arrays `outer` / `inner` (non-zero =
+member) or one integer array `tag` / `node_tag` (0 outer, 1 inner, 2 rim); a folder may instead hold
+`skin_tags.json` ({"outer": [ids], "inner": [ids]}).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from worker.engine.errors import InputError
+from worker.engine.progress import ProgressCallback, report
+
+from . import tolerances
+from .demolding import check_parts
+from .mold import MoldParameters, build_mold
+from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
+from .solids import to_arrays
+
+MESH_SUFFIXES = (".vtu", ".vtk", ".msh", ".mesh", ".xdmf", ".med", ".inp")
+
+
+def make_mold(
+    source: str | Path,
+    out_dir: str | Path,
+    parts: int = tolerances.DEFAULT_PARTS,
+    callback: ProgressCallback | None = None,
+    parameters: MoldParameters | None = None,
+) -> dict[str, Any]:
+    """Mold for the skin in `source`; writes skin.stl, one STL per part and mold.json; returns the summary."""
+    params = parameters or MoldParameters()
+    params.parts = parts
+    params.validate()
+    source = Path(source)
+    if not source.exists():
+        raise InputError(f"mold source {source}: no such file or folder")
+    with tempfile.TemporaryDirectory() as scratch:
+        if source.is_file() and source.suffix.lower() == ".zip":
+            try:
+                with zipfile.ZipFile(source) as archive:
+                    archive.extractall(scratch)
+            except zipfile.BadZipFile:
+                raise InputError(f"mold source {source.name}: not a readable zip bundle") from None
+            source_dir: Path | None = Path(scratch)
+        else:
+            source_dir = source if source.is_dir() else None
+        mesh_path = _find_skin_mesh(source_dir) if source_dir is not None else source
+        points, tets, tags = _read_tet_mesh(mesh_path, source_dir)
+    report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
+    skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
+    skin = skin_surface_from_tets(points, tets, tags)
+    return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, callback=callback,
+                          source=str(mesh_path))
+
+
+def mold_from_skin(
+    skin: SkinSurface,
+    out_dir: str | Path,
+    parameters: MoldParameters | None = None,
+    skin_volume_mm3: float | None = None,
+    callback: ProgressCallback | None = None,
+    source: str = "",
+) -> dict[str, Any]:
+    """Build, check and write the mold of a closed labelled skin surface (see `make_mold`)."""
+    params = parameters or MoldParameters()
+    check_watertight(skin)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_stl(out / "skin.stl", skin.vertices_mm, skin.faces)
+    mold = build_mold(skin, params, callback=callback)
+    report(callback, "mold", message="checking demolding")
+    check_parts(mold.parts, mold.cavity, mold.cavity_id, params.draft_tolerance_deg)
+    part_rows = []
+    for part in mold.parts:
+        vertices, faces = to_arrays(part.solid)
+        file_name = f"{part.name}.stl"
+        write_stl(out / file_name, vertices, faces)
+        part_rows.append({
+            "name": part.name,
+            "role": part.role,
+            "removal_order": part.order,
+            "pull_direction": [float(x) for x in part.pull_direction],
+            "volume_mm3": float(part.solid.volume()),
+            "watertight": _is_watertight(vertices, faces),
+            "manifold_status": part.solid.status().name,
+            "pieces": len(part.solid.decompose()),
+            "bounding_box_mm": _bounding_box(vertices),
+            "demolding": part.check,
+            "file": file_name,
+        })
+    block_volume = float(mold.block.volume())
+    parts_volume = sum(row["volume_mm3"] for row in part_rows)
+    voids_volume = float(mold.voids.volume())
+    cavity_volume = float(mold.cavity.volume())
+    reference = skin_volume_mm3 if skin_volume_mm3 is not None else skin.volume_mm3()
+    # The silicone the mold takes is what the parts leave of the block, less the channels and key gaps.
+    channels_and_gaps = voids_volume - cavity_volume
+    silicone_mm3 = block_volume - parts_volume - channels_and_gaps
+    reassembly_error = abs(parts_volume + voids_volume - block_volume) / block_volume
+    silicone_error = abs(silicone_mm3 - reference) / reference
+    outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
+    summary = {
+        "source": source,
+        "parts": part_rows,
+        "n_outer_parts": params.parts,
+        "block_volume_mm3": block_volume,
+        "parts_volume_mm3": parts_volume,
+        "cavity_volume_mm3": cavity_volume,
+        "channels_and_key_gaps_volume_mm3": channels_and_gaps,
+        "reassembly_relative_error": reassembly_error,
+        "reassembly_ok": reassembly_error <= tolerances.VOLUME_RELATIVE_TOLERANCE,
+        "skin_volume_mm3": reference,
+        "silicone_volume_ml": silicone_mm3 / 1000.0,
+        "silicone_vs_skin_relative_error": silicone_error,
+        "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
+        "all_parts_watertight": all(row["watertight"] for row in part_rows),
+        "outer_parts_demoldable": outer_ok,
+        "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where it stretches",
+        "injection_port_mm": [float(x) for x in mold.port_mm],
+        "vent_mm": [float(x) for x in mold.vent_mm],
+        "front_axis": [float(x) for x in mold.front],
+        "up": [float(x) for x in mold.up],
+        "keys": mold.keys,
+        "parameters": {k: v for k, v in vars(params).items()},
+        "skin_file": "skin.stl",
+    }
+    (out / "mold.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    try:
+        check_watertight(SkinSurface(vertices, faces, np.zeros(len(faces), dtype=np.int8)), "part")
+    except InputError:
+        return False
+    return True
+
+
+def _bounding_box(vertices: np.ndarray) -> dict[str, list[float]]:
+    low, high = vertices.min(axis=0), vertices.max(axis=0)
+    return {"min": low.tolist(), "max": high.tolist(), "size": (high - low).tolist()}
+
+
+def _find_skin_mesh(folder: Path) -> Path:
+    """The skin tet mesh in a result folder or bundle: prefer 'optimized', then 'skin' in the name."""
+    candidates = [p for p in sorted(folder.rglob("*")) if p.is_file() and p.suffix.lower() in MESH_SUFFIXES]
+    if not candidates:
+        raise InputError(f"{folder}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) found")
+
+    def rank(path: Path) -> tuple[int, int, str]:
+        name = path.name.lower()
+        return ("optim" not in name, "skin" not in name, str(path))
+
+    return min(candidates, key=rank)
+
+
+def _read_tet_mesh(path: Path, folder: Path | None) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    import meshio
+
+    try:
+        mesh = meshio.read(path)
+    except Exception as error:  # meshio raises many types for unreadable files
+        raise InputError(f"skin mesh {path.name}: cannot read ({error})") from None
+    tets = [block.data for block in mesh.cells if block.type == "tetra"]
+    if not tets:
+        raise InputError(f"skin mesh {path.name}: contains no tetrahedra")
+    points = np.asarray(mesh.points, dtype=float)[:, :3]
+    tags: dict[str, np.ndarray] = {}
+    data = mesh.point_data
+    for name in ("outer", "inner"):
+        if name in data:
+            tags[name] = np.flatnonzero(np.asarray(data[name]).ravel() != 0)
+    for name in ("tag", "node_tag", "tags"):
+        if not tags and name in data:
+            values = np.asarray(data[name]).ravel()
+            tags = {"outer": np.flatnonzero(values == 0), "inner": np.flatnonzero(values == 1)}
+    tag_file = folder / "skin_tags.json" if folder is not None else path.with_name("skin_tags.json")
+    if not tags and tag_file.is_file():
+        loaded = json.loads(tag_file.read_text())
+        tags = {name: np.asarray(loaded.get(name, []), dtype=np.int64) for name in ("outer", "inner")}
+    return points, np.vstack(tets).astype(np.int64), tags

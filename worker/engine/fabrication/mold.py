@@ -1,0 +1,348 @@
+"""An injection mold for the skin: one core against the inner surface, N outer parts, all printable.
+
+Construction (paper Sec. 8: a core resembling the skin's inner surface and six outer parts), in a
+frame where z is the front axis f (the area-weighted mean normal of the skin's outer surface) and y
+points up:
+
+1. Front region. Every outer or rim triangle that faces +z (by at least the draft) and sees the front
+   unobstructed is swept along +z out of the block; outside the skin's footprint (its projection along
+   z) the front region starts at a shelf plane behind the skin. Everything else in the block that is
+   not skin is the core, pulled back along -z: it holds the inner surface, the eye and mouth openings
+   and the shelf on which the outer parts sit.
+2. Outer parts. The front region is cut by a cylinder around the front axis and by planes through it:
+   inside the cylinder one part pulls along +z; around it N-1 sectors each pull along their bisector
+   tilted from z by `side_tilt_deg`. The cylinder is just wide enough that every cavity face outside it
+   releases along its sector's direction (the nose, lips and eyes stay in the front part).
+3. Channels and keys. An injection port from the cavity's lowest point down out of the block, a vent
+   from its highest point up (gravity along -up); tapered registration pins across the interfaces that
+   face the earlier-removed part's pull direction, with `clearance_mm` around them.
+4. Removal order: the core first, then the front part, then the sectors; each moves away from the
+   parts still in place. `demolding.py` checks that on the finished solids, per part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import manifold3d as m3d
+import numpy as np
+
+from worker.engine.errors import InputError
+from worker.engine.progress import ProgressCallback, report
+
+from . import tolerances
+from .skin import INNER, OUTER, SkinSurface, check_watertight
+from .solids import box, cylinder_between, frustum, prism_union, sweep, to_arrays, to_manifold
+from .visibility import blocked
+
+
+@dataclass
+class MoldParameters:
+    """Mold settings; lengths in mm, angles in degrees."""
+
+    parts: int = tolerances.DEFAULT_PARTS
+    wall_mm: float = tolerances.WALL_MM
+    clearance_mm: float = tolerances.CLEARANCE_MM
+    draft_tolerance_deg: float = tolerances.DRAFT_TOLERANCE_DEG
+    side_tilt_deg: float = tolerances.SIDE_TILT_DEG
+    port_diameter_mm: float = tolerances.PORT_DIAMETER_MM
+    vent_diameter_mm: float = tolerances.VENT_DIAMETER_MM
+    key_radius_mm: float = tolerances.KEY_RADIUS_MM
+    key_length_mm: float = tolerances.KEY_LENGTH_MM
+    keys: bool = True
+    front: tuple[float, float, float] | None = None
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+    def validate(self) -> None:
+        if not 1 <= self.parts <= 16:
+            raise InputError(f"parts: {self.parts} outer parts requested, need 1 to 16")
+        for name in ("wall_mm", "port_diameter_mm", "vent_diameter_mm", "key_radius_mm", "key_length_mm"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.clearance_mm < 0 or not 0 <= self.draft_tolerance_deg < 45:
+            raise InputError("clearance_mm must be >= 0 and draft_tolerance_deg in [0, 45)")
+        if not 0 < self.side_tilt_deg < 90:
+            raise InputError(f"side_tilt_deg must lie in (0, 90), got {self.side_tilt_deg}")
+
+
+@dataclass
+class MoldPart:
+    """One printable part: its solid, pull direction, role ("outer" / "core") and removal order."""
+
+    name: str
+    solid: m3d.Manifold
+    pull_direction: np.ndarray
+    role: str
+    order: int
+    faces: np.ndarray  # skin triangles (indices) this part forms
+    check: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Mold:
+    """The parts in removal order, the block they (with the cavity and channels) fill, and the cavity."""
+
+    parts: list[MoldPart]
+    block: m3d.Manifold
+    cavity: m3d.Manifold
+    voids: m3d.Manifold  # cavity + port + vent + key clearances: everything in the block not a part
+    front: np.ndarray
+    up: np.ndarray
+    port_mm: np.ndarray
+    vent_mm: np.ndarray
+    keys: list[dict[str, Any]]
+    cavity_id: int  # manifold3d original id of the skin surface: tells cavity faces in the parts
+
+
+def front_axis(skin: SkinSurface) -> np.ndarray:
+    """Area-weighted mean outward normal of the outer surface (the way the face looks)."""
+    normals, areas = skin.face_normals()
+    outer = skin.labels == OUTER
+    if not outer.any():
+        raise InputError("skin has no outer-surface triangles (node tags missing?)")
+    mean = (normals[outer] * areas[outer, None]).sum(axis=0)
+    if np.linalg.norm(mean) < 1e-9 * areas[outer].sum():
+        raise InputError("skin's outer surface has no dominant direction; give the front axis")
+    return mean / np.linalg.norm(mean)
+
+
+def sector_directions(parts: int, tilt_deg: float) -> list[np.ndarray]:
+    """Local-frame pull directions: +z for the front part, then parts-1 sectors starting straight up."""
+    tilt = np.radians(tilt_deg)
+    directions = [np.array([0.0, 0.0, 1.0])]
+    for k in range(parts - 1):
+        angle = np.pi / 2 + 2 * np.pi * k / (parts - 1)
+        directions.append(np.array([np.sin(tilt) * np.cos(angle), np.sin(tilt) * np.sin(angle), np.cos(tilt)]))
+    return directions
+
+
+def _sector_of(points_xy: np.ndarray, parts: int) -> np.ndarray:
+    """Index 1..parts-1 of the angular sector each local (x, y) point lies in."""
+    if parts <= 1:
+        return np.zeros(len(points_xy), dtype=int)
+    width = 2 * np.pi / (parts - 1)
+    angle = np.arctan2(points_xy[:, 1], points_xy[:, 0]) - np.pi / 2 + width / 2
+    return 1 + (np.floor(np.mod(angle, 2 * np.pi) / width).astype(int) % (parts - 1))
+
+
+def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
+               callback: ProgressCallback | None = None) -> Mold:
+    """Core + outer parts for the skin (see the module docstring for the construction)."""
+    params = parameters or MoldParameters()
+    params.validate()
+    check_watertight(skin)
+    front = np.asarray(params.front, dtype=float) if params.front is not None else front_axis(skin)
+    front = front / np.linalg.norm(front)
+    up = np.asarray(params.up, dtype=float)
+    up = up - front * (front @ up)
+    if np.linalg.norm(up) < 1e-6:
+        raise InputError("mold: the up direction is parallel to the front axis")
+    up /= np.linalg.norm(up)
+    rotation = np.array([np.cross(up, front), up, front])  # rows: local x, y, z in world coordinates
+    origin = skin.vertices_mm[np.unique(skin.faces[skin.labels == OUTER])].mean(axis=0)
+    local = SkinSurface((skin.vertices_mm - origin) @ rotation.T, skin.faces, skin.labels)
+    report(callback, "mold", message="front region")
+    solids, keys, voids, cavity, block, port, vent, directions = _build_local(local, params)
+    to_world = np.hstack([rotation.T, origin[:, None]]).tolist()
+    world = [solid.transform(to_world) for solid in solids]
+    parts = []
+    for k, solid in enumerate(world):
+        direction = rotation.T @ (np.array([0.0, 0.0, -1.0]) if k == 0 else directions[k - 1])
+        parts.append(MoldPart(name="core" if k == 0 else ("outer_1_front" if k == 1 else f"outer_{k}"),
+                              solid=solid, pull_direction=direction, role="core" if k == 0 else "outer",
+                              order=k, faces=np.array([], dtype=int)))
+    for key in keys:
+        key["center_mm"] = (rotation.T @ np.asarray(key["center_mm"]) + origin).tolist()
+        key["axis"] = (rotation.T @ np.asarray(key["axis"])).tolist()
+    return Mold(parts, block.transform(to_world), cavity.transform(to_world), voids.transform(to_world),
+                front, up, rotation.T @ port + origin, rotation.T @ vent + origin, keys, cavity.original_id())
+
+
+def _build_local(skin: SkinSurface, params: MoldParameters):
+    """The mold in the local frame (front +z, up +y); returns solids in removal order and the rest."""
+    # Marked as an original so that its triangles keep their provenance in every part (cavity faces).
+    cavity = to_manifold(skin.vertices_mm, skin.faces, "skin").as_original()
+    low = skin.vertices_mm.min(axis=0) - params.wall_mm
+    high = skin.vertices_mm.max(axis=0) + params.wall_mm
+    block = box(low, high)
+    reach = 2.0 * float(np.linalg.norm(high - low))
+    normals, _ = skin.face_normals()
+    centers = skin.vertices_mm[skin.faces].mean(axis=1)
+    minimum = np.sin(np.radians(params.draft_tolerance_deg))
+    z = np.array([0.0, 0.0, 1.0])
+    facing = (normals @ z >= minimum) & (skin.labels != INNER)
+    visible = facing & _unobstructed(skin, normals, facing, z)
+    if not visible.any():
+        raise InputError("mold: no part of the skin faces its front axis")
+    front_region = _sweep_cell(skin.vertices_mm, skin.faces[visible], z, reach)
+    # Shelf: outside the footprint the outer parts reach down to a plane just behind the skin's rim.
+    # Only the outline counts: the eye and mouth openings stay with the core and the front part.
+    outline = [c for c in m3d.CrossSection(cavity.project().to_polygons(), m3d.FillRule.Positive).to_polygons()
+               if _signed_area(np.asarray(c)) > 0]
+    footprint = m3d.CrossSection(outline, m3d.FillRule.Positive)
+    rim_vertices = np.unique(skin.faces[skin.labels != INNER])
+    shelf_z = float(np.quantile(skin.vertices_mm[rim_vertices, 2], 0.02))
+    prism = m3d.Manifold.extrude(footprint, reach).translate([0.0, 0.0, low[2] - 1.0])
+    shelf = box(np.array([low[0] - 1, low[1] - 1, shelf_z]), np.array([high[0] + 1, high[1] + 1, high[2] + 1]))
+    outside = (front_region + (shelf - prism)) ^ block
+    outside = outside - cavity
+    core = (block - cavity) - outside
+
+    directions = sector_directions(params.parts, params.side_tilt_deg)
+    radius = _front_radius(skin, normals, centers, visible, directions, params)
+    cylinder = m3d.Manifold.cylinder(reach, radius, radius, 96).translate([0.0, 0.0, low[2] - 1.0])
+    solids = [core, outside ^ cylinder]
+    ring = outside - cylinder
+    for k in range(1, params.parts):
+        solids.append(ring ^ _sector_prism(k, params.parts, reach, low[2] - 1.0))
+    for k, solid in enumerate(solids):
+        if solid.is_empty() or solid.volume() <= 0:
+            raise InputError(f"mold: part {k} came out empty; use fewer parts")
+
+    port, vent = _lowest_highest(skin, np.array([0.0, 1.0, 0.0]))
+    up = np.array([0.0, 1.0, 0.0])
+    channels = cylinder_between(port, port - up * reach, params.port_diameter_mm / 2) + cylinder_between(
+        vent, vent + up * reach, params.vent_diameter_mm / 2)
+    channels = (channels ^ block) - cavity
+    solids = [solid - channels for solid in solids]
+    pulls = [-z, *directions]
+    keys: list[dict[str, Any]] = []
+    clearances = m3d.Manifold()
+    if params.keys:
+        solids, keys, clearances = _add_keys(solids, pulls, cavity + channels, params)
+    voids = cavity + channels + clearances
+    return solids, keys, voids, cavity, block, port, vent, directions
+
+
+def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(m,) bool: the whole triangle (centroid and points near its corners) sees out along direction."""
+    result = np.zeros(len(skin.faces), dtype=bool)
+    rows = np.flatnonzero(mask)
+    if len(rows) == 0:
+        return result
+    tri = skin.vertices_mm[skin.faces[rows]]
+    center = tri.mean(axis=1)
+    samples = [center] + [center + 0.95 * (tri[:, k] - center) for k in range(3)]
+    free = np.ones(len(rows), dtype=bool)
+    for points in samples:
+        free &= ~blocked(points + tolerances.RAY_OFFSET_MM * normals[rows], direction, skin.vertices_mm,
+                         skin.faces, tolerances.RAY_OFFSET_MM)
+    result[rows] = free
+    return result
+
+
+def _signed_area(contour: np.ndarray) -> float:
+    x, y = contour[:, 0], contour[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _front_radius(skin: SkinSurface, normals: np.ndarray, centers: np.ndarray, visible: np.ndarray,
+                  directions: list[np.ndarray], params: MoldParameters) -> float:
+    """Radius of the front part's cylinder: enclose every cavity face no sector can release."""
+    if params.parts == 1:
+        return 1e6
+    minimum = np.sin(np.radians(params.draft_tolerance_deg))
+    sector = _sector_of(centers[:, :2], params.parts)
+    failing = np.zeros(len(centers), dtype=bool)
+    candidates = visible | ((skin.labels != INNER) & (normals[:, 2] > minimum))
+    for k in range(1, params.parts):
+        mine = candidates & (sector == k)
+        d = directions[k]
+        bad = mine & (normals @ d < minimum)
+        bad |= mine & ~_unobstructed(skin, normals, mine & ~bad, d)
+        failing |= bad
+    radial = np.linalg.norm(skin.vertices_mm[skin.faces][:, :, :2], axis=2).max(axis=1)
+    # Whole triangles must fall inside: take their farthest corner, plus a little margin.
+    return float(max(radial[failing].max() + 2.0 if failing.any() else 0.0, 10.0))
+
+
+def _sector_prism(k: int, parts: int, length: float, z0: float) -> m3d.Manifold:
+    """Prism (along z) over angular sector k of parts-1 sectors, centred on the bisector angle."""
+    if parts == 2:
+        return m3d.Manifold.cube([4 * length, 4 * length, length]).translate([-2 * length, -2 * length, z0])
+    width = 2 * np.pi / (parts - 1)
+    middle = np.pi / 2 + width * (k - 1)
+    arc = np.linspace(middle - width / 2, middle + width / 2, 17)
+    far = 4 * length
+    outline = [(0.0, 0.0)] + [(far * np.cos(a), far * np.sin(a)) for a in arc]
+    return m3d.Manifold.extrude(m3d.CrossSection([outline]), length).translate([0.0, 0.0, z0])
+
+
+def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray, reach: float) -> m3d.Manifold:
+    """Sweep of a patch along a direction; per-triangle prisms where the one-piece sweep is invalid."""
+    try:
+        cell = sweep(vertices, faces, direction, reach)
+        # A valid sweep's volume is the patch's projected area times the reach; a patch that folds
+        # over itself along the direction gives an overlapping mesh, and the volume says so.
+        tri = vertices[faces]
+        projected = float((0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) @ direction).sum())
+        if abs(cell.volume() - projected * reach) <= 1e-6 * abs(projected * reach):
+            return cell
+    except InputError:
+        pass
+    return prism_union(vertices, faces, direction, reach)
+
+
+def _lowest_highest(skin: SkinSurface, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cavity points for the port (lowest along up) and the vent (highest), on the outer surface."""
+    outer_vertices = np.unique(skin.faces[skin.labels == OUTER])
+    height = skin.vertices_mm[outer_vertices] @ up
+    return (skin.vertices_mm[outer_vertices[np.argmin(height)]].copy(),
+            skin.vertices_mm[outer_vertices[np.argmax(height)]].copy())
+
+
+def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out: m3d.Manifold,
+              params: MoldParameters) -> tuple[list[m3d.Manifold], list[dict[str, Any]], m3d.Manifold]:
+    """One tapered pin per pair of touching parts where their interface faces the earlier part's pull.
+
+    The pin's axis is the earlier part's pull direction d and it narrows along d, so when that part
+    lifts off along d its hole slides off the pin, which stays in the later part. The hole is the pin
+    grown by the clearance (the print tolerance), a void the volume check accounts for.
+    """
+    keys: list[dict[str, Any]] = []
+    clearances = m3d.Manifold()
+    radius, length = params.key_radius_mm, params.key_length_mm
+    taper = np.tan(np.radians(tolerances.KEY_DRAFT_DEG)) * length
+    margin = radius + params.clearance_mm + 1.0
+    for i in range(len(solids) - 1):
+        direction = directions[i]
+        vertices_i, faces_i = to_arrays(solids[i])
+        tri = vertices_i[faces_i]
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area = 0.5 * np.linalg.norm(normal, axis=1)
+        unit = normal / np.maximum(2 * area, 1e-300)[:, None]
+        # Faces of part i whose outward normal points against d: part i sits on the +d side there.
+        facing = (unit @ direction) < -np.cos(np.radians(30.0))
+        centers = tri.mean(axis=1)
+        for j in range(i + 1, len(solids)):
+            if not facing.any():
+                break
+            for index in np.argsort(-area * facing)[: 40]:
+                if not facing[index] or area[index] < 1.0:
+                    break
+                center = centers[index]
+                pin = frustum(center, direction, length, radius, max(radius - taper, 0.5 * radius))
+                hole = frustum(center, direction, length + 2 * params.clearance_mm,
+                               radius + params.clearance_mm,
+                               max(radius - taper, 0.5 * radius) + params.clearance_mm)
+                # The pin must straddle the i-j interface away from the cavity and the outside: its
+                # lower half inside part j, its hole inside parts i and j.
+                if _near(keep_out, center, margin) or (pin ^ solids[j]).volume() < 0.3 * pin.volume():
+                    continue
+                if (pin - (solids[i] + solids[j])).volume() > 1e-9 or (
+                        hole - (solids[i] + solids[j])).volume() > 1e-9:
+                    continue
+                hole_in_i = hole ^ solids[i]
+                solids[i] = solids[i] - hole
+                solids[j] = solids[j] + pin
+                clearances = clearances + (hole_in_i - pin)
+                keys.append({"between": [i, j], "center_mm": center.tolist(), "axis": direction.tolist(),
+                             "radius_mm": radius, "length_mm": length})
+                break
+    return solids, keys, clearances
+
+
+def _near(solid: m3d.Manifold, point: np.ndarray, distance: float) -> bool:
+    probe = m3d.Manifold.sphere(distance, 16).translate(list(map(float, point)))
+    return not (solid ^ probe).is_empty()

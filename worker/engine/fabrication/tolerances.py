@@ -1,0 +1,24 @@
+"""Defaults and tolerances of the fabrication package, in one named place.
+
+Lengths in mm. The defaults describe a mold for a desktop resin or FDM printer: walls thick enough not
+to flex under injection pressure, a clearance a printer can hold, a port wide enough for a syringe.
+"""
+
+from __future__ import annotations
+
+DEFAULT_PARTS = 6                 # outer parts (the paper's mold: one core and six outer parts)
+WALL_MM = 8.0                     # mold block margin around the skin
+CLEARANCE_MM = 0.3                # gap between a registration pin and its hole
+DRAFT_TOLERANCE_DEG = 1.0         # a cavity face may oppose its part's pull by at most this
+SIDE_TILT_DEG = 60.0              # angle of the side parts' pull directions from the front axis
+PORT_DIAMETER_MM = 6.0            # injection port (at the lowest point of the cavity)
+VENT_DIAMETER_MM = 2.0            # vent (at the highest point of the cavity)
+KEY_RADIUS_MM = 3.0               # base radius of a conical registration pin
+KEY_LENGTH_MM = 6.0               # pin length (half in each part)
+KEY_DRAFT_DEG = 10.0              # taper of the pins so they release along the pull direction
+
+VOLUME_RELATIVE_TOLERANCE = 1e-3  # parts + cavity must reassemble the block to this
+SILICONE_RELATIVE_TOLERANCE = 1e-2  # cavity volume vs skin volume
+RAY_OFFSET_MM = 1e-3              # rays start this far off the surface they leave
+MAX_RAYS_PER_PART = 6000          # global (line-of-sight) demolding test samples per part
+SLIVER_AREA_MM2 = 1e-4           # boolean slivers below this area are ignored by the draft check

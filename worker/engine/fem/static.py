@@ -1,0 +1,306 @@
+"""Static equilibrium (paper eq. 6): Newton with incremental loading, line search and a predictor.
+
+The constraints (and gravity) are ramped over the load steps t_i = i/k. Each step starts from a
+tangent predictor: the linearized step from the previous equilibrium, K_ff Δx_f = −g_f − K_fc Δx_c
+with the constrained increment Δx_c and the load increment, solved with the factorization already
+at hand (at rest: one factorization of the rest stiffness). That is Euler–Newton continuation: it
+removes the first-order part of the step's out-of-balance force, which both cuts Newton iterations
+and keeps the first tangent of the step positive definite (starting Newton with the constrained
+nodes jumped ahead and the rest left behind strains a boundary layer of elements into compression
+whose tangent is indefinite, the trap where a Cholesky-only Newton fails).
+
+Newton iterations solve K_ff d = −g_f by sparse Cholesky (symbolic analysis reused); if the
+factorization meets a non-positive pivot the definiteness fix applies (default: per-element PSD
+projection of the element stiffnesses; alternative: the paper's identity shift K + σI, σ grown
+×10 until the factorization succeeds). The backtracking line search is on the total energy, which is
+infinite for any inverted element, so no accepted step inverts an element. A step converges when the
+free-dof force residual is below 1e-8 of the step's first residual (the linearized out-of-balance
+force that the predictor removes) or below an absolute round-off floor. A step that fails is halved.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from worker.engine.errors import InputError
+from worker.engine.progress import ProgressCallback, report
+
+from .body import ElasticBody
+from .constraints import Dirichlet
+from .linear_solver import NotPositiveDefinite, SparseSPDSolver
+from .mesh import mean_edge_length_mm
+from .tolerances import DEFAULT_NEWTON, NewtonTolerances
+
+log = logging.getLogger(__name__)
+MJ_PER_NMM = 1.0  # N·mm = mJ
+J_PER_NMM = 1e-3
+DEFINITENESS_FIXES = ("project", "shift")
+
+
+@dataclass
+class StaticResult:
+    """Outcome of `solve_static`. x_mm: (n, 3) final positions; reaction_forces_n: (c, 3), the
+    force each constraint exerts on the body; history: one record per Newton iterate."""
+
+    x_mm: np.ndarray
+    converged: bool
+    newton_iterations: int
+    load_steps: int
+    residual_norm_n: float
+    energy_j: float
+    reaction_forces_n: np.ndarray
+    linear_solver: str
+    history: list[dict[str, Any]] = field(default_factory=list)
+    wall_seconds: float = 0.0
+    message: str = ""
+    factorizations: int = 0
+    definiteness_fixes: int = 0
+    step_cuts: int = 0
+
+
+class _ReducedSystem:
+    """Maps the full CSR stiffness onto the upper triangle of its free-free block, by a fixed
+    index array (built once), so every iteration hands the solver the same pattern."""
+
+    def __init__(self, body: ElasticBody, free: np.ndarray) -> None:
+        indptr, indices = body.hessian_pattern()
+        rows = np.repeat(np.arange(body.n_dofs), np.diff(indptr))
+        keep = free[rows] & free[indices] & (indices >= rows)
+        self.take = np.flatnonzero(keep)
+        renumber = np.cumsum(free) - 1
+        self.n = int(free.sum())
+        counts = np.bincount(renumber[rows[keep]], minlength=self.n)
+        self.indptr = np.zeros(self.n + 1, dtype=np.int32)
+        np.cumsum(counts, out=self.indptr[1:])
+        self.indices = renumber[indices[keep]].astype(np.int32)
+        self.diagonal = np.flatnonzero(self.indices == np.repeat(np.arange(self.n), counts))
+
+    def upper(self, K: sp.csr_matrix, shift: float = 0.0) -> sp.csr_matrix:
+        data = K.data[self.take]
+        if shift:
+            data[self.diagonal] += shift
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+
+def _constraint_layout(body: ElasticBody, constraints: list[Dirichlet]) -> np.ndarray:
+    """(3n,) bool of prescribed dofs; refuses out-of-range nodes and nodes in two constraints."""
+    n = body.mesh.n_nodes
+    owner = np.full(n, -1)
+    fixed = np.zeros((n, 3), dtype=bool)
+    for index, constraint in enumerate(constraints):
+        nodes = constraint.nodes
+        if nodes.min() < 0 or nodes.max() >= n:
+            bad = int(nodes[(nodes < 0) | (nodes >= n)][0])
+            raise InputError(f"constraint {index} names node {bad}, but the mesh has nodes 0..{n - 1}")
+        clash = nodes[owner[nodes] >= 0]
+        if len(clash):
+            raise InputError(
+                f"node {int(clash[0])} is in constraint {int(owner[clash[0]])} and constraint {index}"
+            )
+        owner[nodes] = index
+        fixed[nodes] |= constraint.constrained_axes[None, :]
+    # nodes no tet references carry no stiffness: they stay where they are
+    fixed[~body.referenced_nodes] = True
+    return fixed.ravel()
+
+
+def solve_static(
+    body: ElasticBody,
+    constraints: list[Dirichlet],
+    load_steps: int = 10,
+    x0: np.ndarray | None = None,
+    callback: ProgressCallback | None = None,
+    tolerances: NewtonTolerances | None = None,
+    solver: SparseSPDSolver | None = None,
+    definiteness_fix: str = "project",
+) -> StaticResult:
+    """Minimize elastic + gravity energy subject to `constraints`, ramped over `load_steps` steps.
+
+    x0: (n, 3) mm starting positions (default: rest); constrained components are overwritten by
+    their targets. solver: reuse a `SparseSPDSolver` (and its symbolic analysis) across calls with
+    the same body and constraint layout. definiteness_fix: "project" or "shift" (module docstring).
+    """
+    started = time.perf_counter()
+    tol = tolerances or DEFAULT_NEWTON
+    if isinstance(load_steps, bool) or not isinstance(load_steps, int | np.integer) or load_steps < 1:
+        raise InputError(f"load_steps must be a positive integer, got {load_steps!r}")
+    if definiteness_fix not in DEFINITENESS_FIXES:
+        raise ValueError(f"definiteness_fix must be one of {DEFINITENESS_FIXES}")
+    rest = body.rest_points_mm
+    fixed = _constraint_layout(body, constraints)
+    free = ~fixed
+    x_prev = (rest if x0 is None else np.asarray(x0, dtype=np.float64).reshape(rest.shape)).ravel().copy()
+    if not np.all(np.isfinite(x_prev)):
+        raise InputError("x0 contains NaN or infinite values")
+    solver = solver or SparseSPDSolver()
+    reduced = _ReducedSystem(body, free)
+    moduli = body.material.shear_modulus_mpa + body.material.bulk_modulus_mpa
+    floor = tol.absolute_residual_factor * moduli * mean_edge_length_mm(rest, body.mesh.tets) ** 2 * np.sqrt(
+        max(reduced.n, 1)
+    )
+
+    def targets(t: float) -> np.ndarray:
+        full = x_prev.copy()  # only the fixed entries are used
+        for constraint in constraints:
+            axes = constraint.constrained_axes
+            values = constraint.targets_at(t, rest)
+            block = full.reshape(-1, 3)[constraint.nodes]
+            block[:, axes] = values[:, axes]
+            full.reshape(-1, 3)[constraint.nodes] = block
+        return full[fixed]
+
+    stats = {"factorizations": 0, "fixes": 0}
+    history: list[dict[str, Any]] = []
+
+    def solve(b: np.ndarray) -> np.ndarray:
+        return solver.solve(b) if reduced.n else np.zeros(0)
+
+    def factor(K: sp.csr_matrix, x: np.ndarray, t: float) -> None:
+        """Factor the free block of K, applying the definiteness fix if Cholesky fails."""
+        if reduced.n == 0:
+            return
+        stats["factorizations"] += 1
+        try:
+            solver.factor(reduced.upper(K), upper=True)
+            return
+        except NotPositiveDefinite:
+            stats["fixes"] += 1
+        if definiteness_fix == "project":
+            K = body.hessian(x.reshape(-1, 3), project_psd=True)
+            stats["factorizations"] += 1
+            try:
+                solver.factor(reduced.upper(K), upper=True)
+                return
+            except NotPositiveDefinite:
+                pass  # projected but singular (e.g. a floppy set of projected elements): shift it
+        scale = float(np.mean(np.abs(K.data[reduced.take][reduced.diagonal])))
+        shift = 1e-6 * scale
+        while True:
+            stats["factorizations"] += 1
+            try:
+                solver.factor(reduced.upper(K, shift), upper=True)
+                return
+            except NotPositiveDefinite:
+                shift *= 10.0
+                if shift > 1e6 * scale:
+                    raise
+
+    # the tangent at the starting state, for the first predictor
+    x = x_prev.copy()
+    energy, g, K = body.energy_gradient_hessian(x.reshape(-1, 3), load_factor=0.0)
+    if not np.isfinite(energy):
+        raise InputError("the starting positions invert at least one element")
+    factor(K, x, 0.0)
+
+    t_prev, pending = 0.0, [i / load_steps for i in range(1, load_steps + 1)]
+    total_iterations, cuts, steps_done = 0, 0, 0
+    converged, message = True, "converged"
+    residual = float(np.linalg.norm(g[free]))
+    load_ext = body.gravity_load_n
+    while pending:
+        t = pending[0]
+        # ---- predictor: linearized step from the previous equilibrium (K, g at x_prev)
+        increment = np.zeros_like(x_prev)
+        increment[fixed] = targets(t) - x_prev[fixed]
+        rhs = -(g + K @ increment)[free] + (t - t_prev) * load_ext[free]
+        first_residual = float(np.linalg.norm(rhs))
+        correction = solve(rhs)
+        step_ok = False
+        alpha = 1.0
+        for _ in range(tol.max_halvings):
+            x = x_prev + increment
+            x[free] += alpha * correction
+            if np.isfinite(body.energy_nmm(x.reshape(-1, 3), load_factor=t)):
+                break
+            alpha *= 0.5
+        else:
+            x = None
+        iterations_here = 0
+        if x is not None:
+            # ---- Newton at load fraction t
+            for _ in range(tol.max_iterations_per_step + 1):
+                energy, g, K = body.energy_gradient_hessian(x.reshape(-1, 3), load_factor=t)
+                residual = float(np.linalg.norm(g[free]))
+                history.append({"load_fraction": t, "iteration": iterations_here, "residual_norm_n": residual,
+                                "energy_j": energy * J_PER_NMM})
+                report(callback, "simulate", iteration=total_iterations, objective=energy * J_PER_NMM,
+                       residual_norm_n=residual, message=f"load fraction {t:.4g}")
+                if residual <= max(tol.relative_residual * first_residual, floor):
+                    step_ok = True
+                    break
+                if iterations_here == tol.max_iterations_per_step:
+                    break
+                factor(K, x, t)
+                d = solve(-g[free])
+                slope = float(g[free] @ d)
+                if slope >= 0:  # not a descent direction (cannot happen for an SPD solve)
+                    d, slope = -g[free], -residual**2
+                alpha, accepted = 1.0, False
+                for _ in range(tol.max_halvings):
+                    trial = x.copy()
+                    trial[free] += alpha * d
+                    trial_energy = body.energy_nmm(trial.reshape(-1, 3), load_factor=t)
+                    if np.isfinite(trial_energy):
+                        if trial_energy <= energy + tol.armijo * alpha * slope:
+                            accepted = True
+                        elif abs(trial_energy - energy) <= tol.energy_roundoff_relative * max(
+                            abs(energy), abs(trial_energy)
+                        ):
+                            # energy is flat to round-off here: judge the step by the residual
+                            accepted = np.linalg.norm(body.gradient_n(trial, load_factor=t)[free]) < residual
+                    if accepted:
+                        break
+                    alpha *= 0.5
+                history[-1]["step_length"] = alpha if accepted else 0.0
+                iterations_here += 1
+                total_iterations += 1
+                if not accepted:
+                    break
+                x = trial
+        if step_ok:
+            x_prev, t_prev = x, t
+            pending.pop(0)
+            steps_done += 1
+            continue
+        # ---- the step failed: go back to the last equilibrium and halve the increment
+        if cuts >= tol.max_step_cuts * load_steps:
+            converged, message = False, f"load step to t={t:.4g} failed after {cuts} step cuts"
+            if x is None or not np.isfinite(body.energy_nmm(x.reshape(-1, 3), load_factor=t)):
+                x = x_prev
+            break
+        cuts += 1
+        log.info("load step to t=%.4g failed; halving the increment", t)
+        pending.insert(0, 0.5 * (t_prev + t))
+        energy, g, K = body.energy_gradient_hessian(x_prev.reshape(-1, 3), load_factor=t_prev)
+        factor(K, x_prev, t_prev)
+
+    final_t = 1.0 if converged else t_prev
+    x_final = (x_prev if converged else x).reshape(-1, 3).copy()
+    g_final = body.gradient_n(x_final, load_factor=final_t)
+    energy_final = body.energy_nmm(x_final, load_factor=final_t)
+    reactions = np.zeros((len(constraints), 3))
+    g_nodes = g_final.reshape(-1, 3)
+    for index, constraint in enumerate(constraints):
+        reactions[index] = np.where(constraint.constrained_axes, g_nodes[constraint.nodes].sum(axis=0), 0.0)
+    return StaticResult(
+        x_mm=x_final,
+        converged=converged,
+        newton_iterations=total_iterations,
+        load_steps=steps_done,
+        residual_norm_n=float(np.linalg.norm(g_final[free])),
+        energy_j=energy_final * J_PER_NMM,
+        reaction_forces_n=reactions,
+        linear_solver=solver.name,
+        history=history,
+        wall_seconds=time.perf_counter() - started,
+        message=message,
+        factorizations=stats["factorizations"],
+        definiteness_fixes=stats["fixes"],
+        step_cuts=cuts,
+    )

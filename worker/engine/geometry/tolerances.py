@@ -1,0 +1,36 @@
+"""Named tolerances and defaults of the geometry package, in one place.
+
+Every threshold the skin-volume pipeline uses to accept, reject or classify geometry lives here so a
+reader can see (and a test can pin) what "degenerate", "on the outer surface" or "inside a tet" means.
+"""
+
+# A triangle whose area is below this fraction of the median area counts as degenerate (surface checks).
+DEGENERATE_AREA_FRACTION = 1e-10
+
+# Relative slack of the segment-triangle test used for self-intersection detection: hits this close to an
+# edge or an end point are treated as touching, not crossing (shared edges would otherwise count).
+INTERSECTION_EPS = 1e-9
+
+# Smoothing passes applied to vertex normals before the inward offset; more passes keep the offset of
+# concave creases (nose-cheek fold, lip corners) from crossing itself.
+NORMAL_SMOOTHING_ITERATIONS = 30
+
+# Passes of graph smoothing applied to a piecewise (per-region) thickness field so region borders taper.
+THICKNESS_SMOOTHING_ITERATIONS = 20
+
+# fTetWild envelope, relative to the bounding-box diagonal: how far the meshed boundary may stray from the
+# input shell. 1e-3 of the demo face's ~270 mm diagonal is ~0.27 mm.
+TETWILD_EPSILON_REL = 1e-3
+
+# A meshed boundary face is classified by the shell triangle its vertices project to; a vertex farther than
+# this from the shell (relative to the target edge length) is reported as unclassified.
+TAG_DISTANCE_FRACTION_OF_EDGE = 0.5
+
+# Tets whose minimum dihedral angle is below this are called degenerate by the quality report.
+DEGENERATE_DIHEDRAL_DEG = 1.0
+
+# Number of nearest tets (by centroid) searched when locating an embedded point.
+EMBED_CANDIDATE_TETS = 32
+
+# Points farther than this outside every tet make the embedding fail (mm).
+EMBED_MAX_OUTSIDE_MM = 2.0

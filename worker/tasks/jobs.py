@@ -1,0 +1,423 @@
+"""The job step task: claim, run the engine, report progress, store outputs, finish the job.
+
+A job is a set of steps (one per pose for fan-out kinds). `run_step(step_id)` claims its step with a
+conditional UPDATE, so that of two deliveries of the same message only one runs; while it runs, a
+heartbeat thread refreshes the step's `heartbeat_at` and watches for a cancel request. Outputs go to
+blob storage and are recorded (artifacts + step state) in one transaction that succeeds only if this
+worker still owns the step, so a step's artifacts are never duplicated. Finished steps are never rerun:
+they are the per-pose checkpoints; long single steps also get a `checkpoint_dir` the engine resumes
+from. The last step to finish completes the job. The per-pose join is done in the database rather
+than with a Celery chord, whose counter lives in Redis and does not survive a lost worker or a Redis
+restart.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import threading
+import time
+import traceback
+import uuid
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+from celery import group
+from sqlalchemy import func, or_, select, update
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session
+
+from backend.core.config import get_settings
+from backend.db import session_scope
+from backend.models import Artifact, Blob, File, Job, JobEvent, JobStep
+from backend.storage import BlobStore
+from worker.celery_app import app
+from worker.engine.errors import Cancelled, InputError
+from worker.engine.progress import Progress
+from worker.tasks.kinds import KINDS, EngineUnavailable, StepContext, summary_json
+
+FINAL_STATES = ("succeeded", "failed", "cancelled")
+TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
+RUN_STEP = "facecloning.run_step"
+
+
+def now() -> datetime:
+    return datetime.now(UTC)
+
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def add_event(
+    session: Session, job_id: int, kind: str, data: dict[str, Any], step: str | None = None
+) -> None:
+    session.add(JobEvent(job_id=job_id, kind=kind, step=step, data=data, at=now()))
+
+
+def enqueue_steps(step_ids: list[int]) -> None:
+    """Send one message per step (after the rows describing them are committed), as one group."""
+    if not step_ids:
+        return
+    task_ids = {step_id: uuid.uuid4().hex for step_id in step_ids}
+    with session_scope() as session:
+        for step_id, task_id in task_ids.items():
+            session.execute(
+                update(JobStep).where(JobStep.id == step_id).values(task_id=task_id, enqueued_at=now())
+            )
+    group(
+        app.signature(RUN_STEP, args=[step_id], task_id=task_id) for step_id, task_id in task_ids.items()
+    ).apply_async()
+
+
+class StepRun:
+    """The state of one claimed step while its engine call runs."""
+
+    def __init__(self, step_id: int, job_id: int, key: str, attempt: int) -> None:
+        self.settings = get_settings()
+        self.step_id, self.job_id, self.key, self.attempt = step_id, job_id, key, attempt
+        self.worker = worker_name()
+        self.cancel = threading.Event()
+        self.lost = threading.Event()
+        self.done = threading.Event()
+        self.last_write = 0.0
+        self.last_stage = ""
+
+    def heartbeat(self) -> None:
+        while not self.done.wait(self.settings.heartbeat_s):
+            try:
+                with session_scope() as session:
+                    owned = session.execute(
+                        update(JobStep)
+                        .where(
+                            JobStep.id == self.step_id,
+                            JobStep.worker == self.worker,
+                            JobStep.attempts == self.attempt,
+                            JobStep.state == "running",
+                        )
+                        .values(heartbeat_at=now())
+                    ).rowcount
+                    if not owned:
+                        self.lost.set()
+                    if session.get(Job, self.job_id).cancel_requested:
+                        self.cancel.set()
+            except TRANSIENT:
+                continue  # a database hiccup: the step stays ours until the heartbeat goes stale
+
+    def callback(self, progress: Progress) -> bool:
+        """The engine's progress callback: mirror into the database (throttled); ask to stop when
+        the job was cancelled or another worker took this step over."""
+        moment = time.monotonic()
+        if (
+            progress.stage != self.last_stage
+            or moment - self.last_write >= self.settings.progress_min_interval_s
+        ):
+            self.last_stage, self.last_write = progress.stage, moment
+            try:
+                write_progress(self, progress)
+            except TRANSIENT:
+                pass  # progress is advisory; the heartbeat decides whether the step is lost
+        return self.cancel.is_set() or self.lost.is_set()
+
+
+def write_progress(run: StepRun, progress: Progress) -> None:
+    with session_scope() as session:
+        job = session.get(Job, run.job_id)
+        fraction = job.steps_done
+        if progress.total:
+            fraction += min(1.0, progress.iteration / progress.total)
+        fraction /= max(1, job.steps_total)
+        eta_s = None
+        if job.started_at is not None and fraction > 0:
+            started = job.started_at if job.started_at.tzinfo else job.started_at.replace(tzinfo=UTC)
+            eta_s = (now() - started).total_seconds() * (1 - fraction) / fraction
+        fields = {
+            "stage": progress.stage[:64],
+            "iteration": int(progress.iteration),
+            "total": progress.total,
+            "objective": _float(progress.objective),
+            "residual_norm_n": _float(progress.residual_norm_n),
+            "match_error_mean_mm": _float(progress.match_error_mean_mm),
+            "match_error_max_mm": _float(progress.match_error_max_mm),
+            "message": progress.message[:2000],
+            "eta_s": eta_s,
+            "step": run.key,
+        }
+        session.execute(update(Job).where(Job.id == run.job_id).values(**fields))
+        add_event(
+            session,
+            run.job_id,
+            "progress",
+            {**fields, "steps_done": job.steps_done, "steps_total": job.steps_total},
+            step=run.key,
+        )
+
+
+def _float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def claim(step_id: int) -> tuple[int, str, int] | None:
+    """Take the step if it is queued or its owner went silent; None when someone else has it."""
+    settings = get_settings()
+    stale = now() - timedelta(seconds=settings.stale_after_s)
+    with session_scope() as session:
+        claimed = session.execute(
+            update(JobStep)
+            .where(
+                JobStep.id == step_id,
+                or_(JobStep.state == "queued", (JobStep.state == "running") & (JobStep.heartbeat_at < stale)),
+            )
+            .values(
+                state="running",
+                worker=worker_name(),
+                heartbeat_at=now(),
+                attempts=JobStep.attempts + 1,
+                started_at=func.coalesce(JobStep.started_at, now()),
+            )
+        ).rowcount
+        if not claimed:
+            return None
+        step = session.get(JobStep, step_id)
+        job = session.get(Job, step.job_id)
+        if job.cancel_requested or job.state in FINAL_STATES:
+            step.state = "cancelled"
+            finish_if_cancelled(session, job)
+            return None
+        if job.state == "queued":
+            job.state, job.started_at = "running", job.started_at or now()
+            add_event(session, job.id, "state", {"state": "running"})
+        job.attempts = max(job.attempts, step.attempts)
+        add_event(
+            session,
+            job.id,
+            "log",
+            {"level": "info", "message": f"step {step.key} attempt {step.attempts} on {worker_name()}"},
+            step=step.key,
+        )
+        return step.job_id, step.key, step.attempts
+
+
+def finish_if_cancelled(session: Session, job: Job) -> None:
+    running = session.scalar(select(func.count()).where(JobStep.job_id == job.id, JobStep.state == "running"))
+    if running == 0 and job.state not in FINAL_STATES:
+        session.execute(
+            update(JobStep)
+            .where(JobStep.job_id == job.id, JobStep.state == "queued")
+            .values(state="cancelled")
+        )
+        job.state, job.finished_at, job.stage = "cancelled", now(), "cancelled"
+        add_event(session, job.id, "state", {"state": "cancelled"})
+
+
+def fail_job(job_id: int, step_key: str, attempt: int, message: str, log: str | None = None) -> None:
+    with session_scope() as session:
+        session.execute(
+            update(JobStep)
+            .where(JobStep.job_id == job_id, JobStep.key == step_key, JobStep.attempts == attempt)
+            .values(state="failed", error=message, finished_at=now())
+        )
+        job = session.get(Job, job_id)
+        if log:
+            add_event(session, job_id, "log", {"level": "error", "message": log[-4000:]}, step=step_key)
+        if job.state not in FINAL_STATES:
+            job.state, job.error, job.finished_at, job.stage = "failed", message, now(), "failed"
+            session.execute(
+                update(JobStep)
+                .where(JobStep.job_id == job_id, JobStep.state == "queued")
+                .values(state="cancelled")
+            )
+            add_event(session, job_id, "state", {"state": "failed", "error": message})
+
+
+def materialize(
+    session: Session, store: BlobStore, job: Job, kind_name: str, work_dir: Path
+) -> tuple[dict[int, Path], Path | None]:
+    """Copy the job's input files (and a source job's artifacts) out of blob storage."""
+    kind = KINDS[kind_name]
+    params = kind.validate(job.params)
+    inputs: dict[int, Path] = {}
+    for file_id in kind.file_ids(params):
+        row = session.get(File, file_id)
+        inputs[file_id] = store.copy_to(row.sha256, work_dir / "inputs" / f"{file_id}-{row.name}")
+    source_dir = None
+    source_job = job.params.get("source_job")
+    if source_job is not None:
+        source_dir = work_dir / "source"
+        for artifact in session.scalars(select(Artifact).where(Artifact.job_id == int(source_job))):
+            store.copy_to(artifact.sha256, source_dir / artifact.name)
+    return inputs, source_dir
+
+
+def store_outputs(
+    run: StepRun, store: BlobStore, out_dir: Path, fan_out: bool, summary: dict[str, Any]
+) -> bool:
+    """Record the step's outputs and completion atomically; False when the step is no longer ours."""
+    import mimetypes
+
+    files = sorted(p for p in out_dir.rglob("*") if p.is_file())
+    stored = [(path, *store.put_file(path)) for path in files]
+    with session_scope() as session:
+        owned = session.execute(
+            update(JobStep)
+            .where(
+                JobStep.id == run.step_id,
+                JobStep.worker == run.worker,
+                JobStep.attempts == run.attempt,
+                JobStep.state == "running",
+            )
+            .values(state="done", summary=summary, finished_at=now())
+        ).rowcount
+        if not owned:
+            session.rollback()
+            return False
+        for path, sha256, size in stored:
+            if session.get(Blob, sha256) is None:
+                session.add(Blob(sha256=sha256, size_bytes=size))
+                session.flush()
+            relative = path.relative_to(out_dir).as_posix()
+            name = f"{run.key}/{relative}" if fan_out else relative
+            existing = session.scalar(
+                select(Artifact).where(Artifact.job_id == run.job_id, Artifact.name == name)
+            )
+            if existing is not None:
+                session.delete(existing)
+                session.flush()
+            session.add(
+                Artifact(
+                    job_id=run.job_id,
+                    name=name,
+                    sha256=sha256,
+                    size_bytes=size,
+                    content_type=mimetypes.guess_type(name)[0] or "application/octet-stream",
+                )
+            )
+        done = session.scalar(
+            select(func.count()).where(JobStep.job_id == run.job_id, JobStep.state == "done")
+        )
+        job = session.get(Job, run.job_id)
+        job.steps_done = done
+        add_event(
+            session, run.job_id, "log", {"level": "info", "message": f"step {run.key} done"}, step=run.key
+        )
+        if done == job.steps_total and job.state not in FINAL_STATES:
+            complete(session, job, fan_out)
+    return True
+
+
+def complete(session: Session, job: Job, fan_out: bool) -> None:
+    steps = session.scalars(select(JobStep).where(JobStep.job_id == job.id).order_by(JobStep.id)).all()
+    job.summary = {"poses": {s.key: s.summary for s in steps}} if fan_out else (steps[0].summary or {})
+    job.state, job.finished_at, job.stage, job.eta_s = "succeeded", now(), "done", 0.0
+    add_event(session, job.id, "state", {"state": "succeeded"})
+
+
+@app.task(name=RUN_STEP, bind=True, acks_late=True, reject_on_worker_lost=True, max_retries=5)
+def run_step(self: Any, step_id: int) -> None:
+    """Run one job step to completion (idempotent on `step_id`)."""
+    settings = get_settings()
+    try:
+        claimed = claim(step_id)
+    except TRANSIENT as error:
+        raise self.retry(exc=error, countdown=min(60, 2**self.request.retries)) from error
+    if claimed is None:
+        return
+    job_id, key, attempt = claimed
+    run = StepRun(step_id, job_id, key, attempt)
+    beat = threading.Thread(target=run.heartbeat, name=f"heartbeat-{step_id}", daemon=True)
+    beat.start()
+    work_dir = settings.scratch_dir / str(job_id) / key
+    try:
+        with session_scope() as session:
+            job = session.get(Job, job_id)
+            step = session.get(JobStep, step_id)
+            kind = KINDS[job.kind]
+            params, args = dict(job.params), dict(step.args)
+            shutil.rmtree(work_dir, ignore_errors=True)  # never store a previous attempt's partial outputs
+            store = BlobStore(settings.blob_dir)
+            inputs, source_dir = materialize(session, store, job, job.kind, work_dir)
+        out_dir = work_dir / "out"
+        out_dir.mkdir(parents=True)
+        function = kind.load()
+        context = StepContext(
+            params=params,
+            args=args,
+            inputs=inputs,
+            source_dir=source_dir,
+            work_dir=work_dir,
+            out_dir=out_dir,
+            checkpoint_dir=settings.checkpoint_dir / str(job_id) / key,
+            callback=run.callback,
+        )
+        summary = summary_json(kind.run(function, context))
+        run.done.set()
+        if store_outputs(run, store, out_dir, kind.fan_out, summary):
+            shutil.rmtree(work_dir, ignore_errors=True)
+    except Cancelled:
+        run.done.set()
+        if not run.lost.is_set():
+            with session_scope() as session:
+                session.execute(
+                    update(JobStep)
+                    .where(JobStep.id == step_id, JobStep.attempts == attempt)
+                    .values(state="cancelled", finished_at=now())
+                )
+                finish_if_cancelled(session, session.get(Job, job_id))
+    except (InputError, EngineUnavailable) as error:
+        run.done.set()
+        fail_job(job_id, key, attempt, f"{key}: {error}")
+    except TRANSIENT as error:
+        run.done.set()
+        with session_scope() as session:
+            session.execute(
+                update(JobStep)
+                .where(JobStep.id == step_id, JobStep.attempts == attempt)
+                .values(state="queued", enqueued_at=now())
+            )
+        raise self.retry(exc=error, countdown=min(60, 2**self.request.retries)) from error
+    except Exception as error:
+        run.done.set()
+        fail_job(
+            job_id,
+            key,
+            attempt,
+            f"{key}: internal error: {type(error).__name__}: {error}",
+            log=traceback.format_exc(),
+        )
+    finally:
+        run.done.set()
+
+
+def recover() -> list[int]:
+    """Requeue steps whose worker went silent, and steps whose message was lost; returns their ids."""
+    settings = get_settings()
+    stale = now() - timedelta(seconds=settings.stale_after_s)
+    lost_message = now() - timedelta(seconds=settings.lost_message_after_s)
+    with session_scope() as session:
+        orphans = session.scalars(
+            select(JobStep.id)
+            .join(Job, Job.id == JobStep.job_id)
+            .where(
+                Job.state.not_in(FINAL_STATES),
+                or_(
+                    (JobStep.state == "running") & (JobStep.heartbeat_at < stale),
+                    (JobStep.state == "queued") & (JobStep.enqueued_at < lost_message),
+                ),
+            )
+        ).all()
+        for step_id in orphans:
+            session.execute(
+                update(JobStep)
+                .where(JobStep.id == step_id, JobStep.state == "running", JobStep.heartbeat_at < stale)
+                .values(state="queued")
+            )
+            add_event(
+                session,
+                session.get(JobStep, step_id).job_id,
+                "log",
+                {"level": "warning", "message": f"step {step_id} requeued by {worker_name()}"},
+            )
+    enqueue_steps(list(orphans))
+    return list(orphans)

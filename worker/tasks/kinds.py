@@ -1,0 +1,360 @@
+"""The job kinds: which engine entry point each wraps, its parameters, and how it splits into steps.
+
+Each kind names one function of docs/engine-api.md ("Entry points"), imported lazily so that the
+service runs (and says `engine_unavailable`) while an engine package is still missing. A kind's
+`plan` turns validated parameters into steps — one per pose for fan-out kinds, which the workers run
+in parallel — and its `run` calls the engine for one step with local input paths, an output directory,
+a progress callback and, where the engine supports it, a checkpoint directory.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import json
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from worker.engine.errors import InputError
+from worker.engine.progress import ProgressCallback
+
+# Ids are 32-bit in the database; a larger number can only be a typo and must not reach SQL.
+DbId = Annotated[int, Field(ge=1, le=2**31 - 1)]
+
+
+class Params(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SimulateParams(Params):
+    problem: DbId
+    poses: list[str] | None = None
+
+
+class MeshParams(Params):
+    bundle: DbId
+
+
+class FitMaterialParams(Params):
+    samples: list[DbId] = Field(min_length=1)
+    test: str = "auto"
+    specimen: dict[str, Any] | None = None
+    strain_range: tuple[float, float] = (-0.2, 0.5)
+    poisson_ratio: float | None = None
+    mesh_scale: float = Field(default=1.0, gt=0.1, le=10.0)
+
+
+class PoseSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.-]+$")
+    actuation: list[float] | None = None
+    target: str | None = None
+
+
+class SimulatePoseParams(Params):
+    bundle: DbId
+    poses: list[PoseSpec] = Field(min_length=1)
+
+
+class FitActuationParams(Params):
+    bundle: DbId
+    targets: list[str] = Field(min_length=1)
+
+
+class OptimizeParams(Params):
+    bundle: DbId
+    method: Literal["adjoint", "finite-difference", "fd"] = "adjoint"
+    what: str = "both"
+    poses: list[str] | None = None
+
+
+class ErrorsParams(Params):
+    a: DbId
+    b: DbId
+    align: bool = False
+
+
+class MoldParams(Params):
+    bundle: DbId | None = None
+    source_job: DbId | None = None
+    parts: int = Field(default=6, ge=1, le=32)
+
+
+@dataclass
+class StepContext:
+    """Everything one step's engine call needs, all local: no database, no Redis."""
+
+    params: dict[str, Any]
+    args: dict[str, Any]
+    inputs: dict[int, Path]
+    source_dir: Path | None
+    work_dir: Path
+    out_dir: Path
+    checkpoint_dir: Path
+    callback: ProgressCallback
+
+
+@dataclass
+class JobKind:
+    name: str
+    module: str
+    function: str
+    params_model: type[Params]
+    file_fields: dict[str, str]
+    plan: Callable[[Params, dict[int, dict[str, Any]]], list[tuple[str, dict[str, Any]]]]
+    run: Callable[[Callable[..., dict[str, Any]], StepContext], dict[str, Any]]
+    fan_out: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def engine(self) -> str:
+        return f"worker.engine.{self.module}.{self.function}"
+
+    def load(self) -> Callable[..., dict[str, Any]]:
+        """The engine function; raises `EngineUnavailable` when it cannot be imported."""
+        try:
+            module = importlib.import_module(f"worker.engine.{self.module}")
+            return getattr(module, self.function)
+        except Exception as error:  # an engine package being written may fail in any way on import
+            raise EngineUnavailable(
+                f"job kind {self.name!r} needs {self.engine}, which this installation cannot import "
+                f"({type(error).__name__}: {str(error)[:200]})"
+            ) from error
+
+    def validate(self, params: dict[str, Any]) -> Params:
+        try:
+            return self.params_model.model_validate(params)
+        except ValidationError as error:
+            first = error.errors()[0]
+            where = ".".join(str(part) for part in first["loc"]) or "params"
+            raise InputError(f"{self.name} params.{where}: {first['msg']}") from error
+
+    def file_ids(self, params: Params) -> dict[int, str]:
+        """Every file id the parameters reference, with the file kind it must have."""
+        wanted: dict[int, str] = {}
+        for field_name, file_kind in self.file_fields.items():
+            value = getattr(params, field_name)
+            for file_id in value if isinstance(value, list) else [value]:
+                if file_id is not None:
+                    wanted[int(file_id)] = file_kind
+        return wanted
+
+
+class EngineUnavailable(Exception):
+    """The engine function a job kind wraps is not importable in this installation."""
+
+
+def _call(
+    function: Callable[..., dict[str, Any]], ctx: StepContext, *args: Any, **kwargs: Any
+) -> dict[str, Any]:
+    """Call an engine entry point, passing `callback`/`checkpoint_dir` only where it accepts them."""
+    accepted = inspect.signature(function).parameters
+    if "callback" in accepted:
+        kwargs["callback"] = ctx.callback
+    if "checkpoint_dir" in accepted:
+        ctx.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        kwargs["checkpoint_dir"] = str(ctx.checkpoint_dir)
+    summary = function(*args, **kwargs)
+    return summary if isinstance(summary, dict) else {"result": summary}
+
+
+def _single(_params: Params, _meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    return [("main", {})]
+
+
+# --- simulate: one PROBLEM.json, or a zip of several (one per pose) -------------------------------
+
+
+def problem_names(path: Path) -> list[str]:
+    """The PROBLEM.json members of an uploaded problem file (validated at upload)."""
+    if path.suffix == ".json":
+        return [path.name]
+    with zipfile.ZipFile(path) as archive:
+        return sorted(n for n in archive.namelist() if n.endswith(".json") and "/" not in n)
+
+
+def _plan_simulate(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    assert isinstance(params, SimulateParams)
+    available = meta[params.problem]["problems"]
+    chosen = params.poses or available
+    unknown = sorted(set(chosen) - set(available))
+    if unknown:
+        raise InputError(f"simulate params.poses: {unknown} not in the problem file (has {available})")
+    return [(Path(name).stem, {"problem_json": name}) for name in chosen]
+
+
+def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    source = ctx.inputs[ctx.params["problem"]]
+    problem_dir = ctx.work_dir / "problem"
+    if source.suffix == ".zip":
+        with zipfile.ZipFile(source) as archive:
+            archive.extractall(problem_dir)
+    else:
+        problem_dir.mkdir(parents=True, exist_ok=True)
+        (problem_dir / source.name).write_bytes(source.read_bytes())
+    return _call(function, ctx, str(problem_dir / ctx.args["problem_json"]), str(ctx.out_dir))
+
+
+# --- bundle-based kinds ---------------------------------------------------------------------------
+
+
+def _run_mesh(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    return _call(function, ctx, str(ctx.inputs[ctx.params["bundle"]]), str(ctx.out_dir))
+
+
+def _run_fit_material(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    p = ctx.params
+    paths = [str(ctx.inputs[file_id]) for file_id in p["samples"]]
+    return _call(
+        function,
+        ctx,
+        paths,
+        str(ctx.out_dir),
+        test=p.get("test", "auto"),
+        specimen=p.get("specimen"),
+        strain_range=tuple(p.get("strain_range") or (-0.2, 0.5)),
+        poisson_ratio=p.get("poisson_ratio"),
+        **({"mesh_scale": p["mesh_scale"]} if "mesh_scale" in inspect.signature(function).parameters else {}),
+    )
+
+
+def _plan_poses(params: Params, _meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    assert isinstance(params, SimulatePoseParams)
+    names = [pose.name for pose in params.poses]
+    if len(set(names)) != len(names):
+        raise InputError("simulate-pose params.poses: pose names must be unique")
+    return [(pose.name, pose.model_dump()) for pose in params.poses]
+
+
+def _run_pose(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    return _call(
+        function,
+        ctx,
+        str(ctx.inputs[ctx.params["bundle"]]),
+        str(ctx.out_dir),
+        actuation=ctx.args.get("actuation"),
+        target=ctx.args.get("target"),
+    )
+
+
+def _plan_targets(params: Params, _meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    assert isinstance(params, FitActuationParams)
+    if len(set(params.targets)) != len(params.targets):
+        raise InputError("fit-actuation params.targets: target names must be unique")
+    return [(name, {"target": name}) for name in params.targets]
+
+
+def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    p = ctx.params
+    return _call(
+        function,
+        ctx,
+        str(ctx.inputs[p["bundle"]]),
+        str(ctx.out_dir),
+        method=p.get("method", "adjoint"),
+        what=p.get("what", "both"),
+        poses=p.get("poses"),
+    )
+
+
+def _run_errors(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    p = ctx.params
+    return _call(
+        function,
+        ctx,
+        str(ctx.inputs[p["a"]]),
+        str(ctx.inputs[p["b"]]),
+        str(ctx.out_dir),
+        align=bool(p.get("align", False)),
+    )
+
+
+def _run_mold(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    p = ctx.params
+    if p.get("source_job") is not None:
+        if ctx.source_dir is None:
+            raise InputError("mold: the source job has no results")
+        source = ctx.source_dir
+    elif p.get("bundle") is not None:
+        source = ctx.inputs[p["bundle"]]
+    else:
+        raise InputError("mold params: give either 'bundle' or 'source_job'")
+    return _call(function, ctx, str(source), str(ctx.out_dir), parts=int(p.get("parts", 6)))
+
+
+KINDS: dict[str, JobKind] = {
+    kind.name: kind
+    for kind in [
+        JobKind(
+            "simulate",
+            "simulate",
+            "simulate_problem",
+            SimulateParams,
+            {"problem": "problem"},
+            _plan_simulate,
+            _run_simulate,
+            fan_out=True,
+        ),
+        JobKind("mesh", "bundle", "mesh_bundle", MeshParams, {"bundle": "bundle"}, _single, _run_mesh),
+        JobKind(
+            "fit-material",
+            "materials",
+            "fit_material_files",
+            FitMaterialParams,
+            {"samples": "material"},
+            _single,
+            _run_fit_material,
+        ),
+        JobKind(
+            "simulate-pose",
+            "head",
+            "simulate_pose",
+            SimulatePoseParams,
+            {"bundle": "bundle"},
+            _plan_poses,
+            _run_pose,
+            fan_out=True,
+        ),
+        JobKind(
+            "fit-actuation",
+            "head",
+            "simulate_pose",
+            FitActuationParams,
+            {"bundle": "bundle"},
+            _plan_targets,
+            _run_pose,
+            fan_out=True,
+        ),
+        JobKind(
+            "optimize",
+            "design",
+            "optimize_bundle",
+            OptimizeParams,
+            {"bundle": "bundle"},
+            _single,
+            _run_optimize,
+        ),
+        JobKind(
+            "errors",
+            "evaluate",
+            "error_map_files",
+            ErrorsParams,
+            {"a": "scan", "b": "scan"},
+            _single,
+            _run_errors,
+        ),
+        JobKind("mold", "fabrication", "make_mold", MoldParams, {"bundle": "bundle"}, _single, _run_mold),
+    ]
+}
+
+
+def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
+    """A summary made JSON-safe (numpy scalars, paths) for the database."""
+    return json.loads(
+        json.dumps(summary, default=lambda value: value.item() if hasattr(value, "item") else str(value))
+    )
