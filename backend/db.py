@@ -38,10 +38,13 @@ def get_engine(settings: Settings | None = None) -> Engine:
     if key not in _engines:
         if url.startswith("sqlite"):
             Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-            engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+            # The pool must cover FastAPI's thread pool (40), or concurrent requests queue for a connection.
+            engine = create_engine(
+                url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=20, max_overflow=30
+            )
             event.listen(engine, "connect", _sqlite_pragmas)
         else:
-            engine = create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20)
+            engine = create_engine(url, pool_pre_ping=True, pool_size=20, max_overflow=30)
         _engines[key] = engine
     return _engines[key]
 

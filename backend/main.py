@@ -70,7 +70,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             for status, code in [(401, "unauthorized"), (404, "not_found"), (422, "validation_error")]
         },
     )
-    app.dependency_overrides[get_settings] = lambda: settings
+
+    async def these_settings() -> Settings:
+        return settings
+
+    app.dependency_overrides[get_settings] = these_settings
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(_request: Request, error: StarletteHTTPException) -> JSONResponse:

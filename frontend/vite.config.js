@@ -5,6 +5,7 @@ import { defineConfig } from 'vite';
 export default defineConfig({
   base: './',
   build: { outDir: 'dist', emptyOutDir: true, chunkSizeWarningLimit: 1024 },
-  server: { port: 5173 },
+  // `npx vite` during development: the API (make serve) answers under /api on the same origin.
+  server: { port: 5173, proxy: { '/api': process.env.FACECLONING_API_URL || 'http://127.0.0.1:8000' } },
   test: { include: ['tests/unit/**/*.test.js'], environment: 'node' },
 });

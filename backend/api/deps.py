@@ -7,7 +7,7 @@ someone else's resource, exactly as for a missing one, so ids reveal nothing.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Query, Request
@@ -24,8 +24,12 @@ PathId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
+# The cheap dependencies are `async def` on purpose: FastAPI runs every sync dependency in its thread
+# pool, and those hops, not the queries, dominated a request's cost under load. The token lookup is one
+# indexed query, done on the event loop.
 
-def get_session(settings: SettingsDep) -> Iterator[Session]:
+
+async def get_session(settings: SettingsDep) -> AsyncIterator[Session]:
     session = session_factory(settings)()
     try:
         yield session
@@ -75,7 +79,7 @@ def _bearer(request: Request) -> str | None:
     return token.strip() or None
 
 
-def get_current_user(request: Request, session: SessionDep, settings: SettingsDep) -> User:
+async def get_current_user(request: Request, session: SessionDep, settings: SettingsDep) -> User:
     return _user_for(session, settings, _bearer(request))
 
 
@@ -92,7 +96,7 @@ CurrentUser = Annotated[User, Depends(get_current_user)]
 StreamUser = Annotated[User, Depends(get_stream_user)]
 
 
-def get_admin(user: CurrentUser) -> User:
+async def get_admin(user: CurrentUser) -> User:
     if not user.is_admin:
         raise ApiError(403, "forbidden", "this needs an admin account")
     return user

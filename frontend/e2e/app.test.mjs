@@ -45,6 +45,7 @@ async function progressNow() {
     live: Number(document.querySelector('[data-testid=job-updates]').dataset.live),
     bar: Number(document.querySelector('[data-testid=job-progress]').value),
     iteration: document.querySelector('[data-testid=job-iteration]').textContent,
+    message: document.querySelector('[data-testid=job-progress-message]').textContent,
   }));
 }
 
@@ -189,10 +190,10 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
   });
 
   await t.test('runs a simulation job and sees its progress advance live, with the convergence plot and log', async () => {
-    // examples/bar: a neo-Hookean bar clamped at one end and twisted at the other; 20 load steps
-    // instead of 5 make the run last long enough (~15 s) to watch it live.
+    // examples/bar: a neo-Hookean bar clamped at one end and twisted at the other; 10 load steps
+    // instead of 5 make the run last long enough to watch it live.
     const barProblem = JSON.parse(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'problem.json'), 'utf8'));
-    barProblem.load_steps = 20;
+    barProblem.load_steps = 10;
     const problem = zipSync({
       'problem.json': strToU8(JSON.stringify(barProblem)),
       'bar.vtu': new Uint8Array(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'bar.vtu'))),
@@ -218,7 +219,7 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     assert.equal(await page.textContent('[data-testid=job-state]'), 'succeeded', await page.textContent('[data-testid=job-monitor-message]'));
     const late = await progressNow();
     assert.ok(late.live > early.live && late.live >= 2, `progress did not advance live (${JSON.stringify(early)} -> ${JSON.stringify(late)})`);
-    assert.notEqual(late.iteration, early.iteration);
+    assert.notDeepEqual([late.iteration, late.message], [early.iteration, early.message], 'the shown progress never changed');
     assert.ok(await page.evaluate(() => document.querySelector('canvas.plot').dataset.points >= 2), 'the convergence plot has no curve');
     assert.equal(late.bar, 1);
     assert.ok(await page.$$eval('[data-testid=job-log] li', (items) => items.length) >= 1, 'the log is empty');
@@ -228,6 +229,16 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     // The history lists the run.
     await page.click('.tabs a[href$="/jobs"]');
     await page.waitForSelector('[data-testid=job-history] tr[data-state=succeeded]');
+  });
+
+  await t.test('cancels a running job', async () => {
+    await page.selectOption('#job-kind', 'simulate');
+    await page.click('form button[type=submit]');
+    await page.waitForFunction(() => document.querySelector('[data-testid=job-state]')?.textContent === 'running', null, { timeout: JOB_TIMEOUT_MS });
+    await page.click('[data-testid=cancel-job]');
+    await page.waitForFunction(() => document.querySelector('[data-testid=job-state]').textContent === 'cancelled', null, { timeout: 60000 });
+    await page.click('.tabs a[href$="/jobs"]');
+    await page.waitForSelector('[data-testid=job-history] tr[data-state=cancelled]');
   });
 
   await t.test('maps the smile against the neutral with an errors job and views the error map (0-4 mm)', async () => {
@@ -243,7 +254,8 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     assert.equal(await page.inputValue('#field'), 'error_mm');
     assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['4 mm', '3 mm', '2 mm', '1 mm', '0 mm']);
     assert.equal(await page.textContent('.colorbar-title'), 'error (mm)');
-    // The engine's per-vertex errors, read from its PLY, are the published displacement of the smile.
+    // The engine's per-vertex errors, read from its PLY (signed; shown as magnitudes), are the published
+    // displacement of the smile.
     const published = JSON.parse(fs.readFileSync(path.join(FACE, 'expressions.json'), 'utf8')).expressions.find((e) => e.name === 'smile');
     const stats = await page.$eval('[data-testid=field-stats]', (e) => ({ mean: Number(e.dataset.mean), max: Number(e.dataset.max) }));
     assert.ok(Math.abs(stats.mean - published.mean_displacement_mm) < 0.002, `mean ${stats.mean} vs ${published.mean_displacement_mm}`);

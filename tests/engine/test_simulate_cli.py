@@ -52,13 +52,27 @@ def test_console_script_writes_result_and_summary(tmp_path):
     problem = _write_problem(tmp_path)
     out = tmp_path / "out"
     script = Path(sys.executable).with_name("facecloning")
-    completed = subprocess.run([str(script), "simulate", str(problem), "--out", str(out)],
-                               capture_output=True, text=True, timeout=300)
+    completed = subprocess.run(
+        [str(script), "simulate", str(problem), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert completed.returncode == 0, completed.stderr
     assert str(out) in completed.stdout
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("converged", "newton_iterations", "load_steps", "residual_norm_n", "energy_j",
-                "reaction_forces_n", "wall_seconds", "tetrahedra", "nodes", "linear_solver"):
+    for key in (
+        "converged",
+        "newton_iterations",
+        "load_steps",
+        "residual_norm_n",
+        "energy_j",
+        "reaction_forces_n",
+        "wall_seconds",
+        "tetrahedra",
+        "nodes",
+        "linear_solver",
+    ):
         assert key in summary
     assert summary["converged"] is True and summary["load_steps"] == 3
     assert summary["tetrahedra"] == 24 and summary["nodes"] == 20
@@ -92,8 +106,12 @@ BAD_INPUTS = {
     "missing mesh file": ({"mesh": "nowhere.vtu"}, "mesh file not found"),
     "node out of range": ({"constraints": [{"nodes": [0, 99], "displacement_mm": [0, 0, 0]}]}, "node 99"),
     "node in two constraints": (
-        {"constraints": [{"nodes": [0, 1], "displacement_mm": [0, 0, 0]},
-                         {"nodes": [1], "displacement_mm": [None, 1.0, None]}]},
+        {
+            "constraints": [
+                {"nodes": [0, 1], "displacement_mm": [0, 0, 0]},
+                {"nodes": [1], "displacement_mm": [None, 1.0, None]},
+            ]
+        },
         "node 1 is in constraint 0 and constraint 1",
     ),
     "NaN in a number": ({"density_kg_m3": math.nan}, "NaN"),
@@ -104,7 +122,11 @@ BAD_INPUTS = {
     "E negative": ({"material": {"youngs_modulus_pa": -5, "poisson_ratio": 0.3}}, "youngs_modulus_pa"),
     "density without gravity": ({"gravity_m_s2": None}, "together"),
     "non-rigid transform": (
-        {"constraints": [{"nodes": [0], "transform": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}]},
+        {
+            "constraints": [
+                {"nodes": [0], "transform": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}
+            ]
+        },
         "rigid",
     ),
     "two kinds in one constraint": (
@@ -153,7 +175,10 @@ def test_non_convergence_exits_1_and_writes_summary(tmp_path, capsys):
     X = mesh.points_mm
     impossible = [  # the far face pushed through the clamped one: no equilibrium without inversion
         {"nodes": np.flatnonzero(X[:, 0] == 0).tolist(), "displacement_mm": [0, 0, 0]},
-        {"nodes": np.flatnonzero(np.isclose(X[:, 0], LENGTH)).tolist(), "displacement_mm": [-1.5 * LENGTH, 0, 0]},
+        {
+            "nodes": np.flatnonzero(np.isclose(X[:, 0], LENGTH)).tolist(),
+            "displacement_mm": [-1.5 * LENGTH, 0, 0],
+        },
     ]
     problem = _write_problem(tmp_path, constraints=impossible, load_steps=1)
     out = tmp_path / "out"

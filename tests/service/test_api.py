@@ -7,7 +7,7 @@ from pathlib import Path
 
 import httpx
 
-from tests.service.conftest import Stack
+from tests.service.stack import Stack
 
 CUBE_OBJ = b"""v 0 0 0
 v 10 0 0

@@ -5,6 +5,7 @@ artifact present exactly once. Each runs on SQLite and on PostgreSQL."""
 
 from __future__ import annotations
 
+import io
 import json
 import time
 from collections import Counter
@@ -14,8 +15,8 @@ import meshio
 import numpy as np
 import pytest
 
-from tests.service.conftest import Stack, wait_for
 from tests.service.problems import bar_poses_zip
+from tests.service.stack import Stack, wait_for
 from worker.tasks.kinds import JobKind, MeshParams, _run_mesh, _single
 
 pytestmark = pytest.mark.integration
@@ -237,3 +238,56 @@ def test_a_kind_whose_engine_module_is_missing_is_unavailable() -> None:
     )
     with pytest.raises(EngineUnavailable, match="worker.engine.no_such_package.no_function"):
         kind.load()
+
+
+def test_error_map_job_recovers_known_displacement(stack: Stack, user: httpx.Client) -> None:
+    """A single-step kind: B is A with one vertex moved 3 mm, so the map's maximum must be 3 mm."""
+    scan_a = b"v 0 0 0\nv 10 0 0\nv 0 10 0\nv 0 0 10\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+    scan_b = scan_a.replace(b"v 0 0 10", b"v 0 0 13")
+    project = user.post("/api/projects", json={"name": "errors"}).json()
+    ids = []
+    for name, body in (("a.obj", scan_a), ("b.obj", scan_b)):
+        response = user.post(
+            f"/api/projects/{project['id']}/files",
+            params={"kind": "scan", "name": name},
+            content=body,
+            headers={"Content-Type": "model/obj"},
+        )
+        ids.append(response.json()["id"])
+    kinds = {k["kind"]: k["available"] for k in user.get("/api/kinds").json()}
+    assert kinds["errors"], "worker.engine.evaluate.error_map_files is part of this build"
+    job = user.post(
+        f"/api/projects/{project['id']}/jobs", json={"kind": "errors", "params": {"a": ids[0], "b": ids[1]}}
+    ).json()
+    final = wait_state(user, job["id"], ("succeeded", "failed", "cancelled"))
+    assert final["state"] == "succeeded", final["error"]
+    assert final["summary"]["max_mm"] == pytest.approx(3.0)
+    names = {a["name"] for a in user.get(f"/api/jobs/{job['id']}/artifacts").json()}
+    assert {"errors.json", "errors.ply", "errors.png"} <= names
+
+
+def test_a_failed_job_records_why(stack: Stack, user: httpx.Client) -> None:
+    """The engine refuses ν = 0.5 (InputError): the job fails with that reason, and keeps no artifact."""
+    import zipfile
+
+    source = zipfile.ZipFile(io.BytesIO(bar_poses_zip(1)))
+    problem = json.loads(source.read("pose_0.json"))
+    problem["material"]["poisson_ratio"] = 0.5
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr("bar.vtu", source.read("bar.vtu"))
+        archive.writestr("pose_0.json", json.dumps(problem))
+    project = user.post("/api/projects", json={"name": "fails"}).json()
+    upload = user.post(
+        f"/api/projects/{project['id']}/files",
+        params={"kind": "problem", "name": "bad.zip"},
+        content=buffer.getvalue(),
+        headers={"Content-Type": "application/zip"},
+    ).json()
+    job = user.post(
+        f"/api/projects/{project['id']}/jobs", json={"kind": "simulate", "params": {"problem": upload["id"]}}
+    ).json()
+    final = wait_state(user, job["id"], ("succeeded", "failed", "cancelled"))
+    assert final["state"] == "failed"
+    assert final["error"].startswith("pose_0: ") and "poisson" in final["error"].lower()
+    assert user.get(f"/api/jobs/{job['id']}/artifacts").json() == []

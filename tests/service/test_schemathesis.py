@@ -7,17 +7,33 @@ import subprocess
 
 import pytest
 
-from tests.service.conftest import BIN, REPO, Stack
+from tests.service.stack import BIN, REPO, Stack
 
 
 @pytest.mark.parametrize("stack", ["sqlite"], indirect=True)
 def test_schemathesis_finds_no_server_error(stack: Stack) -> None:
     token = stack.new_user()
     result = subprocess.run(
-        [str(BIN / "schemathesis"), "run", f"{stack.url}/api/openapi.json", "-H", f"Authorization: Bearer {token}",
-         "--checks", "not_a_server_error", "--max-examples", "5", "--seed", "7", "--request-timeout", "20",
-         "--no-color"],
-        cwd=REPO, capture_output=True, text=True, timeout=200,
+        [
+            str(BIN / "schemathesis"),
+            "run",
+            f"{stack.url}/api/openapi.json",
+            "-H",
+            f"Authorization: Bearer {token}",
+            "--checks",
+            "not_a_server_error",
+            "--max-examples",
+            "5",
+            "--seed",
+            "7",
+            "--request-timeout",
+            "20",
+            "--no-color",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=200,
     )
     tail = result.stdout[-4000:]
     assert result.returncode == 0, tail

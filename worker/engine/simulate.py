@@ -52,7 +52,9 @@ def _load_problem(problem_path: Path) -> dict[str, Any]:
         raise InputError(f"{problem_path.name} must hold a JSON object")
     unknown = sorted(set(problem) - TOP_KEYS)
     if unknown:
-        raise InputError(f"unknown key {unknown[0]!r} in {problem_path.name} (allowed: {', '.join(sorted(TOP_KEYS))})")
+        raise InputError(
+            f"unknown key {unknown[0]!r} in {problem_path.name} (allowed: {', '.join(sorted(TOP_KEYS))})"
+        )
     for key in ("mesh", "material", "constraints"):
         if key not in problem:
             raise InputError(f"{problem_path.name} lacks the required key {key!r}")
@@ -70,8 +72,10 @@ def _material(spec: Any):
     missing = sorted(MATERIAL_KEYS - set(spec))
     if missing:
         raise InputError(f"material lacks {missing[0]!r}")
-    return NeoHookean(_number(spec["youngs_modulus_pa"], "youngs_modulus_pa"),
-                      _number(spec["poisson_ratio"], "poisson_ratio"))
+    return NeoHookean(
+        _number(spec["youngs_modulus_pa"], "youngs_modulus_pa"),
+        _number(spec["poisson_ratio"], "poisson_ratio"),
+    )
 
 
 def _constraints(spec: Any) -> list:
@@ -89,7 +93,8 @@ def _constraints(spec: Any) -> list:
         kinds = [key for key in CONSTRAINT_KINDS if key in item]
         if "nodes" not in item or len(kinds) != 1:
             raise InputError(
-                f"constraint {index} needs 'nodes' and exactly one of transform, displacement_mm, positions_mm"
+                f"constraint {index} needs 'nodes' and exactly one of "
+                "transform, displacement_mm, positions_mm"
             )
         try:
             constraints.append(getattr(Dirichlet, CONSTRAINT_KINDS[kinds[0]])(item["nodes"], item[kinds[0]]))
@@ -136,7 +141,8 @@ def simulate_problem(
     meshio.write(
         out / "result.vtu",
         meshio.Mesh(
-            mesh.points_mm, [("tetra", mesh.tets)],
+            mesh.points_mm,
+            [("tetra", mesh.tets)],
             point_data={"displacement_mm": displacement},
             cell_data={"J": [body.element_J(result.x_mm)]},
         ),

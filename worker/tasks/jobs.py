@@ -67,9 +67,15 @@ def enqueue_steps(step_ids: list[int]) -> None:
             session.execute(
                 update(JobStep).where(JobStep.id == step_id).values(task_id=task_id, enqueued_at=now())
             )
-    group(
-        app.signature(RUN_STEP, args=[step_id], task_id=task_id) for step_id, task_id in task_ids.items()
-    ).apply_async()
+    try:
+        group(
+            app.signature(RUN_STEP, args=[step_id], task_id=task_id) for step_id, task_id in task_ids.items()
+        ).apply_async()
+    except Exception:
+        # Not sent: mark the steps unsent, so the next recovery round sends them.
+        with session_scope() as session:
+            session.execute(update(JobStep).where(JobStep.id.in_(step_ids)).values(enqueued_at=None))
+        raise
 
 
 class StepRun:
@@ -403,7 +409,11 @@ def recover() -> list[int]:
                 Job.state.not_in(FINAL_STATES),
                 or_(
                     (JobStep.state == "running") & (JobStep.heartbeat_at < stale),
-                    (JobStep.state == "queued") & (JobStep.enqueued_at < lost_message),
+                    (JobStep.state == "queued")
+                    & (
+                        (JobStep.enqueued_at.is_(None) & (Job.created_at < stale))
+                        | (JobStep.enqueued_at < lost_message)
+                    ),
                 ),
             )
         ).all()

@@ -54,7 +54,7 @@ def list_job_kinds(_user: CurrentUser) -> list[JobKindOut]:
 
 @router.post("/projects/{project_id}/jobs", operation_id="create_job", response_model=JobOut, status_code=201)
 def create_job(project_id: PathId, body: JobCreate, user: CurrentUser, session: SessionDep) -> JobOut:
-    from worker.tasks.jobs import enqueue_steps
+    from worker.tasks.jobs import add_event, enqueue_steps
 
     owned_project(session, user, project_id)
     kind = KINDS.get(body.kind)
@@ -94,7 +94,20 @@ def create_job(project_id: PathId, body: JobCreate, user: CurrentUser, session: 
     except InputError as error:
         raise ApiError(422, "validation_error", str(error)) from error
     job, step_ids = crud.create_job(session, project_id, kind.name, params.model_dump(mode="json"), steps)
-    enqueue_steps(step_ids)
+    try:
+        enqueue_steps(step_ids)
+    except Exception as error:  # Redis away: the job is recorded; the workers' recovery loop sends it later
+        add_event(
+            session,
+            job.id,
+            "log",
+            {
+                "level": "warning",
+                "message": f"queue unavailable ({error}); "
+                "the job will be sent when a worker's recovery loop runs",
+            },
+        )
+        session.commit()
     return JobOut.of(job)
 
 
@@ -132,7 +145,10 @@ def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut
     # Running steps stop at their next progress callback (cooperative); queued ones are revoked so no
     # worker picks them up, and a step that starts anyway sees `cancel_requested` when it claims.
     if waiting:
-        app.control.revoke([task_id for task_id in waiting if task_id])
+        try:
+            app.control.revoke([task_id for task_id in waiting if task_id])
+        except Exception:  # Redis away: claims still see `cancel_requested`, revoking only saves a start
+            pass
     return JobOut.of(job)
 
 

@@ -154,8 +154,11 @@ export class Viewer {
 
   setLayout(layout) {
     if (!LAYOUTS.includes(layout)) throw new Error(`unknown layout ${layout}`);
+    const changed = layout !== this.layout;
     this.layout = layout;
     this.resize();
+    // Side by side halves the width: frame again so both surfaces fit their viewports.
+    if (changed && this.home) this.frame();
   }
 
   /** Lit (Lambert, shows shape) or unlit (exact scale colours) surfaces. */
@@ -197,7 +200,11 @@ export class Viewer {
     if (!boxes.length) return;
     sphere.copy(boxes[0]);
     for (const b of boxes.slice(1)) sphere.union(b);
-    const distance = sphere.radius / Math.sin((this.camera.fov * Math.PI) / 360) * 1.05;
+    // Fit the bounding sphere in the narrower of the two fields of view of the (first) viewport.
+    const v = this.viewports()[0];
+    const halfVertical = (this.camera.fov * Math.PI) / 360;
+    const halfHorizontal = Math.atan(Math.tan(halfVertical) * (v.width / v.height));
+    const distance = (sphere.radius / Math.sin(Math.min(halfVertical, halfHorizontal))) * 1.05;
     this.controls.target.copy(sphere.center);
     this.camera.position.copy(sphere.center).add(new Vector3(0, 0, distance));
     this.camera.near = Math.max(0.1, distance - 3 * sphere.radius);

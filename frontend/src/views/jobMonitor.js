@@ -30,6 +30,7 @@ export async function render(app, [projectId, jobId]) {
   const [objDt, objDd] = field('objective', 'job-objective');
   const [errDt, errDd] = field('matching error mean / max', 'job-error');
   const [etaDt, etaDd] = field('ETA', 'job-eta');
+  const [msgDt, msgDd] = field('message', 'job-progress-message');
   const bar = h('progress', { max: 1, value: 0, 'aria-label': 'Job progress', dataset: { testid: 'job-progress' } });
   const barText = h('span', { dataset: { testid: 'job-progress-text' } }, '');
   const updates = h('span', { class: 'muted', dataset: { testid: 'job-updates', count: '0', live: '0' } }, '');
@@ -68,6 +69,7 @@ export async function render(app, [projectId, jobId]) {
     if (p.match_error_mean_mm !== undefined && p.match_error_mean_mm !== null) {
       errDd.textContent = `${formatNumber(p.match_error_mean_mm)} / ${formatNumber(p.match_error_max_mm)} mm`;
     }
+    if (p.message) msgDd.textContent = p.message;
     if (p.eta_s !== undefined) etaDd.textContent = FINAL.has(job.state) ? '–' : formatDuration(p.eta_s);
     let fraction = null;
     if (stepsTotal) fraction = (stepsDone + (p.total ? Math.min(1, p.iteration / p.total) : 0)) / stepsTotal;
@@ -125,7 +127,7 @@ export async function render(app, [projectId, jobId]) {
     h('section', { class: 'card' },
       h('h1', {}, `Job #${job.id}: ${job.kind}`),
       h('div', { class: 'row' }, bar, barText, updates, connection, cancel),
-      h('dl', { class: 'facts' }, stateDt, stateDd, stageDt, stageDd, stepDt, stepDd, iterDt, iterDd, objDt, objDd, errDt, errDd, etaDt, etaDd),
+      h('dl', { class: 'facts' }, stateDt, stateDd, stageDt, stageDd, stepDt, stepDd, iterDt, iterDd, objDt, objDd, errDt, errDd, etaDt, etaDd, msgDt, msgDd),
       message,
       h('details', {}, h('summary', {}, 'Parameters'), params)),
     h('section', { class: 'card' }, h('h2', {}, 'Convergence'), canvas),

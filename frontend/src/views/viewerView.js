@@ -70,7 +70,7 @@ export async function render(app, [projectId, query]) {
     h('option', { value: 'single' }, 'single'), h('option', { value: 'side-by-side' }, 'side by side (linked cameras)'), h('option', { value: 'overlay' }, 'overlay (right as wireframe)'));
   const litBox = h('input', { id: 'lit', type: 'checkbox', checked: true });
   const stats = h('p', { class: 'muted', dataset: { testid: 'field-stats' } });
-  const picked = h('dl', { class: 'facts', dataset: { testid: 'picked' } });
+  const picked = h('dl', { class: 'facts compact', dataset: { testid: 'picked' } });
   const hover = h('div', { class: 'hover-tip', hidden: true });
   const stage = h('div', { class: 'viewer-stage', dataset: { testid: 'viewer' } });
   stage.append(hover);
@@ -122,7 +122,9 @@ export async function render(app, [projectId, query]) {
     const previous = fieldSelect.value;
     const choices = [['', 'nothing (plain surface)']];
     if (reference && left && reference.positions.length === left.positions.length) choices.push([ERROR_FIELD, 'error against the reference (mm)']);
-    for (const name of Object.keys(left ? left.fields : {})) choices.push([name, name.includes('thickness') ? `${name} (thickness map)` : name]);
+    for (const name of Object.keys(left ? left.fields : {})) {
+      choices.push([name, name.includes('thickness') ? `${name} (thickness map)` : isErrorField(name) ? `${name} (magnitude)` : name]);
+    }
     fieldSelect.replaceChildren(...choices.map(([v, t]) => h('option', { value: v }, t)));
     const keys = choices.map(([v]) => v);
     fieldSelect.value = keys.includes(previous) && previous ? previous : keys.includes(ERROR_FIELD) ? ERROR_FIELD : keys[keys.length > 1 ? 1 : 0];
@@ -131,7 +133,10 @@ export async function render(app, [projectId, query]) {
   function valuesFor(m, reference, field) {
     if (!m || !field) return null;
     if (field === ERROR_FIELD) return reference && reference.positions.length === m.positions.length ? correspondenceDistance(m.positions, reference.positions) : null;
-    return m.fields[field] || null;
+    const values = m.fields[field];
+    if (!values) return null;
+    // Engines write signed errors (along the normal); the paper's scale shows their size.
+    return isErrorField(field) ? Float32Array.from(values, Math.abs) : values;
   }
 
   let firstShow = true;
@@ -150,7 +155,7 @@ export async function render(app, [projectId, query]) {
       const rightValues = right && rightSelect.value !== referenceSelect.value ? valuesFor(right, reference, field) : null;
       fields = [left.fields, right ? right.fields : null];
       const unit = 'mm';
-      const title = field === ERROR_FIELD ? 'error (mm)' : field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
+      const title = isErrorField(field) ? 'error (mm)' : field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
       if (field !== lastField && leftValues) {
         // Errors use the paper's scale; other fields (thickness spans far more than 4 mm) their own range.
         if (isErrorField(field)) {

@@ -24,7 +24,7 @@ def test_uniform_offset_gives_exact_statistics(neutral):
     stats = error_statistics(field.unsigned_mm, vertex_areas_mm2(neutral.vertices, neutral.faces))
     for key in ("mean_mm", "rms_mm", "p95_mm", "max_mm"):
         assert abs(stats[key] - 2.0) < 1e-9
-    assert stats["area_fraction_under_1mm"] == 0.0 and stats["area_fraction_under_4mm"] == 1.0
+    assert stats["area_fraction_under_1mm"] == 0.0 and abs(stats["area_fraction_under_4mm"] - 1.0) < 1e-12
 
 
 def test_signed_closest_point_between_concentric_spheres():
@@ -40,9 +40,10 @@ def test_partial_target_leaves_uncovered_vertices_unmeasured(neutral):
     vertices = np.asarray(neutral.vertices)
     keep = np.flatnonzero(vertices[:, 0] > 0)
     half = neutral.submesh([np.flatnonzero(np.isin(neutral.faces, keep).all(axis=1))], append=True)
-    field = closest_point_distances(vertices, half)
+    field = closest_point_distances(vertices, half, np.asarray(neutral.vertex_normals))
     far_left = vertices[:, 0] < -10
-    assert np.isnan(field.signed_mm[far_left]).mean() > 0.95
+    # Most of the uncovered side is flagged; what is left finds a same-facing fold of the other half.
+    assert np.isnan(field.signed_mm[far_left]).mean() > 0.9
     assert np.nanmax(field.unsigned_mm[vertices[:, 0] > 10]) < 1e-6
 
 
@@ -61,7 +62,7 @@ def test_cli_errors_on_smile_matches_the_data_set(neutral_path, smile_path, tmp_
     assert abs(summary["max_mm"] - 15.76) < 0.01
     assert summary["aligned"] is False and summary["mode"] == "correspondence"
     ply = trimesh.load(out / "errors.ply", process=False)
-    assert len(ply.vertices) == 6706 and np.allclose(ply.vertices, neutral_path and ply.vertices)
+    assert len(ply.vertices) == 6706
     assert (out / "errors.png").stat().st_size > 10_000
 
 
@@ -75,8 +76,8 @@ def test_cli_align_recovers_the_moved_copy(neutral, neutral_path, tmp_path):
     out = tmp_path / "aligned"
     assert main(["errors", str(neutral_path), str(moved_path), "--align", "--out", str(out)]) == 0
     summary = json.loads((out / "errors.json").read_text())
-    assert summary["aligned"] and summary["max_mm"] < 1e-6
-    assert np.allclose(np.array(summary["transform"]) @ matrix, np.eye(4), atol=1e-8)
+    assert summary["aligned"] and summary["max_mm"] < 1e-4  # the PLY stores float32 coordinates
+    assert np.allclose(np.array(summary["transform"]) @ matrix, np.eye(4), atol=1e-6)
 
 
 def test_cli_refuses_a_non_manifold_scan(neutral_path, tmp_path, capsys):

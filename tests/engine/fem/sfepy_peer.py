@@ -23,20 +23,35 @@ def solve_with_sfepy(
     load_steps: int,
     linear_solver: str = "ls.scipy_direct",
     eps_a: float = 1e-11,
+    eps_r: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Displacements (n, 3) mm. constrained: name -> (node indices, f(t, rest_coords (k,3)) -> (k,3)
-    displacements). Returns (u, info) with info = {"newton_iterations": int}."""
+    displacements). eps_r: also stop at this residual relative to each step's first (sfepy's
+    eps_mode "or", the rule solve_static uses). Returns (u, {"newton_iterations": int})."""
     from sfepy.base.base import IndexedStruct
     from sfepy.discrete import (
-        Equation, Equations, FieldVariable, Function, Functions, Integral, Material, Problem,
+        Equation,
+        Equations,
+        FieldVariable,
+        Function,
+        Functions,
+        Integral,
+        Material,
+        Problem,
     )
     from sfepy.discrete.conditions import Conditions, EssentialBC
     from sfepy.discrete.fem import FEDomain, Field, Mesh
     from sfepy.solvers import Solver
 
     n = len(points_mm)
-    mesh = Mesh.from_data("body", points_mm, np.zeros(n, dtype=np.int32), [tets.astype(np.int32)],
-                          [np.zeros(len(tets), dtype=np.int32)], ["3_4"])
+    mesh = Mesh.from_data(
+        "body",
+        points_mm,
+        np.zeros(n, dtype=np.int32),
+        [tets.astype(np.int32)],
+        [np.zeros(len(tets), dtype=np.int32)],
+        ["3_4"],
+    )
     domain = FEDomain("domain", mesh)
     omega = domain.create_region("Omega", "all")
     field = Field.from_args("displacement", np.float64, "vector", omega, approx_order=1)
@@ -54,12 +69,25 @@ def solve_with_sfepy(
     for name, (nodes, _) in constrained.items():
         selector = Function(f"select_{name}", lambda coors, domain=None, nodes=nodes: np.asarray(nodes))
         problem.functions = Functions([selector]) if problem.functions is None else problem.functions
-        regions[name] = domain.create_region(name, f"vertices by select_{name}", "vertex",
-                                             functions=Functions([selector]))
+        regions[name] = domain.create_region(
+            name, f"vertices by select_{name}", "vertex", functions=Functions([selector])
+        )
     status = IndexedStruct()
     newton = Solver.any_from_conf(
-        _conf({"name": "newton", "kind": "nls.newton", "i_max": 30, "eps_a": eps_a, "eps_r": 1e-10,
-               "ls_on": 1.0, "ls_red": 0.5, "ls_min": 1e-8, "is_linear": False}),
+        _conf(
+            {
+                "name": "newton",
+                "kind": "nls.newton",
+                "i_max": 30,
+                "eps_a": eps_a,
+                "eps_r": 1e-10 if eps_r is None else eps_r,
+                "eps_mode": "and" if eps_r is None else "or",
+                "ls_on": 1.0,
+                "ls_red": 0.5,
+                "ls_min": 1e-8,
+                "is_linear": False,
+            }
+        ),
         lin_solver=Solver.any_from_conf(_conf({"name": "ls", "kind": linear_solver})),
         status=status,
     )
@@ -70,8 +98,9 @@ def solve_with_sfepy(
         t = step / load_steps
         conditions = []
         for name, (_nodes, displacement_at) in constrained.items():
-            value = Function(f"value_{name}_{step}",
-                             lambda ts, coors, t=t, f=displacement_at, **kwargs: f(t, coors))
+            value = Function(
+                f"value_{name}_{step}", lambda ts, coors, t=t, f=displacement_at, **kwargs: f(t, coors)
+            )
             conditions.append(EssentialBC(f"bc_{name}", regions[name], {"u.all": value}))
         problem.set_bcs(ebcs=Conditions(conditions))
         variables = problem.solve(state0=state, save_results=False, verbose=False)

@@ -41,7 +41,9 @@ def test_gradient_and_hessian_match_central_differences(
     energy, gradient, hessian = body.energy_gradient_hessian(x)
     h = 1e-5
     unit = np.eye(x.size)
-    fd_gradient = np.array([(body.energy_nmm(x + h * e) - body.energy_nmm(x - h * e)) / (2 * h) for e in unit])
+    fd_gradient = np.array(
+        [(body.energy_nmm(x + h * e) - body.energy_nmm(x - h * e)) / (2 * h) for e in unit]
+    )
     fd_hessian = np.array([(body.gradient_n(x + h * e) - body.gradient_n(x - h * e)) / (2 * h) for e in unit])
     assert _relative_error(gradient, fd_gradient) <= 1e-6
     assert _relative_error(hessian.toarray(), fd_hessian) <= 1e-6

@@ -58,7 +58,10 @@ def test_upper_triangle_input_and_explicit_zeros_keep_the_pattern(stiffness):
     assert solver.analyses == 1
     b = np.ones(stiffness.shape[0])
     full = (with_zero + sp.triu(with_zero, k=1).T).toarray()
-    assert np.abs(solver.solve(b) - np.linalg.solve(full, b)).max() <= 1e-9 * np.abs(np.linalg.solve(full, b)).max()
+    assert (
+        np.abs(solver.solve(b) - np.linalg.solve(full, b)).max()
+        <= 1e-9 * np.abs(np.linalg.solve(full, b)).max()
+    )
 
 
 def test_default_backend_is_pardiso():

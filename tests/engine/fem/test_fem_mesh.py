@@ -26,8 +26,9 @@ def test_box_mesh_is_conforming_positive_and_fills_the_box():
 
 
 def test_curved_shell_volume_matches_the_annular_sector():
-    mesh = curved_shell_tet_mesh(radius_mm=50.0, angle_deg=60.0, width_mm=20.0, thickness_mm=4.0,
-                                 divisions=(60, 4, 2))
+    mesh = curved_shell_tet_mesh(
+        radius_mm=50.0, angle_deg=60.0, width_mm=20.0, thickness_mm=4.0, divisions=(60, 4, 2)
+    )
     volumes = signed_volumes_mm3(mesh.points_mm, mesh.tets)
     exact = np.deg2rad(60.0) / 2 * (54.0**2 - 50.0**2) * 20.0
     assert volumes.min() > 0

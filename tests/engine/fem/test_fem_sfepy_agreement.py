@@ -40,7 +40,10 @@ def test_cantilever_bent_by_end_rotation_matches_sfepy(sfepy_peer):
     )
     assert ours.converged
     peer, _ = sfepy_peer.solve_with_sfepy(
-        X, mesh.tets, material.shear_modulus_mpa, material.bulk_modulus_mpa,
+        X,
+        mesh.tets,
+        material.shear_modulus_mpa,
+        material.bulk_modulus_mpa,
         {
             "clamped": (clamped, lambda t, coors: np.zeros((len(clamped), 3))),
             "end": (end, lambda t, coors: end_constraint.targets_at(t, X) - X[end]),

@@ -41,7 +41,9 @@ def _uniaxial_constraints(X: np.ndarray, stretch: float) -> list[Dirichlet]:
         Dirichlet.displacement(sliding, [0.0, None, None]),
         Dirichlet.displacement(origin, [0.0, 0.0, 0.0]),
         Dirichlet.displacement(spin_stop, [0.0, None, 0.0]),
-        Dirichlet.displacement(np.flatnonzero(np.isclose(X[:, 0], LENGTH)), [(stretch - 1) * LENGTH, None, None]),
+        Dirichlet.displacement(
+            np.flatnonzero(np.isclose(X[:, 0], LENGTH)), [(stretch - 1) * LENGTH, None, None]
+        ),
     ]
 
 
@@ -77,7 +79,10 @@ def test_newton_converges_quadratically(bar_mesh):
     transform = np.eye(4)
     transform[:3, :3] = rotation
     transform[:3, 3] = X[end].mean(axis=0) - rotation @ X[end].mean(axis=0)
-    constraints = [Dirichlet.displacement(np.flatnonzero(X[:, 0] == 0), [0, 0, 0]), Dirichlet.transform(end, transform)]
+    constraints = [
+        Dirichlet.displacement(np.flatnonzero(X[:, 0] == 0), [0, 0, 0]),
+        Dirichlet.transform(end, transform),
+    ]
     tight = NewtonTolerances(relative_residual=1e-13)
     result = solve_static(body, constraints, load_steps=1, tolerances=tight)
     assert result.converged
@@ -115,7 +120,9 @@ def test_transform_ramp_is_rigid_at_every_load_fraction(bar_mesh):
     rest_distances = np.linalg.norm(X[nodes][:, None] - X[nodes][None], axis=-1)
     for t in (0.0, 0.3, 0.7, 1.0):
         targets = constraint.targets_at(t, X)
-        assert np.allclose(np.linalg.norm(targets[:, None] - targets[None], axis=-1), rest_distances, atol=1e-12)
+        assert np.allclose(
+            np.linalg.norm(targets[:, None] - targets[None], axis=-1), rest_distances, atol=1e-12
+        )
     assert np.allclose(constraint.targets_at(1.0, X), X[nodes] @ matrix[:3, :3].T + matrix[:3, 3], atol=1e-12)
     assert np.allclose(constraint.targets_at(0.0, X), X[nodes])
 
@@ -137,7 +144,10 @@ def test_projection_and_identity_shift_reach_the_same_equilibrium(bar_mesh):
     # nearly incompressible and stretched 50 %: some Newton tangents are indefinite here
     body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.49))
     constraints = _uniaxial_constraints(bar_mesh.points_mm, 1.5)
-    results = {fix: solve_static(body, constraints, load_steps=4, definiteness_fix=fix) for fix in ("project", "shift")}
+    results = {
+        fix: solve_static(body, constraints, load_steps=4, definiteness_fix=fix)
+        for fix in ("project", "shift")
+    }
     assert all(r.converged for r in results.values())
     assert all(r.definiteness_fixes > 0 for r in results.values())  # the fix was exercised
     assert np.abs(results["project"].x_mm - results["shift"].x_mm).max() <= 1e-6 * LENGTH
@@ -146,7 +156,9 @@ def test_projection_and_identity_shift_reach_the_same_equilibrium(bar_mesh):
 def test_bad_constraints_are_input_errors(bar_mesh):
     body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.45))
     with pytest.raises(InputError, match="node 3 is in constraint 0 and constraint 1"):
-        solve_static(body, [Dirichlet.displacement([1, 3], [0, 0, 0]), Dirichlet.displacement([3], [1, None, 0])])
+        solve_static(
+            body, [Dirichlet.displacement([1, 3], [0, 0, 0]), Dirichlet.displacement([3], [1, None, 0])]
+        )
     with pytest.raises(InputError, match="names node 999"):
         solve_static(body, [Dirichlet.displacement([999], [0, 0, 0])])
     with pytest.raises(InputError, match="rigid"):
@@ -164,7 +176,10 @@ def test_a_problem_that_would_invert_elements_fails_without_inverting(bar_mesh):
     body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.45))
     left, right = np.flatnonzero(np.isclose(X[:, 0], 0.0)), np.flatnonzero(np.isclose(X[:, 0], LENGTH))
     # push the far face through the clamped one: impossible without inversion
-    constraints = [Dirichlet.displacement(left, [0, 0, 0]), Dirichlet.displacement(right, [-1.5 * LENGTH, 0, 0])]
+    constraints = [
+        Dirichlet.displacement(left, [0, 0, 0]),
+        Dirichlet.displacement(right, [-1.5 * LENGTH, 0, 0]),
+    ]
     result = solve_static(body, constraints, load_steps=1, tolerances=NewtonTolerances(max_step_cuts=3))
     assert not result.converged and result.step_cuts == 3 and "failed" in result.message
     assert body.element_J(result.x_mm).min() > 0
@@ -182,5 +197,7 @@ def test_callback_can_cancel(bar_mesh):
     body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.45))
     seen = []
     with pytest.raises(Cancelled):
-        solve_static(body, _uniaxial_constraints(bar_mesh.points_mm, 1.2), callback=lambda p: seen.append(p) or True)
+        solve_static(
+            body, _uniaxial_constraints(bar_mesh.points_mm, 1.2), callback=lambda p: seen.append(p) or True
+        )
     assert seen and seen[0].stage == "simulate"

@@ -15,8 +15,16 @@ from worker.engine.materials import VirtualExperiment, parse_specimen
 from worker.engine.materials.specimens import locate_points
 
 
-def write_curve(path: Path, specimen: str, e_pa: float, nu: float, strains: np.ndarray, noise: float,
-                rng: np.random.Generator, element_size_mm: float | None = None) -> None:
+def write_curve(
+    path: Path,
+    specimen: str,
+    e_pa: float,
+    nu: float,
+    strains: np.ndarray,
+    noise: float,
+    rng: np.random.Generator,
+    element_size_mm: float | None = None,
+) -> None:
     spec = parse_specimen(specimen)
     experiment = VirtualExperiment(spec, float(strains[np.argmax(np.abs(strains))]), element_size_mm)
     force = e_pa * experiment.sweep(nu).force_per_pa_at(strains)
@@ -26,25 +34,48 @@ def write_curve(path: Path, specimen: str, e_pa: float, nu: float, strains: np.n
     path.write_text("displacement_mm,force_n\n" + rows + "\n")
 
 
-def bar_surface_points(count: int, rng: np.random.Generator, length=55.0, width=5.0, thickness=2.0) -> np.ndarray:
+def bar_surface_points(
+    count: int, rng: np.random.Generator, length=55.0, width=5.0, thickness=2.0
+) -> np.ndarray:
     """Points on the bar's two large faces and its sides, in all octants (as a stereo rig would see)."""
     x = rng.uniform(-0.45 * length, 0.45 * length, count)
     side = rng.integers(0, 2, count)
-    y = np.where(side == 0, rng.uniform(-width / 2, width / 2, count), np.sign(rng.standard_normal(count)) * width / 2)
-    z = np.where(side == 0, np.sign(rng.standard_normal(count)) * thickness / 2, rng.uniform(-thickness / 2, thickness / 2, count))
+    y = np.where(
+        side == 0, rng.uniform(-width / 2, width / 2, count), np.sign(rng.standard_normal(count)) * width / 2
+    )
+    z = np.where(
+        side == 0,
+        np.sign(rng.standard_normal(count)) * thickness / 2,
+        rng.uniform(-thickness / 2, thickness / 2, count),
+    )
     return np.stack([x, y, z], axis=1)
 
 
-def write_field(path: Path, specimen: str, nu: float, strain: float, points_mm: np.ndarray, noise: float,
-                rng: np.random.Generator, element_size_mm: float | None = None) -> None:
+def write_field(
+    path: Path,
+    specimen: str,
+    nu: float,
+    strain: float,
+    points_mm: np.ndarray,
+    noise: float,
+    rng: np.random.Generator,
+    element_size_mm: float | None = None,
+    force_from_e_pa: float | None = None,
+) -> None:
+    """A displacement field at grip strain `strain`; with force_from_e_pa the load column is the force
+    (E x force per Pa at that strain) instead of the grip displacement."""
     spec = parse_specimen(specimen)
     experiment = VirtualExperiment(spec, strain, element_size_mm, extra_strains=(strain,))
-    nodal = experiment.sweep(nu).displacements_at(strain)
+    sweep = experiment.sweep(nu)
+    nodal = sweep.displacements_at(strain)
     tets, weights, sign = locate_points(experiment.mesh, points_mm)
     u = np.einsum("kj,kjc->kc", weights, nodal[experiment.mesh.tets[tets]]) * sign
     u = u * (1 + noise * rng.standard_normal(u.shape))
     deformed = points_mm + u
-    grip = strain * spec.gauge_length_mm
-    lines = [",".join(f"{v:.9g}" for v in (*p, *q, grip)) for p, q in zip(points_mm, deformed, strict=True)]
-    path.write_text("x_mm,y_mm,z_mm,x_deformed_mm,y_deformed_mm,z_deformed_mm,grip_displacement_mm\n"
-                    + "\n".join(lines) + "\n")
+    if force_from_e_pa is None:
+        column, load = "grip_displacement_mm", strain * spec.gauge_length_mm
+    else:
+        column, load = "force_n", force_from_e_pa * float(sweep.force_per_pa_at(np.array([strain]))[0])
+    lines = [",".join(f"{v:.9g}" for v in (*p, *q, load)) for p, q in zip(points_mm, deformed, strict=True)]
+    header = f"x_mm,y_mm,z_mm,x_deformed_mm,y_deformed_mm,z_deformed_mm,{column}\n"
+    path.write_text(header + "\n".join(lines) + "\n")

@@ -9,10 +9,13 @@ from worker.engine.materials.analytic import uniaxial_lateral_stretch, uniaxial_
 from worker.engine.materials.experiments import REFERENCE_MODULUS_PA, refinement_study
 
 
-@pytest.mark.parametrize("text, limit, nu", [
-    ("bar:55x5x2:sliding", 0.5, 0.47),
-    ("cylinder:50x12:frictionless", -0.2, 0.45),
-])
+@pytest.mark.parametrize(
+    "text, limit, nu",
+    [
+        ("bar:55x5x2:sliding", 0.5, 0.47),
+        ("cylinder:50x12:frictionless", -0.2, 0.45),
+    ],
+)
 def test_homogeneous_tests_match_the_closed_form(text, limit, nu):
     spec = parse_specimen(text)
     experiment = VirtualExperiment(spec, limit)

@@ -50,14 +50,20 @@ BAD = {
     "empty": ("", "empty file"),
     "header_only": ("stretch,nominal_stress_kpa\n", "no data rows"),
     "missing_column": ("stretch,time_s\n1.1,0\n1.2,1\n", "missing"),
-    "unknown_column": ("stretch,nominal_stress_kpa,colour\n1.1,1,red\n1.2,2,blue\n", "unknown column 'colour'"),
+    "unknown_column": (
+        "stretch,nominal_stress_kpa,colour\n1.1,1,red\n1.2,2,blue\n",
+        "unknown column 'colour'",
+    ),
     "non_numeric": ("stretch,nominal_stress_kpa\n1.1,1\n1.2,abc\n", "line 3.*'abc' is not a number"),
     "one_point": ("stretch,nominal_stress_kpa\n1.1,1\n", "at least 2"),
     "outside_range": ("stretch,nominal_stress_kpa\n2.0,100\n2.5,150\n", "outside the strain range"),
     "unit_missing": ("stretch,nominal_stress\n1.1,1\n1.2,2\n", "no unit"),
     "unknown_unit": ("stretch,nominal_stress_psi\n1.1,1\n1.2,2\n", "unknown stress unit 'psi'"),
     "ragged": ("stretch,nominal_stress_kpa\n1.1,1,7\n1.2,2\n", "line 2 has 3 cells"),
-    "equibiaxial_mode": ("stretch,nominal_stress_kpa,mode\n1.1,1,equibiaxial\n1.2,2,equibiaxial\n", "not a uniaxial"),
+    "equibiaxial_mode": (
+        "stretch,nominal_stress_kpa,mode\n1.1,1,equibiaxial\n1.2,2,equibiaxial\n",
+        "not a uniaxial",
+    ),
 }
 
 

@@ -15,12 +15,15 @@ def _volumes(mesh):
     return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6
 
 
-@pytest.mark.parametrize("text, volume", [
-    ("bar:55x5x2:clamped", 55 * 5 * 2),
-    ("bar:40x6x3:sliding", 40 * 6 * 3),
-    ("cylinder:50x12", math.pi * 25**2 * 12),
-    ("cylinder:20x10:bonded", math.pi * 10**2 * 10),
-])
+@pytest.mark.parametrize(
+    "text, volume",
+    [
+        ("bar:55x5x2:clamped", 55 * 5 * 2),
+        ("bar:40x6x3:sliding", 40 * 6 * 3),
+        ("cylinder:50x12", math.pi * 25**2 * 12),
+        ("cylinder:20x10:bonded", math.pi * 10**2 * 10),
+    ],
+)
 def test_meshes_are_positive_and_have_the_specimen_volume(text, volume):
     spec = parse_specimen(text)
     for size in (None, 1.5):

@@ -11,7 +11,8 @@ import argparse
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "simulate", help="solve a static neo-Hookean problem (PROBLEM.json) and write result.vtu + summary.json"
+        "simulate",
+        help="solve a static neo-Hookean problem (PROBLEM.json) and write result.vtu + summary.json",
     )
     parser.add_argument("problem", help="PROBLEM.json (mesh path relative to it)")
     parser.add_argument("--out", required=True, help="output folder")

@@ -220,6 +220,25 @@ def _mixed_kernel(x, rest, tets, mu, kappa):
     return out
 
 
+# Below this many tets the kernels run on one thread: waking numba's workers costs more than the work
+# on a shared 2-core machine (the FEM package measured the same).
+PARALLEL_MIN_TETS = 5000
+
+
+class _Threads:
+    """Context: numba parallel regions on `count` threads, then the previous count again."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+
+    def __enter__(self) -> None:
+        self.previous = nb.get_num_threads()
+        nb.set_num_threads(max(1, min(self.count, nb.config.NUMBA_NUM_THREADS)))
+
+    def __exit__(self, *exc: object) -> None:
+        nb.set_num_threads(self.previous)
+
+
 class ElasticModel:
     """W(x, X) of one tetrahedral mesh and its derivatives in x and X.
 
@@ -248,6 +267,7 @@ class ElasticModel:
         np.add.at(indptr, self._pattern_rows + 1, 1)
         self._indptr = np.cumsum(indptr)
         self._nnz = unique.size
+        self._threads = nb.config.NUMBA_NUM_THREADS if len(self.tets) >= PARALLEL_MIN_TETS else 1
 
     def _assemble(self, blocks: np.ndarray) -> sp.csr_matrix:
         data = np.bincount(self._scatter, weights=blocks.ravel(), minlength=self._nnz)
@@ -260,21 +280,21 @@ class ElasticModel:
 
     def energy_nmm(self, x: np.ndarray, rest: np.ndarray) -> float:
         """W(x, X) in N mm; inf when any element of x or of X is inverted or flat."""
-        return float(_energy_kernel(self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa))
+        return float(_run(_energy_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa))
 
     def gradient_n(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """dW/dx: (3n,) in N."""
-        blocks = _gradient_kernel(self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa)
+        blocks = _run(_gradient_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa)
         return np.bincount(self._dofs.ravel(), weights=blocks.ravel(), minlength=3 * self.n_nodes)
 
     def hessian(self, x: np.ndarray, rest: np.ndarray, project_psd: bool = False) -> sp.csr_matrix:
         """d2W/dx2 (3n x 3n) in N/mm; with project_psd each element block is clamped to PSD."""
-        blocks = _hessian_kernel(self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa, project_psd)
+        blocks = _run(_hessian_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa, project_psd)
         return self._assemble(blocks)
 
     def mixed(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix:
         """d2W/dx dX (3n x 3n) in N/mm: row i = force component i, column j = rest coordinate j."""
-        blocks = _mixed_kernel(self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa)
+        blocks = _run(_mixed_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa)
         return self._assemble(blocks)
 
     def element_volumes_mm3(self, rest: np.ndarray) -> np.ndarray:
@@ -283,6 +303,11 @@ class ElasticModel:
         t = self.tets
         a, b, c, d = (p[t[:, i]] for i in range(4))
         return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
+
+
+def _run(kernel, threads, *args):
+    with _Threads(threads):
+        return kernel(*args)
 
 
 def orient_positive(points: np.ndarray, tets: np.ndarray) -> np.ndarray:

@@ -78,7 +78,8 @@ def _newton(model, rest, x, free, max_iter):
                 break
             step *= tol.LINE_SEARCH_SHRINK
         else:
-            return x, False, it
+            # No decrease representable in the energy: converged if at the rounding floor.
+            return x, bool(np.linalg.norm(g) <= 1e3 * target), it
         x, energy = trial, e_trial
         g = model.gradient_n(x, rest)[free]
         if step * np.max(np.abs(d)) <= tol.EQUILIBRIUM_STEP_MM and np.linalg.norm(g) <= 1e3 * target:
@@ -109,16 +110,17 @@ def solve_equilibrium(
         x[fixed_nodes] = fixed_positions_mm
         if np.isfinite(model.energy_nmm(x, rest)):
             x, ok, total = _newton(model, rest, x, free, tol.EQUILIBRIUM_MAX_NEWTON)
-    if not ok:
+    steps = max(int(load_steps), 1)
+    while not ok and steps <= tol.EQUILIBRIUM_MAX_LOAD_STEPS:
         x = rest.copy()
         start = rest[fixed_nodes]
-        steps = max(int(load_steps), 1)
         for s in range(1, steps + 1):
             x[fixed_nodes] = start + (s / steps) * (fixed_positions_mm - start)
             x, ok, it = _newton(model, rest, x, free, tol.EQUILIBRIUM_MAX_NEWTON)
             total += it
             if not np.isfinite(model.energy_nmm(x, rest)):
                 break
+        steps *= 2  # a failed load path is retried with smaller increments
     hessian = model.hessian(x, rest)
     kff = hessian[free][:, free]
     try:

@@ -11,6 +11,7 @@ EQUILIBRIUM_RESIDUAL_ABS_N = 1e-13
 EQUILIBRIUM_STEP_MM = 1e-12         # a Newton step this small means the rounding floor is reached
 EQUILIBRIUM_MAX_NEWTON = 60
 EQUILIBRIUM_LOAD_STEPS = 4
+EQUILIBRIUM_MAX_LOAD_STEPS = 32
 
 # Outer optimization loops (adjoint Gauss-Newton and the paper's penalty Newton).
 OPTIMIZER_MAX_ITERATIONS = 60

@@ -30,7 +30,12 @@ from .thickness import build_thickness_field
 YOUNGS_MODULUS_PA = 78e3
 POISSON_RATIO = 0.47
 SHAPES = ("block", "shell", "bar")
+# What the validation must reach (issue 5, "Must show").
+ALPHA_ERROR_REL = 1e-3
+MATCH_ERROR_MM = 0.01
+ACTUATION_ERROR = 1e-3  # in the parameters' own units (deg, mm)
 METHODS = ("adjoint", "penalty")
+WHATS = ("thickness", "actuation", "both")
 
 
 def moduli_mpa(youngs_modulus_pa: float = YOUNGS_MODULUS_PA, poisson_ratio: float = POISSON_RATIO):
@@ -79,8 +84,14 @@ def _synthetic_head(pivot: np.ndarray, p: np.ndarray) -> list[np.ndarray]:
 
 
 def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int | None = None,
-                           n_points: int = 60, actuation: bool = False):
-    """The validation problem and its hidden ground truth (alpha_true, p_true per pose)."""
+                           n_points: int = 60, what: str = "thickness"):
+    """The validation problem and its hidden ground truth (alpha_true, p_true per pose).
+
+    what: "thickness" (targets from four fixed end-link motions), "actuation" (the synthetic head's
+    p_act hidden, thickness known and uniform) or "both" (random thickness and hidden p_act)."""
+    if what not in WHATS:
+        raise InputError(f"unknown 'what' {what!r} (choose from {', '.join(WHATS)})")
+    actuation = what != "thickness"
     body = _body(shape)
     rng = np.random.default_rng(seed)
     mu, kappa = moduli_mpa()
@@ -89,7 +100,7 @@ def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int |
         n_samples = {"block": 6, "shell": 6, "bar": 5}[shape]
     field = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
                                   body.inner_nodes, n_samples, seed=seed, freeze_radius_mm=5.5)
-    alpha_true = rng.uniform(0.6, 0.95, n_samples)
+    alpha_true = rng.uniform(0.6, 0.95, n_samples) if what != "actuation" else np.ones(n_samples)
     rest_true = field.rest(alpha_true)
     points = _surface_points(body, n_points, rng)
     s = embedding_matrix(points, body.points_mm, body.tets)
@@ -114,9 +125,9 @@ def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int |
             if not eq.converged:
                 raise RuntimeError("ground-truth forward simulation did not converge")
             poses.append(Pose(name, FixedRig(fixed, pos), np.zeros(0), s, (s @ eq.x_mm.ravel()).reshape(-1, 3)))
-    problem = DesignProblem(model, poses, field, optimize_thickness=True, optimize_actuation=actuation,
-                            gamma_undef=1e-9,
-                            meta={"signature": {"shape": shape, "seed": seed, "actuation": actuation}})
+    problem = DesignProblem(model, poses, field, optimize_thickness=what != "actuation",
+                            optimize_actuation=actuation, gamma_undef=1e-9,
+                            meta={"signature": {"shape": shape, "seed": seed, "what": what}})
     return problem, alpha_true, truths
 
 
@@ -134,9 +145,10 @@ def run_recovery(problem: DesignProblem, method: str, workers: int = 1, callback
 
 
 def validate_thickness_recovery(out_dir, shape: str = "block", seed: int = 0, method: str = "adjoint",
-                                callback: ProgressCallback | None = None, actuation: bool = False,
+                                callback: ProgressCallback | None = None, what: str = "thickness",
                                 workers: int = 1) -> dict:
-    """Recover a random MLS thickness (and, with actuation=True, hidden p_act) from simulated targets.
+    """Recover a random MLS thickness (what="thickness"), hidden p_act ("actuation") or both from
+    simulated targets.
 
     Writes result.json (alpha_error_max_rel, match_error_mm_max, converged, ...) and the convergence
     record under out_dir; returns the summary.
@@ -148,7 +160,8 @@ def validate_thickness_recovery(out_dir, shape: str = "block", seed: int = 0, me
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    problem, alpha_true, p_true = build_recovery_problem(shape, seed, actuation=actuation)
+    problem, alpha_true, p_true = build_recovery_problem(shape, seed, what=what)
+    actuation = what != "thickness"
     errors_before = np.concatenate([
         point_errors_mm(p.residual(solve_equilibrium(problem.model, problem.rest1, p.rig.fixed_nodes,
                                                      p.rig.positions(p.actuation)).x_mm))
@@ -158,7 +171,7 @@ def validate_thickness_recovery(out_dir, shape: str = "block", seed: int = 0, me
     errors = np.concatenate([point_errors_mm(p.residual(x)) for p, x in zip(problem.poses, result.poses_x_mm,
                                                                              strict=True)])
     summary = {
-        "shape": shape, "seed": seed, "method": method, "what": "both" if actuation else "thickness",
+        "shape": shape, "seed": seed, "method": method, "what": what,
         "n_samples": int(problem.field.n_samples), "n_poses": len(problem.poses),
         "n_nodes": problem.model.n_nodes, "n_tets": int(len(problem.model.tets)),
         "alpha_true": alpha_true.tolist(), "alpha": alpha.tolist(),
@@ -174,8 +187,11 @@ def validate_thickness_recovery(out_dir, shape: str = "block", seed: int = 0, me
         summary["actuation_true"] = [p.tolist() for p in p_true]
         summary["actuation"] = [p.tolist() for p in got]
         summary["actuation_error_max"] = float(max(np.max(np.abs(a - b)) for a, b in zip(got, p_true, strict=True)))
-    summary["converged"] = bool(result.success and summary["alpha_error_max_rel"] <= 1e-3
-                                and summary["match_error_mm_max"] <= 0.01)
+    ok = result.success and summary["alpha_error_max_rel"] <= ALPHA_ERROR_REL and (
+        summary["match_error_mm_max"] <= MATCH_ERROR_MM)
+    if actuation:
+        ok = ok and summary["actuation_error_max"] <= ACTUATION_ERROR
+    summary["converged"] = bool(ok)
     from .record import ConvergenceRecord
 
     ConvergenceRecord(result.history).save(out)

@@ -49,8 +49,13 @@ def correspondence_distances(a: trimesh.Trimesh, b_vertices_mm: np.ndarray) -> D
     return DistanceField(signed_mm=length * side, closest_points_mm=b_vertices, mode="correspondence")
 
 
-def closest_point_distances(points_mm: np.ndarray, b: trimesh.Trimesh) -> DistanceField:
-    """Signed distance from each point to surface B along B's normal at the closest point."""
+def closest_point_distances(points_mm: np.ndarray, b: trimesh.Trimesh,
+                            normals: np.ndarray | None = None) -> DistanceField:
+    """Signed distance from each point to surface B along B's normal at the closest point.
+
+    With the points' own normals (n, 3), a closest point whose surface faces another way (more than
+    `OVERLAP_MAX_NORMAL_ANGLE_DEG`) is a different part of the surface, not the same one: unmeasured.
+    """
     points = np.asarray(points_mm, dtype=float)
     closest, distance, triangle = trimesh.proximity.closest_point(b, points)
     offset = points - closest
@@ -62,6 +67,11 @@ def closest_point_distances(points_mm: np.ndarray, b: trimesh.Trimesh) -> Distan
     cos_limit = np.cos(np.radians(tolerances.OVERLAP_MAX_ANGLE_DEG))
     tiny = 1e-9 + 1e-6 * float(np.linalg.norm(b.extents))
     outside = (np.abs(along) < cos_limit * distance) & (distance > tiny) & border_triangles(b)[triangle]
+    # A closest point farther than a tenth of B's size is another part of the world, not an overlap.
+    outside |= distance > tolerances.OVERLAP_MAX_DISTANCE_FRACTION * float(np.linalg.norm(b.extents))
+    if normals is not None:
+        agree = np.einsum("ij,ij->i", np.asarray(normals, dtype=float), normal)
+        outside |= agree < np.cos(np.radians(tolerances.OVERLAP_MAX_NORMAL_ANGLE_DEG))
     signed = np.where(outside, np.nan, signed)
     return DistanceField(signed_mm=signed, closest_points_mm=closest, mode="closest_point")
 

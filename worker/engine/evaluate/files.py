@@ -68,7 +68,7 @@ def error_map_files(
     if corresponding:
         field = correspondence_distances(a, b_moved.vertices)
     else:
-        field = closest_point_distances(np.asarray(a.vertices), b_moved)
+        field = closest_point_distances(np.asarray(a.vertices), b_moved, np.asarray(a.vertex_normals))
     report(callback, "measure")
     area = vertex_areas_mm2(a.vertices, a.faces)
     overlap_fraction = float(area[field.overlap].sum() / area.sum())

@@ -18,6 +18,10 @@ AREA_THRESHOLDS_MM = (1.0, 4.0)
 # A closest point counts as "overlapping" when the offset to the target leaves it within this angle
 # of the target's normal (else the nearest point sits on the target's border: no overlap there).
 OVERLAP_MAX_ANGLE_DEG = 30.0
+# ... and when the two surfaces' normals there differ by more than this (a different part of B).
+OVERLAP_MAX_NORMAL_ANGLE_DEG = 60.0
+# ... and when it is farther than this fraction of B's bounding-box diagonal.
+OVERLAP_MAX_DISTANCE_FRACTION = 0.1
 # Below this fraction of surface A's area overlapping surface B, the comparison is refused.
 MIN_OVERLAP_AREA_FRACTION = 0.2
 

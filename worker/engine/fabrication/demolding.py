@@ -20,7 +20,8 @@ from .solids import to_arrays
 from .visibility import blocked
 
 
-def check_parts(parts: list, cavity: m3d.Manifold, cavity_id: int, draft_tolerance_deg: float) -> list[dict[str, Any]]:
+def check_parts(parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any],
+                draft_tolerance_deg: float) -> list[dict[str, Any]]:
     """Fill each part's `check` (and return them): draft and line-of-sight figures, `demoldable`."""
     cavity_vertices, cavity_faces = to_arrays(cavity)
     limit = np.sin(np.radians(draft_tolerance_deg))
@@ -32,7 +33,7 @@ def check_parts(parts: list, cavity: m3d.Manifold, cavity_id: int, draft_toleran
         area = 0.5 * np.linalg.norm(cross, axis=1)
         normal = cross / np.maximum(2 * area, 1e-300)[:, None]
         centers = tri.mean(axis=1)
-        on_cavity = cavity_triangles(part.solid, cavity_id)
+        on_cavity = cavity_triangles(part.solid, cavity_tags)
         d = np.asarray(part.pull_direction, dtype=float)
         opposing = (normal @ d) > limit
         # Boolean results carry sliver triangles whose normals are noise; they have no area to stick.
@@ -71,13 +72,18 @@ def check_parts(parts: list, cavity: m3d.Manifold, cavity_id: int, draft_toleran
     return results
 
 
-def cavity_triangles(solid: m3d.Manifold, cavity_id: int) -> np.ndarray:
-    """(m,) bool: triangles of the solid that came from the cavity surface (manifold3d provenance)."""
+def cavity_triangles(solid: m3d.Manifold, cavity_tags: dict[str, Any]) -> np.ndarray:
+    """(m,) bool: triangles of the solid lying on the skin (by manifold3d provenance, not geometry)."""
     mesh = solid.to_mesh64()
     run_index = np.asarray(mesh.run_index).astype(np.int64) // 3
     run_original = np.asarray(mesh.run_original_id)
+    face_id = np.asarray(mesh.face_id).astype(np.int64)
     result = np.zeros(len(np.asarray(mesh.tri_verts)), dtype=bool)
+    sweep_run, sweep_base = cavity_tags.get("sweep", (None, 0))
     for run, original in enumerate(run_original):
-        if original == cavity_id:
-            result[run_index[run]:run_index[run + 1]] = True
+        rows = slice(run_index[run], run_index[run + 1])
+        if original == cavity_tags["cavity"]:
+            result[rows] = True
+        elif original == sweep_run:
+            result[rows] = face_id[rows] < sweep_base
     return result

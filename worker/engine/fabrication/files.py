@@ -82,7 +82,7 @@ def mold_from_skin(
     write_stl(out / "skin.stl", skin.vertices_mm, skin.faces)
     mold = build_mold(skin, params, callback=callback)
     report(callback, "mold", message="checking demolding")
-    check_parts(mold.parts, mold.cavity, mold.cavity_id, params.draft_tolerance_deg)
+    check_parts(mold.parts, mold.cavity, mold.cavity_tags, params.draft_tolerance_deg)
     part_rows = []
     for part in mold.parts:
         vertices, faces = to_arrays(part.solid)

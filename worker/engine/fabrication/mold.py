@@ -33,7 +33,7 @@ from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
 from .skin import INNER, OUTER, SkinSurface, check_watertight
-from .solids import box, cylinder_between, frustum, prism_union, sweep, to_arrays, to_manifold
+from .solids import box, cylinder_between, frustum, prism_union, run_id, sweep, to_arrays, to_manifold
 from .visibility import blocked
 
 
@@ -92,7 +92,9 @@ class Mold:
     port_mm: np.ndarray
     vent_mm: np.ndarray
     keys: list[dict[str, Any]]
-    cavity_id: int  # manifold3d original id of the skin surface: tells cavity faces in the parts
+    # Provenance of cavity faces in the parts: the skin's run id, and (run id, base size) of the sweep
+    # whose first triangles are copies of skin faces.
+    cavity_tags: dict[str, Any]
 
 
 def front_axis(skin: SkinSurface) -> np.ndarray:
@@ -143,7 +145,7 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
     origin = skin.vertices_mm[np.unique(skin.faces[skin.labels == OUTER])].mean(axis=0)
     local = SkinSurface((skin.vertices_mm - origin) @ rotation.T, skin.faces, skin.labels)
     report(callback, "mold", message="front region")
-    solids, keys, voids, cavity, block, port, vent, directions = _build_local(local, params)
+    solids, keys, voids, cavity, block, port, vent, directions, cavity_tags = _build_local(local, params)
     to_world = np.hstack([rotation.T, origin[:, None]]).tolist()
     world = [solid.transform(to_world) for solid in solids]
     parts = []
@@ -156,13 +158,13 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
         key["center_mm"] = (rotation.T @ np.asarray(key["center_mm"]) + origin).tolist()
         key["axis"] = (rotation.T @ np.asarray(key["axis"])).tolist()
     return Mold(parts, block.transform(to_world), cavity.transform(to_world), voids.transform(to_world),
-                front, up, rotation.T @ port + origin, rotation.T @ vent + origin, keys, cavity.original_id())
+                front, up, rotation.T @ port + origin, rotation.T @ vent + origin, keys, cavity_tags)
 
 
 def _build_local(skin: SkinSurface, params: MoldParameters):
     """The mold in the local frame (front +z, up +y); returns solids in removal order and the rest."""
     # Marked as an original so that its triangles keep their provenance in every part (cavity faces).
-    cavity = to_manifold(skin.vertices_mm, skin.faces, "skin").as_original()
+    cavity = to_manifold(skin.vertices_mm, skin.faces, "skin")
     low = skin.vertices_mm.min(axis=0) - params.wall_mm
     high = skin.vertices_mm.max(axis=0) + params.wall_mm
     block = box(low, high)
@@ -175,7 +177,10 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     visible = facing & _unobstructed(skin, normals, facing, z)
     if not visible.any():
         raise InputError("mold: no part of the skin faces its front axis")
+    # The sweep's base coincides with the skin, so a Boolean may take a cavity face from either solid;
+    # the sweep's base triangles are tagged (face ids below the patch size) so the checks find both.
     front_region = _sweep_cell(skin.vertices_mm, skin.faces[visible], z, reach)
+    base_tag = (run_id(front_region), int(visible.sum()))
     # Shelf: outside the footprint the outer parts reach down to a plane just behind the skin's rim.
     # Only the outline counts: the eye and mouth openings stay with the core and the front part.
     outline = [c for c in m3d.CrossSection(cavity.project().to_polygons(), m3d.FillRule.Positive).to_polygons()
@@ -212,7 +217,8 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     if params.keys:
         solids, keys, clearances = _add_keys(solids, pulls, cavity + channels, params)
     voids = cavity + channels + clearances
-    return solids, keys, voids, cavity, block, port, vent, directions
+    cavity_tags = {"cavity": run_id(cavity), "sweep": base_tag}
+    return solids, keys, voids, cavity, block, port, vent, directions, cavity_tags
 
 
 def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray, direction: np.ndarray) -> np.ndarray:
@@ -298,40 +304,50 @@ def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out
 
     The pin's axis is the earlier part's pull direction d and it narrows along d, so when that part
     lifts off along d its hole slides off the pin, which stays in the later part. The hole is the pin
-    grown by the clearance (the print tolerance), a void the volume check accounts for.
+    grown by the clearance (the print tolerance), a void the volume check accounts for. A pin goes
+    where the interface is farthest from the cavity and the channels, among points whose pin and hole
+    lie wholly inside the two parts.
     """
+    import trimesh
+
     keys: list[dict[str, Any]] = []
     clearances = m3d.Manifold()
     radius, length = params.key_radius_mm, params.key_length_mm
-    taper = np.tan(np.radians(tolerances.KEY_DRAFT_DEG)) * length
-    margin = radius + params.clearance_mm + 1.0
+    tip = max(radius - np.tan(np.radians(tolerances.KEY_DRAFT_DEG)) * length, 0.5 * radius)
+    keep_vertices, keep_faces = to_arrays(keep_out)
+    keep_mesh = trimesh.Trimesh(keep_vertices, keep_faces, process=False)
+    rng = np.random.default_rng(0)
     for i in range(len(solids) - 1):
         direction = directions[i]
         vertices_i, faces_i = to_arrays(solids[i])
         tri = vertices_i[faces_i]
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        area = 0.5 * np.linalg.norm(normal, axis=1)
-        unit = normal / np.maximum(2 * area, 1e-300)[:, None]
-        # Faces of part i whose outward normal points against d: part i sits on the +d side there.
-        facing = (unit @ direction) < -np.cos(np.radians(30.0))
-        centers = tri.mean(axis=1)
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        unit = cross / np.maximum(2 * area, 1e-300)[:, None]
+        # Faces of part i whose outward normal points against d: part i lies on the +d side there.
+        facing = (unit @ direction) < -np.cos(np.radians(60.0))
+        if not facing.any():
+            continue
+        weights = area * facing
+        picks = rng.choice(len(tri), size=400, p=weights / weights.sum())
+        u, v = rng.random((2, len(picks)))
+        flip = u + v > 1
+        u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+        samples = tri[picks, 0] + u[:, None] * (tri[picks, 1] - tri[picks, 0]) + v[:, None] * (
+            tri[picks, 2] - tri[picks, 0])
+        _, clearance_to_cavity, _ = trimesh.proximity.closest_point(keep_mesh, samples)
+        samples = samples[clearance_to_cavity > radius + params.clearance_mm + 1.0]
         for j in range(i + 1, len(solids)):
-            if not facing.any():
-                break
-            for index in np.argsort(-area * facing)[: 40]:
-                if not facing[index] or area[index] < 1.0:
-                    break
-                center = centers[index]
-                pin = frustum(center, direction, length, radius, max(radius - taper, 0.5 * radius))
+            vertices_j, faces_j = to_arrays(solids[j])
+            inside_j = trimesh.Trimesh(vertices_j, faces_j, process=False).contains(samples - direction * 0.5)
+            if not inside_j.any():
+                continue
+            both = solids[i] + solids[j]
+            for center in samples[inside_j][:25]:
+                pin = frustum(center, direction, length, radius, tip)
                 hole = frustum(center, direction, length + 2 * params.clearance_mm,
-                               radius + params.clearance_mm,
-                               max(radius - taper, 0.5 * radius) + params.clearance_mm)
-                # The pin must straddle the i-j interface away from the cavity and the outside: its
-                # lower half inside part j, its hole inside parts i and j.
-                if _near(keep_out, center, margin) or (pin ^ solids[j]).volume() < 0.3 * pin.volume():
-                    continue
-                if (pin - (solids[i] + solids[j])).volume() > 1e-9 or (
-                        hole - (solids[i] + solids[j])).volume() > 1e-9:
+                               radius + params.clearance_mm, tip + params.clearance_mm)
+                if (hole - both).volume() > 1e-6 * hole.volume() or (pin ^ solids[j]).volume() < 0.3 * pin.volume():
                     continue
                 hole_in_i = hole ^ solids[i]
                 solids[i] = solids[i] - hole
@@ -341,8 +357,3 @@ def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out
                              "radius_mm": radius, "length_mm": length})
                 break
     return solids, keys, clearances
-
-
-def _near(solid: m3d.Manifold, point: np.ndarray, distance: float) -> bool:
-    probe = m3d.Manifold.sphere(distance, 16).translate(list(map(float, point)))
-    return not (solid ^ probe).is_empty()

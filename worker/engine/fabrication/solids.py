@@ -15,13 +15,23 @@ from worker.engine.errors import InputError
 
 
 def to_manifold(vertices_mm: np.ndarray, faces: np.ndarray, what: str = "solid") -> m3d.Manifold:
-    """A manifold3d solid from a closed outward triangle mesh; InputError if it is not one."""
+    """A manifold3d solid from a closed outward triangle mesh; InputError if it is not one.
+
+    Each triangle's face id is its index, so products of Booleans tell which input triangle each of
+    their triangles came from (`run_id` names the input).
+    """
     mesh = m3d.Mesh64(vert_properties=np.ascontiguousarray(vertices_mm, dtype=np.float64),
-                      tri_verts=np.ascontiguousarray(faces, dtype=np.uint64))
+                      tri_verts=np.ascontiguousarray(faces, dtype=np.uint64),
+                      face_id=np.arange(len(faces), dtype=np.uint64))
     solid = m3d.Manifold(mesh)
     if solid.status() != m3d.Error.NoError or solid.is_empty():
         raise InputError(f"{what}: not a closed oriented 2-manifold ({solid.status().name})")
     return solid
+
+
+def run_id(solid: m3d.Manifold) -> int:
+    """The id manifold3d gave an input solid; its triangles carry it through every Boolean."""
+    return int(np.asarray(solid.to_mesh64().run_original_id)[0])
 
 
 def to_arrays(solid: m3d.Manifold) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,7 @@ Units: positions mm, moduli MPa internally, so energies are N·mm, forces N and 
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -23,6 +24,23 @@ from .tolerances import PSD_CHECK_RELATIVE_SHIFT
 
 # kg/m³ · m/s² = N/m³ = 1e-9 N/mm³
 N_PER_MM3_PER_KG_M2S2 = 1e-9
+# Below this many tets the kernels run on one thread: waking the worker threads costs more than the
+# work (measured: 24 tets, 0.3 ms on one thread vs 8-60 ms with two on a loaded 2-core machine).
+PARALLEL_MIN_TETS = 5000
+
+
+class _threads:
+    """Context: run numba parallel regions on `count` threads, then restore the previous count."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+
+    def __enter__(self) -> None:
+        self.previous = numba.get_num_threads()
+        numba.set_num_threads(min(self.count, numba.config.NUMBA_NUM_THREADS))
+
+    def __exit__(self, *exc: object) -> None:
+        numba.set_num_threads(self.previous)
 
 
 class ElasticBody:
@@ -94,6 +112,7 @@ class ElasticBody:
         self._forces = np.empty((m, 4, 3))
         self._stiffness: np.ndarray | None = None
         self.last_projected_elements = 0
+        self._threads = 1 if m < PARALLEL_MIN_TETS else numba.config.NUMBA_NUM_THREADS
 
     def set_rest_points(self, rest_points_mm: np.ndarray) -> None:
         """Recompute Dm⁻¹, rest volumes and gravity loads for a new rest shape (same connectivity)."""
@@ -140,12 +159,23 @@ class ElasticBody:
         if mode == kernels.HESSIAN and self._stiffness is None:
             self._stiffness = np.empty((self.mesh.n_tets, 12, 12))
         stiffness = self._stiffness if mode == kernels.HESSIAN else np.empty((1, 12, 12))
-        self.last_projected_elements = int(
-            kernels.element_kernel(
-                x, self.mesh.tets, self._dm_inv, self._volumes, self._mu, self._kappa, mode,
-                bool(project_psd), PSD_CHECK_RELATIVE_SHIFT, self._energies, self._forces, stiffness,
+        with _threads(self._threads):
+            self.last_projected_elements = int(
+                kernels.element_kernel(
+                    x,
+                    self.mesh.tets,
+                    self._dm_inv,
+                    self._volumes,
+                    self._mu,
+                    self._kappa,
+                    mode,
+                    bool(project_psd),
+                    PSD_CHECK_RELATIVE_SHIFT,
+                    self._energies,
+                    self._forces,
+                    stiffness,
+                )
             )
-        )
 
     def _external_energy(self, x: np.ndarray, load_factor: float) -> float:
         if self.density_kg_m3 is None:
@@ -167,7 +197,10 @@ class ElasticBody:
 
     def _assembled_gradient(self, load_factor: float) -> np.ndarray:
         g = np.empty(self.n_dofs)
-        kernels.assemble_forces(self._forces, self._block_ptr, self._contributions, self._diagonal_block, g)
+        with _threads(self._threads):
+            kernels.assemble_forces(
+                self._forces, self._block_ptr, self._contributions, self._diagonal_block, g
+            )
         if self.density_kg_m3 is not None:
             g -= load_factor * self.gravity_load_n
         return g
@@ -180,7 +213,10 @@ class ElasticBody:
 
     def _assembled_hessian(self) -> sp.csr_matrix:
         data = np.empty(len(self._indices))
-        kernels.assemble_stiffness(self._stiffness, self._node_ptr, self._block_ptr, self._contributions, data)
+        with _threads(self._threads):
+            kernels.assemble_stiffness(
+                self._stiffness, self._node_ptr, self._block_ptr, self._contributions, data
+            )
         n = self.n_dofs
         return sp.csr_matrix((data, self._indices, self._indptr), shape=(n, n))
 

@@ -26,8 +26,10 @@ def _node_array(nodes: object) -> np.ndarray:
         raise InputError(f"constraint nodes must be a list of node indices: {error}") from error
     if array.ndim != 1 or len(array) == 0:
         raise InputError("constraint nodes must be a non-empty list of node indices")
-    if not (np.issubdtype(array.dtype, np.integer) or (array.dtype == object and all(
-        isinstance(v, int) and not isinstance(v, bool) for v in array))):
+    if not (
+        np.issubdtype(array.dtype, np.integer)
+        or (array.dtype == object and all(isinstance(v, int) and not isinstance(v, bool) for v in array))
+    ):
         raise InputError("constraint nodes must be integers")
     array = array.astype(np.int64)
     if len(np.unique(array)) != len(array):
@@ -71,9 +73,11 @@ class Dirichlet:
             raise InputError(f"transform must be a 4x4 matrix, got shape {matrix.shape}")
         _finite(matrix, "transform")
         rotation = matrix[:3, :3]
-        if not np.allclose(matrix[3], [0, 0, 0, 1]) or not np.allclose(
-            rotation.T @ rotation, np.eye(3), atol=1e-6
-        ) or np.linalg.det(rotation) <= 0:
+        if (
+            not np.allclose(matrix[3], [0, 0, 0, 1])
+            or not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6)
+            or np.linalg.det(rotation) <= 0
+        ):
             raise InputError("transform must be rigid: orthonormal rotation, det +1, last row 0 0 0 1")
         return cls(nodes, "transform", matrix)
 

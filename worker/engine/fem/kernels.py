@@ -85,8 +85,9 @@ CHUNK = 512  # elements per parallel task: scratch arrays are allocated per chun
 
 
 @njit(cache=True, parallel=True)
-def element_kernel(x, tets, dm_inv, volumes, mu, kappa, mode, project_psd, psd_shift,
-                   energies, forces, stiffness):
+def element_kernel(
+    x, tets, dm_inv, volumes, mu, kappa, mode, project_psd, psd_shift, energies, forces, stiffness
+):
     """Per-element energy (m,), forces (m,4,3) and stiffness (m,12,12), in N·mm, N, N/mm.
 
     x: (n,3) mm. energies[e] = inf for J ≤ 0 (forces/stiffness of such an element are left zero).
@@ -102,14 +103,50 @@ def element_kernel(x, tets, dm_inv, volumes, mu, kappa, mode, project_psd, psd_s
         u = np.empty((4, 3))
         v = np.empty((4, 3))
         for e in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
-            projected[chunk] += _element(e, x, tets, dm_inv, volumes, mu, kappa, mode, project_psd,
-                                         psd_shift, energies, forces, stiffness, F, G, B, u, v)
+            projected[chunk] += _element(
+                e,
+                x,
+                tets,
+                dm_inv,
+                volumes,
+                mu,
+                kappa,
+                mode,
+                project_psd,
+                psd_shift,
+                energies,
+                forces,
+                stiffness,
+                F,
+                G,
+                B,
+                u,
+                v,
+            )
     return projected.sum()
 
 
 @njit(cache=True, inline="always")
-def _element(e, x, tets, dm_inv, volumes, mu, kappa, mode, project_psd, psd_shift,
-             energies, forces, stiffness, F, G, B, u, v) -> int:
+def _element(
+    e,
+    x,
+    tets,
+    dm_inv,
+    volumes,
+    mu,
+    kappa,
+    mode,
+    project_psd,
+    psd_shift,
+    energies,
+    forces,
+    stiffness,
+    F,
+    G,
+    B,
+    u,
+    v,
+) -> int:
     i0, i1, i2, i3 = tets[e, 0], tets[e, 1], tets[e, 2], tets[e, 3]
     Dm = dm_inv[e]
     for r in range(3):

@@ -109,9 +109,22 @@ class _Pardiso:
         self._call = _load_mkl().pardiso
         int_p = ctypes.POINTER(ctypes.c_int32)
         self._call.argtypes = [
-            ctypes.POINTER(ctypes.c_int64), int_p, int_p, int_p, int_p, int_p,
-            ctypes.POINTER(ctypes.c_double), int_p, int_p, int_p, int_p, int_p, int_p,
-            ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double), int_p,
+            ctypes.POINTER(ctypes.c_int64),
+            int_p,
+            int_p,
+            int_p,
+            int_p,
+            int_p,
+            ctypes.POINTER(ctypes.c_double),
+            int_p,
+            int_p,
+            int_p,
+            int_p,
+            int_p,
+            int_p,
+            ctypes.POINTER(ctypes.c_double),
+            ctypes.POINTER(ctypes.c_double),
+            int_p,
         ]
         self._call.restype = None
         self._pt = np.zeros(64, dtype=np.int64)
@@ -143,11 +156,22 @@ class _Pardiso:
             return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
         self._call(
-            self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(one), ctypes.byref(one),
-            ctypes.byref(ctypes.c_int32(self.MTYPE_SPD)), ctypes.byref(ctypes.c_int32(phase)),
-            ctypes.byref(ctypes.c_int32(self._n)), dp(self._data), ip(self._indptr), ip(self._indices),
-            ip(perm), ctypes.byref(nrhs), ip(self._iparm), ctypes.byref(ctypes.c_int32(0)), dp(rhs),
-            dp(out), ctypes.byref(error),
+            self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+            ctypes.byref(one),
+            ctypes.byref(one),
+            ctypes.byref(ctypes.c_int32(self.MTYPE_SPD)),
+            ctypes.byref(ctypes.c_int32(phase)),
+            ctypes.byref(ctypes.c_int32(self._n)),
+            dp(self._data),
+            ip(self._indptr),
+            ip(self._indices),
+            ip(perm),
+            ctypes.byref(nrhs),
+            ip(self._iparm),
+            ctypes.byref(ctypes.c_int32(0)),
+            dp(rhs),
+            dp(out),
+            ctypes.byref(error),
         )
         return error.value, out
 
@@ -240,8 +264,9 @@ class _SuperLU:
         upper = sp.csr_matrix((data, self._pattern.indices, self._pattern.indptr), shape=(n, n))
         full = (upper + sp.triu(upper, k=1).T).tocsc()
         try:
-            lu = splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
+            lu = splu(
+                full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+            )
         except RuntimeError as error:  # "Factor is exactly singular"
             raise NotPositiveDefinite(str(error)) from error
         if not np.all(lu.U.diagonal() > 0):

@@ -141,8 +141,11 @@ def solve_static(
     solver = solver or SparseSPDSolver()
     reduced = _ReducedSystem(body, free)
     moduli = body.material.shear_modulus_mpa + body.material.bulk_modulus_mpa
-    floor = tol.absolute_residual_factor * moduli * mean_edge_length_mm(rest, body.mesh.tets) ** 2 * np.sqrt(
-        max(reduced.n, 1)
+    floor = (
+        tol.absolute_residual_factor
+        * moduli
+        * mean_edge_length_mm(rest, body.mesh.tets) ** 2
+        * np.sqrt(max(reduced.n, 1))
     )
 
     def targets(t: float) -> np.ndarray:
@@ -227,20 +230,37 @@ def solve_static(
             for _ in range(tol.max_iterations_per_step + 1):
                 energy, g, K = body.energy_gradient_hessian(x.reshape(-1, 3), load_factor=t)
                 residual = float(np.linalg.norm(g[free]))
-                history.append({"load_fraction": t, "iteration": iterations_here, "residual_norm_n": residual,
-                                "energy_j": energy * J_PER_NMM})
-                report(callback, "simulate", iteration=total_iterations, objective=energy * J_PER_NMM,
-                       residual_norm_n=residual, message=f"load fraction {t:.4g}")
+                history.append(
+                    {
+                        "load_fraction": t,
+                        "iteration": iterations_here,
+                        "residual_norm_n": residual,
+                        "energy_j": energy * J_PER_NMM,
+                    }
+                )
+                report(
+                    callback,
+                    "simulate",
+                    iteration=total_iterations,
+                    objective=energy * J_PER_NMM,
+                    residual_norm_n=residual,
+                    message=f"load fraction {t:.4g}",
+                )
                 if residual <= max(tol.relative_residual * first_residual, floor):
                     step_ok = True
                     break
                 if iterations_here == tol.max_iterations_per_step:
                     break
+                window = tol.stagnation_window
+                if iterations_here >= window and history[-1 - window]["residual_norm_n"] < (
+                    tol.stagnation_factor * residual
+                ):
+                    break
                 factor(K, x, t)
                 d = solve(-g[free])
                 slope = float(g[free] @ d)
                 if slope >= 0:  # not a descent direction (cannot happen for an SPD solve)
-                    d, slope = -g[free], -residual**2
+                    d, slope = -g[free], -(residual**2)
                 alpha, accepted = 1.0, False
                 for _ in range(tol.max_halvings):
                     trial = x.copy()

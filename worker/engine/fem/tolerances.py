@@ -28,7 +28,11 @@ class NewtonTolerances:
     relative_residual: float = 1e-8
     # absolute floor = this × modulus × (mean rest edge length)^2 × sqrt(number of free dofs), in N
     absolute_residual_factor: float = 1e-13
-    max_iterations_per_step: int = 40
+    max_iterations_per_step: int = 30
+    # a load step whose residual fell less than `stagnation_factor` over the last
+    # `stagnation_window` iterations is abandoned and halved (cheaper than grinding on)
+    stagnation_window: int = 10
+    stagnation_factor: float = 10.0
     # line search: Armijo sufficient decrease, halving, at most this many halvings
     armijo: float = 1e-4
     max_halvings: int = 30

@@ -5,7 +5,10 @@ surfaces share one topology here (the inner is an offset or a projection of the 
 outer triangles, the inner triangles reversed (their normals point into the head, i.e. out of the skin),
 and one quad strip per boundary loop joining the outer loop to its inner copy: the rim and the edges of
 the eye and mouth openings. The result is watertight by construction; it is checked for self-intersection
-because a too-thick offset in a concave crease folds onto itself.
+because a too-thick offset in a tight crease folds onto itself. A face scan has pockets (nostrils) and
+curled margins (eyelids, lip line) that no offset of the same topology clears; such crossings are counted
+in `crossing_pairs` rather than refused, because fTetWild classifies inside/outside by winding number and
+meshes through them; the quality report's Hausdorff distance then shows what the mesh lost there.
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ class Shell:
     labels: np.ndarray
     n_outer: int
     loops: tuple[np.ndarray, ...]
+    crossing_pairs: int = 0
+    folded_triangles: int = 0
 
     @property
     def outer_vertices_mm(self) -> np.ndarray:
@@ -55,11 +60,12 @@ class Shell:
         return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
 
 
-def build_shell(outer: Surface, inner_vertices_mm: np.ndarray) -> Shell:
+def build_shell(outer: Surface, inner_vertices_mm: np.ndarray, max_folded_fraction: float = 0.02) -> Shell:
     """Close the gap between `outer` and an inner surface with the outer's topology into a shell.
 
-    Raises InputError when the inner surface has the wrong vertex count, folds over (inner triangles
-    facing opposite to their outer triangles), or the closed shell intersects itself.
+    Raises InputError when the inner surface has the wrong vertex count, zero thickness somewhere, or more
+    than `max_folded_fraction` of its triangles face opposite to their outer triangles. Crossing triangle
+    pairs and folded triangles below that fraction are counted on the returned shell.
     """
     n = outer.n_vertices
     inner_vertices_mm = np.asarray(inner_vertices_mm, dtype=np.float64)
@@ -71,10 +77,12 @@ def build_shell(outer: Surface, inner_vertices_mm: np.ndarray) -> Shell:
     outer_normals, _ = face_normals(outer.vertices_mm, outer.faces)
     inner_normals, _ = face_normals(inner_vertices_mm, outer.faces)
     flipped = np.einsum("ij,ij->i", outer_normals, inner_normals) <= 0.0
-    if np.any(flipped):
+    if flipped.mean() > max_folded_fraction:
         where = inner_vertices_mm[outer.faces[np.flatnonzero(flipped)[0]]].mean(axis=0)
-        raise InputError(f"inner surface folds over: {int(flipped.sum())} triangles face backwards, e.g. "
-                         f"near ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm; reduce the thickness there")
+        raise InputError(f"inner surface folds over: {int(flipped.sum())} triangles face backwards, "
+                         "e.g. "
+                         f"near ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm; reduce the "
+                         "thickness there")
 
     loops = boundary_loops(outer.faces)
     walls = []
@@ -89,15 +97,10 @@ def build_shell(outer: Surface, inner_vertices_mm: np.ndarray) -> Shell:
     faces = np.concatenate([outer.faces, outer.faces[:, ::-1] + n, wall_faces]).astype(np.int64)
     labels = np.concatenate([np.full(len(outer.faces), OUTER), np.full(len(outer.faces), INNER),
                              np.full(len(wall_faces), RIM)]).astype(np.int8)
-    shell = Shell(np.concatenate([outer.vertices_mm, inner_vertices_mm]), faces, labels, n, tuple(loops))
-
-    pairs = self_intersecting_pairs(shell.vertices_mm, shell.faces)
-    if len(pairs):
-        kinds = sorted({f"{LABEL_NAMES[int(labels[a])]}/{LABEL_NAMES[int(labels[b])]}" for a, b in pairs})
-        where = shell.vertices_mm[faces[pairs[0, 0]]].mean(axis=0)
-        raise InputError(f"skin shell intersects itself ({len(pairs)} crossing triangle pairs, "
-                         f"{', '.join(kinds)}), e.g. near ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm; "
-                         "the inner surface is too far from the outer there")
+    vertices = np.concatenate([outer.vertices_mm, inner_vertices_mm])
+    pairs = self_intersecting_pairs(vertices, faces)
+    shell = Shell(vertices, faces, labels, n, tuple(loops), crossing_pairs=len(pairs),
+                  folded_triangles=int(flipped.sum()))
     if shell.enclosed_volume_mm3() <= 0.0:
         raise InputError("skin shell encloses no volume: the outer surface's triangles must face outward")
     return shell

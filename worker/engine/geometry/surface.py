@@ -94,27 +94,41 @@ def face_normals(vertices_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
 
 
 def smoothed_vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray,
-                            iterations: int = tol.NORMAL_SMOOTHING_ITERATIONS) -> np.ndarray:
-    """Area-weighted vertex normals, Laplacian-smoothed `iterations` times and renormalized: (n, 3).
+                            radius_mm: float = tol.NORMAL_SMOOTHING_RADIUS_MM) -> np.ndarray:
+    """Vertex normals (n, 3) averaged over a Gaussian neighbourhood of `radius_mm` (σ) in space.
 
-    Smoothing makes the normal field vary slowly, so offsetting along it by more than the local radius
-    of a concave crease does not fold the offset surface onto itself.
+    Each vertex gets the area-weighted sum of face normals within 3σ, weighted by exp(-d²/2σ²), then
+    normalized. The kernel works in millimetres, not mesh rings, so the result does not depend on the
+    mesh resolution (the face is 20x denser at the mouth corners), and the field varies slowly enough
+    that offsetting along it behaves like a local translation: small folds (eyelid margins, lip line)
+    move as a whole instead of folding onto themselves.
     """
+    from scipy.spatial import cKDTree
+
     cross = np.cross(vertices_mm[faces[:, 1]] - vertices_mm[faces[:, 0]],
                      vertices_mm[faces[:, 2]] - vertices_mm[faces[:, 0]])
-    normals = np.zeros_like(vertices_mm)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], cross)
-    normals = smooth_vertex_field(normals, faces, iterations)
+    centroids = vertices_mm[faces].mean(axis=1)
+    distances = cKDTree(vertices_mm).sparse_distance_matrix(cKDTree(centroids), 3.0 * radius_mm,
+                                                            output_type="coo_matrix")
+    weights = sp.csr_matrix((np.exp(-distances.data ** 2 / (2.0 * radius_mm ** 2)),
+                             (distances.row, distances.col)), shape=(len(vertices_mm), len(faces)))
+    normals = weights @ cross
+    # A vertex farther than 3σ from every face centroid (never on a real surface) keeps its own normal.
+    lonely = np.linalg.norm(normals, axis=1) == 0
+    if np.any(lonely):
+        own = np.zeros_like(vertices_mm)
+        for k in range(3):
+            np.add.at(own, faces[:, k], cross)
+        normals[lonely] = own[lonely]
     return normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
 
 
 def offset_inward(surface: Surface, thickness_mm: np.ndarray | float,
-                  iterations: int = tol.NORMAL_SMOOTHING_ITERATIONS) -> np.ndarray:
+                  radius_mm: float = tol.NORMAL_SMOOTHING_RADIUS_MM) -> np.ndarray:
     """Inner surface vertices (n, 3) mm: each vertex moved by thickness_mm (scalar or (n,)) against the
     smoothed outward normal. The inner surface shares the outer's faces (same topology)."""
     thickness = np.broadcast_to(np.asarray(thickness_mm, dtype=np.float64), (surface.n_vertices,))
-    normals = smoothed_vertex_normals(surface.vertices_mm, surface.faces, iterations)
+    normals = smoothed_vertex_normals(surface.vertices_mm, surface.faces, radius_mm)
     return surface.vertices_mm - thickness[:, None] * normals
 
 

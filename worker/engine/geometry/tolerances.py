@@ -11,9 +11,9 @@ DEGENERATE_AREA_FRACTION = 1e-10
 # edge or an end point are treated as touching, not crossing (shared edges would otherwise count).
 INTERSECTION_EPS = 1e-9
 
-# Smoothing passes applied to vertex normals before the inward offset; more passes keep the offset of
-# concave creases (nose-cheek fold, lip corners) from crossing itself.
-NORMAL_SMOOTHING_ITERATIONS = 30
+# Gaussian radius (sigma, mm) over which vertex normals are averaged before the inward offset; wide enough
+# that eyelid margins and the lip line are offset as a whole rather than folded.
+NORMAL_SMOOTHING_RADIUS_MM = 9.0
 
 # Passes of graph smoothing applied to a piecewise (per-region) thickness field so region borders taper.
 THICKNESS_SMOOTHING_ITERATIONS = 20

@@ -26,14 +26,18 @@ def _lateral_stretch(stretch: float, mu: float, kappa: float) -> float:
     return float(brentq(lateral_stress_times_a, 1e-4, 1e2, xtol=1e-15, rtol=1e-14, maxiter=200))
 
 
-def uniaxial_lateral_stretch(stretch: np.ndarray, youngs_modulus_pa: float, poisson_ratio: float) -> np.ndarray:
+def uniaxial_lateral_stretch(
+    stretch: np.ndarray, youngs_modulus_pa: float, poisson_ratio: float
+) -> np.ndarray:
     """Lateral stretch a(lambda) of a traction-free homogeneous uniaxial state. stretch: (k,) float."""
     mu, kappa = shear_bulk_from_youngs_poisson(youngs_modulus_pa, poisson_ratio)
     return np.array([_lateral_stretch(float(s), mu, kappa) for s in np.atleast_1d(stretch)])
 
 
-def uniaxial_nominal_stress_pa(stretch: np.ndarray, youngs_modulus_pa: float, poisson_ratio: float) -> np.ndarray:
-    """First Piola-Kirchhoff stress P11 in Pa of homogeneous uniaxial tension/compression at stretch lambda."""
+def uniaxial_nominal_stress_pa(
+    stretch: np.ndarray, youngs_modulus_pa: float, poisson_ratio: float
+) -> np.ndarray:
+    """First Piola-Kirchhoff stress P11 (Pa) of homogeneous uniaxial tension/compression at stretch lambda."""
     lam = np.atleast_1d(np.asarray(stretch, dtype=float))
     mu, kappa = shear_bulk_from_youngs_poisson(youngs_modulus_pa, poisson_ratio)
     a = uniaxial_lateral_stretch(lam, youngs_modulus_pa, poisson_ratio)

@@ -62,7 +62,7 @@ def _strain_range(strain_range) -> tuple[float, float]:
 
 
 def _provenance(paths: list[Path]) -> dict[str, str]:
-    """The per-file provenance/licence section of each source, when a PROVENANCE_PER_FILE.md sits beside it."""
+    """Each source's provenance/licence section, when a PROVENANCE_PER_FILE.md sits beside it."""
     notes: dict[str, str] = {}
     for path in paths:
         sheet = path.parent / "PROVENANCE_PER_FILE.md"
@@ -76,8 +76,9 @@ def _provenance(paths: list[Path]) -> dict[str, str]:
     return notes
 
 
-def build_problem(csv_paths, test: str = "auto", specimen=None, strain_range=(-0.2, 0.5),
-                  mesh_scale: float = 1.0) -> tuple[Problem, dict[str, Specimen]]:
+def build_problem(
+    csv_paths, test: str = "auto", specimen=None, strain_range=(-0.2, 0.5), mesh_scale: float = 1.0
+) -> tuple[Problem, dict[str, Specimen]]:
     """Read the files and set up the observations on their virtual specimens (see fit_material_files)."""
     if test not in TESTS:
         raise InputError(f"test must be one of {', '.join(TESTS)}, got {test!r}")
@@ -94,7 +95,9 @@ def build_problem(csv_paths, test: str = "auto", specimen=None, strain_range=(-0
             found = read_curves(path)
             for curve in found:
                 if curve.n_points < 2:
-                    raise InputError(f"{path}: the {curve.test} curve has {curve.n_points} point; at least 2 needed")
+                    raise InputError(
+                        f"{path}: the {curve.test} curve has {curve.n_points} point; at least 2 needed"
+                    )
             curves.extend(found)
     if test != "auto":
         for item in [*curves, *fields]:
@@ -103,7 +106,11 @@ def build_problem(csv_paths, test: str = "auto", specimen=None, strain_range=(-0
     strains: dict[str, list[float]] = {"tension": [], "compression": []}
     for curve in curves:
         spec = specimens[curve.test]
-        s = curve.strain if curve.nominal_stress_pa is not None else curve.displacement_mm / spec.gauge_length_mm
+        s = (
+            curve.strain
+            if curve.nominal_stress_pa is not None
+            else curve.displacement_mm / spec.gauge_length_mm
+        )
         inside = s[(s >= lo) & (s <= hi) & (s != 0)]
         strains[curve.test].extend(inside.tolist())
     field_strains: dict[str, list[float]] = {"tension": [], "compression": []}
@@ -111,7 +118,9 @@ def build_problem(csv_paths, test: str = "auto", specimen=None, strain_range=(-0
         if item.grip_displacement_mm is not None:
             s = item.grip_displacement_mm / specimens[item.test].gauge_length_mm
             if not lo <= s <= hi:
-                raise InputError(f"{item.source}: field strain {s:.3f} lies outside the strain range {lo}..{hi}")
+                raise InputError(
+                    f"{item.source}: field strain {s:.3f} lies outside the strain range {lo}..{hi}"
+                )
             field_strains[item.test].append(s)
     experiments: dict[str, VirtualExperiment] = {}
     for kind in ("tension", "compression"):
@@ -159,6 +168,8 @@ def fit_material_files(
     (tests use coarse meshes). Returns the summary written to out_dir/fit.json.
     """
     started = time.perf_counter()
+    if not (isinstance(mesh_scale, int | float) and math.isfinite(mesh_scale) and 0.1 <= mesh_scale <= 10):
+        raise InputError(f"mesh scale must be a number in 0.1..10, got {mesh_scale!r}")
     if poisson_ratio is not None:
         poisson_ratio = check_poisson_ratio(poisson_ratio)
     out = Path(out_dir)
@@ -167,7 +178,9 @@ def fit_material_files(
     result: FitResult = fit(problem, poisson_ratio, callback)
     out.mkdir(parents=True, exist_ok=True)
     summary = result.as_dict()
-    sources = sorted({Path(o.curve.source) for o in problem.curves} | {Path(o.field.source) for o in problem.fields})
+    sources = sorted(
+        {Path(o.curve.source) for o in problem.curves} | {Path(o.field.source) for o in problem.fields}
+    )
     summary.update(
         {
             "strain_range": list(_strain_range(strain_range)),
@@ -235,18 +248,33 @@ def fit_material_table(
     out = Path(out_dir)
     rows = []
     for index, (fraction, paths) in enumerate(samples):
-        report(callback, "material table", iteration=index, total=len(samples), message=f"fraction {fraction}")
+        report(
+            callback, "material table", iteration=index, total=len(samples), message=f"fraction {fraction}"
+        )
         summary = fit_material_files(paths, out / f"sample_{index}", callback=callback, **fit_options)
-        rows.append({
-            "plasticizer_fraction": float(fraction),
-            "inputs": summary["inputs"],
-            **{k: summary[k] for k in ("youngs_modulus_pa", "poisson_ratio", "shear_modulus_pa", "bulk_modulus_pa",
-                                       "rms_residual", "poisson_ratio_identified")},
-            "youngs_modulus_stderr_pa": summary["standard_errors"]["youngs_modulus_pa"],
-        })
+        rows.append(
+            {
+                "plasticizer_fraction": float(fraction),
+                "inputs": summary["inputs"],
+                **{
+                    k: summary[k]
+                    for k in (
+                        "youngs_modulus_pa",
+                        "poisson_ratio",
+                        "shear_modulus_pa",
+                        "bulk_modulus_pa",
+                        "rms_residual",
+                        "poisson_ratio_identified",
+                    )
+                },
+                "youngs_modulus_stderr_pa": summary["standard_errors"]["youngs_modulus_pa"],
+            }
+        )
     moduli = np.array([r["youngs_modulus_pa"] for r in rows])
-    table = {"samples": sorted(rows, key=lambda r: r["plasticizer_fraction"]),
-             "interpolation": "log E linear in the plasticizer fraction between fitted samples"}
+    table = {
+        "samples": sorted(rows, key=lambda r: r["plasticizer_fraction"]),
+        "interpolation": "log E linear in the plasticizer fraction between fitted samples",
+    }
     recommended = None
     if required_youngs_modulus_pa is not None:
         recommended = interpolate_fraction(fractions, moduli, float(required_youngs_modulus_pa))

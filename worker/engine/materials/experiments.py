@@ -69,13 +69,20 @@ class Sweep:
 class VirtualExperiment:
     """One specimen, meshed once, with its FEM sweeps cached per Poisson's ratio."""
 
-    def __init__(self, specimen: Specimen, strain_limit: float, element_size_mm: float | None = None,
-                 extra_strains: tuple[float, ...] = ()) -> None:
+    def __init__(
+        self,
+        specimen: Specimen,
+        strain_limit: float,
+        element_size_mm: float | None = None,
+        extra_strains: tuple[float, ...] = (),
+    ) -> None:
         """strain_limit: the farthest grip strain needed (> 0 for the bar, < 0 for the cylinder);
         extra_strains: strains sampled exactly (e.g. those of displacement fields)."""
         sign = 1.0 if specimen.kind == "bar" else -1.0
         if strain_limit * sign <= 0:
-            raise InputError(f"{specimen.describe()}: strain limit {strain_limit} has the wrong sign for a {specimen.test}")
+            raise InputError(
+                f"{specimen.describe()}: strain limit {strain_limit} has the wrong sign for a {specimen.test}"
+            )
         self.specimen = specimen
         self.mesh: SpecimenMesh = mesh_specimen(specimen, element_size_mm)
         count = int(np.ceil(abs(strain_limit) / tolerances.SWEEP_STRAIN_STEP - 1e-9))
@@ -83,7 +90,9 @@ class VirtualExperiment:
         grid[-1] = strain_limit if abs(strain_limit) > abs(grid[-1]) else grid[-1]
         extra = np.unique(np.round(np.abs(np.asarray(extra_strains, dtype=float)).ravel(), 12))
         # a grid sample closer than half a step to an exact sample would make the spline oscillate
-        near = np.any(np.abs(np.abs(grid)[:, None] - extra[None, :]) < 0.5 * tolerances.SWEEP_STRAIN_STEP, axis=1)
+        near = np.any(
+            np.abs(np.abs(grid)[:, None] - extra[None, :]) < 0.5 * tolerances.SWEEP_STRAIN_STEP, axis=1
+        )
         near[0] = False  # keep the rest state
         strains = np.unique(np.round(np.concatenate([np.abs(grid)[~near], extra]), 12)) * sign
         self.strains = strains[np.argsort(np.abs(strains))]
@@ -166,7 +175,10 @@ class VirtualExperiment:
         iterations = 0
         axis = self.specimen.axis
         if self._solver is None:  # same constraint layout at every step and nu: reuse the symbolic analysis
-            self._solver = SparseSPDSolver()
+            # Specimen systems are small (a few thousand dofs): SciPy's SuperLU needs no thread pool and
+            # ran a sweep in 5.3 s against PARDISO's 9.2 s on the loaded 2-core machine (docs/materials.md).
+            small = 3 * self.mesh.n_nodes < tolerances.SMALL_SYSTEM_DOFS
+            self._solver = SparseSPDSolver(prefer="superlu" if small else None)
         solver = self._solver
         for step, strain in enumerate(self.strains):
             if strain == 0.0:
@@ -184,12 +196,19 @@ class VirtualExperiment:
             gradient = np.asarray(body.gradient_n(x.ravel())).reshape(-1, 3)
             forces[step] = gradient[self.mesh.loaded_nodes, axis].sum() * self.mesh.force_multiplier
             displacements[step] = x - rest
-        return Sweep(poisson_ratio, self.strains.copy(), forces / REFERENCE_MODULUS_PA, displacements, iterations,
-                     time.perf_counter() - started)
+        return Sweep(
+            poisson_ratio,
+            self.strains.copy(),
+            forces / REFERENCE_MODULUS_PA,
+            displacements,
+            iterations,
+            time.perf_counter() - started,
+        )
 
 
-def refinement_study(specimen: Specimen, poisson_ratio: float, element_sizes_mm: list[float],
-                     strain: float | None = None) -> dict:
+def refinement_study(
+    specimen: Specimen, poisson_ratio: float, element_sizes_mm: list[float], strain: float | None = None
+) -> dict:
     """Specimen force at `strain` (default: 0.5 tension, -0.2 compression) on successively halved meshes.
 
     Returns the forces per Pa of E, the observed convergence order from the last three sizes, the

@@ -38,7 +38,7 @@ from .specimens import locate_points
 
 @dataclass
 class CurveObservation:
-    """The used points of one curve on its virtual specimen. Arrays (k,): strain, force_n (measured), scale_n."""
+    """The used points of one curve on its virtual specimen. Arrays (k,): strain, force_n, scale_n."""
 
     curve: Curve
     experiment: VirtualExperiment
@@ -97,7 +97,9 @@ class FitResult:
         # Delta method: mu = E / (2(1+nu)), kappa = E / (3(1-2nu)); nu's error only when it was fitted.
         s_nu = self.poisson_ratio_stderr if self.poisson_ratio_identified else 0.0
         mu_se = math.hypot(self.youngs_modulus_stderr_pa / (2 * (1 + nu)), mu / (1 + nu) * (s_nu or 0.0))
-        kappa_se = math.hypot(self.youngs_modulus_stderr_pa / (3 * (1 - 2 * nu)), 2 * kappa / (1 - 2 * nu) * (s_nu or 0.0))
+        kappa_se = math.hypot(
+            self.youngs_modulus_stderr_pa / (3 * (1 - 2 * nu)), 2 * kappa / (1 - 2 * nu) * (s_nu or 0.0)
+        )
         return {
             "youngs_modulus_pa": e,
             "poisson_ratio": nu,
@@ -135,7 +137,9 @@ def _relative_scale(values: np.ndarray) -> np.ndarray:
     return np.maximum(np.abs(values), tolerances.RELATIVE_RESIDUAL_FLOOR * peak)
 
 
-def curve_observation(curve: Curve, experiment: VirtualExperiment, strain_range: tuple[float, float]) -> CurveObservation | None:
+def curve_observation(
+    curve: Curve, experiment: VirtualExperiment, strain_range: tuple[float, float]
+) -> CurveObservation | None:
     """The curve's points inside the strain range on the specimen (None when none remain)."""
     spec = experiment.specimen
     if curve.nominal_stress_pa is not None:
@@ -199,11 +203,13 @@ class Problem:
         if e <= 0:
             raise InputError("the measured forces have the wrong sign for the tests (tension must pull)")
         if self.force_controlled:
+
             def rss(log_e: float) -> float:
                 return float(np.sum(self.residuals(math.exp(log_e), nu) ** 2))
 
-            out = minimize_scalar(rss, bounds=(math.log(e) - 0.7, math.log(e) + 0.7), method="bounded",
-                                  options={"xatol": 1e-7})
+            out = minimize_scalar(
+                rss, bounds=(math.log(e) - 0.7, math.log(e) + 0.7), method="bounded", options={"xatol": 1e-7}
+            )
             e = math.exp(out.x)
         return e
 
@@ -225,10 +231,15 @@ class Problem:
         return s2 * np.linalg.pinv(jac.T @ jac)
 
     def curve_residuals(self, e: float, nu: float) -> list[np.ndarray]:
-        return [(e * o.experiment.sweep(nu).force_per_pa_at(o.strain) - o.force_n) / o.scale_n for o in self.curves]
+        return [
+            (e * o.experiment.sweep(nu).force_per_pa_at(o.strain) - o.force_n) / o.scale_n
+            for o in self.curves
+        ]
 
 
-def fit(problem: Problem, poisson_ratio: float | None = None, callback: ProgressCallback | None = None) -> FitResult:
+def fit(
+    problem: Problem, poisson_ratio: float | None = None, callback: ProgressCallback | None = None
+) -> FitResult:
     """Fit E (and nu when given None and the data determine it). See the module docstring."""
     started = time.perf_counter()
     warnings: list[str] = []
@@ -243,33 +254,56 @@ def fit(problem: Problem, poisson_ratio: float | None = None, callback: Progress
         report(callback, "fit-material", message=f"screening whether the data determine nu (at nu={nu})")
         screen_se = math.sqrt(max(problem.covariance(problem.best_modulus(nu), nu, with_nu=True)[1, 1], 0.0))
         if screen_se <= tolerances.POISSON_RATIO_IDENTIFIED_STDERR:
+
             def objective(v: np.ndarray) -> float:
                 value = problem.profile(float(v[0]))
-                report(callback, "fit-material: global search over nu", iteration=problem.evaluations,
-                       total=tolerances.ANNEALING_MAXFUN, objective=value, extra={"poisson_ratio": float(v[0])})
+                report(
+                    callback,
+                    "fit-material: global search over nu",
+                    iteration=problem.evaluations,
+                    total=tolerances.ANNEALING_MAXFUN,
+                    objective=value,
+                    extra={"poisson_ratio": float(v[0])},
+                )
                 return value
 
-            best = dual_annealing(objective, bounds=[(lo, hi)], maxfun=tolerances.ANNEALING_MAXFUN,
-                                  seed=tolerances.ANNEALING_SEED, no_local_search=True)
+            best = dual_annealing(
+                objective,
+                bounds=[(lo, hi)],
+                maxfun=tolerances.ANNEALING_MAXFUN,
+                seed=tolerances.ANNEALING_SEED,
+                no_local_search=True,
+            )
             nu0 = float(best.x[0])
             step = 0.01
-            local = minimize_scalar(problem.profile, bounds=(max(lo, nu0 - step), min(hi, nu0 + step)),
-                                    method="bounded", options={"xatol": 2e-4})
+            local = minimize_scalar(
+                problem.profile,
+                bounds=(max(lo, nu0 - step), min(hi, nu0 + step)),
+                method="bounded",
+                options={"xatol": 2e-4},
+            )
             nu = float(local.x) if local.fun <= best.fun else nu0
             e = problem.best_modulus(nu)
             nu_se = math.sqrt(max(problem.covariance(e, nu, with_nu=True)[1, 1], 0.0))
             at_bound = min(nu - lo, hi - nu) < 1e-3
             identified = nu_se <= tolerances.POISSON_RATIO_IDENTIFIED_STDERR and not at_bound
             if not identified:
-                why = f"it ended at the search bound {lo}..{hi}" if at_bound else f"its standard error is {nu_se:.3f}"
-                warnings.append(f"nu was fitted to {nu:.4f} but {why}; nu fixed to the default "
-                                f"{tolerances.DEFAULT_POISSON_RATIO} instead")
+                why = (
+                    f"it ended at the search bound {lo}..{hi}"
+                    if at_bound
+                    else f"its standard error is {nu_se:.3f}"
+                )
+                warnings.append(
+                    f"nu was fitted to {nu:.4f} but {why}; nu fixed to the default "
+                    f"{tolerances.DEFAULT_POISSON_RATIO} instead"
+                )
         else:
             nu_se = screen_se
             warnings.append(
                 f"the data do not determine Poisson's ratio (standard error {screen_se:.3g} at nu="
-                f"{tolerances.DEFAULT_POISSON_RATIO}; curves alone barely constrain the bulk modulus): nu fixed to "
-                f"the default {tolerances.DEFAULT_POISSON_RATIO}; add a displacement field or pass --poisson-ratio"
+                f"{tolerances.DEFAULT_POISSON_RATIO}; curves alone barely constrain the bulk modulus): nu "
+                f"fixed to the default {tolerances.DEFAULT_POISSON_RATIO}; add a displacement field or pass "
+                "--poisson-ratio"
             )
         if identified:
             source = "fitted"
@@ -280,7 +314,9 @@ def fit(problem: Problem, poisson_ratio: float | None = None, callback: Progress
     e_se = math.sqrt(max(cov[0, 0], 0.0))
     per_curve_r = problem.curve_residuals(e, nu)
     all_r = np.concatenate(per_curve_r)
-    field_err = [np.linalg.norm(problem.field_displacements(o, e, nu) - o.measured_mm, axis=1) for o in problem.fields]
+    field_err = [
+        np.linalg.norm(problem.field_displacements(o, e, nu) - o.measured_mm, axis=1) for o in problem.fields
+    ]
     field_all = np.concatenate(field_err) if field_err else np.zeros(0)
     per_curve = [
         {
@@ -294,8 +330,13 @@ def fit(problem: Problem, poisson_ratio: float | None = None, callback: Progress
         }
         for o, r in zip(problem.curves, per_curve_r, strict=True)
     ]
-    report(callback, "fit-material", objective=float(all_r @ all_r), message="done",
-           extra={"youngs_modulus_pa": e, "poisson_ratio": nu})
+    report(
+        callback,
+        "fit-material",
+        objective=float(all_r @ all_r),
+        message="done",
+        extra={"youngs_modulus_pa": e, "poisson_ratio": nu},
+    )
     return FitResult(
         youngs_modulus_pa=e,
         poisson_ratio=nu,

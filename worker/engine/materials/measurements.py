@@ -98,7 +98,9 @@ def _numeric(path: Path, header: list[str], rows: list[list[str]], column: str) 
         try:
             values[number - 2] = float(row[index])
         except ValueError:
-            raise InputError(f"{path}: line {number}, column {column!r}: {row[index]!r} is not a number") from None
+            raise InputError(
+                f"{path}: line {number}, column {column!r}: {row[index]!r} is not a number"
+            ) from None
         if not math.isfinite(values[number - 2]):
             raise InputError(f"{path}: line {number}, column {column!r}: {row[index]!r} is not finite")
     return values
@@ -108,14 +110,18 @@ def _stress_column(path: Path, header: list[str]) -> tuple[str | None, float]:
     """The first nominal-stress column with a known unit, its factor to Pa; None when there is none."""
     candidates = [c for c in header if c.startswith("nominal_stress")]
     for column in candidates:
-        unit = column[len("nominal_stress"):].lstrip("_")
+        unit = column[len("nominal_stress") :].lstrip("_")
         if unit in STRESS_UNITS_PA:
             return column, STRESS_UNITS_PA[unit]
     if candidates:
-        unit = candidates[0][len("nominal_stress"):].lstrip("_")
+        unit = candidates[0][len("nominal_stress") :].lstrip("_")
         if not unit:
-            raise InputError(f"{path}: column 'nominal_stress' has no unit; name it nominal_stress_pa, _kpa or _mpa")
-        raise InputError(f"{path}: unknown stress unit {unit!r} in column {candidates[0]!r} (use pa, kpa or mpa)")
+            raise InputError(
+                f"{path}: column 'nominal_stress' has no unit; name it nominal_stress_pa, _kpa or _mpa"
+            )
+        raise InputError(
+            f"{path}: unknown stress unit {unit!r} in column {candidates[0]!r} (use pa, kpa or mpa)"
+        )
     return None, 1.0
 
 
@@ -134,11 +140,15 @@ def read_curves(path: str | Path) -> list[Curve]:
     stress_column, factor = _stress_column(path, header)
     has_raw = "displacement_mm" in header or "force_n" in header
     if has_raw and stress_column is not None:
-        raise InputError(f"{path}: both displacement_mm/force_n and stretch/nominal_stress columns; keep one pair")
+        raise InputError(
+            f"{path}: both displacement_mm/force_n and stretch/nominal_stress columns; keep one pair"
+        )
     if has_raw:
         for needed in ("displacement_mm", "force_n"):
             if needed not in header:
-                raise InputError(f"{path}: column {needed!r} missing (raw curves need displacement_mm and force_n)")
+                raise InputError(
+                    f"{path}: column {needed!r} missing (raw curves need displacement_mm and force_n)"
+                )
         used = {"displacement_mm", "force_n"}
     else:
         if "stretch" not in header or stress_column is None:
@@ -169,7 +179,9 @@ def read_curves(path: str | Path) -> list[Curve]:
         for number, row in enumerate(rows, start=2):
             mode = row[header.index("mode")].strip().lower()
             if mode not in UNIAXIAL_MODES:
-                raise InputError(f"{path}: line {number}: mode {mode!r} is not a uniaxial tension/compression test")
+                raise InputError(
+                    f"{path}: line {number}: mode {mode!r} is not a uniaxial tension/compression test"
+                )
     ids = [row[header.index("curve")].strip() for row in rows] if "curve" in header else [""] * len(rows)
     sign_source = displacement if has_raw else strain
     curves = []
@@ -179,10 +191,22 @@ def read_curves(path: str | Path) -> list[Curve]:
             pick = in_curve & in_test
             if not pick.any():
                 continue
-            label = path.stem + (f"[{curve_id}]" if curve_id else "") + (f" {test}" if np.any(in_curve & ~in_test) else "")
+            label = (
+                path.stem
+                + (f"[{curve_id}]" if curve_id else "")
+                + (f" {test}" if np.any(in_curve & ~in_test) else "")
+            )
             if has_raw:
-                curves.append(Curve(str(path), label, test, np.full(pick.sum(), np.nan),
-                                    displacement_mm=displacement[pick], force_n=force[pick]))
+                curves.append(
+                    Curve(
+                        str(path),
+                        label,
+                        test,
+                        np.full(pick.sum(), np.nan),
+                        displacement_mm=displacement[pick],
+                        force_n=force[pick],
+                    )
+                )
             else:
                 curves.append(Curve(str(path), label, test, strain[pick], nominal_stress_pa=stress[pick]))
     return curves
@@ -194,7 +218,9 @@ def read_displacement_fields(path: str | Path) -> list[DisplacementField]:
     header, rows = _read_table(path)
     for needed in FIELD_COLUMNS:
         if needed not in header:
-            raise InputError(f"{path}: column {needed!r} missing (a displacement field needs {', '.join(FIELD_COLUMNS)})")
+            raise InputError(
+                f"{path}: column {needed!r} missing (a displacement field needs {', '.join(FIELD_COLUMNS)})"
+            )
     loads = [c for c in ("grip_displacement_mm", "force_n") if c in header]
     if len(loads) != 1:
         raise InputError(f"{path}: a displacement field needs exactly one of grip_displacement_mm or force_n")

@@ -27,7 +27,7 @@ def shear_bulk_from_youngs_poisson(youngs_modulus_pa: float, poisson_ratio: floa
 
 
 def youngs_poisson_from_shear_bulk(shear_modulus_pa: float, bulk_modulus_pa: float) -> tuple[float, float]:
-    """(E, nu) from (mu, kappa), paper eq. 2: E = 9 mu kappa / (3 kappa + mu), nu = (3k - 2mu) / (2(3k + mu))."""
+    """(E, nu) from (mu, kappa), paper eq. 2: E = 9 mu k / (3 k + mu), nu = (3 k - 2 mu) / (2 (3 k + mu))."""
     mu, kappa = float(shear_modulus_pa), float(bulk_modulus_pa)
     if mu <= 0.0 or kappa <= 0.0:
         raise InputError(f"shear and bulk moduli must be positive, got mu={mu} Pa, kappa={kappa} Pa")

@@ -30,12 +30,25 @@ def plot_fit(problem, result, path: str | Path) -> None:
     for ax, test in zip(axes[0], tests, strict=False):
         for index, o in enumerate(o for o in problem.curves if o.curve.test == test):
             sweep = o.experiment.sweep(nu)
-            ax.plot(o.strain * 100, o.force_n, "o", ms=3, color="black", mfc="none",
-                    label="measured" if index == 0 else None)
+            ax.plot(
+                o.strain * 100,
+                o.force_n,
+                "o",
+                ms=3,
+                color="black",
+                mfc="none",
+                label="measured" if index == 0 else None,
+            )
             extreme = o.strain[np.argmax(np.abs(o.strain))]
             grid = np.linspace(0.0, extreme, 200)
-            ax.plot(grid * 100, e * sweep.force_per_pa_at(grid), "-", color="red", lw=1.6,
-                    label="simulated (FEM)" if index == 0 else None)
+            ax.plot(
+                grid * 100,
+                e * sweep.force_per_pa_at(grid),
+                "-",
+                color="red",
+                lw=1.6,
+                label="simulated (FEM)" if index == 0 else None,
+            )
             inside = np.abs(sweep.strains) <= abs(extreme) + 1e-12
             ax.plot(sweep.strains[inside] * 100, e * sweep.force_per_pa[inside], ".", color="red", ms=4)
         spec = next(o.experiment.specimen for o in problem.curves if o.curve.test == test)
@@ -57,8 +70,8 @@ def plot_fit(problem, result, path: str | Path) -> None:
         ax.set_title("displacement fields", fontsize=10)
         ax.legend(fontsize=7)
     fig.suptitle(
-        f"neo-Hookean fit: E = {e / 1e3:.1f} kPa, nu = {nu:.3f} ({result.poisson_ratio_source}), "
-        f"RMS rel. residual {100 * result.rms_residual:.1f} %",
+        f"neo-Hookean fit: E = {e / 1e3:.1f} kPa, nu = {nu:.3f} ({result.poisson_ratio_source})\n"
+        f"RMS relative residual {100 * result.rms_residual:.1f} %",
         fontsize=10,
     )
     fig.tight_layout()
@@ -66,8 +79,13 @@ def plot_fit(problem, result, path: str | Path) -> None:
     plt.close(fig)
 
 
-def plot_table(fractions: np.ndarray, moduli_pa: np.ndarray, path: str | Path,
-               required_pa: float | None = None, recommended: float | None = None) -> None:
+def plot_table(
+    fractions: np.ndarray,
+    moduli_pa: np.ndarray,
+    path: str | Path,
+    required_pa: float | None = None,
+    recommended: float | None = None,
+) -> None:
     """E over plasticizer fraction (log scale), with the recommended fraction for a required E."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 4.0))

@@ -76,7 +76,9 @@ def parse_specimen(text: str) -> Specimen:
     """`bar:55x5x2`, `bar:55x5x2:sliding`, `cylinder:50x12`, `cylinder:50x12:bonded` -> Specimen."""
     match = _SPEC.match(text)
     if not match:
-        raise InputError(f"specimen {text!r} is not bar:LxWxT[:clamped|sliding] or cylinder:DxH[:frictionless|bonded]")
+        raise InputError(
+            f"specimen {text!r} is not bar:LxWxT[:clamped|sliding] or cylinder:DxH[:frictionless|bonded]"
+        )
     kind, dims_text, condition = match.group(1), match.group(2), match.group(3)
     try:
         dims = tuple(float(d) for d in dims_text.split("x"))
@@ -142,7 +144,9 @@ def _orient(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     p = points[tets]
     volume6 = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0])
     if np.any(np.abs(volume6) < 1e-12 * np.max(np.abs(volume6))):
-        raise InputError("specimen mesh has degenerate tetrahedra (dimensions too small for the element size)")
+        raise InputError(
+            "specimen mesh has degenerate tetrahedra (dimensions too small for the element size)"
+        )
     tets = tets.copy()
     flip = volume6 < 0
     tets[flip, 1], tets[flip, 2] = tets[flip, 2].copy(), tets[flip, 1].copy()
@@ -210,7 +214,9 @@ def mesh_specimen(specimen: Specimen, element_size_mm: float | None = None) -> S
         # at an angle evenly spaced along its ring, so the rim is a regular polygon of 2n chords.
         k = np.maximum(i, j)
         r = ring[k]
-        phi = np.where(i >= j, (np.pi / 4) * j / np.maximum(i, 1), np.pi / 2 - (np.pi / 4) * i / np.maximum(j, 1))
+        phi = np.where(
+            i >= j, (np.pi / 4) * j / np.maximum(i, 1), np.pi / 2 - (np.pi / 4) * i / np.maximum(j, 1)
+        )
         # Scale radially so the polygonal cross section has the disk's exact area (theta = chord angle):
         # otherwise every force would be low by ~theta^2/6.
         theta = (np.pi / 2) / (2 * n)

@@ -22,7 +22,7 @@ SWEEP_STRAIN_STEP = 0.025
 
 # Relative residuals divide by max(|F|, floor * max|F| of the curve): near zero strain the measured force
 # is load-cell noise and a pure relative error would let a handful of points dominate the fit.
-RELATIVE_RESIDUAL_FLOOR = 0.02
+RELATIVE_RESIDUAL_FLOOR = 0.10
 # Points closer than this to zero strain carry no information (F = 0 by construction) and are dropped.
 MIN_ABS_STRAIN = 1e-6
 
@@ -34,6 +34,9 @@ CYLINDER_BONDED_ELEMENT_SIZE_MM = 1.0
 HOMOGENEOUS_ELEMENT_SIZE_MM = 5.0
 MESH_GROWTH = 1.3
 MESH_COARSE_FACTOR = 8.0
+
+# Below this many degrees of freedom the sweeps use SciPy's SuperLU instead of the default PARDISO.
+SMALL_SYSTEM_DOFS = 20000
 
 # dual_annealing budget over nu (each evaluation is one cached FEM sweep per specimen).
 ANNEALING_MAXFUN = 20

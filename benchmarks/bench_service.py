@@ -1,0 +1,207 @@
+"""Service benchmark: API latency under load while a job runs, and worker scaling on a multi-pose job.
+
+1. Scaling: one multi-pose `simulate` job (each pose a separate subtask) on 1, then 2 Celery worker
+   processes; the service's own job timestamps (created → finished) give the time. Each worker process
+   is limited to one numerical thread, so the figure shows what a second worker *process* (another
+   machine, in production) adds.
+2. Latency: 50 concurrent clients alternately list projects and poll the job while a multi-pose job
+   runs on one worker; p50 / p95 / max latency and the error count.
+
+Runs the real stack (private Redis, uvicorn, Celery workers, SQLite or PostgreSQL) from
+`tests.service.stack`. Prints a Markdown table for docs/benchmarks.md and writes
+benchmarks/results/service-<db>.json.
+Usage: `.venv/bin/python benchmarks/bench_service.py [--database postgresql] [--api-processes 2]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import statistics
+import sys
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+import httpx
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from tests.service.problems import bar_poses_zip  # noqa: E402
+from tests.service.stack import RedisServer, Stack, drop_schema, postgres_schema, wait_for  # noqa: E402
+
+ONE_THREAD = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+}
+
+
+def submit(client: httpx.Client, project_id: int, problem_id: int) -> int:
+    response = client.post(
+        f"/api/projects/{project_id}/jobs", json={"kind": "simulate", "params": {"problem": problem_id}}
+    )
+    response.raise_for_status()
+    return response.json()["id"]
+
+
+def wait_done(client: httpx.Client, job_id: int, timeout_s: float = 1800) -> dict:
+    job = wait_for(
+        lambda: (
+            (j := client.get(f"/api/jobs/{job_id}").json())["state"] in ("succeeded", "failed", "cancelled")
+            and j
+        ),
+        timeout_s,
+        f"job {job_id}",
+        interval_s=0.5,
+    )
+    if job["state"] != "succeeded":
+        raise SystemExit(f"job {job_id} {job['state']}: {job['error']}")
+    return job
+
+
+def job_seconds(job: dict) -> float:
+    return (
+        datetime.fromisoformat(job["finished_at"]) - datetime.fromisoformat(job["created_at"])
+    ).total_seconds()
+
+
+def upload(
+    client: httpx.Client, project_id: int, poses: int, divisions: tuple[int, int, int], steps: int
+) -> int:
+    response = client.post(
+        f"/api/projects/{project_id}/files",
+        params={"kind": "problem", "name": f"p{poses}.zip"},
+        content=bar_poses_zip(poses, divisions, steps),
+        headers={"Content-Type": "application/zip"},
+    )
+    response.raise_for_status()
+    return response.json()["id"]
+
+
+async def hammer(url: str, token: str, job_id: int, clients: int, requests: int) -> tuple[list[float], int]:
+    latencies: list[float] = []
+    errors = 0
+
+    async def one_client(index: int) -> None:
+        nonlocal errors
+        async with httpx.AsyncClient(
+            base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=30
+        ) as client:
+            for i in range(requests):
+                path = "/api/projects" if (i + index) % 2 == 0 else f"/api/jobs/{job_id}"
+                started = time.perf_counter()
+                try:
+                    response = await client.get(path)
+                    ok = response.status_code == 200
+                except httpx.HTTPError:
+                    ok = False
+                latencies.append(time.perf_counter() - started)
+                errors += not ok
+
+    await asyncio.gather(*(one_client(i) for i in range(clients)))
+    return latencies, errors
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--database", choices=["sqlite", "postgresql"], default="sqlite")
+    parser.add_argument("--poses", type=int, default=8)
+    parser.add_argument("--divisions", default="16,4,4", help="bar mesh cells per axis")
+    parser.add_argument("--load-steps", type=int, default=6)
+    parser.add_argument("--clients", type=int, default=50)
+    parser.add_argument("--requests", type=int, default=20, help="requests per client")
+    parser.add_argument("--api-processes", type=int, default=2, help="uvicorn worker processes")
+    args = parser.parse_args()
+    divisions = tuple(int(v) for v in args.divisions.split(","))
+    results: dict = {
+        "database": args.database,
+        "poses": args.poses,
+        "divisions": divisions,
+        "load_steps": args.load_steps,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        redis = RedisServer(Path(tmp) / "redis")
+        redis.start()
+        schema = None
+        if args.database == "sqlite":
+            url = f"sqlite:///{Path(tmp) / 'bench.db'}"
+        else:
+            schema, url = postgres_schema()
+        stack = Stack(args.database, url, Path(tmp), redis)
+        stack.env.update(ONE_THREAD)
+        stack.env["FACECLONING_MAX_UPLOAD_MB"] = "50"
+        try:
+            created = stack.run_cli("admin", "create-user", "bench", "--admin")
+            token = created.stdout.strip().splitlines()[-1]
+            stack.start_api(args.api_processes)
+            client = stack.client(token)
+            project = client.post("/api/projects", json={"name": "bench"}).json()["id"]
+            warm = upload(client, project, 2, divisions, args.load_steps)
+            work = upload(client, project, args.poses, divisions, args.load_steps)
+            # The latency run needs a job that outlasts the 50 clients' requests.
+            long_job = upload(client, project, 6 * args.poses, divisions, args.load_steps)
+            for workers in (1, 2):
+                for _ in range(workers):
+                    stack.start_worker()
+                wait_done(client, submit(client, project, warm))  # import + JIT in the worker processes
+                job = wait_done(client, submit(client, project, work))
+                results[f"workers_{workers}_s"] = job_seconds(job)
+                print(
+                    f"{workers} worker(s): {args.poses} poses in {results[f'workers_{workers}_s']:.1f} s",
+                    flush=True,
+                )
+                stack.stop_workers()
+            results["speedup"] = results["workers_1_s"] / results["workers_2_s"]
+
+            stack.start_worker()
+            wait_done(client, submit(client, project, warm))
+            job_id = submit(client, project, long_job)
+            wait_for(
+                lambda: client.get(f"/api/jobs/{job_id}").json()["state"] == "running", 120, "the job to run"
+            )
+            latencies, errors = asyncio.run(hammer(stack.url, token, job_id, args.clients, args.requests))
+            running = client.get(f"/api/jobs/{job_id}").json()["state"] == "running"
+            latencies.sort()
+            results.update(
+                {
+                    "clients": args.clients,
+                    "requests": len(latencies),
+                    "errors": errors,
+                    "p50_ms": 1000 * statistics.median(latencies),
+                    "p95_ms": 1000 * latencies[int(0.95 * (len(latencies) - 1))],
+                    "max_ms": 1000 * latencies[-1],
+                    "job_still_running": running,
+                }
+            )
+            client.post(f"/api/jobs/{job_id}/cancel")
+        finally:
+            stack.stop()
+            redis.stop()
+            if schema:
+                drop_schema(schema)
+    out = REPO / "benchmarks" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"service-{args.database}.json").write_text(json.dumps(results, indent=2))
+    r = results
+    print("\n| database | clients × requests | p50 ms | p95 ms | max ms | errors | job running throughout |")
+    print("|---|---|---|---|---|---|---|")
+    print(
+        f"| {r['database']} | {r['clients']} × {args.requests} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} | "
+        f"{r['max_ms']:.1f} | {r['errors']} | {r['job_still_running']} |"
+    )
+    print("\n| database | poses | 1 worker s | 2 workers s | speed-up |")
+    print("|---|---|---|---|---|")
+    print(
+        f"| {r['database']} | {r['poses']} | {r['workers_1_s']:.1f} | {r['workers_2_s']:.1f} | "
+        f"{r['speedup']:.2f}× |"
+    )
+    return 0 if r["errors"] == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,134 @@
+# The facecloning service on containers: API, Celery workers (scale with `--scale worker=N`), Redis,
+# PostgreSQL, the hardware gateway with the simulated head, and the frontend.
+# Secrets come from the environment (or an .env file beside this one): FACECLONING_SECRET_KEY,
+# POSTGRES_PASSWORD, GATEWAY_TOKEN. Blobs and checkpoints live on the shared `data` volume, which
+# every backend and worker container mounts (workers on other machines need the same shared storage).
+x-python: &python
+  build:
+    context: .
+    dockerfile: docker/service.Dockerfile
+  image: facecloning-service:0.1.0
+  environment: &python-env
+    FACECLONING_ENVIRONMENT: production
+    FACECLONING_SECRET_KEY: ${FACECLONING_SECRET_KEY:?set FACECLONING_SECRET_KEY}
+    FACECLONING_DATA_DIR: /data
+    DATABASE_URL: postgresql+psycopg://facecloning:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/facecloning
+    REDIS_URL: redis://redis:6379/0
+    FACECLONING_CORS_ORIGINS: ${FACECLONING_CORS_ORIGINS:-http://localhost:8080}
+  volumes:
+    - data:/data
+  restart: unless-stopped
+
+services:
+  backend:
+    <<: *python
+    command: ["uvicorn", "backend.main:app", "--host", "0.0.0.0", "--port", "8000", "--proxy-headers"]
+    ports:
+      - "127.0.0.1:8000:8000"
+    depends_on:
+      postgres:
+        condition: service_healthy
+      redis:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health')"]
+      interval: 10s
+      timeout: 5s
+      retries: 5
+      start_period: 20s
+
+  worker:
+    <<: *python
+    command: ["celery", "-A", "worker.celery_app", "worker", "--pool", "prefork", "--concurrency", "1",
+              "-Q", "facecloning", "--without-gossip", "--without-mingle", "--loglevel", "info"]
+    environment:
+      <<: *python-env
+      FACECLONING_AUTO_MIGRATE: "false"
+    depends_on:
+      backend:
+        condition: service_healthy
+    # Celery's own ping over the broker: answers only when this worker is connected and consuming.
+    healthcheck:
+      test: ["CMD-SHELL", "celery -A worker.celery_app inspect ping -d celery@$$HOSTNAME --timeout 5"]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+    # A job may run for hours: give a stopping worker time to finish (its message is not acked early).
+    stop_grace_period: 2m
+
+  redis:
+    image: redis:7.0-alpine
+    # Append-only persistence: queued job messages survive a Redis restart.
+    command: ["redis-server", "--appendonly", "yes"]
+    volumes:
+      - redis:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+    restart: unless-stopped
+
+  postgres:
+    image: postgres:15-alpine
+    environment:
+      POSTGRES_USER: facecloning
+      POSTGRES_DB: facecloning
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}
+    volumes:
+      - postgres:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U facecloning -d facecloning"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+    restart: unless-stopped
+
+  head:
+    <<: *python
+    command: ["facecloning", "simulated-head", "--host", "0.0.0.0", "--port", "5020"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 5020), 2)"]
+      interval: 10s
+      timeout: 5s
+      retries: 5
+
+  gateway:
+    <<: *python
+    command: ["facecloning", "gateway", "--head", "head:5020", "--port", "8100"]
+    environment:
+      <<: *python-env
+      GATEWAY_TOKEN: ${GATEWAY_TOKEN:?set GATEWAY_TOKEN}
+    ports:
+      - "127.0.0.1:8100:8100"
+    depends_on:
+      head:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 8100), 2)"]
+      interval: 10s
+      timeout: 5s
+      retries: 5
+
+  frontend:
+    build:
+      context: .
+      dockerfile: docker/frontend.Dockerfile
+    image: facecloning-frontend:0.1.0
+    ports:
+      - "127.0.0.1:8080:80"
+    depends_on:
+      backend:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1/"]
+      interval: 10s
+      timeout: 5s
+      retries: 5
+    restart: unless-stopped
+
+volumes:
+  data:
+  redis:
+  postgres:

@@ -1,0 +1,62 @@
+"""Mold: watertight parts that reassemble the block, the skin's volume of silicone, demoldable parts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from fabrication_shells import write_shell_vtu
+
+from worker.cli.main import main
+from worker.engine.errors import InputError
+from worker.engine.fabrication import MoldParameters, SkinSurface, build_mold, check_parts, mold_from_skin
+
+
+def test_cap_mold_from_tet_mesh(cap_skin, tmp_path):
+    vtu = write_shell_vtu(tmp_path / "skin.vtu", cap_skin, len(cap_skin.vertices_mm) // 2)
+    out = tmp_path / "mold"
+    assert main(["mold", str(vtu), "--parts", "6", "--out", str(out)]) == 0
+    summary = json.loads((out / "mold.json").read_text())
+    assert len(summary["parts"]) == 7 and summary["all_parts_watertight"]
+    assert summary["reassembly_relative_error"] < 1e-3
+    # Skin volume from the tets (independent of the surface and the Booleans) vs silicone in the mold.
+    assert summary["silicone_vs_skin_relative_error"] < 1e-2
+    exact_ml = 2 / 3 * np.pi * (40**3 - 35**3) * (1 - np.cos(np.radians(60))) / 1000
+    assert abs(summary["silicone_volume_ml"] - exact_ml) / exact_ml < 0.01  # faceting of the cap
+    for part in summary["parts"]:
+        assert (out / part["file"]).stat().st_size > 0
+        if part["role"] == "outer":
+            assert part["demolding"]["demoldable"], part["name"]
+
+
+def test_check_catches_a_part_pulled_the_wrong_way(cap_skin):
+    mold = build_mold(cap_skin, MoldParameters(keys=False))
+    mold.parts[2].pull_direction = -mold.parts[2].pull_direction
+    checks = check_parts(mold.parts, mold.cavity, mold.cavity_tags, 1.0)
+    assert not checks[2]["demoldable"] and checks[2]["undercut_area_mm2"] > 100.0
+
+
+def test_face_mold_volumes_and_sectors(face_skin, tmp_path):
+    summary = mold_from_skin(face_skin, tmp_path, MoldParameters(keys=False))
+    assert summary["all_parts_watertight"] and summary["reassembly_relative_error"] < 1e-3
+    assert summary["silicone_vs_skin_relative_error"] < 1e-2
+    sectors = [p for p in summary["parts"] if p["role"] == "outer" and p["name"] != "outer_1_front"]
+    assert len(sectors) == 5 and all(p["demolding"]["demoldable"] for p in sectors)
+
+
+def test_open_skin_is_refused(cap_skin, tmp_path):
+    holed = SkinSurface(cap_skin.vertices_mm, cap_skin.faces[1:], cap_skin.labels[1:])
+    with pytest.raises(InputError, match="not watertight"):
+        mold_from_skin(holed, tmp_path)
+
+
+def test_cli_refuses_non_manifold_tet_mesh(tmp_path, capsys):
+    import meshio
+
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [-1, 1, 0]], dtype=float)
+    tets = np.array([[0, 1, 2, 3], [0, 3, 4, 5]])  # touching along one edge only
+    path = tmp_path / "bad.vtu"
+    meshio.write(path, meshio.Mesh(points, [("tetra", tets)]))
+    assert main(["mold", str(path), "--out", str(tmp_path / "m")]) == 2
+    assert "skin" in capsys.readouterr().err

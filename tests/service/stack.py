@@ -1,0 +1,223 @@
+"""The real service as separate processes, for the service tests and the benchmark: a private Redis
+(its own port, append-only persistence, so it can be restarted without disturbing anyone else), the
+API under uvicorn, Celery worker processes, and a fresh database (SQLite file or PostgreSQL schema).
+Heartbeats and staleness are shortened so that a killed worker's step is recovered within seconds.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.1):  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def answers(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+class RedisServer:
+    def __init__(self, directory: Path) -> None:
+        self.port = free_port()
+        self.directory = directory
+        self.process: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.process = subprocess.Popen(
+            [
+                "redis-server",
+                "--port",
+                str(self.port),
+                "--bind",
+                "127.0.0.1",
+                "--save",
+                "",
+                "--appendonly",
+                "yes",
+                "--appendfsync",
+                "always",
+                "--dir",
+                str(self.directory),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        wait_for(lambda: answers(self.port), 10, "redis-server")
+
+    def stop(self) -> None:
+        if self.process is not None:
+            self.process.terminate()
+            self.process.wait(10)
+            self.process = None
+
+    def restart(self) -> None:
+        self.stop()
+        self.start()
+
+
+class Stack:
+    """The running service: API URL, environment, and worker processes that tests start and kill."""
+
+    def __init__(self, database: str, database_url: str, data_dir: Path, redis: RedisServer) -> None:
+        self.database = database
+        self.data_dir = data_dir
+        self.redis = redis
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.env = {
+            **os.environ,
+            "DATABASE_URL": database_url,
+            "REDIS_URL": redis.url,
+            "FACECLONING_DATA_DIR": str(data_dir),
+            "FACECLONING_MAX_UPLOAD_MB": "1",
+            "FACECLONING_HEARTBEAT_S": "0.5",
+            "FACECLONING_STALE_AFTER_S": "3",
+            "FACECLONING_RECOVERY_INTERVAL_S": "1",
+            "FACECLONING_PROGRESS_MIN_INTERVAL_S": "0.05",
+            "PYTHONUNBUFFERED": "1",
+        }
+        self.api: subprocess.Popen[bytes] | None = None
+        self.workers: list[subprocess.Popen[bytes]] = []
+        self.admin_token = ""
+
+    def run_cli(self, *args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [str(BIN / "facecloning"), *args],
+            env=self.env,
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+
+    def start_api(self, processes: int = 1) -> None:
+        log = open(self.data_dir / "api.log", "ab")
+        self.api = subprocess.Popen(
+            [
+                str(BIN / "uvicorn"),
+                "--workers",
+                str(processes),
+                "backend.main:app",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--log-level",
+                "warning",
+            ],
+            env=self.env,
+            cwd=REPO,
+            stdout=log,
+            stderr=log,
+            start_new_session=True,
+        )
+        wait_for(lambda: answers(self.port), 60, "the API to listen")
+
+    def start_worker(self, concurrency: int = 1) -> subprocess.Popen[bytes]:
+        name = f"w{len(self.workers)}-{uuid.uuid4().hex[:6]}@%h"
+        log = open(self.data_dir / f"worker-{len(self.workers)}.log", "ab")
+        worker = subprocess.Popen(
+            [
+                str(BIN / "celery"),
+                "-A",
+                "worker.celery_app",
+                "worker",
+                "--pool",
+                "prefork",
+                "--concurrency",
+                str(concurrency),
+                "-n",
+                name,
+                "-Q",
+                "facecloning",
+                "--without-gossip",
+                "--without-mingle",
+                "--loglevel",
+                "info",
+            ],
+            env=self.env,
+            cwd=REPO,
+            stdout=log,
+            stderr=log,
+            start_new_session=True,
+        )
+        self.workers.append(worker)
+        return worker
+
+    def kill_worker(self, worker: subprocess.Popen[bytes]) -> None:
+        """SIGKILL the worker and its pool children at once, as when its machine dies."""
+        os.killpg(worker.pid, signal.SIGKILL)
+        worker.wait(10)
+        self.workers.remove(worker)
+
+    def stop_workers(self) -> None:
+        for worker in list(self.workers):
+            self.kill_worker(worker)
+
+    def client(self, token: str | None = None) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=30)
+
+    def new_user(self, name: str | None = None) -> str:
+        name = name or f"user-{uuid.uuid4().hex[:8]}"
+        with self.client(self.admin_token) as admin:
+            response = admin.post("/api/users", json={"name": name})
+        assert response.status_code == 201, response.text
+        return response.json()["token"]
+
+    def stop(self) -> None:
+        self.stop_workers()
+        if self.api is not None:
+            os.killpg(self.api.pid, signal.SIGTERM)
+            self.api.wait(10)
+
+
+def postgres_schema() -> tuple[str, str]:
+    import psycopg
+
+    schema = f"fc_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as connection:
+        connection.execute(f'CREATE SCHEMA "{schema}"')
+    return schema, f"{PG_URL}?options=-csearch_path%3D{schema}"
+
+
+def drop_schema(schema: str) -> None:
+    import psycopg
+
+    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as connection:
+        connection.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')

@@ -1,0 +1,31 @@
+"""`facecloning mesh BUNDLE --out DIR [--edge MM]`: tetrahedralize a bundle's skin volume.
+
+Writes DIR/skin.vtu (node tags outer/inner/rim), embedding.npz (matrix S of eq. 11), shell.ply and
+summary.json with the quality figures; prints tets, nodes, min dihedral angle and Hausdorff distance.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("mesh", help="tetrahedralize a bundle's skin (fTetWild) and report quality")
+    parser.add_argument("bundle", help="bundle folder or .zip")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--edge", type=float, default=None,
+                        help="target tet edge in mm (default: the bundle's skin.target_edge_mm)")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from worker.engine.bundle import mesh_bundle
+
+    summary = mesh_bundle(args.bundle, args.out, target_edge_mm=args.edge)
+    q = summary["mesh"]
+    print(f"mesh: {q['tets']} tets, {q['nodes']} nodes, min dihedral {q['min_dihedral_deg']:.2f} deg, "
+          f"{q['inverted_tets']} inverted, {q['degenerate_tets']} degenerate; Hausdorff outer boundary <-> "
+          f"scan {q['hausdorff_mm']:.2f} mm (mean {q['mean_scan_to_mesh_mm']:.3f} mm); embedding error at rest "
+          f"{summary['embedding']['embedding_error_rest_max_mm']:.1e} mm; fTetWild {q['tetwild_wall_s']:.0f} s; "
+          f"results in {args.out}")
+    return 0

@@ -1,0 +1,122 @@
+"""From a bundle to its tagged skin tet mesh: the `facecloning mesh BUNDLE --out DIR` entry point.
+
+The inner surface comes from the bundle's head surface (`skin.inner`: taken vertex-for-vertex when it has
+the outer's vertex count, else found by casting each outer vertex's smoothed inward normal onto it), or from
+the thickness field (`skin.thickness_mm`: inward offset), or the bundle already holds a mesh
+(`skin.mesh`). `mesh_bundle` writes skin.vtu (node tags outer/inner/rim), embedding.npz (the matrix S of
+eq. 11 for the outer scan), shell.ply (the closed surface that was meshed) and summary.json.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from worker.engine.errors import InputError
+from worker.engine.geometry import (
+    Shell,
+    SkinMesh,
+    build_shell,
+    embed_points,
+    load_surface,
+    offset_inward,
+    quality_report,
+    read_skin_vtu,
+    save_surface,
+    smoothed_vertex_normals,
+    tetrahedralize_shell,
+    write_skin_vtu,
+)
+from worker.engine.progress import ProgressCallback, report
+
+from .format import Bundle, open_bundle
+
+# How far along the inward normal a head surface is searched for (mm); farther means "no head here".
+MAX_HEAD_DEPTH_MM = 80.0
+
+
+def inner_surface_vertices(bundle: Bundle) -> np.ndarray:
+    """Inner (head-side) surface vertices (n, 3) mm in the outer's vertex order."""
+    outer = bundle.outer
+    if bundle.skin_kind == "thickness":
+        return offset_inward(outer, bundle.thickness_mm)
+    if bundle.skin_kind != "inner":
+        raise InputError("project.json: skin: the bundle holds a ready mesh; there is no inner surface")
+    head = load_surface(bundle.inner_path)
+    if head.n_vertices == outer.n_vertices:
+        return head.vertices_mm
+    import trimesh
+
+    mesh = trimesh.Trimesh(head.vertices_mm, head.faces, process=False)
+    inward = -smoothed_vertex_normals(outer.vertices_mm, outer.faces)
+    locations, ray_ids, _ = mesh.ray.intersects_location(outer.vertices_mm, inward, multiple_hits=False)
+    inner = np.full_like(outer.vertices_mm, np.nan)
+    depth = np.einsum("ij,ij->i", locations - outer.vertices_mm[ray_ids], inward[ray_ids])
+    good = (depth > 0) & (depth < MAX_HEAD_DEPTH_MM)
+    inner[ray_ids[good]] = locations[good]
+    missing = np.isnan(inner[:, 0])
+    if missing.any():
+        # Near the rim the head may end before the face does: fall back to the closest head point.
+        closest, _, _ = trimesh.proximity.closest_point(mesh, outer.vertices_mm[missing])
+        inner[missing] = closest
+    return inner
+
+
+def bundle_shell(bundle: Bundle) -> Shell:
+    """The closed skin shell of a bundle (outer + inner + walls)."""
+    return build_shell(bundle.outer, inner_surface_vertices(bundle))
+
+
+def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
+                  callback: ProgressCallback | None = None) -> SkinMesh:
+    """The bundle's tet mesh: read from `skin.mesh`, or meshed now at target_edge_mm (default: the
+    bundle's `skin.target_edge_mm`)."""
+    if bundle.skin_kind == "mesh":
+        return read_skin_vtu(bundle.mesh_path)
+    report(callback, "shell", message="building the skin shell")
+    shell = bundle_shell(bundle)
+    mesh = tetrahedralize_shell(shell, target_edge_mm or bundle.target_edge_mm, callback=callback)
+    mesh.info.update({"shell_crossing_pairs": shell.crossing_pairs,
+                      "shell_folded_triangles": shell.folded_triangles,
+                      "shell_triangles": int(len(shell.faces)),
+                      "thickness_min_mm": float(shell.thickness_mm().min()),
+                      "thickness_max_mm": float(shell.thickness_mm().max()),
+                      "thickness_mean_mm": float(shell.thickness_mm().mean())})
+    return mesh
+
+
+def save_embedding(path: Path, S: sp.csr_matrix) -> None:
+    sp.save_npz(path, S.tocsr())
+
+
+def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None,
+                target_edge_mm: float | None = None) -> dict[str, Any]:
+    """Mesh a bundle's skin and write skin.vtu, embedding.npz, shell.ply and summary.json under out_dir.
+
+    Returns the summary: mesh quality (tets, nodes, min dihedral angle, inverted/degenerate tets, Hausdorff
+    distance meshed outer boundary ↔ scan), shell figures and the embedding error at rest.
+    """
+    started = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open_bundle(bundle_path) as bundle:
+        shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
+        if shell is not None:
+            save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)
+        mesh = skin_mesh_for(bundle, target_edge_mm, callback)
+        report(callback, "quality", message="mesh quality and embedding")
+        quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
+        embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)
+        write_skin_vtu(out / "skin.vtu", mesh)
+        save_embedding(out / "embedding.npz", embedding.S)
+        summary = {"bundle": str(bundle_path), "mesh": quality, "embedding": embedding.summary(),
+                   "files": {"mesh": "skin.vtu", "embedding": "embedding.npz",
+                             "shell": None if shell is None else "shell.ply"},
+                   "wall_s": time.perf_counter() - started}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

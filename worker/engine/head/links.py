@@ -1,0 +1,79 @@
+"""Attachment links: which skin nodes each link holds, and the constraints they impose (paper Sec. 7/9).
+
+Inner-surface nodes in a moving link's region follow that link's rigid motion m(p_act); nodes of a static
+link stay at rest; the rest of the inner surface is free. A region is given as outer-scan vertex indices
+(the nodes under those vertices: each inner node belongs to the scan vertex nearest to it), as tet-mesh
+node ids, or as an attachment surface plus a distance. Selection works on any set of candidate points, so
+the bundle check can run it on the inner surface before any tet mesh exists.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from worker.engine.errors import InputError
+
+
+def scan_vertex_under(points_mm: np.ndarray, outer_mm: np.ndarray,
+                      inner_mm: np.ndarray | None) -> np.ndarray:
+    """For each point (k, 3) near the head side of the skin, the index of the outer-scan vertex it lies
+    under: the vertex whose inner-surface counterpart (inner_mm, same order as outer_mm) or whose own
+    position, whichever is nearer, is closest. Without an inner surface, the nearest scan vertex."""
+    n = len(outer_mm)
+    reference = outer_mm if inner_mm is None else np.concatenate([outer_mm, inner_mm])
+    _, nearest = cKDTree(reference).query(points_mm)
+    return nearest % n
+
+
+def select_region(region: dict[str, Any], candidate_ids: np.ndarray, candidate_mm: np.ndarray,
+                  candidate_scan_vertex: np.ndarray) -> np.ndarray:
+    """Ids (subset of candidate_ids) that a region selects. candidate_mm: (k, 3) positions of the
+    candidates; candidate_scan_vertex: (k,) the scan vertex each candidate lies under."""
+    if "inner_nodes" in region:
+        return np.intersect1d(candidate_ids, region["inner_nodes"])
+    if "scan_vertices" in region:
+        return candidate_ids[np.isin(candidate_scan_vertex, region["scan_vertices"])]
+    import trimesh
+
+    surface = region["surface"]
+    mesh = trimesh.Trimesh(surface.vertices_mm, surface.faces, process=False)
+    _, distance, _ = trimesh.proximity.closest_point(mesh, candidate_mm)
+    return candidate_ids[distance <= region["distance_mm"]]
+
+
+def select_link_nodes(links: Sequence[Any], inner_ids: np.ndarray, rim_ids: np.ndarray,
+                      points_mm: np.ndarray, scan_vertex: np.ndarray) -> dict[str, np.ndarray]:
+    """Node ids per link name. links: LinkSpec-like objects (name, kind, region). inner_ids / rim_ids:
+    candidate node ids on the head surface and on the rim walls (rim nodes only for regions with
+    include_rim). scan_vertex: (n_points,) the scan vertex each point lies under (`scan_vertex_under`).
+    A node claimed by an earlier link is not given to a later one. Raises InputError naming the link
+    when it selects no node."""
+    taken = np.zeros(len(points_mm), dtype=bool)
+    selected: dict[str, np.ndarray] = {}
+    for index, link in enumerate(links):
+        candidates = np.union1d(inner_ids, rim_ids) if link.region.get("include_rim") else inner_ids
+        candidates = candidates[~taken[candidates]]
+        nodes = select_region(link.region, candidates, points_mm[candidates], scan_vertex[candidates])
+        if nodes.size == 0:
+            raise InputError(f"project.json: head.links[{index}] ({link.name}): region selects no "
+                             "inner-surface node")
+        taken[nodes] = True
+        selected[link.name] = nodes
+    return selected
+
+
+def link_constraints(links: Sequence[Any], nodes: dict[str, np.ndarray],
+                     transforms: dict[str, np.ndarray]) -> list[Any]:
+    """FEM constraints: a rigid transform (4x4) for each moving link, rest positions for each static
+    link, in link order."""
+    from worker.engine.fem import Dirichlet
+
+    constraints = []
+    for link in links:
+        matrix = transforms[link.name] if link.kind == "moving" else np.eye(4)
+        constraints.append(Dirichlet.transform(nodes[link.name], matrix))
+    return constraints

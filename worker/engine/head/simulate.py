@@ -1,0 +1,155 @@
+"""Pose simulation: the skin's static equilibrium for given actuator values (paper Sec. 5/7), and the
+`facecloning simulate-pose BUNDLE --actuation ... [--target NAME] --out DIR` entry point.
+
+`build_pose_model` gathers everything a pose needs once (tet mesh, elastic body, link nodes, the fitted
+m(p_act), the embedding S of the outer scan); `PoseModel.solve` then applies m(p_act) to the moving links'
+nodes as rigid transforms, holds the static links' nodes, leaves the rest free and calls the FEM's
+`solve_static`. The design package reuses PoseModel for its optimizations.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from worker.engine.errors import InputError
+from worker.engine.progress import ProgressCallback, report
+
+from .actuators import check_actuation
+from .links import link_constraints, scan_vertex_under, select_link_nodes
+from .mapping import QuadraticMap
+
+
+@dataclass
+class PoseModel:
+    """All a pose simulation needs. mesh: geometry.SkinMesh; body: fem.ElasticBody; link_nodes: node ids
+    per link name; head_map: QuadraticMap; embedding: geometry.Embedding of the outer scan;
+    scan_faces: (m, 3) triangles of the outer scan."""
+
+    bundle: Any
+    mesh: Any
+    body: Any
+    links: list[Any]
+    link_nodes: dict[str, np.ndarray]
+    head_map: QuadraticMap
+    embedding: Any
+    scan_faces: np.ndarray
+
+    def constraints(self, actuation: np.ndarray) -> list[Any]:
+        """FEM constraints for an actuation vector (clamped to range by the map)."""
+        return link_constraints(self.links, self.link_nodes, self.head_map.transforms(actuation))
+
+    def solve(self, actuation: np.ndarray, load_steps: int = 10, x0: np.ndarray | None = None,
+              callback: ProgressCallback | None = None) -> tuple[Any, np.ndarray]:
+        """Equilibrium for `actuation`: (fem.StaticResult, deformed outer scan (q, 3) mm)."""
+        from worker.engine.fem import solve_static
+
+        result = solve_static(self.body, self.constraints(actuation), load_steps=load_steps, x0=x0,
+                              callback=callback)
+        return result, self.embedding.apply(result.x_mm)
+
+
+def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback | None = None) -> PoseModel:
+    """PoseModel for a loaded bundle (bundle.format.Bundle). mesh: a geometry.SkinMesh to use instead of
+    the bundle's own (`skin.mesh`, or meshed now at `skin.target_edge_mm`)."""
+    from worker.engine.bundle.meshing import skin_mesh_for
+    from worker.engine.fem import ElasticBody, NeoHookean, TetMesh
+    from worker.engine.geometry import embed_points
+
+    if mesh is None:
+        mesh = skin_mesh_for(bundle, callback=callback)
+    report(callback, "setup", message="links, actuator map, embedding")
+    moving = bundle.moving_links
+    head_map = QuadraticMap.fit(
+        bundle.actuators, [link.name for link in moving], np.array([link.origin_mm for link in moving]),
+        bundle.calibration_actuations, bundle.calibration_poses,
+        declared={link.name: link.actuators for link in moving if link.actuators})
+    from worker.engine.bundle.meshing import inner_surface_vertices
+
+    inner_surface = None if bundle.skin_kind == "mesh" else inner_surface_vertices(bundle)
+    scan_vertex = scan_vertex_under(mesh.points_mm, bundle.outer.vertices_mm, inner_surface)
+    link_nodes = select_link_nodes(bundle.links, np.flatnonzero(mesh.inner), np.flatnonzero(mesh.rim),
+                                   mesh.points_mm, scan_vertex)
+    material = NeoHookean(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
+    body = ElasticBody(TetMesh(mesh.points_mm, mesh.tets), material)
+    embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)
+    return PoseModel(bundle, mesh, body, list(bundle.links), link_nodes, head_map, embedding,
+                     bundle.outer.faces)
+
+
+def target_error_mm(deformed_scan_mm: np.ndarray, target: Any) -> np.ndarray:
+    """Per scan vertex error (q,) mm to a target: vertex-to-vertex for a dense target, else the distance
+    to the closest point of the target surface."""
+    if target.dense:
+        return np.linalg.norm(deformed_scan_mm - target.surface.vertices_mm, axis=1)
+    import trimesh
+
+    mesh = trimesh.Trimesh(target.surface.vertices_mm, target.surface.faces, process=False)
+    _, distance, _ = trimesh.proximity.closest_point(mesh, deformed_scan_mm)
+    return distance
+
+
+def write_pose_outputs(out: Path, model: PoseModel, result: Any, deformed_scan: np.ndarray) -> None:
+    """deformed.vtu (tags + displacement) and deformed_outer.ply (scan topology, neutral vertex order)."""
+    import meshio
+
+    from worker.engine.geometry import save_surface
+
+    mesh = model.mesh
+    meshio.write(str(out / "deformed.vtu"), meshio.Mesh(
+        result.x_mm, [("tetra", mesh.tets)],
+        point_data={"displacement_mm": result.x_mm - mesh.points_mm, "outer": mesh.outer.astype(np.uint8),
+                    "inner": mesh.inner.astype(np.uint8), "rim": mesh.rim.astype(np.uint8)}))
+    save_surface(out / "deformed_outer.ply", deformed_scan, model.scan_faces)
+
+
+def simulate_pose(bundle_path: str | Path, out_dir: str | Path, actuation: Any = None,
+                  target: str | None = None, callback: ProgressCallback | None = None,
+                  load_steps: int = 10) -> dict[str, Any]:
+    """Simulate the skin for one actuation; write deformed.vtu, deformed_outer.ply and summary.json.
+
+    actuation: a sequence of one value per actuator (or None to use the target's hand-set actuation).
+    target: a target name; its per-vertex error (mean/max mm) goes into the summary. Raises InputError on
+    a wrong-length or out-of-range actuation or an unknown target.
+    """
+    from worker.engine.bundle.format import open_bundle
+
+    out = Path(out_dir)
+    with open_bundle(bundle_path) as bundle:
+        chosen = bundle.target(target) if target is not None else None
+        if actuation is None:
+            if chosen is None or chosen.actuation is None:
+                raise InputError("no actuation given (and no target with a hand-set actuation)")
+            values = chosen.actuation
+        else:
+            values = check_actuation(actuation, bundle.actuators)
+        model = build_pose_model(bundle, callback=callback)
+        result, deformed_scan = model.solve(values, load_steps=load_steps, callback=callback)
+        out.mkdir(parents=True, exist_ok=True)
+        write_pose_outputs(out, model, result, deformed_scan)
+        summary: dict[str, Any] = {
+            "actuation": dict(zip([a.name for a in bundle.actuators], map(float, values), strict=True)),
+            "solver": {"converged": bool(result.converged),
+                       "newton_iterations": int(result.newton_iterations),
+                       "load_steps": int(result.load_steps), "residual_norm_n": float(result.residual_norm_n),
+                       "energy_j": float(result.energy_j), "linear_solver": result.linear_solver,
+                       "wall_seconds": float(result.wall_seconds), "message": result.message},
+            "mesh": {"tets": model.mesh.n_tets, "nodes": model.mesh.n_nodes},
+            "links": {name: {"nodes": int(nodes.size),
+                             "reaction_force_n": result.reaction_forces_n[i].tolist()}
+                      for i, (name, nodes) in enumerate(model.link_nodes.items())},
+            "files": {"skin": "deformed.vtu", "outer": "deformed_outer.ply"},
+        }
+        if chosen is not None:
+            error = target_error_mm(deformed_scan, chosen)
+            rest_error = target_error_mm(bundle.outer.vertices_mm, chosen)
+            summary["target"] = {"name": chosen.name, "error_mean_mm": float(error.mean()),
+                                 "error_max_mm": float(error.max()),
+                                 "rest_error_mean_mm": float(rest_error.mean()),
+                                 "rest_error_max_mm": float(rest_error.max())}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
