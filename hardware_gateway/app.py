@@ -18,6 +18,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, Field
@@ -90,11 +91,21 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
             await controller.stop()
 
     app = FastAPI(title="facecloning hardware gateway", version="0.1.0", lifespan=lifespan)
+    # The browser app calls the gateway directly; CORS answers its preflight (the token still guards
+    # every route, and a preflight carries none).
+    app.add_middleware(
+        CORSMiddleware,
+        allow_origins=settings.cors_origin_list(),
+        allow_methods=["GET", "PUT", "POST"],
+        allow_headers=["Authorization", "Content-Type"],
+    )
     bearer = HTTPBearer(auto_error=False)
 
     # The dependencies are coroutines on purpose: FastAPI runs plain `def` dependencies in a thread
     # pool, three thread hops per request, which halved the sustainable pose rate.
-    async def authenticated(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
+    Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+
+    async def authenticated(credentials: Credentials) -> None:
         if credentials is None or not secrets.compare_digest(
             credentials.credentials.encode(), token.encode()
         ):

@@ -40,6 +40,15 @@ class GatewaySettings(BaseSettings):
     reconnect_min_s: float = 0.1
     reconnect_max_s: float = 2.0
     audit_log: Path | None = REPO_ROOT / "var" / "gateway" / "audit.jsonl"
+    # Browser origins allowed to call the gateway, comma-separated (the UI is served by the backend,
+    # another origin than the gateway's).
+    cors_origins: str = (
+        "http://127.0.0.1:8000,http://localhost:8000,http://127.0.0.1:8080,http://localhost:8080,"
+        "http://127.0.0.1:5173,http://localhost:5173"
+    )
+
+    def cors_origin_list(self) -> list[str]:
+        return [origin.strip() for origin in self.cors_origins.split(",") if origin.strip()]
 
     def effective_token(self) -> str:
         """The bearer token requests must carry; raises InputError when it may not be defaulted."""

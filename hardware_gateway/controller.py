@@ -13,8 +13,11 @@ Losing the link stops any sequence; it is not resumed after the reconnect.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import contextlib
 import itertools
+import logging
+import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -31,6 +34,8 @@ from hardware_gateway.safety import (
     validate_frames,
     validate_pose,
 )
+
+log = logging.getLogger("hardware_gateway")
 
 
 @dataclass(frozen=True)
@@ -55,7 +60,9 @@ class Sequence:
     times_s: list[float]
     start_s: float
     state: str = "scheduled"  # scheduled -> playing -> finished | stopped | aborted
-    frame: int = 0
+    frame: int = 0  # the last frame sent
+    written: int = 0  # frames sent to the head
+    skipped: int = 0  # frames superseded by a later due frame while a write was in flight
     reason: str = ""
     task: asyncio.Task[None] | None = None
     # Set when the sequence ends early. The player waits on it between frames instead of being
@@ -68,6 +75,8 @@ class Sequence:
             "state": self.state,
             "frame": self.frame,
             "frames": len(self.poses),
+            "written": self.written,
+            "skipped": self.skipped,
             "duration_s": self.times_s[-1],
             "reason": self.reason,
         }
@@ -88,6 +97,7 @@ class GatewayController:
         self.reconnects = 0
         self.link_error = ""  # the latest connect/IO error, while not connected
         self.lost_reason = ""  # why the link was last lost (kept after reconnecting)
+        self.head_error = ""  # the last Modbus exception response from the head
         self.estop_latched = False
         self.estop_source = ""
         self.reading: HeadReading | None = None
@@ -95,6 +105,7 @@ class GatewayController:
         self.heartbeat_counter = 0
         self.sequence: Sequence | None = None
         self._sequence_ids = itertools.count(1)
+        self._reset_epoch = 0  # counts resets, so a poll that straddles one is discarded
         self._step_lock = asyncio.Lock()
         self._last_step_s = time.monotonic()
         self._link_lost = asyncio.Event()
@@ -165,8 +176,14 @@ class GatewayController:
                 self.target = dict(self.output)
                 await self.head.write_commands(self.output)
                 self._last_step_s = time.monotonic()
-            await self.head.write_coil(self.map.estop_coil, self.estop_latched)
-            await self.head.write_coil(self.map.enable_coil, not self.estop_latched)
+            if reading.estop_active and not self.estop_latched:
+                self._latch("head")
+            # Only ever assert the e-stop request here: clearing it is the operator's reset.
+            if self.estop_latched:
+                await self.head.write_coil(self.map.estop_coil, True)
+            else:
+                await self.head.write_coil(self.map.enable_coil, True)
+            self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFFFF  # a change is a beat
             await self.head.write_heartbeat(self.heartbeat_counter)
         except (ModbusException, HeadReplyError) as error:
             self.head.close()
@@ -177,8 +194,9 @@ class GatewayController:
         if self.ever_connected:
             self.reconnects += 1
         self.ever_connected = True
-        self.link_error = ""
+        self.link_error = self.head_error = ""
         self.audit.record("link_up", "gateway", True, head=f"{self.head.host}:{self.head.port}")
+        log.info("connected to the head at %s:%s", self.head.host, self.head.port)
         return True
 
     def _lose_link(self, error: Exception | str) -> None:
@@ -189,7 +207,16 @@ class GatewayController:
         self.head.close()
         self._abort_sequence(self.link_error)
         self.audit.record("link_lost", "gateway", True, detail=self.link_error)
+        log.warning("%s; reconnecting", self.link_error)
         self._link_lost.set()
+
+    def _refused(self, error: HeadReplyError) -> None:
+        """The head answered with a Modbus exception: the link is fine, the request (or map) is not."""
+        if self.head_error != str(error):
+            self.audit.record("head_refused", "gateway", True, detail=str(error))
+            log.error("%s", error)
+        self.head_error = str(error)
+        self._abort_sequence(str(error))
 
     # ---- loops -----------------------------------------------------------------------------------
 
@@ -199,8 +226,10 @@ class GatewayController:
         self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFFFF
         try:
             await self.head.write_heartbeat(self.heartbeat_counter)
-        except (ModbusException, HeadReplyError) as error:
+        except ModbusException as error:
             self._lose_link(error)
+        except HeadReplyError as error:
+            self._refused(error)
 
     async def _control(self) -> None:
         if self.connected and not self.estop_latched and self.output != self.target:
@@ -218,8 +247,11 @@ class GatewayController:
                 return
             try:
                 await self.head.write_commands(command)
-            except (ModbusException, HeadReplyError) as error:
+            except ModbusException as error:
                 self._lose_link(error)
+                return
+            except HeadReplyError as error:
+                self._refused(error)
                 return
             self.output = command
 
@@ -227,16 +259,25 @@ class GatewayController:
         if not self.connected:
             self._publish()
             return
+        epoch = self._reset_epoch
         try:
             reading = await self.head.read()
-        except (ModbusException, HeadReplyError) as error:
+        except ModbusException as error:
             self._lose_link(error)
             self._publish()
+            return
+        except HeadReplyError as error:
+            self._refused(error)
+            self._publish()
+            return
+        if epoch != self._reset_epoch:
+            # A reset ran while this poll was reading: its e-stop/fault bits may predate the reset.
             return
         self._set_reading(reading)
         if reading.estop_active and not self.estop_latched:
             self._latch("head")
             self.audit.record("estop", "head", True, detail="the head reports its e-stop input active")
+            log.warning("e-stop latched: the head reports its e-stop input active")
         self._publish()
 
     def _set_reading(self, reading: HeadReading) -> None:
@@ -333,6 +374,8 @@ class GatewayController:
                 raise CommandRejected(
                     "wrong_length", f"'times_s' has {len(times_s)} entries for {count} frames"
                 )
+            if not all(math.isfinite(t) for t in times_s):
+                raise CommandRejected("not_finite", "'times_s' holds a value that is not finite")
             if any(b <= a for a, b in itertools.pairwise(times_s)) or times_s[0] < 0:
                 raise CommandRejected("bad_timing", "'times_s' must start at >= 0 and increase strictly")
             return [float(t) for t in times_s]
@@ -342,22 +385,32 @@ class GatewayController:
         return [i / rate_hz for i in range(count)]
 
     async def _play(self, sequence: Sequence) -> None:
-        for index, (due_offset_s, pose) in enumerate(zip(sequence.times_s, sequence.poses, strict=True)):
-            due_s = sequence.start_s + due_offset_s
+        index, count = 0, len(sequence.poses)
+        while index < count:
+            due_s = sequence.start_s + sequence.times_s[index]
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(sequence.ended.wait(), max(0.0, due_s - time.monotonic()))
             if sequence.state not in ("scheduled", "playing"):
                 return
             sequence.state = "playing"
-            late_s = time.monotonic() - due_s
+            now_s = time.monotonic()
+            # Real-time playback: when the writes fell behind, send the latest frame that is due and
+            # skip the ones it supersedes, rather than replaying the past slower than it was captured.
+            latest = bisect.bisect_right(sequence.times_s, now_s - sequence.start_s) - 1
+            if latest > index:
+                sequence.skipped += latest - index
+                index = latest
+            late_s = now_s - (sequence.start_s + sequence.times_s[index])
             if late_s > self.timing.stale_after_s:
                 self._abort_sequence(f"frame {index} is stale: {late_s:.3f} s late")
                 return
-            self.target.update(pose.values)
+            self.target.update(sequence.poses[index].values)
             sequence.frame = index
             await self._step()
             if sequence.state != "playing":  # aborted while writing (link lost, e-stop)
                 return
+            sequence.written += 1
+            index += 1
         sequence.state = "finished"
 
     def _abort_sequence(self, reason: str, state: str = "aborted") -> None:
@@ -395,6 +448,7 @@ class GatewayController:
                 self._lose_link(error)
         # Not delivered: the latch stays, and the reconnect writes the e-stop coil before anything else.
         self.audit.record("estop", source, True, delivered_to_head=delivered)
+        log.warning("e-stop latched by %s (delivered to the head: %s)", source, delivered)
         return self.status()
 
     async def reset(self, source: str) -> dict[str, Any]:
@@ -421,12 +475,15 @@ class GatewayController:
                         "reset_failed",
                         f"the head still reports faults: {', '.join(self.fault_names(reading))}",
                     )
-                self.estop_latched, self.estop_source = False, ""
+                self.estop_latched, self.estop_source, self.head_error = False, "", ""
+                self._reset_epoch += 1
                 await self.head.write_coil(self.map.enable_coil, True)
                 self._set_reading(reading)
-            except (ModbusException, HeadReplyError) as error:
+            except ModbusException as error:
                 self._lose_link(error)
                 raise CommandRejected("head_disconnected", self.link_error) from error
+            except HeadReplyError as error:
+                raise CommandRejected("reset_failed", str(error)) from error
         except CommandRejected as error:
             self.audit.record("reset", source, False, code=error.code, detail=error.detail)
             raise
@@ -446,6 +503,8 @@ class GatewayController:
     def status(self) -> dict[str, Any]:
         reading = self.reading
         faults = [] if self.connected else ["head_disconnected"]
+        if self.head_error:
+            faults.append("head_refused")
         if self.estop_latched:
             faults.append("estop_latched")
         head: dict[str, Any] = {"address": f"{self.head.host}:{self.head.port}"}
@@ -470,6 +529,7 @@ class GatewayController:
                 "faults": faults,
                 "link_error": self.link_error,
                 "lost_reason": self.lost_reason,
+                "head_error": self.head_error,
                 "reconnects": self.reconnects,
                 "heartbeat": self.heartbeat_counter,
                 "commanded": self.wire(self.output),

@@ -54,7 +54,7 @@ class SimulatedHead:
         self,
         register_map: rm.RegisterMap,
         time_constant_s: float = 0.05,
-        tick_s: float = 0.005,
+        tick_s: float = 0.01,
         write_log_length: int = 20000,
     ) -> None:
         self.map = register_map

@@ -18,6 +18,7 @@ const CHROMIUM_FLAGS = ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no
   '--disable-component-update', '--disable-sync'];
 const SHARED_DATA = process.env.FACECLONING_SHARED_DATA || path.resolve(REPO, '..', 'shared', 'data');
 const FACE = path.join(SHARED_DATA, 'ict-face');
+const DEMO_EDGE_MM = Number(process.env.FACECLONING_E2E_DEMO_EDGE_MM || 9);
 const JOB_TIMEOUT_MS = Number(process.env.FACECLONING_E2E_JOB_TIMEOUT_MS || 150000);
 
 let stack;
@@ -268,8 +269,12 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     const kinds = await (await fetch(`${stack.url}/api/kinds`, { headers: { Authorization: `Bearer ${stack.token}` } })).json();
     if (!kinds.some((k) => k.kind === 'simulate-pose' && k.available)) { st.skip('the service cannot run simulate-pose in this build yet'); return; }
     const demoDir = path.join(stack.dir, 'demo-bundle');
-    stack.cli(['demo', 'build', '--out', demoDir], 300000);
+    const built = stack.cli(['demo', 'build', '--out', demoDir], 300000);
+    const depth = /skull ([\d.]+)\D+([\d.]+) mm deep/.exec(built);
     projectJson = JSON.parse(fs.readFileSync(path.join(demoDir, 'project.json'), 'utf8'));
+    // A coarse skin mesh keeps the simulation within the suite's time (the UI, not the FEM, is tested here).
+    projectJson.skin.target_edge_mm = DEMO_EDGE_MM;
+    fs.writeFileSync(path.join(demoDir, 'project.json'), JSON.stringify(projectJson, null, 1));
     bundleZip = zipDirectory(demoDir);
     await page.goto(`${stack.url}/#/projects/${await projectId()}/files`);
     await page.waitForSelector('[data-testid=dropzone]');
@@ -277,6 +282,22 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     await page.waitForSelector('.upload[data-name="demo-bundle.zip"] progress');
     await uploaded('demo-bundle.zip', 120000);
     await shot('10-files-bundle');
+
+    // The bundle's surfaces appear at once; the neutral's thickness map spans the skull depths the
+    // demo build reports (the inner surface is the outer one offset along its normals by that depth).
+    await page.click('.tabs a[href$="/viewer"]');
+    await page.waitForSelector('canvas[data-rendered=true]', { timeout: 60000 });
+    await page.selectOption('#left-surface', 'bundle:neutral');
+    await page.selectOption('#right-surface', '');
+    await page.waitForFunction(() => [...document.querySelectorAll('#field option')].some((o) => o.value === '__thickness__'));
+    await page.selectOption('#field', '__thickness__');
+    await page.waitForSelector('canvas[data-rendered=true]');
+    assert.equal(await page.textContent('.colorbar-title'), 'thickness (mm)');
+    assert.ok(depth, `demo build did not report the skull depth: ${built}`);
+    const thickness = await page.$eval('[data-testid=field-stats]', (e) => ({ min: Number(e.dataset.min), max: Number(e.dataset.max) }));
+    assert.ok(Math.abs(thickness.min - Number(depth[1])) < 0.06 && Math.abs(thickness.max - Number(depth[2])) < 0.06,
+      `thickness ${thickness.min}-${thickness.max} mm vs skull depth ${depth[1]}-${depth[2]} mm`);
+    await shot('11-thickness-map');
     await page.click('.tabs a[href$="/jobs"]');
     await page.waitForSelector('#job-kind');
     await page.selectOption('#job-kind', 'simulate-pose');
@@ -284,7 +305,7 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     assert.equal(params.poses[0].target, projectJson.targets[0].name);
     await page.click('form button[type=submit]');
     await page.waitForFunction(() => Number(document.querySelector('[data-testid=job-updates]')?.dataset.count) >= 1, null, { timeout: JOB_TIMEOUT_MS });
-    await shot('11-pose-job-running');
+    await shot('12-pose-job-running');
     await page.waitForFunction(() => ['succeeded', 'failed', 'cancelled'].includes(document.querySelector('[data-testid=job-state]').textContent), null, { timeout: JOB_TIMEOUT_MS });
     assert.equal(await page.textContent('[data-testid=job-state]'), 'succeeded', await page.textContent('[data-testid=job-monitor-message]'));
     await page.click('[data-testid=open-in-viewer]');
@@ -293,11 +314,11 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     assert.ok((await page.inputValue('#reference-surface')).startsWith('target:'), 'the error is measured against the target');
     assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['4 mm', '3 mm', '2 mm', '1 mm', '0 mm']);
     await checkErrorMap(page, 0, 4, { varied: false });
-    await shot('12-pose-error-map');
+    await shot('13-pose-error-map');
     await page.selectOption('#right-surface', await page.inputValue('#reference-surface'));
     await page.selectOption('#layout', 'side-by-side');
     await page.waitForSelector('canvas[data-rendered=true]');
-    await shot('13-pose-side-by-side');
+    await shot('14-pose-side-by-side');
   });
 
   await t.test('moves an actuator slider by keyboard (actuators from the bundle\'s head)', async (st) => {
@@ -313,7 +334,7 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     const moved = Number(await page.inputValue(slider));
     assert.ok(moved > before, `slider did not move (${before} -> ${moved})`);
     assert.equal(Number(await page.inputValue(`${slider} >> xpath=../../td[3]/input`)), Math.round(moved * 1000) / 1000);
-    await shot('14-actuation');
+    await shot('15-actuation');
   });
 
   await t.test('sends the pose to the head through the gateway, sees the actual position, e-stops it', async (st) => {
@@ -335,9 +356,9 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     await page.click('[data-testid=send-to-head]');
     await page.waitForFunction((target) => Math.abs(Number(document.querySelector('td.actual[data-actuator=jaw_open]').textContent) - target) < 0.05 * Math.max(1, target),
       moved, { timeout: 15000 });
-    await shot('15-head');
+    await shot('16-head');
     await page.keyboard.press('Escape');
     await page.waitForFunction(() => document.querySelector('[data-testid=gateway-state]').classList.contains('estop'), null, { timeout: 10000 });
-    await shot('16-estop');
+    await shot('17-estop');
   });
 });

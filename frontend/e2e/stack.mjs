@@ -64,9 +64,13 @@ export class Stack {
     }
   }
 
+  /** Whether the CLI has a sub-command (argparse lists them as {a,b,...} in its usage). */
   hasCommand(name) {
-    const help = this.cli(['--help'], 60000);
-    return new RegExp(`\\b${name}\\b`).test(help);
+    if (!this.commands) {
+      const choices = /\{([a-z0-9_,-]+)\}/.exec(this.cli(['--help'], 60000));
+      this.commands = new Set(choices ? choices[1].split(',') : []);
+    }
+    return this.commands.has(name);
   }
 
   spawn(label, command, args, extraEnv = {}) {

@@ -9,8 +9,9 @@ import time
 import pytest
 
 from hardware_gateway.config import DEVELOPMENT_TOKEN, GatewaySettings
-from hardware_gateway.register_map import load_register_map
+from hardware_gateway.register_map import DEFAULT_REGISTER_MAP_PATH, load_register_map
 from tests.gateway.conftest import CLI, REPO, GatewayProcess, HeadProcess, free_port, wait_until
+from worker.cli.main import main
 from worker.engine.errors import InputError
 
 
@@ -75,7 +76,7 @@ def test_gateway_killed_head_reaches_safe_state_within_the_watchdog_timeout(tmp_
     )
     tripped_after_s = state.time_s - killed_at
     timeout_s, period_s = register_map.watchdog_timeout_s, register_map.heartbeat_period_s
-    # The last beat came about one period before the kill; the head checks every 5 ms. The margins
+    # The last beat came about one period before the kill; the head checks every 10 ms. The margins
     # allow for a loaded machine (a late beat, a late tick), not for a missing watchdog.
     assert timeout_s - 2 * period_s <= tripped_after_s <= timeout_s + 0.15
     assert state.watchdog_tripped and not state.enabled
@@ -102,15 +103,27 @@ def test_a_missing_token_is_refused_outside_development_mode():
     assert result.stderr.strip().count("\n") == 0 and "GATEWAY_TOKEN is not set" in result.stderr
 
 
-@pytest.mark.parametrize("head", ["localhost", "127.0.0.1:notaport", ":5020"])
-def test_bad_head_address_is_one_line_exit_2(head):
-    result = subprocess.run(
-        [*CLI, "gateway", "--head", head],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "GATEWAY_TOKEN": "x"},
-    )
-    assert result.returncode == 2 and "--head must be HOST:PORT" in result.stderr
-    assert result.stderr.strip().count("\n") == 0
+@pytest.mark.parametrize("head", ["localhost", "127.0.0.1:notaport", ":5020", "127.0.0.1:70000"])
+def test_bad_head_address_is_one_line_exit_2(head, capsys, monkeypatch):
+    monkeypatch.setenv("GATEWAY_TOKEN", "x")
+    assert main(["gateway", "--head", head]) == 2
+    error = capsys.readouterr().err
+    assert "--head must be HOST:PORT" in error and error.strip().count("\n") == 0
+
+
+def test_a_head_that_refuses_the_map_is_reported_apart_from_a_dead_link(tmp_path, head_thread):
+    """The controller answers ILLEGAL ADDRESS for registers its map lacks: a reply, not a lost link."""
+    wrong_map = tmp_path / "wrong.toml"
+    text = DEFAULT_REGISTER_MAP_PATH.read_text()
+    # jaw_open's command and actual position moved to address 110, which the head does not serve.
+    text = text.replace("address = 12\nactual_address = 12", "address = 110\nactual_address = 110")
+    wrong_map.write_text(text)
+    gateway = GatewayProcess(
+        head_thread.port, tmp_path / "audit.jsonl", extra_env={"GATEWAY_REGISTER_MAP": str(wrong_map)}
+    ).start()
+    try:
+        status = wait_until(lambda: (s := gateway.status())["link_error"] and s, 5, "the connect attempt")
+        assert not status["connected"]
+        assert "head refused" in status["link_error"] and "110" in status["link_error"]
+    finally:
+        gateway.kill()

@@ -129,6 +129,12 @@ def test_sequences_with_wrong_lengths_or_nan_are_refused(gateway):
         headers={"Content-Type": "application/json"},
     )
     assert response.status_code == 422 and response.json()["code"] == "not_finite"
+    response = gateway.http.post(
+        "/api/sequence",
+        content='{"actuators": ["jaw_open"], "frames": [[1.0], [2.0]], "times_s": [0.0, NaN]}',
+        headers={"Content-Type": "application/json"},
+    )
+    assert response.status_code == 422 and response.json()["code"] == "not_finite"
     response = gateway.http.post("/api/sequence", json={"frames": [[0.0] * 12], "rate_hz": 30})
     assert response.status_code == 422 and response.json()["code"] == "wrong_length"
 
@@ -269,3 +275,23 @@ def test_websocket_streams_actual_positions(rig, gateway):
                 break
     assert len(seen) >= 3 and abs(seen[-1] - 6.0) < 0.01
     assert seen == sorted(seen)  # the first-order response approaches monotonically
+
+
+def test_browser_origin_passes_the_cors_preflight_but_still_needs_the_token(rig):
+    _, process = rig
+    base = f"http://127.0.0.1:{process.port}"
+    origin = "http://127.0.0.1:8000"  # the backend serving the browser app
+    preflight = httpx.options(
+        base + "/api/pose",
+        headers={
+            "Origin": origin,
+            "Access-Control-Request-Method": "PUT",
+            "Access-Control-Request-Headers": "authorization,content-type",
+        },
+    )
+    assert preflight.status_code == 200 and preflight.headers["access-control-allow-origin"] == origin
+    refused = httpx.options(
+        base + "/api/pose", headers={"Origin": "http://evil.example", "Access-Control-Request-Method": "PUT"}
+    )
+    assert "access-control-allow-origin" not in refused.headers
+    assert httpx.put(base + "/api/pose", headers={"Origin": origin}, json={"values": {}}).status_code == 401

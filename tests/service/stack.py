@@ -108,7 +108,7 @@ class Stack:
             "FACECLONING_HEARTBEAT_S": "0.5",
             "FACECLONING_STALE_AFTER_S": "3",
             "FACECLONING_RECOVERY_INTERVAL_S": "1",
-            "FACECLONING_PROGRESS_MIN_INTERVAL_S": "0.05",
+            "FACECLONING_PROGRESS_MIN_INTERVAL_S": "0.1",
             "PYTHONUNBUFFERED": "1",
         }
         self.api: subprocess.Popen[bytes] | None = None

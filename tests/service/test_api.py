@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import httpx
+import pytest
 
 from tests.service.stack import Stack
 
@@ -243,6 +244,9 @@ def test_admin_only_user_creation(stack: Stack, user: httpx.Client) -> None:
     assert user.get("/api/users/me").json()["is_admin"] is False
 
 
+@pytest.mark.parametrize(
+    "stack", ["sqlite"], indirect=True
+)  # the fixture already bootstraps both via the CLI
 def test_admin_cli_prints_working_token_on_last_line(stack: Stack) -> None:
     result = stack.run_cli("admin", "create-user", "cli-user")
     assert result.returncode == 0, result.stderr

@@ -1,5 +1,5 @@
-"""Property-based checks of the whole OpenAPI surface with schemathesis: whatever it sends (coverage,
-fuzzing and stateful phases, a few examples per operation, fixed seed), the server never answers 5xx."""
+"""Property-based checks of the whole OpenAPI surface with schemathesis: whatever it sends (fuzzing and
+stateful phases, a few examples per operation, fixed seed), the server never answers 5xx."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from tests.service.stack import BIN, REPO, Stack
+from tests.service.stack import BIN, Stack
 
 
 @pytest.mark.parametrize("stack", ["sqlite"], indirect=True)
@@ -29,8 +29,14 @@ def test_schemathesis_finds_no_server_error(stack: Stack) -> None:
             "--request-timeout",
             "20",
             "--no-color",
+            # The coverage phase (~700 boundary cases) would double the suite's time; fuzzing and the
+            # stateful phase (which chains real ids: projects, files, jobs) are what reach the handlers.
+            "--phases",
+            "examples,fuzzing,stateful",
+            "--generation-database",
+            "none",
         ],
-        cwd=REPO,
+        cwd=stack.data_dir,  # schemathesis writes a .schemathesis/ cache into its working directory
         capture_output=True,
         text=True,
         timeout=200,

@@ -64,6 +64,7 @@ class SimulatePoseParams(Params):
 class FitActuationParams(Params):
     bundle: DbId
     targets: list[str] = Field(min_length=1)
+    method: Literal["adjoint", "finite-difference", "fd"] = "adjoint"
 
 
 class OptimizeParams(Params):
@@ -249,6 +250,19 @@ def _plan_targets(params: Params, _meta: dict[int, dict[str, Any]]) -> list[tupl
     return [(name, {"target": name}) for name in params.targets]
 
 
+def _run_fit_actuation(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    # Each expression's actuation is fitted independently (thickness fixed), so one target per step.
+    return _call(
+        function,
+        ctx,
+        str(ctx.inputs[ctx.params["bundle"]]),
+        str(ctx.out_dir),
+        method=ctx.params.get("method", "adjoint"),
+        what="actuation",
+        poses=[ctx.args["target"]],
+    )
+
+
 def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
     p = ctx.params
     return _call(
@@ -322,12 +336,12 @@ KINDS: dict[str, JobKind] = {
         ),
         JobKind(
             "fit-actuation",
-            "head",
-            "simulate_pose",
+            "design",
+            "optimize_bundle",
             FitActuationParams,
             {"bundle": "bundle"},
             _plan_targets,
-            _run_pose,
+            _run_fit_actuation,
             fan_out=True,
         ),
         JobKind(

@@ -120,7 +120,7 @@ async def upload_file(
 
 
 @router.get("/projects/{project_id}/files", operation_id="list_files", response_model=list[FileOut])
-def list_files(
+async def list_files(
     project_id: PathId,
     user: CurrentUser,
     session: SessionDep,
@@ -136,7 +136,7 @@ def list_files(
 
 
 @router.get("/files/{file_id}", operation_id="read_file", response_model=FileOut)
-def read_file(file_id: PathId, user: CurrentUser, session: SessionDep) -> File:
+async def read_file(file_id: PathId, user: CurrentUser, session: SessionDep) -> File:
     return owned_file(session, user, file_id)
 
 

@@ -12,7 +12,7 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", operation_id="health", response_model=Health)
-def health(session: SessionDep) -> Health:
+async def health(session: SessionDep) -> Health:
     try:
         session.execute(text("SELECT 1"))
     except Exception as error:

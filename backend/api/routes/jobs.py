@@ -35,6 +35,11 @@ from worker.tasks.kinds import KINDS, EngineUnavailable
 
 router = APIRouter(tags=["jobs"])
 
+# The reads that clients poll (job state, lists) are `async def`: each is one or two indexed queries, so
+# they run on the event loop, first come first served, instead of contending for the GIL in the thread
+# pool, which under 50 pollers made a few requests wait seconds. Writes and engine imports stay in
+# the thread pool.
+
 FINAL = ("succeeded", "failed", "cancelled")
 POLL_S = 0.25
 KEEPALIVE_S = 15.0
@@ -112,7 +117,7 @@ def create_job(project_id: PathId, body: JobCreate, user: CurrentUser, session: 
 
 
 @router.get("/projects/{project_id}/jobs", operation_id="list_jobs", response_model=list[JobOut])
-def list_jobs(
+async def list_jobs(
     project_id: PathId, user: CurrentUser, session: SessionDep, page: PageDep, response: Response
 ) -> list[JobOut]:
     owned_project(session, user, project_id)
@@ -121,7 +126,7 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", operation_id="read_job", response_model=JobOut)
-def read_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut:
+async def read_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut:
     return JobOut.of(owned_job(session, user, job_id))
 
 
@@ -153,7 +158,7 @@ def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut
 
 
 @router.get("/jobs/{job_id}/log", operation_id="read_job_log", response_model=list[JobEventOut])
-def read_job_log(
+async def read_job_log(
     job_id: PathId,
     user: CurrentUser,
     session: SessionDep,
@@ -226,7 +231,7 @@ async def stream_job_events(
 
 
 @router.get("/jobs/{job_id}/artifacts", operation_id="list_artifacts", response_model=list[ArtifactOut])
-def list_artifacts(
+async def list_artifacts(
     job_id: PathId, user: CurrentUser, session: SessionDep, page: PageDep, response: Response
 ) -> list[Artifact]:
     owned_job(session, user, job_id)

@@ -22,13 +22,13 @@ def create_project(body: ProjectCreate, user: CurrentUser, session: SessionDep) 
 
 
 @router.get("", operation_id="list_projects", response_model=list[ProjectOut])
-def list_projects(user: CurrentUser, session: SessionDep, page: PageDep, response: Response) -> list[Project]:
+async def list_projects(user: CurrentUser, session: SessionDep, page: PageDep, response: Response) -> list[Project]:
     query = select(Project).where(Project.owner_id == user.id).order_by(Project.id)
     return crud.paged(session, query, page.limit, page.offset, response)
 
 
 @router.get("/{project_id}", operation_id="read_project", response_model=ProjectOut)
-def read_project(project_id: PathId, user: CurrentUser, session: SessionDep) -> Project:
+async def read_project(project_id: PathId, user: CurrentUser, session: SessionDep) -> Project:
     return owned_project(session, user, project_id)
 
 

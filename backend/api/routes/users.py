@@ -12,7 +12,7 @@ router = APIRouter(prefix="/users", tags=["users"])
 
 
 @router.get("/me", operation_id="read_current_user", response_model=UserOut)
-def read_current_user(user: CurrentUser) -> UserOut:
+async def read_current_user(user: CurrentUser) -> UserOut:
     return UserOut.model_validate(user)
 
 

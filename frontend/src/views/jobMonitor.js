@@ -71,14 +71,20 @@ export async function render(app, [projectId, jobId]) {
     }
     if (p.message) msgDd.textContent = p.message;
     if (p.eta_s !== undefined) etaDd.textContent = FINAL.has(job.state) ? '–' : formatDuration(p.eta_s);
+    // A fraction only where the job says how far it is: iterations of a known total, or finished steps
+    // of several; otherwise the bar runs indeterminate rather than sitting at a made-up 0 %.
     let fraction = null;
-    if (stepsTotal) fraction = (stepsDone + (p.total ? Math.min(1, p.iteration / p.total) : 0)) / stepsTotal;
-    else if (p.total) fraction = Math.min(1, p.iteration / p.total);
+    const within = p.total ? Math.min(1, (p.iteration || 0) / p.total) : 0;
+    if (stepsTotal > 1 || (stepsTotal && p.total)) fraction = ((stepsDone || 0) + within) / stepsTotal;
+    else if (p.total) fraction = within;
     if (job.state === 'succeeded') fraction = 1;
     if (fraction !== null) {
       bar.value = fraction;
       barText.textContent = `${Math.round(100 * fraction)} %`;
-    } else bar.removeAttribute('value');
+    } else {
+      bar.removeAttribute('value');
+      barText.textContent = FINAL.has(job.state) ? '' : 'working…';
+    }
   }
 
   function addEvent(event) {

@@ -14,6 +14,7 @@ export const name = 'viewer';
 
 const MESH_EXTENSIONS = /\.(ply|obj)$/i;
 const ERROR_FIELD = '__error__';
+const THICKNESS_FIELD = '__thickness__';
 
 export async function render(app, [projectId, query]) {
   const ctx = await app.projectContext(Number(projectId));
@@ -28,6 +29,10 @@ export async function render(app, [projectId, query]) {
   const cache = new Map();
   if (bundle && bundle.neutralPath && bundle.has(bundle.neutralPath)) {
     sources.set('bundle:neutral', { label: `neutral (${bundle.neutralPath})`, pose: null, load: async () => bundle.mesh(bundle.neutralPath) });
+  }
+  const innerPath = bundle && bundle.project.skin && bundle.project.skin.inner;
+  if (innerPath && bundle.has(innerPath)) {
+    sources.set('bundle:inner', { label: `inner surface / head (${innerPath})`, pose: null, load: async () => bundle.mesh(innerPath) });
   }
   for (const t of bundle ? bundle.targets : []) {
     if (bundle.has(t.mesh)) sources.set(`target:${t.name}`, { label: `target: ${t.name}`, pose: t.name, load: async () => bundle.mesh(t.mesh) });
@@ -118,10 +123,12 @@ export async function render(app, [projectId, query]) {
   }
 
   /** Field choices: the error against the reference (when in correspondence) and the left surface's own fields. */
-  function fillFields(left, reference) {
+  function fillFields(left, reference, inner) {
     const previous = fieldSelect.value;
     const choices = [['', 'nothing (plain surface)']];
     if (reference && left && reference.positions.length === left.positions.length) choices.push([ERROR_FIELD, 'error against the reference (mm)']);
+    // Only the rest shape has the bundle's thickness: a deformed surface has moved off its inner side.
+    if (inner && left && leftSelect.value === 'bundle:neutral' && inner.positions.length === left.positions.length) choices.push([THICKNESS_FIELD, 'skin thickness to the inner surface (mm)']);
     for (const name of Object.keys(left ? left.fields : {})) {
       choices.push([name, name.includes('thickness') ? `${name} (thickness map)` : isErrorField(name) ? `${name} (magnitude)` : name]);
     }
@@ -130,8 +137,11 @@ export async function render(app, [projectId, query]) {
     fieldSelect.value = keys.includes(previous) && previous ? previous : keys.includes(ERROR_FIELD) ? ERROR_FIELD : keys[keys.length > 1 ? 1 : 0];
   }
 
-  function valuesFor(m, reference, field) {
+  function valuesFor(m, reference, field, inner) {
     if (!m || !field) return null;
+    // The bundle's inner surface shares the outer one's vertices (offset along the normals), so the
+    // distance vertex by vertex is the skin's thickness there.
+    if (field === THICKNESS_FIELD) return inner && inner.positions.length === m.positions.length ? correspondenceDistance(m.positions, inner.positions) : null;
     if (field === ERROR_FIELD) return reference && reference.positions.length === m.positions.length ? correspondenceDistance(m.positions, reference.positions) : null;
     const values = m.fields[field];
     if (!values) return null;
@@ -144,18 +154,19 @@ export async function render(app, [projectId, query]) {
   async function show() {
     message.show('');
     try {
-      const [left, right, reference] = await Promise.all([mesh(leftSelect.value), mesh(rightSelect.value), mesh(referenceSelect.value)]);
+      const [left, right, reference, inner] = await Promise.all([
+        mesh(leftSelect.value), mesh(rightSelect.value), mesh(referenceSelect.value), mesh(sources.has('bundle:inner') ? 'bundle:inner' : null)]);
       if (!left) { message.show('This project has no surface to show yet: upload a bundle or a scan.', 'info'); return; }
-      fillFields(left, reference);
+      fillFields(left, reference, inner);
       const field = fieldSelect.value;
       viewer.setSurface(0, left, sources.get(leftSelect.value).label);
       if (right) viewer.setSurface(1, right, sources.get(rightSelect.value).label); else viewer.clearSlot(1);
-      const leftValues = valuesFor(left, reference, field);
+      const leftValues = valuesFor(left, reference, field, inner);
       // The reference itself stays plain: its error against itself says nothing.
-      const rightValues = right && rightSelect.value !== referenceSelect.value ? valuesFor(right, reference, field) : null;
+      const rightValues = right && rightSelect.value !== referenceSelect.value ? valuesFor(right, reference, field, inner) : null;
       fields = [left.fields, right ? right.fields : null];
       const unit = 'mm';
-      const title = isErrorField(field) ? 'error (mm)' : field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
+      const title = isErrorField(field) ? 'error (mm)' : field === THICKNESS_FIELD ? 'thickness (mm)' : field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
       if (field !== lastField && leftValues) {
         // Errors use the paper's scale; other fields (thickness spans far more than 4 mm) their own range.
         if (isErrorField(field)) {
@@ -174,7 +185,9 @@ export async function render(app, [projectId, query]) {
       layoutSelect.disabled = !right;
       const summary = leftValues ? fieldStats(leftValues) : null;
       stats.textContent = summary ? `mean ${formatNumber(summary.mean)} mm, 95th percentile ${formatNumber(summary.p95)} mm, max ${formatNumber(summary.max)} mm over ${summary.count} vertices` : '';
-      Object.assign(stats.dataset, summary ? { mean: String(summary.mean), max: String(summary.max), count: String(summary.count) } : { mean: '', max: '', count: '0' });
+      Object.assign(stats.dataset, summary
+        ? { mean: String(summary.mean), min: String(summary.min), max: String(summary.max), count: String(summary.count) }
+        : { mean: '', min: '', max: '', count: '0' });
       if (firstShow) { viewer.frame(); firstShow = false; }
     } catch (error) {
       message.show(describeError(error), 'error');
@@ -256,5 +269,5 @@ function fieldStats(values) {
   if (!finite.length) return null;
   const mean = finite.reduce((a, b) => a + b, 0) / finite.length;
   const p95 = finite[Math.min(finite.length - 1, Math.floor(0.95 * finite.length))];
-  return { mean, p95, max: finite[finite.length - 1], count: finite.length };
+  return { mean, p95, min: finite[0], max: finite[finite.length - 1], count: finite.length };
 }

@@ -20,7 +20,8 @@ def scan_of(face: trimesh.Trimesh, rotation_deg: float, axis, translation_mm, se
     outliers = rng.choice(len(points), len(points) // 20, replace=False)
     points[outliers] += rng.normal(0.0, 10.0, (len(outliers), 3))
     truth = np.eye(4)
-    truth[:3, :3] = Rotation.from_rotvec(np.radians(rotation_deg) * np.asarray(axis) / np.linalg.norm(axis)).as_matrix()
+    unit_axis = np.asarray(axis) / np.linalg.norm(axis)
+    truth[:3, :3] = Rotation.from_rotvec(np.radians(rotation_deg) * unit_axis).as_matrix()
     truth[:3, 3] = translation_mm
     return transform_points(points, truth), truth
 

@@ -24,6 +24,7 @@ def test_cap_mold_from_tet_mesh(cap_skin, tmp_path):
     assert summary["silicone_vs_skin_relative_error"] < 1e-2
     exact_ml = 2 / 3 * np.pi * (40**3 - 35**3) * (1 - np.cos(np.radians(60))) / 1000
     assert abs(summary["silicone_volume_ml"] - exact_ml) / exact_ml < 0.01  # faceting of the cap
+    assert (out / "mold.png").stat().st_size > 10_000
     for part in summary["parts"]:
         assert (out / part["file"]).stat().st_size > 0
         if part["role"] == "outer":
@@ -37,12 +38,17 @@ def test_check_catches_a_part_pulled_the_wrong_way(cap_skin):
     assert not checks[2]["demoldable"] and checks[2]["undercut_area_mm2"] > 100.0
 
 
-def test_face_mold_volumes_and_sectors(face_skin, tmp_path):
-    summary = mold_from_skin(face_skin, tmp_path, MoldParameters(keys=False))
+def test_face_mold_parts_reassemble_and_release(face_skin, tmp_path):
+    summary = mold_from_skin(face_skin, tmp_path, render=False)
     assert summary["all_parts_watertight"] and summary["reassembly_relative_error"] < 1e-3
     assert summary["silicone_vs_skin_relative_error"] < 1e-2
-    sectors = [p for p in summary["parts"] if p["role"] == "outer" and p["name"] != "outer_1_front"]
-    assert len(sectors) == 5 and all(p["demolding"]["demoldable"] for p in sectors)
+    outer = [p for p in summary["parts"] if p["role"] == "outer"]
+    assert len(outer) == 6 and all(p["demolding"]["demoldable"] for p in outer)
+    assert all(p["pieces"] == 1 for p in outer) and len(summary["keys"]) >= 1
+    port, vent = np.array(summary["injection_port_mm"]), np.array(summary["vent_mm"])
+    up = np.array(summary["up"])
+    heights = face_skin.vertices_mm @ up
+    assert abs(port @ up - heights.min()) < 1e-6 and abs(vent @ up - heights.max()) < 1e-6
 
 
 def test_open_skin_is_refused(cap_skin, tmp_path):

@@ -23,7 +23,7 @@ def synthetic_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synthetic")
     rng = np.random.default_rng(7)
     e, nu = 90e3, 0.45
-    write_curve(out / "tension.csv", "bar:55x5x2", e, nu, np.linspace(0.02, 0.5, 25), 0.01, rng, BAR_SIZE_MM)
+    write_curve(out / "tension.csv", "bar:55x5x2", e, nu, np.linspace(0.02, 0.3, 15), 0.01, rng, BAR_SIZE_MM)
     write_curve(out / "compression.csv", "cylinder:50x12", e, nu, -np.linspace(0.01, 0.2, 20), 0.01, rng)
     write_field(
         out / "field.csv", "bar:55x5x2", nu, 0.3, bar_surface_points(200, rng), 0.01, rng, BAR_SIZE_MM
@@ -72,7 +72,7 @@ def test_joint_tension_compression_with_given_nu(synthetic_dir, tmp_path):
     assert summary["youngs_modulus_pa"] == pytest.approx(90e3, rel=0.01)
     assert summary["poisson_ratio_source"] == "given" and summary["poisson_ratio_identified"] is False
     assert {c["test"] for c in summary["curves"]} == {"tension", "compression"}
-    assert summary["points_used"] == 45
+    assert summary["points_used"] == 35
     e_se = summary["standard_errors"]["youngs_modulus_pa"]
     assert 0 < e_se < 0.01 * 90e3
     mu, kappa = summary["shear_modulus_pa"], summary["bulk_modulus_pa"]

@@ -11,6 +11,8 @@ import json
 import pytest
 
 from worker.cli.main import main
+from worker.engine.errors import InputError
+from worker.engine.materials import interpolate_fraction
 
 
 def test_cli_fits_kawamura_tension_and_compression(materials_data_dir, tmp_path, capsys):
@@ -35,7 +37,7 @@ def test_cli_fits_kawamura_tension_and_compression(materials_data_dir, tmp_path,
         assert key in summary
     assert summary["strain_range"] == [-0.2, 0.5]
     assert {c["test"] for c in summary["curves"]} == {"tension", "compression"}
-    # points of the file inside -20 %..+50 %: 7 compression + 8 tension rows
+    # rows of the file inside -20 %..+50 %: 6 compression + 9 tension
     assert summary["points_used"] == 15
     assert 170e3 < summary["youngs_modulus_pa"] < 230e3
     assert summary["poisson_ratio_identified"] is False and summary["warnings"]
@@ -103,18 +105,8 @@ def test_material_table_recommends_the_fraction(tmp_path, capsys):
     assert [s["plasticizer_fraction"] for s in table["samples"]] == fractions
     assert table["recommended_plasticizer_fraction"] == pytest.approx(0.3, abs=0.01)
     assert (tmp_path / "table" / "table.png").is_file()
-    code = main(
-        [
-            "fit-material",
-            *paths,
-            "--plasticizer-fractions",
-            "0,0.2,0.4",
-            "--poisson-ratio",
-            "0.47",
-            "--required-youngs-modulus-pa",
-            "1e7",
-            "--out",
-            str(tmp_path / "t2"),
-        ]
-    )
-    assert code == 2 and "outside the fitted range" in capsys.readouterr().err
+    moduli = [sample["youngs_modulus_pa"] for sample in table["samples"]]
+    with pytest.raises(InputError, match="outside the fitted range"):
+        interpolate_fraction(np.array(fractions), np.array(moduli), 1e7)
+    with pytest.raises(InputError, match="not monotonic"):
+        interpolate_fraction(np.array([0.0, 0.1, 0.2]), np.array([3e5, 1e5, 2e5]), 1.5e5)

@@ -43,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--regions {args.regions}: expected a JSON object of index lists")
     summary = error_map_files(args.surface_a, args.surface_b, args.out, align=args.align,
                               regions=regions, vmax_mm=args.scale_max_mm)
-    print(f"mean {summary['mean_mm']:.3f} mm, rms {summary['rms_mm']:.3f} mm, p95 {summary['p95_mm']:.3f} mm, "
+    print(f"mean {summary['mean_mm']:.3f} mm, rms {summary['rms_mm']:.3f} mm, "
+          f"p95 {summary['p95_mm']:.3f} mm, "
           f"max {summary['max_mm']:.3f} mm ({summary['mode']}); wrote {args.out}/errors.json, .ply, .png")
     return 0

@@ -38,6 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import faulthandler
+    import logging
+    import signal
+
     import uvicorn
 
     from hardware_gateway.app import create_app
@@ -49,6 +53,11 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, key) is not None:
             overrides[key] = getattr(args, key)
     settings = GatewaySettings(**overrides)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # The gateway reports link trouble itself (status, audit, log); pymodbus' own error lines with
+    # frame dumps would only repeat it.
+    logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
     app = create_app(settings)
     print(
         f"facecloning gateway: http://{settings.host}:{settings.port} -> head {head_host}:{head_port}",

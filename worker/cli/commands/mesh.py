@@ -10,7 +10,7 @@ import argparse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("mesh", help="tetrahedralize a bundle's skin (fTetWild) and report quality")
+    parser = subparsers.add_parser("mesh", help="tetrahedralize a bundle's skin and report its quality")
     parser.add_argument("bundle", help="bundle folder or .zip")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--edge", type=float, default=None,
@@ -23,9 +23,10 @@ def run(args: argparse.Namespace) -> int:
 
     summary = mesh_bundle(args.bundle, args.out, target_edge_mm=args.edge)
     q = summary["mesh"]
+    embedding = summary["embedding"]
     print(f"mesh: {q['tets']} tets, {q['nodes']} nodes, min dihedral {q['min_dihedral_deg']:.2f} deg, "
-          f"{q['inverted_tets']} inverted, {q['degenerate_tets']} degenerate; Hausdorff outer boundary <-> "
-          f"scan {q['hausdorff_mm']:.2f} mm (mean {q['mean_scan_to_mesh_mm']:.3f} mm); embedding error at rest "
-          f"{summary['embedding']['embedding_error_rest_max_mm']:.1e} mm; fTetWild {q['tetwild_wall_s']:.0f} s; "
-          f"results in {args.out}")
+          f"{q['inverted_tets']} inverted, {q['degenerate_tets']} degenerate; Hausdorff outer boundary "
+          f"<-> scan {q['hausdorff_mm']:.2f} mm (mean {q['mean_scan_to_mesh_mm']:.3f} mm); embedding "
+          f"error at rest {embedding['embedding_error_rest_max_mm']:.1e} mm; fTetWild "
+          f"{q['tetwild_wall_s']:.0f} s; results in {args.out}")
     return 0

@@ -22,7 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--wall-mm", type=float, default=None, help="mold block margin around the skin")
     parser.add_argument("--clearance-mm", type=float, default=None, help="gap around registration pins")
-    parser.add_argument("--draft-deg", type=float, default=None, help="draft tolerance of the demolding check")
+    parser.add_argument("--draft-deg", type=float, default=None,
+                        help="draft tolerance of the demolding check")
     parser.set_defaults(run=run)
 
 
@@ -39,10 +40,12 @@ def run(args: argparse.Namespace) -> int:
     summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
     for part in summary["parts"]:
         check = part["demolding"]
-        print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, pull {_fmt(part['pull_direction'])}, "
+        print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, "
+              f"pull {_fmt(part['pull_direction'])}, "
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
-    print(f"silicone {summary['silicone_volume_ml']:.1f} ml (skin {summary['skin_volume_mm3'] / 1000:.1f} ml); "
+    print(f"silicone {summary['silicone_volume_ml']:.1f} ml "
+          f"(skin {summary['skin_volume_mm3'] / 1000:.1f} ml); "
           f"reassembly error {summary['reassembly_relative_error']:.1e}; wrote {args.out}/mold.json")
     ok = summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
     return 0 if ok else 1

@@ -15,7 +15,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("bundle", help="bundle folder or .zip")
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--actuation", help="comma-separated values, one per actuator, in bundle order")
-    source.add_argument("--actuation-file", help="file with the values (JSON list, JSON {name: value}, or text)")
+    source.add_argument("--actuation-file",
+                        help="file with the values (JSON list, JSON {name: value}, or text)")
     parser.add_argument("--target", help="target name: report the error to it (and use its hand-set "
                                          "actuation when none is given)")
     parser.add_argument("--out", required=True, help="output folder")

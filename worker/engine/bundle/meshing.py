@@ -73,14 +73,15 @@ def bundle_shell(bundle: Bundle) -> Shell:
 
 
 def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
-                  callback: ProgressCallback | None = None) -> SkinMesh:
+                  callback: ProgressCallback | None = None, epsilon_rel: float | None = None) -> SkinMesh:
     """The bundle's tet mesh: read from `skin.mesh`, or meshed now at target_edge_mm (default: the
-    bundle's `skin.target_edge_mm`)."""
+    bundle's `skin.target_edge_mm`) with fTetWild's envelope epsilon_rel (default: geometry's)."""
     if bundle.skin_kind == "mesh":
         return read_skin_vtu(bundle.mesh_path)
     report(callback, "shell", message="building the skin shell")
     shell = bundle_shell(bundle)
-    mesh = tetrahedralize_shell(shell, target_edge_mm or bundle.target_edge_mm, callback=callback)
+    options = {} if epsilon_rel is None else {"epsilon_rel": epsilon_rel}
+    mesh = tetrahedralize_shell(shell, target_edge_mm or bundle.target_edge_mm, callback=callback, **options)
     mesh.info.update({"shell_crossing_pairs": shell.crossing_pairs,
                       "shell_folded_triangles": shell.folded_triangles,
                       "shell_triangles": int(len(shell.faces)),
@@ -95,7 +96,7 @@ def save_embedding(path: Path, S: sp.csr_matrix) -> None:
 
 
 def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None,
-                target_edge_mm: float | None = None) -> dict[str, Any]:
+                target_edge_mm: float | None = None, epsilon_rel: float | None = None) -> dict[str, Any]:
     """Mesh a bundle's skin and write skin.vtu, embedding.npz, shell.ply and summary.json under out_dir.
 
     Returns the summary: mesh quality (tets, nodes, min dihedral angle, inverted/degenerate tets, Hausdorff
@@ -108,7 +109,7 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
         if shell is not None:
             save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)
-        mesh = skin_mesh_for(bundle, target_edge_mm, callback)
+        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel)
         report(callback, "quality", message="mesh quality and embedding")
         quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
         embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)

@@ -74,15 +74,20 @@ def _newton(model, rest, x, free, max_iter):
             trial = x.copy()
             trial.ravel()[free] += step * d
             e_trial = model.energy_nmm(trial, rest)
-            if np.isfinite(e_trial) and e_trial <= energy + tol.ARMIJO_C * step * (d @ g) + 1e-14 * abs(energy):
+            if np.isfinite(e_trial) and e_trial <= energy + tol.ARMIJO_C * step * (d @ g):
+                break
+            # Near the solution energy changes drown in rounding (|g.d| << eps |E|); there the
+            # residual itself is the merit function.
+            if np.isfinite(e_trial) and abs(e_trial - energy) <= 1e-10 * abs(energy) and (
+                    np.linalg.norm(model.gradient_n(trial, rest)[free]) < np.linalg.norm(g)):
                 break
             step *= tol.LINE_SEARCH_SHRINK
         else:
             # No decrease representable in the energy: converged if at the rounding floor.
-            return x, bool(np.linalg.norm(g) <= 1e3 * target), it
+            return x, bool(np.linalg.norm(g) <= 10 * target), it
         x, energy = trial, e_trial
         g = model.gradient_n(x, rest)[free]
-        if step * np.max(np.abs(d)) <= tol.EQUILIBRIUM_STEP_MM and np.linalg.norm(g) <= 1e3 * target:
+        if step * np.max(np.abs(d)) <= tol.EQUILIBRIUM_STEP_MM and np.linalg.norm(g) <= 10 * target:
             # Rounding floor: Newton no longer moves the nodes; the residual is as small as it gets.
             return x, True, it
     return x, bool(np.linalg.norm(g) <= target), it

@@ -36,12 +36,14 @@ def check_surface(mesh: trimesh.Trimesh, label: str) -> None:
     vertices = np.asarray(mesh.vertices, dtype=float)
     faces = np.asarray(mesh.faces)
     if not np.all(np.isfinite(vertices)):
-        raise InputError(f"{label}: {int((~np.isfinite(vertices)).any(axis=1).sum())} vertices are not finite")
+        bad = int((~np.isfinite(vertices)).any(axis=1).sum())
+        raise InputError(f"{label}: {bad} vertices are not finite")
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise InputError(f"{label}: triangles index vertices that do not exist")
     repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
     if repeated.any():
-        raise InputError(f"{label}: {int(repeated.sum())} triangles repeat a vertex (first: #{int(np.argmax(repeated))})")
+        raise InputError(f"{label}: {int(repeated.sum())} triangles repeat a vertex "
+                         f"(first: #{int(np.argmax(repeated))})")
     overused = non_manifold_edges(faces)
     if len(overused):
         a, b = overused[0]
@@ -63,7 +65,8 @@ def vertex_areas_mm2(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     vertices = np.asarray(vertices, dtype=float)
     faces = np.asarray(faces)
     corners = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
     result = np.zeros(len(vertices))
     np.add.at(result, faces.ravel(), np.repeat(area / 3.0, 3))
     return result

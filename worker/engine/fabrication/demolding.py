@@ -3,9 +3,11 @@
 A part can be pulled off along its direction d when (1) no cavity face of it opposes d by more than
 the draft tolerance -- a face whose outward normal m (pointing into the silicone) has m.d > sin(tol)
 would have to move through the skin -- and (2) nothing still in place lies ahead of it along d: rays
-from its cavity faces and its vertices, cast along d, hit neither the skin nor any part removed after
-it. Parts are removed in order (outer parts first, the core last); the skin is flexible and is peeled
-off the core, so the core's figures are reported the same way but judged with the skin as obstacle.
+from the centroids of its cavity faces and from its vertices off the skin, cast along d, hit neither
+the skin nor any part removed after it. Parts are removed in order (the core first, then the front
+part, then the sectors). The core is judged the same way, but the skin is flexible and is peeled off
+it, so its undercuts say where the silicone must stretch rather than whether the mold works.
+Cavity faces smaller than a printer resolves are counted but not judged.
 """
 
 from __future__ import annotations
@@ -36,8 +38,15 @@ def check_parts(parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any],
         on_cavity = cavity_triangles(part.solid, cavity_tags)
         d = np.asarray(part.pull_direction, dtype=float)
         opposing = (normal @ d) > limit
-        # Boolean results carry sliver triangles whose normals are noise; they have no area to stick.
-        undercut = on_cavity & opposing & (area > tolerances.SLIVER_AREA_MM2)
+        # Faces smaller than a printer resolves (Boolean slivers, whose normals are noise besides)
+        # cannot form a feature that holds the silicone: counted, not judged.
+        tiny = area <= tolerances.SLIVER_AREA_MM2
+        undercut = on_cavity & opposing & ~tiny
+        # The sheet test casts one ray per undercut face; the core's many (the skin peels off it)
+        # would make it slow and they decide nothing, so it runs for the rigid outer parts only.
+        sheets = (_zero_thickness(vertices, faces, centers, normal, undercut) if part.role == "outer"
+                  else np.zeros(len(faces), dtype=bool))
+        undercut &= ~sheets
         # Obstacles: the skin and every part removed later.
         obstacle_vertices = [cavity_vertices]
         obstacle_faces = [cavity_faces]
@@ -48,20 +57,28 @@ def check_parts(parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any],
             obstacle_faces.append(f + offset)
             offset += len(v)
         obstacles_v, obstacles_f = np.vstack(obstacle_vertices), np.vstack(obstacle_faces)
-        probes = np.vstack([centers[on_cavity], vertices])
+        # Cavity contact is probed at face centroids; vertices lying on the skin are only the corners
+        # of that contact (a ray from a silhouette corner grazes the skin), so they are left out.
+        on_skin = np.zeros(len(vertices), dtype=bool)
+        on_skin[faces[on_cavity].ravel()] = True
+        probes = np.vstack([centers[on_cavity & ~tiny], vertices[~on_skin]])
         if len(probes) > tolerances.MAX_RAYS_PER_PART:
-            pick = np.random.default_rng(index).choice(len(probes), tolerances.MAX_RAYS_PER_PART, replace=False)
+            pick = np.random.default_rng(index).choice(len(probes), tolerances.MAX_RAYS_PER_PART,
+                                                       replace=False)
             probes = probes[np.sort(pick)]
         # Start each ray just ahead so a point lying on an obstacle's surface does not hit it.
         hits = blocked(probes + tolerances.RAY_OFFSET_MM * d, d, obstacles_v, obstacles_f,
                        tolerances.RAY_OFFSET_MM)
-        measured = on_cavity & (area > tolerances.SLIVER_AREA_MM2)
+        measured = on_cavity & ~tiny
         draft = np.degrees(np.arcsin(np.clip(-(normal[measured] @ d), -1, 1)))
         check = {
             "cavity_area_mm2": float(area[on_cavity].sum()),
             "min_draft_deg": float(draft.min()) if len(draft) else None,
             "undercut_faces": int(undercut.sum()),
             "undercut_area_mm2": float(area[undercut].sum()),
+            "zero_thickness_contacts": int(sheets.sum()),
+            "sub_resolution_cavity_faces": int((on_cavity & tiny).sum()),
+            "sub_resolution_cavity_area_mm2": float(area[on_cavity & tiny].sum()),
             "rays_cast": int(len(probes)),
             "rays_blocked": int(hits.sum()),
             "draft_tolerance_deg": draft_tolerance_deg,
@@ -70,6 +87,30 @@ def check_parts(parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any],
         part.check = check
         results.append(check)
     return results
+
+
+def _zero_thickness(vertices: np.ndarray, faces: np.ndarray, centers: np.ndarray, normal: np.ndarray,
+                    rows: np.ndarray) -> np.ndarray:
+    """(m,) bool among `rows`: faces behind which the part has no thickness (a sheet, not material).
+
+    Where a cutting surface coincides with the skin a Boolean may leave a zero-thickness sheet on
+    the cavity; it cannot grip anything. Measured by a ray from the face into the part.
+    """
+    import trimesh
+
+    result = np.zeros(len(faces), dtype=bool)
+    index = np.flatnonzero(rows)
+    if len(index) == 0:
+        return result
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    origins = centers[index] - 1e-7 * normal[index]
+    locations, ray_index, triangle = mesh.ray.intersects_location(origins, -normal[index], multiple_hits=True)
+    depth = np.full(len(index), np.inf)
+    for ray, location, hit in zip(ray_index, locations, triangle, strict=True):
+        if hit != index[ray]:
+            depth[ray] = min(depth[ray], float(np.linalg.norm(location - origins[ray])))
+    result[index] = depth < tolerances.SHEET_THICKNESS_MM
+    return result
 
 
 def cavity_triangles(solid: m3d.Manifold, cavity_tags: dict[str, Any]) -> np.ndarray:

@@ -73,8 +73,12 @@ def mold_from_skin(
     skin_volume_mm3: float | None = None,
     callback: ProgressCallback | None = None,
     source: str = "",
+    render: bool = True,
 ) -> dict[str, Any]:
-    """Build, check and write the mold of a closed labelled skin surface (see `make_mold`)."""
+    """Build, check and write the mold of a closed labelled skin surface (see `make_mold`).
+
+    With `render`, also `mold.png`: the parts pulled apart along their directions (exploded view).
+    """
     params = parameters or MoldParameters()
     check_watertight(skin)
     out = Path(out_dir)
@@ -128,7 +132,8 @@ def mold_from_skin(
         "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
-        "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where it stretches",
+        "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
+                     "it stretches",
         "injection_port_mm": [float(x) for x in mold.port_mm],
         "vent_mm": [float(x) for x in mold.vent_mm],
         "front_axis": [float(x) for x in mold.front],
@@ -137,8 +142,31 @@ def mold_from_skin(
         "parameters": {k: v for k, v in vars(params).items()},
         "skin_file": "skin.stl",
     }
+    if render:
+        render_exploded(out / "mold.png", mold)
+        summary["picture"] = "mold.png"
     (out / "mold.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def render_exploded(path: Path, mold: Any) -> Path:
+    """PNG of the parts, each moved out along its pull direction, coloured by part (front-left view)."""
+    from worker.engine.evaluate.render import Panel, render_panels
+
+    size = float(np.linalg.norm(np.subtract(*np.reshape(mold.block.bounding_box(), (2, 3))[::-1])))
+    vertices, faces, values, offset = [], [], [], 0
+    for index, part in enumerate(mold.parts):
+        v, f = to_arrays(part.solid)
+        vertices.append(v + 0.35 * size * np.asarray(part.pull_direction))
+        faces.append(f + offset)
+        values.append(np.full(len(v), index + 0.5))
+        offset += len(v)
+    panel = Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
+                  np.concatenate(values))
+    view = tuple(float(x) for x in mold.front + 0.8 * np.cross(mold.up, mold.front) + 0.5 * mold.up)
+    return render_panels(path, [panel], view_direction=view, up=tuple(float(x) for x in mold.up),
+                         vmin_mm=0.0, vmax_mm=10.0, colormap="tab10", colorbar_label="part",
+                         panel_size_in=6.0)
 
 
 def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:

@@ -75,7 +75,6 @@ class MoldPart:
     pull_direction: np.ndarray
     role: str
     order: int
-    faces: np.ndarray  # skin triangles (indices) this part forms
     check: dict[str, Any] = field(default_factory=dict)
 
 
@@ -115,7 +114,8 @@ def sector_directions(parts: int, tilt_deg: float) -> list[np.ndarray]:
     directions = [np.array([0.0, 0.0, 1.0])]
     for k in range(parts - 1):
         angle = np.pi / 2 + 2 * np.pi * k / (parts - 1)
-        directions.append(np.array([np.sin(tilt) * np.cos(angle), np.sin(tilt) * np.sin(angle), np.cos(tilt)]))
+        directions.append(np.array([np.sin(tilt) * np.cos(angle), np.sin(tilt) * np.sin(angle),
+                                    np.cos(tilt)]))
     return directions
 
 
@@ -153,7 +153,7 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
         direction = rotation.T @ (np.array([0.0, 0.0, -1.0]) if k == 0 else directions[k - 1])
         parts.append(MoldPart(name="core" if k == 0 else ("outer_1_front" if k == 1 else f"outer_{k}"),
                               solid=solid, pull_direction=direction, role="core" if k == 0 else "outer",
-                              order=k, faces=np.array([], dtype=int)))
+                              order=k))
     for key in keys:
         key["center_mm"] = (rotation.T @ np.asarray(key["center_mm"]) + origin).tolist()
         key["axis"] = (rotation.T @ np.asarray(key["axis"])).tolist()
@@ -183,16 +183,20 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     base_tag = (run_id(front_region), int(visible.sum()))
     # Shelf: outside the footprint the outer parts reach down to a plane just behind the skin's rim.
     # Only the outline counts: the eye and mouth openings stay with the core and the front part.
-    outline = [c for c in m3d.CrossSection(cavity.project().to_polygons(), m3d.FillRule.Positive).to_polygons()
+    projected = m3d.CrossSection(cavity.project().to_polygons(), m3d.FillRule.Positive)
+    outline = [c for c in projected.to_polygons()
                if _signed_area(np.asarray(c)) > 0]
     footprint = m3d.CrossSection(outline, m3d.FillRule.Positive)
     rim_vertices = np.unique(skin.faces[skin.labels != INNER])
     shelf_z = float(np.quantile(skin.vertices_mm[rim_vertices, 2], 0.02))
     prism = m3d.Manifold.extrude(footprint, reach).translate([0.0, 0.0, low[2] - 1.0])
-    shelf = box(np.array([low[0] - 1, low[1] - 1, shelf_z]), np.array([high[0] + 1, high[1] + 1, high[2] + 1]))
-    outside = (front_region + (shelf - prism)) ^ block
-    outside = outside - cavity
-    core = (block - cavity) - outside
+    shelf = box(np.array([low[0] - 1, low[1] - 1, shelf_z]),
+                np.array([high[0] + 1, high[1] + 1, high[2] + 1]))
+    ahead = front_region + (shelf - prism)
+    outside = (ahead ^ block) - cavity
+    # The core from one subtraction of the union: subtracting the skin and the sweep one after the
+    # other leaves zero-thickness sheets where the sweep's base lies on the skin.
+    core = block - (ahead + cavity)
 
     directions = sector_directions(params.parts, params.side_tilt_deg)
     radius = _front_radius(skin, normals, centers, visible, directions, params)
@@ -210,7 +214,7 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     channels = cylinder_between(port, port - up * reach, params.port_diameter_mm / 2) + cylinder_between(
         vent, vent + up * reach, params.vent_diameter_mm / 2)
     channels = (channels ^ block) - cavity
-    solids = [solid - channels for solid in solids]
+    solids = [_without_slivers(solid - channels) for solid in solids]
     pulls = [-z, *directions]
     keys: list[dict[str, Any]] = []
     clearances = m3d.Manifold()
@@ -221,7 +225,8 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     return solids, keys, voids, cavity, block, port, vent, directions, cavity_tags
 
 
-def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray, direction: np.ndarray) -> np.ndarray:
+def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray,
+                  direction: np.ndarray) -> np.ndarray:
     """(m,) bool: the whole triangle (centroid and points near its corners) sees out along direction."""
     result = np.zeros(len(skin.faces), dtype=bool)
     rows = np.flatnonzero(mask)
@@ -229,13 +234,26 @@ def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray, dire
         return result
     tri = skin.vertices_mm[skin.faces[rows]]
     center = tri.mean(axis=1)
-    samples = [center] + [center + 0.95 * (tri[:, k] - center) for k in range(3)]
+    # Centroid, corners and edge midpoints (pulled in a hair): a triangle half under an overhang
+    # would put a sliver of mold under it.
+    samples = [center] + [center + 0.999 * (tri[:, k] - center) for k in range(3)] + [
+        center + 0.999 * (0.5 * (tri[:, k] + tri[:, (k + 1) % 3]) - center) for k in range(3)]
     free = np.ones(len(rows), dtype=bool)
     for points in samples:
         free &= ~blocked(points + tolerances.RAY_OFFSET_MM * normals[rows], direction, skin.vertices_mm,
                          skin.faces, tolerances.RAY_OFFSET_MM)
     result[rows] = free
     return result
+
+
+def _without_slivers(solid: m3d.Manifold) -> m3d.Manifold:
+    """Drop zero-volume pieces: where two cutting surfaces coincide with the skin, Booleans may leave
+    sheets of no thickness behind (symbolic perturbation keeps them); nothing can be printed there."""
+    pieces = solid.decompose()
+    if len(pieces) <= 1:
+        return solid
+    keep = [piece for piece in pieces if piece.volume() > tolerances.SLIVER_VOLUME_MM3]
+    return m3d.Manifold.compose(keep) if keep else solid
 
 
 def _signed_area(contour: np.ndarray) -> float:
@@ -339,7 +357,9 @@ def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out
         samples = samples[clearance_to_cavity > radius + params.clearance_mm + 1.0]
         for j in range(i + 1, len(solids)):
             vertices_j, faces_j = to_arrays(solids[j])
-            inside_j = trimesh.Trimesh(vertices_j, faces_j, process=False).contains(samples - direction * 0.5)
+            with np.errstate(divide="ignore", invalid="ignore"):  # degenerate slivers in contains()
+                part_j = trimesh.Trimesh(vertices_j, faces_j, process=False)
+                inside_j = part_j.contains(samples - direction * 0.5)
             if not inside_j.any():
                 continue
             both = solids[i] + solids[j]
@@ -347,7 +367,13 @@ def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out
                 pin = frustum(center, direction, length, radius, tip)
                 hole = frustum(center, direction, length + 2 * params.clearance_mm,
                                radius + params.clearance_mm, tip + params.clearance_mm)
-                if (hole - both).volume() > 1e-6 * hole.volume() or (pin ^ solids[j]).volume() < 0.3 * pin.volume():
+                if (hole - both).volume() > 1e-6 * hole.volume():
+                    continue
+                # The pin must straddle a face of the interface: lower half in part j, upper in part i,
+                # or part i would hold on under the pin's shoulder.
+                above, below = hole.split_by_plane(list(map(float, direction)), float(center @ direction))
+                if (below - solids[j]).volume() > 1e-6 * hole.volume() or (
+                        above - solids[i]).volume() > 1e-6 * hole.volume():
                     continue
                 hole_in_i = hole ^ solids[i]
                 solids[i] = solids[i] - hole

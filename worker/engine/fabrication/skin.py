@@ -95,7 +95,8 @@ def check_watertight(skin: SkinSurface, name: str = "skin") -> None:
     if (counts == 1).any():
         raise InputError(f"{name} is not watertight: {int((counts == 1).sum())} edges border a hole")
     if (counts > 2).any():
-        raise InputError(f"{name} is not manifold: {int((counts > 2).sum())} edges are shared by 3+ triangles")
+        raise InputError(f"{name} is not manifold: {int((counts > 2).sum())} edges are shared by "
+                         "3+ triangles")
     _, directed_counts = np.unique(directed, axis=0, return_counts=True)
     if (directed_counts > 1).any():
         raise InputError(f"{name} is not consistently oriented: {int((directed_counts > 1).sum())} edges "

@@ -46,7 +46,8 @@ def box(low: np.ndarray, high: np.ndarray) -> m3d.Manifold:
         list(map(float, low)))
 
 
-def sweep(vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarray, length_mm: float) -> m3d.Manifold:
+def sweep(vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarray,
+          length_mm: float) -> m3d.Manifold:
     """Solid swept by the patch `faces` (outward normals roughly along `direction`) over `length_mm`."""
     faces = np.asarray(faces, dtype=np.int64)
     used, local = np.unique(faces, return_inverse=True)
@@ -77,7 +78,8 @@ def prism_union(vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarra
     return m3d.Manifold.batch_boolean(prisms, m3d.OpType.Add)
 
 
-def cylinder_between(start: np.ndarray, end: np.ndarray, radius_mm: float, segments: int = 24) -> m3d.Manifold:
+def cylinder_between(start: np.ndarray, end: np.ndarray, radius_mm: float,
+                     segments: int = 24) -> m3d.Manifold:
     """Solid cylinder from `start` to `end` (mm)."""
     start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
     axis = end - start

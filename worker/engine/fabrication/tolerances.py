@@ -20,5 +20,8 @@ KEY_DRAFT_DEG = 10.0              # taper of the pins so they release along the 
 VOLUME_RELATIVE_TOLERANCE = 1e-3  # parts + cavity must reassemble the block to this
 SILICONE_RELATIVE_TOLERANCE = 1e-2  # cavity volume vs skin volume
 RAY_OFFSET_MM = 1e-3              # rays start this far off the surface they leave
-MAX_RAYS_PER_PART = 6000          # global (line-of-sight) demolding test samples per part
-SLIVER_AREA_MM2 = 1e-4           # boolean slivers below this area are ignored by the draft check
+MAX_RAYS_PER_PART = 20000         # global (line-of-sight) demolding test samples per part
+# Cavity faces below this area (a 0.05 mm square, under a printer's resolution) are not judged.
+SLIVER_AREA_MM2 = 2.5e-3
+SLIVER_VOLUME_MM3 = 1e-3         # pieces of a part smaller than this are Boolean debris, dropped
+SHEET_THICKNESS_MM = 1e-3        # a part thinner than this behind a cavity face is a Boolean sheet

@@ -46,7 +46,8 @@ def blocked(points_mm: np.ndarray, direction: np.ndarray, vertices_mm: np.ndarra
     cells = max(1, int(np.sqrt(len(triangles) / 4.0)))
     size = (high - low) / cells
     starts, items = _bin(triangles, low, size, cells)
-    return _query(np.ascontiguousarray(local_points), triangles, low, size, cells, starts, items, min_ahead_mm)
+    return _query(np.ascontiguousarray(local_points), triangles, low, size, cells, starts, items,
+                  min_ahead_mm)
 
 
 @numba.njit(cache=True)

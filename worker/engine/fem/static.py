@@ -41,6 +41,8 @@ log = logging.getLogger(__name__)
 MJ_PER_NMM = 1.0  # N·mm = mJ
 J_PER_NMM = 1e-3
 DEFINITENESS_FIXES = ("project", "shift")
+# step of the central difference that gives the constrained path's velocity d(targets)/dt
+TANGENT_DT = 1e-6
 
 
 @dataclass
@@ -108,6 +110,64 @@ def _constraint_layout(body: ElasticBody, constraints: list[Dirichlet]) -> np.nd
     # nodes no tet references carry no stiffness: they stay where they are
     fixed[~body.referenced_nodes] = True
     return fixed.ravel()
+
+
+def _hermite(
+    t: float, t0: float, x0: np.ndarray, v0: np.ndarray, t1: float, x1: np.ndarray, v1: np.ndarray
+) -> np.ndarray:
+    """Cubic Hermite through (t0, x0, v0) and (t1, x1, v1), evaluated at t (here t > t1)."""
+    span = t1 - t0
+    s = (t - t0) / span
+    return (
+        (2 * s**3 - 3 * s**2 + 1) * x0
+        + (s**3 - 2 * s**2 + s) * span * v0
+        + (-2 * s**3 + 3 * s**2) * x1
+        + (s**3 - s**2) * span * v1
+    )
+
+
+def _predict(
+    body: ElasticBody,
+    free: np.ndarray,
+    t: float,
+    x_prev: np.ndarray,
+    t_prev: float,
+    velocity: np.ndarray,
+    earlier: tuple[np.ndarray, float, np.ndarray] | None,
+    increment: np.ndarray,
+    correction: np.ndarray,
+    max_halvings: int,
+) -> np.ndarray | None:
+    """Starting state of the step to t: the linearized (tangent) step, or — once an earlier
+    equilibrium and its path tangent are known — the cubic Hermite extrapolation through both
+    equilibria and their tangents dx/dt, whichever has the smaller residual (error O(h⁴) instead of
+    O(h²); it typically saves one or two Newton iterations per step). Backtracks the linear
+    correction if it inverts elements; None if nothing valid is found (the step is then halved)."""
+    linear = x_prev + increment
+    linear[free] += correction
+    candidates = [linear]
+    if earlier is not None:
+        x_earlier, t_earlier, v_earlier = earlier
+        cubic = linear.copy()
+        cubic[free] = _hermite(t, t_earlier, x_earlier, v_earlier, t_prev, x_prev, velocity)[free]
+        candidates.append(cubic)
+    best, best_residual = None, np.inf
+    for index, candidate in enumerate(candidates):
+        if np.isfinite(body.energy_nmm(candidate.reshape(-1, 3), load_factor=t)):
+            residual = float(np.linalg.norm(body.gradient_n(candidate, load_factor=t)[free]))
+            log.debug("predictor %s: residual %.3e N", ("linear", "cubic")[index], residual)
+            if residual < best_residual:
+                best, best_residual = candidate, residual
+    if best is not None:
+        return best
+    alpha = 0.5
+    for _ in range(max_halvings):
+        x = x_prev + increment
+        x[free] += alpha * correction
+        if np.isfinite(body.energy_nmm(x.reshape(-1, 3), load_factor=t)):
+            return x
+        alpha *= 0.5
+    return None
 
 
 def solve_static(
@@ -202,6 +262,7 @@ def solve_static(
     factor(K, x, 0.0)
 
     t_prev, pending = 0.0, [i / load_steps for i in range(1, load_steps + 1)]
+    earlier: tuple[np.ndarray, float, np.ndarray] | None = None  # equilibrium before x_prev, dx/dt
     total_iterations, cuts, steps_done = 0, 0, 0
     converged, message = True, "converged"
     residual = float(np.linalg.norm(g[free]))
@@ -214,16 +275,15 @@ def solve_static(
         rhs = -(g + K @ increment)[free] + (t - t_prev) * load_ext[free]
         first_residual = float(np.linalg.norm(rhs))
         correction = solve(rhs)
+        # path tangent dx/dt at x_prev: K_ff v_f = f_ext_f − K_fc v_c, v_c = d(targets)/dt
+        velocity = np.zeros_like(x_prev)
+        if earlier is not None or len(pending) > 1:
+            velocity[fixed] = (targets(t_prev + TANGENT_DT) - targets(t_prev - TANGENT_DT)) / (2 * TANGENT_DT)
+            velocity[free] = solve(load_ext[free] - (K @ velocity)[free])
         step_ok = False
-        alpha = 1.0
-        for _ in range(tol.max_halvings):
-            x = x_prev + increment
-            x[free] += alpha * correction
-            if np.isfinite(body.energy_nmm(x.reshape(-1, 3), load_factor=t)):
-                break
-            alpha *= 0.5
-        else:
-            x = None
+        x = _predict(
+            body, free, t, x_prev, t_prev, velocity, earlier, increment, correction, tol.max_halvings
+        )
         iterations_here = 0
         if x is not None:
             # ---- Newton at load fraction t
@@ -235,6 +295,7 @@ def solve_static(
                         "load_fraction": t,
                         "iteration": iterations_here,
                         "residual_norm_n": residual,
+                        "step_first_residual_n": first_residual,
                         "energy_j": energy * J_PER_NMM,
                     }
                 )
@@ -284,6 +345,7 @@ def solve_static(
                     break
                 x = trial
         if step_ok:
+            earlier = (x_prev, t_prev, velocity)
             x_prev, t_prev = x, t
             pending.pop(0)
             steps_done += 1

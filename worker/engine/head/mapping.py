@@ -167,8 +167,14 @@ class QuadraticMap:
 
 
 def screen_actuators(scaled: np.ndarray, pose: np.ndarray) -> list[int]:
-    """Indices of actuators whose linear+square contribution moves any pose coordinate by more than the
-    named thresholds over their range (scaled values in [-1, 1])."""
+    """Indices of the actuators that move a link (scaled values in [-1, 1]; pose (N, 6)).
+
+    First a linear+square fit in all actuators keeps those whose contribution moves any coordinate by
+    more than the named thresholds over their range. That fit has no cross terms, so a real coupling
+    (lower lip on the jaw) leaks into unrelated actuators; each kept actuator is therefore re-tested
+    against the full quadratic of the others and dropped when leaving it out changes no fitted
+    coordinate by more than the thresholds.
+    """
     n, a = scaled.shape
     features = np.concatenate([np.ones((n, 1)), scaled, scaled ** 2], axis=1)
     if n < 2 * features.shape[1]:
@@ -178,10 +184,23 @@ def screen_actuators(scaled: np.ndarray, pose: np.ndarray) -> list[int]:
     grid = np.linspace(-1.0, 1.0, 21)
     thresholds = np.array([tol.AFFECT_TRANSLATION_MM] * 3 + [tol.AFFECT_ROTATION_RAD] * 3)
     chosen = []
+    effect = {}
     for k in range(a):
         contribution = np.outer(grid, coefficients[1 + k]) + np.outer(grid ** 2, coefficients[1 + a + k])
-        if np.any(np.ptp(contribution, axis=0) > thresholds):
+        effect[k] = float(np.max(np.ptp(contribution, axis=0) / thresholds))
+        if effect[k] > 1.0:
             chosen.append(k)
+
+    def fitted(subset: list[int]) -> np.ndarray:
+        design = quadratic_features(scaled[:, subset])
+        return design @ np.linalg.lstsq(design, pose, rcond=None)[0]
+
+    for k in sorted(chosen, key=effect.__getitem__):
+        if len(chosen) > 1 and n >= 2 * quadratic_features(scaled[:1, chosen]).shape[1]:
+            others = [j for j in chosen if j != k]
+            change = np.max(np.abs(fitted(chosen) - fitted(others)), axis=0)
+            if np.all(change < thresholds):
+                chosen = others
     return chosen
 
 

@@ -1,0 +1,26 @@
+"""Fixtures of the bundle tests (see demo_skin.py)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "demo"))
+import demo_skin  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def demo_bundle(ict_face_dir) -> Path:
+    return demo_skin.demo_bundle_dir()
+
+
+@pytest.fixture(scope="session")
+def demo_mesh(demo_bundle) -> Path:
+    return demo_skin.demo_mesh_dir()
+
+
+@pytest.fixture(scope="session")
+def meshed_bundle(demo_mesh) -> Path:
+    return demo_skin.meshed_bundle_dir()

@@ -1,0 +1,112 @@
+"""Both optimizers: the adjoint gradient and Gauss-Newton Jacobian against finite differences of the
+reduced objective, the penalty method's gradient against finite differences and its Hessian
+approximation symmetric and PSD, thickness and actuation recovery on the block (ground truth known),
+checkpoint resume and cancellation through the progress callback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from worker.engine.design.adjoint import assemble_objective, evaluate_pose, optimize_adjoint
+from worker.engine.design.penalty import PenaltyObjective, optimize_penalty
+from worker.engine.design.validation import build_recovery_problem
+from worker.engine.errors import Cancelled
+
+
+def _reduced(problem, z, xs):
+    evals = [evaluate_pose(problem, i, z, xs[i], "value") for i in range(len(problem.poses))]
+    return assemble_objective(problem, z, evals, "value")[0]
+
+
+@pytest.fixture(scope="module")
+def both():
+    return build_recovery_problem("block", seed=4, what="both")
+
+
+def test_adjoint_gradient_matches_finite_differences(both):
+    problem, _, _ = both
+    rng = np.random.default_rng(0)
+    z = problem.initial()
+    z[: problem.n_alpha] = rng.uniform(0.75, 0.95, problem.n_alpha)
+    z[problem.n_alpha:] += rng.uniform(-2, 2, problem.n_params - problem.n_alpha)
+    evals = [evaluate_pose(problem, i, z, None, "gradient") for i in range(len(problem.poses))]
+    _, grad, _ = assemble_objective(problem, z, evals, "gradient")
+    xs = [e["x"] for e in evals]  # warm starts: the perturbed equilibria are nearby
+    h = 1e-5
+    picked = [0, 3, 5] + rng.choice(np.arange(problem.n_alpha, len(z)), 4, replace=False).tolist()
+    fd = np.array([(_reduced(problem, z + h * e, xs) - _reduced(problem, z - h * e, xs)) / (2 * h)
+                   for e in np.eye(len(z))[picked]])
+    assert np.abs(grad).max() > 1e-4
+    assert np.allclose(grad[picked], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+    # The Gauss-Newton Jacobian of pose 0's residual, column by column.
+    jac = evaluate_pose(problem, 0, z, None, "jacobian")["jacobian"]
+    idx = list(range(problem.n_alpha)) + list(range(*problem.actuation_slices()[0].indices(len(z))))
+    for col, k in list(enumerate(idx))[::3]:
+        e = np.zeros_like(z)
+        e[k] = h
+        rp = evaluate_pose(problem, 0, z + e, xs[0], "value")["r"]
+        rm = evaluate_pose(problem, 0, z - e, xs[0], "value")["r"]
+        assert np.allclose(jac[:, col], (rp - rm) / (2 * h), atol=1e-6 * max(1.0, np.abs(jac).max()))
+
+
+def test_penalty_gradient_and_hessian_approximation(both):
+    problem, _, _ = both
+    obj = PenaltyObjective(problem)
+    rng = np.random.default_rng(1)
+    z = problem.initial()
+    z[: problem.n_alpha] = rng.uniform(0.8, 0.95, problem.n_alpha)
+    xs = [problem.rest1 + 0.05 * rng.normal(size=problem.rest1.shape) for _ in problem.poses]
+    y = obj.pack(xs, z)
+    grad, hess = obj.derivatives(y)
+    h = 1e-6
+    for k in rng.choice(len(y), 25, replace=False).tolist() + list(range(len(y) - len(z), len(y))):
+        e = np.zeros_like(y)
+        e[k] = h
+        fd = (obj.value(y + e)[0] - obj.value(y - e)[0]) / (2 * h)
+        assert fd == pytest.approx(grad[k], rel=1e-4, abs=1e-7 * np.abs(grad).max())
+    dense = hess.toarray()
+    assert np.allclose(dense, dense.T, atol=1e-12 * np.abs(dense).max())
+    eig = np.linalg.eigvalsh(dense)
+    assert eig.min() >= -1e-9 * eig.max()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["adjoint", "penalty"])
+def test_thickness_recovery_on_block(method):
+    problem, alpha_true, _ = build_recovery_problem("block", seed=1, what="thickness")
+    result = (optimize_adjoint if method == "adjoint" else optimize_penalty)(problem)
+    assert result.success
+    assert np.max(np.abs(problem.alpha(result.x) - alpha_true) / alpha_true) <= 1e-3
+    errors = [np.linalg.norm(p.residual(x).reshape(-1, 3), axis=1).max()
+              for p, x in zip(problem.poses, result.poses_x_mm, strict=True)]
+    assert max(errors) <= 0.01
+    # The fit was not trivial: the unwarped start was off by more than the tolerances.
+    assert np.max(np.abs(1 - alpha_true) / alpha_true) > 0.05
+
+
+@pytest.mark.parametrize("method", ["adjoint", "penalty"])
+def test_actuation_recovery_on_block(method):
+    problem, _, p_true = build_recovery_problem("block", seed=2, what="actuation")
+    result = (optimize_adjoint if method == "adjoint" else optimize_penalty)(problem)
+    assert result.success
+    for i, p in enumerate(p_true):
+        assert np.allclose(problem.actuation(result.x, i), p, atol=1e-4)
+
+
+def test_checkpoint_resume_and_cancel(tmp_path):
+    problem, alpha_true, _ = build_recovery_problem("block", seed=2, what="actuation")
+    calls = []
+
+    def stop_after_two(progress):
+        calls.append(progress.iteration)
+        return progress.iteration >= 2
+
+    with pytest.raises(Cancelled):
+        optimize_adjoint(problem, callback=stop_after_two, checkpoint_dir=tmp_path)
+    assert calls == [1, 2]
+    seen = []
+    result = optimize_adjoint(problem, checkpoint_dir=tmp_path, callback=lambda p: seen.append(p.iteration))
+    assert result.success
+    assert seen and seen[0] == 3  # resumed after the second iteration, not from scratch
+    assert [r["iteration"] for r in result.history][:3] == [0, 1, 2]

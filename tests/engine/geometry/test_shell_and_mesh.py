@@ -1,0 +1,109 @@
+"""Shell closing, tetrahedralization, tags, quality and the embedding S on a spherical cap skin whose
+volume and surfaces are known in closed form."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+from worker.engine.geometry import (
+    INNER,
+    OUTER,
+    RIM,
+    Surface,
+    build_shell,
+    embed_points,
+    min_dihedral_angles_deg,
+    quality_report,
+    tetrahedralize_shell,
+)
+
+R_MM, T_MM, CAP_DEG = 50.0, 8.0, 50.0
+
+
+def cap_surface() -> Surface:
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=R_MM)
+    vertices, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    keep = vertices[faces].mean(axis=1)[:, 2] > R_MM * np.cos(np.radians(CAP_DEG))
+    used = np.unique(faces[keep])
+    remap = np.full(len(vertices), -1)
+    remap[used] = np.arange(len(used))
+    return Surface(vertices[used], remap[faces[keep]])
+
+
+@pytest.fixture(scope="module")
+def cap_shell():
+    outer = cap_surface()
+    inner = outer.vertices_mm * (R_MM - T_MM) / R_MM  # exact radial offset
+    return outer, build_shell(outer, inner)
+
+
+@pytest.fixture(scope="module")
+def cap_mesh(cap_shell, tmp_path_factory):
+    _, shell = cap_shell
+    before = set(os.listdir("."))
+    mesh = tetrahedralize_shell(shell, target_edge_mm=6.0, epsilon_rel=2e-3)
+    assert set(os.listdir(".")) == before, "fTetWild wrote into the working directory"
+    return mesh
+
+
+def test_shell_is_closed_and_encloses_the_cap_volume(cap_shell):
+    outer, shell = cap_shell
+    directed = shell.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    as_set = {tuple(e) for e in directed.tolist()}
+    assert len(as_set) == len(directed)  # no edge twice in one direction
+    assert all((b, a) in as_set for a, b in as_set)  # every edge has its opposite: watertight
+    assert shell.crossing_pairs == 0 and shell.folded_triangles == 0
+    assert set(np.unique(shell.labels)) == {OUTER, INNER, RIM}
+    # The polyhedral cap is slightly smaller than the spherical one: compare with the same facets'
+    # cone volumes (apex at the centre), outer minus inner.
+    tri = outer.vertices_mm[outer.faces]
+    cones = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
+    expected = cones * (1.0 - ((R_MM - T_MM) / R_MM) ** 3)
+    assert shell.enclosed_volume_mm3() == pytest.approx(expected, rel=1e-9)
+    smooth = 2 * np.pi / 3 * (1 - np.cos(np.radians(CAP_DEG))) * (R_MM ** 3 - (R_MM - T_MM) ** 3)
+    assert shell.enclosed_volume_mm3() == pytest.approx(smooth, rel=0.03)
+
+
+def test_tet_mesh_fills_the_shell_with_good_tets(cap_shell, cap_mesh):
+    outer, shell = cap_shell
+    report = quality_report(cap_mesh, outer.vertices_mm, outer.faces)
+    assert report["inverted_tets"] == 0 and report["degenerate_tets"] == 0
+    assert report["min_dihedral_deg"] > 5.0
+    assert report["volume_mm3"] == pytest.approx(shell.enclosed_volume_mm3(), rel=0.01)
+    assert report["hausdorff_mm"] < 1.0
+
+
+def test_tags_lie_on_the_right_surfaces(cap_mesh):
+    radius = np.linalg.norm(cap_mesh.points_mm, axis=1)
+    # Tolerances: fTetWild's envelope (2e-3 of the ~80 mm diagonal) plus facet sag of the icosphere.
+    assert np.all(np.abs(radius[cap_mesh.outer] - R_MM) < 0.6)
+    assert np.all(np.abs(radius[cap_mesh.inner] - (R_MM - T_MM)) < 0.6)
+    polar = np.degrees(np.arccos(cap_mesh.points_mm[cap_mesh.rim, 2] / radius[cap_mesh.rim]))
+    assert np.all(polar > CAP_DEG - 5.0)
+    interior = ~(cap_mesh.outer | cap_mesh.inner | cap_mesh.rim)
+    assert np.all((radius[interior] > R_MM - T_MM) & (radius[interior] < R_MM))
+
+
+def test_embedding_is_exact_at_rest_and_for_affine_motion(cap_shell, cap_mesh):
+    outer, _ = cap_shell
+    embedding = embed_points(cap_mesh.points_mm, cap_mesh.tets, outer.vertices_mm)
+    assert embedding.rest_error_mm.max() < 1e-9
+    assert np.allclose(embedding.S.sum(axis=1), 1.0)
+    # Linear elements reproduce affine fields exactly, so S maps an affine motion of the nodes to the
+    # same affine motion of the scan points.
+    A = np.array([[1.1, 0.2, 0.0], [-0.1, 0.9, 0.05], [0.0, 0.3, 1.2]])
+    b = np.array([3.0, -2.0, 1.0])
+    moved = embedding.apply(cap_mesh.points_mm @ A.T + b)
+    assert np.allclose(moved, outer.vertices_mm @ A.T + b, atol=1e-8)
+
+
+def test_dihedral_angles_of_known_tets():
+    regular = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+    corner = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    tets = np.array([[0, 1, 2, 3]])
+    assert min_dihedral_angles_deg(regular, tets)[0] == pytest.approx(np.degrees(np.arccos(1 / 3)))
+    assert min_dihedral_angles_deg(corner, tets)[0] == pytest.approx(np.degrees(np.arccos(1 / np.sqrt(3))))
