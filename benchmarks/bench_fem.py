@@ -123,13 +123,59 @@ def run_case(shape: str, size: str, peer_max_tets: int) -> dict:
     return row
 
 
+def compare_definiteness_fixes() -> list[dict]:
+    """Problems whose Newton tangents go indefinite, solved with each definiteness fix: per-element
+    PSD projection vs the paper's identity shift (K + σI, σ ×10 until Cholesky succeeds)."""
+    cases = []
+    bar = box_tet_mesh((12.0, 3.0, 3.0), (16, 4, 4))
+    X = bar.points_mm
+    left, right = np.flatnonzero(np.isclose(X[:, 0], 0.0)), np.flatnonzero(np.isclose(X[:, 0], 12.0))
+    for compression in (0.4, 0.5):
+        constraints = [Dirichlet.displacement(left, [0, 0, 0]),
+                       Dirichlet.displacement(right, [-12.0 * compression, 0, 0])]
+        cases.append((f"bar 12x3x3 clamped, compressed {compression:.0%}", ElasticBody(bar, MATERIAL), constraints))
+    block = box_tet_mesh((6.0, 5.0, 4.0), (6, 5, 4))
+    Y = block.points_mm
+    face = np.isclose(Y[:, 0], 0.0)
+    origin = np.flatnonzero(face & (Y[:, 1] == 0) & (Y[:, 2] == 0))
+    spin = np.flatnonzero(face & np.isclose(Y[:, 1], 5.0) & (Y[:, 2] == 0))
+    constraints = [  # uniaxial: x=0 face sliding (two nodes hold the rigid modes), far face pulled
+        Dirichlet.displacement(np.setdiff1d(np.flatnonzero(face), np.r_[origin, spin]), [0, None, None]),
+        Dirichlet.displacement(origin, [0, 0, 0]),
+        Dirichlet.displacement(spin, [0, None, 0]),
+        Dirichlet.displacement(np.flatnonzero(np.isclose(Y[:, 0], 6.0)), [3.0, None, None]),
+    ]
+    cases.append(("block nu=0.49 stretched 50%", ElasticBody(block, NeoHookean(78_000.0, 0.49)), constraints))
+    rows = []
+    for name, body, constraints in cases:
+        results = {}
+        for fix in ("project", "shift"):
+            started = time.perf_counter()
+            result = solve_static(body, constraints, load_steps=LOAD_STEPS, definiteness_fix=fix)
+            results[fix] = result
+            rows.append({"case": name, "fix": fix, "converged": result.converged,
+                         "newton_iterations": result.newton_iterations,
+                         "factorizations": result.factorizations, "fixes": result.definiteness_fixes,
+                         "seconds": time.perf_counter() - started})
+            print(f"  {name:38} {fix:8} converged={result.converged} its={result.newton_iterations:3d} "
+                  f"factorizations={result.factorizations:3d} fixes={result.definiteness_fixes:3d} "
+                  f"{rows[-1]['seconds']:.2f} s", flush=True)
+        difference = np.abs(results["project"].x_mm - results["shift"].x_mm).max()
+        print(f"  {'':38} same equilibrium: max |x_project - x_shift| = {difference:.1e} mm")
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="15k,60k,160k")
     parser.add_argument("--shapes", default="slab,shell")
     parser.add_argument("--peer-max-tets", type=int, default=70_000, help="run sfepy up to this size")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "fem.json")
+    parser.add_argument("--fixes", action="store_true", help="only compare the definiteness fixes")
     args = parser.parse_args()
+    if args.fixes:
+        compare_definiteness_fixes()
+        return
     # warm-up: compile the numba kernels on a tiny problem so no timing below includes JIT
     mesh = box_tet_mesh((2.0, 1.0, 1.0), (2, 1, 1))
     solve_static(ElasticBody(mesh, MATERIAL), [Dirichlet.displacement([0, 1, 2, 3], [0, 0, 0])], 1)

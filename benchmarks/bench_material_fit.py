@@ -113,7 +113,7 @@ def main() -> None:
                     "shear_modulus_pa": s["shear_modulus_pa"],
                     "poisson_ratio": s["poisson_ratio"],
                     "poisson_ratio_identified": s["poisson_ratio_identified"],
-                    "nu_stderr_screen": s["standard_errors"]["poisson_ratio"],
+                    "nu_stderr_screen": s["poisson_ratio_data_stderr"],
                     "rms_residual": s["rms_residual"],
                     "max_residual": s["max_residual"],
                     "points_used": s["points_used"],

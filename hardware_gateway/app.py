@@ -101,10 +101,10 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
     )
     bearer = HTTPBearer(auto_error=False)
 
-    # The dependencies are coroutines on purpose: FastAPI runs plain `def` dependencies in a thread
-    # pool, three thread hops per request, which halved the sustainable pose rate.
     Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 
+    # The dependencies are coroutines on purpose: FastAPI runs plain `def` dependencies in a thread
+    # pool, and those three thread hops were the largest cost in a profile of PUT /api/pose.
     async def authenticated(credentials: Credentials) -> None:
         if credentials is None or not secrets.compare_digest(
             credentials.credentials.encode(), token.encode()

@@ -23,9 +23,11 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from pymodbus.exceptions import ModbusException
+
 from hardware_gateway import register_map as rm
 from hardware_gateway.audit import AuditLog, jsonable
-from hardware_gateway.head_client import HeadClient, HeadReading, HeadReplyError, ModbusException
+from hardware_gateway.head_client import HeadClient, HeadReading, HeadReplyError
 from hardware_gateway.safety import (
     ClampedPose,
     CommandRejected,

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pymodbus.client import AsyncModbusTcpClient
-from pymodbus.exceptions import ConnectionException, ModbusException
+from pymodbus.exceptions import ConnectionException
 
 from hardware_gateway import register_map as rm
 
@@ -172,6 +172,3 @@ def _groups(actuators: tuple[rm.Actuator, ...], field: str) -> list[tuple[int, l
             groups.append((start, [actuator]))
         end = start + actuator.register_count
     return groups
-
-
-__all__ = ["HeadClient", "HeadReading", "HeadReplyError", "ModbusException"]

@@ -76,6 +76,9 @@ class SimulatedHead:
             [a.actual_address + a.register_count for a in register_map.actuators]
             + [register_map.status_register + 1, register_map.fault_register + 1]
         )
+        self._command_registers = {
+            a.address + i for a in register_map.actuators for i in range(a.register_count)
+        }
         self._coil_count = (
             max(register_map.enable_coil, register_map.estop_coil, register_map.fault_reset_coil) + 1
         )
@@ -133,9 +136,7 @@ class SimulatedHead:
             and beat != self._last_beat_value
         ):
             self._last_beat_value, self._last_beat_s = beat, now
-        if address < self._holding_size and address < max(
-            a.address + a.register_count for a in self.map.actuators
-        ):
+        if not self._command_registers.isdisjoint(range(address, address + len(set_values))):
             self.write_log.append((now, self._decode_commands(after, start_address)))
         return None
 
@@ -213,7 +214,10 @@ class SimulatedHead:
     ) -> None:
         """Listen on host:port and simulate until cancelled."""
         self.server = ModbusTcpServer(self._device(), address=(host, port))
-        await self.server.serve_forever(background=True)
+        try:
+            await self.server.serve_forever(background=True)
+        except RuntimeError as error:  # pymodbus' way of saying the listen failed
+            raise OSError(f"cannot listen on {host}:{port} (in use?)") from error
         if ready is not None:
             ready.set()
         try:

@@ -9,7 +9,9 @@ Usage: demo_service.py URL TOKEN BUNDLE_ZIP
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import sys
 import time
 import zipfile
@@ -18,6 +20,8 @@ from pathlib import Path
 import httpx
 
 POSES = ["smile", "jaw_open", "brow_raise"]
+# A coarse skin (the bundle asks for 4.5 mm) keeps the demo to minutes on a small machine.
+EDGE_MM = float(os.environ.get("FACECLONING_DEMO_EDGE_MM", "9"))
 
 
 def wait_job(client: httpx.Client, job: dict, timeout_s: float = 3600) -> dict:
@@ -69,6 +73,23 @@ def upload(client: httpx.Client, project: int, kind: str, name: str, data: bytes
     return response.json()["id"]
 
 
+def upload_meshed(client: httpx.Client, project: int, mesh_job: dict, bundle_zip: Path) -> int:
+    """The bundle again with the mesh job's skin.vtu as its ready skin mesh, so later jobs reuse it."""
+    artifacts = client.get(f"/api/jobs/{mesh_job['id']}/artifacts", params={"limit": 200}).json()
+    skin = next(a for a in artifacts if a["name"] == "skin.vtu")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(bundle_zip) as source, zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as out:
+        for member in source.namelist():
+            if member != "project.json":
+                out.writestr(member, source.read(member))
+        data = json.loads(source.read("project.json"))
+        data["skin"]["mesh"] = "skin.vtu"
+        out.writestr("project.json", json.dumps(data, indent=1))
+        out.writestr("skin.vtu", client.get(f"/api/artifacts/{skin['id']}").content)
+    print("uploading the bundle with its meshed skin", flush=True)
+    return upload(client, project, "bundle", "demo-meshed.zip", buffer.getvalue(), "application/zip")
+
+
 def main(url: str, token: str, bundle_zip: str) -> int:
     client = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=60)
     for _ in range(300):
@@ -87,7 +108,9 @@ def main(url: str, token: str, bundle_zip: str) -> int:
     with zipfile.ZipFile(bundle_zip) as archive:
         target_mesh = {t["name"]: t["mesh"] for t in json.loads(archive.read("project.json"))["targets"]}
         scan_bytes = archive.read(target_mesh[POSES[0]])
-    run(client, project, "mesh", {"bundle": bundle}, available)
+    meshed = run(client, project, "mesh", {"bundle": bundle, "target_edge_mm": EDGE_MM}, available)
+    if meshed is not None:
+        bundle = upload_meshed(client, project, meshed, Path(bundle_zip))
     poses = run(
         client,
         project,

@@ -122,13 +122,17 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     assert.match(await page.textContent('#whoami'), /e2e-designer/);
   });
 
-  await t.test('creates a project', async () => {
-    await page.fill('#new-project-name', 'Demo face');
+  await t.test('creates and renames a project', async () => {
+    await page.fill('#new-project-name', 'Demo');
     await page.press('#new-project-name', 'Enter');
     await page.waitForSelector('[data-testid=dropzone]');
     await page.goto(`${stack.url}/#/projects`);
     await page.waitForSelector('.project-list li[data-project-id]');
-    assert.match(await page.textContent('.project-list'), /Demo face/);
+    await page.click('.project-list button[aria-label="Rename Demo"]');
+    await page.fill('.project-list input', 'Demo face');
+    await page.press('.project-list input', 'Enter');
+    await page.waitForSelector('.project-list a.project-name');
+    assert.equal(await page.textContent('.project-list a.project-name'), 'Demo face');
     await shot('02-projects');
     await page.click('.project-list a.project-name');
     await page.waitForSelector('[data-testid=dropzone]');

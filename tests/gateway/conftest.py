@@ -23,7 +23,7 @@ from typing import Any
 import httpx
 import pytest
 
-from hardware_gateway.register_map import load_register_map
+from hardware_gateway.register_map import DEFAULT_REGISTER_MAP_PATH, load_register_map
 from hardware_gateway.simulated_head import SimulatedHead, SimulatedHeadThread
 
 TOKEN = "test-gateway-token"
@@ -149,9 +149,22 @@ def head_thread() -> Iterator[SimulatedHeadThread]:
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory) -> Iterator[tuple[SimulatedHeadThread, GatewayProcess]]:
-    """One head (in a thread) and one gateway process shared by a module's tests."""
-    head = SimulatedHeadThread(SimulatedHead(load_register_map()), port=free_port()).start()
-    gateway = GatewayProcess(head.port, tmp_path_factory.mktemp("gateway") / "audit.jsonl").start()
+    """One head (in a thread) and one gateway process shared by a module's tests.
+
+    Their map is the demo map with a 1 s watchdog instead of 0.5 s: on the shared CI machine a
+    process can be starved for half a second, and a trip in the middle of an unrelated test would
+    make it fail. The watchdog test itself runs with the default map.
+    """
+    folder = tmp_path_factory.mktemp("gateway")
+    relaxed = folder / "map.toml"
+    default = DEFAULT_REGISTER_MAP_PATH.read_text()
+    relaxed.write_text(default.replace("watchdog_timeout_s = 0.5 ", "watchdog_timeout_s = 1.0 "))
+    register_map = load_register_map(relaxed)
+    assert register_map.watchdog_timeout_s == 1.0
+    head = SimulatedHeadThread(SimulatedHead(register_map), port=free_port()).start()
+    gateway = GatewayProcess(
+        head.port, folder / "audit.jsonl", extra_env={"GATEWAY_REGISTER_MAP": str(relaxed)}
+    ).start()
     gateway.wait_connected()
     yield head, gateway
     gateway.kill()

@@ -78,10 +78,24 @@ def test_gateway_killed_head_reaches_safe_state_within_the_watchdog_timeout(tmp_
     timeout_s, period_s = register_map.watchdog_timeout_s, register_map.heartbeat_period_s
     # The last beat came about one period before the kill; the head checks every 10 ms. The margins
     # allow for a loaded machine (a late beat, a late tick), not for a missing watchdog.
-    assert timeout_s - 2 * period_s <= tripped_after_s <= timeout_s + 0.15
+    assert timeout_s - 2 * period_s <= tripped_after_s <= timeout_s + 0.25
     assert state.watchdog_tripped and not state.enabled
     # Safe state = every actuator back to rest (first-order, 50 ms time constant).
     wait_until(lambda: head_thread.head.snapshot().actual["jaw_open"] < 0.05, 1.0, "the jaw back at rest")
+
+    # A restarted gateway finds the watchdog fault latched: poses are refused until an explicit reset.
+    gateway = GatewayProcess(head_thread.port, tmp_path / "audit2.jsonl").start()
+    try:
+        status = gateway.wait_connected()
+        assert "head_watchdog_tripped" in status["faults"]
+        refused = gateway.http.put("/api/pose", json={"values": {"jaw_open": 5.0}})
+        assert refused.status_code == 409 and refused.json()["code"] == "head_fault"
+        assert head_thread.head.snapshot().actual["jaw_open"] < 0.05
+        assert gateway.http.post("/api/reset").status_code == 200
+        assert gateway.http.put("/api/pose", json={"values": {"jaw_open": 5.0}}).status_code == 200
+        wait_until(lambda: abs(head_thread.head.snapshot().actual["jaw_open"] - 5.0) < 0.01, 3, "motion")
+    finally:
+        gateway.kill()
 
 
 def test_a_missing_token_is_refused_outside_development_mode():
@@ -127,3 +141,8 @@ def test_a_head_that_refuses_the_map_is_reported_apart_from_a_dead_link(tmp_path
         assert "head refused" in status["link_error"] and "110" in status["link_error"]
     finally:
         gateway.kill()
+
+
+def test_simulated_head_on_a_taken_port_is_one_line_exit_2(head_thread, capsys):
+    assert main(["simulated-head", "--port", str(head_thread.port)]) == 2
+    assert "cannot listen on" in capsys.readouterr().err

@@ -90,6 +90,13 @@ def test_out_of_range_values_are_clamped_on_the_wire(rig, gateway):
     assert float(mbpoll(head.port, FLOAT_HOLDING, 12)[12]) == 25.0
     assert float(mbpoll(head.port, FLOAT_HOLDING, 8)[8]) == -4.0
     assert head.head.snapshot().faults == 0  # the head never saw a value outside its limits
+    audit = gateway.http.get("/api/audit", params={"limit": 1}).json()[-1]
+    assert (audit["command"], audit["accepted"], sorted(audit["clamped"])) == (
+        "pose",
+        True,
+        ["jaw_open", "upper_lip_raise"],
+    )
+    assert audit["requested"]["jaw_open"] == 100.0 and audit["source"].startswith("127.0.0.1:")
 
 
 @pytest.mark.parametrize(
@@ -172,11 +179,13 @@ def test_slew_limit_holds_over_a_sequence(rig, gateway, register_map):
         steps = [abs(b - a) for a, b in zip(values, values[1:], strict=False)]
         assert max(steps) <= rates[name] * 2 * control_period_s + 1e-5, name
         assert max(values) == register_map.actuator(name).max  # the limit delays the motion, never caps it
-        # Over any window of >= 0.1 s at the head, the command moved no faster than the rate (+ 20 ms jitter).
+        # Over any window of >= 0.1 s at the head, the command moved no faster than the rate. The gateway
+        # sends a write only after the previous one was answered, so between head arrivals i and j its
+        # steps add up to at most rate * (t_j - t_i + one capped dt of 2 control periods): exact, not a guess.
         for i, (t_a, a) in enumerate(log):
             for t_b, b in log[i + 1 :]:
                 if t_b - t_a >= 0.1:
-                    assert abs(b[name] - a[name]) <= rates[name] * (t_b - t_a + 0.02) + 1e-5
+                    assert abs(b[name] - a[name]) <= rates[name] * (t_b - t_a + 2 * control_period_s) + 1e-5
                     break
     # Without the limiter the requested jumps would have been 25 deg in one write.
     assert (

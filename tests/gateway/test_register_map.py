@@ -60,24 +60,24 @@ def test_block_codec_and_wire_rounding_agree_with_per_value_pymodbus_conversion(
     )
 
 
-def _map_text(actuator_extra: str = "", heartbeat: str = "period_s = 0.1\nwatchdog_timeout_s = 0.5") -> str:
+def _edited_map(tmp_path, old: str, new: str) -> Path:
     text = DEFAULT_REGISTER_MAP_PATH.read_text()
-    text = text.replace("period_s = 0.1            # the gateway writes it this often\n", "")
-    text = text.replace(
-        "watchdog_timeout_s = 0.5  # the controller goes to its safe state after this long without a change",
-        heartbeat,
-    )
-    return text.replace('name = "jaw_open"', 'name = "jaw_open"\n' + actuator_extra, 1)
+    assert text.count(old) == 1, old
+    path = tmp_path / "map.toml"
+    path.write_text(text.replace(old, new))
+    return path
 
 
 def test_little_word_order_and_int16_scale(tmp_path):
-    path = tmp_path / "map.toml"
-    path.write_text(_map_text('word_order = "little"'))
-    jaw = load_register_map(path).actuator("jaw_open")
+    jaw_name = 'name = "jaw_open"'
+    jaw = load_register_map(_edited_map(tmp_path, jaw_name, jaw_name + '\nword_order = "little"')).actuator(
+        "jaw_open"
+    )
     assert jaw.encode(1.0) == [0x0000, 0x3F80]
     assert jaw.decode([0x0000, 0x3F80]) == 1.0
-    path.write_text(_map_text('type = "int16"\nscale = 0.01'))
-    jaw = load_register_map(path).actuator("jaw_open")
+    jaw = load_register_map(
+        _edited_map(tmp_path, jaw_name, jaw_name + '\ntype = "int16"\nscale = 0.01')
+    ).actuator("jaw_open")
     assert jaw.encode(3.25) == [325]
     assert jaw.encode(-4.0) == [65536 - 400]  # two's complement on the wire
     assert jaw.decode([65536 - 400]) == pytest.approx(-4.0)
@@ -85,26 +85,18 @@ def test_little_word_order_and_int16_scale(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("extra", "heartbeat", "message"),
+    ("old", "new", "message"),
     [
-        ("address = 10", None, "used by both"),
-        ("min = 30.0", None, "not below max"),
-        ('type = "float64"', None, "expected float32 or int16"),
-        ("", "period_s = 0.3\nwatchdog_timeout_s = 0.5", "at most half"),
+        ("address = 12\nactual_address = 12", "address = 10\nactual_address = 12", "used by both"),
+        ("min = 0.0\nmax = 25.0", "min = 30.0\nmax = 25.0", "not below max"),
+        ('name = "jaw_open"', 'name = "jaw_open"\ntype = "float64"', "expected float32 or int16"),
+        ("period_s = 0.1 ", "period_s = 0.3 ", "at most half"),
+        ("device_id = 1", "device_id = 300", "outside 0..247"),
     ],
 )
-def test_bad_maps_are_refused_with_a_reason(tmp_path, extra, heartbeat, message):
-    path = tmp_path / "map.toml"
-    text = _map_text(heartbeat=heartbeat) if heartbeat else _map_text()
-    if extra:
-        # Override a key of jaw_open by appending it after the first occurrence in its table.
-        key = extra.split(" =")[0]
-        text = re.sub(rf'(name = "jaw_open"\n(?:.*\n)*?){key} = .*\n', rf"\g<1>{extra}\n", text, count=1)
-        if key not in ("address", "min"):
-            text = text.replace('name = "jaw_open"\n', f'name = "jaw_open"\n{extra}\n', 1)
-    path.write_text(text)
+def test_bad_maps_are_refused_with_a_reason(tmp_path, old, new, message):
     with pytest.raises(InputError, match=message):
-        load_register_map(path)
+        load_register_map(_edited_map(tmp_path, old, new))
 
 
 def test_missing_map_file_is_an_input_error(tmp_path):

@@ -30,11 +30,9 @@ def stack(
     else:
         schema, url = postgres_schema()
     service = Stack(request.param, url, data_dir, redis_server)
-    created = service.run_cli("admin", "create-user", "root-admin", "--admin")
-    assert created.returncode == 0, created.stderr
-    service.admin_token = created.stdout.strip().splitlines()[-1]
+    service.start_worker()  # boots while we migrate and start the API
+    service.admin_token = service.bootstrap_admin()
     service.start_api()
-    service.start_worker()
     try:
         yield service
     finally:

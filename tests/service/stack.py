@@ -104,7 +104,7 @@ class Stack:
             "DATABASE_URL": database_url,
             "REDIS_URL": redis.url,
             "FACECLONING_DATA_DIR": str(data_dir),
-            "FACECLONING_MAX_UPLOAD_MB": "1",
+            "FACECLONING_MAX_UPLOAD_MB": "4",
             "FACECLONING_HEARTBEAT_S": "0.5",
             "FACECLONING_STALE_AFTER_S": "3",
             "FACECLONING_RECOVERY_INTERVAL_S": "1",
@@ -124,6 +124,17 @@ class Stack:
             text=True,
             timeout=120,
         )
+
+    def bootstrap_admin(self) -> str:
+        """Migrate the database and create an admin, in-process (test_api checks the CLI way)."""
+        from backend import crud
+        from backend.core.config import Settings
+        from backend.db import migrate, session_factory
+
+        settings = Settings(database_url=self.env["DATABASE_URL"], data_dir=self.data_dir)
+        migrate(settings)
+        with session_factory(settings)() as session:
+            return crud.create_user(session, settings, f"admin-{uuid.uuid4().hex[:6]}", is_admin=True)[1]
 
     def start_api(self, processes: int = 1) -> None:
         log = open(self.data_dir / "api.log", "ab")

@@ -135,7 +135,7 @@ def test_refused_uploads_leave_nothing_behind(stack: Stack, user: httpx.Client) 
         (
             "oversize",
             {"kind": "scan", "name": "big.obj"},
-            b"v 0 0 0\n" * 200_000,
+            b"v 0 0 0\n" * 600_000,
             "model/obj",
             413,
             "too_large",
@@ -207,8 +207,8 @@ def test_chunked_oversize_upload_is_cut_off(stack: Stack, user: httpx.Client) ->
     before = stored_files(stack)
 
     def body():  # type: ignore[no-untyped-def]
-        for _ in range(40):
-            yield b"v 0 0 0\n" * 8192  # 64 KiB chunks, 2.5 MiB in all > the 1 MiB test limit
+        for _ in range(80):
+            yield b"v 0 0 0\n" * 8192  # 64 KiB chunks, 5 MiB in all > the 4 MiB test limit
 
     response = user.post(
         f"/api/projects/{project['id']}/files",

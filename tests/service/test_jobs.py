@@ -155,16 +155,18 @@ def test_cancel_stops_a_running_job(stack: Stack, user: httpx.Client) -> None:
 
 
 def test_worker_killed_mid_job_resumes_from_checkpoint(stack: Stack, user: httpx.Client) -> None:
-    poses = 4
+    poses = 3
     job = submit(user, poses=poses, divisions=(16, 4, 4), load_steps=6)
     wait_for(
         lambda: (
             (j := job_state(user, job["id"]))["steps_done"] >= 1
             and j["state"] == "running"
-            and j["progress"]["step"] != "pose_0"
+            # One worker runs the poses in queue order: pose_<done> reporting means it is mid-run.
+            and j["progress"]["step"] == f"pose_{j['steps_done']}"
+            and j["progress"]["iteration"] > 0
         ),
         90,
-        "one pose done and the next running",
+        "one pose done and the next one running",
     )
     [worker] = stack.workers
     stack.kill_worker(worker)

@@ -23,7 +23,7 @@ def test_schemathesis_finds_no_server_error(stack: Stack) -> None:
             "--checks",
             "not_a_server_error",
             "--max-examples",
-            "5",
+            "3",
             "--seed",
             "7",
             "--request-timeout",

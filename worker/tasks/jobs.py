@@ -107,7 +107,9 @@ class StepRun:
                     ).rowcount
                     if not owned:
                         self.lost.set()
-                    if session.get(Job, self.job_id).cancel_requested:
+                    job = session.get(Job, self.job_id)
+                    # Cancelled, or failed in another step: stop computing what nobody will use.
+                    if job.cancel_requested or job.state in FINAL_STATES:
                         self.cancel.set()
             except TRANSIENT:
                 continue  # a database hiccup: the step stays ours until the heartbeat goes stale

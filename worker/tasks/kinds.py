@@ -38,6 +38,7 @@ class SimulateParams(Params):
 
 class MeshParams(Params):
     bundle: DbId
+    target_edge_mm: float | None = Field(default=None, gt=0.2, le=50.0)
 
 
 class FitMaterialParams(Params):
@@ -205,7 +206,9 @@ def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
 
 
 def _run_mesh(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
-    return _call(function, ctx, str(ctx.inputs[ctx.params["bundle"]]), str(ctx.out_dir))
+    edge = ctx.params.get("target_edge_mm")
+    extra = {"target_edge_mm": edge} if edge is not None else {}
+    return _call(function, ctx, str(ctx.inputs[ctx.params["bundle"]]), str(ctx.out_dir), **extra)
 
 
 def _run_fit_material(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:

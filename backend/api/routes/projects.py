@@ -22,7 +22,9 @@ def create_project(body: ProjectCreate, user: CurrentUser, session: SessionDep) 
 
 
 @router.get("", operation_id="list_projects", response_model=list[ProjectOut])
-async def list_projects(user: CurrentUser, session: SessionDep, page: PageDep, response: Response) -> list[Project]:
+async def list_projects(
+    user: CurrentUser, session: SessionDep, page: PageDep, response: Response
+) -> list[Project]:
     query = select(Project).where(Project.owner_id == user.id).order_by(Project.id)
     return crud.paged(session, query, page.limit, page.offset, response)
 

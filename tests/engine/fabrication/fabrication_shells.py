@@ -57,7 +57,7 @@ def close_offset(outer_vertices: np.ndarray, faces: np.ndarray, inner_vertices: 
                        labels.astype(np.int8))
 
 
-def face_shell(thickness_mm: float = 4.0, subdivide_faces: int | None = None) -> SkinSurface:
+def face_shell(thickness_mm: float = 4.0, subdivide_faces: int | None = None, smoothing: int = 30) -> SkinSurface:
     """The ICT neutral face closed into a skin of uniform thickness (inward along smoothed normals)."""
     face = trimesh.load(shared_data_dir() / "ict-face" / "neutral.obj", process=False, maintain_order=True)
     if subdivide_faces is not None:
@@ -68,7 +68,7 @@ def face_shell(thickness_mm: float = 4.0, subdivide_faces: int | None = None) ->
     adjacency = trimesh.graph.edges_to_coo(face.edges_unique, len(vertices)).tocsr()
     adjacency = adjacency + adjacency.T
     degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    for _ in range(30):  # smooth the normals so the offset does not fold in creases
+    for _ in range(smoothing):  # smooth the normals so the offset does not fold in creases
         normals = (adjacency @ normals + normals) / (degree + 1)[:, None]
         normals /= np.linalg.norm(normals, axis=1)[:, None]
     return close_offset(vertices, faces, vertices - thickness_mm * normals)

@@ -84,6 +84,7 @@ def solve_with_sfepy(
                 "eps_mode": "and" if eps_r is None else "or",
                 "ls_on": 1.0,
                 "ls_red": 0.5,
+                "ls_red_warp": 0.5,  # on an inverted trial state halve the step (default 1e-3 stalls)
                 "ls_min": 1e-8,
                 "is_linear": False,
             }

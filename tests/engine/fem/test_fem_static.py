@@ -83,7 +83,7 @@ def test_newton_converges_quadratically(bar_mesh):
         Dirichlet.displacement(np.flatnonzero(X[:, 0] == 0), [0, 0, 0]),
         Dirichlet.transform(end, transform),
     ]
-    tight = NewtonTolerances(relative_residual=1e-13)
+    tight = NewtonTolerances(relative_residual=1e-13, chord_below=0.0)  # pure Newton steps
     result = solve_static(body, constraints, load_steps=1, tolerances=tight)
     assert result.converged
     residuals = np.array([h["residual_norm_n"] for h in result.history])

@@ -38,7 +38,7 @@ def test_force_scales_with_youngs_modulus_at_fixed_poisson_ratio():
     mesh = TetMesh(experiment.mesh.points_mm, experiment.mesh.tets)
     e = 0.08e6
     body = ElasticBody(mesh, NeoHookean(e, 0.47))
-    constraints = experiment._constraints(0.3 * 55.0)
+    constraints = experiment.constraints_at(0.3 * 55.0)
     result = solve_static(body, constraints, load_steps=12)
     assert result.converged
     grad = body.gradient_n(result.x_mm.ravel()).reshape(-1, 3)

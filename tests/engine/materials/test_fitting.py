@@ -82,7 +82,7 @@ def test_joint_tension_compression_with_given_nu(synthetic_dir, tmp_path):
 def test_uninformative_curve_fixes_nu_with_a_warning(synthetic_dir, tmp_path):
     summary = fit_material_files([synthetic_dir / "narrow.csv"], tmp_path, mesh_scale=COARSE)
     assert summary["poisson_ratio_identified"] is False and summary["poisson_ratio"] == 0.47
-    assert summary["standard_errors"]["poisson_ratio"] > 0.01
+    assert summary["poisson_ratio_data_stderr"] > 0.01 and summary["standard_errors"]["poisson_ratio"] is None
     assert any("do not determine Poisson" in w for w in summary["warnings"])
     # at small strain E is insensitive to nu: still within the noise's reach of the truth
     assert summary["youngs_modulus_pa"] == pytest.approx(90e3, rel=0.02)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import sys
 from pathlib import Path
 
 
@@ -87,6 +88,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from worker.engine.materials import SweepFailed
+
+    try:
+        return _run(args)
+    except SweepFailed as error:  # the input was fine but a virtual experiment did not converge: exit 1
+        sys.stderr.write(f"facecloning fit-material: {error}\n")
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
     from worker.engine.errors import InputError
     from worker.engine.materials import fit_material_files, fit_material_table
 

@@ -54,5 +54,5 @@ def run(args: argparse.Namespace) -> int:
     try:
         asyncio.run(head.serve(args.host, args.port))
     except OSError as error:
-        raise InputError(f"cannot listen on {args.host}:{args.port}: {error.strerror or error}") from error
+        raise InputError(str(error)) from error
     return 0

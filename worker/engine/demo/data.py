@@ -98,12 +98,15 @@ def _write_obj(path: Path, vertices: np.ndarray, triangles: np.ndarray, header: 
     path.write_text("\n".join(lines) + "\n")
 
 
-def rebuild_from_facekit(source: dict[str, str], out_dir: Path, license_text: str) -> list[str]:
+def rebuild_from_facekit(source: dict[str, str], out_dir: Path, license_text: str,
+                         n_polygons: int = N_POLYGONS,
+                         recipes: dict[str, dict[str, float]] | None = None) -> list[str]:
     """Write neutral.obj, the 15 expressions and LICENSE.txt from ICT-FaceKit FaceXModel OBJ texts
-    (`source`: file name -> text, holding generic_neutral_mesh.obj and the morph targets)."""
+    (`source`: file name -> text, holding generic_neutral_mesh.obj and the morph targets). The face is
+    the first N_VERTICES vertices and the first n_polygons polygons."""
     out_dir.mkdir(parents=True, exist_ok=True)
     neutral, polygons = _read_obj(source["generic_neutral_mesh.obj"])
-    polygons = polygons[:N_POLYGONS]
+    polygons = polygons[:n_polygons]
     if max(max(p) for p in polygons) >= N_VERTICES:
         raise InputError("ICT-FaceKit: the face polygons use vertices beyond the narrow face area")
     neutral = neutral[:N_VERTICES]
@@ -116,7 +119,7 @@ def rebuild_from_facekit(source: dict[str, str], out_dir: Path, license_text: st
     base = neutral * SCALE_CM_TO_MM + LIP_PART_JAW_OPEN * delta("jawOpen")
     written = ["neutral.obj"]
     _write_obj(out_dir / "neutral.obj", base, triangles, f"ICT-FaceKit {ICT_COMMIT} neutral (mm)")
-    for stem, recipe in RECIPES.items():
+    for stem, recipe in (RECIPES if recipes is None else recipes).items():
         shape = base + sum(weight * delta(name) for name, weight in recipe.items())
         _write_obj(out_dir / f"{stem}.obj", shape, triangles,
                    f"ICT-FaceKit {ICT_COMMIT} {json.dumps(recipe)}")

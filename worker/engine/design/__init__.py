@@ -8,6 +8,7 @@ problem description (`problem`) and the two optimizers (`adjoint`, `penalty`).
 """
 
 from .adjoint import DesignResult, optimize_adjoint
+from .bundle import optimize_bundle
 from .elastic import ElasticModel
 from .penalty import optimize_penalty
 from .problem import DesignProblem, FixedRig, Pose, TransformRig, embedding_matrix
@@ -17,5 +18,5 @@ from .validation import validate_thickness_recovery
 __all__ = [
     "DesignResult", "optimize_adjoint", "optimize_penalty", "ElasticModel", "DesignProblem", "FixedRig",
     "Pose", "TransformRig", "embedding_matrix", "ThicknessField", "build_thickness_field", "mls_weights",
-    "place_samples", "validate_thickness_recovery",
+    "place_samples", "validate_thickness_recovery", "optimize_bundle",
 ]

@@ -126,7 +126,7 @@ def _tangent(f: np.ndarray, mu: float, kappa: float) -> np.ndarray:
 
 @nb.njit(cache=True, inline="always")
 def _shape_gradients(g: np.ndarray) -> np.ndarray:
-    """Gt (4, 3): row a = gradient of the linear shape function of node a (rows of Dm^-1; row 0 minus their sum)."""
+    """Gt (4, 3): row a = gradient of node a's shape function (rows of Dm^-1; row 0 minus their sum)."""
     gt = np.empty((4, 3))
     for l in range(3):
         gt[0, l] = -(g[0, l] + g[1, l] + g[2, l])
@@ -274,27 +274,30 @@ class ElasticModel:
         n = 3 * self.n_nodes
         return sp.csr_matrix((data, self._pattern_cols.copy(), self._indptr.copy()), shape=(n, n))
 
+    def _args(self, x, rest):
+        return self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa
+
     @staticmethod
     def _pts(p: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.asarray(p, dtype=np.float64).reshape(-1, 3))
 
     def energy_nmm(self, x: np.ndarray, rest: np.ndarray) -> float:
         """W(x, X) in N mm; inf when any element of x or of X is inverted or flat."""
-        return float(_run(_energy_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa))
+        return float(_run(_energy_kernel, self._threads, *self._args(x, rest)))
 
     def gradient_n(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """dW/dx: (3n,) in N."""
-        blocks = _run(_gradient_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa)
+        blocks = _run(_gradient_kernel, self._threads, *self._args(x, rest))
         return np.bincount(self._dofs.ravel(), weights=blocks.ravel(), minlength=3 * self.n_nodes)
 
     def hessian(self, x: np.ndarray, rest: np.ndarray, project_psd: bool = False) -> sp.csr_matrix:
         """d2W/dx2 (3n x 3n) in N/mm; with project_psd each element block is clamped to PSD."""
-        blocks = _run(_hessian_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa, project_psd)
+        blocks = _run(_hessian_kernel, self._threads, *self._args(x, rest), project_psd)
         return self._assemble(blocks)
 
     def mixed(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix:
         """d2W/dx dX (3n x 3n) in N/mm: row i = force component i, column j = rest coordinate j."""
-        blocks = _run(_mixed_kernel, self._threads, self._pts(x), self._pts(rest), self.tets, self.mu, self.kappa)
+        blocks = _run(_mixed_kernel, self._threads, *self._args(x, rest))
         return self._assemble(blocks)
 
     def element_volumes_mm3(self, rest: np.ndarray) -> np.ndarray:

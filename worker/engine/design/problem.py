@@ -11,9 +11,9 @@ z = [alpha (thickness samples), p_act of pose 1, ..., p_act of pose m] to its pi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from dataclasses import field as dataclass_field
-from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -250,14 +250,15 @@ class DesignProblem:
         over = np.maximum(alpha - 1.0, 0.0)
         value += self.gamma_fabrication * float(over @ over)
         h = np.linalg.norm(f.offset_mm[f.inner_nodes], axis=1)
-        short = np.maximum(self.min_thickness_mm - f.thickness_mm(alpha), 0.0) if self.min_thickness_mm else 0 * h
+        short = np.maximum(self.min_thickness_mm - f.thickness_mm(alpha), 0.0)
         short[f.frozen[f.inner_nodes]] = 0.0
         value += self.gamma_fabrication * float(short @ short)
         if not derivatives:
             return value, None, None
         d = f.jacobian
         grad = self.gamma_undef * (d.T @ self.model.gradient_n(rest, f.rest1_mm))
-        hess = self.gamma_undef * (d.T @ (self.model.hessian(rest, f.rest1_mm, project_psd=True) @ d)).toarray()
+        h_reg = self.model.hessian(rest, f.rest1_mm, project_psd=True)
+        hess = self.gamma_undef * (d.T @ (h_reg @ d)).toarray()
         grad += 2 * self.gamma_fabrication * over
         hess += 2 * self.gamma_fabrication * np.diag((alpha > 1.0).astype(float))
         phi = f.phi[f.inner_nodes] * h[:, None]

@@ -25,7 +25,8 @@ from worker.engine.errors import InputError
 from . import tolerances as tol
 
 
-def smooth_surface(points: np.ndarray, triangles: np.ndarray, iterations: int, weight: float = 0.5) -> np.ndarray:
+def smooth_surface(points: np.ndarray, triangles: np.ndarray, iterations: int,
+                   weight: float = 0.5) -> np.ndarray:
     """Umbrella (Laplacian) low-pass filter of a triangle surface's vertices; boundary vertices kept."""
     p = np.array(points, dtype=np.float64)
     if iterations <= 0:
@@ -33,8 +34,8 @@ def smooth_surface(points: np.ndarray, triangles: np.ndarray, iterations: int, w
     mesh = trimesh.Trimesh(p, triangles, process=False)
     edges = mesh.edges_unique
     n = len(p)
-    adj = sp.coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                        shape=(n, n)).tocsr()
+    ij = (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])
+    adj = sp.coo_matrix((np.ones(2 * len(edges)), ij), shape=(n, n)).tocsr()
     deg = np.asarray(adj.sum(1)).ravel()
     boundary = np.zeros(n, dtype=bool)
     boundary[np.unique(mesh.edges[trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)])] = True

@@ -124,7 +124,8 @@ def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int |
             eq = solve_equilibrium(model, rest_true, fixed, pos)
             if not eq.converged:
                 raise RuntimeError("ground-truth forward simulation did not converge")
-            poses.append(Pose(name, FixedRig(fixed, pos), np.zeros(0), s, (s @ eq.x_mm.ravel()).reshape(-1, 3)))
+            targets = (s @ eq.x_mm.ravel()).reshape(-1, 3)
+            poses.append(Pose(name, FixedRig(fixed, pos), np.zeros(0), s, targets))
     problem = DesignProblem(model, poses, field, optimize_thickness=what != "actuation",
                             optimize_actuation=actuation, gamma_undef=1e-9,
                             meta={"signature": {"shape": shape, "seed": seed, "what": what}})
@@ -186,7 +187,8 @@ def validate_thickness_recovery(out_dir, shape: str = "block", seed: int = 0, me
         got = [problem.actuation(result.x, i) for i in range(len(problem.poses))]
         summary["actuation_true"] = [p.tolist() for p in p_true]
         summary["actuation"] = [p.tolist() for p in got]
-        summary["actuation_error_max"] = float(max(np.max(np.abs(a - b)) for a, b in zip(got, p_true, strict=True)))
+        summary["actuation_error_max"] = float(max(np.max(np.abs(a - b))
+                                                   for a, b in zip(got, p_true, strict=True)))
     ok = result.success and summary["alpha_error_max_rel"] <= ALPHA_ERROR_REL and (
         summary["match_error_mm_max"] <= MATCH_ERROR_MM)
     if actuation:

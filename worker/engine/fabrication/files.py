@@ -170,8 +170,13 @@ def render_exploded(path: Path, mold: Any) -> Path:
 
 
 def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Closed and manifold as a slicer sees the STL: after merging vertices that share a position."""
+    import trimesh
+
+    merged = trimesh.Trimesh(vertices, faces, process=True)
     try:
-        check_watertight(SkinSurface(vertices, faces, np.zeros(len(faces), dtype=np.int8)), "part")
+        check_watertight(SkinSurface(np.asarray(merged.vertices), np.asarray(merged.faces),
+                                     np.zeros(len(merged.faces), dtype=np.int8)), "part")
     except InputError:
         return False
     return True

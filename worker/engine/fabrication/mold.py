@@ -5,10 +5,10 @@ frame where z is the front axis f (the area-weighted mean normal of the skin's o
 points up:
 
 1. Front region. Every outer or rim triangle that faces +z (by at least the draft) and sees the front
-   unobstructed is swept along +z out of the block; outside the skin's footprint (its projection along
-   z) the front region starts at a shelf plane behind the skin. Everything else in the block that is
-   not skin is the core, pulled back along -z: it holds the inner surface, the eye and mouth openings
-   and the shelf on which the outer parts sit.
+   unobstructed is swept along +z out of the block; outside the skin's outline (the border loop of its
+   outer surface) the front region starts at a shelf plane at the skin's back. Everything else that is
+   in the block and not skin is the core, pulled back along -z: it holds the inner surface, the eye
+   and mouth openings and the shelf on which the outer parts sit.
 2. Outer parts. The front region is cut by a cylinder around the front axis and by planes through it:
    inside the cylinder one part pulls along +z; around it N-1 sectors each pull along their bisector
    tilted from z by `side_tilt_deg`. The cylinder is just wide enough that every cavity face outside it
@@ -181,18 +181,14 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     # the sweep's base triangles are tagged (face ids below the patch size) so the checks find both.
     front_region = _sweep_cell(skin.vertices_mm, skin.faces[visible], z, reach)
     base_tag = (run_id(front_region), int(visible.sum()))
-    # Shelf: outside the footprint the outer parts reach down to a plane just behind the skin's rim.
-    # Only the outline counts: the eye and mouth openings stay with the core and the front part.
-    projected = m3d.CrossSection(cavity.project().to_polygons(), m3d.FillRule.Positive)
-    outline = [c for c in projected.to_polygons()
-               if _signed_area(np.asarray(c)) > 0]
-    footprint = m3d.CrossSection(outline, m3d.FillRule.Positive)
-    rim_vertices = np.unique(skin.faces[skin.labels != INNER])
-    shelf_z = float(np.quantile(skin.vertices_mm[rim_vertices, 2], 0.02))
-    prism = m3d.Manifold.extrude(footprint, reach).translate([0.0, 0.0, low[2] - 1.0])
-    shelf = box(np.array([low[0] - 1, low[1] - 1, shelf_z]),
-                np.array([high[0] + 1, high[1] + 1, high[2] + 1]))
-    ahead = front_region + (shelf - prism)
+    # Shelf: outside the skin's outline the outer parts reach down to a plane at the skin's back.
+    # The outline is the outer surface's border loop itself, not a projection: its walls must meet
+    # the front sweep's walls exactly (a projected outline is rounded, and nearly coincident walls
+    # leave hair-thin fins that make the printed STL non-manifold).
+    outline = _outline_loop(skin)
+    shelf_z = float(skin.vertices_mm[:, 2].min())
+    shelf = _shelf_sweep(skin.vertices_mm[outline, :2], shelf_z, low - 1.0, high + 1.0, reach)
+    ahead = front_region + shelf
     outside = (ahead ^ block) - cavity
     # The core from one subtraction of the union: subtracting the skin and the sweep one after the
     # other leaves zero-thickness sheets where the sweep's base lies on the skin.
@@ -254,6 +250,41 @@ def _without_slivers(solid: m3d.Manifold) -> m3d.Manifold:
         return solid
     keep = [piece for piece in pieces if piece.volume() > tolerances.SLIVER_VOLUME_MM3]
     return m3d.Manifold.compose(keep) if keep else solid
+
+
+def _outline_loop(skin: SkinSurface) -> np.ndarray:
+    """Vertex indices of the outer surface's border loop enclosing the largest area seen along z."""
+    outer = skin.faces[skin.labels == OUTER]
+    directed = outer[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    undirected = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
+    border = directed[counts[inverse.ravel()] == 1]
+    if len(border) == 0:
+        raise InputError("skin's outer surface has no border (is it labelled?)")
+    following = dict(zip(border[:, 0].tolist(), border[:, 1].tolist(), strict=False))
+    loops, seen = [], set()
+    for start in following:
+        if start in seen:
+            continue
+        loop, vertex = [], start
+        while vertex not in seen and vertex in following:
+            seen.add(vertex)
+            loop.append(vertex)
+            vertex = following[vertex]
+        loops.append(np.array(loop))
+    areas = [abs(_signed_area(skin.vertices_mm[loop, :2])) for loop in loops]
+    return loops[int(np.argmax(areas))]
+
+
+def _shelf_sweep(outline_xy: np.ndarray, z: float, low: np.ndarray, high: np.ndarray,
+                 reach: float) -> m3d.Manifold:
+    """Sweep along +z of the flat ring between the outline (a hole) and the block's rectangle."""
+    hole = outline_xy if _signed_area(outline_xy) < 0 else outline_xy[::-1]  # holes wind clockwise
+    rectangle = np.array([[low[0], low[1]], [high[0], low[1]], [high[0], high[1]], [low[0], high[1]]])
+    points = np.vstack([rectangle, hole])
+    triangles = np.asarray(m3d.triangulate([rectangle, hole]), dtype=np.int64)
+    vertices = np.column_stack([points, np.full(len(points), z)])
+    return sweep(vertices, triangles, np.array([0.0, 0.0, 1.0]), reach)
 
 
 def _signed_area(contour: np.ndarray) -> float:

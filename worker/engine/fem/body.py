@@ -211,6 +211,14 @@ class ElasticBody:
         self._run(x, kernels.GRADIENT)
         return self._assembled_gradient(load_factor)
 
+    def energy_gradient(self, x: np.ndarray, load_factor: float = 1.0) -> tuple[float, np.ndarray]:
+        """Energy (N·mm) and gradient (N) from one kernel pass, without the stiffness."""
+        x = self._positions(x)
+        self._run(x, kernels.GRADIENT)
+        elastic = float(self._energies.sum())
+        energy = elastic if not np.isfinite(elastic) else elastic + self._external_energy(x, load_factor)
+        return energy, self._assembled_gradient(load_factor)
+
     def _assembled_hessian(self) -> sp.csr_matrix:
         data = np.empty(len(self._indices))
         with _threads(self._threads):

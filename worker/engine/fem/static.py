@@ -43,6 +43,8 @@ J_PER_NMM = 1e-3
 DEFINITENESS_FIXES = ("project", "shift")
 # step of the central difference that gives the constrained path's velocity d(targets)/dt
 TANGENT_DT = 1e-6
+# refinement sweeps of the predictor's solves (they reuse a factorization of a nearby stiffness)
+PREDICTOR_REFINEMENT_SWEEPS = 2
 
 
 @dataclass
@@ -224,6 +226,17 @@ def solve_static(
     def solve(b: np.ndarray) -> np.ndarray:
         return solver.solve(b) if reduced.n else np.zeros(0)
 
+    def refined_solve(K: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
+        """Solve K_ff y = rhs with the factorization at hand (possibly of an earlier iterate's
+        stiffness) plus a few refinement sweeps against K itself: each sweep costs one solve and one
+        product and shrinks the error by about ‖K_old⁻¹(K − K_old)‖ (≈1e-2 here)."""
+        y = solve(rhs)
+        full = np.zeros(K.shape[0])
+        for _ in range(PREDICTOR_REFINEMENT_SWEEPS):
+            full[free] = y
+            y = y + solve(rhs - (K @ full)[free])
+        return y
+
     def factor(K: sp.csr_matrix, x: np.ndarray, t: float) -> None:
         """Factor the free block of K, applying the definiteness fix if Cholesky fails."""
         if reduced.n == 0:
@@ -274,12 +287,12 @@ def solve_static(
         increment[fixed] = targets(t) - x_prev[fixed]
         rhs = -(g + K @ increment)[free] + (t - t_prev) * load_ext[free]
         first_residual = float(np.linalg.norm(rhs))
-        correction = solve(rhs)
+        correction = refined_solve(K, rhs)
         # path tangent dx/dt at x_prev: K_ff v_f = f_ext_f − K_fc v_c, v_c = d(targets)/dt
         velocity = np.zeros_like(x_prev)
         if earlier is not None or len(pending) > 1:
             velocity[fixed] = (targets(t_prev + TANGENT_DT) - targets(t_prev - TANGENT_DT)) / (2 * TANGENT_DT)
-            velocity[free] = solve(load_ext[free] - (K @ velocity)[free])
+            velocity[free] = refined_solve(K, load_ext[free] - (K @ velocity)[free])
         step_ok = False
         x = _predict(
             body, free, t, x_prev, t_prev, velocity, earlier, increment, correction, tol.max_halvings
@@ -287,9 +300,12 @@ def solve_static(
         iterations_here = 0
         if x is not None:
             # ---- Newton at load fraction t
+            chord_ok, previous_residual = False, np.inf
             for _ in range(tol.max_iterations_per_step + 1):
-                energy, g, K = body.energy_gradient_hessian(x.reshape(-1, 3), load_factor=t)
+                energy, g = body.energy_gradient(x.reshape(-1, 3), load_factor=t)
                 residual = float(np.linalg.norm(g[free]))
+                if chord_ok and residual > previous_residual / tol.chord_min_reduction:
+                    chord_ok = False  # the old factorization no longer contracts fast enough
                 history.append(
                     {
                         "load_fraction": t,
@@ -309,6 +325,8 @@ def solve_static(
                 )
                 if residual <= max(tol.relative_residual * first_residual, floor):
                     step_ok = True
+                    if len(pending) > 1:  # the next predictor wants the tangent at this equilibrium
+                        K = body.hessian(x.reshape(-1, 3))
                     break
                 if iterations_here == tol.max_iterations_per_step:
                     break
@@ -317,7 +335,14 @@ def solve_static(
                     tol.stagnation_factor * residual
                 ):
                     break
-                factor(K, x, t)
+                # near the solution a chord step with the factorization at hand is nearly as good
+                # as a Newton step and costs no assembly of K nor factorization
+                chord = chord_ok and residual <= tol.chord_below * first_residual
+                if not chord:
+                    K = body.hessian(x.reshape(-1, 3))
+                    factor(K, x, t)
+                    chord_ok = tol.chord_below > 0
+                previous_residual = residual
                 d = solve(-g[free])
                 slope = float(g[free] @ d)
                 if slope >= 0:  # not a descent direction (cannot happen for an SPD solve)
@@ -339,6 +364,7 @@ def solve_static(
                         break
                     alpha *= 0.5
                 history[-1]["step_length"] = alpha if accepted else 0.0
+                history[-1]["chord"] = chord
                 iterations_here += 1
                 total_iterations += 1
                 if not accepted:

@@ -33,6 +33,11 @@ class NewtonTolerances:
     # `stagnation_window` iterations is abandoned and halved (cheaper than grinding on)
     stagnation_window: int = 10
     stagnation_factor: float = 10.0
+    # below this residual (relative to the step's first) Newton may take chord steps that reuse the
+    # last factorization (0 disables them: pure Newton, e.g. to measure its quadratic rate); a chord
+    # step must cut the residual by `chord_min_reduction` or Newton refactors
+    chord_below: float = 1e-4
+    chord_min_reduction: float = 10.0
     # line search: Armijo sufficient decrease, halving, at most this many halvings
     armijo: float = 1e-4
     max_halvings: int = 30

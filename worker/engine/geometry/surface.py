@@ -44,6 +44,9 @@ def load_surface(path: str | Path) -> Surface:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path.name}: file not found")
+    fast = _read_simple_obj(path) if path.suffix.lower() == ".obj" else None
+    if fast is not None:
+        return fast
     try:
         mesh = trimesh.load(path, process=False, maintain_order=True, force="mesh")
     except Exception as error:  # trimesh raises many types for unreadable files
@@ -52,6 +55,32 @@ def load_surface(path: str | Path) -> Surface:
     faces = np.asarray(mesh.faces, dtype=np.int64)
     if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
         raise InputError(f"{path.name}: no triangles found")
+    if not np.all(np.isfinite(vertices)):
+        raise InputError(f"{path.name}: vertex coordinates are not finite")
+    return Surface(vertices, faces)
+
+
+def _read_simple_obj(path: Path) -> Surface | None:
+    """Fast path for OBJ files holding only `v x y z` and triangle `f i j k` lines (the scan format;
+    trimesh takes ~20x longer). Returns None for anything else, which then goes through trimesh."""
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError):
+        return None
+    vertex_lines = [line[2:] for line in lines if line.startswith("v ")]
+    face_lines = [line[2:] for line in lines if line.startswith("f ")]
+    if not face_lines or any("/" in line for line in face_lines[:1]):
+        return None
+    try:
+        vertices = np.array(" ".join(vertex_lines).split(), dtype=np.float64)
+        faces = np.array(" ".join(face_lines).split(), dtype=np.int64)
+    except ValueError:
+        return None
+    if vertices.size != 3 * len(vertex_lines) or faces.size != 3 * len(face_lines):
+        return None  # polygons, vertex colours or texture indices: let trimesh handle it
+    vertices, faces = vertices.reshape(-1, 3), faces.reshape(-1, 3) - 1
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputError(f"{path.name}: face indices out of range")
     if not np.all(np.isfinite(vertices)):
         raise InputError(f"{path.name}: vertex coordinates are not finite")
     return Surface(vertices, faces)

@@ -32,5 +32,7 @@ DEGENERATE_DIHEDRAL_DEG = 1.0
 # Number of nearest tets (by centroid) searched when locating an embedded point.
 EMBED_CANDIDATE_TETS = 32
 
-# Points farther than this outside every tet make the embedding fail (mm).
-EMBED_MAX_OUTSIDE_MM = 2.0
+# Points farther than this outside every tet make the embedding fail (mm). fTetWild drops the slivers of
+# volume where a face shell crosses itself (nostril pockets, eyelid margins), leaving a few scan vertices
+# millimetres outside; they are embedded in their nearest tet and reported, not refused.
+EMBED_MAX_OUTSIDE_MM = 8.0

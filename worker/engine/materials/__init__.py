@@ -8,7 +8,7 @@ for a required stiffness is chosen. See docs/materials.md.
 """
 
 from .entry import build_problem, fit_material_files, fit_material_table, interpolate_fraction
-from .experiments import Sweep, VirtualExperiment
+from .experiments import Sweep, SweepFailed, VirtualExperiment
 from .fitting import FitResult, Problem, fit
 from .measurements import Curve, DisplacementField, read_curves, read_displacement_fields
 from .moduli import bulk_to_shear_ratio, shear_bulk_from_youngs_poisson, youngs_poisson_from_shear_bulk
@@ -31,6 +31,7 @@ __all__ = [
     "Specimen",
     "SpecimenMesh",
     "Sweep",
+    "SweepFailed",
     "VirtualExperiment",
     "build_problem",
     "bulk_to_shear_ratio",

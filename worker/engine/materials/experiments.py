@@ -22,6 +22,11 @@ from worker.engine.errors import InputError
 from . import tolerances
 from .specimens import Specimen, SpecimenMesh, mesh_specimen
 
+
+class SweepFailed(RuntimeError):
+    """A virtual experiment's Newton solve did not converge (the run failed; the input was fine)."""
+
+
 # Sweeps run at this Young's modulus; force per Pa of E = force / REFERENCE_MODULUS_PA.
 REFERENCE_MODULUS_PA = 1e6
 
@@ -87,7 +92,7 @@ class VirtualExperiment:
         self.mesh: SpecimenMesh = mesh_specimen(specimen, element_size_mm)
         count = int(np.ceil(abs(strain_limit) / tolerances.SWEEP_STRAIN_STEP - 1e-9))
         grid = sign * tolerances.SWEEP_STRAIN_STEP * np.arange(count + 1)
-        grid[-1] = strain_limit if abs(strain_limit) > abs(grid[-1]) else grid[-1]
+        # (the grid may overshoot the limit by less than a step: the spline then covers every point)
         extra = np.unique(np.round(np.abs(np.asarray(extra_strains, dtype=float)).ravel(), 12))
         # a grid sample closer than half a step to an exact sample would make the spline oscillate
         near = np.any(
@@ -115,7 +120,7 @@ class VirtualExperiment:
             self._cache[key] = self._run(key)
         return self._cache[key]
 
-    def _constraints(self, grip_displacement_mm: float) -> list:
+    def constraints_at(self, grip_displacement_mm: float) -> list:
         """Dirichlet constraints of the eighth model at a full-specimen grip displacement.
 
         Every node gets one constraint at most (nodes are grouped by the set of components they fix),
@@ -183,10 +188,10 @@ class VirtualExperiment:
         for step, strain in enumerate(self.strains):
             if strain == 0.0:
                 continue
-            constraints = self._constraints(strain * self.specimen.gauge_length_mm)
+            constraints = self.constraints_at(strain * self.specimen.gauge_length_mm)
             result = solve_static(body, constraints, load_steps=1, x0=x, solver=solver)
             if not result.converged:
-                raise RuntimeError(
+                raise SweepFailed(
                     f"virtual {self.specimen.test} of {self.specimen.describe()} at nu={poisson_ratio}, "
                     f"strain {strain:.3f} did not converge (residual {result.residual_norm_n:.3g} N)"
                 )

@@ -109,10 +109,13 @@ class FitResult:
             "poisson_ratio_source": self.poisson_ratio_source,
             "standard_errors": {
                 "youngs_modulus_pa": self.youngs_modulus_stderr_pa,
-                "poisson_ratio": self.poisson_ratio_stderr,
+                "poisson_ratio": self.poisson_ratio_stderr if self.poisson_ratio_identified else None,
                 "shear_modulus_pa": mu_se,
                 "bulk_modulus_pa": kappa_se,
             },
+            # what the data say about nu: its standard error at the fitted nu, or at the default when
+            # the screen found the data uninformative (None when nu was given)
+            "poisson_ratio_data_stderr": self.poisson_ratio_stderr,
             "rms_residual": self.rms_residual,
             "max_residual": self.max_residual,
             "residual_definition": (

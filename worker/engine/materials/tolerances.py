@@ -1,8 +1,10 @@
 """Named tolerances and defaults of the material-fitting package, in one place.
 
 The mesh sizes were chosen by the refinement study in `docs/materials.md` (benchmarks/bench_material_fit.py
-reruns it): at these sizes the end-face force differs from the Richardson-extrapolated value by less than
-0.5 % at the largest strain of the default range, for nu up to 0.49.
+reruns it): with the default boundary conditions the specimen force differs from the Richardson-extrapolated
+value by less than 0.5 % at the largest strain of the default range for nu <= 0.47 (clamped bar 0.32 %;
+sliding grips and frictionless platens are exact). At nu = 0.49 the clamped bar is at 0.87 % (locking), and
+the bonded-platen option is far coarser (8 %); docs/materials.md lists these limits.
 """
 
 # Poisson's ratio used when the data cannot determine it (the paper's cured skin: E = 78 kPa, nu = 0.47).

@@ -1,0 +1,112 @@
+"""Design optimization benchmarks and the validation matrix of issue 5.
+
+  python benchmarks/bench_design.py validate [--seeds 5] [--out DIR]
+      thickness recovery (block, shell; adjoint, penalty) and actuation recovery (block), 5 seeds each:
+      alpha / actuation error, matching error, iterations, wall time -> DIR/validation.json + table.
+  python benchmarks/bench_design.py demo BUNDLE [--poses a,b,...] [--out DIR]
+      optimize_bundle on a (meshed) bundle: one actuation fit and the thickness optimization, penalty vs
+      adjoint, 1 vs 2 worker processes; wall time and peak memory (each run in its own process).
+
+Timings on a shared machine vary; docs/benchmarks.md says how loaded it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def _validate(args) -> None:
+    from worker.engine.design import validate_thickness_recovery
+
+    rows = []
+    methods = ("adjoint", "penalty")
+    cases = [(shape, method, "thickness") for shape in ("block", "shell") for method in methods]
+    cases += [("block", method, "actuation") for method in ("adjoint", "penalty")]
+    for shape, method, what in cases:
+        for seed in range(args.seeds):
+            out = Path(args.out) / f"{what}_{shape}_{method}_{seed}"
+            t0 = time.perf_counter()
+            s = validate_thickness_recovery(out, shape=shape, seed=seed, method=method, what=what)
+            row = {"what": what, "shape": shape, "method": method, "seed": seed,
+                   "alpha_error_max_rel": s["alpha_error_max_rel"],
+                   "match_error_mm_max": s["match_error_mm_max"],
+                   "actuation_error_max": s.get("actuation_error_max"), "iterations": s["iterations"],
+                   "converged": s["converged"], "wall_s": time.perf_counter() - t0}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "validation.json").write_text(json.dumps(rows, indent=1))
+    print("| what | shape | method | seeds converged | max α err (rel) | max match err (mm) | max p err "
+          "| mean wall (s) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for shape, method, what in cases:
+        sel = [r for r in rows if (r["shape"], r["method"], r["what"]) == (shape, method, what)]
+        perr = max((r["actuation_error_max"] or 0.0) for r in sel)
+        print(f"| {what} | {shape} | {method} | {sum(r['converged'] for r in sel)}/{len(sel)} | "
+              f"{max(r['alpha_error_max_rel'] for r in sel):.1e} | "
+              f"{max(r['match_error_mm_max'] for r in sel):.1e} | "
+              f"{perr:.1e} | {sum(r['wall_s'] for r in sel) / len(sel):.1f} |")
+
+
+def _one(args) -> None:
+    """Child process: one optimize_bundle run; prints wall time and peak RSS."""
+    from worker.engine.design import optimize_bundle
+
+    poses = args.poses.split(",") if args.poses else None
+    t0 = time.perf_counter()
+    s = optimize_bundle(args.bundle, args.out, method=args.method, what=args.what, poses=poses,
+                        workers=args.workers)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(json.dumps({"method": args.method, "what": args.what, "workers": args.workers,
+                      "wall_s": time.perf_counter() - t0, "peak_rss_mb": peak_mb,
+                      "peak_rss_worker_mb": child_mb,
+                      "n_tets": s["n_tets"], "iterations": s["iterations"], "converged": s["converged"],
+                      "poses": [(p["name"], p["error_mm_before"]["mean"], p["error_mm_after"]["mean"])
+                                for p in s["poses"]]}), flush=True)
+
+
+def _demo(args) -> None:
+    for what in ("actuation", "thickness"):
+        for method in ("adjoint", "penalty"):
+            for workers in (1, 2):
+                if method == "penalty" and workers == 2:
+                    continue  # the penalty method is one coupled system: nothing to farm out
+                out = Path(args.out) / f"{what}_{method}_{workers}"
+                cmd = [sys.executable, __file__, "one", args.bundle, "--what", what, "--method", method,
+                       "--workers", str(workers), "--out", str(out)]
+                if args.poses:
+                    cmd += ["--poses", args.poses]
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+                print(proc.stdout.strip() or proc.stderr.strip().splitlines()[-1], flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="mode", required=True)
+    v = sub.add_parser("validate")
+    v.add_argument("--seeds", type=int, default=5)
+    v.add_argument("--out", default="bench-design-validation")
+    d = sub.add_parser("demo")
+    d.add_argument("bundle")
+    d.add_argument("--poses", default=None)
+    d.add_argument("--out", default="bench-design-demo")
+    o = sub.add_parser("one")
+    o.add_argument("bundle")
+    o.add_argument("--what", default="actuation")
+    o.add_argument("--method", default="adjoint")
+    o.add_argument("--workers", type=int, default=1)
+    o.add_argument("--poses", default=None)
+    o.add_argument("--out", required=True)
+    args = parser.parse_args()
+    {"validate": _validate, "demo": _demo, "one": _one}[args.mode](args)
+
+
+if __name__ == "__main__":
+    main()

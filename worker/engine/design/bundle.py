@@ -1,0 +1,250 @@
+"""`optimize_bundle`: actuation per expression and skin thickness over many expressions for a bundle
+(the `facecloning optimize` entry point).
+
+It builds the head's pose model (links, fitted quadratic actuation map m(p_act), embedding of the
+outer scan) from the head package, wraps it as design `Pose`s (the link transforms become a `Rig`
+whose Jacobian is the linearized M_a of eq. 20) and runs, by `what`:
+"actuation" - p_act fitted for every selected expression; "thickness" - the MLS thickness optimized
+over the selected expressions with their hand-set (or rest) actuation; "both" - p_act for every
+target, then thickness over the selected ones, then p_act refitted for every target on the new skin
+(alternating, as the paper did). Errors before/after are reported for every target, including those
+left out of the thickness set, over all scan vertices.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from worker.engine.errors import InputError
+from worker.engine.progress import ProgressCallback, report
+
+from . import tolerances as tol
+from .elastic import ElasticModel
+from .problem import DesignProblem, Pose, Rig, point_errors_mm
+from .record import ConvergenceRecord
+from .thickness import build_thickness_field
+from .validation import moduli_mpa
+
+WHATS = ("actuation", "thickness", "both")
+METHODS = ("adjoint", "penalty")
+MATCH_POINTS_MAX = 1500      # scan vertices used in E_match (evenly subsampled); errors use all
+FREEZE_RADIUS_MM = 5.0       # thickness frozen within this distance of every link's nodes
+DEFAULT_SAMPLES = 60
+
+
+class HeadRig(Rig):
+    """Link nodes of the head: moving links follow m(p_act) (unclamped inside the optimizer, which
+    keeps p_act within range itself), static links stay at rest."""
+
+    def __init__(self, pose_model: Any):
+        self.head_map = pose_model.head_map
+        self.links = pose_model.links
+        self.groups = [np.asarray(pose_model.link_nodes[link.name], dtype=np.int64) for link in self.links]
+        self.fixed_nodes = np.concatenate(self.groups)
+        self._rest = pose_model.mesh.points_mm[self.fixed_nodes]
+        self.lower = np.array([a.min for a in self.head_map.actuators], dtype=np.float64)
+        self.upper = np.array([a.max for a in self.head_map.actuators], dtype=np.float64)
+
+    def positions(self, p: np.ndarray) -> np.ndarray:
+        from worker.engine.head import pose_to_matrix
+
+        poses = self.head_map.poses_batch(np.asarray(p, dtype=np.float64)[None, :])[0]
+        matrices = {fit.name: pose_to_matrix(pose, fit.origin_mm)
+                    for fit, pose in zip(self.head_map.links, poses, strict=True)}
+        out, start = self._rest.copy(), 0
+        for link, group in zip(self.links, self.groups, strict=True):
+            if link.kind == "moving":
+                m = matrices[link.name]
+                out[start:start + len(group)] = self._rest[start:start + len(group)] @ m[:3, :3].T + m[:3, 3]
+            start += len(group)
+        return out
+
+
+def _matching(embedding_s: sp.csr_matrix, rows: np.ndarray) -> sp.csr_matrix:
+    """Per-coordinate matching matrix (3k x 3n) of the selected scan vertices from S (q x n)."""
+    return sp.kron(embedding_s[rows], sp.identity(3), format="csr")
+
+
+def _outer_triangles(mesh: Any) -> np.ndarray:
+    faces = mesh.boundary_faces()
+    return faces[mesh.outer[faces].all(1)]
+
+
+def _select(bundle: Any, poses: list[str] | None) -> list[Any]:
+    if not bundle.targets:
+        raise InputError("the bundle has no targets to optimize for")
+    names = [t.name for t in bundle.targets] if poses is None else list(poses)
+    chosen = [bundle.target(name) for name in names]
+    for target in chosen:
+        if not target.dense:
+            raise InputError(f"target '{target.name}' has no vertex correspondence with the outer scan "
+                             "and no matching rule is configured")
+    return chosen
+
+
+def _errors(pose_model, x_mm, target) -> dict[str, float]:
+    e = np.linalg.norm(pose_model.embedding.apply(x_mm) - target.surface.vertices_mm, axis=1)
+    return {"mean": float(e.mean()), "max": float(e.max())}
+
+
+def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "both",
+                    poses: list[str] | None = None, workers: int = 1,
+                    callback: ProgressCallback | None = None, checkpoint_dir=None,
+                    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS) -> dict[str, Any]:
+    """Optimize actuation and/or thickness for a bundle; write result.json, the optimized rest skin
+    (optimized_skin.vtu), its inner surface (inner_surface.stl), per-target deformed outer surfaces
+    (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir."""
+    from worker.engine.bundle.format import open_bundle
+    from worker.engine.head import build_pose_model, rest_actuation
+
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    if what not in WHATS:
+        raise InputError(f"unknown 'what' {what!r} (choose from {', '.join(WHATS)})")
+    if workers < 1:
+        raise InputError("workers must be at least 1")
+    start = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open_bundle(bundle_path) as bundle:
+        chosen = _select(bundle, poses)
+        all_targets = _select(bundle, None) if what != "thickness" else chosen
+        report(callback, "setup", message="pose model")
+        pm = build_pose_model(bundle, callback=callback)
+        mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
+        model = ElasticModel(pm.mesh.tets, pm.mesh.n_nodes, mu, kappa)
+        rig = HeadRig(pm)
+        n_scan = pm.embedding.S.shape[0]
+        rows = np.unique(np.linspace(0, n_scan - 1, min(MATCH_POINTS_MAX, n_scan)).astype(np.int64))
+        s = _matching(pm.embedding.S, rows)
+        rest_p = rest_actuation(bundle.actuators)
+
+        def make_pose(target, actuation):
+            p0 = np.clip(np.asarray(actuation if actuation is not None else rest_p, dtype=np.float64),
+                         rig.lower, rig.upper)
+            return Pose(target.name, rig, p0, s, target.surface.vertices_mm[rows])
+
+        design = bundle.design or {}
+        n_samples = int(design.get("thickness_samples", DEFAULT_SAMPLES))
+        min_thickness = float(design.get("min_thickness_mm", 0.0))
+        field = None
+        if what != "actuation":
+            field = build_thickness_field(pm.mesh.points_mm, _outer_triangles(pm.mesh), rig.fixed_nodes,
+                                          np.flatnonzero(pm.mesh.inner), n_samples,
+                                          smoothing_iterations=10, freeze_radius_mm=FREEZE_RADIUS_MM)
+        signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
+        records, iterations, converged = {}, 0, True
+        actuation = {t.name: (t.actuation if t.actuation is not None else rest_p) for t in all_targets}
+
+        def fit_actuation(field_alpha, stage):
+            nonlocal iterations, converged
+            plist = [make_pose(t, actuation[t.name]) for t in all_targets]
+            rest_now = field.rest(field_alpha) if field is not None else pm.mesh.points_mm
+            prob = DesignProblem(model=model, poses=plist, field=None, optimize_thickness=False,
+                                 optimize_actuation=True,
+                                 meta={"rest_mm": rest_now, "signature": dict(signature, stage=stage)})
+            res = _run(prob, method, workers, callback, checkpoint_dir, max_iterations, stage)
+            for i, t in enumerate(all_targets):
+                actuation[t.name] = prob.actuation(res.x, i)
+            records[stage] = res.history
+            iterations += res.nit
+            converged = converged and res.success
+
+        alpha = np.ones(field.n_samples) if field is not None else None
+        rest0 = pm.mesh.points_mm
+        before = {}
+        for t in all_targets:
+            x0 = _solve(model, rest0, rig, actuation[t.name])
+            before[t.name] = _errors(pm, x0, t)
+        if what in ("actuation", "both"):
+            fit_actuation(alpha, "actuation")
+        if what in ("thickness", "both"):
+            plist = [make_pose(t, actuation[t.name]) for t in chosen]
+            prob = DesignProblem(model=model, poses=plist, field=field, optimize_thickness=True,
+                                 optimize_actuation=False, min_thickness_mm=min_thickness,
+                                 meta={"signature": dict(signature, stage="thickness")})
+            res = _run(prob, method, workers, callback, checkpoint_dir, max_iterations, "thickness")
+            alpha = prob.alpha(res.x)
+            records["thickness"] = res.history
+            iterations += res.nit
+            converged = converged and res.success
+            if what == "both":
+                fit_actuation(alpha, "actuation_refit")
+        rest = field.rest(alpha) if field is not None else rest0
+        pose_rows = []
+        (out / "poses").mkdir(exist_ok=True)
+        from worker.engine.geometry import save_surface
+
+        for t in all_targets:
+            x = _solve(model, rest, rig, actuation[t.name])
+            save_surface(out / "poses" / f"{t.name}.ply", pm.embedding.apply(x), pm.scan_faces)
+            pose_rows.append({"name": t.name,
+                              "actuation": dict(zip([a.name for a in bundle.actuators],
+                                                    map(float, actuation[t.name]), strict=True)),
+                              "in_thickness_set": t.name in {c.name for c in chosen},
+                              "error_mm_before": before[t.name], "error_mm_after": _errors(pm, x, t)})
+        summary: dict[str, Any] = {
+            "method": method, "what": what, "iterations": iterations,
+            "wall_seconds": time.perf_counter() - start, "converged": bool(converged),
+            "n_nodes": pm.mesh.n_nodes, "n_tets": pm.mesh.n_tets, "workers": workers, "poses": pose_rows,
+        }
+        if field is not None:
+            thickness = field.thickness_mm(alpha)
+            change = np.linalg.norm(rest - rest0, axis=1)
+            summary["thickness"] = {"alpha": [float(a) for a in alpha],
+                                    "min_thickness_mm": float(thickness.min()),
+                                    "max_change_mm": float(change.max()),
+                                    "samples_uv": field.samples_uv.tolist()}
+        else:
+            summary["thickness"] = None
+        _write_skin(out, pm.mesh, rest, field, alpha)
+        for stage, rows_ in records.items():
+            ConvergenceRecord(rows_).save(out, f"convergence_{stage}")
+        (out / "result.json").write_text(json.dumps(summary, indent=1))
+        return summary
+
+
+def _solve(model, rest, rig, p):
+    from .equilibrium import solve_equilibrium
+
+    eq = solve_equilibrium(model, rest, rig.fixed_nodes, rig.positions(p), load_steps=8)
+    if not eq.converged:
+        raise RuntimeError("forward simulation did not converge")
+    return eq.x_mm
+
+
+def _run(problem, method, workers, callback, checkpoint_dir, max_iterations, stage):
+    if method == "adjoint":
+        from .adjoint import optimize_adjoint
+
+        return optimize_adjoint(problem, workers=workers, callback=callback, checkpoint_dir=checkpoint_dir,
+                                max_iterations=max_iterations, stage=stage)
+    from .penalty import optimize_penalty
+
+    return optimize_penalty(problem, callback=callback, checkpoint_dir=checkpoint_dir,
+                            max_iterations=max_iterations, stage=stage)
+
+
+def _write_skin(out: Path, mesh, rest, field, alpha) -> None:
+    import meshio
+    import trimesh
+
+    point_data = {"outer": mesh.outer.astype(np.uint8), "inner": mesh.inner.astype(np.uint8),
+                  "rim": mesh.rim.astype(np.uint8)}
+    if field is not None:
+        point_data["warp"] = field.warp(alpha)
+        point_data["frozen"] = field.frozen.astype(np.uint8)
+    meshio.write(str(out / "optimized_skin.vtu"), meshio.Mesh(rest, [("tetra", mesh.tets)],
+                                                             point_data=point_data))
+    faces = mesh.boundary_faces()
+    inner = faces[mesh.inner[faces].all(1)]
+    trimesh.Trimesh(rest, inner, process=False).export(str(out / "inner_surface.stl"))
+
+
+__all__ = ["optimize_bundle", "HeadRig", "point_errors_mm"]
