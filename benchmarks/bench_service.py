@@ -111,7 +111,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--database", choices=["sqlite", "postgresql"], default="sqlite")
     parser.add_argument("--poses", type=int, default=8)
-    parser.add_argument("--divisions", default="16,4,4", help="bar mesh cells per axis")
+    parser.add_argument("--divisions", default="20,5,5", help="bar mesh cells per axis")
     parser.add_argument("--load-steps", type=int, default=6)
     parser.add_argument("--clients", type=int, default=50)
     parser.add_argument("--requests", type=int, default=20, help="requests per client")

@@ -36,7 +36,7 @@ class GatewaySettings(BaseSettings):
     control_period_s: float = 0.01
     poll_period_s: float = 0.05
     stale_after_s: float = 0.25
-    request_timeout_s: float = 0.3
+    request_timeout_s: float = 0.5
     reconnect_min_s: float = 0.1
     reconnect_max_s: float = 2.0
     audit_log: Path | None = REPO_ROOT / "var" / "gateway" / "audit.jsonl"

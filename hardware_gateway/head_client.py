@@ -38,7 +38,7 @@ class HeadReading:
 class HeadClient:
     """Reads and writes the head controller's registers as named actuator values."""
 
-    def __init__(self, register_map: rm.RegisterMap, host: str, port: int, timeout_s: float = 0.3) -> None:
+    def __init__(self, register_map: rm.RegisterMap, host: str, port: int, timeout_s: float = 0.5) -> None:
         self.map = register_map
         self.host, self.port, self.timeout_s = host, port, timeout_s
         self._client: AsyncModbusTcpClient | None = None

@@ -108,7 +108,9 @@ def main(url: str, token: str, bundle_zip: str) -> int:
     with zipfile.ZipFile(bundle_zip) as archive:
         target_mesh = {t["name"]: t["mesh"] for t in json.loads(archive.read("project.json"))["targets"]}
         scan_bytes = archive.read(target_mesh[POSES[0]])
-    meshed = run(client, project, "mesh", {"bundle": bundle, "target_edge_mm": EDGE_MM}, available)
+    meshed = run(
+        client, project, "mesh", {"bundle": bundle, "target_edge_mm": EDGE_MM, "epsilon_rel": 3e-3}, available
+    )
     if meshed is not None:
         bundle = upload_meshed(client, project, meshed, Path(bundle_zip))
     poses = run(

@@ -9,6 +9,7 @@ cd "$(dirname "$0")/.."
 command -v npm >/dev/null || { echo "test_frontend: npm (Node.js >= 20.19) is needed" >&2; exit 1; }
 [ -x /usr/bin/chromium ] || { echo "test_frontend: /usr/bin/chromium is missing (requirements/apt-frontend.txt; make install)" >&2; exit 1; }
 [ -x .venv/bin/facecloning ] || { echo "test_frontend: .venv is not installed (make install)" >&2; exit 1; }
+bash scripts/ensure_services.sh >/dev/null  # the end-to-end test's worker needs Redis on 127.0.0.1:6379
 cd frontend
 npm ci --no-audit --no-fund --prefer-offline --loglevel=error
 npx vitest run

@@ -36,9 +36,11 @@ class Settings(BaseSettings):
     cors_origins: str = "http://localhost:5173,http://127.0.0.1:5173"
     auto_migrate: bool = True
     # A running subtask refreshes its heartbeat this often; one silent for `stale_after_s` is taken
-    # as lost (its worker was killed) and requeued by any live worker's recovery loop.
+    # as lost (its worker was killed) and requeued by any live worker's recovery loop. Generous, because
+    # a native call that holds the GIL also silences the heartbeat thread; a false takeover is safe (the
+    # old owner's results are refused) but wastes the work.
     heartbeat_s: float = 1.0
-    stale_after_s: float = 30.0
+    stale_after_s: float = 120.0
     recovery_interval_s: float = 5.0
     # A queued step whose message has not been picked up for this long is sent again (a Redis that
     # restarted without persistence loses its queue); duplicates are harmless, claims are atomic.

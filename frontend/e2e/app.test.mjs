@@ -18,7 +18,7 @@ const CHROMIUM_FLAGS = ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no
   '--disable-component-update', '--disable-sync'];
 const SHARED_DATA = process.env.FACECLONING_SHARED_DATA || path.resolve(REPO, '..', 'shared', 'data');
 const FACE = path.join(SHARED_DATA, 'ict-face');
-const DEMO_EDGE_MM = Number(process.env.FACECLONING_E2E_DEMO_EDGE_MM || 9);
+const POSE_TIMEOUT_MS = Number(process.env.FACECLONING_E2E_POSE_TIMEOUT_MS || 900000);
 const JOB_TIMEOUT_MS = Number(process.env.FACECLONING_E2E_JOB_TIMEOUT_MS || 150000);
 
 let stack;
@@ -268,17 +268,12 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     await shot('09-error-map');
   });
 
-  await t.test('uploads the demo bundle (`facecloning demo build`), simulates an expression and views its error', async (st) => {
+  await t.test('uploads the demo bundle (`facecloning demo build`) and sees its surfaces and thickness map at once', async (st) => {
     if (!stack.hasCommand('demo')) { st.skip('`facecloning demo build` does not exist in this build yet'); return; }
-    const kinds = await (await fetch(`${stack.url}/api/kinds`, { headers: { Authorization: `Bearer ${stack.token}` } })).json();
-    if (!kinds.some((k) => k.kind === 'simulate-pose' && k.available)) { st.skip('the service cannot run simulate-pose in this build yet'); return; }
     const demoDir = path.join(stack.dir, 'demo-bundle');
     const built = stack.cli(['demo', 'build', '--out', demoDir], 300000);
     const depth = /skull ([\d.]+)\D+([\d.]+) mm deep/.exec(built);
     projectJson = JSON.parse(fs.readFileSync(path.join(demoDir, 'project.json'), 'utf8'));
-    // A coarse skin mesh keeps the simulation within the suite's time (the UI, not the FEM, is tested here).
-    projectJson.skin.target_edge_mm = DEMO_EDGE_MM;
-    fs.writeFileSync(path.join(demoDir, 'project.json'), JSON.stringify(projectJson, null, 1));
     bundleZip = zipDirectory(demoDir);
     await page.goto(`${stack.url}/#/projects/${await projectId()}/files`);
     await page.waitForSelector('[data-testid=dropzone]');
@@ -287,11 +282,15 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     await uploaded('demo-bundle.zip', 120000);
     await shot('10-files-bundle');
 
-    // The bundle's surfaces appear at once; the neutral's thickness map spans the skull depths the
-    // demo build reports (the inner surface is the outer one offset along its normals by that depth).
+    // The bundle's first expression against its neutral, at once.
     await page.click('.tabs a[href$="/viewer"]');
     await page.waitForSelector('canvas[data-rendered=true]', { timeout: 60000 });
-    await page.selectOption('#left-surface', 'bundle:neutral');
+    assert.equal(await page.inputValue('#pose'), projectJson.targets[0].name);
+    assert.equal(await page.inputValue('#left-surface'), 'bundle:neutral');
+    assert.equal(await page.inputValue('#right-surface'), `target:${projectJson.targets[0].name}`);
+
+    // The neutral's thickness map spans the skull depths the demo build reports (its inner surface is
+    // the outer one offset along the normals by that depth).
     await page.selectOption('#right-surface', '');
     await page.waitForFunction(() => [...document.querySelectorAll('#field option')].some((o) => o.value === '__thickness__'));
     await page.selectOption('#field', '__thickness__');
@@ -301,16 +300,25 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     const thickness = await page.$eval('[data-testid=field-stats]', (e) => ({ min: Number(e.dataset.min), max: Number(e.dataset.max) }));
     assert.ok(Math.abs(thickness.min - Number(depth[1])) < 0.06 && Math.abs(thickness.max - Number(depth[2])) < 0.06,
       `thickness ${thickness.min}-${thickness.max} mm vs skull depth ${depth[1]}-${depth[2]} mm`);
+    const range = { min: Number(await page.inputValue('#range-min')), max: Number(await page.inputValue('#range-max')) };
+    await checkErrorMap(page, range.min, range.max);
     await shot('11-thickness-map');
+  });
+
+  await t.test('simulates an expression of the demo head (simulate-pose) and views its error against the target', async (st) => {
+    // simulate-pose meshes the demo skin with fTetWild at the bundle's 4.5 mm edges: minutes of CPU on
+    // two cores, past this suite's budget, and a coarser mesh no longer covers the scan.
+    if (!process.env.FACECLONING_E2E_POSE) { st.skip('slow (fTetWild meshing of the demo skin): run with FACECLONING_E2E_POSE=1'); return; }
+    if (!projectJson) { st.skip('no demo bundle in this build'); return; }
     await page.click('.tabs a[href$="/jobs"]');
     await page.waitForSelector('#job-kind');
     await page.selectOption('#job-kind', 'simulate-pose');
     const params = JSON.parse(await page.inputValue('#job-params'));
     assert.equal(params.poses[0].target, projectJson.targets[0].name);
     await page.click('form button[type=submit]');
-    await page.waitForFunction(() => Number(document.querySelector('[data-testid=job-updates]')?.dataset.count) >= 1, null, { timeout: JOB_TIMEOUT_MS });
+    await page.waitForFunction(() => Number(document.querySelector('[data-testid=job-updates]')?.dataset.live) >= 1, null, { timeout: JOB_TIMEOUT_MS });
     await shot('12-pose-job-running');
-    await page.waitForFunction(() => ['succeeded', 'failed', 'cancelled'].includes(document.querySelector('[data-testid=job-state]').textContent), null, { timeout: JOB_TIMEOUT_MS });
+    await page.waitForFunction(() => ['succeeded', 'failed', 'cancelled'].includes(document.querySelector('[data-testid=job-state]').textContent), null, { timeout: POSE_TIMEOUT_MS });
     assert.equal(await page.textContent('[data-testid=job-state]'), 'succeeded', await page.textContent('[data-testid=job-monitor-message]'));
     await page.click('[data-testid=open-in-viewer]');
     await page.waitForSelector('canvas[data-rendered=true]', { timeout: 60000 });

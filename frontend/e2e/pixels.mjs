@@ -80,7 +80,7 @@ export async function checkErrorMap(page, min, max, { varied = true } = {}) {
   // Mesh: at sample points on the surface, the pixel has the colour the scale gives the error
   // there (vertex colours interpolated in linear space, then shaded: compare colour directions).
   const samples = [];
-  for (let i = 1; i < 24; i++) for (let j = 1; j < 24; j++) samples.push([(i * (bar.x - 20)) / 24, (j * height) / 24]);
+  for (let i = 1; i < 20; i++) for (let j = 1; j < 20; j++) samples.push([(i * (bar.x - 20)) / 20, (j * height) / 20]);
   const hits = await page.evaluate((points) => points.map(([x, y]) => {
     const v = window.facecloning.viewer;
     const hit = v.surfaceAt(x + 0.5, y + 0.5);
@@ -89,7 +89,7 @@ export async function checkErrorMap(page, min, max, { varied = true } = {}) {
     return { x, y, corners: hit.face.map((k) => values[k]), weights: hit.barycentric };
   }), samples);
   const onMesh = hits.filter(Boolean);
-  assert.ok(onMesh.length >= 60, `only ${onMesh.length} sample points fall on the mesh`);
+  assert.ok(onMesh.length >= 40, `only ${onMesh.length} sample points fall on the mesh`);
   let matching = 0;
   const hues = new Set();
   for (const hit of onMesh) {

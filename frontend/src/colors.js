@@ -104,12 +104,18 @@ export function ticks(min, max, count = 5) {
 }
 
 /**
- * A tick label without trailing zeros: 0, 0.5, 1, ... 4 mm.
+ * A tick label without trailing zeros (0, 0.5, 1, ... 4 mm), to at most `decimals` places.
  * @param {number} value
  * @param {string} [unit]
+ * @param {number} [decimals]
  * @returns {string}
  */
-export function tickLabel(value, unit = 'mm') {
-  const rounded = Math.round(value * 100) / 100;
-  return `${rounded} ${unit}`;
+export function tickLabel(value, unit = 'mm', decimals = 2) {
+  const f = 10 ** decimals;
+  return `${Math.round(value * f) / f} ${unit}`;
+}
+
+/** Decimals a colour bar needs for ticks `step` apart: whole mm need none, 0.25 mm steps two. */
+export function tickDecimals(step) {
+  return Math.min(2, Math.max(0, Math.ceil(-Math.log10(step) - 1e-9) + 1));
 }

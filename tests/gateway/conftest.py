@@ -58,8 +58,10 @@ def _port_open(port: int) -> bool:
 class HeadProcess:
     """`facecloning simulated-head` in its own process."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, log_path: Path) -> None:
         self.port = port
+        # A file, not a pipe: nobody reads a pipe while the test runs, and a full one blocks the writer.
+        self.log = log_path.open("ab")
         self.process: subprocess.Popen[bytes] | None = None
 
     def start(self) -> HeadProcess:
@@ -67,10 +69,10 @@ class HeadProcess:
             [*CLI, "simulated-head", "--port", str(self.port)],
             cwd=REPO,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=self.log,
         )
         wait_until(lambda: _port_open(self.port) or self.process.poll() is not None, 20, "the simulated head")
-        assert self.process.poll() is None, self.process.stderr.read().decode()
+        assert self.process.poll() is None, Path(self.log.name).read_text()
         return self
 
     def kill(self) -> None:
@@ -84,11 +86,16 @@ class GatewayProcess:
 
     def __init__(self, head_port: int, audit_log: Path, extra_env: dict[str, str] | None = None) -> None:
         self.head_port, self.port = head_port, free_port()
+        # A file, not a pipe: nobody reads a pipe while the test runs, and a full one blocks the writer.
+        self.log = audit_log.with_suffix(".stderr.log").open("ab")
         self.env = {
             **os.environ,
             "GATEWAY_TOKEN": TOKEN,
             "GATEWAY_AUDIT_LOG": str(audit_log),
             "GATEWAY_RECONNECT_MAX_S": "0.4",
+            # The test machine is shared and loaded; a head that answers late is not what these tests
+            # are about (a killed head refuses the connection at once, whatever this timeout).
+            "GATEWAY_REQUEST_TIMEOUT_S": "1.0",
             **(extra_env or {}),
         }
         self.process: subprocess.Popen[bytes] | None = None
@@ -102,12 +109,12 @@ class GatewayProcess:
             cwd=REPO,
             env=self.env,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=self.log,
         )
 
         def up() -> bool:
             if self.process.poll() is not None:
-                raise AssertionError(f"gateway exited: {self.process.stderr.read().decode()}")
+                raise AssertionError(f"gateway exited: {Path(self.log.name).read_text()}")
             try:
                 return self.http.get("/api/health").status_code == 200
             except httpx.TransportError:

@@ -16,7 +16,7 @@ from worker.engine.errors import InputError
 
 
 def test_connection_dropped_mid_sequence_is_reported_stops_the_sequence_and_reconnects(tmp_path):
-    head = HeadProcess(free_port()).start()
+    head = HeadProcess(free_port(), tmp_path / "head.log").start()
     gateway = GatewayProcess(head.port, tmp_path / "audit.jsonl").start()
     try:
         gateway.wait_connected()
@@ -41,7 +41,9 @@ def test_connection_dropped_mid_sequence_is_reported_stops_the_sequence_and_reco
         refused = gateway.http.put("/api/pose", json={"values": {"jaw_open": 5.0}})
         assert refused.status_code == 503 and refused.json()["code"] == "head_disconnected"
 
-        head = HeadProcess(head.port).start()  # the controller comes back on the same address
+        head = HeadProcess(
+            head.port, tmp_path / "head.log"
+        ).start()  # the controller comes back on the same address
         status = gateway.wait_connected(timeout_s=3.0)  # backoff capped at GATEWAY_RECONNECT_MAX_S=0.4
         assert status["reconnects"] == 1 and status["faults"] == []
         time.sleep(0.2)

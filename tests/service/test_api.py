@@ -247,11 +247,25 @@ def test_admin_only_user_creation(stack: Stack, user: httpx.Client) -> None:
 @pytest.mark.parametrize(
     "stack", ["sqlite"], indirect=True
 )  # the fixture already bootstraps both via the CLI
-def test_admin_cli_prints_working_token_on_last_line(stack: Stack) -> None:
+def test_admin_cli_prints_working_token_on_last_line(
+    stack: Stack, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     result = stack.run_cli("admin", "create-user", "cli-user")
     assert result.returncode == 0, result.stderr
     token = result.stdout.strip().splitlines()[-1]
     with stack.client(token) as client:
         assert client.get("/api/users/me").json()["name"] == "cli-user"
-    again = stack.run_cli("admin", "create-user", "cli-user")
-    assert again.returncode == 2 and "already exists" in again.stderr and "Traceback" not in again.stderr
+
+    # The refusal path in-process (same code as the console script, one interpreter start saved).
+    from backend.core.config import get_settings
+    from worker.cli.main import main
+
+    for name in ("DATABASE_URL", "FACECLONING_DATA_DIR"):
+        monkeypatch.setenv(name, stack.env[name])
+    get_settings.cache_clear()
+    try:
+        assert main(["admin", "create-user", "cli-user"]) == 2
+    finally:
+        get_settings.cache_clear()
+    error = capsys.readouterr().err
+    assert "already exists" in error and "Traceback" not in error

@@ -39,6 +39,7 @@ class SimulateParams(Params):
 class MeshParams(Params):
     bundle: DbId
     target_edge_mm: float | None = Field(default=None, gt=0.2, le=50.0)
+    epsilon_rel: float | None = Field(default=None, gt=0.0, le=0.1)
 
 
 class FitMaterialParams(Params):
@@ -65,13 +66,15 @@ class SimulatePoseParams(Params):
 class FitActuationParams(Params):
     bundle: DbId
     targets: list[str] = Field(min_length=1)
-    method: Literal["adjoint", "finite-difference", "fd"] = "adjoint"
+    method: Literal["adjoint", "penalty"] = "adjoint"
+    max_iterations: int | None = Field(default=None, ge=1, le=10_000)
 
 
 class OptimizeParams(Params):
     bundle: DbId
-    method: Literal["adjoint", "finite-difference", "fd"] = "adjoint"
-    what: str = "both"
+    method: Literal["adjoint", "penalty"] = "adjoint"
+    max_iterations: int | None = Field(default=None, ge=1, le=10_000)
+    what: Literal["actuation", "thickness", "both"] = "both"
     poses: list[str] | None = None
 
 
@@ -206,8 +209,9 @@ def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
 
 
 def _run_mesh(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
-    edge = ctx.params.get("target_edge_mm")
-    extra = {"target_edge_mm": edge} if edge is not None else {}
+    extra = {
+        key: ctx.params[key] for key in ("target_edge_mm", "epsilon_rel") if ctx.params.get(key) is not None
+    }
     return _call(function, ctx, str(ctx.inputs[ctx.params["bundle"]]), str(ctx.out_dir), **extra)
 
 
@@ -263,7 +267,13 @@ def _run_fit_actuation(function: Callable[..., dict[str, Any]], ctx: StepContext
         method=ctx.params.get("method", "adjoint"),
         what="actuation",
         poses=[ctx.args["target"]],
+        **_iterations(ctx.params),
     )
+
+
+def _iterations(params: dict[str, Any]) -> dict[str, Any]:
+    limit = params.get("max_iterations")
+    return {} if limit is None else {"max_iterations": int(limit)}
 
 
 def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
@@ -276,6 +286,7 @@ def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
         method=p.get("method", "adjoint"),
         what=p.get("what", "both"),
         poses=p.get("poses"),
+        **_iterations(p),
     )
 
 

@@ -9,11 +9,11 @@
 import {
   CanvasTexture, Mesh, MeshBasicMaterial, OrthographicCamera, PlaneGeometry, Scene, SRGBColorSpace,
 } from 'three';
-import { tickLabel, ticks } from '../colors.js';
+import { tickDecimals, tickLabel, ticks } from '../colors.js';
 
 /** Bar size in CSS pixels and its distance from the canvas' right edge. */
 export const BAR_WIDTH_PX = 22;
-export const BAR_MARGIN_PX = 64;
+export const BAR_MARGIN_PX = 96;
 
 export class ColorBar {
   /** @param {HTMLElement} labelLayer  positioned element over the canvas that holds the labels */
@@ -48,12 +48,14 @@ export class ColorBar {
     heading.className = 'colorbar-title';
     heading.textContent = title;
     this.root.appendChild(heading);
-    for (const value of ticks(lut.minV, lut.maxV).reverse()) {
+    const values = ticks(lut.minV, lut.maxV);
+    const decimals = tickDecimals(values[1] - values[0]);
+    for (const value of values.reverse()) {
       const label = document.createElement('div');
       label.className = 'colorbar-tick';
       label.dataset.value = String(value);
       label.style.top = `${(100 * (lut.maxV - value)) / (lut.maxV - lut.minV)}%`;
-      label.textContent = tickLabel(value, unit);
+      label.textContent = tickLabel(value, unit, decimals);
       this.root.appendChild(label);
     }
     this.visible = true;

@@ -22,7 +22,7 @@ export const BACKGROUND = 0x20242b;
 const PLAIN_SURFACE_SRGB = [0.82, 0.8, 0.76];
 const WIREFRAME_SRGB = [0.1, 0.1, 0.1];
 const LAYOUTS = ['single', 'side-by-side', 'overlay'];
-const COLORBAR_STRIP_PX = BAR_MARGIN_PX + 36;
+const COLORBAR_STRIP_PX = BAR_MARGIN_PX + 20;
 
 export class Viewer {
   /**

@@ -9,14 +9,22 @@ from __future__ import annotations
 
 import atexit
 import functools
+import hashlib
 import json
+import os
 import shutil
 import tempfile
 from pathlib import Path
 
-# Coarse enough for the suite's time budget; the ~10k and ~60k meshes are in benchmarks/.
-TEST_EDGE_MM = 9.0
-TEST_EPSILON_REL = 3e-3
+# Coarse enough for the suite's time budget (~5k tets); the ~10k and ~60k meshes are in benchmarks/.
+TEST_EDGE_MM = 10.0
+TEST_EPSILON_REL = 5e-3
+TEST_OPT_ITERATIONS = 10
+REPO = Path(__file__).resolve().parents[3]
+# The mesher's inputs: the bundle's files and the code that turns them into a mesh. A mesh made from
+# the same inputs is reused from the user cache (fTetWild takes minutes on a loaded 2-core machine);
+# any change to an input makes a new one. Every test still checks the mesh it gets.
+MESH_CODE = ["worker/engine/geometry", "worker/engine/bundle/meshing.py", "worker/engine/demo"]
 
 
 @functools.cache
@@ -34,13 +42,32 @@ def demo_bundle_dir() -> Path:
     return _work() / "bundle"
 
 
+def _mesh_key() -> str:
+    digest = hashlib.sha256(f"{TEST_EDGE_MM} {TEST_EPSILON_REL} {TEST_OPT_ITERATIONS}".encode())
+    files = sorted(demo_bundle_dir().rglob("*"))
+    for entry in MESH_CODE:
+        path = REPO / entry
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    for file in files:
+        if file.is_file():
+            digest.update(file.name.encode())
+            digest.update(file.read_bytes())
+    return digest.hexdigest()[:20]
+
+
 @functools.cache
 def demo_mesh_dir() -> Path:
     from worker.engine.bundle import mesh_bundle
 
-    mesh_bundle(demo_bundle_dir(), _work() / "mesh", target_edge_mm=TEST_EDGE_MM,
-                epsilon_rel=TEST_EPSILON_REL)
-    return _work() / "mesh"
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "facecloning-tests"
+    cached = cache / f"demo-mesh-{_mesh_key()}"
+    if not (cached / "summary.json").is_file():
+        mesh_bundle(demo_bundle_dir(), _work() / "mesh", target_edge_mm=TEST_EDGE_MM,
+                    epsilon_rel=TEST_EPSILON_REL, num_opt_iter=TEST_OPT_ITERATIONS)
+        cache.mkdir(parents=True, exist_ok=True)
+        shutil.copytree(_work() / "mesh", cached, dirs_exist_ok=True)
+        return _work() / "mesh"
+    return cached
 
 
 @functools.cache

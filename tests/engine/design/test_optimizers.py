@@ -85,10 +85,14 @@ def test_thickness_recovery_on_block(method):
     assert np.max(np.abs(1 - alpha_true) / alpha_true) > 0.05
 
 
-@pytest.mark.parametrize("method", ["adjoint", "penalty"])
+@pytest.mark.parametrize("method", ["adjoint", "adjoint-lbfgsb", "penalty"])
 def test_actuation_recovery_on_block(method):
     problem, _, p_true = build_recovery_problem("block", seed=2, what="actuation")
-    result = (optimize_adjoint if method == "adjoint" else optimize_penalty)(problem)
+    if method == "penalty":
+        result = optimize_penalty(problem)
+    else:
+        solver = "lbfgsb" if method.endswith("lbfgsb") else "gauss-newton"
+        result = optimize_adjoint(problem, solver=solver, max_iterations=200)
     assert result.success
     for i, p in enumerate(p_true):
         assert np.allclose(problem.actuation(result.x, i), p, atol=1e-4)

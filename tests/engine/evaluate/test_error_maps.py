@@ -13,6 +13,7 @@ from worker.engine.evaluate import (
     correspondence_distances,
     error_colors,
     error_statistics,
+    render_thickness_comparison,
     thickness_mm,
     vertex_areas_mm2,
 )
@@ -106,3 +107,14 @@ def test_thickness_of_a_spherical_shell_is_the_radius_difference():
     outer = trimesh.creation.icosphere(subdivisions=5, radius=40.0)
     inner = trimesh.creation.icosphere(subdivisions=3, radius=35.0)
     assert np.allclose(thickness_mm(inner, outer), 5.0, atol=0.02)
+
+
+def test_thickness_comparison_picture_and_figures(tmp_path):
+    outer = trimesh.creation.icosphere(subdivisions=4, radius=40.0)
+    thin = trimesh.creation.icosphere(subdivisions=3, radius=36.0)
+    thick = trimesh.creation.icosphere(subdivisions=3, radius=33.0)
+    summary = render_thickness_comparison(tmp_path / "thickness.png",
+                                          [("unoptimized", thin, outer), ("optimized", thick, outer)])
+    assert abs(summary["unoptimized"]["mean_mm"] - 4.0) < 0.05
+    assert abs(summary["optimized"]["mean_mm"] - 7.0) < 0.05
+    assert (tmp_path / "thickness.png").stat().st_size > 10_000

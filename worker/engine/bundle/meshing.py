@@ -73,14 +73,17 @@ def bundle_shell(bundle: Bundle) -> Shell:
 
 
 def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
-                  callback: ProgressCallback | None = None, epsilon_rel: float | None = None) -> SkinMesh:
+                  callback: ProgressCallback | None = None, epsilon_rel: float | None = None,
+                  num_opt_iter: int | None = None) -> SkinMesh:
     """The bundle's tet mesh: read from `skin.mesh`, or meshed now at target_edge_mm (default: the
     bundle's `skin.target_edge_mm`) with fTetWild's envelope epsilon_rel (default: geometry's)."""
     if bundle.skin_kind == "mesh":
         return read_skin_vtu(bundle.mesh_path)
     report(callback, "shell", message="building the skin shell")
     shell = bundle_shell(bundle)
-    options = {} if epsilon_rel is None else {"epsilon_rel": epsilon_rel}
+    options: dict[str, Any] = {} if epsilon_rel is None else {"epsilon_rel": epsilon_rel}
+    if num_opt_iter is not None:
+        options["num_opt_iter"] = num_opt_iter
     mesh = tetrahedralize_shell(shell, target_edge_mm or bundle.target_edge_mm, callback=callback, **options)
     mesh.info.update({"shell_crossing_pairs": shell.crossing_pairs,
                       "shell_folded_triangles": shell.folded_triangles,
@@ -96,7 +99,8 @@ def save_embedding(path: Path, S: sp.csr_matrix) -> None:
 
 
 def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None,
-                target_edge_mm: float | None = None, epsilon_rel: float | None = None) -> dict[str, Any]:
+                target_edge_mm: float | None = None, epsilon_rel: float | None = None,
+                num_opt_iter: int | None = None) -> dict[str, Any]:
     """Mesh a bundle's skin and write skin.vtu, embedding.npz, shell.ply and summary.json under out_dir.
 
     Returns the summary: mesh quality (tets, nodes, min dihedral angle, inverted/degenerate tets, Hausdorff
@@ -109,7 +113,7 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
         if shell is not None:
             save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)
-        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel)
+        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter)
         report(callback, "quality", message="mesh quality and embedding")
         quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
         embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)

@@ -21,7 +21,7 @@ from .build import build_demo_bundle
 
 def run_demo(out_dir: str | Path, data_dir: str | Path | None = None, target_edge_mm: float | None = None,
              callback: ProgressCallback | None = None, render: bool = True,
-             echo: Any = None) -> dict[str, Any]:
+             echo: Any = None, epsilon_rel: float | None = None) -> dict[str, Any]:
     """Run the demo; `echo` (e.g. print) receives one line per step. Returns the summary it writes."""
     from worker.engine.bundle import load_bundle, mesh_bundle
     from worker.engine.geometry import read_skin_vtu, save_surface
@@ -36,7 +36,8 @@ def run_demo(out_dir: str | Path, data_dir: str | Path | None = None, target_edg
     say(f"demo: bundle written to {out / 'bundle'} (skull {build['skull_depth_min_mm']:.1f}–"
         f"{build['skull_depth_max_mm']:.1f} mm under the skin, {build['calibration_samples']} calibration "
         "samples)")
-    meshed = mesh_bundle(out / "bundle", out / "mesh", callback=callback, target_edge_mm=target_edge_mm)
+    meshed = mesh_bundle(out / "bundle", out / "mesh", callback=callback, target_edge_mm=target_edge_mm,
+                         epsilon_rel=epsilon_rel)
     q = meshed["mesh"]
     say(f"demo: mesh {q['tets']} tets, {q['nodes']} nodes, min dihedral {q['min_dihedral_deg']:.2f} deg, "
         f"{q['inverted_tets']} inverted; Hausdorff to scan {q['hausdorff_mm']:.2f} mm "

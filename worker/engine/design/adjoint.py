@@ -275,7 +275,8 @@ def _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record,
 
     counter = {"it": iteration, "z": z.copy()}
 
-    def step(intermediate):
+    def step(intermediate_result):  # SciPy passes an OptimizeResult to a parameter of this name
+        intermediate = intermediate_result
         counter["it"] += 1
         evals = cache["evals"]
         zz = intermediate.x

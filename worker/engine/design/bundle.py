@@ -28,7 +28,7 @@ from . import tolerances as tol
 from .elastic import ElasticModel
 from .problem import DesignProblem, Pose, Rig, point_errors_mm
 from .record import ConvergenceRecord
-from .thickness import build_thickness_field
+from .thickness import build_thickness_field, check_min_thickness
 from .validation import moduli_mpa
 
 WHATS = ("actuation", "thickness", "both")
@@ -114,7 +114,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
     out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
         chosen = _select(bundle, poses)
-        all_targets = _select(bundle, None) if what != "thickness" else chosen
+        # "both": p_act for every target (so left-out expressions are reported too), thickness on `poses`.
+        all_targets = _select(bundle, None) if what == "both" else chosen
         report(callback, "setup", message="pose model")
         pm = build_pose_model(bundle, callback=callback)
         mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
@@ -138,6 +139,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             field = build_thickness_field(pm.mesh.points_mm, _outer_triangles(pm.mesh), rig.fixed_nodes,
                                           np.flatnonzero(pm.mesh.inner), n_samples,
                                           smoothing_iterations=10, freeze_radius_mm=FREEZE_RADIUS_MM)
+            check_min_thickness(field, min_thickness)
         signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
         records, iterations, converged = {}, 0, True
         actuation = {t.name: (t.actuation if t.actuation is not None else rest_p) for t in all_targets}

@@ -23,7 +23,7 @@ from worker.engine.errors import InputError
 
 from . import tolerances as tol
 from .elastic import ElasticModel
-from .thickness import ThicknessField
+from .thickness import ThicknessField, check_min_thickness
 
 
 class Rig:
@@ -182,13 +182,8 @@ class DesignProblem:
             raise InputError("thickness optimization needs a thickness field")
         if not self.poses:
             raise InputError("no poses to optimize for")
-        if self.field is not None and self.min_thickness_mm > 0:
-            gap = np.linalg.norm(self.field.offset_mm[self.field.inner_nodes], axis=1)
-            free_inner = ~self.field.frozen[self.field.inner_nodes]
-            if free_inner.any() and self.min_thickness_mm > gap[free_inner].max():
-                raise InputError(
-                    f"minimum thickness {self.min_thickness_mm:g} mm is above the available gap "
-                    f"(at most {gap[free_inner].max():.3g} mm)")
+        if self.field is not None:
+            check_min_thickness(self.field, self.min_thickness_mm)
 
     # --- the flat parameter vector -------------------------------------------------------------
     @property

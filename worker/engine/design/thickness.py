@@ -192,3 +192,16 @@ def build_thickness_field(
     jac[np.abs(jac) < 1e-14] = 0.0
     return ThicknessField(points.copy(), sp.csr_matrix(jac), phi, offset, frozen, samples, node_uv, width,
                           np.asarray(inner_nodes, dtype=np.int64))
+
+
+def check_min_thickness(field: ThicknessField, min_thickness_mm: float) -> None:
+    """Refuse a minimum thickness that no free inner node can have (above the available gap)."""
+    if min_thickness_mm < 0:
+        raise InputError(f"minimum thickness must not be negative, got {min_thickness_mm:g} mm")
+    if min_thickness_mm == 0:
+        return
+    gap = np.linalg.norm(field.offset_mm[field.inner_nodes], axis=1)
+    free_inner = ~field.frozen[field.inner_nodes]
+    if free_inner.any() and min_thickness_mm > gap[free_inner].max():
+        raise InputError(f"minimum thickness {min_thickness_mm:g} mm is above the available gap "
+                         f"(at most {gap[free_inner].max():.3g} mm)")

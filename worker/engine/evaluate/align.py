@@ -170,6 +170,9 @@ def icp(
                 converged = True
                 break
             if exact_done >= exact_iterations:
+                # Out of exact steps: still converged if the last one was within ten times the limits.
+                converged = bool(rotation_step < 10 * tolerances.ICP_STEP_ROTATION_RAD
+                                 and translation_step < 10 * tolerances.ICP_STEP_TRANSLATION_MM)
                 break
         elif exact_iterations > 0 and (
             (rotation_step < 100 * tolerances.ICP_STEP_ROTATION_RAD

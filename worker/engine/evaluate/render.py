@@ -54,8 +54,11 @@ def _draw(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, color
         rgb = np.full((len(faces), 3), 0.82)
     else:
         values = np.asarray(panel.values_mm, dtype=float)[faces]
-        with np.errstate(invalid="ignore"):
-            mean = np.nanmean(values, axis=1) if np.isnan(values).any() else values.mean(axis=1)
+        # Mean over the measured corners; a triangle with none stays NaN (drawn grey).
+        measured = np.isfinite(values)
+        count = measured.sum(axis=1)
+        total = np.where(measured, values, 0.0).sum(axis=1)
+        mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
         rgb = error_colors(mean, vmin, vmax, colormap) / 255.0
     rgb = np.clip(rgb * shade[:, None], 0.0, 1.0)
     order = np.argsort(corners[:, :, 2].mean(axis=1))

@@ -58,6 +58,16 @@ def make_mold(
         else:
             source_dir = source if source.is_dir() else None
         mesh_path = _find_skin_mesh(source_dir) if source_dir is not None else source
+        if mesh_path is None and source_dir is not None and _bundle_root(source_dir) is not None:
+            # A bundle holds the surfaces, not the tets: mesh its skin first (issue 4's mesher).
+            from worker.engine.bundle import mesh_bundle
+
+            report(callback, "mold", message="meshing the bundle's skin")
+            mesh_bundle(_bundle_root(source_dir), Path(scratch) / "mesh")
+            mesh_path = Path(scratch) / "mesh" / "skin.vtu"
+        if mesh_path is None:
+            raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
+                             "project.json to mesh one from")
         points, tets, tags = _read_tet_mesh(mesh_path, source_dir)
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
@@ -187,11 +197,21 @@ def _bounding_box(vertices: np.ndarray) -> dict[str, list[float]]:
     return {"min": low.tolist(), "max": high.tolist(), "size": (high - low).tolist()}
 
 
-def _find_skin_mesh(folder: Path) -> Path:
+def _bundle_root(folder: Path) -> Path | None:
+    """The folder holding project.json (the bundle itself, or its one top folder in a zip)."""
+    if (folder / "project.json").is_file():
+        return folder
+    inner = [p for p in folder.iterdir() if p.is_dir()]
+    if len(inner) == 1 and (inner[0] / "project.json").is_file():
+        return inner[0]
+    return None
+
+
+def _find_skin_mesh(folder: Path) -> Path | None:
     """The skin tet mesh in a result folder or bundle: prefer 'optimized', then 'skin' in the name."""
     candidates = [p for p in sorted(folder.rglob("*")) if p.is_file() and p.suffix.lower() in MESH_SUFFIXES]
     if not candidates:
-        raise InputError(f"{folder}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) found")
+        return None
 
     def rank(path: Path) -> tuple[int, int, str]:
         name = path.name.lower()

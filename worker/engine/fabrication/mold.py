@@ -163,7 +163,7 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
 
 def _build_local(skin: SkinSurface, params: MoldParameters):
     """The mold in the local frame (front +z, up +y); returns solids in removal order and the rest."""
-    # Marked as an original so that its triangles keep their provenance in every part (cavity faces).
+    # Its triangles keep their provenance (run id) in every part: that is how checks find cavity faces.
     cavity = to_manifold(skin.vertices_mm, skin.faces, "skin")
     low = skin.vertices_mm.min(axis=0) - params.wall_mm
     high = skin.vertices_mm.max(axis=0) + params.wall_mm
@@ -179,8 +179,9 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
         raise InputError("mold: no part of the skin faces its front axis")
     # The sweep's base coincides with the skin, so a Boolean may take a cavity face from either solid;
     # the sweep's base triangles are tagged (face ids below the patch size) so the checks find both.
-    front_region = _sweep_cell(skin.vertices_mm, skin.faces[visible], z, reach)
-    base_tag = (run_id(front_region), int(visible.sum()))
+    front_region, one_piece = _sweep_cell(skin.vertices_mm, skin.faces[visible], z, reach)
+    # Prisms (the fallback) carry no such tags; then the cavity faces are the skin's alone.
+    base_tag = (run_id(front_region), int(visible.sum())) if one_piece else (None, 0)
     # Shelf: outside the skin's outline the outer parts reach down to a plane at the skin's back.
     # The outline is the outer surface's border loop itself, not a projection: its walls must meet
     # the front sweep's walls exactly (a projected outline is rounded, and nearly coincident walls
@@ -324,8 +325,10 @@ def _sector_prism(k: int, parts: int, length: float, z0: float) -> m3d.Manifold:
     return m3d.Manifold.extrude(m3d.CrossSection([outline]), length).translate([0.0, 0.0, z0])
 
 
-def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray, reach: float) -> m3d.Manifold:
-    """Sweep of a patch along a direction; per-triangle prisms where the one-piece sweep is invalid."""
+def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray,
+                reach: float) -> tuple[m3d.Manifold, bool]:
+    """Sweep of a patch along a direction (and True), or per-triangle prisms (and False) where the
+    one-piece sweep is invalid."""
     try:
         cell = sweep(vertices, faces, direction, reach)
         # A valid sweep's volume is the patch's projected area times the reach; a patch that folds
@@ -333,10 +336,10 @@ def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray, 
         tri = vertices[faces]
         projected = float((0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) @ direction).sum())
         if abs(cell.volume() - projected * reach) <= 1e-6 * abs(projected * reach):
-            return cell
+            return cell, True
     except InputError:
         pass
-    return prism_union(vertices, faces, direction, reach)
+    return prism_union(vertices, faces, direction, reach), False
 
 
 def _lowest_highest(skin: SkinSurface, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

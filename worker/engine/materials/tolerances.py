@@ -11,8 +11,9 @@ the bonded-platen option is far coarser (8 %); docs/materials.md lists these lim
 DEFAULT_POISSON_RATIO = 0.47
 # Search interval of the global stage over nu; linear tetrahedra lock beyond ~0.49, so we stop there.
 POISSON_RATIO_BOUNDS = (0.30, 0.49)
-# nu counts as determined by the data when its standard error is at most this.
-POISSON_RATIO_IDENTIFIED_STDERR = 0.01
+# nu counts as determined by the data when its standard error is at most this: two standard errors within
+# 0.01 (a 1-sigma rule would miss by more than 0.01 one time in three).
+POISSON_RATIO_IDENTIFIED_STDERR = 0.005
 # Sweeps are cached per nu rounded to this many decimals (finer differences are below the FEM's accuracy).
 POISSON_RATIO_CACHE_DECIMALS = 5
 # Step of the finite-difference derivative of the sweep with respect to nu (Jacobian, standard errors).
