@@ -60,9 +60,23 @@ class HeadClient:
         """Open a fresh connection (a closed pymodbus client is not reused); False if refused."""
         self.close()
         self._client = AsyncModbusTcpClient(
-            self.host, port=self.port, timeout=self.timeout_s, retries=0, reconnect_delay=0
+            self.host,
+            port=self.port,
+            timeout=self.timeout_s,
+            retries=0,
+            reconnect_delay=0,
+            trace_connect=self._connection_changed,
         )
         return bool(await self._client.connect())
+
+    def _connection_changed(self, connected: bool) -> None:
+        # pymodbus 3.16 leaves a request in flight waiting for its full timeout when the connection
+        # drops; fail it now, so a dead head is reported at once rather than after the timeout.
+        if connected or self._client is None:
+            return
+        future = getattr(self._client.ctx, "response_future", None)
+        if future is not None and not future.done():
+            future.set_exception(ConnectionException(f"connection to {self.host}:{self.port} lost"))
 
     def close(self) -> None:
         if self._client is not None:

@@ -55,7 +55,7 @@ def run(
     artifacts = client.get(f"/api/jobs/{job['id']}/artifacts", params={"limit": 200}).json()
     print(
         f"{kind}: {job['state']} in {time.monotonic() - started:.0f} s, {len(artifacts)} artifacts "
-        f"({client.base_url}api/jobs/{job['id']}/artifacts)" + (f" — {job['error']}" if job["error"] else "")
+        f"({str(client.base_url).rstrip('/')}/api/jobs/{job['id']}/artifacts)" + (f" — {job['error']}" if job["error"] else "")
     )
     return job if job["state"] == "succeeded" else None
 

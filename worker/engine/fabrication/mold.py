@@ -194,6 +194,14 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     # The core from one subtraction of the union: subtracting the skin and the sweep one after the
     # other leaves zero-thickness sheets where the sweep's base lies on the skin.
     core = block - (ahead + cavity)
+    # Pockets the front sweep does not reach (under an overhang open to the side, slits between
+    # steep faces) would be loose core pieces in front of the skin: they go to the outer parts, whose
+    # checks then say whether they release. The core is the piece holding the block's back.
+    pieces = core.decompose()
+    if len(pieces) > 1:
+        back = int(np.argmin([piece.bounding_box()[2] for piece in pieces]))
+        core = pieces[back]
+        outside = outside + m3d.Manifold.compose([p for k, p in enumerate(pieces) if k != back])
 
     directions = sector_directions(params.parts, params.side_tilt_deg)
     radius = _front_radius(skin, normals, centers, visible, directions, params)
