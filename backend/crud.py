@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
 from backend.core.security import hash_token, new_token
-from backend.models import ApiToken, Job, JobEvent, JobStep, User
+from backend.models import ApiToken, Blob, Job, JobEvent, JobStep, User
 
 
 class NameTaken(Exception):
@@ -60,3 +60,13 @@ def create_job(
     session.add(JobEvent(job_id=job.id, kind="state", data={"state": "queued"}))
     session.commit()
     return job, [row.id for row in rows]
+
+
+def ensure_blob(session: Session, sha256: str, size_bytes: int) -> None:
+    """Record a stored blob; a concurrent writer of the same content is not an error."""
+    values = {"sha256": sha256, "size_bytes": size_bytes}
+    if session.get_bind().dialect.name == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert
+    else:
+        from sqlalchemy.dialects.sqlite import insert
+    session.execute(insert(Blob).values(**values).on_conflict_do_nothing(index_elements=["sha256"]))

@@ -23,8 +23,9 @@ _engines: dict[tuple[int, str], Engine] = {}
 
 
 def _sqlite_pragmas(dbapi_connection, _record) -> None:  # type: ignore[no-untyped-def]
+    # Per connection; WAL itself is a property of the file, set once in `get_engine` (switching it on
+    # every new connection takes a lock that a busy writer makes each new connection wait for).
     cursor = dbapi_connection.cursor()
-    cursor.execute("PRAGMA journal_mode=WAL")
     cursor.execute("PRAGMA busy_timeout=30000")
     cursor.execute("PRAGMA foreign_keys=ON")
     cursor.close()
@@ -43,14 +44,23 @@ def get_engine(settings: Settings | None = None) -> Engine:
                 url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=20, max_overflow=30
             )
             event.listen(engine, "connect", _sqlite_pragmas)
+            with engine.connect() as connection:
+                connection.exec_driver_sql("PRAGMA journal_mode=WAL")
         else:
             engine = create_engine(url, pool_pre_ping=True, pool_size=20, max_overflow=30)
         _engines[key] = engine
     return _engines[key]
 
 
+_factories: dict[int, sessionmaker[Session]] = {}
+
+
 def session_factory(settings: Settings | None = None) -> sessionmaker[Session]:
-    return sessionmaker(get_engine(settings), expire_on_commit=False)
+    """The session factory of this process's engine (cached: building one defines a new class)."""
+    engine = get_engine(settings)
+    if id(engine) not in _factories:
+        _factories[id(engine)] = sessionmaker(engine, expire_on_commit=False)
+    return _factories[id(engine)]
 
 
 @contextmanager

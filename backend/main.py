@@ -70,11 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             for status, code in [(401, "unauthorized"), (404, "not_found"), (422, "validation_error")]
         },
     )
-
-    async def these_settings() -> Settings:
-        return settings
-
-    app.dependency_overrides[get_settings] = these_settings
+    app.state.settings = settings
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(_request: Request, error: StarletteHTTPException) -> JSONResponse:

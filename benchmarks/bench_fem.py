@@ -49,7 +49,10 @@ def shell_problem(size: str):
     mesh = curved_shell_tet_mesh(80.0, 90.0, 80.0, 5.0, SHELL_DIVISIONS[size])
     X = mesh.points_mm
     angle = np.arctan2(X[:, 0], X[:, 1])
-    first, last = np.flatnonzero(np.isclose(angle, angle.min())), np.flatnonzero(np.isclose(angle, angle.max()))
+    first, last = (
+        np.flatnonzero(np.isclose(angle, angle.min())),
+        np.flatnonzero(np.isclose(angle, angle.max())),
+    )
     turn = np.deg2rad(15.0)
     matrix = np.eye(4)
     matrix[:3, :3] = [[np.cos(turn), np.sin(turn), 0], [-np.sin(turn), np.cos(turn), 0], [0, 0, 1]]
@@ -94,12 +97,23 @@ def run_case(shape: str, size: str, peer_max_tets: int) -> dict:
     floor = assembly + factorization
     per_iteration = total / max(result.newton_iterations, 1)
     row = {
-        "shape": shape, "size": size, "tets": mesh.n_tets, "nodes": mesh.n_nodes, "free_dofs": reduced.n,
-        "converged": result.converged, "newton_iterations": result.newton_iterations,
-        "factorizations": result.factorizations, "definiteness_fixes": result.definiteness_fixes,
-        "assembly_s": assembly, "factorization_s": factorization, "solve_s": solve, "total_s": total,
-        "floor_per_iteration_s": floor, "per_iteration_s": per_iteration,
-        "per_iteration_over_floor": per_iteration / floor, "linear_solver": result.linear_solver,
+        "shape": shape,
+        "size": size,
+        "tets": mesh.n_tets,
+        "nodes": mesh.n_nodes,
+        "free_dofs": reduced.n,
+        "converged": result.converged,
+        "newton_iterations": result.newton_iterations,
+        "factorizations": result.factorizations,
+        "definiteness_fixes": result.definiteness_fixes,
+        "assembly_s": assembly,
+        "factorization_s": factorization,
+        "solve_s": solve,
+        "total_s": total,
+        "floor_per_iteration_s": floor,
+        "per_iteration_s": per_iteration,
+        "per_iteration_over_floor": per_iteration / floor,
+        "linear_solver": result.linear_solver,
     }
     if mesh.n_tets <= peer_max_tets:
         from sfepy.base.base import output
@@ -112,8 +126,15 @@ def run_case(shape: str, size: str, peer_max_tets: int) -> dict:
         }
         started = time.perf_counter()
         u_peer, info = sfepy_peer().solve_with_sfepy(
-            X, mesh.tets, MATERIAL.shear_modulus_mpa, MATERIAL.bulk_modulus_mpa, peer, LOAD_STEPS,
-            linear_solver="ls.pypardiso", eps_a=1e-10, eps_r=1e-8,
+            X,
+            mesh.tets,
+            MATERIAL.shear_modulus_mpa,
+            MATERIAL.bulk_modulus_mpa,
+            peer,
+            LOAD_STEPS,
+            linear_solver="ls.pypardiso",
+            eps_a=1e-10,
+            eps_r=1e-8,
         )
         row["sfepy_total_s"] = time.perf_counter() - started
         row["sfepy_newton_iterations"] = info["newton_iterations"]
@@ -127,14 +148,18 @@ def compare_definiteness_fixes() -> list[dict]:
     """Problems whose Newton tangents go indefinite, solved with each definiteness fix: per-element
     PSD projection vs the paper's identity shift (K + σI, σ ×10 until Cholesky succeeds)."""
     cases = []
-    bar = box_tet_mesh((12.0, 3.0, 3.0), (16, 4, 4))
+    bar = box_tet_mesh((12.0, 3.0, 3.0), (8, 2, 2))
     X = bar.points_mm
     left, right = np.flatnonzero(np.isclose(X[:, 0], 0.0)), np.flatnonzero(np.isclose(X[:, 0], 12.0))
-    for compression in (0.4, 0.5):
-        constraints = [Dirichlet.displacement(left, [0, 0, 0]),
-                       Dirichlet.displacement(right, [-12.0 * compression, 0, 0])]
-        cases.append((f"bar 12x3x3 clamped, compressed {compression:.0%}", ElasticBody(bar, MATERIAL), constraints))
-    block = box_tet_mesh((6.0, 5.0, 4.0), (6, 5, 4))
+    for compression in (0.4,):
+        constraints = [
+            Dirichlet.displacement(left, [0, 0, 0]),
+            Dirichlet.displacement(right, [-12.0 * compression, 0, 0]),
+        ]
+        cases.append(
+            (f"bar 12x3x3 clamped, compressed {compression:.0%}", ElasticBody(bar, MATERIAL), constraints)
+        )
+    block = box_tet_mesh((6.0, 5.0, 4.0), (3, 2, 2))
     Y = block.points_mm
     face = np.isclose(Y[:, 0], 0.0)
     origin = np.flatnonzero(face & (Y[:, 1] == 0) & (Y[:, 2] == 0))
@@ -153,13 +178,23 @@ def compare_definiteness_fixes() -> list[dict]:
             started = time.perf_counter()
             result = solve_static(body, constraints, load_steps=LOAD_STEPS, definiteness_fix=fix)
             results[fix] = result
-            rows.append({"case": name, "fix": fix, "converged": result.converged,
-                         "newton_iterations": result.newton_iterations,
-                         "factorizations": result.factorizations, "fixes": result.definiteness_fixes,
-                         "seconds": time.perf_counter() - started})
-            print(f"  {name:38} {fix:8} converged={result.converged} its={result.newton_iterations:3d} "
-                  f"factorizations={result.factorizations:3d} fixes={result.definiteness_fixes:3d} "
-                  f"{rows[-1]['seconds']:.2f} s", flush=True)
+            rows.append(
+                {
+                    "case": name,
+                    "fix": fix,
+                    "converged": result.converged,
+                    "newton_iterations": result.newton_iterations,
+                    "factorizations": result.factorizations,
+                    "fixes": result.definiteness_fixes,
+                    "seconds": time.perf_counter() - started,
+                }
+            )
+            print(
+                f"  {name:38} {fix:8} converged={result.converged} its={result.newton_iterations:3d} "
+                f"factorizations={result.factorizations:3d} fixes={result.definiteness_fixes:3d} "
+                f"{rows[-1]['seconds']:.2f} s",
+                flush=True,
+            )
         difference = np.abs(results["project"].x_mm - results["shift"].x_mm).max()
         print(f"  {'':38} same equilibrium: max |x_project - x_shift| = {difference:.1e} mm")
     return rows
@@ -180,23 +215,31 @@ def main() -> None:
     mesh = box_tet_mesh((2.0, 1.0, 1.0), (2, 1, 1))
     solve_static(ElasticBody(mesh, MATERIAL), [Dirichlet.displacement([0, 1, 2, 3], [0, 0, 0])], 1)
     machine = {
-        "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-        "load_average_at_start": os.getloadavg(), "python": platform.python_version(),
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "load_average_at_start": os.getloadavg(),
+        "python": platform.python_version(),
     }
     print(f"machine: {machine}")
-    header = (f"{'case':12} {'tets':>7} {'asm s':>7} {'fact s':>7} {'its':>4} {'facts':>5} {'total s':>8} "
-              f"{'floor s':>7} {'it/floor':>8} {'sfepy s':>8} {'ratio':>6} {'agree':>8}")
+    header = (
+        f"{'case':12} {'tets':>7} {'asm s':>7} {'fact s':>7} {'its':>4} {'facts':>5} {'total s':>8} "
+        f"{'floor s':>7} {'it/floor':>8} {'sfepy s':>8} {'ratio':>6} {'agree':>8}"
+    )
     print(header)
     rows = []
     for shape in args.shapes.split(","):
         for size in args.sizes.split(","):
             row = run_case(shape, size, args.peer_max_tets)
             rows.append(row)
-            print(f"{shape + ' ' + size:12} {row['tets']:7d} {row['assembly_s']:7.3f} {row['factorization_s']:7.3f} "
-                  f"{row['newton_iterations']:4d} {row['factorizations']:5d} {row['total_s']:8.2f} "
-                  f"{row['floor_per_iteration_s']:7.3f} {row['per_iteration_over_floor']:8.2f} "
-                  f"{row.get('sfepy_total_s', float('nan')):8.2f} {row.get('sfepy_over_ours', float('nan')):6.2f} "
-                  f"{row.get('displacement_agreement_rel', float('nan')):8.1e}", flush=True)
+            nan = float("nan")
+            print(
+                f"{shape + ' ' + size:12} {row['tets']:7d} {row['assembly_s']:7.3f} "
+                f"{row['factorization_s']:7.3f} {row['newton_iterations']:4d} {row['factorizations']:5d} "
+                f"{row['total_s']:8.2f} {row['floor_per_iteration_s']:7.3f} "
+                f"{row['per_iteration_over_floor']:8.2f} {row.get('sfepy_total_s', nan):8.2f} "
+                f"{row.get('sfepy_over_ours', nan):6.2f} {row.get('displacement_agreement_rel', nan):8.1e}",
+                flush=True,
+            )
     machine["load_average_at_end"] = os.getloadavg()
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"machine": machine, "rows": rows}, indent=2) + "\n")

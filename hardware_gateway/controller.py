@@ -201,8 +201,10 @@ class GatewayController:
         log.info("connected to the head at %s:%s", self.head.host, self.head.port)
         return True
 
-    def _lose_link(self, error: Exception | str) -> None:
-        if not self.connected:
+    def _lose_link(self, error: Exception | str, generation: int) -> None:
+        # `generation` is the connection the failed request went out on: a late failure from an
+        # earlier connection must not tear down the one the supervisor has just opened.
+        if not self.connected or generation != self.head.generation:
             return
         self.connected = False
         self.link_error = self.lost_reason = f"lost the head at {self.head.host}:{self.head.port}: {error}"
@@ -226,10 +228,11 @@ class GatewayController:
         if not self.connected:
             return
         self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFFFF
+        generation = self.head.generation
         try:
             await self.head.write_heartbeat(self.heartbeat_counter)
         except ModbusException as error:
-            self._lose_link(error)
+            self._lose_link(error, generation)
         except HeadReplyError as error:
             self._refused(error)
 
@@ -247,10 +250,11 @@ class GatewayController:
             command = slew_step(self.map, self.output, self.target, dt_s)
             if command == self.output:
                 return
+            generation = self.head.generation
             try:
                 await self.head.write_commands(command)
             except ModbusException as error:
-                self._lose_link(error)
+                self._lose_link(error, generation)
                 return
             except HeadReplyError as error:
                 self._refused(error)
@@ -261,11 +265,11 @@ class GatewayController:
         if not self.connected:
             self._publish()
             return
-        epoch = self._reset_epoch
+        epoch, generation = self._reset_epoch, self.head.generation
         try:
             reading = await self.head.read()
         except ModbusException as error:
-            self._lose_link(error)
+            self._lose_link(error, generation)
             self._publish()
             return
         except HeadReplyError as error:
@@ -442,12 +446,15 @@ class GatewayController:
         self._latch(source)
         delivered = False
         if self.connected:
+            generation = self.head.generation
             try:
                 await self.head.write_coil(self.map.estop_coil, True)
                 await self.head.write_coil(self.map.enable_coil, False)
                 delivered = True
-            except (ModbusException, HeadReplyError) as error:
-                self._lose_link(error)
+            except ModbusException as error:
+                self._lose_link(error, generation)
+            except HeadReplyError as error:
+                self._refused(error)
         # Not delivered: the latch stays, and the reconnect writes the e-stop coil before anything else.
         self.audit.record("estop", source, True, delivered_to_head=delivered)
         log.warning("e-stop latched by %s (delivered to the head: %s)", source, delivered)
@@ -458,6 +465,7 @@ class GatewayController:
         try:
             if not self.connected:
                 raise CommandRejected("head_disconnected", self.link_error or "not connected to the head")
+            generation = self.head.generation
             try:
                 await self.head.write_coil(self.map.estop_coil, False)
                 async with self._step_lock:
@@ -482,8 +490,8 @@ class GatewayController:
                 await self.head.write_coil(self.map.enable_coil, True)
                 self._set_reading(reading)
             except ModbusException as error:
-                self._lose_link(error)
-                raise CommandRejected("head_disconnected", self.link_error) from error
+                self._lose_link(error, generation)
+                raise CommandRejected("head_disconnected", self.link_error or str(error)) from error
             except HeadReplyError as error:
                 raise CommandRejected("reset_failed", str(error)) from error
         except CommandRejected as error:

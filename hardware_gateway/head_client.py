@@ -42,6 +42,7 @@ class HeadClient:
         self.map = register_map
         self.host, self.port, self.timeout_s = host, port, timeout_s
         self._client: AsyncModbusTcpClient | None = None
+        self.generation = 0  # counts connections, so a failure can be traced to the one it came from
         # Actuators whose registers touch, grouped so that each group is one request and one codec call.
         self._command_groups = _groups(register_map.actuators, "address")
         self._actual_groups = _groups(register_map.actuators, "actual_address")
@@ -59,6 +60,7 @@ class HeadClient:
     async def connect(self) -> bool:
         """Open a fresh connection (a closed pymodbus client is not reused); False if refused."""
         self.close()
+        self.generation += 1
         self._client = AsyncModbusTcpClient(
             self.host,
             port=self.port,

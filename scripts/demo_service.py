@@ -19,7 +19,7 @@ from pathlib import Path
 
 import httpx
 
-POSES = ["smile", "jaw_open", "brow_raise"]
+POSES = os.environ.get("FACECLONING_DEMO_POSES", "smile").split(",")
 # A coarse skin (the bundle asks for 4.5 mm) keeps the demo to minutes on a small machine.
 EDGE_MM = float(os.environ.get("FACECLONING_DEMO_EDGE_MM", "9"))
 
@@ -53,10 +53,10 @@ def run(
         return None
     job = wait_job(client, response.json())
     artifacts = client.get(f"/api/jobs/{job['id']}/artifacts", params={"limit": 200}).json()
-    print(
-        f"{kind}: {job['state']} in {time.monotonic() - started:.0f} s, {len(artifacts)} artifacts "
-        f"({str(client.base_url).rstrip('/')}/api/jobs/{job['id']}/artifacts)" + (f" — {job['error']}" if job["error"] else "")
-    )
+    where = f"{str(client.base_url).rstrip('/')}/api/jobs/{job['id']}/artifacts"
+    why = f" — {job['error']}" if job["error"] else ""
+    took = f"{time.monotonic() - started:.0f} s"
+    print(f"{kind}: {job['state']} in {took}, {len(artifacts)} artifacts ({where}){why}")
     return job if job["state"] == "succeeded" else None
 
 
@@ -69,8 +69,12 @@ def upload(client: httpx.Client, project: int, kind: str, name: str, data: bytes
         timeout=600,
     )
     if response.status_code != 201:
-        raise SystemExit(f"demo: upload of {name} refused: {response.json()['detail']}")
+        raise Refused(f"upload of {name} refused: {response.json()['detail']}")
     return response.json()["id"]
+
+
+class Refused(Exception):
+    pass
 
 
 def upload_meshed(client: httpx.Client, project: int, mesh_job: dict, bundle_zip: Path) -> int:
@@ -112,7 +116,10 @@ def main(url: str, token: str, bundle_zip: str) -> int:
         client, project, "mesh", {"bundle": bundle, "target_edge_mm": EDGE_MM, "epsilon_rel": 3e-3}, available
     )
     if meshed is not None:
-        bundle = upload_meshed(client, project, meshed, Path(bundle_zip))
+        try:
+            bundle = upload_meshed(client, project, meshed, Path(bundle_zip))
+        except Refused as error:
+            print(f"{error}; the next jobs mesh the original bundle themselves")
     poses = run(
         client,
         project,
@@ -147,5 +154,13 @@ def main(url: str, token: str, bundle_zip: str) -> int:
     return 0
 
 
+def cli() -> int:
+    try:
+        return main(*sys.argv[1:4])
+    except Refused as error:
+        print(f"demo: {error}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    raise SystemExit(main(*sys.argv[1:4]))
+    raise SystemExit(cli())

@@ -14,7 +14,7 @@ from fastapi import Depends, HTTPException, Path, Query, Request
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.core.config import Settings, get_settings
+from backend.core.config import Settings
 from backend.core.security import hash_token
 from backend.db import session_factory
 from backend.models import ApiToken, Artifact, File, Job, Project, User
@@ -22,7 +22,14 @@ from backend.models import ApiToken, Artifact, File, Job, Project, User
 # Ids are 32-bit integers in every supported database; bigger path ids are refused with 422.
 PathId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+async def get_app_settings(request: Request) -> Settings:
+    """The settings the app was created with (`create_app`). Read from the app rather than installed as
+    a dependency override, because FastAPI re-analyses an override's signature on every request."""
+    return request.app.state.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 
 # The cheap dependencies are `async def` on purpose: FastAPI runs every sync dependency in its thread
 # pool, and those hops, not the queries, dominated a request's cost under load. The token lookup is one

@@ -25,6 +25,7 @@ let stack;
 let context;
 let page;
 let bundleZip;
+let profile;
 let projectJson;
 
 async function projectId() {
@@ -92,7 +93,7 @@ before(async () => {
   fs.mkdirSync(RESULTS, { recursive: true });
   stack = new Stack();
   await stack.start();
-  const profile = fs.mkdtempSync(path.join(os.tmpdir(), 'facecloning-chromium-'));
+  profile = fs.mkdtempSync(path.join(os.tmpdir(), 'facecloning-chromium-'));
   context = await chromium.launchPersistentContext(profile, {
     executablePath: '/usr/bin/chromium', headless: true, args: CHROMIUM_FLAGS,
     viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1,
@@ -103,13 +104,14 @@ before(async () => {
 
 after(async () => {
   if (context) await context.close();
+  if (profile) fs.rmSync(profile, { recursive: true, force: true });
   if (stack) {
     if (process.exitCode) console.error(stack.logs());
     await stack.stop();
   }
 });
 
-test('a designer goes from sign-in to the error map and the head', { timeout: 600000 }, async (t) => {
+test('a designer goes from sign-in to the error map and the head', { timeout: process.env.FACECLONING_E2E_POSE ? 3600000 : 600000 }, async (t) => {
   await t.test('signs in with the token from `facecloning admin create-user`', async () => {
     await page.goto(`${stack.url}/#/signin`);
     await page.fill('#token', 'not-a-token');
@@ -271,8 +273,7 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
   await t.test('uploads the demo bundle (`facecloning demo build`) and sees its surfaces and thickness map at once', async (st) => {
     if (!stack.hasCommand('demo')) { st.skip('`facecloning demo build` does not exist in this build yet'); return; }
     const demoDir = path.join(stack.dir, 'demo-bundle');
-    const built = stack.cli(['demo', 'build', '--out', demoDir], 300000);
-    const depth = /skull ([\d.]+)\D+([\d.]+) mm deep/.exec(built);
+    stack.cli(['demo', 'build', '--out', demoDir], 300000);
     projectJson = JSON.parse(fs.readFileSync(path.join(demoDir, 'project.json'), 'utf8'));
     bundleZip = zipDirectory(demoDir);
     await page.goto(`${stack.url}/#/projects/${await projectId()}/files`);
@@ -289,17 +290,18 @@ test('a designer goes from sign-in to the error map and the head', { timeout: 60
     assert.equal(await page.inputValue('#left-surface'), 'bundle:neutral');
     assert.equal(await page.inputValue('#right-surface'), `target:${projectJson.targets[0].name}`);
 
-    // The neutral's thickness map spans the skull depths the demo build reports (its inner surface is
-    // the outer one offset along the normals by that depth).
+    // The neutral's thickness map has the skin thickness the engine's bundle check reports (the
+    // service keeps that summary as the file's meta).
     await page.selectOption('#right-surface', '');
     await page.waitForFunction(() => [...document.querySelectorAll('#field option')].some((o) => o.value === '__thickness__'));
     await page.selectOption('#field', '__thickness__');
     await page.waitForSelector('canvas[data-rendered=true]');
     assert.equal(await page.textContent('.colorbar-title'), 'thickness (mm)');
-    assert.ok(depth, `demo build did not report the skull depth: ${built}`);
-    const thickness = await page.$eval('[data-testid=field-stats]', (e) => ({ min: Number(e.dataset.min), max: Number(e.dataset.max) }));
-    assert.ok(Math.abs(thickness.min - Number(depth[1])) < 0.06 && Math.abs(thickness.max - Number(depth[2])) < 0.06,
-      `thickness ${thickness.min}-${thickness.max} mm vs skull depth ${depth[1]}-${depth[2]} mm`);
+    const checked = await page.evaluate(() => window.facecloning.project.bundleFile.meta.summary.skin);
+    const thickness = await page.$eval('[data-testid=field-stats]', (e) => ({ min: Number(e.dataset.min), max: Number(e.dataset.max), mean: Number(e.dataset.mean) }));
+    for (const key of ['min', 'max', 'mean']) {
+      assert.ok(Math.abs(thickness[key] - checked[`thickness_${key}_mm`]) < 0.01, `thickness ${key} ${thickness[key]} vs bundle check ${checked[`thickness_${key}_mm`]} mm`);
+    }
     const range = { min: Number(await page.inputValue('#range-min')), max: Number(await page.inputValue('#range-max')) };
     await checkErrorMap(page, range.min, range.max);
     await shot('11-thickness-map');

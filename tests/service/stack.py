@@ -160,8 +160,10 @@ class Stack:
         wait_for(lambda: answers(self.port), 60, "the API to listen")
 
     def start_worker(self, concurrency: int = 1) -> subprocess.Popen[bytes]:
-        name = f"w{len(self.workers)}-{uuid.uuid4().hex[:6]}@%h"
-        log = open(self.data_dir / f"worker-{len(self.workers)}.log", "ab")
+        tag = f"w{len(self.workers)}-{uuid.uuid4().hex[:6]}"
+        name = f"{tag}@%h"
+        log_path = self.data_dir / f"worker-{tag}.log"
+        log = open(log_path, "ab")
         worker = subprocess.Popen(
             [
                 str(BIN / "celery"),
@@ -187,8 +189,14 @@ class Stack:
             stderr=log,
             start_new_session=True,
         )
+        worker.log_path = log_path  # type: ignore[attr-defined]
         self.workers.append(worker)
         return worker
+
+    def wait_worker_ready(self, worker: subprocess.Popen[bytes], timeout_s: float = 60) -> None:
+        """Until Celery logs that this worker consumes from the queue."""
+        path: Path = worker.log_path  # type: ignore[attr-defined]
+        wait_for(lambda: " ready." in path.read_text(errors="replace"), timeout_s, "the worker to be ready")
 
     def kill_worker(self, worker: subprocess.Popen[bytes]) -> None:
         """SIGKILL the worker and its pool children at once, as when its machine dies."""

@@ -264,6 +264,7 @@ def test_error_map_job_recovers_known_displacement(stack: Stack, user: httpx.Cli
     final = wait_state(user, job["id"], ("succeeded", "failed", "cancelled"))
     assert final["state"] == "succeeded", final["error"]
     assert final["summary"]["max_mm"] == pytest.approx(3.0)
+    assert str(stack.data_dir) not in json.dumps(final["summary"]), "no server paths in what clients see"
     names = {a["name"] for a in user.get(f"/api/jobs/{job['id']}/artifacts").json()}
     assert {"errors.json", "errors.ply", "errors.png"} <= names
 
@@ -293,3 +294,24 @@ def test_a_failed_job_records_why(stack: Stack, user: httpx.Client) -> None:
     assert final["state"] == "failed"
     assert final["error"].startswith("pose_0: ") and "poisson" in final["error"].lower()
     assert user.get(f"/api/jobs/{job['id']}/artifacts").json() == []
+
+
+def test_two_workers_share_a_job_and_complete_it(stack: Stack, user: httpx.Client) -> None:
+    """Two equal poses queued before two fresh workers start: both begin at once and finish at about
+    the same moment, the case that lost the job's completion on PostgreSQL before the job lock (both
+    steps counted the other as unfinished). The check is probabilistic, not a proof."""
+    stack.stop_workers()
+    job = submit(user, poses=2)
+    first, second = stack.start_worker(), stack.start_worker()
+    try:
+        final = wait_state(user, job["id"], ("succeeded", "failed", "cancelled"), timeout_s=120)
+        assert final["state"] == "succeeded", final["error"]
+        log = user.get(f"/api/jobs/{job['id']}/log", params={"limit": 200}).json()
+        starts = [
+            e["data"]["message"] for e in log if e["kind"] == "log" and " attempt " in e["data"]["message"]
+        ]
+        assert len({message.split(" on ")[-1] for message in starts}) == 2, starts
+        check_artifacts(user, job["id"], 2)
+    finally:
+        stack.kill_worker(second)
+    assert stack.workers == [first]

@@ -30,8 +30,9 @@ from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from backend.core.config import get_settings
+from backend.crud import ensure_blob
 from backend.db import session_scope
-from backend.models import Artifact, Blob, File, Job, JobEvent, JobStep
+from backend.models import Artifact, File, Job, JobEvent, JobStep
 from backend.storage import BlobStore
 from worker.celery_app import app
 from worker.engine.errors import Cancelled, InputError
@@ -55,6 +56,17 @@ def add_event(
     session: Session, job_id: int, kind: str, data: dict[str, Any], step: str | None = None
 ) -> None:
     session.add(JobEvent(job_id=job_id, kind=kind, step=step, data=data, at=now()))
+
+
+def lock_job(session: Session, job_id: int) -> None:
+    """Serialize the transactions that decide a job's fate (complete, cancel, fail, claim).
+
+    Every such transaction takes the job row first, with a write, which locks the row on PostgreSQL
+    and the database on SQLite; without it two steps finishing at once each count the other as not
+    done yet under READ COMMITTED and neither completes the job. Taking it first everywhere also
+    keeps the lock order fixed (job, then steps), so these transactions cannot deadlock.
+    """
+    session.execute(update(Job).where(Job.id == job_id).values(updated_at=now()))
 
 
 def enqueue_steps(step_ids: list[int]) -> None:
@@ -172,6 +184,10 @@ def claim(step_id: int) -> tuple[int, str, int] | None:
     settings = get_settings()
     stale = now() - timedelta(seconds=settings.stale_after_s)
     with session_scope() as session:
+        job_id = session.scalar(select(JobStep.job_id).where(JobStep.id == step_id))
+        if job_id is None:
+            return None
+        lock_job(session, job_id)
         claimed = session.execute(
             update(JobStep)
             .where(
@@ -222,6 +238,7 @@ def finish_if_cancelled(session: Session, job: Job) -> None:
 
 def fail_job(job_id: int, step_key: str, attempt: int, message: str, log: str | None = None) -> None:
     with session_scope() as session:
+        lock_job(session, job_id)
         session.execute(
             update(JobStep)
             .where(JobStep.job_id == job_id, JobStep.key == step_key, JobStep.attempts == attempt)
@@ -268,6 +285,7 @@ def store_outputs(
     files = sorted(p for p in out_dir.rglob("*") if p.is_file())
     stored = [(path, *store.put_file(path)) for path in files]
     with session_scope() as session:
+        lock_job(session, run.job_id)
         owned = session.execute(
             update(JobStep)
             .where(
@@ -282,9 +300,7 @@ def store_outputs(
             session.rollback()
             return False
         for path, sha256, size in stored:
-            if session.get(Blob, sha256) is None:
-                session.add(Blob(sha256=sha256, size_bytes=size))
-                session.flush()
+            ensure_blob(session, sha256, size)
             relative = path.relative_to(out_dir).as_posix()
             name = f"{run.key}/{relative}" if fan_out else relative
             existing = session.scalar(
@@ -359,7 +375,7 @@ def run_step(self: Any, step_id: int) -> None:
             checkpoint_dir=settings.checkpoint_dir / str(job_id) / key,
             callback=run.callback,
         )
-        summary = summary_json(kind.run(function, context))
+        summary = summary_json(kind.run(function, context), work_dir)
         run.done.set()
         if store_outputs(run, store, out_dir, kind.fan_out, summary):
             shutil.rmtree(work_dir, ignore_errors=True)
@@ -367,6 +383,7 @@ def run_step(self: Any, step_id: int) -> None:
         run.done.set()
         if not run.lost.is_set():
             with session_scope() as session:
+                lock_job(session, job_id)
                 session.execute(
                     update(JobStep)
                     .where(JobStep.id == step_id, JobStep.attempts == attempt)
@@ -432,4 +449,35 @@ def recover() -> list[int]:
                 {"level": "warning", "message": f"step {step_id} requeued by {worker_name()}"},
             )
     enqueue_steps(list(orphans))
+    settle_jobs()
     return list(orphans)
+
+
+def settle_jobs() -> None:
+    """Finish jobs whose steps all ended but whose own state did not follow (a worker lost between
+    the two, or a database from before the job lock): all done → succeeded; nothing running while
+    cancelling → cancelled. Looks first without the lock, so that open jobs cost one read per round."""
+
+    def unsettled(session: Session, job: Job) -> bool:
+        states = list(session.scalars(select(JobStep.state).where(JobStep.job_id == job.id)))
+        if job.state in FINAL_STATES or not states:
+            return False
+        return all(state == "done" for state in states) or (job.cancel_requested and "running" not in states)
+
+    with session_scope() as session:
+        candidates = [
+            job.id
+            for job in session.scalars(select(Job).where(Job.state.in_(("queued", "running", "cancelling"))))
+            if unsettled(session, job)
+        ]
+    for job_id in candidates:
+        with session_scope() as session:
+            lock_job(session, job_id)
+            job = session.get(Job, job_id)
+            if not unsettled(session, job):
+                continue
+            if job.cancel_requested:
+                finish_if_cancelled(session, job)
+            else:
+                job.steps_done = job.steps_total
+                complete(session, job, KINDS[job.kind].fan_out if job.kind in KINDS else True)

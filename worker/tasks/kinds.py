@@ -14,7 +14,7 @@ import inspect
 import json
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -114,7 +114,6 @@ class JobKind:
     plan: Callable[[Params, dict[int, dict[str, Any]]], list[tuple[str, dict[str, Any]]]]
     run: Callable[[Callable[..., dict[str, Any]], StepContext], dict[str, Any]]
     fan_out: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def engine(self) -> str:
@@ -173,14 +172,6 @@ def _single(_params: Params, _meta: dict[int, dict[str, Any]]) -> list[tuple[str
 
 
 # --- simulate: one PROBLEM.json, or a zip of several (one per pose) -------------------------------
-
-
-def problem_names(path: Path) -> list[str]:
-    """The PROBLEM.json members of an uploaded problem file (validated at upload)."""
-    if path.suffix == ".json":
-        return [path.name]
-    with zipfile.ZipFile(path) as archive:
-        return sorted(n for n in archive.namelist() if n.endswith(".json") and "/" not in n)
 
 
 def _plan_simulate(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
@@ -381,8 +372,10 @@ KINDS: dict[str, JobKind] = {
 }
 
 
-def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
-    """A summary made JSON-safe (numpy scalars, paths) for the database."""
-    return json.loads(
-        json.dumps(summary, default=lambda value: value.item() if hasattr(value, "item") else str(value))
-    )
+def summary_json(summary: dict[str, Any], work_dir: Path | None = None) -> dict[str, Any]:
+    """A summary made JSON-safe (numpy scalars, paths) for the database, with the worker's scratch
+    folder cut out of any path in it (clients see names relative to the job's inputs and outputs)."""
+    text = json.dumps(summary, default=lambda value: value.item() if hasattr(value, "item") else str(value))
+    if work_dir is not None:
+        text = text.replace(json.dumps(str(work_dir) + "/")[1:-1], "")
+    return json.loads(text)

@@ -29,7 +29,7 @@ from backend.api.deps import (
     owned_file,
     owned_project,
 )
-from backend.models import Artifact, Blob, File, Job
+from backend.models import Artifact, File, Job
 from backend.schemas import FileKind, FileOut
 from backend.storage import BlobStore, TooLarge
 
@@ -103,8 +103,7 @@ async def upload_file(
         store.discard(staged)
         raise
     store.commit(staged)
-    if session.get(Blob, staged.sha256) is None:
-        session.add(Blob(sha256=staged.sha256, size_bytes=staged.size_bytes))
+    crud.ensure_blob(session, staged.sha256, staged.size_bytes)
     row = File(
         project_id=project_id,
         kind=kind,

@@ -133,9 +133,11 @@ async def read_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> Jo
 @router.post("/jobs/{job_id}/cancel", operation_id="cancel_job", response_model=JobOut, status_code=202)
 def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut:
     from worker.celery_app import app
-    from worker.tasks.jobs import add_event, finish_if_cancelled
+    from worker.tasks.jobs import add_event, finish_if_cancelled, lock_job
 
-    job = owned_job(session, user, job_id)
+    owned_job(session, user, job_id)
+    lock_job(session, job_id)
+    job = session.get(Job, job_id, populate_existing=True)
     if job.state in FINAL:
         raise ApiError(409, "conflict", f"job {job_id} already {job.state}")
     job.cancel_requested = True

@@ -160,8 +160,10 @@ export async function render(app, [projectId]) {
       viewer.setSurface(0, mesh, 'preview');
       const neutral = bundle.neutralPath && bundle.has(bundle.neutralPath) ? bundle.mesh(bundle.neutralPath) : null;
       if (neutral && neutral.positions.length === mesh.positions.length) {
-        viewer.setRange(0, Math.max(1, Math.ceil(Math.max(...correspondenceDistance(mesh.positions, neutral.positions)))));
-        viewer.setField(0, correspondenceDistance(mesh.positions, neutral.positions), { title: 'displacement (mm)', unit: 'mm' });
+        // How far the pose moves each point of the skin from the neutral face.
+        const displacement = correspondenceDistance(mesh.positions, neutral.positions);
+        viewer.setRange(0, Math.max(1, Math.ceil(displacement.reduce((a, b) => Math.max(a, b), 0))));
+        viewer.setField(0, displacement, { title: 'displacement (mm)', unit: 'mm' });
       }
       viewer.frame();
       previewState.textContent = `preview of job #${job.id}`;

@@ -106,8 +106,17 @@ function summary(file) {
   const m = file.meta || {};
   if (m.vertices !== undefined) return `${m.vertices} vertices, ${m.faces} faces`;
   if (m.rows !== undefined) return `${m.rows} rows`;
-  if (Array.isArray(m.targets)) return `bundle: ${m.targets.length} targets`;
-  if (m.targets !== undefined) return `bundle: ${m.targets} targets`;
+  if (m.summary) {
+    // A bundle: the engine's check summary (docs/api.md, Files).
+    const b = m.summary;
+    const parts = [];
+    if (b.outer) parts.push(`${b.outer.vertices} vertices`);
+    if (Array.isArray(b.targets)) parts.push(`${b.targets.length} targets`);
+    if (Array.isArray(b.actuators)) parts.push(`${b.actuators.length} actuators`);
+    if (b.skin && b.skin.thickness_min_mm !== undefined) parts.push(`skin ${b.skin.thickness_min_mm.toFixed(1)}–${b.skin.thickness_max_mm.toFixed(1)} mm thick`);
+    return `bundle: ${parts.join(', ')}`;
+  }
+  if (m.files !== undefined) return `bundle: ${m.files} files`;
   if (Array.isArray(m.problems)) return `${m.problems.length} problems`;
   return '';
 }

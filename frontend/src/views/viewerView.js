@@ -173,8 +173,8 @@ export async function render(app, [projectId, query]) {
           minInput.value = String(DEFAULT_ERROR_RANGE_MM.min);
           maxInput.value = String(DEFAULT_ERROR_RANGE_MM.max);
         } else {
-          const finite = Array.from(leftValues).filter(Number.isFinite);
-          setRangeInputs(Math.min(...finite), Math.max(...finite));
+          const { min, max } = fieldStats(leftValues) || { min: 0, max: 1 };
+          setRangeInputs(min, max);
         }
       }
       lastField = field;
@@ -194,9 +194,12 @@ export async function render(app, [projectId, query]) {
     }
   }
 
+  /** A range around a field's values, rounded out to 0.1 mm (and never empty). */
   function setRangeInputs(min, max) {
-    minInput.value = String(Math.floor(min * 10) / 10);
-    maxInput.value = String(Math.ceil(max * 10) / 10 > Math.floor(min * 10) / 10 ? Math.ceil(max * 10) / 10 : Math.floor(min * 10) / 10 + 1);
+    const low = Math.floor(min * 10) / 10;
+    const high = Math.ceil(max * 10) / 10;
+    minInput.value = String(low);
+    maxInput.value = String(high > low ? high : low + 1);
   }
 
   function applyRange() {

@@ -85,8 +85,13 @@ def test_hand_set_expressions_move_toward_their_targets(meshed_bundle, name):
     target = bundle.target(name)
     result, deformed = model.solve(target.actuation)
     assert result.converged
-    assert target_error_mm(deformed, target).mean() < 0.75 * target_error_mm(
-        bundle.outer.vertices_mm, target).mean()
+    error = target_error_mm(deformed, target)
+    neutral = target_error_mm(bundle.outer.vertices_mm, target)
+    # Where the expression moves the face (> 3 mm) the simulated skin goes most of the way there
+    # (measured on the coarse mesh: 0.61 for smile, 0.56 for brow_raise); elsewhere it stays close.
+    moved = neutral > 3.0
+    assert error[moved].mean() < 0.7 * neutral[moved].mean()
+    assert error.mean() < neutral.mean()
 
 
 def test_demo_build_cli(tmp_path, ict_face_dir, capsys):

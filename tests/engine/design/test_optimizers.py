@@ -114,3 +114,11 @@ def test_checkpoint_resume_and_cancel(tmp_path):
     assert result.success
     assert seen and seen[0] == 3  # resumed after the second iteration, not from scratch
     assert [r["iteration"] for r in result.history][:3] == [0, 1, 2]
+
+
+def test_worker_processes_give_the_serial_result():
+    problem, _, _ = build_recovery_problem("block", seed=3, what="actuation")
+    serial = optimize_adjoint(problem, workers=1)
+    parallel = optimize_adjoint(problem, workers=2)
+    assert parallel.success and parallel.nit == serial.nit
+    assert np.allclose(parallel.x, serial.x, atol=1e-10)

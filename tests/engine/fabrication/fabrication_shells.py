@@ -57,11 +57,9 @@ def close_offset(outer_vertices: np.ndarray, faces: np.ndarray, inner_vertices: 
                        labels.astype(np.int8))
 
 
-def face_shell(thickness_mm: float = 4.0, subdivide_faces: int | None = None, smoothing: int = 30) -> SkinSurface:
+def face_shell(thickness_mm: float = 4.0, smoothing: int = 30) -> SkinSurface:
     """The ICT neutral face closed into a skin of uniform thickness (inward along smoothed normals)."""
     face = trimesh.load(shared_data_dir() / "ict-face" / "neutral.obj", process=False, maintain_order=True)
-    if subdivide_faces is not None:
-        face = face.simplify_quadric_decimation(face_count=subdivide_faces)
     vertices = np.asarray(face.vertices, dtype=float)
     faces = np.asarray(face.faces, dtype=np.int64)
     normals = np.asarray(face.vertex_normals)

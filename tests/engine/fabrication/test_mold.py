@@ -68,3 +68,17 @@ def test_cli_refuses_non_manifold_tet_mesh(tmp_path, capsys):
     meshio.write(path, meshio.Mesh(points, [("tetra", tets)]))
     assert main(["mold", str(path), "--out", str(tmp_path / "m")]) == 2
     assert "skin" in capsys.readouterr().err
+
+
+def test_cli_refuses_untagged_mesh_and_empty_folder(cap_skin, tmp_path, capsys):
+    import meshio
+    from fabrication_shells import shell_tets
+
+    points, tets, _ = shell_tets(cap_skin, len(cap_skin.vertices_mm) // 2)
+    path = tmp_path / "untagged.vtu"
+    meshio.write(path, meshio.Mesh(points, [("tetra", tets)]))
+    assert main(["mold", str(path), "--out", str(tmp_path / "a")]) == 2
+    assert "node tags" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["mold", str(tmp_path / "empty"), "--out", str(tmp_path / "b")]) == 2
+    assert "no tetrahedral skin mesh" in capsys.readouterr().err

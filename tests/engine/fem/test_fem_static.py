@@ -201,3 +201,24 @@ def test_callback_can_cancel(bar_mesh):
             body, _uniaxial_constraints(bar_mesh.points_mm, 1.2), callback=lambda p: seen.append(p) or True
         )
     assert seen and seen[0].stage == "simulate"
+
+
+def test_predictor_and_chord_steps_reach_the_pure_newton_equilibrium_with_fewer_factorizations():
+    mesh = box_tet_mesh((24.0, 4.0, 4.0), (12, 2, 2))
+    X = mesh.points_mm
+    body = ElasticBody(mesh, NeoHookean(78_000.0, 0.47), density_kg_m3=1070.0, gravity_m_s2=[0, -9.81, 0])
+    end = np.flatnonzero(np.isclose(X[:, 0], 24.0))
+    transform = np.eye(4)
+    transform[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    transform[:3, 3] = X[end].mean(axis=0) - transform[:3, :3] @ X[end].mean(axis=0)
+    constraints = [
+        Dirichlet.displacement(np.flatnonzero(X[:, 0] == 0), [0, 0, 0]),
+        Dirichlet.transform(end, transform),
+    ]
+    fast = solve_static(body, constraints, load_steps=5)
+    pure = solve_static(body, constraints, load_steps=5, tolerances=NewtonTolerances(chord_below=0.0))
+    assert fast.converged and pure.converged
+    assert np.abs(fast.x_mm - pure.x_mm).max() <= 1e-7
+    assert fast.factorizations < pure.factorizations
+    # from the second step on, one factorization per step suffices
+    assert fast.factorizations <= 1 + 3 + (5 - 1)

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from hardware_gateway.app import create_app
-    from hardware_gateway.config import GatewaySettings
+    from hardware_gateway.config import DEVELOPMENT_TOKEN, GatewaySettings
 
     head_host, head_port = parse_host_port(args.head)
     overrides = {"head_host": head_host, "head_port": head_port}
@@ -59,6 +59,11 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
     app = create_app(settings)
+    if settings.effective_token() == DEVELOPMENT_TOKEN:  # development/demo mode without GATEWAY_TOKEN
+        print(
+            f"facecloning gateway: {settings.mode} mode, token {DEVELOPMENT_TOKEN} (loopback only)",
+            flush=True,
+        )
     print(
         f"facecloning gateway: http://{settings.host}:{settings.port} -> head {head_host}:{head_port}",
         flush=True,

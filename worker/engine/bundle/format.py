@@ -181,14 +181,16 @@ def load_bundle(root: str | Path) -> Bundle:
     check_no_self_intersections(outer, f"{outer_path.name} (skin.outer)")
     inner_path = mesh_path = None
     thickness = None
-    if "mesh" in skin:
-        skin_kind, mesh_path = "mesh", _file(root, skin["mesh"], "skin.mesh")
-    elif "inner" in skin:
+    # A ready mesh wins; the head surface (inner or thickness) may sit beside it and is then still used
+    # to map mesh nodes to the scan vertices they lie under.
+    if "inner" in skin:
         skin_kind, inner_path = "inner", _file(root, skin["inner"], "skin.inner")
     elif "thickness_mm" in skin:
         skin_kind, thickness = "thickness", _thickness(root, skin["thickness_mm"], outer)
-    else:
+    elif "mesh" not in skin:
         raise InputError(f"{PROJECT_FILE}: skin: needs one of 'inner', 'thickness_mm' or 'mesh'")
+    if "mesh" in skin:
+        skin_kind, mesh_path = "mesh", _file(root, skin["mesh"], "skin.mesh")
     target_edge = _number(skin, "target_edge_mm", "skin.", positive=True) if "target_edge_mm" in skin else 4.0
 
     material = _material(root, data.get("material"))

@@ -43,10 +43,10 @@ MAX_HEAD_DEPTH_MM = 80.0
 def inner_surface_vertices(bundle: Bundle) -> np.ndarray:
     """Inner (head-side) surface vertices (n, 3) mm in the outer's vertex order."""
     outer = bundle.outer
-    if bundle.skin_kind == "thickness":
+    if bundle.thickness_mm is not None:
         return offset_inward(outer, bundle.thickness_mm)
-    if bundle.skin_kind != "inner":
-        raise InputError("project.json: skin: the bundle holds a ready mesh; there is no inner surface")
+    if bundle.inner_path is None:
+        raise InputError("project.json: skin: the bundle holds only a ready mesh; there is no inner surface")
     head = load_surface(bundle.inner_path)
     if head.n_vertices == outer.n_vertices:
         return head.vertices_mm

@@ -212,7 +212,7 @@ def optimize_adjoint(
                 message, success = "projected gradient vanished", True
                 break
             accepted = False
-            for _ in range(8):
+            for _ in range(4):
                 hf = h[np.ix_(freev, freev)]
                 hf = hf + damping * np.diag(np.maximum(np.diag(hf), 1e-30))
                 step = np.zeros_like(z)
@@ -238,6 +238,7 @@ def optimize_adjoint(
                 message, success = "line search failed (no decrease possible)", _match(evals) < 1e-12
                 break
             dz = float(np.max(np.abs(trial - z)))
+            f_prev = f
             z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
             damping = max(damping / 10, tol.PENALTY_DAMPING_START)
             iteration += 1
@@ -249,6 +250,10 @@ def optimize_adjoint(
                    match_error_max_mm=row["match_error_max_mm"])
             if dz <= tol.OPTIMIZER_STEP_TOL * (1 + np.max(np.abs(z))):
                 message, success = "step below tolerance", True
+                break
+            if f_prev - f <= tol.OPTIMIZER_STALL_REL * f_prev:
+                # A local minimum with residual (a target outside the head's gamut): nothing to gain.
+                message, success = "objective stalled", True
                 break
         return DesignResult(z, f, iteration, success, message, [e["x"] for e in evals], record.rows,
                             time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")

@@ -18,18 +18,41 @@ import scipy.sparse.linalg as spla
 from . import tolerances as tol
 from .elastic import ElasticModel
 
+# From this many unknowns on, factor with the FEM package's SparseSPDSolver (MKL PARDISO Cholesky,
+# ~25x faster than SuperLU at face-mesh sizes); below it SuperLU's set-up cost is lower.
+PARDISO_MIN_DOFS = 3000
+
 
 class Factor:
-    """Sparse LU of a symmetric matrix (SuperLU in symmetric mode) with a `solve` for 1 or k RHS."""
+    """Factorization of a symmetric matrix with a `solve` for 1 or k right-hand sides.
+
+    Large SPD matrices go to the FEM's SparseSPDSolver (Cholesky); small ones, and large ones that
+    are not positive definite, to SuperLU in symmetric mode. Raises RuntimeError when singular.
+    """
 
     def __init__(self, matrix: sp.spmatrix):
+        self._spd = None
+        if matrix.shape[0] >= PARDISO_MIN_DOFS:
+            from worker.engine.fem import SparseSPDSolver
+            from worker.engine.fem.linear_solver import NotPositiveDefinite
+
+            solver = SparseSPDSolver()
+            try:
+                solver.factor(sp.csr_matrix(matrix))
+                self._spd = solver
+                return
+            except NotPositiveDefinite:
+                pass
         self._lu = spla.splu(
             sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
             options={"SymmetricMode": True},
         )
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        return self._lu.solve(np.asarray(rhs, dtype=np.float64))
+        rhs = np.asarray(rhs, dtype=np.float64)
+        if self._spd is not None:
+            return self._spd.solve(rhs)
+        return self._lu.solve(rhs)
 
 
 @dataclass
@@ -56,6 +79,8 @@ def _newton(model, rest, x, free, max_iter):
     g0 = np.linalg.norm(g)
     target = max(tol.EQUILIBRIUM_RESIDUAL_REL * g0, tol.EQUILIBRIUM_RESIDUAL_ABS_N)
     energy = model.energy_nmm(x, rest)
+    if not np.isfinite(energy):
+        return x, False, 0
     it = 0
     while np.linalg.norm(g) > target and it < max_iter:
         it += 1
@@ -93,6 +118,25 @@ def _newton(model, rest, x, free, max_iter):
     return x, bool(np.linalg.norm(g) <= target), it
 
 
+def _predict(model, rest, x, free, fixed_dofs, fixed_values):
+    """Move the prescribed nodes to their next load-step values and the free nodes by the linear
+    response -K_ff^-1 K_fD dx_D: far fewer Newton iterations, and no element inverted by a jump of
+    the boundary alone. Falls back to moving only the prescribed nodes if the prediction inverts."""
+    k = model.hessian(x, rest, project_psd=True)
+    jump = fixed_values - x.ravel()[fixed_dofs]
+    plain = x.copy()
+    plain.ravel()[fixed_dofs] = fixed_values
+    try:
+        kff = k[free][:, free]
+        dxf = -Factor(kff + sp.identity(kff.shape[0]) * (1e-10 * abs(kff.diagonal()).mean())).solve(
+            k[free][:, fixed_dofs] @ jump)
+    except RuntimeError:
+        return plain
+    predicted = plain.copy()
+    predicted.ravel()[free] += dxf
+    return predicted if np.isfinite(model.energy_nmm(predicted, rest)) else plain
+
+
 def solve_equilibrium(
     model: ElasticModel,
     rest_mm: np.ndarray,
@@ -119,8 +163,10 @@ def solve_equilibrium(
     while not ok and steps <= tol.EQUILIBRIUM_MAX_LOAD_STEPS:
         x = rest.copy()
         start = rest[fixed_nodes]
+        fixed_dofs = (3 * np.asarray(fixed_nodes)[:, None] + np.arange(3)).ravel()
         for s in range(1, steps + 1):
-            x[fixed_nodes] = start + (s / steps) * (fixed_positions_mm - start)
+            x = _predict(model, rest, x, free, fixed_dofs,
+                         (start + (s / steps) * (fixed_positions_mm - start)).ravel())
             x, ok, it = _newton(model, rest, x, free, tol.EQUILIBRIUM_MAX_NEWTON)
             total += it
             if not np.isfinite(model.energy_nmm(x, rest)):

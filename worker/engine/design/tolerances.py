@@ -17,6 +17,7 @@ EQUILIBRIUM_MAX_LOAD_STEPS = 32
 OPTIMIZER_MAX_ITERATIONS = 60
 OPTIMIZER_STEP_TOL = 1e-10          # relative step in the parameters below which we stop
 OPTIMIZER_OBJECTIVE_FLOOR_MM2 = 1e-18  # matching energy (mm^2) at which a zero-residual fit is done
+OPTIMIZER_STALL_REL = 1e-9          # relative decrease of the objective in one iteration that ends the run
 OPTIMIZER_GRADIENT_TOL = 1e-14      # projected-gradient infinity norm (objective units / parameter)
 LINE_SEARCH_SHRINK = 0.5
 LINE_SEARCH_MAX = 30

@@ -187,21 +187,17 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     # the front sweep's walls exactly (a projected outline is rounded, and nearly coincident walls
     # leave hair-thin fins that make the printed STL non-manifold).
     outline = _outline_loop(skin)
-    shelf_z = float(skin.vertices_mm[:, 2].min())
+    # A margin below the skin's back: a shelf through its lowest point would pinch the outer region
+    # to nothing there, and the core would touch itself (non-manifold once the STL is merged).
+    shelf_z = float(skin.vertices_mm[:, 2].min()) - tolerances.SHELF_MARGIN_MM
     shelf = _shelf_sweep(skin.vertices_mm[outline, :2], shelf_z, low - 1.0, high + 1.0, reach)
     ahead = front_region + shelf
     outside = (ahead ^ block) - cavity
     # The core from one subtraction of the union: subtracting the skin and the sweep one after the
-    # other leaves zero-thickness sheets where the sweep's base lies on the skin.
+    # other leaves zero-thickness sheets where the sweep's base lies on the skin. Pockets the front
+    # sweep does not reach (under an overhang that opens sideways, slits between steep faces) stay
+    # separate pieces of the core: loose inserts, counted in the core's `pieces`.
     core = block - (ahead + cavity)
-    # Pockets the front sweep does not reach (under an overhang open to the side, slits between
-    # steep faces) would be loose core pieces in front of the skin: they go to the outer parts, whose
-    # checks then say whether they release. The core is the piece holding the block's back.
-    pieces = core.decompose()
-    if len(pieces) > 1:
-        back = int(np.argmin([piece.bounding_box()[2] for piece in pieces]))
-        core = pieces[back]
-        outside = outside + m3d.Manifold.compose([p for k, p in enumerate(pieces) if k != back])
 
     directions = sector_directions(params.parts, params.side_tilt_deg)
     radius = _front_radius(skin, normals, centers, visible, directions, params)

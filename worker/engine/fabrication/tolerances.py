@@ -25,3 +25,4 @@ MAX_RAYS_PER_PART = 20000         # global (line-of-sight) demolding test sample
 SLIVER_AREA_MM2 = 2.5e-3
 SLIVER_VOLUME_MM3 = 1e-3         # pieces of a part smaller than this are Boolean debris, dropped
 SHEET_THICKNESS_MM = 1e-3        # a part thinner than this behind a cavity face is a Boolean sheet
+SHELF_MARGIN_MM = 1.0            # the shelf lies this far behind the skin's rearmost point

@@ -46,18 +46,30 @@ def select_region(region: dict[str, Any], candidate_ids: np.ndarray, candidate_m
 
 
 def select_link_nodes(links: Sequence[Any], inner_ids: np.ndarray, rim_ids: np.ndarray,
-                      points_mm: np.ndarray, scan_vertex: np.ndarray) -> dict[str, np.ndarray]:
+                      points_mm: np.ndarray, scan_vertex: np.ndarray,
+                      nearest_reference_mm: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Node ids per link name. links: LinkSpec-like objects (name, kind, region). inner_ids / rim_ids:
     candidate node ids on the head surface and on the rim walls (rim nodes only for regions with
     include_rim). scan_vertex: (n_points,) the scan vertex each point lies under (`scan_vertex_under`).
-    A node claimed by an earlier link is not given to a later one. Raises InputError naming the link
-    when it selects no node."""
+    A node claimed by an earlier link is not given to a later one.
+
+    nearest_reference_mm: for tet meshes coarser than a small link (no node lies under its scan
+    vertices), the per-scan-vertex reference points (outer then inner, as in `scan_vertex_under`);
+    the link then takes the free candidate nodes nearest to its region (within 1.5x the nearest).
+    Raises InputError naming the link when it selects no node."""
     taken = np.zeros(len(points_mm), dtype=bool)
     selected: dict[str, np.ndarray] = {}
     for index, link in enumerate(links):
         candidates = np.union1d(inner_ids, rim_ids) if link.region.get("include_rim") else inner_ids
         candidates = candidates[~taken[candidates]]
         nodes = select_region(link.region, candidates, points_mm[candidates], scan_vertex[candidates])
+        if nodes.size == 0 and nearest_reference_mm is not None and "scan_vertices" in link.region \
+                and candidates.size:
+            n = len(nearest_reference_mm) // 2
+            region = np.asarray(link.region["scan_vertices"])
+            anchors = nearest_reference_mm[np.concatenate([region, region + n])]
+            distance, _ = cKDTree(anchors).query(points_mm[candidates])
+            nodes = candidates[distance <= 1.5 * distance.min()]
         if nodes.size == 0:
             raise InputError(f"project.json: head.links[{index}] ({link.name}): region selects no "
                              "inner-surface node")

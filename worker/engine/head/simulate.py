@@ -70,10 +70,12 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
         declared={link.name: link.actuators for link in moving if link.actuators})
     from worker.engine.bundle.meshing import inner_surface_vertices
 
-    inner_surface = None if bundle.skin_kind == "mesh" else inner_surface_vertices(bundle)
+    has_head = bundle.inner_path is not None or bundle.thickness_mm is not None
+    inner_surface = inner_surface_vertices(bundle) if has_head else None
     scan_vertex = scan_vertex_under(mesh.points_mm, bundle.outer.vertices_mm, inner_surface)
+    reference = None if inner_surface is None else np.concatenate([bundle.outer.vertices_mm, inner_surface])
     link_nodes = select_link_nodes(bundle.links, np.flatnonzero(mesh.inner), np.flatnonzero(mesh.rim),
-                                   mesh.points_mm, scan_vertex)
+                                   mesh.points_mm, scan_vertex, nearest_reference_mm=reference)
     material = NeoHookean(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
     body = ElasticBody(TetMesh(mesh.points_mm, mesh.tets), material)
     embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)
