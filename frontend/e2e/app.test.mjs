@@ -239,7 +239,31 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
   });
 
   await t.test('cancels a running job', async () => {
+    // A run long enough that it cannot finish before the cancel lands, even on an idle machine:
+    // the same bar, ramped over thousands of load steps.
+    const barProblem = JSON.parse(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'problem.json'), 'utf8'));
+    barProblem.load_steps = 5000;
+    const longProblem = zipSync({
+      'problem.json': strToU8(JSON.stringify(barProblem)),
+      'bar.vtu': new Uint8Array(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'bar.vtu'))),
+    });
+    await page.click('.tabs a[href$="/files"]');
+    await page.waitForSelector('[data-testid=dropzone]');
+    await page.selectOption('#upload-kind', 'problem');
+    await dropFile('bar-long-problem.zip', longProblem, 'application/zip');
+    await uploaded('bar-long-problem.zip', 60000);
+    await page.selectOption('#upload-kind', 'auto');
+    const longId = await page.evaluate(async () => {
+      const app = window.facecloning;
+      const files = await app.api.listFiles(app.project.id);
+      return files.find((f) => f.name === 'bar-long-problem.zip').id;
+    });
+    await page.click('.tabs a[href$="/jobs"]');
+    await page.waitForSelector('#job-kind');
     await page.selectOption('#job-kind', 'simulate');
+    const params = JSON.parse(await page.inputValue('#job-params'));
+    params.problem = longId;
+    await page.fill('#job-params', JSON.stringify(params));
     await page.click('form button[type=submit]');
     await page.waitForFunction(() => document.querySelector('[data-testid=job-state]')?.textContent === 'running', null, { timeout: JOB_TIMEOUT_MS });
     await page.click('[data-testid=cancel-job]');
@@ -270,8 +294,8 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     await shot('09-error-map');
   });
 
-  await t.test('uploads the demo bundle (`facecloning demo build`) and sees its surfaces and thickness map at once', async (st) => {
-    if (!stack.hasCommand('demo')) { st.skip('`facecloning demo build` does not exist in this build yet'); return; }
+  await t.test('uploads the demo bundle (`facecloning demo build`) and sees its surfaces and thickness map at once', async () => {
+    assert.ok(stack.hasCommand('demo'), '`facecloning demo build` is missing');
     const demoDir = path.join(stack.dir, 'demo-bundle');
     stack.cli(['demo', 'build', '--out', demoDir], 300000);
     projectJson = JSON.parse(fs.readFileSync(path.join(demoDir, 'project.json'), 'utf8'));
@@ -307,11 +331,11 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     await shot('11-thickness-map');
   });
 
-  await t.test('simulates an expression of the demo head (simulate-pose) and views its error against the target', async (st) => {
-    // simulate-pose meshes the demo skin with fTetWild at the bundle's 4.5 mm edges: minutes of CPU on
-    // two cores, past this suite's budget, and a coarser mesh no longer covers the scan.
-    if (!process.env.FACECLONING_E2E_POSE) { st.skip('slow (fTetWild meshing of the demo skin): run with FACECLONING_E2E_POSE=1'); return; }
-    if (!projectJson) { st.skip('no demo bundle in this build'); return; }
+  // simulate-pose meshes the demo skin with fTetWild at the bundle's 4.5 mm edges: minutes of CPU on two
+  // cores, past this suite's budget, and a coarser mesh no longer covers the scan. So this step is an
+  // opt-in long run (FACECLONING_E2E_POSE=1), not part of `make test`, and is not registered otherwise.
+  if (process.env.FACECLONING_E2E_POSE) await t.test('simulates an expression of the demo head (simulate-pose) and views its error against the target', async () => {
+    assert.ok(projectJson, 'the demo bundle step did not run');
     await page.click('.tabs a[href$="/jobs"]');
     await page.waitForSelector('#job-kind');
     await page.selectOption('#job-kind', 'simulate-pose');
@@ -335,8 +359,8 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     await shot('14-pose-side-by-side');
   });
 
-  await t.test('moves an actuator slider by keyboard (actuators from the bundle\'s head)', async (st) => {
-    if (!projectJson) { st.skip('no demo bundle in this build (see the step above), so no head definition'); return; }
+  await t.test('moves an actuator slider by keyboard (actuators from the bundle\'s head)', async () => {
+    assert.ok(projectJson, 'no demo bundle (see the step above), so no head definition');
     await page.click('.tabs a[href$="/actuation"]');
     await page.waitForSelector('[data-testid=actuators]');
     const names = await page.$$eval('input[type=range][data-actuator]', (els) => els.map((e) => e.dataset.actuator));
@@ -351,17 +375,15 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     await shot('15-actuation');
   });
 
-  await t.test('sends the pose to the head through the gateway, sees the actual position, e-stops it', async (st) => {
-    if (!projectJson) { st.skip('no demo bundle in this build, so no actuation panel'); return; }
-    if (!stack.gatewayUrl) { st.skip('the gateway commands are not in this build'); return; }
+  await t.test('sends the pose to the head through the gateway, sees the actual position, e-stops it', async () => {
+    assert.ok(projectJson, 'no demo bundle, so no actuation panel');
+    assert.ok(stack.gatewayUrl, 'the gateway did not start');
     const preflight = await fetch(`${stack.gatewayUrl}/api/pose`, {
       method: 'OPTIONS',
       headers: { Origin: stack.url, 'Access-Control-Request-Method': 'PUT', 'Access-Control-Request-Headers': 'authorization,content-type' },
     });
-    if (preflight.headers.get('access-control-allow-origin') !== stack.url) {
-      st.skip(`the gateway does not allow the app's origin (CORS preflight ${preflight.status}); the browser cannot call it`);
-      return;
-    }
+    assert.equal(preflight.headers.get('access-control-allow-origin'), stack.url,
+      `the gateway does not allow the app's origin (CORS preflight ${preflight.status}); the browser cannot call it`);
     const moved = Number(await page.inputValue('input[type=range][data-actuator=jaw_open]'));
     await page.fill('#gateway-url', stack.gatewayUrl);
     await page.fill('#gateway-token', stack.gatewayToken);

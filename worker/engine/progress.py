@@ -8,8 +8,9 @@ database and how a cancel from the API reaches the numerical loop (SciPy's callb
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Optional
+from typing import Any
 
 from .errors import Cancelled
 
@@ -20,11 +21,11 @@ class Progress:
 
     stage: str
     iteration: int = 0
-    total: Optional[int] = None
-    objective: Optional[float] = None
-    residual_norm_n: Optional[float] = None
-    match_error_mean_mm: Optional[float] = None
-    match_error_max_mm: Optional[float] = None
+    total: int | None = None
+    objective: float | None = None
+    residual_norm_n: float | None = None
+    match_error_mean_mm: float | None = None
+    match_error_max_mm: float | None = None
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -32,7 +33,7 @@ class Progress:
         return asdict(self)
 
 
-ProgressCallback = Callable[[Progress], Optional[bool]]
+ProgressCallback = Callable[[Progress], bool | None]
 
 
 def report(callback: ProgressCallback | None, stage: str, **fields: Any) -> None:

@@ -197,7 +197,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             "n_nodes": pm.mesh.n_nodes, "n_tets": pm.mesh.n_tets, "workers": workers, "poses": pose_rows,
         }
         if field is not None:
-            thickness = field.thickness_mm(alpha)
+            # Inner nodes on the rim edge also carry the outer tag (zero gap): not skin thickness.
+            thickness = field.thickness_mm(alpha)[~pm.mesh.outer[field.inner_nodes]]
             change = np.linalg.norm(rest - rest0, axis=1)
             summary["thickness"] = {"alpha": [float(a) for a in alpha],
                                     "min_thickness_mm": float(thickness.min()),

@@ -1,0 +1,44 @@
+"""`optimize_bundle` on the coarse demo bundle: the actuation fit lowers every selected expression's error
+from its hand-set actuation, keeps p_act within the actuators' ranges, writes the promised files, and the
+bad settings are refused with InputError."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from worker.engine.design import optimize_bundle
+from worker.engine.errors import InputError
+
+POSES = ["jaw_open", "smile"]
+
+
+@pytest.mark.slow
+def test_actuation_fit_on_demo(meshed_bundle, tmp_path):
+    summary = optimize_bundle(meshed_bundle, tmp_path, what="actuation", poses=POSES, max_iterations=8)
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["method"] == "adjoint" and [p["name"] for p in result["poses"]] == POSES
+    project = json.loads((meshed_bundle / "project.json").read_text())
+    ranges = {a["name"]: (a["min"], a["max"]) for a in project["head"]["actuators"]}
+    for pose in summary["poses"]:
+        assert pose["error_mm_after"]["mean"] < pose["error_mm_before"]["mean"]
+        for name, value in pose["actuation"].items():
+            assert ranges[name][0] - 1e-9 <= value <= ranges[name][1] + 1e-9
+        assert (tmp_path / "poses" / f"{pose['name']}.ply").stat().st_size > 0
+    assert (tmp_path / "optimized_skin.vtu").exists() and (tmp_path / "inner_surface.stl").exists()
+    assert (tmp_path / "convergence_actuation.json").exists()
+
+
+def test_bad_settings(meshed_bundle, tmp_path):
+    with pytest.raises(InputError, match="no target named"):
+        optimize_bundle(meshed_bundle, tmp_path, poses=["no_such_expression"])
+    with pytest.raises(InputError, match="unknown method"):
+        optimize_bundle(meshed_bundle, tmp_path, method="newton")
+    bundle = shutil.copytree(meshed_bundle, tmp_path / "b")
+    project = json.loads((bundle / "project.json").read_text())
+    project["design"]["min_thickness_mm"] = 500.0
+    (bundle / "project.json").write_text(json.dumps(project))
+    with pytest.raises(InputError, match="above the available gap"):
+        optimize_bundle(bundle, tmp_path / "o", what="thickness", poses=POSES[:1])
