@@ -21,6 +21,10 @@ from worker.tasks.kinds import JobKind, MeshParams, _run_mesh, _single
 
 pytestmark = pytest.mark.integration
 
+# Poses that run for seconds even on an idle machine, so that a poll sees a pose mid-run (progress is
+# written at most every 0.2 s) before the job ends: ramped over many load steps.
+LONG_POSE = {"divisions": (16, 4, 4), "load_steps": 120}
+
 
 def submit(client: httpx.Client, poses: int, divisions=(8, 2, 2), load_steps=4) -> dict:  # type: ignore[no-untyped-def]
     project = client.post("/api/projects", json={"name": "bar"}).json()
@@ -142,7 +146,7 @@ def test_job_streams_progress_and_yields_artifacts(stack: Stack, user: httpx.Cli
 
 
 def test_cancel_stops_a_running_job(stack: Stack, user: httpx.Client) -> None:
-    job = submit(user, poses=6, divisions=(16, 4, 4), load_steps=8)
+    job = submit(user, poses=6, **LONG_POSE)
     wait_for(lambda: job_state(user, job["id"])["progress"]["iteration"] > 0, 60, "the job to make progress")
     asked = time.monotonic()
     response = user.post(f"/api/jobs/{job['id']}/cancel")
@@ -156,7 +160,7 @@ def test_cancel_stops_a_running_job(stack: Stack, user: httpx.Client) -> None:
 
 def test_worker_killed_mid_job_resumes_from_checkpoint(stack: Stack, user: httpx.Client) -> None:
     poses = 3
-    job = submit(user, poses=poses, divisions=(16, 4, 4), load_steps=6)
+    job = submit(user, poses=poses, **LONG_POSE)
     wait_for(
         lambda: (
             (j := job_state(user, job["id"]))["steps_done"] >= 1
@@ -185,7 +189,7 @@ def test_worker_killed_mid_job_resumes_from_checkpoint(stack: Stack, user: httpx
 
 def test_redis_restart_mid_job(stack: Stack, user: httpx.Client) -> None:
     poses = 3
-    job = submit(user, poses=poses, divisions=(16, 4, 4), load_steps=6)
+    job = submit(user, poses=poses, **LONG_POSE)
     wait_for(lambda: job_state(user, job["id"])["progress"]["iteration"] > 0, 60, "the job to make progress")
     stack.redis.restart()
     final = wait_state(user, job["id"], ("succeeded", "failed", "cancelled"), timeout_s=120)
