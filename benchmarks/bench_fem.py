@@ -125,17 +125,22 @@ def run_case(shape: str, size: str, peer_max_tets: int) -> dict:
             for i, c in enumerate(constraints)
         }
         started = time.perf_counter()
-        u_peer, info = sfepy_peer().solve_with_sfepy(
-            X,
-            mesh.tets,
-            MATERIAL.shear_modulus_mpa,
-            MATERIAL.bulk_modulus_mpa,
-            peer,
-            LOAD_STEPS,
-            linear_solver="ls.pypardiso",
-            eps_a=1e-10,
-            eps_r=1e-8,
-        )
+        try:
+            u_peer, info = sfepy_peer().solve_with_sfepy(
+                X,
+                mesh.tets,
+                MATERIAL.shear_modulus_mpa,
+                MATERIAL.bulk_modulus_mpa,
+                peer,
+                LOAD_STEPS,
+                linear_solver="ls.pypardiso",
+                eps_a=1e-10,
+                eps_r=1e-8,
+            )
+        except ValueError as error:  # sfepy's "warp violation!": its line search inverted an element
+            row["sfepy_failed"] = str(error)
+            print(f"{shape} {size}: sfepy failed: {error}")
+            return row
         row["sfepy_total_s"] = time.perf_counter() - started
         row["sfepy_newton_iterations"] = info["newton_iterations"]
         row["sfepy_over_ours"] = row["sfepy_total_s"] / total
