@@ -1,4 +1,5 @@
-"""Fixtures of the head tests (see demo_skin.py)."""
+"""Demo-skin fixtures shared by the bundle, head, demo and design tests (see demo/demo_skin.py): the
+demo bundle, its coarse tet mesh (cached across runs) and the bundle with that mesh in place."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "demo"))
+sys.path.insert(0, str(Path(__file__).parent / "demo"))
 import demo_skin  # noqa: E402
 
 
