@@ -136,6 +136,7 @@ def run_case(shape: str, size: str, peer_max_tets: int) -> dict:
                 linear_solver="ls.pypardiso",
                 eps_a=1e-10,
                 eps_r=1e-8,
+                continuation=True,
             )
         except ValueError as error:  # sfepy's "warp violation!": its line search inverted an element
             row["sfepy_failed"] = str(error)

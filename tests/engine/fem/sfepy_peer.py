@@ -24,10 +24,17 @@ def solve_with_sfepy(
     linear_solver: str = "ls.scipy_direct",
     eps_a: float = 1e-11,
     eps_r: float | None = None,
+    continuation: bool = False,
 ) -> tuple[np.ndarray, dict]:
     """Displacements (n, 3) mm. constrained: name -> (node indices, f(t, rest_coords (k,3)) -> (k,3)
     displacements). eps_r: also stop at this residual relative to each step's first (sfepy's
-    eps_mode "or", the rule solve_static uses). Returns (u, {"newton_iterations": int})."""
+    eps_mode "or", the rule solve_static uses). continuation: start each load step from a
+    predicted state instead of the last equilibrium with only the constrained nodes moved — the
+    first from sfepy's own small-strain linear-elastic solution of that step (`dw_lin_elastic`, the
+    neo-Hookean tangent at rest), later ones by linear extrapolation of the last two equilibria.
+    Without it a step whose constrained nodes jump across thin elements starts Newton in a
+    boundary layer that sfepy's residual line search crawls out of (at 60k tets it ends in "warp
+    violation!"). Returns (u, {"newton_iterations": int, "load_steps": int})."""
     from sfepy.base.base import IndexedStruct
     from sfepy.discrete import (
         Equation,
@@ -93,25 +100,69 @@ def solve_with_sfepy(
         status=status,
     )
     problem.set_solver(newton)
-    state = None
-    iterations = 0
-    for step in range(1, load_steps + 1):
-        t = step / load_steps
+
+    def conditions_at(t: float, tag: str) -> Conditions:
         conditions = []
         for name, (_nodes, displacement_at) in constrained.items():
             value = Function(
-                f"value_{name}_{step}", lambda ts, coors, t=t, f=displacement_at, **kwargs: f(t, coors)
+                f"value_{name}_{tag}", lambda ts, coors, t=t, f=displacement_at, **kwargs: f(t, coors)
             )
             conditions.append(EssentialBC(f"bc_{name}", regions[name], {"u.all": value}))
-        problem.set_bcs(ebcs=Conditions(conditions))
-        variables = problem.solve(state0=state, save_results=False, verbose=False)
+        return Conditions(conditions)
+
+    linear = None
+    if continuation:
+        lam = bulk_modulus_mpa - 2.0 * shear_modulus_mpa / 3.0
+        from sfepy.mechanics.matcoefs import stiffness_from_lame
+
+        elastic = Material("e", D=stiffness_from_lame(3, lam=lam, mu=shear_modulus_mpa))
+        linear = Problem(
+            "peer_linear",
+            equations=Equations(
+                [
+                    Equation(
+                        "small_strain",
+                        Term.new("dw_lin_elastic(e.D, v, u)", integral, omega, e=elastic, v=v, u=u),
+                    )
+                ]
+            ),
+        )
+        linear.set_solver(
+            Solver.any_from_conf(
+                _conf(
+                    {
+                        "name": "newton_linear",
+                        "kind": "nls.newton",
+                        "i_max": 1,
+                        "eps_a": 1e-30,
+                        "is_linear": True,
+                    }
+                ),
+                lin_solver=Solver.any_from_conf(_conf({"name": "ls_linear", "kind": linear_solver})),
+                status=IndexedStruct(),
+            )
+        )
+    state, previous = None, None
+    iterations = 0
+    for step in range(1, load_steps + 1):
+        t = step / load_steps
+        start = state
+        if linear is not None and state is None:
+            linear.set_bcs(ebcs=conditions_at(t, f"lin{step}"))
+            start = linear.solve(save_results=False, verbose=False)()
+        elif linear is not None and previous is not None:
+            start = 2.0 * state - previous
+        elif linear is not None:
+            start = 2.0 * state  # the equilibrium before the first step is the rest state, u = 0
+        problem.set_bcs(ebcs=conditions_at(t, str(step)))
+        variables = problem.solve(state0=start, save_results=False, verbose=False)
         iterations += int(status.nls_status.n_iter if hasattr(status, "nls_status") else status.n_iter)
-        state = variables()
+        previous, state = state, variables()
     displacement = variables.get_state_parts()["u"].reshape(-1, 3)
     order = _dof_node_order(field, points_mm)
     out = np.empty_like(displacement)
     out[order] = displacement
-    return out, {"newton_iterations": iterations}
+    return out, {"newton_iterations": iterations, "load_steps": load_steps}
 
 
 def _conf(entries: dict):

@@ -141,11 +141,12 @@ def test_reactions_balance_gravity():
 
 
 def test_projection_and_identity_shift_reach_the_same_equilibrium(bar_mesh):
-    # nearly incompressible and stretched 50 %: some Newton tangents are indefinite here
+    # nearly incompressible and stretched 50 % in two load steps: some Newton tangents are
+    # indefinite here (with four steps the second-order predictor keeps every tangent definite)
     body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.49))
     constraints = _uniaxial_constraints(bar_mesh.points_mm, 1.5)
     results = {
-        fix: solve_static(body, constraints, load_steps=4, definiteness_fix=fix)
+        fix: solve_static(body, constraints, load_steps=2, definiteness_fix=fix)
         for fix in ("project", "shift")
     }
     assert all(r.converged for r in results.values())
