@@ -104,7 +104,10 @@ def test_rigid_positions_give_a_rigid_stress_free_solution(bar_mesh):
     moved = X @ rotation.T + np.array([10.0, -4.0, 7.0])
     ends = [np.flatnonzero(np.isclose(X[:, 0], 0.0)), np.flatnonzero(np.isclose(X[:, 0], LENGTH))]
     constraints = [Dirichlet.positions(nodes, moved[nodes]) for nodes in ends]
-    result = solve_static(body, constraints, load_steps=3)
+    # solved far below the default 1e-8 relative residual, so that the rigid solution itself, not
+    # the stopping rule, is what the 1e-9 mm check measures
+    tight = NewtonTolerances(relative_residual=1e-12)
+    result = solve_static(body, constraints, load_steps=3, tolerances=tight)
     assert result.converged
     assert np.abs(result.x_mm - moved).max() <= 1e-9
     assert abs(result.energy_j) <= 1e-15 and np.abs(result.reaction_forces_n).max() <= 1e-10
