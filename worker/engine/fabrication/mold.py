@@ -5,10 +5,11 @@ frame where z is the front axis f (the area-weighted mean normal of the skin's o
 points up:
 
 1. Front region. Every outer or rim triangle that faces +z (by at least the draft) and sees the front
-   unobstructed is swept along +z out of the block; outside the skin's outline (the border loop of its
-   outer surface) the front region starts at a shelf plane at the skin's back. Everything else that is
-   in the block and not skin is the core, pulled back along -z: it holds the inner surface, the eye
-   and mouth openings and the shelf on which the outer parts sit.
+   unobstructed is swept along +z out of the block (one fan per vertex, near-vertical faces peeled off
+   its outline); outside that patch's outline the front region starts at a shelf plane at the skin's
+   back, except in the column under rim faces that see the back. Everything else that is in the block
+   and not skin is the core, pulled back along -z: it holds the inner surface, the eye and mouth
+   openings and the shelf on which the outer parts sit.
 2. Outer parts. The front region is cut by a cylinder around the front axis and by planes through it:
    inside the cylinder one part pulls along +z; around it N-1 sectors each pull along their bisector
    tilted from z by `side_tilt_deg`. The cylinder is just wide enough that every cavity face outside it
@@ -32,7 +33,7 @@ from worker.engine.errors import InputError
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
-from .skin import INNER, OUTER, SkinSurface, check_watertight
+from .skin import INNER, OUTER, RIM, SkinSurface, check_watertight
 from .solids import box, cylinder_between, frustum, prism_union, run_id, sweep, to_arrays, to_manifold
 from .visibility import blocked
 
@@ -169,12 +170,13 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     high = skin.vertices_mm.max(axis=0) + params.wall_mm
     block = box(low, high)
     reach = 2.0 * float(np.linalg.norm(high - low))
-    normals, _ = skin.face_normals()
+    normals, areas = skin.face_normals()
     centers = skin.vertices_mm[skin.faces].mean(axis=1)
     minimum = np.sin(np.radians(params.draft_tolerance_deg))
     z = np.array([0.0, 0.0, 1.0])
     facing = (normals @ z >= minimum) & (skin.labels != INNER)
-    visible = facing & _unobstructed(skin, normals, facing, z)
+    visible = _without_bowties(skin.faces, facing & _unobstructed(skin, normals, facing, z), areas)
+    visible = _without_steep_edge(skin.faces, visible, normals @ z, areas, skin.vertices_mm)
     if not visible.any():
         raise InputError("mold: no part of the skin faces its front axis")
     # The sweep's base coincides with the skin, so a Boolean may take a cavity face from either solid;
@@ -182,16 +184,25 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     front_region, one_piece = _sweep_cell(skin.vertices_mm, skin.faces[visible], z, reach)
     # Prisms (the fallback) carry no such tags; then the cavity faces are the skin's alone.
     base_tag = (run_id(front_region), int(visible.sum())) if one_piece else (None, 0)
-    # Shelf: outside the skin's outline the outer parts reach down to a plane at the skin's back.
-    # The outline is the outer surface's border loop itself, not a projection: its walls must meet
-    # the front sweep's walls exactly (a projected outline is rounded, and nearly coincident walls
-    # leave hair-thin fins that make the printed STL non-manifold).
-    outline = _outline_loop(skin)
+    # Shelf: outside the swept patch's outline the outer parts reach down to a plane at the skin's
+    # back. The outline is the patch's own border loop, so the shelf's walls are the front sweep's
+    # walls exactly. (The outer surface's border would leave, wherever a band of near-vertical faces
+    # too steep to sweep runs along it, a hair-thin column over that band rising to the top of the
+    # block, pinched to nothing where the band crosses the wall: non-manifold once merged.)
+    outline = _largest_loop(skin.faces[visible], skin.vertices_mm)
     # A margin below the skin's back: a shelf through its lowest point would pinch the outer region
     # to nothing there, and the core would touch itself (non-manifold once the STL is merged).
     shelf_z = float(skin.vertices_mm[:, 2].min()) - tolerances.SHELF_MARGIN_MM
     shelf = _shelf_sweep(skin.vertices_mm[outline, :2], shelf_z, low - 1.0, high + 1.0, reach)
+    # Under the rim (the closing surface at the skin's edge, facing back) the shelf would hold the
+    # skin from behind: that column is the core's, swept back from the rim faces that see the back.
+    backing = (skin.labels == RIM) & (normals @ z <= -minimum)
+    backing = _without_bowties(skin.faces, backing & _unobstructed(skin, normals, backing, -z), areas)
     ahead = front_region + shelf
+    if backing.any():
+        # Carved from the union: carved from the shelf alone, the carve's walls (where they lie on
+        # the shelf's) leave a sheet of no thickness between the shelf and the front sweep.
+        ahead = ahead - _sweep_cell(skin.vertices_mm, skin.faces[backing], -z, reach)[0]
     outside = (ahead ^ block) - cavity
     # The core from one subtraction of the union: subtracting the skin and the sweep one after the
     # other leaves zero-thickness sheets where the sweep's base lies on the skin. Pockets the front
@@ -247,6 +258,82 @@ def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray,
     return result
 
 
+def _without_bowties(faces: np.ndarray, mask: np.ndarray, areas: np.ndarray) -> np.ndarray:
+    """The patch `mask` less the smaller fans at every vertex where the patch touches itself.
+
+    Visibility is judged per triangle, so two swept fans may meet at a single vertex with unswept
+    skin between them. Their sweeps then touch along a line through that vertex, and so do the core
+    pieces between them: every solid there is pinched (non-manifold once an STL reader merges
+    vertices). Keeping one fan per vertex leaves the line to one front wedge and one core wedge.
+    """
+    mask = mask.copy()
+    for _ in range(100):  # each pass removes triangles; a handful of passes settle any patch
+        rows = np.flatnonzero(mask)
+        patch = faces[rows]
+        directed = patch[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        undirected = np.sort(directed, axis=1)
+        _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
+        border = directed[counts[inverse.ravel()] == 1]
+        starts, outgoing = np.unique(border[:, 0], return_counts=True)
+        pinched = starts[outgoing > 1]
+        if len(pinched) == 0:
+            return mask
+        for vertex in pinched:
+            around = rows[(patch == vertex).any(axis=1)]
+            fans = _fans_at(faces, around, int(vertex))
+            keep = max(fans, key=lambda fan: float(areas[fan].sum()))
+            for fan in fans:
+                if fan is not keep:
+                    mask[fan] = False
+    raise InputError("mold: the visible part of the skin could not be made a manifold patch")
+
+
+def _without_steep_edge(faces: np.ndarray, mask: np.ndarray, facing: np.ndarray, areas: np.ndarray,
+                        vertices_mm: np.ndarray) -> np.ndarray:
+    """The patch less the near-vertical faces along its outline, peeled until its outline is clear.
+
+    The shelf's wall rises vertically from the patch's outline; a swept face there that is nearly
+    vertical meets it (and the front sweep's own wall) in a wedge of a degree or so, and Booleans
+    over such wedges leave shards of no thickness. Peeled faces fall to the shelf, whose sector parts
+    release them sideways.
+    """
+    mask = mask.copy()
+    steep = facing < np.sin(np.radians(tolerances.OUTLINE_MIN_FACING_DEG))
+    for _ in range(1000):  # each pass peels one ring of faces off a steep band
+        if not mask.any():
+            return mask
+        on_outline = np.isin(faces, _largest_loop(faces[mask], vertices_mm)).any(axis=1)
+        peel = mask & steep & on_outline
+        if not peel.any():
+            return mask
+        mask = _without_bowties(faces, mask & ~peel, areas)
+    raise InputError("mold: could not clear the swept patch's outline of near-vertical faces")
+
+
+def _fans_at(faces: np.ndarray, around: np.ndarray, vertex: int) -> list[np.ndarray]:
+    """Triangles `around` a vertex grouped into fans (joined through edges at that vertex)."""
+    group = {int(t): int(t) for t in around}
+
+    def root(t: int) -> int:
+        while group[t] != t:
+            t = group[t]
+        return t
+
+    seen: dict[int, int] = {}
+    for t in around:
+        for other in faces[t]:
+            if other == vertex:
+                continue
+            if int(other) in seen:
+                group[root(int(t))] = root(seen[int(other)])
+            else:
+                seen[int(other)] = int(t)
+    fans: dict[int, list[int]] = {}
+    for t in around:
+        fans.setdefault(root(int(t)), []).append(int(t))
+    return [np.array(fan) for fan in fans.values()]
+
+
 def _without_slivers(solid: m3d.Manifold) -> m3d.Manifold:
     """Drop zero-volume pieces: where two cutting surfaces coincide with the skin, Booleans may leave
     sheets of no thickness behind (symbolic perturbation keeps them); nothing can be printed there."""
@@ -257,15 +344,14 @@ def _without_slivers(solid: m3d.Manifold) -> m3d.Manifold:
     return m3d.Manifold.compose(keep) if keep else solid
 
 
-def _outline_loop(skin: SkinSurface) -> np.ndarray:
-    """Vertex indices of the outer surface's border loop enclosing the largest area seen along z."""
-    outer = skin.faces[skin.labels == OUTER]
-    directed = outer[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+def _largest_loop(faces: np.ndarray, vertices_mm: np.ndarray) -> np.ndarray:
+    """Vertex indices of the patch's border loop enclosing the largest area seen along z."""
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     undirected = np.sort(directed, axis=1)
     _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
     border = directed[counts[inverse.ravel()] == 1]
     if len(border) == 0:
-        raise InputError("skin's outer surface has no border (is it labelled?)")
+        raise InputError("mold: the swept part of the skin has no border")
     following = dict(zip(border[:, 0].tolist(), border[:, 1].tolist(), strict=False))
     loops, seen = [], set()
     for start in following:
@@ -277,7 +363,7 @@ def _outline_loop(skin: SkinSurface) -> np.ndarray:
             loop.append(vertex)
             vertex = following[vertex]
         loops.append(np.array(loop))
-    areas = [abs(_signed_area(skin.vertices_mm[loop, :2])) for loop in loops]
+    areas = [abs(_signed_area(vertices_mm[loop, :2])) for loop in loops]
     return loops[int(np.argmax(areas))]
 
 

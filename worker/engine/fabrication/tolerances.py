@@ -25,4 +25,9 @@ MAX_RAYS_PER_PART = 20000         # global (line-of-sight) demolding test sample
 SLIVER_AREA_MM2 = 2.5e-3
 SLIVER_VOLUME_MM3 = 1e-3         # pieces of a part smaller than this are Boolean debris, dropped
 SHEET_THICKNESS_MM = 1e-3        # a part thinner than this behind a cavity face is a Boolean sheet
+# Swept faces along the front patch's outline must face the front by at least this (see mold.py).
+OUTLINE_MIN_FACING_DEG = 10.0
 SHELF_MARGIN_MM = 1.0            # the shelf lies this far behind the skin's rearmost point
+# Where the tet mesh's boundary touches itself (a slit closed by the mesher), each sheet's copy of the
+# shared nodes moves this far into its own side: far above Boolean precision, far below a printer's.
+PINCH_OPEN_MM = 0.01
