@@ -36,6 +36,10 @@ def test_bad_settings(meshed_bundle, tmp_path):
         optimize_bundle(meshed_bundle, tmp_path, poses=["no_such_expression"])
     with pytest.raises(InputError, match="unknown method"):
         optimize_bundle(meshed_bundle, tmp_path, method="newton")
+    with pytest.raises(InputError, match="pose selection chooses a thickness set"):
+        optimize_bundle(meshed_bundle, tmp_path, what="actuation", select_poses=1)
+    with pytest.raises(InputError, match="cannot select 3 poses from 2 candidate targets"):
+        optimize_bundle(meshed_bundle, tmp_path, what="thickness", poses=POSES, select_poses=3)
     bundle = shutil.copytree(meshed_bundle, tmp_path / "b")
     project = json.loads((bundle / "project.json").read_text())
     project["design"]["min_thickness_mm"] = 500.0

@@ -19,6 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--what", default="both", choices=["actuation", "thickness", "both"])
     parser.add_argument("--poses", default=None,
                         help="comma-separated target names (the thickness set; default: all targets)")
+    parser.add_argument("--select-poses", type=int, default=None, metavar="K",
+                        help="optimize the thickness on the K most informative of the --poses targets")
     parser.add_argument("--workers", type=int, default=1, help="worker processes for per-pose work")
     parser.add_argument("--max-iterations", type=int, default=None)
     parser.add_argument("--checkpoint-dir", default=None, help="save state here and resume from it")
@@ -37,10 +39,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--poses names no target")
     summary = optimize_bundle(args.bundle, args.out, method=args.method, what=args.what, poses=poses,
                               workers=args.workers, checkpoint_dir=args.checkpoint_dir,
-                              max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS)
+                              max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS,
+                              select_poses=args.select_poses)
     brief = {"converged": summary["converged"], "iterations": summary["iterations"],
              "wall_seconds": round(summary["wall_seconds"], 2),
              "error_mm_after_mean": {p["name"]: round(p["error_mm_after"]["mean"], 3)
                                      for p in summary["poses"]}}
+    if summary.get("pose_selection"):
+        brief["thickness_set"] = summary["pose_selection"]["selected"]
     print(json.dumps(brief))
     return 0 if summary["converged"] else 1

@@ -4,7 +4,8 @@ expressions, by the paper's penalty method or by the adjoint method with exact e
 Entry points: `validate_thickness_recovery` (the Sec. 9 validation, `facecloning validate`) and
 `optimize_bundle` (`facecloning optimize`). The building blocks are the element kernels with the mixed
 derivative d(dW/dx)/dX (`elastic`), the thickness parameterization and MLS warp (`thickness`), the
-problem description (`problem`) and the two optimizers (`adjoint`, `penalty`).
+problem description (`problem`), the two optimizers (`adjoint`, `penalty`) and the choice of the most
+informative poses for the thickness (`selection`).
 """
 
 from .adjoint import DesignResult, optimize_adjoint
@@ -12,11 +13,12 @@ from .bundle import optimize_bundle
 from .elastic import ElasticModel
 from .penalty import optimize_penalty
 from .problem import DesignProblem, FixedRig, Pose, TransformRig, embedding_matrix
+from .selection import PoseSelection, select_poses
 from .thickness import ThicknessField, build_thickness_field, mls_weights, place_samples
 from .validation import validate_thickness_recovery
 
 __all__ = [
     "DesignResult", "optimize_adjoint", "optimize_penalty", "ElasticModel", "DesignProblem", "FixedRig",
     "Pose", "TransformRig", "embedding_matrix", "ThicknessField", "build_thickness_field", "mls_weights",
-    "place_samples", "validate_thickness_recovery", "optimize_bundle",
+    "place_samples", "validate_thickness_recovery", "optimize_bundle", "PoseSelection", "select_poses",
 ]

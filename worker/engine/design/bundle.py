@@ -7,8 +7,10 @@ whose Jacobian is the linearized M_a of eq. 20) and runs, by `what`:
 "actuation" - p_act fitted for every selected expression; "thickness" - the MLS thickness optimized
 over the selected expressions with their hand-set (or rest) actuation; "both" - p_act for every
 target, then thickness over the selected ones, then p_act refitted for every target on the new skin
-(alternating, as the paper did). Errors before/after are reported for every target, including those
-left out of the thickness set, over all scan vertices.
+(alternating, as the paper did). With `select_poses=k` the thickness set is the k most informative
+of the selected expressions (`selection.py`: greedy D-optimal on the thickness sensitivities at the
+fitted actuations) instead of all of them. Errors before/after are reported for every target,
+including those left out of the thickness set, over all scan vertices.
 """
 
 from __future__ import annotations
@@ -96,10 +98,12 @@ def _errors(pose_model, x_mm, target) -> dict[str, float]:
 def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "both",
                     poses: list[str] | None = None, workers: int = 1,
                     callback: ProgressCallback | None = None, checkpoint_dir=None,
-                    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS) -> dict[str, Any]:
+                    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
+                    select_poses: int | None = None) -> dict[str, Any]:
     """Optimize actuation and/or thickness for a bundle; write result.json, the optimized rest skin
     (optimized_skin.vtu), its inner surface (inner_surface.stl), per-target deformed outer surfaces
-    (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir."""
+    (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir.
+    select_poses: optimize the thickness on this many automatically chosen poses of `poses`."""
     from worker.engine.bundle.format import open_bundle
     from worker.engine.head import build_pose_model, rest_actuation
 
@@ -109,11 +113,15 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         raise InputError(f"unknown 'what' {what!r} (choose from {', '.join(WHATS)})")
     if workers < 1:
         raise InputError("workers must be at least 1")
+    if select_poses is not None and what == "actuation":
+        raise InputError("pose selection chooses a thickness set: use it with what 'thickness' or 'both'")
     start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
         chosen = _select(bundle, poses)
+        if select_poses is not None and not 1 <= select_poses <= len(chosen):
+            raise InputError(f"cannot select {select_poses} poses from {len(chosen)} candidate targets")
         # "both": p_act for every target (so left-out expressions are reported too), thickness on `poses`.
         all_targets = _select(bundle, None) if what == "both" else chosen
         report(callback, "setup", message="pose model")
@@ -166,8 +174,22 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             before[t.name] = _errors(pm, x0, t)
         if what in ("actuation", "both"):
             fit_actuation(alpha, "actuation")
+        thickness_set, selection = chosen, None
+        if what in ("thickness", "both") and select_poses is not None:
+            from .selection import select_poses as choose
+
+            candidates = DesignProblem(model=model, poses=[make_pose(t, actuation[t.name]) for t in chosen],
+                                       field=field, optimize_thickness=True, optimize_actuation=False,
+                                       min_thickness_mm=min_thickness)
+            picked = choose(candidates, select_poses, workers, callback)
+            thickness_set = [chosen[i] for i in picked.selected]
+            selection = {"candidates": [t.name for t in chosen],
+                         "selected": [t.name for t in thickness_set],
+                         "log_det_gain": [round(g, 4) for g in picked.gains],
+                         "information": {t.name: float(v) for t, v in zip(chosen, picked.information,
+                                                                             strict=True)}}
         if what in ("thickness", "both"):
-            plist = [make_pose(t, actuation[t.name]) for t in chosen]
+            plist = [make_pose(t, actuation[t.name]) for t in thickness_set]
             prob = DesignProblem(model=model, poses=plist, field=field, optimize_thickness=True,
                                  optimize_actuation=False, min_thickness_mm=min_thickness,
                                  meta={"signature": dict(signature, stage="thickness")})
@@ -189,12 +211,13 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             pose_rows.append({"name": t.name,
                               "actuation": dict(zip([a.name for a in bundle.actuators],
                                                     map(float, actuation[t.name]), strict=True)),
-                              "in_thickness_set": t.name in {c.name for c in chosen},
+                              "in_thickness_set": t.name in {c.name for c in thickness_set},
                               "error_mm_before": before[t.name], "error_mm_after": _errors(pm, x, t)})
         summary: dict[str, Any] = {
             "method": method, "what": what, "iterations": iterations,
             "wall_seconds": time.perf_counter() - start, "converged": bool(converged),
             "n_nodes": pm.mesh.n_nodes, "n_tets": pm.mesh.n_tets, "workers": workers, "poses": pose_rows,
+            "pose_selection": selection,
         }
         if field is not None:
             # Inner nodes on the rim edge also carry the outer tag (zero gap): not skin thickness.
