@@ -27,6 +27,13 @@ def test_actuation_fit_on_demo(meshed_bundle, tmp_path):
         for name, value in pose["actuation"].items():
             assert ranges[name][0] - 1e-9 <= value <= ranges[name][1] + 1e-9
         assert (tmp_path / "poses" / f"{pose['name']}.ply").stat().st_size > 0
+        maps = json.loads((tmp_path / "errors" / f"{pose['name']}.json").read_text())
+        # the maps are area-weighted, the summary's errors are per vertex: same fields, other weights
+        assert 0 < maps["after"]["mean_mm"] < maps["before"]["mean_mm"]
+        assert maps["before"]["max_mm"] == pytest.approx(pose["error_mm_before"]["max"], rel=1e-6)
+        assert maps["after"]["max_mm"] == pytest.approx(pose["error_mm_after"]["max"], rel=1e-6)
+        for name in ("png", "ply_before", "ply_after"):
+            assert (tmp_path / "errors" / maps["files"][name]).stat().st_size > 0
     assert (tmp_path / "optimized_skin.vtu").exists() and (tmp_path / "inner_surface.stl").exists()
     assert (tmp_path / "convergence_actuation.json").exists()
 

@@ -168,10 +168,11 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
 
         alpha = np.ones(field.n_samples) if field is not None else None
         rest0 = pm.mesh.points_mm
-        before = {}
+        before, before_surfaces = {}, {}
         for t in all_targets:
             x0 = _solve(model, rest0, rig, actuation[t.name])
             before[t.name] = _errors(pm, x0, t)
+            before_surfaces[t.name] = pm.embedding.apply(x0)
         if what in ("actuation", "both"):
             fit_actuation(alpha, "actuation")
         thickness_set, selection = chosen, None
@@ -207,8 +208,11 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
 
         for t in all_targets:
             x = _solve(model, rest, rig, actuation[t.name])
-            save_surface(out / "poses" / f"{t.name}.ply", pm.embedding.apply(x), pm.scan_faces)
-            pose_rows.append({"name": t.name,
+            after_surface = pm.embedding.apply(x)
+            save_surface(out / "poses" / f"{t.name}.ply", after_surface, pm.scan_faces)
+            maps = write_pose_error_maps(out / "errors", t.name, pm.scan_faces, t.surface.vertices_mm,
+                                         before_surfaces[t.name], after_surface)
+            pose_rows.append({"name": t.name, "error_maps": maps,
                               "actuation": dict(zip([a.name for a in bundle.actuators],
                                                     map(float, actuation[t.name]), strict=True)),
                               "in_thickness_set": t.name in {c.name for c in thickness_set},
@@ -230,10 +234,70 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         else:
             summary["thickness"] = None
         _write_skin(out, pm.mesh, rest, field, alpha)
+        if field is not None:
+            summary["thickness"]["map"] = _write_thickness_map(out, pm.mesh, rest0, rest)
         for stage, rows_ in records.items():
             ConvergenceRecord(rows_).save(out, f"convergence_{stage}")
         (out / "result.json").write_text(json.dumps(summary, indent=1))
         return summary
+
+
+def write_pose_error_maps(out_dir: Path, name: str, faces: np.ndarray, target_mm: np.ndarray,
+                          before_mm: np.ndarray, after_mm: np.ndarray) -> dict[str, Any]:
+    """The paper's Fig. 9 for one expression: per-vertex error of the simulated face against its
+    target before (unoptimized: rest skin, given actuation) and after the optimization, in scan
+    topology. Writes NAME_before.ply / NAME_after.ply (colours on the 0-4 mm scale, signed
+    `error_mm`), NAME.png (target | unoptimized error | optimized error) and NAME.json (area-weighted
+    statistics of both); returns the JSON's content."""
+    import trimesh
+
+    from worker.engine.evaluate import (
+        Panel,
+        correspondence_distances,
+        error_colors,
+        error_statistics,
+        render_panels,
+        vertex_areas_mm2,
+        write_scalar_ply,
+    )
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    area = vertex_areas_mm2(target_mm, faces)
+    summary: dict[str, Any] = {"name": name, "files": {"png": f"{name}.png"}}
+    panels = [Panel(target_mm, faces, f"target {name}")]
+    for label, vertices in (("before", before_mm), ("after", after_mm)):
+        field = correspondence_distances(trimesh.Trimesh(vertices, faces, process=False), target_mm)
+        stats = error_statistics(field.unsigned_mm, area)
+        write_scalar_ply(out_dir / f"{name}_{label}.ply", vertices, faces, field.signed_mm,
+                         error_colors(field.unsigned_mm))
+        summary[label] = stats
+        summary["files"][f"ply_{label}"] = f"{name}_{label}.ply"
+        title = "unoptimized" if label == "before" else "optimized"
+        caption = f"{title}: mean {stats['mean_mm']:.2f}, max {stats['max_mm']:.2f} mm"
+        panels.append(Panel(vertices, faces, caption, field.unsigned_mm))
+    render_panels(out_dir / f"{name}.png", panels)
+    (out_dir / f"{name}.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -> dict[str, Any]:
+    """The paper's Fig. 10 b-c: the inner side of the unoptimized and the optimized skin coloured by
+    thickness (thickness.png); returns both thickness summaries."""
+    import trimesh
+
+    from worker.engine.evaluate import render_thickness_comparison
+
+    faces = mesh.boundary_faces()
+    inner, outer = faces[mesh.inner[faces].all(1)], faces[mesh.outer[faces].all(1)]
+    def surface(points, triangles):
+        mesh_ = trimesh.Trimesh(points, triangles, process=False)
+        mesh_.remove_unreferenced_vertices()
+        return mesh_
+
+    skins = [(title, surface(points, inner), surface(points, outer))
+             for title, points in (("unoptimized", rest0), ("optimized", rest))]
+    summaries = render_thickness_comparison(out / "thickness.png", skins)
+    return {"png": "thickness.png", "skins": summaries}
 
 
 def _solve(model, rest, rig, p):
