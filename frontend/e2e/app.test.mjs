@@ -1,28 +1,28 @@
 // End-to-end test of the browser app against the real stack (backend + Celery worker + Redis, and the
-// hardware gateway with the simulated head when present), driven in Debian's Chromium by
-// playwright-core: sign in, create a project, upload the demo bundle by drag and drop, start a job,
-// watch its progress advance, open the error map and check its pixels and colour bar, move a slider
-// and send the pose to the head. Every main view is saved under frontend/test-results/.
+// hardware gateway with the simulated head when present), driven by playwright-core in Debian's
+// Chromium or Firefox ESR (FACECLONING_E2E_BROWSER=chromium|firefox, see browsers.mjs): sign in, create a
+// project, upload the demo bundle by drag and drop, start a job, watch its progress advance, open the
+// error map (magnitude and signed) and check its pixels and colour bar, move a slider and send the pose
+// to the head; then, on a small head whose skin is a ready tet mesh (pose_bundle.py), preview a pose
+// and simulate an expression. Every main view is saved under frontend/test-results/<browser>/.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
 import { strToU8, zipSync } from 'fflate';
-import { chromium } from 'playwright-core';
+import { launchBrowser } from './browsers.mjs';
 import { REPO, Stack } from './stack.mjs';
 import { checkErrorMap } from './pixels.mjs';
 
-const RESULTS = path.join(REPO, 'frontend', 'test-results');
-const CHROMIUM_FLAGS = ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
-  '--disable-component-update', '--disable-sync'];
+const BROWSER = process.env.FACECLONING_E2E_BROWSER || 'chromium';
+const RESULTS = path.join(REPO, 'frontend', 'test-results', BROWSER);
 const SHARED_DATA = process.env.FACECLONING_SHARED_DATA || path.resolve(REPO, '..', 'shared', 'data');
 const FACE = path.join(SHARED_DATA, 'ict-face');
-const POSE_TIMEOUT_MS = Number(process.env.FACECLONING_E2E_POSE_TIMEOUT_MS || 900000);
 const JOB_TIMEOUT_MS = Number(process.env.FACECLONING_E2E_JOB_TIMEOUT_MS || 150000);
 
 let stack;
-let context;
+let browser;
 let page;
 let bundleZip;
 let profile;
@@ -60,6 +60,16 @@ async function uploaded(name, timeout = 120000) {
   assert.equal(await page.getAttribute(`${row} progress`, 'value'), '1');
 }
 
+/**
+ * Replaces a number field's value by typing, as a person does (select all, type). Playwright's fill()
+ * cannot clear a number input in Firefox (no text selection API on it) and would append instead.
+ */
+async function typeNumber(selector, value) {
+  await page.focus(selector);
+  await page.keyboard.press('ControlOrMeta+A');
+  await page.keyboard.type(String(value));
+}
+
 async function shot(name) {
   await page.screenshot({ path: path.join(RESULTS, `${name}.png`) });
 }
@@ -93,17 +103,14 @@ before(async () => {
   fs.mkdirSync(RESULTS, { recursive: true });
   stack = new Stack();
   await stack.start();
-  profile = fs.mkdtempSync(path.join(os.tmpdir(), 'facecloning-chromium-'));
-  context = await chromium.launchPersistentContext(profile, {
-    executablePath: '/usr/bin/chromium', headless: true, args: CHROMIUM_FLAGS,
-    viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1,
-  });
-  page = context.pages()[0] || await context.newPage();
+  profile = fs.mkdtempSync(path.join(os.tmpdir(), `facecloning-${BROWSER}-`));
+  browser = await launchBrowser(BROWSER, profile, { width: 1280, height: 800 });
+  page = browser.context.pages()[0] || await browser.context.newPage();
   page.on('pageerror', (error) => console.error(`page error: ${error.message}`));
 });
 
 after(async () => {
-  if (context) await context.close();
+  if (browser) await browser.close();
   if (profile) fs.rmSync(profile, { recursive: true, force: true });
   if (stack) {
     if (process.exitCode) console.error(stack.logs());
@@ -111,7 +118,7 @@ after(async () => {
   }
 });
 
-test('a designer goes from sign-in to the error map and the head', { timeout: process.env.FACECLONING_E2E_POSE ? 3600000 : 600000 }, async (t) => {
+test(`a designer goes from sign-in to the error map and the head (${BROWSER})`, { timeout: 900000 }, async (t) => {
   await t.test('signs in with the token from `facecloning admin create-user`', async () => {
     await page.goto(`${stack.url}/#/signin`);
     await page.fill('#token', 'not-a-token');
@@ -171,11 +178,11 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     await shot('04-scan-displacement-map');
 
     // Adjusting the scale recolours the mesh and relabels the bar.
-    await page.fill('#range-max', '8');
+    await typeNumber('#range-max', 8);
     await page.waitForSelector('canvas[data-rendered=true]');
     assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['8 mm', '6 mm', '4 mm', '2 mm', '0 mm']);
     await checkErrorMap(page, 0, 8);
-    await page.fill('#range-max', '4');
+    await typeNumber('#range-max', 4);
 
     // Picking a vertex shows its values; the keyboard rotates the view.
     const box = await (await page.$('canvas[data-testid=viewer-canvas]')).boundingBox();
@@ -197,10 +204,11 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
   });
 
   await t.test('runs a simulation job and sees its progress advance live, with the convergence plot and log', async () => {
-    // examples/bar: a neo-Hookean bar clamped at one end and twisted at the other; 10 load steps
-    // instead of 5 make the run last long enough to watch it live.
+    // examples/bar: a neo-Hookean bar clamped at one end and twisted at the other; 60 load steps
+    // instead of 5 make the run last long enough to watch it live (with 10, a warm worker on an idle
+    // machine finished before the stream's first update reached the page).
     const barProblem = JSON.parse(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'problem.json'), 'utf8'));
-    barProblem.load_steps = 10;
+    barProblem.load_steps = 60;
     const problem = zipSync({
       'problem.json': strToU8(JSON.stringify(barProblem)),
       'bar.vtu': new Uint8Array(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'bar.vtu'))),
@@ -292,6 +300,54 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     assert.ok(Math.abs(stats.mean - published.mean_displacement_mm) < 0.002, `mean ${stats.mean} vs ${published.mean_displacement_mm}`);
     await checkErrorMap(page, 0, 4);
     await shot('09-error-map');
+
+    // The signed scale: blue inside (-4 mm), white on, red outside (+4 mm) the reference; the bar says so.
+    await page.focus('#scale-mode');
+    await page.selectOption('#scale-mode', 'signed');
+    await page.waitForSelector('canvas[data-rendered=true]');
+    assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['+4 mm', '+2 mm', '0 mm', '-2 mm', '-4 mm']);
+    assert.equal(await page.textContent('.colorbar-title'), 'signed error (mm)');
+    assert.match(await page.textContent('.colorbar-note'), /outside/);
+    assert.deepEqual([await page.inputValue('#range-min'), await page.isDisabled('#range-min')], ['-4', true]);
+    const signedHits = await checkErrorMap(page, -4, 4, { scale: 'signed' });
+    // Both signs occur (the smile pushes the cheeks out and draws the lips in), and the mean size is unchanged.
+    const signedStats = await page.$eval('[data-testid=field-stats]', (e) => ({ mean: Number(e.dataset.mean), min: Number(e.dataset.signedMin), max: Number(e.dataset.signedMax) }));
+    assert.ok(signedStats.min < -0.5 && signedStats.max > 0.5, `signed range ${signedStats.min}..${signedStats.max}`);
+    assert.ok(Math.abs(signedStats.mean - published.mean_displacement_mm) < 0.002);
+    // The hover readout gives the signed value of the engine's field under the pointer, with its side.
+    const box = await (await page.$('canvas[data-testid=viewer-canvas]')).boundingBox();
+    let checked = 0;
+    for (const point of signedHits.filter((_, i) => i % 7 === 0).slice(0, 6)) {
+      await page.$eval('.hover-tip', (e) => { e.dataset.value = 'stale'; });
+      await page.mouse.move(box.x + point.x, box.y + point.y);
+      await page.waitForFunction(() => document.querySelector('.hover-tip').dataset.value !== 'stale', null, { timeout: 5000 });
+      // The field where the pointer is, as the page measures it (the event's client coordinates).
+      const expected = await page.evaluate(({ x, y }) => {
+        const v = window.facecloning.viewer;
+        const rect = v.canvas.getBoundingClientRect();
+        const hit = v.surfaceAt(x - rect.left, y - rect.top);
+        if (!hit) return null;
+        const field = v.slots[hit.slot].data.fields.error_mm;
+        return hit.face.reduce((sum, k, c) => sum + hit.barycentric[c] * field[k], 0);
+      }, { x: box.x + point.x, y: box.y + point.y });
+      const tip = await page.$eval('.hover-tip', (e) => ({ hidden: e.hidden, text: e.textContent, value: Number(e.dataset.value) }));
+      if (expected === null || tip.hidden) continue;
+      // Pointers land on whole or fractional pixels depending on the browser; where the error changes by
+      // mm per pixel that moves the reading by a few hundredths.
+      assert.ok(Math.abs(tip.value - expected) < 0.1, `hover shows ${tip.value}, the field there is ${expected}`);
+      assert.match(tip.text, expected > 0 ? /: \+[0-9.]+ mm \(outside the reference\)/ : /: -[0-9.]+ mm \(inside the reference\)/);
+      checked += 1;
+    }
+    assert.ok(checked >= 3, `only ${checked} hover readouts could be checked`);
+    await shot('09b-error-map-signed');
+    // Range changes keep the scale symmetric.
+    await typeNumber('#range-max', 2);
+    await page.waitForSelector('canvas[data-rendered=true]');
+    assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['+2 mm', '+1 mm', '0 mm', '-1 mm', '-2 mm']);
+    await checkErrorMap(page, -2, 2, { scale: 'signed' });
+    await page.selectOption('#scale-mode', 'magnitude');
+    await page.waitForSelector('canvas[data-rendered=true]');
+    assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['4 mm', '3 mm', '2 mm', '1 mm', '0 mm']);
   });
 
   await t.test('uploads the demo bundle (`facecloning demo build`) and sees its surfaces and thickness map at once', async () => {
@@ -331,34 +387,6 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     await shot('11-thickness-map');
   });
 
-  // simulate-pose meshes the demo skin with fTetWild at the bundle's 4.5 mm edges: minutes of CPU on two
-  // cores, past this suite's budget, and a coarser mesh no longer covers the scan. So this step is an
-  // opt-in long run (FACECLONING_E2E_POSE=1), not part of `make test`, and is not registered otherwise.
-  if (process.env.FACECLONING_E2E_POSE) await t.test('simulates an expression of the demo head (simulate-pose) and views its error against the target', async () => {
-    assert.ok(projectJson, 'the demo bundle step did not run');
-    await page.click('.tabs a[href$="/jobs"]');
-    await page.waitForSelector('#job-kind');
-    await page.selectOption('#job-kind', 'simulate-pose');
-    const params = JSON.parse(await page.inputValue('#job-params'));
-    assert.equal(params.poses[0].target, projectJson.targets[0].name);
-    await page.click('form button[type=submit]');
-    await page.waitForFunction(() => Number(document.querySelector('[data-testid=job-updates]')?.dataset.live) >= 1, null, { timeout: JOB_TIMEOUT_MS });
-    await shot('12-pose-job-running');
-    await page.waitForFunction(() => ['succeeded', 'failed', 'cancelled'].includes(document.querySelector('[data-testid=job-state]').textContent), null, { timeout: POSE_TIMEOUT_MS });
-    assert.equal(await page.textContent('[data-testid=job-state]'), 'succeeded', await page.textContent('[data-testid=job-monitor-message]'));
-    await page.click('[data-testid=open-in-viewer]');
-    await page.waitForSelector('canvas[data-rendered=true]', { timeout: 60000 });
-    assert.equal(await page.inputValue('#field'), '__error__');
-    assert.ok((await page.inputValue('#reference-surface')).startsWith('target:'), 'the error is measured against the target');
-    assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['4 mm', '3 mm', '2 mm', '1 mm', '0 mm']);
-    await checkErrorMap(page, 0, 4, { varied: false });
-    await shot('13-pose-error-map');
-    await page.selectOption('#right-surface', await page.inputValue('#reference-surface'));
-    await page.selectOption('#layout', 'side-by-side');
-    await page.waitForSelector('canvas[data-rendered=true]');
-    await shot('14-pose-side-by-side');
-  });
-
   await t.test('moves an actuator slider by keyboard (actuators from the bundle\'s head)', async () => {
     assert.ok(projectJson, 'no demo bundle (see the step above), so no head definition');
     await page.click('.tabs a[href$="/actuation"]');
@@ -396,5 +424,95 @@ test('a designer goes from sign-in to the error map and the head', { timeout: pr
     await page.keyboard.press('Escape');
     await page.waitForFunction(() => document.querySelector('[data-testid=gateway-state]').classList.contains('estop'), null, { timeout: 10000 });
     await shot('17-estop');
+  });
+
+  await t.test('previews a pose of a small ready-meshed head: sliders, simulate-pose job, deformed skin shown', async () => {
+    // A head whose skin is already a tet mesh (pose_bundle.py, from engine code): simulate-pose solves
+    // it in seconds, where the demo face would first need minutes of fTetWild.
+    const dir = path.join(stack.dir, 'pose-bundle');
+    const made = JSON.parse(stack.python([path.join(REPO, 'frontend', 'e2e', 'pose_bundle.py'), dir], 120000).trim().split('\n').pop());
+    const poseProject = JSON.parse(fs.readFileSync(path.join(dir, 'project.json'), 'utf8'));
+    await page.goto(`${stack.url}/#/projects`);
+    // Wait for the list: typing while the page is still loading it races the view's own rendering.
+    await page.waitForSelector('.project-list li[data-project-id]');
+    await page.fill('#new-project-name', 'Pose preview');
+    await page.press('#new-project-name', 'Enter');
+    await page.waitForSelector('[data-testid=dropzone]');
+    await dropFile('pose-bundle.zip', zipDirectory(dir), 'application/zip');
+    await uploaded('pose-bundle.zip', 60000);
+
+    await page.click('.tabs a[href$="/actuation"]');
+    await page.waitForSelector('[data-testid=actuators]');
+    assert.deepEqual(await page.$$eval('input[type=range][data-actuator]', (els) => els.map((e) => e.dataset.actuator)), made.actuators);
+    assert.ok(await page.isVisible('.stage-placeholder'), 'the empty preview says what it is for');
+    // Open the jaw by keyboard: 80 steps of 0.1 deg.
+    await page.focus('input[type=range][data-actuator=jaw_open]');
+    for (let i = 0; i < 80; i++) await page.keyboard.press('ArrowRight');
+    const jaw = Number(await page.inputValue('input[type=range][data-actuator=jaw_open]'));
+    assert.ok(Math.abs(jaw - 8) < 1e-6, `jaw_open at ${jaw}`);
+    // Start the preview from the keyboard too.
+    await page.focus('[data-testid=preview-pose]');
+    await page.keyboard.press('Enter');
+    await page.waitForFunction(() => ['done', 'failed'].includes(document.querySelector('[data-testid=preview-state]').dataset.state), null, { timeout: JOB_TIMEOUT_MS });
+    assert.equal(await page.getAttribute('[data-testid=preview-state]', 'data-state'), 'done',
+      `${await page.textContent('[data-testid=preview-state]')} ${await page.textContent('[data-testid=actuation-message]')}`);
+    await page.waitForSelector('[data-testid=preview] canvas[data-rendered=true]');
+    assert.equal(await page.textContent('.colorbar-title'), 'displacement (mm)');
+
+    // The job simulated the pose the sliders gave.
+    const jobId = Number(await page.getAttribute('[data-testid=preview-state]', 'data-job'));
+    const job = await page.evaluate((id) => window.facecloning.api.readJob(id), jobId);
+    assert.equal(job.kind, 'simulate-pose');
+    job.params.poses[0].actuation.forEach((value, i) => assert.ok(Math.abs(value - [8, 0, 0][i]) < 1e-9, `actuation ${job.params.poses[0].actuation}`));
+    // The shown surface is the deformed skin, coloured by how far it moved from the neutral face.
+    const moved = await page.evaluate(() => {
+      const v = window.facecloning.viewer;
+      const { positions } = v.slots[0].data;
+      const values = Array.from(v.slots[0].values);
+      return { n: positions.length / 3, max: Math.max(...values), min: Math.min(...values), range: v.range };
+    });
+    assert.equal(moved.n, 255);
+    // The chin's nodes lie 60-80 mm from the hinge: 8 deg moves them 8-11 mm; the skull link holds the middle.
+    assert.ok(moved.max > 5 && moved.max < 14, `max displacement ${moved.max} mm`);
+    assert.ok(moved.min < 0.5, `min displacement ${moved.min} mm`);
+    assert.equal(poseProject.head.links[2].kind, 'static');
+    const onMesh = await checkErrorMap(page, moved.range.min, moved.range.max);
+    assert.ok(onMesh.length >= 40);
+    await shot('18-pose-preview');
+  });
+
+  await t.test('simulates the expression of the small head with a simulate-pose job and views its error against the target', async () => {
+    await page.click('.tabs a[href$="/jobs"]');
+    await page.waitForSelector('#job-kind');
+    await page.selectOption('#job-kind', 'simulate-pose');
+    const params = JSON.parse(await page.inputValue('#job-params'));
+    assert.equal(params.poses[0].target, 'open');
+    await page.click('form button[type=submit]');
+    await page.waitForSelector('[data-testid=job-state]');
+    await page.waitForFunction(() => ['succeeded', 'failed', 'cancelled'].includes(document.querySelector('[data-testid=job-state]').textContent), null, { timeout: JOB_TIMEOUT_MS });
+    assert.equal(await page.textContent('[data-testid=job-state]'), 'succeeded', await page.textContent('[data-testid=job-monitor-message]'));
+    await shot('19-pose-job-finished');
+    // The engine's own figure for this pose, from its summary.json.
+    const summary = await page.evaluate(async () => {
+      const app = window.facecloning;
+      const id = Number(location.hash.split('/').pop());
+      const artifacts = await app.api.listArtifacts(id);
+      const file = artifacts.find((a) => a.name.endsWith('summary.json'));
+      return JSON.parse(new TextDecoder().decode(await app.api.artifactContent(file.id)));
+    });
+    await page.click('[data-testid=open-in-viewer]');
+    await page.waitForSelector('canvas[data-rendered=true]', { timeout: 60000 });
+    assert.equal(await page.inputValue('#field'), '__error__');
+    assert.equal(await page.inputValue('#reference-surface'), 'target:open');
+    assert.deepEqual(await page.$$eval('.colorbar-tick', (els) => els.map((e) => e.textContent)), ['4 mm', '3 mm', '2 mm', '1 mm', '0 mm']);
+    const stats = await page.$eval('[data-testid=field-stats]', (e) => ({ mean: Number(e.dataset.mean), max: Number(e.dataset.max) }));
+    assert.ok(Math.abs(stats.mean - summary.target.error_mean_mm) < 0.01, `mean ${stats.mean} vs engine ${summary.target.error_mean_mm}`);
+    assert.ok(Math.abs(stats.max - summary.target.error_max_mm) < 0.01, `max ${stats.max} vs engine ${summary.target.error_max_mm}`);
+    await checkErrorMap(page, 0, 4);
+    await shot('20-pose-error-map');
+    await page.selectOption('#right-surface', 'target:open');
+    await page.selectOption('#layout', 'side-by-side');
+    await page.waitForSelector('canvas[data-rendered=true]');
+    await shot('21-pose-side-by-side');
   });
 });

@@ -2,23 +2,27 @@ import assert from 'node:assert/strict';
 
 // Pixel helpers for the end-to-end tests: decode a screenshot in the browser, and the paper's error
 // scale written out independently of the app (three's "rainbow" stops, sampled as Lut samples them),
-// so a wrong colour mapping in the app cannot also be wrong here.
+// and the signed scale (blue, white, red), so a wrong colour mapping in the app cannot also be wrong here.
 
-const STOPS = [[0.0, [0, 0, 1]], [0.2, [0, 1, 1]], [0.5, [0, 1, 0]], [0.8, [1, 1, 0]], [1.0, [1, 0, 0]]];
+const SCALES = {
+  magnitude: [[0.0, [0, 0, 1]], [0.2, [0, 1, 1]], [0.5, [0, 1, 0]], [0.8, [1, 1, 0]], [1.0, [1, 0, 0]]],
+  signed: [[0.0, [0, 0, 1]], [0.5, [1, 1, 1]], [1.0, [1, 0, 0]]],
+};
 const LUT_COLOURS = 256;
 
 /** sRGB colour of a value on the scale [min, max] (nearest of the LUT's samples, as Lut does). */
-export function scaleSrgb(value, min, max) {
+export function scaleSrgb(value, min, max, scale = 'magnitude') {
+  const stops = SCALES[scale];
   const t = Math.round(((Math.min(max, Math.max(min, value)) - min) / (max - min)) * LUT_COLOURS) / LUT_COLOURS;
-  for (let j = 0; j < STOPS.length - 1; j++) {
-    const [t0, c0] = STOPS[j];
-    const [t1, c1] = STOPS[j + 1];
+  for (let j = 0; j < stops.length - 1; j++) {
+    const [t0, c0] = stops[j];
+    const [t1, c1] = stops[j + 1];
     if (t <= t1) {
       const f = (t - t0) / (t1 - t0);
       return c0.map((c, k) => c + f * (c1[k] - c));
     }
   }
-  return STOPS[STOPS.length - 1][1];
+  return stops[stops.length - 1][1];
 }
 
 export const srgbToLinear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
@@ -60,7 +64,7 @@ export async function decodePng(page, png) {
  * the field there (vertex colours interpolated in linear space, then shaded: colour directions are
  * compared). Returns the sample points that fell on the mesh.
  */
-export async function checkErrorMap(page, min, max, { varied = true } = {}) {
+export async function checkErrorMap(page, min, max, { varied = true, scale = 'magnitude' } = {}) {
   const canvas = await page.$('canvas[data-testid=viewer-canvas]');
   const image = await decodePng(page, await canvas.screenshot());
   const { width, height, bar } = await page.evaluate(() => {
@@ -69,12 +73,12 @@ export async function checkErrorMap(page, min, max, { varied = true } = {}) {
   });
   assert.equal(image.width, width);
 
-  // Colour bar: red at the top (max), green in the middle, blue at the bottom (min).
+  // Colour bar: red at the top (max), green (signed: white) in the middle, blue at the bottom (min).
   const barX = bar.x + bar.width / 2;
   const barTop = height - bar.y - bar.height;
   const near = (got, want, what) => got.forEach((c, k) => assert.ok(Math.abs(c - want[k]) <= 40, `${what}: pixel ${got} is not ${want}`));
   near(image.at(barX, barTop + 3), [255, 0, 0], 'colour bar top');
-  near(image.at(barX, barTop + bar.height / 2), [0, 255, 0], 'colour bar middle');
+  near(image.at(barX, barTop + bar.height / 2), scale === 'signed' ? [255, 255, 255] : [0, 255, 0], 'colour bar middle');
   near(image.at(barX, barTop + bar.height - 3), [0, 0, 255], 'colour bar bottom');
 
   // Mesh: at sample points on the surface, the pixel has the colour the scale gives the error
@@ -93,7 +97,7 @@ export async function checkErrorMap(page, min, max, { varied = true } = {}) {
   let matching = 0;
   const hues = new Set();
   for (const hit of onMesh) {
-    const expected = [0, 1, 2].map((k) => hit.corners.reduce((s, value, c) => s + hit.weights[c] * srgbToLinear(scaleSrgb(value, min, max)[k]), 0));
+    const expected = [0, 1, 2].map((k) => hit.corners.reduce((s, value, c) => s + hit.weights[c] * srgbToLinear(scaleSrgb(value, min, max, scale)[k]), 0));
     const got = image.at(hit.x, hit.y).map((c) => srgbToLinear(c / 255));
     if (Math.max(...got) < 0.02) continue; // a pixel in deep shadow has no colour to compare
     const e = direction(expected);

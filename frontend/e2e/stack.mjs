@@ -64,6 +64,15 @@ export class Stack {
     }
   }
 
+  /** Runs a Python script with the project's interpreter (engine code, e.g. e2e/pose_bundle.py); returns its stdout. */
+  python(args, timeoutMs = 120000) {
+    try {
+      return execFileSync(path.join(BIN, 'python'), args, { cwd: REPO, env: this.env, encoding: 'utf8', timeout: timeoutMs, stdio: ['ignore', 'pipe', 'pipe'] });
+    } catch (error) {
+      throw new Error(`python ${args.join(' ')} failed (${error.status ?? error.signal}): ${String(error.stderr || error.message).slice(-2000)}`);
+    }
+  }
+
   /** Whether the CLI has a sub-command (argparse lists them as {a,b,...} in its usage). */
   hasCommand(name) {
     if (!this.commands) {

@@ -76,3 +76,32 @@ export function correspondenceDistance(a, b) {
   }
   return out;
 }
+
+/**
+ * The same distance signed as the engine signs it (`facecloning errors`, correspondence mode):
+ * positive where surface A lies outside B, i.e. where a_i − b_i points along A's outward vertex
+ * normal (the area-weighted mean of its triangles' normals; the faces' winding says which side is out).
+ * @param {Float32Array} a  (3n,) positions of A
+ * @param {Float32Array} b  (3n,) positions of B, in correspondence with A
+ * @param {Uint32Array} faces  (3m,) A's triangles
+ * @returns {Float32Array} (n,) mm
+ */
+export function signedCorrespondenceDistance(a, b, faces) {
+  const out = correspondenceDistance(a, b);
+  const normals = new Float64Array(a.length);
+  for (let f = 0; f < faces.length; f += 3) {
+    const [i, j, k] = [faces[f], faces[f + 1], faces[f + 2]];
+    const e1 = [0, 1, 2].map((c) => a[3 * j + c] - a[3 * i + c]);
+    const e2 = [0, 1, 2].map((c) => a[3 * k + c] - a[3 * i + c]);
+    // The cross product's length is twice the triangle's area: summing it weights by area.
+    const n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
+    for (const v of [i, j, k]) for (let c = 0; c < 3; c++) normals[3 * v + c] += n[c];
+  }
+  for (let v = 0; v < out.length; v++) {
+    let along = 0;
+    for (let c = 0; c < 3; c++) along += (a[3 * v + c] - b[3 * v + c]) * normals[3 * v + c];
+    // As in the engine, a zero offset (or no normal) counts as outside: the value is 0 anyway.
+    if (along < 0) out[v] = -out[v];
+  }
+  return out;
+}

@@ -6,12 +6,27 @@
  * stops as sRGB-encoded triplets, while three's renderer expects vertex colours in linear sRGB, so
  * every colour written into a vertex buffer is converted here, once, in `fieldToVertexColors`. The
  * colour bar, by contrast, is a texture tagged as sRGB and takes the LUT output unconverted.
+ *
+ * Errors have a sign (the engine's `error_mm` is positive where the surface lies outside the
+ * reference). The paper shows their size, so magnitudes on the rainbow scale are the default; a signed
+ * scale is offered beside it: a diverging map, blue at −limit, white at 0, red at +limit, always
+ * symmetric about zero so that white means "on the reference" whatever the limit.
  */
 import { Color } from 'three';
-import { Lut } from 'three/addons/math/Lut.js';
+import { ColorMapKeywords, Lut } from 'three/addons/math/Lut.js';
 
 /** The paper's error scale in mm: blue at 0, red at 4. */
 export const DEFAULT_ERROR_RANGE_MM = Object.freeze({ min: 0, max: 4 });
+
+/** The signed scale's default: blue at −4 mm (inside), white at 0, red at +4 mm (outside). */
+export const DEFAULT_SIGNED_LIMIT_MM = 4;
+
+/** Name of the diverging colour map registered with three's `Lut`. */
+export const SIGNED_COLORMAP = 'signed';
+
+/** Its stops, sRGB: blue, white, red (a "bwr" map; white is the zero line). */
+export const SIGNED_STOPS = Object.freeze([[0.0, 0x0000ff], [0.5, 0xffffff], [1.0, 0xff0000]]);
+if (!ColorMapKeywords[SIGNED_COLORMAP]) ColorMapKeywords[SIGNED_COLORMAP] = SIGNED_STOPS.map((stop) => [...stop]);
 
 /** How many colours the LUT holds; 256 makes the steps invisible on the bar and on the mesh. */
 export const LUT_COLOURS = 256;
@@ -34,6 +49,16 @@ export function makeLut(min, max, colormap = 'rainbow') {
   lut.setMin(min);
   lut.setMax(max);
   return lut;
+}
+
+/**
+ * The signed scale: a diverging LUT over [−limit, +limit].
+ * @param {number} limit  mm, > 0
+ * @returns {Lut}
+ */
+export function makeSignedLut(limit) {
+  if (!Number.isFinite(limit) || !(limit > 0)) throw new RangeError(`signed scale needs a limit > 0, got ${limit}`);
+  return makeLut(-limit, limit, SIGNED_COLORMAP);
 }
 
 /**
@@ -104,15 +129,18 @@ export function ticks(min, max, count = 5) {
 }
 
 /**
- * A tick label without trailing zeros (0, 0.5, 1, ... 4 mm), to at most `decimals` places.
+ * A tick label without trailing zeros (0, 0.5, 1, ... 4 mm), to at most `decimals` places; on a
+ * signed scale positive values carry a "+" (+2 mm, 0 mm, -2 mm).
  * @param {number} value
  * @param {string} [unit]
  * @param {number} [decimals]
+ * @param {{signed?: boolean}} [options]
  * @returns {string}
  */
-export function tickLabel(value, unit = 'mm', decimals = 2) {
+export function tickLabel(value, unit = 'mm', decimals = 2, { signed = false } = {}) {
   const f = 10 ** decimals;
-  return `${Math.round(value * f) / f} ${unit}`;
+  const rounded = Math.round(value * f) / f || 0; // no "-0"
+  return `${signed && rounded > 0 ? '+' : ''}${rounded} ${unit}`;
 }
 
 /** Decimals a colour bar needs for ticks `step` apart: whole mm need none, 0.25 mm steps two. */

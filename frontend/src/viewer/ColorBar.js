@@ -36,8 +36,10 @@ export class ColorBar {
    * @param {import('three/addons/math/Lut.js').Lut} lut
    * @param {string} title  e.g. "error (mm)"
    * @param {string} unit
+   * @param {{signed?: boolean, note?: string}} [options]  signed: "+" on positive ticks; note: a line
+   *   under the bar saying what the ends mean (e.g. which side is outside)
    */
-  update(lut, title, unit = 'mm') {
+  update(lut, title, unit = 'mm', { signed = false, note = '' } = {}) {
     if (this.material.map) this.material.map.dispose();
     const texture = new CanvasTexture(lut.createCanvas());
     texture.colorSpace = SRGBColorSpace;
@@ -55,8 +57,14 @@ export class ColorBar {
       label.className = 'colorbar-tick';
       label.dataset.value = String(value);
       label.style.top = `${(100 * (lut.maxV - value)) / (lut.maxV - lut.minV)}%`;
-      label.textContent = tickLabel(value, unit, decimals);
+      label.textContent = tickLabel(value, unit, decimals, { signed });
       this.root.appendChild(label);
+    }
+    if (note) {
+      const line = document.createElement('div');
+      line.className = 'colorbar-note';
+      line.textContent = note;
+      this.root.appendChild(line);
     }
     this.visible = true;
     this.root.hidden = false;

@@ -14,7 +14,7 @@ import {
   PerspectiveCamera, Raycaster, Scene, Sphere, Spherical, Vector2, Vector3, WebGLRenderer,
 } from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
-import { DEFAULT_ERROR_RANGE_MM, fieldToVertexColors, makeLut } from '../colors.js';
+import { DEFAULT_ERROR_RANGE_MM, SIGNED_COLORMAP, fieldToVertexColors, makeLut } from '../colors.js';
 import { toGeometry } from '../mesh.js';
 import { BAR_MARGIN_PX, ColorBar } from './ColorBar.js';
 
@@ -66,6 +66,8 @@ export class Viewer {
     this.lut = makeLut(DEFAULT_ERROR_RANGE_MM.min, DEFAULT_ERROR_RANGE_MM.max);
     this.fieldTitle = 'error (mm)';
     this.fieldUnit = 'mm';
+    this.fieldNote = '';
+    this.signed = false;
     this.rendered = false;
     this.frameRequested = false;
     this.raycaster = new Raycaster();
@@ -126,7 +128,7 @@ export class Viewer {
    * @param {number} slot
    * @param {Float32Array | null} values  (n,) in `unit`
    */
-  setField(slot, values, { title = this.fieldTitle, unit = this.fieldUnit } = {}) {
+  setField(slot, values, { title = this.fieldTitle, unit = this.fieldUnit, note = '' } = {}) {
     const s = this.slots[slot];
     if (!s) throw new Error(`no surface in slot ${slot}`);
     if (values && values.length !== s.data.positions.length / 3) {
@@ -135,14 +137,19 @@ export class Viewer {
     s.values = values;
     this.fieldTitle = title;
     this.fieldUnit = unit;
+    this.fieldNote = note;
     this.paint(slot);
     this.updateColorBar();
     this.requestRender();
   }
 
-  /** Moves both ends of the colour scale; every coloured slot is recoloured in place. */
-  setRange(min, max) {
-    this.lut = makeLut(min, max);
+  /**
+   * Moves both ends of the colour scale; every coloured slot is recoloured in place. signed: the
+   * diverging blue-white-red map (values keep their sign, ticks get "+") instead of the rainbow.
+   */
+  setRange(min, max, { signed = false } = {}) {
+    this.signed = signed;
+    this.lut = makeLut(min, max, signed ? SIGNED_COLORMAP : 'rainbow');
     for (let i = 0; i < this.slots.length; i++) if (this.slots[i]) this.paint(i);
     this.updateColorBar();
     this.requestRender();
@@ -189,7 +196,9 @@ export class Viewer {
   }
 
   updateColorBar() {
-    if (this.slots.some((s) => s && s.values)) this.colorBar.update(this.lut, this.fieldTitle, this.fieldUnit);
+    if (this.slots.some((s) => s && s.values)) {
+      this.colorBar.update(this.lut, this.fieldTitle, this.fieldUnit, { signed: this.signed, note: this.fieldNote });
+    }
     else this.colorBar.hide();
   }
 

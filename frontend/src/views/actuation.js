@@ -80,7 +80,8 @@ export async function render(app, [projectId]) {
       connection.textContent = estop ? 'E-STOP active' : connected ? `connected${faults.length ? ` (faults: ${faults.join(', ')})` : ''}` : 'gateway up, head not connected';
       connection.className = `connection ${estop ? 'estop' : connected ? 'ok' : 'warn'}`;
       const actual = actualPositions(status);
-      for (const a of actuators) actualCells[a.name].textContent = a.name in actual ? formatNumber(actual[a.name]) : '–';
+      // Fixed decimals: registers come back as float32, and a resting actuator reads 1e-45, not 0.
+      for (const a of actuators) actualCells[a.name].textContent = a.name in actual ? Number(actual[a.name]).toFixed(2) : '–';
     } catch (error) {
       connection.textContent = `unreachable: ${error.message}`;
       connection.className = 'connection error';
@@ -132,10 +133,12 @@ export async function render(app, [projectId]) {
   window.addEventListener('keydown', onKey);
 
   // --- simulated preview ---------------------------------------------------------------------------
-  const stage = h('div', { class: 'viewer-stage small', dataset: { testid: 'preview' } });
-  const previewState = h('span', { class: 'muted', dataset: { testid: 'preview-state' } }, '');
+  const placeholder = h('p', { class: 'stage-placeholder' }, 'Set the sliders and press "Simulate preview": the skin of that pose, coloured by how far it moved from the neutral face, appears here.');
+  const stage = h('div', { class: 'viewer-stage small', dataset: { testid: 'preview' } }, placeholder);
+  const previewState = h('span', { class: 'muted', role: 'status', 'aria-live': 'polite', dataset: { testid: 'preview-state', state: 'idle' } }, '');
   let viewer = null;
   let stream = null;
+  const setPreviewState = (state, text) => { previewState.dataset.state = state; previewState.textContent = text; };
 
   async function preview() {
     if (!ctx.bundleFile) return;
@@ -143,7 +146,8 @@ export async function render(app, [projectId]) {
     message.show('');
     try {
       const job = await app.api.createJob(ctx.id, 'simulate-pose', { bundle: ctx.bundleFile.id, poses: [{ name: 'preview', actuation }] });
-      previewState.textContent = `simulating (job #${job.id})…`;
+      setPreviewState('running', `simulating (job #${job.id})…`);
+      previewState.dataset.job = String(job.id);
       if (stream) stream.close();
       stream = openProgressStream(app.api.eventsUrl(job.id), {
         token: app.api.token,
@@ -151,12 +155,17 @@ export async function render(app, [projectId]) {
       });
       await stream.done;
       const done = await app.api.readJob(job.id);
-      if (done.state !== 'succeeded') { previewState.textContent = `job #${job.id} ${done.state}${done.error ? `: ${done.error}` : ''}`; return; }
+      if (done.state !== 'succeeded') { setPreviewState('failed', `job #${job.id} ${done.state}${done.error ? `: ${done.error}` : ''}`); return; }
       const artifacts = await app.api.listArtifacts(job.id);
       const surface = artifacts.find((a) => /\.ply$/i.test(a.name)) || artifacts.find((a) => /\.obj$/i.test(a.name));
-      if (!surface) { previewState.textContent = `job #${job.id} left no surface`; return; }
+      if (!surface) { setPreviewState('failed', `job #${job.id} left no surface`); return; }
       const mesh = decodeMesh(await app.api.artifactContent(surface.id));
-      if (!viewer) viewer = new Viewer(stage);
+      if (!viewer) {
+        placeholder.remove();
+        viewer = new Viewer(stage);
+        // The page's viewer, as on the viewer page (tests read its state through it).
+        app.viewer = viewer;
+      }
       viewer.setSurface(0, mesh, 'preview');
       const neutral = bundle.neutralPath && bundle.has(bundle.neutralPath) ? bundle.mesh(bundle.neutralPath) : null;
       if (neutral && neutral.positions.length === mesh.positions.length) {
@@ -166,10 +175,10 @@ export async function render(app, [projectId]) {
         viewer.setField(0, displacement, { title: 'displacement (mm)', unit: 'mm' });
       }
       viewer.frame();
-      previewState.textContent = `preview of job #${job.id}`;
+      setPreviewState('done', `preview of job #${job.id}`);
     } catch (error) {
       message.show(describeError(error), 'error');
-      previewState.textContent = '';
+      setPreviewState('failed', '');
     }
   }
 
@@ -185,8 +194,10 @@ export async function render(app, [projectId]) {
       message),
     h('section', { class: 'card' },
       h('h2', {}, 'Head (hardware gateway)'),
-      h('div', { class: 'row' }, h('label', { for: 'gateway-url' }, 'Gateway URL'), urlInput, h('label', { for: 'gateway-token' }, 'Token'), tokenInput,
-        h('button', { onclick: connect }, 'Connect'), connection),
+      h('div', { class: 'gateway-form' },
+        h('label', { for: 'gateway-url' }, 'Gateway URL'), urlInput,
+        h('label', { for: 'gateway-token' }, 'Token'), tokenInput),
+      h('div', { class: 'row' }, h('button', { onclick: connect }, 'Connect'), connection),
       h('div', { class: 'row' },
         h('button', { class: 'primary', onclick: send, dataset: { testid: 'send-to-head' } }, 'Send to head'),
         liveBox, h('label', { for: 'live-send' }, ' send while moving'),
@@ -202,5 +213,6 @@ export async function render(app, [projectId]) {
     clearTimeout(liveTimer);
     if (stream) stream.close();
     if (viewer) viewer.dispose();
+    if (app.viewer === viewer) app.viewer = null;
   };
 }

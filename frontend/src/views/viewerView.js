@@ -3,10 +3,15 @@
  * simulated results — coloured by the matching error against a reference on the paper's scale
  * (0–4 mm, adjustable) or by a field the result carries (e.g. the inner-surface thickness), side by
  * side with linked cameras or overlaid, with the values of the vertex under the pointer.
+ *
+ * Errors are signed (positive where the surface lies outside the reference, as the engine signs
+ * `error_mm`). The default scale shows their size, as the paper does; the signed scale shows the side
+ * too (blue inside, white on, red outside). The hover readout and the picked vertex always give the
+ * signed value, whichever scale colours the surface.
  */
-import { correspondenceDistance } from '../bundle.js';
+import { correspondenceDistance, signedCorrespondenceDistance } from '../bundle.js';
 import { decodeMesh } from '../mesh.js';
-import { DEFAULT_ERROR_RANGE_MM } from '../colors.js';
+import { DEFAULT_ERROR_RANGE_MM, DEFAULT_SIGNED_LIMIT_MM } from '../colors.js';
 import { Viewer } from '../viewer/Viewer.js';
 import { describeError, formatNumber, h, messageBox } from '../ui.js';
 
@@ -68,6 +73,10 @@ export async function render(app, [projectId, query]) {
   const referenceSelect = h('select', { id: 'reference-surface' }, ...options(true));
   const poseSelect = h('select', { id: 'pose' }, h('option', { value: '' }, '—'), ...poseNames.map((p) => h('option', { value: p }, p)));
   const fieldSelect = h('select', { id: 'field' });
+  const scaleSelect = h('select', { id: 'scale-mode', 'aria-describedby': 'scale-hint' },
+    h('option', { value: 'magnitude' }, 'size |error| (paper)'),
+    h('option', { value: 'signed' }, 'signed: − inside, + outside'));
+  const scaleHint = h('p', { id: 'scale-hint', class: 'hint' }, '');
   const minInput = h('input', { id: 'range-min', type: 'number', step: 0.1, value: DEFAULT_ERROR_RANGE_MM.min, size: 5 });
   const maxInput = h('input', { id: 'range-max', type: 'number', step: 0.1, value: DEFAULT_ERROR_RANGE_MM.max, size: 5 });
   const rangeMessage = messageBox('range-message');
@@ -89,7 +98,8 @@ export async function render(app, [projectId, query]) {
       label('right-surface', 'Right surface', rightSelect),
       label('reference-surface', 'Reference (error against)', referenceSelect),
       label('field', 'Colour by', fieldSelect),
-      h('fieldset', {}, h('legend', {}, 'Scale'), label('range-min', 'from', minInput), label('range-max', 'to', maxInput), rangeMessage),
+      h('fieldset', {}, h('legend', {}, 'Scale'), label('scale-mode', 'Error shown as', scaleSelect),
+        h('div', { class: 'range-row' }, label('range-min', 'from', minInput), label('range-max', 'to', maxInput)), scaleHint, rangeMessage),
       label('layout', 'Layout', layoutSelect),
       h('div', { class: 'control' }, litBox, h('label', { for: 'lit' }, ' shaded')),
       stats, message,
@@ -100,11 +110,26 @@ export async function render(app, [projectId, query]) {
   const viewer = new Viewer(stage);
   app.viewer = viewer;
   let fields = [null, null];
+  // The field's own values per slot (signed for errors), beside the ones that colour it.
+  let raw = [null, null];
+  let rawSigned = false;
+
+  /** The raw field value under a hit, interpolated as the colours are; null without a field. */
+  const rawAt = (hit) => {
+    const values = raw[hit.slot];
+    return values ? hit.face.reduce((sum, k, c) => sum + hit.barycentric[c] * values[k], 0) : null;
+  };
+  const side = (value) => (value > 0 ? 'outside the reference' : value < 0 ? 'inside the reference' : 'on the reference');
 
   viewer.onHover = (hit) => {
     if (!hit) { hover.hidden = true; return; }
     hover.hidden = false;
-    hover.textContent = `vertex ${hit.vertex}${hit.value !== null ? `: ${formatNumber(hit.value)} ${viewer.fieldUnit}` : ''}`;
+    const value = rawAt(hit);
+    hover.dataset.vertex = String(hit.vertex);
+    hover.dataset.value = value === null ? '' : String(value);
+    if (value === null) hover.textContent = `vertex ${hit.vertex}`;
+    else if (rawSigned) hover.textContent = `vertex ${hit.vertex}: ${signedNumber(value)} ${viewer.fieldUnit} (${side(value)})`;
+    else hover.textContent = `vertex ${hit.vertex}: ${formatNumber(value)} ${viewer.fieldUnit}`;
   };
   viewer.onPick = (hit) => showPicked(hit);
 
@@ -117,6 +142,7 @@ export async function render(app, [projectId, query]) {
     if (left) rows.push(['position (mm)', p(left)]);
     if (reference && reference.positions.length === left.positions.length) rows.push(['reference (mm)', p(reference)]);
     if (hit.vertexValue !== null) rows.push([fieldSelect.selectedOptions[0]?.textContent || 'value', `${formatNumber(hit.vertexValue)} ${viewer.fieldUnit}`]);
+    if (rawSigned && raw[hit.slot]) rows.push(['signed error (mm)', `${signedNumber(raw[hit.slot][hit.vertex])} (${side(raw[hit.slot][hit.vertex])})`]);
     const current = fields[hit.slot];
     if (current) for (const [name, values] of Object.entries(current)) rows.push([name, formatNumber(values[hit.vertex])]);
     picked.replaceChildren(...rows.flatMap(([k, v]) => [h('dt', {}, k), h('dd', { dataset: { key: k } }, v)]));
@@ -126,31 +152,37 @@ export async function render(app, [projectId, query]) {
   function fillFields(left, reference, inner) {
     const previous = fieldSelect.value;
     const choices = [['', 'nothing (plain surface)']];
-    if (reference && left && reference.positions.length === left.positions.length) choices.push([ERROR_FIELD, 'error against the reference (mm)']);
+    if (reference && left && reference.positions.length === left.positions.length) choices.push([ERROR_FIELD, 'error against the reference']);
     // Only the rest shape has the bundle's thickness: a deformed surface has moved off its inner side.
     if (inner && left && leftSelect.value === 'bundle:neutral' && inner.positions.length === left.positions.length) choices.push([THICKNESS_FIELD, 'skin thickness to the inner surface (mm)']);
     for (const name of Object.keys(left ? left.fields : {})) {
-      choices.push([name, name.includes('thickness') ? `${name} (thickness map)` : isErrorField(name) ? `${name} (magnitude)` : name]);
+      choices.push([name, name.includes('thickness') ? `${name} (thickness map)` : isErrorField(name) ? `${name} (signed error)` : name]);
     }
     fieldSelect.replaceChildren(...choices.map(([v, t]) => h('option', { value: v }, t)));
     const keys = choices.map(([v]) => v);
     fieldSelect.value = keys.includes(previous) && previous ? previous : keys.includes(ERROR_FIELD) ? ERROR_FIELD : keys[keys.length > 1 ? 1 : 0];
   }
 
-  function valuesFor(m, reference, field, inner) {
+  /** A field's own values on a surface: signed for errors (+ outside the reference), null when absent. */
+  function rawFor(m, reference, field, inner) {
     if (!m || !field) return null;
     // The bundle's inner surface shares the outer one's vertices (offset along the normals), so the
     // distance vertex by vertex is the skin's thickness there.
     if (field === THICKNESS_FIELD) return inner && inner.positions.length === m.positions.length ? correspondenceDistance(m.positions, inner.positions) : null;
-    if (field === ERROR_FIELD) return reference && reference.positions.length === m.positions.length ? correspondenceDistance(m.positions, reference.positions) : null;
-    const values = m.fields[field];
-    if (!values) return null;
-    // Engines write signed errors (along the normal); the paper's scale shows their size.
-    return isErrorField(field) ? Float32Array.from(values, Math.abs) : values;
+    if (field === ERROR_FIELD) {
+      return reference && reference.positions.length === m.positions.length ? signedCorrespondenceDistance(m.positions, reference.positions, m.indices) : null;
+    }
+    return m.fields[field] || null;
+  }
+
+  /** What colours the surface: an error's size on the paper's scale, or the signed value. */
+  function colourValues(values, field) {
+    if (!values || !isErrorField(field) || scaleSelect.value === 'signed') return values;
+    return Float32Array.from(values, Math.abs);
   }
 
   let firstShow = true;
-  let lastField = ERROR_FIELD;
+  let lastScale = `${ERROR_FIELD}|false`;
   async function show() {
     message.show('');
     try {
@@ -161,15 +193,28 @@ export async function render(app, [projectId, query]) {
       const field = fieldSelect.value;
       viewer.setSurface(0, left, sources.get(leftSelect.value).label);
       if (right) viewer.setSurface(1, right, sources.get(rightSelect.value).label); else viewer.clearSlot(1);
-      const leftValues = valuesFor(left, reference, field, inner);
+      const leftRaw = rawFor(left, reference, field, inner);
       // The reference itself stays plain: its error against itself says nothing.
-      const rightValues = right && rightSelect.value !== referenceSelect.value ? valuesFor(right, reference, field, inner) : null;
+      const rightRaw = right && rightSelect.value !== referenceSelect.value ? rawFor(right, reference, field, inner) : null;
       fields = [left.fields, right ? right.fields : null];
+      raw = [leftRaw, rightRaw];
+      const errorField = isErrorField(field);
+      rawSigned = errorField && Boolean(leftRaw);
+      // Only errors have a side; other fields (thickness) are shown as they are.
+      scaleSelect.disabled = !errorField;
+      if (!errorField) scaleSelect.value = 'magnitude';
+      const signed = errorField && scaleSelect.value === 'signed';
+      const leftValues = colourValues(leftRaw, field);
+      const rightValues = colourValues(rightRaw, field);
       const unit = 'mm';
-      const title = isErrorField(field) ? 'error (mm)' : field === THICKNESS_FIELD ? 'thickness (mm)' : field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
-      if (field !== lastField && leftValues) {
-        // Errors use the paper's scale; other fields (thickness spans far more than 4 mm) their own range.
-        if (isErrorField(field)) {
+      const title = errorField ? (signed ? 'signed error (mm)' : 'error (mm)') : field === THICKNESS_FIELD ? 'thickness (mm)' : field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
+      const note = signed ? '+ outside the reference\n− inside' : '';
+      const scaleKey = `${field}|${signed}`;
+      if (scaleKey !== lastScale && leftValues) {
+        // Errors use the paper's scale (or its signed twin); other fields (thickness spans far more
+        // than 4 mm) their own range.
+        if (signed) setSignedInputs(DEFAULT_SIGNED_LIMIT_MM);
+        else if (errorField) {
           minInput.value = String(DEFAULT_ERROR_RANGE_MM.min);
           maxInput.value = String(DEFAULT_ERROR_RANGE_MM.max);
         } else {
@@ -177,17 +222,24 @@ export async function render(app, [projectId, query]) {
           setRangeInputs(min, max);
         }
       }
-      lastField = field;
+      lastScale = scaleKey;
+      minInput.disabled = signed;
+      scaleHint.textContent = signed ? 'Symmetric about 0 mm: "to" sets both ends; white is on the reference.' : '';
       applyRange();
-      viewer.setField(0, leftValues, { title, unit });
-      if (right) viewer.setField(1, rightValues, { title, unit });
+      viewer.setField(0, leftValues, { title, unit, note });
+      if (right) viewer.setField(1, rightValues, { title, unit, note });
       viewer.setLayout(right ? layoutSelect.value : 'single');
       layoutSelect.disabled = !right;
-      const summary = leftValues ? fieldStats(leftValues) : null;
+      // Statistics are of the error's size (the paper's mean/max), whichever scale colours it.
+      const summary = leftRaw ? fieldStats(errorField ? Float32Array.from(leftRaw, Math.abs) : leftRaw) : null;
+      const signedSummary = rawSigned ? fieldStats(leftRaw) : null;
       stats.textContent = summary ? `mean ${formatNumber(summary.mean)} mm, 95th percentile ${formatNumber(summary.p95)} mm, max ${formatNumber(summary.max)} mm over ${summary.count} vertices` : '';
+      if (signedSummary) stats.textContent += `; signed from ${signedNumber(signedSummary.min)} to ${signedNumber(signedSummary.max)} mm`;
       Object.assign(stats.dataset, summary
         ? { mean: String(summary.mean), min: String(summary.min), max: String(summary.max), count: String(summary.count) }
         : { mean: '', min: '', max: '', count: '0' });
+      Object.assign(stats.dataset, signedSummary
+        ? { signedMin: String(signedSummary.min), signedMax: String(signedSummary.max) } : { signedMin: '', signedMax: '' });
       if (firstShow) { viewer.frame(); firstShow = false; }
     } catch (error) {
       message.show(describeError(error), 'error');
@@ -202,15 +254,23 @@ export async function render(app, [projectId, query]) {
     maxInput.value = String(high > low ? high : low + 1);
   }
 
+  /** The signed scale's inputs: "to" is the limit, "from" follows it (read-only). */
+  function setSignedInputs(limit) {
+    maxInput.value = String(limit);
+    minInput.value = String(-limit);
+  }
+
   function applyRange() {
+    const signed = scaleSelect.value === 'signed' && !scaleSelect.disabled;
+    if (signed) minInput.value = String(-Number(maxInput.value));
     const min = Number(minInput.value);
     const max = Number(maxInput.value);
     if (!Number.isFinite(min) || !Number.isFinite(max) || !(max > min)) {
-      rangeMessage.show('The scale needs "from" below "to".', 'error');
+      rangeMessage.show(signed ? 'The signed scale needs a limit above 0 mm.' : 'The scale needs "from" below "to".', 'error');
       return;
     }
     rangeMessage.show('');
-    viewer.setRange(min, max);
+    viewer.setRange(min, max, { signed });
   }
 
   function choosePose(pose) {
@@ -243,7 +303,7 @@ export async function render(app, [projectId, query]) {
   }
 
   poseSelect.addEventListener('change', () => { choosePose(poseSelect.value); show(); });
-  for (const select of [leftSelect, rightSelect, referenceSelect, fieldSelect, layoutSelect]) select.addEventListener('change', () => show());
+  for (const select of [leftSelect, rightSelect, referenceSelect, fieldSelect, layoutSelect, scaleSelect]) select.addEventListener('change', () => show());
   for (const input of [minInput, maxInput]) input.addEventListener('input', () => applyRange());
   litBox.addEventListener('change', () => viewer.setLit(litBox.checked));
   await show();
@@ -264,6 +324,12 @@ function poseOf(artifactName, job, poseNames) {
 /** Whether a field is a matching error (shown on the paper's 0-4 mm scale by default). */
 function isErrorField(field) {
   return field === ERROR_FIELD || /error|distance/i.test(field || '');
+}
+
+/** A signed number as the colour bar writes it: "+1.2", "0", "-0.5". */
+function signedNumber(value) {
+  const text = formatNumber(value);
+  return value > 0 && !text.startsWith('+') ? `+${text}` : text;
 }
 
 /** Mean, 95th percentile and max of a field's finite values. */

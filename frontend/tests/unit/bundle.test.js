@@ -1,7 +1,7 @@
 // Bundle reading (a real zip made with fflate) and the correspondence distance that error maps use.
 import { describe, expect, it } from 'vitest';
 import { strToU8, zipSync } from 'fflate';
-import { Bundle, correspondenceDistance } from '../../src/bundle.js';
+import { Bundle, correspondenceDistance, signedCorrespondenceDistance } from '../../src/bundle.js';
 import { safeFileName } from '../../src/api.js';
 import { actualPositions } from '../../src/gateway.js';
 
@@ -60,5 +60,28 @@ describe('helpers', () => {
   it('reads the actual positions of a gateway status', () => {
     expect(actualPositions({ connected: true, actual: { jaw_open: 2.5 } })).toEqual({ jaw_open: 2.5 });
     expect(actualPositions({ connected: false, actual: null })).toEqual({});
+  });
+});
+
+describe('signed correspondence distance', () => {
+  // A unit square in the z = 0 plane, wound counter-clockwise seen from +z: its outward normal is +z.
+  const a = Float32Array.from([0, 0, 0, 1, 0, 0, 1, 1, 0, 0, 1, 0]);
+  const faces = Uint32Array.from([0, 1, 2, 0, 2, 3]);
+
+  it('is positive where A lies outside B (B below, against the normal) and negative inside', () => {
+    const b = Float32Array.from([0, 0, -2, 1, 0, 1.5, 1, 1, 0, 0.3, 1, -0.4]);
+    const signed = Array.from(signedCorrespondenceDistance(a, b, faces));
+    expect(signed[0]).toBeCloseTo(2, 6);
+    expect(signed[1]).toBeCloseTo(-1.5, 6);
+    expect(signed[2]).toBe(0);
+    expect(signed[3]).toBeCloseTo(0.5, 6); // |(−0.3, 0, 0.4)| = 0.5, A above B
+    expect(Array.from(correspondenceDistance(a, b)).map((x) => Number(x.toFixed(6)))).toEqual(signed.map((x) => Number(Math.abs(x).toFixed(6))));
+  });
+
+  it('flips with the winding of A (the faces say which side is out)', () => {
+    const b = Float32Array.from([0, 0, -1, 1, 0, -1, 1, 1, -1, 0, 1, -1]);
+    const reversed = Uint32Array.from([0, 2, 1, 0, 3, 2]);
+    expect(Array.from(signedCorrespondenceDistance(a, b, faces))).toEqual([1, 1, 1, 1]);
+    expect(Array.from(signedCorrespondenceDistance(a, b, reversed))).toEqual([-1, -1, -1, -1]);
   });
 });
