@@ -37,7 +37,7 @@ from backend.storage import BlobStore
 from worker.celery_app import app
 from worker.engine.errors import Cancelled, InputError
 from worker.engine.progress import Progress
-from worker.tasks.kinds import KINDS, EngineUnavailable, StepContext, summary_json
+from worker.tasks.kinds import KINDS, EngineUnavailable, StepContext, scrub_json_files, summary_json
 
 FINAL_STATES = ("succeeded", "failed", "cancelled")
 TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
@@ -376,6 +376,7 @@ def run_step(self: Any, step_id: int) -> None:
             callback=run.callback,
         )
         summary = summary_json(kind.run(function, context), work_dir)
+        scrub_json_files(out_dir, work_dir)
         run.done.set()
         if store_outputs(run, store, out_dir, kind.fan_out, summary):
             shutil.rmtree(work_dir, ignore_errors=True)

@@ -18,13 +18,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from worker.engine.errors import InputError
 from worker.engine.progress import ProgressCallback
 
 # Ids are 32-bit in the database; a larger number can only be a typo and must not reach SQL.
 DbId = Annotated[int, Field(ge=1, le=2**31 - 1)]
+# JSON as Python parses it admits NaN and Infinity; no engine parameter means either.
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class Params(BaseModel):
@@ -44,17 +46,18 @@ class MeshParams(Params):
 
 class FitMaterialParams(Params):
     samples: list[DbId] = Field(min_length=1)
-    test: str = "auto"
-    specimen: dict[str, Any] | None = None
-    strain_range: tuple[float, float] = (-0.2, 0.5)
-    poisson_ratio: float | None = None
-    mesh_scale: float = Field(default=1.0, gt=0.1, le=10.0)
+    test: Literal["auto", "tension", "compression"] = "auto"
+    # The engine's specimen strings: "bar:55x5x2:sliding", "cylinder:50x12:bonded" (one or a list).
+    specimen: str | list[str] | None = None
+    strain_range: tuple[Finite, Finite] = (-0.2, 0.5)
+    poisson_ratio: float | None = Field(default=None, ge=0.0, lt=0.5)
+    mesh_scale: float = Field(default=1.0, ge=0.1, le=10.0)
 
 
 class PoseSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.-]+$")
-    actuation: list[float] | None = None
+    actuation: list[Finite] | None = None
     target: str | None = None
 
 
@@ -88,6 +91,12 @@ class MoldParams(Params):
     bundle: DbId | None = None
     source_job: DbId | None = None
     parts: int = Field(default=6, ge=1, le=32)
+
+    @model_validator(mode="after")
+    def _one_source(self) -> MoldParams:
+        if (self.bundle is None) == (self.source_job is None):
+            raise ValueError("give exactly one of 'bundle' or 'source_job'")
+        return self
 
 
 @dataclass
@@ -222,11 +231,46 @@ def _run_fit_material(function: Callable[..., dict[str, Any]], ctx: StepContext)
     )
 
 
-def _plan_poses(params: Params, _meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+class BundleFacts:
+    """What the upload check recorded about a bundle (its `meta.summary`): actuator names and targets.
+    Lets a job naming a missing target or giving the wrong number of actuator values be refused at
+    submission instead of failing on a worker. Empty when the bundle engine did not check it."""
+
+    def __init__(self, meta: dict[str, Any] | None) -> None:
+        summary = (meta or {}).get("summary") or {}
+        self.checked = bool(summary)
+        self.actuators: list[str] = list(summary.get("actuators") or [])
+        self.targets: dict[str, dict[str, Any]] = {t["name"]: t for t in summary.get("targets") or []}
+
+    def require_target(self, name: str, where: str, dense: bool = False) -> None:
+        if not self.checked:
+            return
+        if name not in self.targets:
+            have = ", ".join(self.targets) or "none"
+            raise InputError(f"{where}: no target named {name!r} in the bundle (has: {have})")
+        if dense and not self.targets[name].get("dense", True):
+            raise InputError(f"{where}: target {name!r} has no vertex correspondence with the outer scan")
+
+
+def _plan_poses(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
     assert isinstance(params, SimulatePoseParams)
     names = [pose.name for pose in params.poses]
     if len(set(names)) != len(names):
         raise InputError("simulate-pose params.poses: pose names must be unique")
+    facts = BundleFacts(meta.get(params.bundle))
+    for index, pose in enumerate(params.poses):
+        where = f"simulate-pose params.poses.{index}"
+        if pose.target is not None:
+            facts.require_target(pose.target, f"{where}.target")
+        if facts.checked and pose.actuation is not None and len(pose.actuation) != len(facts.actuators):
+            raise InputError(
+                f"{where}.actuation: {len(pose.actuation)} values given, the head has "
+                f"{len(facts.actuators)} actuators ({', '.join(facts.actuators)})"
+            )
+        if pose.actuation is None and (
+            pose.target is None or (facts.checked and not facts.targets[pose.target].get("actuation"))
+        ):
+            raise InputError(f"{where}: give an actuation, or a target with a hand-set actuation")
     return [(pose.name, pose.model_dump()) for pose in params.poses]
 
 
@@ -241,11 +285,24 @@ def _run_pose(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict
     )
 
 
-def _plan_targets(params: Params, _meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+def _plan_targets(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
     assert isinstance(params, FitActuationParams)
     if len(set(params.targets)) != len(params.targets):
         raise InputError("fit-actuation params.targets: target names must be unique")
+    facts = BundleFacts(meta.get(params.bundle))
+    for index, name in enumerate(params.targets):
+        facts.require_target(name, f"fit-actuation params.targets.{index}", dense=True)
     return [(name, {"target": name}) for name in params.targets]
+
+
+def _plan_optimize(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    assert isinstance(params, OptimizeParams)
+    facts = BundleFacts(meta.get(params.bundle))
+    if facts.checked and not facts.targets:
+        raise InputError("optimize: the bundle has no targets to optimize for")
+    for index, name in enumerate(params.poses or []):
+        facts.require_target(name, f"optimize params.poses.{index}", dense=True)
+    return _single(params, meta)
 
 
 def _run_fit_actuation(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
@@ -303,7 +360,17 @@ def _run_mold(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict
         source = ctx.inputs[p["bundle"]]
     else:
         raise InputError("mold params: give either 'bundle' or 'source_job'")
-    return _call(function, ctx, str(source), str(ctx.out_dir), parts=int(p.get("parts", 6)))
+    summary = _call(function, ctx, str(source), str(ctx.out_dir), parts=int(p.get("parts", 6)))
+    if isinstance(summary.get("source"), str):
+        # The mesh's path in the worker's scratch folder says nothing to a client (and should not
+        # reach one); its name does. mold.json carries the same summary.
+        summary["source"] = Path(summary["source"]).name
+        written = ctx.out_dir / "mold.json"
+        if written.is_file():
+            data = json.loads(written.read_text())
+            data["source"] = summary["source"]
+            written.write_text(json.dumps(data, indent=2) + "\n")
+    return summary
 
 
 KINDS: dict[str, JobKind] = {
@@ -355,7 +422,7 @@ KINDS: dict[str, JobKind] = {
             "optimize_bundle",
             OptimizeParams,
             {"bundle": "bundle"},
-            _single,
+            _plan_optimize,
             _run_optimize,
         ),
         JobKind(
@@ -370,6 +437,17 @@ KINDS: dict[str, JobKind] = {
         JobKind("mold", "fabrication", "make_mold", MoldParams, {"bundle": "bundle"}, _single, _run_mold),
     ]
 }
+
+
+def scrub_json_files(out_dir: Path, work_dir: Path, limit_bytes: int = 20 * 2**20) -> None:
+    """Cut the worker's scratch folder out of the paths in the JSON files a step wrote (the engine
+    records its input paths, e.g. a mesh summary's "bundle"), as `summary_json` does for the summary."""
+    prefix = json.dumps(str(work_dir) + "/")[1:-1]
+    for path in out_dir.rglob("*.json"):
+        if path.is_file() and path.stat().st_size <= limit_bytes:
+            text = path.read_text(errors="surrogateescape")
+            if prefix in text:
+                path.write_text(text.replace(prefix, ""), errors="surrogateescape")
 
 
 def summary_json(summary: dict[str, Any], work_dir: Path | None = None) -> dict[str, Any]:

@@ -43,9 +43,17 @@ def check_bundle(path: str | Path) -> dict[str, Any]:
             rim_ids = np.unique(np.concatenate(boundary_loops(bundle.outer.faces)))
             thickness = np.linalg.norm(bundle.outer.vertices_mm - inner, axis=1)
             scan_vertex = np.arange(n)
+        reference = None
         if bundle.skin_kind == "mesh":
-            scan_vertex = scan_vertex_under(points, bundle.outer.vertices_mm, None)
-        nodes = select_link_nodes(bundle.links, inner_ids, rim_ids, points, scan_vertex)
+            # As build_pose_model selects them, so that the check accepts every mesh a simulation
+            # accepts: nodes under scan vertices through the head surface when the bundle keeps one,
+            # and the nearest nodes for a link smaller than the mesh's elements.
+            has_head = bundle.inner_path is not None or bundle.thickness_mm is not None
+            head = inner_surface_vertices(bundle) if has_head else None
+            scan_vertex = scan_vertex_under(points, bundle.outer.vertices_mm, head)
+            reference = None if head is None else np.concatenate([bundle.outer.vertices_mm, head])
+        nodes = select_link_nodes(bundle.links, inner_ids, rim_ids, points, scan_vertex,
+                                  nearest_reference_mm=reference)
         moving = bundle.moving_links
         head_map = QuadraticMap.fit(
             bundle.actuators, [link.name for link in moving], np.array([link.origin_mm for link in moving]),

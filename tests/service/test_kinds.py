@@ -1,0 +1,396 @@
+"""Every bundle and material job kind through the whole service — mesh, simulate-pose, fit-actuation,
+optimize, mold, fit-material — submitted over HTTP, run by a real Celery worker on a real Redis,
+reporting progress, and yielding artifacts whose content is checked against what is known about the
+input: the small bundle's target was simulated at a known actuation (`small_bundle`), so simulating
+that actuation reproduces it and fitting the actuation recovers it. Bad parameters are refused at
+submission with a 422 and a `detail`, or end in a failed job whose `error` says why (never a 500).
+
+These run on SQLite only: the database paths they use are the simulate kind's, which test_jobs runs
+on both databases, and the engine work is the same either way.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import tempfile
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.service import small_bundle
+from tests.service.stack import Stack
+from tests.service.test_jobs import wait_state
+
+pytestmark = [pytest.mark.integration, pytest.mark.parametrize("stack", ["sqlite"], indirect=True)]
+
+FINAL = ("succeeded", "failed", "cancelled")
+MATERIALS_CSV = "srmd_ecoflex_00_30_uniaxial.csv"
+
+
+@pytest.fixture(scope="module")
+def bundle_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return small_bundle.build_small_bundle(tmp_path_factory.mktemp("small") / "bundle")
+
+
+@pytest.fixture()
+def project(user: httpx.Client) -> int:
+    return user.post("/api/projects", json={"name": "kinds"}).json()["id"]
+
+
+def upload(client: httpx.Client, project: int, kind: str, name: str, data: bytes, content_type: str) -> int:
+    response = client.post(
+        f"/api/projects/{project}/files",
+        params={"kind": kind, "name": name},
+        content=data,
+        headers={"Content-Type": content_type},
+        timeout=120,
+    )
+    assert response.status_code == 201, response.text
+    return response.json()["id"]
+
+
+def upload_bundle(
+    client: httpx.Client, project: int, folder: Path, meshed: bool = True, **changes: Any
+) -> int:
+    """The bundle as a zip; without its ready mesh when not `meshed`; `changes` replace project.json
+    sections (e.g. design=...)."""
+    data = json.loads((folder / "project.json").read_text())
+    if not meshed:
+        del data["skin"]["mesh"]
+    data.update(changes)
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(folder.rglob("*")):
+            name = path.relative_to(folder).as_posix()
+            if path.is_file() and name != "project.json" and (meshed or name != "skin.vtu"):
+                archive.write(path, name)
+        archive.writestr("project.json", json.dumps(data))
+    return upload(client, project, "bundle", "small.zip", buffer.getvalue(), "application/zip")
+
+
+def submit(client: httpx.Client, project: int, kind: str, params: dict[str, Any]) -> httpx.Response:
+    return client.post(f"/api/projects/{project}/jobs", json={"kind": kind, "params": params})
+
+
+def run_job(
+    client: httpx.Client, project: int, kind: str, params: dict[str, Any], timeout_s: float = 180
+) -> dict:
+    response = submit(client, project, kind, params)
+    assert response.status_code == 201, response.text
+    return wait_state(client, response.json()["id"], FINAL, timeout_s=timeout_s)
+
+
+def succeeded(client: httpx.Client, project: int, kind: str, params: dict[str, Any]) -> dict:
+    job = run_job(client, project, kind, params)
+    assert job["state"] == "succeeded", job["error"]
+    assert job["steps_done"] == job["steps_total"] and job["finished_at"]
+    return job
+
+
+def refused(client: httpx.Client, project: int, kind: str, params: dict[str, Any], *fragments: str) -> None:
+    """Refused at submission: a 422 whose detail names what is wrong; no job is recorded."""
+    before = len(client.get(f"/api/projects/{project}/jobs").json())
+    response = submit(client, project, kind, params)
+    assert response.status_code == 422, (params, response.text)
+    body = response.json()
+    assert body["code"] == "validation_error"
+    for fragment in fragments:
+        assert fragment in body["detail"], (fragment, body["detail"])
+    assert len(client.get(f"/api/projects/{project}/jobs").json()) == before
+
+
+def failed(client: httpx.Client, project: int, kind: str, params: dict[str, Any], *fragments: str) -> dict:
+    """Accepted, then failed on the worker with a reason (the engine refused its input), no artifacts."""
+    job = run_job(client, project, kind, params)
+    assert job["state"] == "failed"
+    assert "internal error" not in job["error"], job["error"]
+    for fragment in fragments:
+        assert fragment in job["error"], (fragment, job["error"])
+    assert client.get(f"/api/jobs/{job['id']}/artifacts").json() == []
+    return job
+
+
+def progress_stages(client: httpx.Client, job_id: int) -> set[str]:
+    log = client.get(f"/api/jobs/{job_id}/log", params={"limit": 200}).json()
+    return {event["data"]["stage"] for event in log if event["kind"] == "progress"}
+
+
+def artifacts(client: httpx.Client, job_id: int) -> dict[str, int]:
+    rows = client.get(f"/api/jobs/{job_id}/artifacts", params={"limit": 200}).json()
+    names = [row["name"] for row in rows]
+    assert len(names) == len(set(names))
+    assert all(row["size_bytes"] > 0 for row in rows)
+    return {row["name"]: row["id"] for row in rows}
+
+
+def download(client: httpx.Client, artifact_id: int) -> bytes:
+    response = client.get(f"/api/artifacts/{artifact_id}")
+    assert response.status_code == 200
+    return response.content
+
+
+class downloaded:
+    """An artifact written to a temporary file, for readers that want a path."""
+
+    def __init__(self, client: httpx.Client, artifact_id: int, suffix: str) -> None:
+        self.file = tempfile.NamedTemporaryFile(suffix=suffix)
+        self.file.write(download(client, artifact_id))
+        self.file.flush()
+
+    def __enter__(self) -> Path:
+        return Path(self.file.name)
+
+    def __exit__(self, *_exc: object) -> None:
+        self.file.close()
+
+
+def no_server_paths(stack: Stack, job: dict) -> None:
+    text = json.dumps(job["summary"])
+    assert str(stack.data_dir) not in text and "/tmp/" not in text, "no server paths in what clients see"
+
+
+def test_mesh_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """fTetWild meshes the cap's shell: a valid tagged mesh whose outer nodes are the scan's vertices."""
+    from worker.engine.geometry import read_skin_vtu
+
+    bundle = upload_bundle(user, project, bundle_dir, meshed=False)
+    refused(user, project, "mesh", {"bundle": bundle, "target_edge_mm": 0.1}, "target_edge_mm")
+    refused(user, project, "mesh", {"bundle": bundle, "edge": 7}, "edge")
+    job = succeeded(
+        user, project, "mesh", {"bundle": bundle, "target_edge_mm": small_bundle.EDGE_MM, "epsilon_rel": 2e-3}
+    )
+    assert "tetrahedralize" in progress_stages(user, job["id"])
+    names = artifacts(user, job["id"])
+    assert {"skin.vtu", "embedding.npz", "shell.ply", "summary.json"} <= set(names)
+    quality = job["summary"]["mesh"]
+    assert quality["tets"] > 100 and quality["inverted_tets"] == 0 and quality["degenerate_tets"] == 0
+    assert quality["hausdorff_mm"] < 0.5
+    no_server_paths(stack, job)
+    with downloaded(user, names["skin.vtu"], ".vtu") as path:
+        mesh = read_skin_vtu(path)
+    assert mesh.n_tets == quality["tets"]
+    # The shell lies between two concentric spheres: outer nodes on the scan's, inner ones on the
+    # head's (within the facets' sag and fTetWild's envelope).
+    radius = np.linalg.norm(mesh.points_mm, axis=1)
+    outer_r = radius[mesh.outer & ~mesh.inner]
+    inner_r = radius[mesh.inner & ~mesh.outer]
+    head_r = small_bundle.RADIUS_MM - small_bundle.THICKNESS_MM
+    assert outer_r.size >= len(small_bundle.outer_vertices(bundle_dir)) // 2 and inner_r.size > 0
+    assert np.abs(outer_r - small_bundle.RADIUS_MM).max() < 0.6
+    assert np.abs(inner_r - head_r).max() < 0.6
+    written = json.loads(download(user, names["summary.json"]))
+    assert written["mesh"]["tets"] == quality["tets"]
+    assert written["bundle"] == f"inputs/{bundle}-small.zip", "the worker's scratch folder is cut out"
+
+
+def test_simulate_pose_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """One step per pose. The target was simulated at lift = TARGET_LIFT_MM, so that pose reproduces it;
+    rest leaves the face at rest; the target's hand-set actuation lands in between."""
+    from worker.engine.geometry import load_surface
+
+    bundle = upload_bundle(user, project, bundle_dir)
+    target, lift = small_bundle.TARGET, small_bundle.TARGET_LIFT_MM
+    poses = [
+        {"name": "rest", "actuation": [0.0]},
+        {"name": "made", "actuation": [lift], "target": target},
+        {"name": "hand", "target": target},
+    ]
+    job = succeeded(user, project, "simulate-pose", {"bundle": bundle, "poses": poses})
+    assert job["steps_total"] == 3 and "simulate" in progress_stages(user, job["id"])
+    names = artifacts(user, job["id"])
+    assert set(names) == {
+        f"{p['name']}/{f}" for p in poses for f in ("deformed.vtu", "deformed_outer.ply", "summary.json")
+    }
+    summaries = job["summary"]["poses"]
+    assert all(s["solver"]["converged"] for s in summaries.values())
+    # The target went through a PLY file (float32 coordinates: ~3e-6 mm at 50 mm) and the solver's
+    # tolerance; anything near 1e-4 mm is the same surface.
+    assert summaries["made"]["target"]["error_max_mm"] < 1e-4
+    assert summaries["hand"]["actuation"] == {"lift": small_bundle.HAND_SET_LIFT_MM}
+    assert (
+        0.1 < summaries["hand"]["target"]["error_mean_mm"] < summaries["hand"]["target"]["rest_error_mean_mm"]
+    )
+    scan = small_bundle.outer_vertices(bundle_dir)
+    with downloaded(user, names["rest/deformed_outer.ply"], ".ply") as path:
+        rest = load_surface(path).vertices_mm
+    assert rest.shape == scan.shape and np.abs(rest - scan).max() < 1e-4
+    with downloaded(user, names["made/deformed_outer.ply"], ".ply") as path:
+        made = load_surface(path).vertices_mm
+    expected = load_surface(bundle_dir / "targets" / f"{target}.ply").vertices_mm
+    assert np.abs(made - expected).max() < 1e-4
+
+    url = {"bundle": bundle}
+    refused(
+        user,
+        project,
+        "simulate-pose",
+        {**url, "poses": [{"name": "x", "target": "yawn"}]},
+        "poses.0.target",
+        "no target named 'yawn'",
+    )
+    refused(
+        user,
+        project,
+        "simulate-pose",
+        {**url, "poses": [{"name": "x", "actuation": [1.0, 2.0]}]},
+        "2 values given, the head has 1 actuators (lift)",
+    )
+    refused(user, project, "simulate-pose", {**url, "poses": [{"name": "x"}]}, "give an actuation")
+    refused(
+        user,
+        project,
+        "simulate-pose",
+        {**url, "poses": [{"name": "../x", "actuation": [1.0]}]},
+        "poses.0.name",
+    )
+    refused(
+        user, project, "simulate-pose", {**url, "poses": [{"name": "a", "actuation": [1.0]}] * 2}, "unique"
+    )
+    failed(
+        user,
+        project,
+        "simulate-pose",
+        {**url, "poses": [{"name": "far", "actuation": [9.0]}]},
+        "far: ",
+        "lift = 9 is outside its range [0, 4]",
+    )
+
+
+def test_fit_actuation_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """Fitting the target's actuation from its hand-set 1 mm recovers the 3 mm it was made with."""
+    bundle = upload_bundle(user, project, bundle_dir)
+    target = small_bundle.TARGET
+    job = succeeded(
+        user, project, "fit-actuation", {"bundle": bundle, "targets": [target], "max_iterations": 4}
+    )
+    assert "actuation" in progress_stages(user, job["id"])
+    names = artifacts(user, job["id"])
+    assert {
+        f"{target}/result.json",
+        f"{target}/poses/{target}.ply",
+        f"{target}/optimized_skin.vtu",
+        f"{target}/convergence_actuation.json",
+    } <= set(names)
+    result = json.loads(download(user, names[f"{target}/result.json"]))
+    assert result["what"] == "actuation" and result["method"] == "adjoint" and result["thickness"] is None
+    [pose] = result["poses"]
+    assert pose["actuation"]["lift"] == pytest.approx(small_bundle.TARGET_LIFT_MM, abs=0.15)
+    assert pose["error_mm_after"]["mean"] < 0.25 * pose["error_mm_before"]["mean"]
+    assert job["summary"]["poses"][target]["poses"][0]["actuation"] == pose["actuation"]
+    no_server_paths(stack, job)
+
+    refused(user, project, "fit-actuation", {"bundle": bundle, "targets": ["yawn"]}, "no target named 'yawn'")
+    refused(
+        user, project, "fit-actuation", {"bundle": bundle, "targets": [target], "method": "newton"}, "method"
+    )
+    refused(user, project, "fit-actuation", {"bundle": bundle, "targets": []}, "targets")
+
+
+def test_optimize_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """Actuation, then thickness, then actuation again: every output promised, the thickness within
+    the design's bounds, the error lower than at the hand-set actuation."""
+    bundle = upload_bundle(user, project, bundle_dir)
+    job = succeeded(user, project, "optimize", {"bundle": bundle, "what": "both", "max_iterations": 2})
+    stages = progress_stages(user, job["id"])
+    assert {"setup", "actuation", "thickness"} <= stages, stages
+    names = artifacts(user, job["id"])
+    assert {
+        "result.json",
+        "optimized_skin.vtu",
+        "inner_surface.stl",
+        f"poses/{small_bundle.TARGET}.ply",
+        "convergence_actuation.json",
+        "convergence_thickness.json",
+        "convergence_actuation_refit.json",
+    } <= set(names)
+    result = json.loads(download(user, names["result.json"]))
+    assert result == job["summary"]
+    assert result["what"] == "both" and result["iterations"] >= 1
+    thickness = result["thickness"]
+    design = json.loads((bundle_dir / "project.json").read_text())["design"]
+    assert len(thickness["alpha"]) == design["thickness_samples"]
+    assert thickness["min_thickness_mm"] >= design["min_thickness_mm"] - 1e-6
+    [pose] = result["poses"]
+    assert pose["error_mm_after"]["mean"] < pose["error_mm_before"]["mean"]
+
+    refused(user, project, "optimize", {"bundle": bundle, "what": "everything"}, "what")
+    refused(user, project, "optimize", {"bundle": bundle, "poses": ["yawn"]}, "no target named 'yawn'")
+    refused(user, project, "optimize", {"bundle": bundle, "max_iterations": 0}, "max_iterations")
+    thick = upload_bundle(user, project, bundle_dir, design={**design, "min_thickness_mm": 50.0})
+    failed(
+        user, project, "optimize", {"bundle": thick, "what": "thickness"}, "main: ", "above the available gap"
+    )
+
+
+def test_mold_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """The mold of the bundle's ready skin mesh: a core and six outer parts, every STL downloadable,
+    and the cavity holds the skin's volume (the tet mesh's, computed here)."""
+    import meshio
+
+    from worker.engine.geometry import tet_volumes_mm3
+
+    bundle = upload_bundle(user, project, bundle_dir)
+    job = succeeded(user, project, "mold", {"bundle": bundle, "parts": 6})
+    assert "mold" in progress_stages(user, job["id"])
+    names = artifacts(user, job["id"])
+    parts = [part["file"] for part in job["summary"]["parts"]]
+    assert len(parts) == 7 and parts[0] == "core.stl"
+    assert {"mold.json", "mold.png", "skin.stl", *parts} <= set(names)
+    mesh = meshio.read(bundle_dir / "skin.vtu")
+    volume_mm3 = float(np.abs(tet_volumes_mm3(mesh.points, mesh.cells_dict["tetra"])).sum())
+    summary = job["summary"]
+    assert summary["silicone_volume_ml"] == pytest.approx(volume_mm3 / 1000, rel=1e-3)
+    # (Not all_parts_watertight: on this skin the engine's core has 4 edges shared by 3 triangles after
+    # merging coincident vertices, an engine matter reported with the mold work, not the service's.)
+    assert summary["reassembly_ok"] and summary["silicone_ok"]
+    assert summary["source"] == "skin.vtu"
+    assert json.loads(download(user, names["mold.json"]))["source"] == "skin.vtu"
+    no_server_paths(stack, job)
+    stl = download(user, names["core.stl"])
+    assert len(stl) > 84 and (stl[:5] == b"solid" or int.from_bytes(stl[80:84], "little") > 0)
+
+    refused(user, project, "mold", {"bundle": bundle, "parts": 0}, "parts")
+    refused(user, project, "mold", {"parts": 6}, "exactly one of 'bundle' or 'source_job'")
+    refused(user, project, "mold", {"bundle": bundle, "source_job": job["id"]}, "exactly one")
+    refused(user, project, "mold", {"source_job": 10**6}, "is not a succeeded job")
+
+
+@pytest.fixture()
+def material_csv(materials_data_dir: Path) -> Iterator[bytes]:
+    yield (materials_data_dir / MATERIALS_CSV).read_bytes()
+
+
+def test_fit_material_job(stack: Stack, user: httpx.Client, project: int, material_csv: bytes) -> None:
+    """Ecoflex 00-30 in tension on a sliding-grip bar at a given ν: E of tens of kPa (Smooth-On gives a
+    100 % modulus of 69 kPa), and the fit's figure."""
+    sample = upload(user, project, "material", MATERIALS_CSV, material_csv, "text/csv")
+    params = {
+        "samples": [sample],
+        "test": "tension",
+        "specimen": "bar:55x5x2:sliding",
+        "poisson_ratio": 0.49,
+        "mesh_scale": 2.0,
+    }
+    job = succeeded(user, project, "fit-material", params)
+    assert "fit-material" in progress_stages(user, job["id"])
+    names = artifacts(user, job["id"])
+    assert {"fit.json", "fit.png"} <= set(names)
+    fit = json.loads(download(user, names["fit.json"]))
+    assert 20e3 < fit["youngs_modulus_pa"] < 120e3
+    assert fit["poisson_ratio"] == 0.49 and fit["poisson_ratio_source"] == "given"
+    assert fit["specimens"]["tension"]["specimen"] == "bar:55x5x2:sliding"
+    assert job["summary"]["youngs_modulus_pa"] == fit["youngs_modulus_pa"]
+    no_server_paths(stack, job)
+
+    refused(user, project, "fit-material", {**params, "poisson_ratio": 0.5}, "poisson_ratio")
+    refused(user, project, "fit-material", {**params, "test": "torsion"}, "test")
+    refused(user, project, "fit-material", {**params, "specimen": {"kind": "bar"}}, "specimen")
+    refused(user, project, "fit-material", {**params, "samples": []}, "samples")
+    failed(user, project, "fit-material", {**params, "strain_range": [0.1, 0.5]}, "main: ", "strain range")
+    failed(user, project, "fit-material", {**params, "specimen": "plate:1x2"}, "main: ")
