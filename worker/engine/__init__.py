@@ -5,3 +5,7 @@ It imports nothing from FastAPI, Celery, SQLAlchemy or Redis, so it is equally u
 from a notebook and from the workers. Sub-packages are organised by concept (`fem`, `materials`,
 `head`, `design`, `geometry`, `fabrication`, `evaluate`).
 """
+
+from .threads import configure_thread_pools
+
+configure_thread_pools()  # before any numba kernel, PARDISO call or OpenBLAS load (threads.py)
