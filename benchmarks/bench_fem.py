@@ -33,6 +33,8 @@ from worker.engine.fem.structured import box_tet_mesh, curved_shell_tet_mesh
 ROOT = Path(__file__).resolve().parents[1]
 MATERIAL = NeoHookean(78_000.0, 0.47)
 LOAD_STEPS = 5
+# the definiteness comparison takes large load steps so that tangents do go indefinite
+FIX_LOAD_STEPS = 2
 SLAB_DIVISIONS = {"15k": (25, 20, 5), "60k": (50, 40, 5), "160k": (82, 65, 5)}
 SHELL_DIVISIONS = {"15k": (50, 50, 1), "60k": (100, 50, 2), "160k": (160, 84, 2)}
 
@@ -182,7 +184,7 @@ def compare_definiteness_fixes() -> list[dict]:
         results = {}
         for fix in ("project", "shift"):
             started = time.perf_counter()
-            result = solve_static(body, constraints, load_steps=LOAD_STEPS, definiteness_fix=fix)
+            result = solve_static(body, constraints, load_steps=FIX_LOAD_STEPS, definiteness_fix=fix)
             results[fix] = result
             rows.append(
                 {
