@@ -302,6 +302,9 @@ def test_optimize_job(stack: Stack, user: httpx.Client, project: int, bundle_dir
     names = artifacts(user, job["id"])
     assert {
         "result.json",
+        f"errors/{small_bundle.TARGET}.json",
+        f"errors/{small_bundle.TARGET}.png",
+        "thickness.png",
         "optimized_skin.vtu",
         "inner_surface.stl",
         f"poses/{small_bundle.TARGET}.ply",
@@ -322,6 +325,10 @@ def test_optimize_job(stack: Stack, user: httpx.Client, project: int, bundle_dir
     refused(user, project, "optimize", {"bundle": bundle, "what": "everything"}, "what")
     refused(user, project, "optimize", {"bundle": bundle, "poses": ["yawn"]}, "no target named 'yawn'")
     refused(user, project, "optimize", {"bundle": bundle, "max_iterations": 0}, "max_iterations")
+    refused(user, project, "optimize", {"bundle": bundle, "select_poses": 2}, "cannot select 2 poses from 1")
+    refused(
+        user, project, "optimize", {"bundle": bundle, "what": "actuation", "select_poses": 1}, "select_poses"
+    )
     thick = upload_bundle(user, project, bundle_dir, design={**design, "min_thickness_mm": 50.0})
     failed(
         user, project, "optimize", {"bundle": thick, "what": "thickness"}, "main: ", "above the available gap"

@@ -79,6 +79,8 @@ class OptimizeParams(Params):
     max_iterations: int | None = Field(default=None, ge=1, le=10_000)
     what: Literal["actuation", "thickness", "both"] = "both"
     poses: list[str] | None = None
+    # optimize the thickness on this many automatically chosen poses of `poses` (design/selection.py)
+    select_poses: int | None = Field(default=None, ge=1, le=10_000)
 
 
 class ErrorsParams(Params):
@@ -302,6 +304,13 @@ def _plan_optimize(params: Params, meta: dict[int, dict[str, Any]]) -> list[tupl
         raise InputError("optimize: the bundle has no targets to optimize for")
     for index, name in enumerate(params.poses or []):
         facts.require_target(name, f"optimize params.poses.{index}", dense=True)
+    if params.select_poses is not None:
+        if params.what == "actuation":
+            raise InputError("optimize params.select_poses: pose selection needs what 'thickness' or 'both'")
+        candidates = len(params.poses) if params.poses else (len(facts.targets) if facts.checked else None)
+        if candidates is not None and params.select_poses > candidates:
+            raise InputError(f"optimize params.select_poses: cannot select {params.select_poses} poses "
+                             f"from {candidates} candidate targets")
     return _single(params, meta)
 
 
@@ -334,6 +343,7 @@ def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
         method=p.get("method", "adjoint"),
         what=p.get("what", "both"),
         poses=p.get("poses"),
+        select_poses=p.get("select_poses"),
         **_iterations(p),
     )
 
