@@ -8,10 +8,11 @@ import re
 
 import numpy as np
 import pytest
+import trimesh
 
 from worker.cli.main import main
-from worker.engine.bundle import check_bundle, load_bundle
-from worker.engine.geometry import read_skin_vtu
+from worker.engine.bundle import bundle_shell, check_bundle, load_bundle
+from worker.engine.geometry import INNER, read_skin_vtu
 from worker.engine.head.simulate import build_pose_model, target_error_mm
 
 
@@ -52,6 +53,21 @@ def test_skull_is_believable(demo_bundle, ict_face_dir):
     cheeks = depth[np.argmin(np.linalg.norm(bundle.outer.vertices_mm[:, :2] - [45.0, -10.0], axis=1))]
     assert nose_bridge < 6.0 and brows < 8.0
     assert lips > 10.0 and cheeks > 14.0
+    # The skull the skin is cast on is the head surface where the shell keeps it: 4–20 mm under the face.
+    shell = bundle_shell(bundle)
+    face = shell.inner_in_shell
+    assert 4.0 - 1e-6 <= depth[face].min() and depth[face].max() <= 20.0
+    # The nose is measured on its own, by the lead's decision: an offset skull would pass through the
+    # nostril pockets (deeper than the skin is thick), so the head has a nose core, as real animatronic
+    # heads do, and the nose tip over it is solid silicone, thicker than 20 mm. What must hold there: the
+    # core covers the nose only, and silicone at least 3 mm thick (castable) everywhere between it and
+    # the face, pockets included, and at most ~25 mm (the nose's own depth).
+    nose = bundle.outer.vertices_mm[shell.over_core]
+    assert shell.cores == 1 and len(nose) > 0
+    assert np.all(np.abs(nose[:, 0]) < 25.0) and np.all(np.abs(nose[:, 1] - 3.0) < 20.0)
+    inside = trimesh.Trimesh(shell.vertices_mm, shell.faces[shell.labels == INNER], process=False)
+    _, silicone_mm, _ = trimesh.proximity.closest_point(inside, nose)
+    assert silicone_mm.min() >= 3.0 and silicone_mm.max() <= 25.0
 
 
 def test_links_are_the_head_of_the_issue(demo_bundle):

@@ -68,19 +68,21 @@ def inner_surface_vertices(bundle: Bundle) -> np.ndarray:
 
 
 def bundle_shell(bundle: Bundle) -> Shell:
-    """The closed skin shell of a bundle (outer + inner + walls)."""
+    """The closed skin shell of a bundle (outer + inner + walls, trimmed and cored where the simple shell
+    would cross itself; the same builder for a head surface and for `thickness_mm`)."""
     return build_shell(bundle.outer, inner_surface_vertices(bundle))
 
 
 def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
                   callback: ProgressCallback | None = None, epsilon_rel: float | None = None,
-                  num_opt_iter: int | None = None) -> SkinMesh:
+                  num_opt_iter: int | None = None, shell: Shell | None = None) -> SkinMesh:
     """The bundle's tet mesh: read from `skin.mesh`, or meshed now at target_edge_mm (default: the
-    bundle's `skin.target_edge_mm`) with fTetWild's envelope epsilon_rel (default: geometry's)."""
+    bundle's `skin.target_edge_mm`) with fTetWild's envelope epsilon_rel (default: geometry's), from
+    `shell` when the caller already built the bundle's shell."""
     if bundle.skin_kind == "mesh":
         return read_skin_vtu(bundle.mesh_path)
     report(callback, "shell", message="building the skin shell")
-    shell = bundle_shell(bundle)
+    shell = shell or bundle_shell(bundle)
     options: dict[str, Any] = {} if epsilon_rel is None else {"epsilon_rel": epsilon_rel}
     if num_opt_iter is not None:
         options["num_opt_iter"] = num_opt_iter
@@ -88,6 +90,8 @@ def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
     mesh.info.update({"shell_crossing_pairs": shell.crossing_pairs,
                       "shell_folded_triangles": shell.folded_triangles,
                       "shell_triangles": int(len(shell.faces)),
+                      "shell_trimmed_inner_triangles": shell.trimmed_inner_triangles,
+                      "shell_cores": shell.cores,
                       "thickness_min_mm": float(shell.thickness_mm().min()),
                       "thickness_max_mm": float(shell.thickness_mm().max()),
                       "thickness_mean_mm": float(shell.thickness_mm().mean())})
@@ -113,7 +117,7 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
         if shell is not None:
             save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)
-        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter)
+        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell)
         report(callback, "quality", message="mesh quality and embedding")
         quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
         embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)

@@ -1,7 +1,9 @@
 """`facecloning demo build --out DIR`: the demo project bundle, built from the ICT-FaceKit face data.
 
 Writes a complete format-1 bundle: the neutral face, the synthetic skull (head.obj, the face offset
-4–20 mm inward along smoothed normals, see `mechanism.skull_depth_mm`), the 13-actuator head with its links
+4–20 mm inward along smoothed normals, see `mechanism.skull_depth_mm`; one point per face vertex, and
+the shell builder leaves its triangles out near the eye and mouth openings and under a nose core where
+they would cross the face, see `geometry.shell`), the 13-actuator head with its links
 and 240 calibration samples generated from the mechanism with 0.1 mm tracking noise, the 15 expressions
 as targets with hand-set actuations, the material (the paper's cured GI-245: E = 78 kPa, ν = 0.47), and
 the ICT-FaceKit MIT licence text, which must travel with anything derived from the face.
@@ -24,7 +26,7 @@ from . import mechanism
 from .data import ict_face_dir
 
 CALIBRATION_SAMPLES = 240
-DEMO_TARGET_EDGE_MM = 4.5
+DEMO_TARGET_EDGE_MM = 4.2  # ~60k tets on the demo face (benchmarks/bench_skin_mesh.py)
 
 
 def _region_vertices(vertices: np.ndarray, anchor: tuple[float, float, float], radius: float) -> np.ndarray:

@@ -104,8 +104,12 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="facecloning-tetwild-") as work:
         in_path, out_path = Path(work, "in.npz"), Path(work, "out.npz")
-        np.savez(in_path, vertices=shell.vertices_mm, faces=shell.faces, edge_mm=target_edge_mm,
-                 epsilon_rel=epsilon_rel, num_opt_iter=num_opt_iter, stop_energy=stop_energy,
+        # Only the vertices the shell's faces use: trimmed inner points stay on the Shell (one per face
+        # vertex) but are no part of the surface fTetWild must mesh.
+        used, faces = np.unique(shell.faces, return_inverse=True)
+        np.savez(in_path, vertices=shell.vertices_mm[used], faces=faces.reshape(-1, 3),
+                 edge_mm=target_edge_mm, epsilon_rel=epsilon_rel, num_opt_iter=num_opt_iter,
+                 stop_energy=stop_energy,
                  num_threads=num_threads)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
         process = subprocess.Popen(

@@ -36,3 +36,16 @@ EMBED_CANDIDATE_TETS = 32
 # volume where a face shell crosses itself (nostril pockets, eyelid margins), leaving a few scan vertices
 # millimetres outside; they are embedded in their nearest tet and reported, not refused.
 EMBED_MAX_OUTSIDE_MM = 8.0
+
+# Shell repair (shell.build_shell): where the simple shell crosses itself, inner triangles are trimmed within
+# a geodesic radius of the crossing wall's loop or of the pocket; the radius grows by a step near crossings
+# that remain (within the reach), up to the maximum, for at most this many rounds. The trimmed edge is
+# smoothed by a morphological opening of this radius.
+SHELL_TRIM_STEP_MM = 2.0
+SHELL_TRIM_REACH_MM = 8.0
+SHELL_TRIM_MAX_MM = 30.0
+SHELL_TRIM_OPENING_MM = 2.0
+SHELL_REPAIR_ITERATIONS = 40
+# The least silicone between the face (a nostril pocket) and a core under it (mm); the pocket's trim grows
+# until no face vertex over the core is closer.
+SHELL_CORE_CLEARANCE_MM = 3.0
