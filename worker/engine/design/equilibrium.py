@@ -1,14 +1,17 @@
 """Static equilibrium of one pose with prescribed nodes, for the design optimizers.
 
-Solves dW/dx(x, X) = 0 over the free degrees of freedom by Newton's method with incremental loading
-of the prescribed positions and a backtracking line search on the energy that never accepts an
-inverted element (paper eq. 6). Unlike the general FEM solver it returns the factorization of the
-free-free stiffness at the solution: the adjoint method reuses it for its extra solve per pose and
-the Gauss-Newton Jacobian, which is why the design package keeps its own small solver.
+Solves dW/dx(x, X) = 0 over the free degrees of freedom with the FEM package's `solve_static`
+(Newton, incremental loading with predictors, an energy line search that never accepts an inverted
+element; paper eq. 6) on an `ElasticBody` kept per design model and moved to each rest shape X(alpha),
+to a far tighter tolerance than a forward simulation needs (the reduced gradient is only as exact as
+the equilibrium). It returns, besides x, the stiffness and the factorization of its free-free block
+at the solution: the adjoint method reuses that factor for its extra solve per pose and for the
+Gauss-Newton Jacobian.
 """
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,67 +77,26 @@ def free_dofs(n_nodes: int, fixed_nodes: np.ndarray) -> np.ndarray:
     return (3 * np.flatnonzero(mask)[:, None] + np.arange(3)).ravel()
 
 
-def _newton(model, rest, x, free, max_iter):
-    g = model.gradient_n(x, rest)[free]
-    g0 = np.linalg.norm(g)
-    target = max(tol.EQUILIBRIUM_RESIDUAL_REL * g0, tol.EQUILIBRIUM_RESIDUAL_ABS_N)
-    energy = model.energy_nmm(x, rest)
-    if not np.isfinite(energy):
-        return x, False, 0
-    it = 0
-    while np.linalg.norm(g) > target and it < max_iter:
-        it += 1
-        k = model.hessian(x, rest)[free][:, free]
-        try:
-            d = -Factor(k).solve(g)
-        except RuntimeError:
-            d = None
-        if d is None or not np.all(np.isfinite(d)) or d @ g >= 0:
-            # Far from equilibrium the true stiffness may be indefinite: take the PSD-projected one.
-            k = model.hessian(x, rest, project_psd=True)[free][:, free]
-            k = k + sp.identity(k.shape[0]) * (1e-8 * abs(k.diagonal()).mean())
-            d = -Factor(k).solve(g)
-        step = 1.0
-        for _ in range(tol.LINE_SEARCH_MAX):
-            trial = x.copy()
-            trial.ravel()[free] += step * d
-            e_trial = model.energy_nmm(trial, rest)
-            if np.isfinite(e_trial) and e_trial <= energy + tol.ARMIJO_C * step * (d @ g):
-                break
-            # Near the solution energy changes drown in rounding (|g.d| << eps |E|); there the
-            # residual itself is the merit function.
-            if np.isfinite(e_trial) and abs(e_trial - energy) <= 1e-10 * abs(energy) and (
-                    np.linalg.norm(model.gradient_n(trial, rest)[free]) < np.linalg.norm(g)):
-                break
-            step *= tol.LINE_SEARCH_SHRINK
-        else:
-            # No decrease representable in the energy: converged if at the rounding floor.
-            return x, bool(np.linalg.norm(g) <= 10 * target), it
-        x, energy = trial, e_trial
-        g = model.gradient_n(x, rest)[free]
-        if step * np.max(np.abs(d)) <= tol.EQUILIBRIUM_STEP_MM and np.linalg.norm(g) <= 10 * target:
-            # Rounding floor: Newton no longer moves the nodes; the residual is as small as it gets.
-            return x, True, it
-    return x, bool(np.linalg.norm(g) <= target), it
+def _fem_body(model: ElasticModel, rest: np.ndarray):
+    """The FEM package's ElasticBody for this model (same energy: a test pins the kernels to each
+    other), built once per model and moved to `rest` when the rest shape changes. Its assembly is
+    several times faster than the design kernels, and its static solver keeps one symbolic
+    factorization and starts every load step from a predictor."""
+    from worker.engine.fem import ElasticBody, NeoHookean, TetMesh
+
+    body = _FEM_BODIES.get(model)
+    if body is None:
+        mu, kappa = model.mu, model.kappa
+        youngs_mpa = 9.0 * kappa * mu / (3.0 * kappa + mu)
+        poisson = (3.0 * kappa - 2.0 * mu) / (2.0 * (3.0 * kappa + mu))
+        body = ElasticBody(TetMesh(rest, model.tets), NeoHookean(youngs_mpa * 1e6, poisson))
+        _FEM_BODIES[model] = body
+    elif not np.array_equal(body.rest_points_mm, rest):
+        body.set_rest_points(rest)
+    return body
 
 
-def _predict(model, rest, x, free, fixed_dofs, fixed_values):
-    """Move the prescribed nodes to their next load-step values and the free nodes by the linear
-    response -K_ff^-1 K_fD dx_D: far fewer Newton iterations, and no element inverted by a jump of
-    the boundary alone. Falls back to moving only the prescribed nodes if the prediction inverts."""
-    k = model.hessian(x, rest, project_psd=True)
-    jump = fixed_values - x.ravel()[fixed_dofs]
-    plain = x.copy()
-    plain.ravel()[fixed_dofs] = fixed_values
-    try:
-        kff = k[free][:, free]
-        dxf = -Factor(kff + sp.identity(kff.shape[0]) * (1e-10 * abs(kff.diagonal()).mean())).solve(
-            k[free][:, fixed_dofs] @ jump)
-    except RuntimeError:
-        return plain
-    predicted = plain.copy()
-    predicted.ravel()[free] += dxf
-    return predicted if np.isfinite(model.energy_nmm(predicted, rest)) else plain
+_FEM_BODIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def solve_equilibrium(
@@ -147,36 +109,40 @@ def solve_equilibrium(
 ) -> Equilibrium:
     """Equilibrium with nodes `fixed_nodes` (k,) at `fixed_positions_mm` (k, 3).
 
-    With x0_mm (a warm start, e.g. the previous optimizer iterate) Newton starts there with the fixed
-    nodes moved to their targets; if that state is inverted or Newton fails it falls back to loading
-    the prescribed displacement from the rest shape in `load_steps` increments.
+    With x0_mm (a warm start, e.g. the previous optimizer iterate) Newton starts there, the jump of
+    the fixed nodes to their targets taken by one predicted load step; if that fails it falls back to
+    loading the prescribed displacement from the rest shape in `load_steps` increments (the FEM's
+    `solve_static`, which halves a failing step). A rest shape with inverted or degenerate elements
+    (a warp too strong) has no equilibrium: `converged` is False.
     """
-    rest = np.asarray(rest_mm, dtype=np.float64).reshape(-1, 3)
+    from worker.engine.errors import InputError
+    from worker.engine.fem import Dirichlet, solve_static
+    from worker.engine.fem.tolerances import NewtonTolerances
+
+    rest = np.ascontiguousarray(rest_mm, dtype=np.float64).reshape(-1, 3)
     free = free_dofs(model.n_nodes, fixed_nodes)
-    x, ok, total = None, False, 0
-    if x0_mm is not None:
-        x = np.array(x0_mm, dtype=np.float64).reshape(-1, 3)
-        x[fixed_nodes] = fixed_positions_mm
-        if np.isfinite(model.energy_nmm(x, rest)):
-            x, ok, total = _newton(model, rest, x, free, tol.EQUILIBRIUM_MAX_NEWTON)
-    steps = max(int(load_steps), 1)
-    while not ok and steps <= tol.EQUILIBRIUM_MAX_LOAD_STEPS:
-        x = rest.copy()
-        start = rest[fixed_nodes]
-        fixed_dofs = (3 * np.asarray(fixed_nodes)[:, None] + np.arange(3)).ravel()
-        for s in range(1, steps + 1):
-            x = _predict(model, rest, x, free, fixed_dofs,
-                         (start + (s / steps) * (fixed_positions_mm - start)).ravel())
-            x, ok, it = _newton(model, rest, x, free, tol.EQUILIBRIUM_MAX_NEWTON)
-            total += it
-            if not np.isfinite(model.energy_nmm(x, rest)):
-                break
-        steps *= 2  # a failed load path is retried with smaller increments
-    hessian = model.hessian(x, rest)
-    kff = hessian[free][:, free]
     try:
-        factor = Factor(kff)
+        body = _fem_body(model, rest)
+    except InputError:
+        return Equilibrium(rest.copy(), None, model.hessian(rest, rest), False, 0, float("inf"))
+    constraints = [Dirichlet.positions(np.asarray(fixed_nodes), fixed_positions_mm)]
+    tight = NewtonTolerances(relative_residual=tol.EQUILIBRIUM_RESIDUAL_REL,
+                             max_iterations_per_step=tol.EQUILIBRIUM_MAX_NEWTON)
+    result, total = None, 0
+    if x0_mm is not None:
+        try:
+            result = solve_static(body, constraints, load_steps=1, x0=x0_mm, tolerances=tight)
+            total += result.newton_iterations
+        except InputError:  # the warm start inverts an element of this rest shape
+            result = None
+    if result is None or not result.converged:
+        result = solve_static(body, constraints, load_steps=max(int(load_steps), 1), tolerances=tight)
+        total += result.newton_iterations
+    x = result.x_mm
+    hessian = body.hessian(x)
+    ok = result.converged
+    try:
+        factor = Factor(hessian[free][:, free])
     except RuntimeError:
         factor, ok = None, False
-    residual = float(np.linalg.norm(model.gradient_n(x, rest)[free]))
-    return Equilibrium(x, factor, hessian, ok, total, residual)
+    return Equilibrium(x, factor, hessian, ok, total, float(result.residual_norm_n))
