@@ -152,25 +152,33 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         records, iterations, converged = {}, 0, True
         actuation = {t.name: (t.actuation if t.actuation is not None else rest_p) for t in all_targets}
 
+        equilibria: dict[str, np.ndarray] = {}  # target -> equilibrium at the current rest and p_act
+
         def fit_actuation(field_alpha, stage):
+            # Each expression has its own p_act and, with the thickness fixed, its own objective term:
+            # fitting them one by one (in parallel processes) gives the same optimum as one coupled
+            # problem, without every pose backtracking whenever one pose's step is too long.
             nonlocal iterations, converged
-            plist = [make_pose(t, actuation[t.name]) for t in all_targets]
             rest_now = field.rest(field_alpha) if field is not None else pm.mesh.points_mm
-            prob = DesignProblem(model=model, poses=plist, field=None, optimize_thickness=False,
-                                 optimize_actuation=True,
-                                 meta={"rest_mm": rest_now, "signature": dict(signature, stage=stage)})
-            res = _run(prob, method, workers, callback, checkpoint_dir, max_iterations, stage)
-            for i, t in enumerate(all_targets):
-                actuation[t.name] = prob.actuation(res.x, i)
-            records[stage] = res.history
-            iterations += res.nit
-            converged = converged and res.success
+            jobs = [(make_pose(t, actuation[t.name]), rest_now, method, checkpoint_dir, max_iterations, stage,
+                     dict(signature, stage=stage, pose=t.name)) for t in all_targets]
+            histories, counts = [], []
+            for i, (p_fit, history, nit, success, x_fit) in enumerate(
+                    _fit_each(model, jobs, workers, callback, stage)):
+                name = all_targets[i].name
+                actuation[name], equilibria[name] = p_fit, x_fit
+                histories.append(history)
+                counts.append(nit)
+                converged = converged and success
+            iterations += max(counts)  # the fits run side by side: the stage takes its longest
+            records[stage] = _combined_history(histories)
 
         alpha = np.ones(field.n_samples) if field is not None else None
         rest0 = pm.mesh.points_mm
         before, before_surfaces = {}, {}
         for t in all_targets:
             x0 = _solve(model, rest0, rig, actuation[t.name])
+            equilibria[t.name] = x0
             before[t.name] = _errors(pm, x0, t)
             before_surfaces[t.name] = pm.embedding.apply(x0)
         if what in ("actuation", "both"):
@@ -196,6 +204,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
                                  meta={"signature": dict(signature, stage="thickness")})
             res = _run(prob, method, workers, callback, checkpoint_dir, max_iterations, "thickness")
             alpha = prob.alpha(res.x)
+            equilibria.clear()  # the rest shape changed
+            equilibria.update({t.name: x for t, x in zip(thickness_set, res.poses_x_mm, strict=True)})
             records["thickness"] = res.history
             iterations += res.nit
             converged = converged and res.success
@@ -207,7 +217,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         from worker.engine.geometry import save_surface
 
         for t in all_targets:
-            x = _solve(model, rest, rig, actuation[t.name])
+            x = equilibria[t.name] if t.name in equilibria else _solve(model, rest, rig, actuation[t.name])
             after_surface = pm.embedding.apply(x)
             save_surface(out / "poses" / f"{t.name}.ply", after_surface, pm.scan_faces)
             maps = write_pose_error_maps(out / "errors", t.name, pm.scan_faces, t.surface.vertices_mm,
@@ -301,12 +311,82 @@ def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -
 
 
 def _solve(model, rest, rig, p):
-    from .equilibrium import solve_equilibrium
+    """Forward simulation for the report: the FEM's default tolerance (1e-8 relative) is far below
+    what a distance in mm shows; the optimizers' own equilibria are solved much tighter."""
+    from worker.engine.fem import Dirichlet, solve_static
 
-    eq = solve_equilibrium(model, rest, rig.fixed_nodes, rig.positions(p), load_steps=8)
-    if not eq.converged:
-        raise RuntimeError("forward simulation did not converge")
-    return eq.x_mm
+    from .equilibrium import _fem_body
+
+    result = solve_static(_fem_body(model, rest), [Dirichlet.positions(rig.fixed_nodes, rig.positions(p))],
+                          load_steps=4)
+    if not result.converged:
+        raise RuntimeError(f"forward simulation did not converge: {result.message}")
+    return result.x_mm
+
+
+def _fit_one(model, pose, rest_mm, method, checkpoint_dir, max_iterations, stage, signature, callback=None):
+    """p_act of one expression on a fixed skin: (p_act, history, iterations, success, equilibrium)."""
+    prob = DesignProblem(model=model, poses=[pose], field=None, optimize_thickness=False,
+                         optimize_actuation=True, meta={"rest_mm": rest_mm, "signature": signature})
+    res = _run(prob, method, 1, callback, checkpoint_dir, max_iterations, stage)
+    return prob.actuation(res.x, 0), res.history, res.nit, res.success, res.poses_x_mm[0]
+
+
+_FIT_MODEL = None
+
+
+def _init_fit_worker(model) -> None:
+    global _FIT_MODEL
+    import numba
+
+    numba.set_num_threads(1)  # the processes already share out the cores
+    _FIT_MODEL = model
+
+
+def _fit_in_worker(job):
+    return _fit_one(_FIT_MODEL, *job)
+
+
+def _fit_each(model, jobs, workers, callback, stage):
+    """Run `_fit_one` for every job, in `workers` spawned processes (the model sent once to each),
+    reporting each finished expression; results in job order."""
+    results = [None] * len(jobs)
+    report(callback, stage, iteration=0, total=len(jobs), message=f"fitting {len(jobs)} expressions")
+    if workers <= 1 or len(jobs) <= 1:
+        for i, job in enumerate(jobs):
+            results[i] = _fit_one(model, *job, callback=callback)  # its iterations can be cancelled
+            report(callback, stage, iteration=i + 1, total=len(jobs), message=f"{job[0].name} fitted")
+        return results
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_init_fit_worker,
+                             initargs=(model,), mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_fit_in_worker, job): i for i, job in enumerate(jobs)}
+        try:
+            for done, future in enumerate(as_completed(futures), start=1):
+                results[futures[future]] = future.result()
+                report(callback, stage, iteration=done, total=len(jobs),
+                       message=f"{jobs[futures[future]][0].name} fitted")
+        except BaseException:
+            pool.shutdown(cancel_futures=True)
+            raise
+    return results
+
+
+def _combined_history(histories: list[list[dict]]) -> list[dict]:
+    """One convergence record for independent fits: at iteration k the sum of the objectives, the
+    mean and max matching errors over all expressions (a finished fit keeps its last row)."""
+    rows = []
+    for k in range(max((len(h) for h in histories), default=0)):
+        now = [h[min(k, len(h) - 1)] for h in histories if h]
+        rows.append({"iteration": k, "objective": sum(r["objective"] for r in now),
+                     "match_error_mean_mm": float(np.mean([r["match_error_mean_mm"] for r in now])),
+                     "match_error_max_mm": max(r["match_error_max_mm"] for r in now),
+                     "residual_norm_n": max(r["residual_norm_n"] for r in now),
+                     "step": max((h[k]["step"] for h in histories if k < len(h)), default=0.0),
+                     "time_s": max(r["time_s"] for r in now)})
+    return rows
 
 
 def _run(problem, method, workers, callback, checkpoint_dir, max_iterations, stage):
