@@ -353,9 +353,7 @@ def test_mold_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Pa
     volume_mm3 = float(np.abs(tet_volumes_mm3(mesh.points, mesh.cells_dict["tetra"])).sum())
     summary = job["summary"]
     assert summary["silicone_volume_ml"] == pytest.approx(volume_mm3 / 1000, rel=1e-3)
-    # (Not all_parts_watertight: on this skin the engine's core has 4 edges shared by 3 triangles after
-    # merging coincident vertices, an engine matter reported with the mold work, not the service's.)
-    assert summary["reassembly_ok"] and summary["silicone_ok"]
+    assert summary["reassembly_ok"] and summary["silicone_ok"] and summary["all_parts_watertight"]
     assert summary["source"] == "skin.vtu"
     assert json.loads(download(user, names["mold.json"]))["source"] == "skin.vtu"
     no_server_paths(stack, job)

@@ -10,7 +10,9 @@ import trimesh
 from worker.cli.main import main
 from worker.engine.fabrication import skin_surface_from_tets
 from worker.engine.fabrication.files import _read_tet_mesh
+from worker.engine.fabrication.mold import MoldParameters, build_mold
 from worker.engine.fabrication.skin import tet_volumes_mm3
+from worker.engine.fabrication.tolerances import PINCH_OPEN_MM
 
 
 def _merged_edge_counts(path) -> np.ndarray:
@@ -43,10 +45,48 @@ def test_demo_skin_mold(demo_mesh, tmp_path):
     assert abs(summary["silicone_volume_ml"] - skin_ml) / skin_ml < 1e-2
 
 
-def test_pinched_skin_is_opened_and_one_piece(demo_mesh):
-    # fTetWild closes the coarse demo's mouth slit to an edge: two sheets of the boundary touch there.
+def _voxel_tets(cells: list[tuple[int, int]], size_mm: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """One layer of cubes over the given (i, j) cells, each split into six tets around its main diagonal
+    (the same split in every cube, so shared faces match)."""
+    corners = np.array([[a, b, c] for c in (0, 1) for b in (0, 1) for a in (0, 1)])
+    paths = [(1, 3), (1, 5), (2, 3), (2, 6), (4, 5), (4, 6)]  # corners 0 -> p -> q -> 7, p, q by bit
+    index: dict[tuple[int, int, int], int] = {}
+    tets = []
+    for i, j in cells:
+        ids = [index.setdefault((i + a, j + b, c), len(index)) for a, b, c in corners]
+        tets += [[ids[0], ids[p], ids[q], ids[7]] for p, q in paths]
+    points = np.array(sorted(index, key=index.get), dtype=float) * size_mm
+    return points, np.array(tets)
+
+
+def test_pinched_skin_is_opened_and_one_piece():
+    # A slit the mesher closed to an edge (fTetWild does this to the coarse demo's mouth): a ring of
+    # cubes around the empty cell (0, 1), whose cells (0, 0) and (1, 1) touch only along the edge
+    # x = y = 10 mm, so the boundary's two sheets meet there: not a 2-manifold as it stands.
+    points, tets = _voxel_tets([(0, 0), (-1, 0), (-1, 1), (-1, 2), (0, 2), (1, 2), (1, 1)])
+    tags = {"outer": np.flatnonzero(points[:, 2] > 0), "inner": np.flatnonzero(points[:, 2] == 0)}
+    skin = skin_surface_from_tets(points, tets, tags)
+    # Both nodes of the pinched edge get a copy per sheet.
+    assert skin.opened_pinch_vertices == 4
+    edges = np.sort(skin.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    assert (np.unique(edges, axis=0, return_counts=True)[1] == 2).all()
+    # Each copy moved PINCH_OPEN_MM: the volume changes by at most that times a third of the area
+    # around the moved nodes, and stays the tets' volume to that bound.
+    moved = np.arange(len(points) - 2, len(skin.vertices_mm))
+    _, areas = skin.face_normals()
+    bound = PINCH_OPEN_MM * areas[np.isin(skin.faces, moved).any(axis=1)].sum() / 3
+    assert abs(skin.volume_mm3() - np.abs(tet_volumes_mm3(points, tets)).sum()) <= bound
+    # The cavity is a manifold and the mold is built around it.
+    mold = build_mold(skin, MoldParameters(parts=2, keys=False))
+    assert mold.cavity.status().name == "NoError"
+    assert abs(mold.cavity.volume() - skin.volume_mm3()) < 1e-6 * skin.volume_mm3()
+
+
+def test_demo_skin_opened_is_closed(demo_mesh):
+    # The demo skin whatever its pinches: closed and manifold after opening, volume to 1e-4.
     points, tets, tags = _read_tet_mesh(demo_mesh / "skin.vtu", demo_mesh)
     skin = skin_surface_from_tets(points, tets, tags)
     edges = np.sort(skin.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     assert (np.unique(edges, axis=0, return_counts=True)[1] == 2).all()
-    assert abs(skin.volume_mm3() - np.abs(tet_volumes_mm3(points, tets)).sum()) < 1.0  # 0.01 mm moves
+    tets_mm3 = np.abs(tet_volumes_mm3(points, tets)).sum()
+    assert abs(skin.volume_mm3() - tets_mm3) < 1e-4 * tets_mm3

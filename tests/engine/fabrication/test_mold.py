@@ -82,3 +82,38 @@ def test_cli_refuses_untagged_mesh_and_empty_folder(cap_skin, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["mold", str(tmp_path / "empty"), "--out", str(tmp_path / "b")]) == 2
     assert "no tetrahedral skin mesh" in capsys.readouterr().err
+
+
+def _merged_edge_counts(solid) -> np.ndarray:
+    """Triangles per edge once vertices are merged by position (as a slicer reads the STL)."""
+    import trimesh
+
+    from worker.engine.fabrication.solids import to_arrays
+
+    mesh = trimesh.Trimesh(*to_arrays(solid), process=True)
+    edges = np.sort(np.asarray(mesh.faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    return np.unique(edges, axis=0, return_counts=True)[1]
+
+
+@pytest.mark.parametrize("roll_deg", [0.0, 7.0, 23.0, 41.0])
+def test_prism_cap_parts_are_manifold_in_any_roll(roll_deg):
+    # The service's small bundle skin (prisms between two icosphere caps, split into tets): its zigzag
+    # rim under the swept outline made the core's flaps of no thickness before the shelf was inset.
+    # Rolled about the front axis, the sectors' planes cut it elsewhere each time.
+    from tests.service.small_bundle import RADIUS_MM, THICKNESS_MM, _cap, prism_skin
+    from worker.engine.fabrication import skin_surface_from_tets
+
+    outer, faces = _cap()
+    mesh = prism_skin(outer, faces, outer * (RADIUS_MM - THICKNESS_MM) / RADIUS_MM)
+    angle = np.radians(roll_deg)
+    roll = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    skin = skin_surface_from_tets(mesh.points_mm @ roll.T, mesh.tets,
+                                  {"outer": np.flatnonzero(mesh.outer), "inner": np.flatnonzero(mesh.inner)})
+    mold = build_mold(skin)
+    checks = check_parts(mold.parts, mold.cavity, mold.cavity_tags, 1.0)
+    for part, check in zip(mold.parts, checks, strict=True):
+        assert (_merged_edge_counts(part.solid) == 2).all(), part.name
+        if part.role == "outer":
+            assert check["demoldable"], part.name
+    volumes = sum(part.solid.volume() for part in mold.parts) + mold.voids.volume()
+    assert abs(volumes - mold.block.volume()) < 1e-3 * mold.block.volume()

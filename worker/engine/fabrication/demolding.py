@@ -104,7 +104,9 @@ def _zero_thickness(vertices: np.ndarray, faces: np.ndarray, centers: np.ndarray
         return result
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     origins = centers[index] - 1e-7 * normal[index]
-    locations, ray_index, triangle = mesh.ray.intersects_location(origins, -normal[index], multiple_hits=True)
+    with np.errstate(divide="ignore", invalid="ignore"):  # Boolean slivers of no area among the faces
+        locations, ray_index, triangle = mesh.ray.intersects_location(origins, -normal[index],
+                                                                      multiple_hits=True)
     depth = np.full(len(index), np.inf)
     for ray, location, hit in zip(ray_index, locations, triangle, strict=True):
         if hit != index[ray]:

@@ -185,10 +185,12 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     # Prisms (the fallback) carry no such tags; then the cavity faces are the skin's alone.
     base_tag = (run_id(front_region), int(visible.sum())) if one_piece else (None, 0)
     # Shelf: outside the swept patch's outline the outer parts reach down to a plane at the skin's
-    # back. The outline is the patch's own border loop, so the shelf's walls are the front sweep's
-    # walls exactly. (The outer surface's border would leave, wherever a band of near-vertical faces
-    # too steep to sweep runs along it, a hair-thin column over that band rising to the top of the
-    # block, pinched to nothing where the band crosses the wall: non-manifold once merged.)
+    # back. The outline is the patch's own border loop (the outer surface's border would leave, over
+    # a band of near-vertical faces too steep to sweep, a hair-thin column rising to the block's top),
+    # inset by OUTLINE_INSET_MM: a shelf wall on the loop itself would coincide with the front sweep's
+    # walls and, below the loop, with the rim carve's, and Booleans over coincident faces leave
+    # zero-thickness flaps in the core (manifold3d's symbolic perturbation, elalish/manifold#1430).
+    # Inset, the wall cuts the skin's faces transversally and lies inside the front sweep.
     outline = _largest_loop(skin.faces[visible], skin.vertices_mm)
     # A margin below the skin's back: a shelf through its lowest point would pinch the outer region
     # to nothing there, and the core would touch itself (non-manifold once the STL is merged).
@@ -232,6 +234,10 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     clearances = m3d.Manifold()
     if params.keys:
         solids, keys, clearances = _add_keys(solids, pulls, cavity + channels, params)
+    # Degenerate debris: where the skin's faces meet a cut at a vertex, a Boolean may leave a fold of
+    # zero-area triangles (a pair back to back), an edge of four triangles once an STL reader merges
+    # vertices. Simplifying at manifold3d's own precision removes exactly those and moves nothing.
+    solids = [solid.simplify() for solid in solids]
     voids = cavity + channels + clearances
     cavity_tags = {"cavity": run_id(cavity), "sweep": base_tag}
     return solids, keys, voids, cavity, block, port, vent, directions, cavity_tags
@@ -369,13 +375,12 @@ def _largest_loop(faces: np.ndarray, vertices_mm: np.ndarray) -> np.ndarray:
 
 def _shelf_sweep(outline_xy: np.ndarray, z: float, low: np.ndarray, high: np.ndarray,
                  reach: float) -> m3d.Manifold:
-    """Sweep along +z of the flat ring between the outline (a hole) and the block's rectangle."""
-    hole = outline_xy if _signed_area(outline_xy) < 0 else outline_xy[::-1]  # holes wind clockwise
-    rectangle = np.array([[low[0], low[1]], [high[0], low[1]], [high[0], high[1]], [low[0], high[1]]])
-    points = np.vstack([rectangle, hole])
-    triangles = np.asarray(m3d.triangulate([rectangle, hole]), dtype=np.int64)
-    vertices = np.column_stack([points, np.full(len(points), z)])
-    return sweep(vertices, triangles, np.array([0.0, 0.0, 1.0]), reach)
+    """Prism along +z, from height z, over the block's rectangle less the outline inset by
+    OUTLINE_INSET_MM (the inset may split a narrow outline into several holes)."""
+    contour = outline_xy if _signed_area(outline_xy) > 0 else outline_xy[::-1]  # outer contours wind CCW
+    hole = m3d.CrossSection([contour]).offset(-tolerances.OUTLINE_INSET_MM, m3d.JoinType.Miter)
+    rectangle = m3d.CrossSection.square([high[0] - low[0], high[1] - low[1]]).translate([low[0], low[1]])
+    return m3d.Manifold.extrude(rectangle - hole, reach).translate([0.0, 0.0, z])
 
 
 def _signed_area(contour: np.ndarray) -> float:

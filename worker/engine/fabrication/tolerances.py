@@ -28,6 +28,10 @@ SHEET_THICKNESS_MM = 1e-3        # a part thinner than this behind a cavity face
 # Swept faces along the front patch's outline must face the front by at least this (see mold.py).
 OUTLINE_MIN_FACING_DEG = 10.0
 SHELF_MARGIN_MM = 1.0            # the shelf lies this far behind the skin's rearmost point
+# The shelf's wall stands this far inside the swept patch's outline, so that no cutting solid shares a
+# face with another or with the skin there (coincident faces leave Boolean flaps): far above Boolean
+# precision, below a printer's resolution. 0.02-0.2 mm give the same clean parts on the test skins.
+OUTLINE_INSET_MM = 0.05
 # Where the tet mesh's boundary touches itself (a slit closed by the mesher), each sheet's copy of the
 # shared nodes moves this far into its own side: far above Boolean precision, far below a printer's.
 PINCH_OPEN_MM = 0.01
