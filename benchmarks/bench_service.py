@@ -5,7 +5,10 @@
    is limited to one numerical thread, so the figure shows what a second worker *process* (another
    machine, in production) adds.
 2. Latency: 50 concurrent clients alternately list projects and poll the job while a multi-pose job
-   runs on one worker; p50 / p95 / max latency and the error count.
+   runs on one worker; p50 / p95 / max latency, throughput and the error count. Twice: as monitoring
+   clients do, each polling once per `--poll-interval-s` (default 1 s, phases spread), and closed-loop
+   (every client sends its next request the moment the last one returns: the server's throughput
+   limit, where latency is concurrency / throughput).
 
 Runs the real stack (private Redis, uvicorn, Celery workers, SQLite or PostgreSQL) from
 `tests.service.stack`. Prints a Markdown table for docs/benchmarks.md and writes
@@ -83,7 +86,9 @@ def upload(
     return response.json()["id"]
 
 
-async def hammer(url: str, token: str, job_id: int, clients: int, requests: int) -> tuple[list[float], int]:
+async def hammer(
+    url: str, token: str, job_id: int, clients: int, requests: int, interval_s: float = 0.0
+) -> tuple[list[float], int]:
     latencies: list[float] = []
     errors = 0
 
@@ -92,7 +97,10 @@ async def hammer(url: str, token: str, job_id: int, clients: int, requests: int)
         async with httpx.AsyncClient(
             base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=30
         ) as client:
+            if interval_s:
+                await asyncio.sleep(interval_s * index / clients)  # spread the clients' phases
             for i in range(requests):
+                due = time.perf_counter() + interval_s
                 path = "/api/projects" if (i + index) % 2 == 0 else f"/api/jobs/{job_id}"
                 started = time.perf_counter()
                 try:
@@ -102,6 +110,7 @@ async def hammer(url: str, token: str, job_id: int, clients: int, requests: int)
                     ok = False
                 latencies.append(time.perf_counter() - started)
                 errors += not ok
+                await asyncio.sleep(max(0.0, due - time.perf_counter()))
 
     await asyncio.gather(*(one_client(i) for i in range(clients)))
     return latencies, errors
@@ -111,10 +120,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--database", choices=["sqlite", "postgresql"], default="sqlite")
     parser.add_argument("--poses", type=int, default=8)
-    parser.add_argument("--divisions", default="20,5,5", help="bar mesh cells per axis")
-    parser.add_argument("--load-steps", type=int, default=6)
+    # 24k tets and 10 load steps: about 1.5 s per pose, so the job's cost is the poses', not the queue's
+    parser.add_argument("--divisions", default="40,10,10", help="bar mesh cells per axis")
+    parser.add_argument("--load-steps", type=int, default=10)
     parser.add_argument("--clients", type=int, default=50)
     parser.add_argument("--requests", type=int, default=20, help="requests per client")
+    parser.add_argument("--poll-interval-s", type=float, default=1.0, help="monitoring clients' poll period")
     parser.add_argument("--api-processes", type=int, default=2, help="uvicorn worker processes")
     args = parser.parse_args()
     divisions = tuple(int(v) for v in args.divisions.split(","))
@@ -164,20 +175,25 @@ def main() -> int:
             wait_for(
                 lambda: client.get(f"/api/jobs/{job_id}").json()["state"] == "running", 120, "the job to run"
             )
-            latencies, errors = asyncio.run(hammer(stack.url, token, job_id, args.clients, args.requests))
-            running = client.get(f"/api/jobs/{job_id}").json()["state"] == "running"
-            latencies.sort()
-            results.update(
-                {
-                    "clients": args.clients,
+            results["clients"] = args.clients
+            for mode, interval in (("polling", args.poll_interval_s), ("closed_loop", 0.0)):
+                started = time.perf_counter()
+                latencies, errors = asyncio.run(
+                    hammer(stack.url, token, job_id, args.clients, args.requests, interval)
+                )
+                took = time.perf_counter() - started
+                running = client.get(f"/api/jobs/{job_id}").json()["state"] == "running"
+                latencies.sort()
+                results[mode] = {
+                    "interval_s": interval,
                     "requests": len(latencies),
                     "errors": errors,
+                    "requests_per_s": len(latencies) / took,
                     "p50_ms": 1000 * statistics.median(latencies),
                     "p95_ms": 1000 * latencies[int(0.95 * (len(latencies) - 1))],
                     "max_ms": 1000 * latencies[-1],
                     "job_still_running": running,
                 }
-            )
             client.post(f"/api/jobs/{job_id}/cancel")
         finally:
             stack.stop()
@@ -188,19 +204,24 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / f"service-{args.database}.json").write_text(json.dumps(results, indent=2))
     r = results
-    print("\n| database | clients × requests | p50 ms | p95 ms | max ms | errors | job running throughout |")
-    print("|---|---|---|---|---|---|---|")
-    print(
-        f"| {r['database']} | {r['clients']} × {args.requests} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} | "
-        f"{r['max_ms']:.1f} | {r['errors']} | {r['job_still_running']} |"
-    )
+    columns = "database | clients × requests | mode | req/s | p50 ms | p95 ms | max ms | errors | job running"
+    print(f"\n| {columns} |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for mode in ("polling", "closed_loop"):
+        m = r[mode]
+        label = f"poll every {m['interval_s']:g} s" if m["interval_s"] else "closed loop"
+        print(
+            f"| {r['database']} | {r['clients']} × {args.requests} | {label} | {m['requests_per_s']:.0f} | "
+            f"{m['p50_ms']:.1f} | {m['p95_ms']:.1f} | {m['max_ms']:.1f} | {m['errors']} | "
+            f"{m['job_still_running']} |"
+        )
     print("\n| database | poses | 1 worker s | 2 workers s | speed-up |")
     print("|---|---|---|---|---|")
     print(
         f"| {r['database']} | {r['poses']} | {r['workers_1_s']:.1f} | {r['workers_2_s']:.1f} | "
         f"{r['speedup']:.2f}× |"
     )
-    return 0 if r["errors"] == 0 else 1
+    return 0 if r["polling"]["errors"] == 0 and r["closed_loop"]["errors"] == 0 else 1
 
 
 if __name__ == "__main__":
