@@ -1,6 +1,6 @@
 """Benchmark: mesh the demo face's skin at the ~60k and ~10k tet sizes and report the quality figures.
 
-Usage: .venv/bin/python benchmarks/bench_skin_mesh.py [--edges 4.5 7] [--out benchmarks/results/skin_mesh]
+Usage: .venv/bin/python benchmarks/bench_skin_mesh.py [--edges 4.2 7.8] [--out benchmarks/results/skin_mesh]
 Builds the demo bundle from the shared data, runs `mesh_bundle` at each edge length and prints one line
 per mesh (tets, nodes, min dihedral, inverted/degenerate, Hausdorff, fTetWild wall time); the summaries
 land in OUT/edge_<mm>/summary.json. fTetWild's time depends strongly on machine load.
@@ -19,7 +19,7 @@ from worker.engine.demo import build_demo_bundle
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--edges", type=float, nargs="+", default=[4.5, 7.0])
+    parser.add_argument("--edges", type=float, nargs="+", default=[4.2, 7.8])
     parser.add_argument("--out", default="benchmarks/results/skin_mesh")
     args = parser.parse_args()
     out = Path(args.out)
