@@ -125,6 +125,8 @@ def main() -> int:
     parser.add_argument("--load-steps", type=int, default=10)
     parser.add_argument("--clients", type=int, default=50)
     parser.add_argument("--requests", type=int, default=20, help="requests per client")
+    parser.add_argument("--worker-niceness", type=int, default=10,
+                        help="nice value of the workers, as `make serve` starts them (0: same as the API)")
     parser.add_argument("--poll-interval-s", type=float, default=1.0, help="monitoring clients' poll period")
     parser.add_argument("--api-processes", type=int, default=2, help="uvicorn worker processes")
     args = parser.parse_args()
@@ -158,7 +160,7 @@ def main() -> int:
             long_job = upload(client, project, 6 * args.poses, divisions, args.load_steps)
             for workers in (1, 2):
                 for _ in range(workers):
-                    stack.start_worker()
+                    stack.start_worker(niceness=args.worker_niceness)
                 wait_done(client, submit(client, project, warm))  # import + JIT in the worker processes
                 job = wait_done(client, submit(client, project, work))
                 results[f"workers_{workers}_s"] = job_seconds(job)
@@ -169,7 +171,7 @@ def main() -> int:
                 stack.stop_workers()
             results["speedup"] = results["workers_1_s"] / results["workers_2_s"]
 
-            stack.start_worker()
+            stack.start_worker(niceness=args.worker_niceness)
             wait_done(client, submit(client, project, warm))
             job_id = submit(client, project, long_job)
             wait_for(

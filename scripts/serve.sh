@@ -67,7 +67,10 @@ fi
 
 $BIN/uvicorn backend.main:app --host 127.0.0.1 --port "$FACECLONING_PORT" >>"$LOGS/api.log" 2>&1 &
 pids+=($!); essential+=($!)
-$BIN/celery -A worker.celery_app worker --pool prefork --concurrency 1 -Q facecloning -n "worker1@%h" \
+# The worker runs at a lower priority: on one machine the API (and the browser watching a job) answers
+# first and the computation takes what is left (benchmarks/bench_service.py measures the difference).
+nice -n "${FACECLONING_WORKER_NICENESS:-10}" \
+  $BIN/celery -A worker.celery_app worker --pool prefork --concurrency 1 -Q facecloning -n "worker1@%h" \
   --without-gossip --without-mingle --loglevel info >>"$LOGS/worker.log" 2>&1 &
 pids+=($!); essential+=($!)
 # Without a shared token the gateway runs in its local-demo mode (loopback only).

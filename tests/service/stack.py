@@ -159,13 +159,14 @@ class Stack:
         )
         wait_for(lambda: answers(self.port), 60, "the API to listen")
 
-    def start_worker(self, concurrency: int = 1) -> subprocess.Popen[bytes]:
+    def start_worker(self, concurrency: int = 1, niceness: int = 0) -> subprocess.Popen[bytes]:
         tag = f"w{len(self.workers)}-{uuid.uuid4().hex[:6]}"
         name = f"{tag}@%h"
         log_path = self.data_dir / f"worker-{tag}.log"
         log = open(log_path, "ab")
         worker = subprocess.Popen(
-            [
+            (["nice", "-n", str(niceness)] if niceness else [])
+            + [
                 str(BIN / "celery"),
                 "-A",
                 "worker.celery_app",
