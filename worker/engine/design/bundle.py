@@ -283,7 +283,7 @@ def write_pose_error_maps(out_dir: Path, name: str, faces: np.ndarray, target_mm
         summary[label] = stats
         summary["files"][f"ply_{label}"] = f"{name}_{label}.ply"
         title = "unoptimized" if label == "before" else "optimized"
-        caption = f"{title}: mean {stats['mean_mm']:.2f}, max {stats['max_mm']:.2f} mm"
+        caption = f"{title}\nmean {stats['mean_mm']:.2f} mm, max {stats['max_mm']:.1f} mm"
         panels.append(Panel(vertices, faces, caption, field.unsigned_mm))
     render_panels(out_dir / f"{name}.png", panels)
     (out_dir / f"{name}.json").write_text(json.dumps(summary, indent=1))
