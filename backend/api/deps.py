@@ -68,14 +68,16 @@ def not_found(what: str, ident: int) -> ApiError:
 def _user_for(session: Session, settings: Settings, token: str | None) -> User:
     if not token:
         raise unauthorized("missing bearer token (Authorization: Bearer <token>)")
-    row = session.scalar(
-        select(ApiToken).where(
-            ApiToken.token_hash == hash_token(token, settings.secret_key), ApiToken.revoked.is_(False)
-        )
+    # one query for token and user: it runs on every request, and the lazy load of `ApiToken.user`
+    # would be a second round trip
+    user = session.scalar(
+        select(User)
+        .join(ApiToken, ApiToken.user_id == User.id)
+        .where(ApiToken.token_hash == hash_token(token, settings.secret_key), ApiToken.revoked.is_(False))
     )
-    if row is None:
+    if user is None:
         raise unauthorized("invalid or revoked token")
-    return row.user
+    return user
 
 
 def _bearer(request: Request) -> str | None:
