@@ -16,7 +16,7 @@ import pkgutil
 import sys
 
 from worker.cli import commands
-from worker.engine.errors import Cancelled, InputError
+from worker.engine.errors import Cancelled, InputError, NotConverged
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as error:
         sys.stderr.write(f"facecloning {args.command}: error: {error}\n")
         return EXIT_BAD_INPUT
-    except Cancelled as error:
+    except (Cancelled, NotConverged) as error:
         sys.stderr.write(f"facecloning {args.command}: {error}\n")
         return EXIT_FAILED
     except KeyboardInterrupt:

@@ -35,7 +35,7 @@ from backend.db import session_scope
 from backend.models import Artifact, File, Job, JobEvent, JobStep
 from backend.storage import BlobStore
 from worker.celery_app import app
-from worker.engine.errors import Cancelled, InputError
+from worker.engine.errors import Cancelled, InputError, NotConverged
 from worker.engine.progress import Progress
 from worker.tasks.kinds import KINDS, EngineUnavailable, StepContext, scrub_json_files, summary_json
 
@@ -391,7 +391,7 @@ def run_step(self: Any, step_id: int) -> None:
                     .values(state="cancelled", finished_at=now())
                 )
                 finish_if_cancelled(session, session.get(Job, job_id))
-    except (InputError, EngineUnavailable) as error:
+    except (InputError, NotConverged, EngineUnavailable) as error:
         run.done.set()
         fail_job(job_id, key, attempt, f"{key}: {error}")
     except TRANSIENT as error:

@@ -93,10 +93,28 @@ def evaluate_pose(problem: DesignProblem, i: int, z: np.ndarray, x0: np.ndarray 
 _WORKER_PROBLEM: DesignProblem | None = None
 
 
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """In a pool worker: end this process once its parent is gone. A pool's workers notice a dead
+    parent only between tasks, and one pose can compute for minutes; a killed CLI or worker job must
+    not leave them running."""
+    import os
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_worker(problem: DesignProblem) -> None:
     global _WORKER_PROBLEM
     import numba
 
+    exit_with_parent()
     numba.set_num_threads(1)  # processes already use the cores
     _WORKER_PROBLEM = problem
 

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from worker.engine.errors import InputError
+from worker.engine.errors import InputError, NotConverged
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
@@ -177,7 +177,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         rest0 = pm.mesh.points_mm
         before, before_surfaces = {}, {}
         for t in all_targets:
-            x0 = _solve(model, rest0, rig, actuation[t.name])
+            x0 = _solve(model, rest0, pm, actuation[t.name])
             equilibria[t.name] = x0
             before[t.name] = _errors(pm, x0, t)
             before_surfaces[t.name] = pm.embedding.apply(x0)
@@ -217,7 +217,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         from worker.engine.geometry import save_surface
 
         for t in all_targets:
-            x = equilibria[t.name] if t.name in equilibria else _solve(model, rest, rig, actuation[t.name])
+            x = equilibria[t.name] if t.name in equilibria else _solve(model, rest, pm, actuation[t.name])
             after_surface = pm.embedding.apply(x)
             save_surface(out / "poses" / f"{t.name}.ply", after_surface, pm.scan_faces)
             maps = write_pose_error_maps(out / "errors", t.name, pm.scan_faces, t.surface.vertices_mm,
@@ -310,17 +310,21 @@ def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -
     return {"png": "thickness.png", "skins": summaries}
 
 
-def _solve(model, rest, rig, p):
-    """Forward simulation for the report: the FEM's default tolerance (1e-8 relative) is far below
-    what a distance in mm shows; the optimizers' own equilibria are solved much tighter."""
-    from worker.engine.fem import Dirichlet, solve_static
+def _solve(model, rest, pose_model, p):
+    """Forward simulation for the report, as `simulate-pose` does it: every moving link ramped along
+    its rigid motion (a straight-line ramp of the link nodes would squeeze the skin between a turning
+    jaw and the static links half-way), at the FEM's default tolerance (1e-8 relative, far below what
+    a distance in mm shows; the optimizers' own equilibria are solved much tighter)."""
+    from worker.engine.fem import solve_static
 
     from .equilibrium import _fem_body
 
-    result = solve_static(_fem_body(model, rest), [Dirichlet.positions(rig.fixed_nodes, rig.positions(p))],
-                          load_steps=4)
+    result = solve_static(_fem_body(model, rest), pose_model.constraints(np.asarray(p, dtype=np.float64)),
+                          load_steps=8)
     if not result.converged:
-        raise RuntimeError(f"forward simulation did not converge: {result.message}")
+        values = np.round(np.asarray(p, dtype=np.float64), 3).tolist()
+        raise NotConverged(f"the forward simulation of actuation {values} found no equilibrium from rest "
+                           f"({result.message})")
     return result.x_mm
 
 
@@ -339,6 +343,9 @@ def _init_fit_worker(model) -> None:
     global _FIT_MODEL
     import numba
 
+    from .adjoint import exit_with_parent
+
+    exit_with_parent()
     numba.set_num_threads(1)  # the processes already share out the cores
     _FIT_MODEL = model
 
