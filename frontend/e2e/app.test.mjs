@@ -84,6 +84,18 @@ async function dropFile(name, bytes, type) {
   await page.dispatchEvent('[data-testid=dropzone]', 'drop', { dataTransfer: transfer });
 }
 
+/** examples/bar (a neo-Hookean bar clamped at one end, twisted at the other) as a problem zip, ramped
+ * over `loadSteps` steps so that a job lasts as long as the test needs to watch it. */
+function barProblemZip(loadSteps) {
+  const bar = path.join(REPO, 'examples', 'bar');
+  const problem = JSON.parse(fs.readFileSync(path.join(bar, 'problem.json'), 'utf8'));
+  problem.load_steps = loadSteps;
+  return zipSync({
+    'problem.json': strToU8(JSON.stringify(problem)),
+    'bar.vtu': new Uint8Array(fs.readFileSync(path.join(bar, 'bar.vtu'))),
+  });
+}
+
 /** Zips a bundle directory (the demo build writes a directory; the service takes the zip). */
 function zipDirectory(dir) {
   const files = {};
@@ -207,12 +219,7 @@ test(`a designer goes from sign-in to the error map and the head (${BROWSER})`, 
     // examples/bar: a neo-Hookean bar clamped at one end and twisted at the other; 60 load steps
     // instead of 5 make the run last long enough to watch it live (with 10, a warm worker on an idle
     // machine finished before the stream's first update reached the page).
-    const barProblem = JSON.parse(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'problem.json'), 'utf8'));
-    barProblem.load_steps = 60;
-    const problem = zipSync({
-      'problem.json': strToU8(JSON.stringify(barProblem)),
-      'bar.vtu': new Uint8Array(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'bar.vtu'))),
-    });
+    const problem = barProblemZip(60);
     await page.click('.tabs a[href$="/files"]');
     await page.waitForSelector('[data-testid=dropzone]');
     await page.selectOption('#upload-kind', 'problem'); // a .zip would otherwise be taken for a bundle
@@ -249,12 +256,7 @@ test(`a designer goes from sign-in to the error map and the head (${BROWSER})`, 
   await t.test('cancels a running job', async () => {
     // A run long enough that it cannot finish before the cancel lands, even on an idle machine:
     // the same bar, ramped over thousands of load steps.
-    const barProblem = JSON.parse(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'problem.json'), 'utf8'));
-    barProblem.load_steps = 5000;
-    const longProblem = zipSync({
-      'problem.json': strToU8(JSON.stringify(barProblem)),
-      'bar.vtu': new Uint8Array(fs.readFileSync(path.join(REPO, 'examples', 'bar', 'bar.vtu'))),
-    });
+    const longProblem = barProblemZip(5000);
     await page.click('.tabs a[href$="/files"]');
     await page.waitForSelector('[data-testid=dropzone]');
     await page.selectOption('#upload-kind', 'problem');

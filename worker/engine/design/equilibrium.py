@@ -86,10 +86,8 @@ def _fem_body(model: ElasticModel, rest: np.ndarray):
 
     body = _FEM_BODIES.get(model)
     if body is None:
-        mu, kappa = model.mu, model.kappa
-        youngs_mpa = 9.0 * kappa * mu / (3.0 * kappa + mu)
-        poisson = (3.0 * kappa - 2.0 * mu) / (2.0 * (3.0 * kappa + mu))
-        body = ElasticBody(TetMesh(rest, model.tets), NeoHookean(youngs_mpa * 1e6, poisson))
+        material = NeoHookean.from_moduli(model.mu * 1e6, model.kappa * 1e6)  # MPa -> Pa
+        body = ElasticBody(TetMesh(rest, model.tets), material)
         _FEM_BODIES[model] = body
     elif not np.array_equal(body.rest_points_mm, rest):
         body.set_rest_points(rest)
