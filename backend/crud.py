@@ -38,10 +38,15 @@ def create_token(session: Session, settings: Settings, user: User) -> tuple[ApiT
 
 
 def paged(session: Session, query: Select[Any], limit: int, offset: int, response: Response) -> list[Any]:
-    """One page of `query`, with the total in `X-Total-Count`."""
-    total = session.scalar(select(func.count()).select_from(query.order_by(None).subquery()))
+    """One page of `query`, with the total in `X-Total-Count`. The total rides along each row as a
+    window count, so a page is one query; only a page past the end needs a separate count."""
+    rows = session.execute(query.add_columns(func.count().over()).limit(limit).offset(offset)).all()
+    if rows:
+        total = rows[0][-1]
+    else:
+        total = session.scalar(select(func.count()).select_from(query.order_by(None).subquery()))
     response.headers["X-Total-Count"] = str(total)
-    return list(session.scalars(query.limit(limit).offset(offset)))
+    return [row[0] for row in rows]
 
 
 def create_job(

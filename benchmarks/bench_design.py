@@ -3,9 +3,12 @@
   python benchmarks/bench_design.py validate [--seeds 5] [--out DIR]
       thickness recovery (block, shell; adjoint, penalty) and actuation recovery (block), 5 seeds each:
       alpha / actuation error, matching error, iterations, wall time -> DIR/validation.json + table.
-  python benchmarks/bench_design.py demo BUNDLE [--poses a,b,...] [--out DIR]
-      optimize_bundle on a (meshed) bundle: one actuation fit and the thickness optimization, penalty vs
-      adjoint, 1 vs 2 worker processes; wall time and peak memory (each run in its own process).
+  python benchmarks/bench_design.py demo BUNDLE [--fit-pose smile] [--thickness-poses a,b,...]
+          [--actuation-from RESULT.json] [--max-iterations N] [--stages actuation,thickness] [--out DIR]
+      optimize_bundle on a (meshed) bundle: one actuation fit (of --fit-pose) and the thickness
+      optimization over --thickness-poses (from the actuations of --actuation-from, e.g. an earlier
+      fit), penalty vs adjoint, 1 vs 2 worker processes; wall time and peak memory of each run, run
+      one after another in their own processes, so the rows share the machine's state.
 
 Timings on a shared machine vary; docs/benchmarks.md says how loaded it was.
 """
@@ -56,33 +59,48 @@ def _validate(args) -> None:
 
 def _one(args) -> None:
     """Child process: one optimize_bundle run; prints wall time and peak RSS."""
+    from worker.cli.commands.optimize import read_result_actuation
     from worker.engine.design import optimize_bundle
+    from worker.engine.design import tolerances as tol
 
     poses = args.poses.split(",") if args.poses else None
+    start = read_result_actuation(args.actuation_from) if args.actuation_from else None
     t0 = time.perf_counter()
     s = optimize_bundle(args.bundle, args.out, method=args.method, what=args.what, poses=poses,
-                        workers=args.workers)
+                        workers=args.workers, start_actuation=start,
+                        max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    # The optimizer's own time (its convergence record's clock), without set-up and the forward
+    # simulations of the before/after report.
+    rows = json.loads((Path(args.out) / f"convergence_{args.what}.json").read_text())
     print(json.dumps({"method": args.method, "what": args.what, "workers": args.workers,
-                      "wall_s": time.perf_counter() - t0, "peak_rss_mb": peak_mb,
+                      "wall_s": time.perf_counter() - t0, "optimizer_s": rows[-1]["time_s"],
+                      "peak_rss_mb": peak_mb,
                       "peak_rss_worker_mb": child_mb,
                       "n_tets": s["n_tets"], "iterations": s["iterations"], "converged": s["converged"],
-                      "poses": [(p["name"], p["error_mm_before"]["mean"], p["error_mm_after"]["mean"])
-                                for p in s["poses"]]}), flush=True)
+                      "poses": [(p["name"], p["in_thickness_set"], round(p["error_mm_before"]["mean"], 3),
+                                 round(p["error_mm_after"]["mean"], 3)) for p in s["poses"]]}), flush=True)
 
 
 def _demo(args) -> None:
-    for what in ("actuation", "thickness"):
+    poses = {"actuation": args.fit_pose, "thickness": args.thickness_poses}
+    for what in args.stages.split(","):
         for method in ("adjoint", "penalty"):
             for workers in (1, 2):
                 if method == "penalty" and workers == 2:
                     continue  # the penalty method is one coupled system: nothing to farm out
+                if what == "actuation" and workers == 2:
+                    continue  # one expression: nothing to farm out either
                 out = Path(args.out) / f"{what}_{method}_{workers}"
                 cmd = [sys.executable, __file__, "one", args.bundle, "--what", what, "--method", method,
                        "--workers", str(workers), "--out", str(out)]
-                if args.poses:
-                    cmd += ["--poses", args.poses]
+                if poses[what]:
+                    cmd += ["--poses", poses[what]]
+                if args.actuation_from and what == "thickness":
+                    cmd += ["--actuation-from", args.actuation_from]
+                if args.max_iterations:
+                    cmd += ["--max-iterations", str(args.max_iterations)]
                 proc = subprocess.run(cmd, capture_output=True, text=True)
                 print(proc.stdout.strip() or proc.stderr.strip().splitlines()[-1], flush=True)
 
@@ -95,7 +113,12 @@ def main() -> None:
     v.add_argument("--out", default="bench-design-validation")
     d = sub.add_parser("demo")
     d.add_argument("bundle")
-    d.add_argument("--poses", default=None)
+    d.add_argument("--fit-pose", default="smile", help="the expression of the one actuation fit")
+    d.add_argument("--thickness-poses", default=None, help="the thickness set (default: every target)")
+    d.add_argument("--actuation-from", default=None,
+                   help="result.json whose actuations the thickness runs use")
+    d.add_argument("--max-iterations", type=int, default=None)
+    d.add_argument("--stages", default="actuation,thickness")
     d.add_argument("--out", default="bench-design-demo")
     o = sub.add_parser("one")
     o.add_argument("bundle")
@@ -103,6 +126,8 @@ def main() -> None:
     o.add_argument("--method", default="adjoint")
     o.add_argument("--workers", type=int, default=1)
     o.add_argument("--poses", default=None)
+    o.add_argument("--actuation-from", default=None)
+    o.add_argument("--max-iterations", type=int, default=None)
     o.add_argument("--out", required=True)
     args = parser.parse_args()
     {"validate": _validate, "demo": _demo, "one": _one}[args.mode](args)

@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
 from backend.core.security import hash_token
-from backend.db import session_factory
+from backend.db import read_session_factory, session_factory
 from backend.models import ApiToken, Artifact, File, Job, Project, User
 
 # Ids are 32-bit integers in every supported database; bigger path ids are refused with 422.
@@ -36,8 +36,13 @@ SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 # indexed query, done on the event loop.
 
 
-async def get_session(settings: SettingsDep) -> AsyncIterator[Session]:
-    session = session_factory(settings)()
+# Methods whose handlers only read: their session needs no transaction (and refuses to flush).
+READ_ONLY_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+async def get_session(settings: SettingsDep, request: Request) -> AsyncIterator[Session]:
+    factory = read_session_factory if request.method in READ_ONLY_METHODS else session_factory
+    session = factory(settings)()
     try:
         yield session
     finally:

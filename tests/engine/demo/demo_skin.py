@@ -16,8 +16,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
-# Coarse enough for the suite's time budget (~5k tets); the ~10k and ~60k meshes are in benchmarks/.
-TEST_EDGE_MM = 10.0
+# The "about 10k tets for tests" (10,030 when measured: fTetWild varies run to run); the ~60k
+# mesh is in benchmarks/.
+TEST_EDGE_MM = 7.5
 TEST_EPSILON_REL = 5e-3
 TEST_OPT_ITERATIONS = 10
 REPO = Path(__file__).resolve().parents[3]

@@ -68,3 +68,39 @@ def test_actuation_fits_in_worker_processes_match_the_serial_ones(meshed_bundle,
         assert a["error_mm_after"]["mean"] == pytest.approx(b["error_mm_after"]["mean"], rel=1e-9)
     rows = json.loads((tmp_path / "two" / "convergence_actuation.json").read_text())
     assert rows[0]["iteration"] == 0 and rows[-1]["objective"] <= rows[0]["objective"]
+
+
+@pytest.mark.slow
+def test_thickness_from_fitted_actuation_reports_every_expression(meshed_bundle, tmp_path):
+    # Fit once, then optimize the thickness on a subset from those actuations: the run starts where
+    # the fit ended (its "before" is the fit's "after") and also reports the expressions left out.
+    fit = optimize_bundle(meshed_bundle, tmp_path / "fit", what="actuation", poses=POSES, max_iterations=2)
+    start = {p["name"]: p["actuation"] for p in fit["poses"]}
+    thick = optimize_bundle(meshed_bundle, tmp_path / "thk", what="thickness", poses=POSES[:1],
+                            max_iterations=1, start_actuation=start)
+    rows = {p["name"]: p for p in thick["poses"]}
+    project = json.loads((meshed_bundle / "project.json").read_text())
+    assert sorted(rows) == sorted(t["name"] for t in project["targets"])
+    assert [n for n, p in rows.items() if p["in_thickness_set"]] == POSES[:1]
+    for pose in fit["poses"]:
+        row = rows[pose["name"]]
+        assert row["actuation"] == pytest.approx(pose["actuation"], abs=1e-12)
+        assert row["error_mm_before"]["mean"] == pytest.approx(pose["error_mm_after"]["mean"], abs=1e-3)
+
+
+def test_bad_start_actuation(meshed_bundle, tmp_path, capsys):
+    from worker.cli.main import main
+
+    with pytest.raises(InputError, match="the bundle has no target 'yawn'"):
+        optimize_bundle(meshed_bundle, tmp_path, what="thickness", start_actuation={"yawn": [0.0]})
+    with pytest.raises(InputError, match="start actuation of smile: 1 values given"):
+        optimize_bundle(meshed_bundle, tmp_path, what="thickness", start_actuation={"smile": [0.0]})
+    with pytest.raises(InputError, match="start actuation of smile: missing .*; unknown tail"):
+        optimize_bundle(meshed_bundle, tmp_path, what="thickness", start_actuation={"smile": {"tail": 1}})
+    (tmp_path / "bad.json").write_text('{"poses": 3}')
+    for path, message in ((tmp_path / "none.json", "does not exist"),
+                          (tmp_path / "bad.json", "is not an optimize result")):
+        code = main(["optimize", str(meshed_bundle), "--out", str(tmp_path / "o"),
+                     "--actuation-from", str(path)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and message in err[0]

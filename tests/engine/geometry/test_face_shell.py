@@ -85,3 +85,16 @@ def test_arc_length_wall_tiles_a_planar_annulus_exactly():
     directed = {tuple(e) for e in wall[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).tolist()}
     rungs = [(a, b) for a, b in directed if (a < 90) != (b < 90)]
     assert rungs and all((b, a) in directed for a, b in rungs)
+
+
+@pytest.mark.slow
+def test_a_thin_flat_skin_closes_every_opening(ict_face_dir):
+    # A synthetic head 4 mm under the face: the nose and lip-line pockets are deeper than the skin, and
+    # their trim grows round the mouth's into one hole; the mouth's wall must find that hole's edge.
+    outer = load_surface(ict_face_dir / "neutral.obj")
+    shell = build_shell(outer, offset_inward(outer, 4.0))
+    directed = shell.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    as_set = {tuple(e) for e in directed.tolist()}
+    assert len(as_set) == len(directed) and all((b, a) in as_set for a, b in as_set)
+    assert shell.enclosed_volume_mm3() > 0
+    assert shell.crossing_pairs <= 10  # a few remain at the mouth corners; fTetWild's winding number copes

@@ -107,3 +107,46 @@ def test_dihedral_angles_of_known_tets():
     tets = np.array([[0, 1, 2, 3]])
     assert min_dihedral_angles_deg(regular, tets)[0] == pytest.approx(np.degrees(np.arccos(1 / 3)))
     assert min_dihedral_angles_deg(corner, tets)[0] == pytest.approx(np.degrees(np.arccos(1 / np.sqrt(3))))
+
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has stopped
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+def test_ftetwild_dies_with_its_parent():
+    # A worker killed with SIGKILL mid-mesh must not leave fTetWild computing for minutes.
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "from tests.engine.geometry.test_shell_and_mesh import cap_surface, R_MM, T_MM\n"
+        "from worker.engine.geometry import build_shell, tetrahedralize_shell\n"
+        "outer = cap_surface()\n"
+        "shell = build_shell(outer, outer.vertices_mm * (R_MM - T_MM) / R_MM)\n"
+        "tetrahedralize_shell(shell, target_edge_mm=0.4)\n"  # minutes of fTetWild
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=os.getcwd())
+    child, deadline = None, time.monotonic() + 60
+    while child is None and time.monotonic() < deadline and parent.poll() is None:
+        with open(f"/proc/{parent.pid}/task/{parent.pid}/children") as handle:
+            pids = handle.read().split()
+        child = int(pids[0]) if pids else None
+        time.sleep(0.2)
+    assert child is not None, "fTetWild's process never started"
+    time.sleep(1.0)  # into fTetWild itself
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 5
+    while _running(child) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    survived = _running(child)
+    if survived:
+        os.kill(child, signal.SIGKILL)
+    assert not survived, "fTetWild kept running after its parent was killed"

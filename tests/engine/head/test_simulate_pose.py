@@ -49,6 +49,62 @@ def test_jaw_opening_moves_linked_nodes_rigidly_and_the_chin_toward_the_target(m
     assert deformed[chin, 1] < vertices[chin, 1] - 15.0
 
 
+def test_no_element_is_crushed_between_links_and_the_jaw_opens_to_its_limit(model):
+    # A tet whose nodes all belong to differently moving links (jaw and a static one) cannot deform
+    # freely: it inverts as the jaw opens and no equilibrium exists beyond. None may remain.
+    group = np.full(model.mesh.n_nodes, -1)
+    for index, link in enumerate(model.links):
+        group[model.link_nodes[link.name]] = index if link.kind == "moving" else len(model.links)
+    tet_groups = group[model.mesh.tets]
+    assert not np.any(np.all(tet_groups >= 0, axis=1) & (tet_groups.min(axis=1) != tet_groups.max(axis=1)))
+    actuation = np.array([a.rest for a in model.bundle.actuators])
+    jaw = [a.name for a in model.bundle.actuators].index("jaw_open")
+    actuation[jaw] = model.bundle.actuators[jaw].max
+    result, _ = model.solve(actuation)
+    assert result.converged, result.message
+
+
+def test_release_crushed_elements_frees_the_minority_link_in_each_shared_tet():
+    from types import SimpleNamespace
+
+    from worker.engine.errors import InputError
+    from worker.engine.head.links import release_crushed_elements
+
+    links = [SimpleNamespace(name="jaw", kind="moving"), SimpleNamespace(name="rim", kind="static"),
+             SimpleNamespace(name="skull", kind="static")]
+    tets = np.array([[0, 1, 2, 3],    # jaw 0, 1, 2 + rim 3: node 3 is released
+                     [4, 5, 6, 7],    # rim 4, 5 + skull 6, 7: both static, nothing to release
+                     [0, 8, 9, 10]])  # one free node (10): the tet can deform, nothing to release
+    nodes = {"jaw": np.array([0, 1, 2, 8]), "rim": np.array([3, 4, 5, 9]), "skull": np.array([6, 7])}
+    kept, released = release_crushed_elements(links, nodes, tets)
+    assert released == 1
+    assert kept["jaw"].tolist() == [0, 1, 2, 8] and kept["rim"].tolist() == [4, 5, 9]
+    assert kept["skull"].tolist() == [6, 7]
+    with pytest.raises(InputError, match=r"head.links\[1\] \(rim\): every node"):
+        release_crushed_elements(links[:2], {"jaw": np.array([0, 1, 2]), "rim": np.array([3])}, tets[:1])
+
+
+def test_the_actuators_path_follows_the_map_and_ends_at_the_same_equilibrium(model):
+    # The fallback for poses the rigid ramp cannot reach: the links sit where the map puts them for
+    # actuators moved part of the way, and the end state is the same equilibrium (hyperelastic, unique).
+    from worker.engine.fem import solve_static
+
+    rest = np.array([a.rest for a in model.bundle.actuators])
+    actuation = np.array(model.bundle.target("jaw_open").actuation)
+    path = model.path_constraints(actuation)
+    for t in (0.0, 0.5, 1.0):
+        transforms = model.head_map.transforms(rest + t * (actuation - rest))
+        for link, constraint in zip(model.links, path, strict=True):
+            nodes = model.link_nodes[link.name]
+            matrix = transforms[link.name] if link.kind == "moving" else np.eye(4)
+            expected = model.mesh.points_mm[nodes] @ matrix[:3, :3].T + matrix[:3, 3]
+            assert np.allclose(constraint.targets_at(t, model.mesh.points_mm), expected, atol=1e-12)
+    along_path = solve_static(model.body, path, load_steps=10)
+    by_ramp, _ = model.solve(actuation)
+    assert along_path.converged and by_ramp.converged
+    assert np.max(np.linalg.norm(along_path.x_mm - by_ramp.x_mm, axis=1)) < 1e-4
+
+
 def test_simulate_pose_cli_writes_results(meshed_bundle, tmp_path, capsys):
     out = tmp_path / "pose"
     assert main(["simulate-pose", str(meshed_bundle), "--target", "smile", "--out", str(out)]) == 0

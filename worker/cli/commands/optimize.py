@@ -21,6 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="comma-separated target names (the thickness set; default: all targets)")
     parser.add_argument("--select-poses", type=int, default=None, metavar="K",
                         help="optimize the thickness on the K most informative of the --poses targets")
+    parser.add_argument("--actuation-from", default=None, metavar="RESULT_JSON",
+                        help="start every target's actuation from an earlier result.json (its fitted values)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes for per-pose work")
     parser.add_argument("--max-iterations", type=int, default=None)
     parser.add_argument("--checkpoint-dir", default=None, help="save state here and resume from it")
@@ -40,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
     summary = optimize_bundle(args.bundle, args.out, method=args.method, what=args.what, poses=poses,
                               workers=args.workers, checkpoint_dir=args.checkpoint_dir,
                               max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS,
-                              select_poses=args.select_poses)
+                              select_poses=args.select_poses,
+                              start_actuation=read_result_actuation(args.actuation_from)
+                              if args.actuation_from else None)
     brief = {"converged": summary["converged"], "iterations": summary["iterations"],
              "wall_seconds": round(summary["wall_seconds"], 2),
              "error_mm_after_mean": {p["name"]: round(p["error_mm_after"]["mean"], 3)
@@ -49,3 +53,24 @@ def run(args: argparse.Namespace) -> int:
         brief["thickness_set"] = summary["pose_selection"]["selected"]
     print(json.dumps(brief))
     return 0 if summary["converged"] else 1
+
+
+def read_result_actuation(path: str) -> dict:
+    """target name -> {actuator: value} from an optimize result.json."""
+    from pathlib import Path
+
+    from worker.engine.errors import InputError
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(f"--actuation-from: {path} does not exist") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise InputError(f"--actuation-from: {path} is not a readable JSON file ({error})") from None
+    poses = data.get("poses") if isinstance(data, dict) else None
+    if not isinstance(poses, list) or not all(
+            isinstance(p, dict) and isinstance(p.get("name"), str) and isinstance(p.get("actuation"), dict)
+            for p in poses):
+        raise InputError(f"--actuation-from: {path} is not an optimize result "
+                         "(no poses[] with name and actuation)")
+    return {p["name"]: p["actuation"] for p in poses}

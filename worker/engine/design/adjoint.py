@@ -135,7 +135,8 @@ class PoseEvaluator:
                 initializer=_init_worker, initargs=(problem,))
 
     def __call__(self, z, xs, mode):
-        jobs = [(i, z, xs[i] if xs is not None else None, mode) for i in range(len(self.problem.poses))]
+        xs = xs if xs is not None else [pose.x0_mm for pose in self.problem.poses]
+        jobs = [(i, z, xs[i], mode) for i in range(len(self.problem.poses))]
         if self.pool is None:
             return [evaluate_pose(self.problem, *job) for job in jobs]
         return list(self.pool.map(_worker_evaluate, jobs))
@@ -203,7 +204,7 @@ def optimize_adjoint(
                                              "meta": problem.meta.get("signature")})
     state = checkpoint.load()
     record = ConvergenceRecord(state["rows"] if state else None)
-    xs = None
+    xs = [pose.x0_mm for pose in problem.poses]
     iteration = 0
     if state:
         z, xs, iteration = state["z"], list(state["xs"]), int(state["iteration"])

@@ -99,11 +99,18 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
                     poses: list[str] | None = None, workers: int = 1,
                     callback: ProgressCallback | None = None, checkpoint_dir=None,
                     max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
-                    select_poses: int | None = None) -> dict[str, Any]:
+                    select_poses: int | None = None,
+                    start_actuation: dict[str, Any] | None = None) -> dict[str, Any]:
     """Optimize actuation and/or thickness for a bundle; write result.json, the optimized rest skin
     (optimized_skin.vtu), its inner surface (inner_surface.stl), per-target deformed outer surfaces
     (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir.
-    select_poses: optimize the thickness on this many automatically chosen poses of `poses`."""
+    select_poses: optimize the thickness on this many automatically chosen poses of `poses`.
+    start_actuation: target name -> actuator values (a list in head order, or a dict by actuator
+    name, as an earlier result's poses[].actuation) to use instead of the bundle's, e.g. actuations
+    fitted once and reused for thickness runs on several pose sets.
+
+    Every target is reported: with what "actuation" those of `poses`, otherwise all of them, so the
+    expressions left out of the thickness set show what the new skin does to them."""
     from worker.engine.bundle.format import open_bundle
     from worker.engine.head import build_pose_model, rest_actuation
 
@@ -123,7 +130,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         if select_poses is not None and not 1 <= select_poses <= len(chosen):
             raise InputError(f"cannot select {select_poses} poses from {len(chosen)} candidate targets")
         # "both": p_act for every target (so left-out expressions are reported too), thickness on `poses`.
-        all_targets = _select(bundle, None) if what == "both" else chosen
+        all_targets = chosen if what == "actuation" else _select(bundle, None)
         report(callback, "setup", message="pose model")
         pm = build_pose_model(bundle, callback=callback)
         mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
@@ -135,9 +142,11 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         rest_p = rest_actuation(bundle.actuators)
 
         def make_pose(target, actuation):
+            # Started from the equilibrium found for this target on the current rest shape, if any.
             p0 = np.clip(np.asarray(actuation if actuation is not None else rest_p, dtype=np.float64),
                          rig.lower, rig.upper)
-            return Pose(target.name, rig, p0, s, target.surface.vertices_mm[rows])
+            return Pose(target.name, rig, p0, s, target.surface.vertices_mm[rows],
+                        x0_mm=equilibria.get(target.name))
 
         design = bundle.design or {}
         n_samples = int(design.get("thickness_samples", DEFAULT_SAMPLES))
@@ -151,6 +160,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
         records, iterations, converged = {}, 0, True
         actuation = {t.name: (t.actuation if t.actuation is not None else rest_p) for t in all_targets}
+        actuation.update(_start_actuation(start_actuation or {}, bundle, {t.name for t in all_targets}))
 
         equilibria: dict[str, np.ndarray] = {}  # target -> equilibrium at the current rest and p_act
 
@@ -160,6 +170,9 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             # problem, without every pose backtracking whenever one pose's step is too long.
             nonlocal iterations, converged
             rest_now = field.rest(field_alpha) if field is not None else pm.mesh.points_mm
+            for t in all_targets:  # those left out of the thickness set start from a forward simulation
+                if t.name not in equilibria:
+                    equilibria[t.name] = _solve(model, rest_now, pm, actuation[t.name])
             jobs = [(make_pose(t, actuation[t.name]), rest_now, method, checkpoint_dir, max_iterations, stage,
                      dict(signature, stage=stage, pose=t.name)) for t in all_targets]
             histories, counts = [], []
@@ -252,6 +265,29 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         return summary
 
 
+def _start_actuation(given: dict[str, Any], bundle, wanted: set[str]) -> dict[str, np.ndarray]:
+    """Validated start values for the targets in `wanted` (others are ignored: a result may cover
+    more targets than this run); a name the bundle lacks is an InputError."""
+    from worker.engine.head import check_actuation
+
+    names = [a.name for a in bundle.actuators]
+    known = {t.name for t in bundle.targets}
+    out = {}
+    for target, values in given.items():
+        if target not in known:
+            raise InputError(f"start actuation: the bundle has no target {target!r}")
+        if isinstance(values, dict):
+            missing = [n for n in names if n not in values]
+            unknown = sorted(set(values) - set(names))
+            if missing or unknown:
+                raise InputError(f"start actuation of {target}: missing {', '.join(missing) or 'none'}; "
+                                 f"unknown {', '.join(unknown) or 'none'}")
+            values = [values[n] for n in names]
+        if target in wanted:
+            out[target] = check_actuation(values, bundle.actuators, where=f"start actuation of {target}")
+    return out
+
+
 def write_pose_error_maps(out_dir: Path, name: str, faces: np.ndarray, target_mm: np.ndarray,
                           before_mm: np.ndarray, after_mm: np.ndarray) -> dict[str, Any]:
     """The paper's Fig. 9 for one expression: per-vertex error of the simulated face against its
@@ -311,16 +347,14 @@ def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -
 
 
 def _solve(model, rest, pose_model, p):
-    """Forward simulation for the report, as `simulate-pose` does it: every moving link ramped along
-    its rigid motion (a straight-line ramp of the link nodes would squeeze the skin between a turning
-    jaw and the static links half-way), at the FEM's default tolerance (1e-8 relative, far below what
-    a distance in mm shows; the optimizers' own equilibria are solved much tighter)."""
-    from worker.engine.fem import solve_static
-
+    """Forward simulation for the report, as `simulate-pose` does it (`PoseModel.solve`: the moving
+    links ramped along their rigid motion, else along the actuators' path; a straight-line ramp of
+    the link nodes would squeeze the skin between a turning jaw and the static links half-way), at
+    the FEM's default tolerance (1e-8 relative, far below what a distance in mm shows; the
+    optimizers' own equilibria are solved much tighter)."""
     from .equilibrium import _fem_body
 
-    result = solve_static(_fem_body(model, rest), pose_model.constraints(np.asarray(p, dtype=np.float64)),
-                          load_steps=8)
+    result, _ = pose_model.solve(np.asarray(p, dtype=np.float64), load_steps=8, body=_fem_body(model, rest))
     if not result.converged:
         values = np.round(np.asarray(p, dtype=np.float64), 3).tolist()
         raise NotConverged(f"the forward simulation of actuation {values} found no equilibrium from rest "

@@ -179,7 +179,7 @@ def optimize_penalty(
         xs = []
         for i, pose in enumerate(problem.poses):
             eq = solve_equilibrium(problem.model, rest, pose.rig.fixed_nodes,
-                                   pose.rig.positions(problem.actuation(z, i)))
+                                   pose.rig.positions(problem.actuation(z, i)), x0_mm=pose.x0_mm)
             xs.append(eq.x_mm)
         y = obj.pack(xs, z)
     f, rs, force = obj.value(y)

@@ -145,13 +145,19 @@ def embedding_matrix(points_mm: np.ndarray, mesh_points_mm: np.ndarray, tets: np
 
 @dataclass
 class Pose:
-    """One target: name, rig, initial actuation (n_params,), S (3q x 3n), targets_mm (q, 3)."""
+    """One target: name, rig, initial actuation (n_params,), S (3q x 3n), targets_mm (q, 3).
+
+    x0_mm (n, 3): an equilibrium at the initial actuation on the initial rest shape to start from,
+    e.g. a forward simulation that moved the links along their own rigid motion. Without it the
+    optimizers solve from rest by ramping the fixed nodes in straight lines, which a large jaw
+    rotation may not survive."""
 
     name: str
     rig: Rig
     actuation: np.ndarray
     matching: sp.csr_matrix
     targets_mm: np.ndarray
+    x0_mm: np.ndarray | None = None
 
     def residual(self, x_mm: np.ndarray) -> np.ndarray:
         return self.matching @ np.asarray(x_mm).ravel() - self.targets_mm.ravel()

@@ -58,6 +58,9 @@ TANGENT_DT = 1e-6
 # step of the constrained path's second difference d²(targets)/dt²
 CURVATURE_PROBE_EDGE_FRACTION = 1e-3
 CURVATURE_DT = 1e-3
+# a load increment this small is a failed solve, not a step to halve again (halving further ends in
+# an increment that rounds to zero and a predictor through two equilibria at the same t)
+MIN_LOAD_INCREMENT = 1e-9
 # refinement sweeps of the predictor's solves (they reuse a factorization of a nearby stiffness)
 PREDICTOR_REFINEMENT_SWEEPS = 1  # measured: 2 sweeps saved no iteration on slab or shell
 
@@ -458,14 +461,15 @@ def solve_static(
             steps_done += 1
             continue
         # ---- the step failed: go back to the last equilibrium and halve the increment
-        if cuts >= tol.max_step_cuts * load_steps:
+        halfway = 0.5 * (t_prev + t)
+        if cuts >= tol.max_step_cuts * load_steps or halfway - t_prev <= MIN_LOAD_INCREMENT:
             converged, message = False, f"load step to t={t:.4g} failed after {cuts} step cuts"
             if x is None or not np.isfinite(body.energy_nmm(x.reshape(-1, 3), load_factor=t)):
                 x = x_prev
             break
         cuts += 1
         log.info("load step to t=%.4g failed; halving the increment", t)
-        pending.insert(0, 0.5 * (t_prev + t))
+        pending.insert(0, halfway)
         energy, g, K = body.energy_gradient_hessian(x_prev.reshape(-1, 3), load_factor=t_prev)
         factor(K, x_prev, t_prev)
 

@@ -2,8 +2,10 @@
 
 fTetWild writes `__tracked_surface.stl` into the current directory and holds the GIL for minutes, so the
 engine runs it in a child process whose working directory is a private temporary folder: the parent stays
-responsive to cancellation and nothing is written next to the user's files.
-Usage: python -m worker.engine.geometry._tetwild_job IN.npz OUT.npz
+responsive to cancellation and nothing is written next to the user's files. The child asks the kernel
+to kill it when its parent dies (no thread of its own could notice while fTetWild holds the GIL), so a
+killed CLI or worker leaves no fTetWild behind.
+Usage: python -m worker.engine.geometry._tetwild_job IN.npz OUT.npz [PARENT_PID]
 """
 
 from __future__ import annotations
@@ -11,6 +13,22 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """SIGKILL this process when the parent goes (Linux prctl); exit now if it is already gone."""
+    import ctypes
+    import os
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):  # not Linux: the parent's kill on cancel still applies
+        return
+    if os.getppid() != parent_pid:  # it died before the request took effect
+        os._exit(1)
 
 
 def main(in_path: str, out_path: str) -> None:
@@ -29,4 +47,6 @@ def main(in_path: str, out_path: str) -> None:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 3:
+        die_with_parent(int(sys.argv[3]))
     main(sys.argv[1], sys.argv[2])

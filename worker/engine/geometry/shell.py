@@ -296,15 +296,43 @@ class _ShellBuilder:
                 np.concatenate(labels).astype(np.int8), np.concatenate(part), owner)
 
     def _inner_loop_of(self, inner_loops, used, owner, index) -> int:
-        """The trimmed inner edge that replaces outer loop `index`: the unused inner loop bordering most
-        triangles trimmed for that loop."""
-        trimmed_vertices = np.zeros(self.n, dtype=bool)
-        trimmed_vertices[self.faces[owner == index].ravel()] = True
-        scores = [(-1 if used[k] else int(trimmed_vertices[q].sum())) for k, q in enumerate(inner_loops)]
+        """The trimmed inner edge that replaces outer loop `index`: the unused inner loop that borders
+        most of the hole this loop opens, i.e. of the trimmed triangles connected (through trimmed
+        triangles) to those touching the loop. Counting only the loop's own trim would miss the edge
+        where a pocket's trim (a thin skin over the lip line) has grown round it and become one hole."""
+        trimmed = owner >= 0
+        on_loop = np.zeros(self.n, dtype=bool)
+        on_loop[self.loops[index]] = True
+        seeds = trimmed & on_loop[self.faces].any(axis=1)
+        hole = np.zeros(self.n, dtype=bool)
+        if seeds.any():
+            component = self._trimmed_components(trimmed)
+            region = np.isin(component, np.unique(component[seeds])) & trimmed
+            hole[self.faces[region].ravel()] = True
+        scores = [(-1 if used[k] else int(hole[q].sum())) for k, q in enumerate(inner_loops)]
         k = int(np.argmax(scores))
         if scores[k] <= 0:
-            raise InputError(f"skin shell: no trimmed inner edge found for boundary loop {index}")
+            where = self.outer.vertices_mm[self.loops[index]].mean(axis=0)
+            shared = any(used[j] and hole[q].any() for j, q in enumerate(inner_loops))
+            reason = ("its trimmed region has joined another opening's; the skin is too thin to close them "
+                      "apart" if shared else "no trimmed inner edge found")
+            raise InputError(f"skin shell: opening near ({where[0]:.0f}, {where[1]:.0f}, {where[2]:.0f}) mm: "
+                             f"{reason}; make the skin thicker there")
         return k
+
+    def _trimmed_components(self, trimmed: np.ndarray) -> np.ndarray:
+        """Connected-component label per face of the trimmed faces (edge-adjacent through trimmed
+        faces); kept faces get labels too but are never asked about."""
+        faces = self.faces
+        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        face_of = np.repeat(np.arange(len(faces)), 3)
+        order = np.lexsort((edges[:, 1], edges[:, 0]))
+        e, f = edges[order], face_of[order]
+        same = np.all(e[1:] == e[:-1], axis=1)
+        a, b = f[:-1][same], f[1:][same]
+        link = trimmed[a] & trimmed[b]
+        graph = sp.csr_matrix((np.ones(int(link.sum())), (a[link], b[link])), shape=(len(faces), len(faces)))
+        return connected_components(graph, directed=False)[1]
 
     def repaired(self) -> Shell:
         """Assemble, find crossings, grow the trim where they are, until none are left or the trim limit

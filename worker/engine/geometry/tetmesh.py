@@ -113,7 +113,8 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
                  num_threads=num_threads)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
         process = subprocess.Popen(
-            [sys.executable, "-m", "worker.engine.geometry._tetwild_job", str(in_path), str(out_path)],
+            [sys.executable, "-m", "worker.engine.geometry._tetwild_job", str(in_path), str(out_path),
+             str(os.getpid())],
             cwd=work, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             while process.poll() is None:

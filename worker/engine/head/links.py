@@ -9,7 +9,8 @@ the bundle check can run it on the inner surface before any tet mesh exists.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -78,6 +79,39 @@ def select_link_nodes(links: Sequence[Any], inner_ids: np.ndarray, rim_ids: np.n
     return selected
 
 
+def release_crushed_elements(links: Sequence[Any], nodes: dict[str, np.ndarray],
+                             tets: np.ndarray) -> tuple[dict[str, np.ndarray], int]:
+    """Free the link nodes that would crush an element: a tet whose four nodes all belong to links
+    that move differently (the jaw's and a static link's, where their regions meet within one element)
+    is prescribed a deformation that no free node can relieve, so its energy grows without bound as
+    the links part or close, and the solve fails long before the actuators reach their range. In each
+    such tet the link holding most of its nodes keeps them (ties: the earlier link) and the others'
+    are released; static links count as one, since none of them moves. Returns the new node sets and
+    the number of nodes released; raises InputError for a link left without nodes."""
+    n = int(tets.max()) + 1 if len(tets) else 0
+    group = np.full(n, -1)
+    static_group = next((i for i, link in enumerate(links) if link.kind != "moving"), len(links))
+    for index, link in enumerate(links):
+        group[nodes[link.name]] = index if link.kind == "moving" else static_group
+    tet_groups = group[tets]
+    crushed = np.all(tet_groups >= 0, axis=1) & (tet_groups.min(axis=1) != tet_groups.max(axis=1))
+    released = np.zeros(n, dtype=bool)
+    for row, members in zip(tet_groups[crushed], tets[crushed], strict=True):
+        values, counts = np.unique(row, return_counts=True)  # sorted: ties go to the earlier link
+        keeper = values[np.argmax(counts)]
+        released[members[row != keeper]] = True
+    if not released.any():
+        return nodes, 0
+    kept = {}
+    for index, link in enumerate(links):
+        kept[link.name] = nodes[link.name][~released[nodes[link.name]]]
+        if kept[link.name].size == 0:
+            raise InputError(f"project.json: head.links[{index}] ({link.name}): every node of the region "
+                             "shares an element with another link's; give the link a larger region or "
+                             "mesh the skin finer")
+    return kept, int(released.sum())
+
+
 def link_constraints(links: Sequence[Any], nodes: dict[str, np.ndarray],
                      transforms: dict[str, np.ndarray]) -> list[Any]:
     """FEM constraints: a rigid transform (4x4) for each moving link, rest positions for each static
@@ -88,4 +122,40 @@ def link_constraints(links: Sequence[Any], nodes: dict[str, np.ndarray],
     for link in links:
         matrix = transforms[link.name] if link.kind == "moving" else np.eye(4)
         constraints.append(Dirichlet.transform(nodes[link.name], matrix))
+    return constraints
+
+
+@dataclass(frozen=True, eq=False)
+class LinkPath:
+    """A link's nodes carried along the head's own motion: at load fraction t they sit where the
+    link puts them when the actuators are at `actuation_at(t)`; `transform_at(t)` gives that 4x4.
+    The FEM's `solve_static` takes it like a `Dirichlet` (nodes, constrained_axes, targets_at). A jaw
+    driven this way turns about its hinge, where a ramp of its final transform swings its nodes'
+    centroid along a straight chord."""
+
+    nodes: np.ndarray
+    transform_at: Callable[[float], np.ndarray]
+
+    @property
+    def constrained_axes(self) -> np.ndarray:
+        return np.ones(3, dtype=bool)
+
+    def targets_at(self, t: float, rest_points_mm: np.ndarray) -> np.ndarray:
+        matrix = self.transform_at(t)
+        rest = np.asarray(rest_points_mm, dtype=np.float64)[self.nodes]
+        return rest @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def link_paths(links: Sequence[Any], nodes: dict[str, np.ndarray],
+               transforms_at: Callable[[float], dict[str, np.ndarray]]) -> list[Any]:
+    """Constraints that move every moving link along `transforms_at(t)` (a dict of 4x4 per moving
+    link for load fraction t) and hold every static link, in link order."""
+    from worker.engine.fem import Dirichlet
+
+    constraints: list[Any] = []
+    for link in links:
+        if link.kind == "moving":
+            constraints.append(LinkPath(nodes[link.name], lambda t, name=link.name: transforms_at(t)[name]))
+        else:
+            constraints.append(Dirichlet.transform(nodes[link.name], np.eye(4)))
     return constraints

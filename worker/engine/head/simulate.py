@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,14 @@ import numpy as np
 from worker.engine.errors import InputError
 from worker.engine.progress import ProgressCallback, report
 
-from .actuators import check_actuation
-from .links import link_constraints, scan_vertex_under, select_link_nodes
+from .actuators import check_actuation, clamp_actuation, rest_actuation
+from .links import (
+    link_constraints,
+    link_paths,
+    release_crushed_elements,
+    scan_vertex_under,
+    select_link_nodes,
+)
 from .mapping import QuadraticMap
 
 
@@ -38,18 +45,43 @@ class PoseModel:
     head_map: QuadraticMap
     embedding: Any
     scan_faces: np.ndarray
+    released_link_nodes: int = 0  # link nodes freed where two links' regions meet in one element
 
     def constraints(self, actuation: np.ndarray) -> list[Any]:
-        """FEM constraints for an actuation vector (clamped to range by the map)."""
+        """FEM constraints for an actuation vector (clamped to range by the map): each moving link
+        ramped along its final rigid transform."""
         return link_constraints(self.links, self.link_nodes, self.head_map.transforms(actuation))
 
+    def path_constraints(self, actuation: np.ndarray) -> list[Any]:
+        """FEM constraints that move the links as the head itself does while its actuators travel in
+        a straight line from their rest values to `actuation` (clamped to range)."""
+        start = rest_actuation(self.bundle.actuators)
+        end = clamp_actuation(np.asarray(actuation, dtype=np.float64), self.bundle.actuators)
+
+        @lru_cache(maxsize=16)  # every link asks for the same t; the solver's probes revisit a few
+        def transforms_at(t: float) -> dict[str, np.ndarray]:
+            return self.head_map.transforms(start + t * (end - start))
+
+        return link_paths(self.links, self.link_nodes, lambda t: transforms_at(float(t)))
+
     def solve(self, actuation: np.ndarray, load_steps: int = 10, x0: np.ndarray | None = None,
-              callback: ProgressCallback | None = None) -> tuple[Any, np.ndarray]:
-        """Equilibrium for `actuation`: (fem.StaticResult, deformed outer scan (q, 3) mm)."""
+              callback: ProgressCallback | None = None, body: Any = None) -> tuple[Any, np.ndarray]:
+        """Equilibrium for `actuation`: (fem.StaticResult, deformed outer scan (q, 3) mm). body: an
+        fem.ElasticBody on another rest shape of the same mesh (a thickness design) instead of ours.
+
+        From rest, the links first ramp along their final rigid motion. Where that finds no
+        equilibrium (a wide-open jaw: the ramp's straight chord drags the chin through a path the
+        skin cannot follow) the solve starts again and follows the actuators' own path, with twice
+        the load steps."""
         from worker.engine.fem import solve_static
 
-        result = solve_static(self.body, self.constraints(actuation), load_steps=load_steps, x0=x0,
+        body = body if body is not None else self.body
+        result = solve_static(body, self.constraints(actuation), load_steps=load_steps, x0=x0,
                               callback=callback)
+        if not result.converged and x0 is None:
+            report(callback, "simulate", message="no equilibrium by the rigid ramp; following the actuators")
+            result = solve_static(body, self.path_constraints(actuation), load_steps=2 * load_steps,
+                                  callback=callback)
         return result, self.embedding.apply(result.x_mm)
 
 
@@ -76,11 +108,12 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
     reference = None if inner_surface is None else np.concatenate([bundle.outer.vertices_mm, inner_surface])
     link_nodes = select_link_nodes(bundle.links, np.flatnonzero(mesh.inner), np.flatnonzero(mesh.rim),
                                    mesh.points_mm, scan_vertex, nearest_reference_mm=reference)
+    link_nodes, released = release_crushed_elements(bundle.links, link_nodes, mesh.tets)
     material = NeoHookean(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
     body = ElasticBody(TetMesh(mesh.points_mm, mesh.tets), material)
     embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)
     return PoseModel(bundle, mesh, body, list(bundle.links), link_nodes, head_map, embedding,
-                     bundle.outer.faces)
+                     bundle.outer.faces, released_link_nodes=released)
 
 
 def target_error_mm(deformed_scan_mm: np.ndarray, target: Any) -> np.ndarray:
