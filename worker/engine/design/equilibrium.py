@@ -97,6 +97,27 @@ def _fem_body(model: ElasticModel, rest: np.ndarray):
 _FEM_BODIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+# load steps of a warm start whose single jump failed
+WARM_START_STEPS = 4
+
+
+@dataclass(frozen=True, eq=False)
+class _Ramp:
+    """Fixed nodes moved in straight lines from `start_mm` (load fraction 0: where a warm start has
+    them) to `end_mm` (1); `fem.solve_static` takes it like a `Dirichlet`, whose ramps start at rest."""
+
+    nodes: np.ndarray
+    start_mm: np.ndarray
+    end_mm: np.ndarray
+
+    @property
+    def constrained_axes(self) -> np.ndarray:
+        return np.ones(3, dtype=bool)
+
+    def targets_at(self, t: float, rest_points_mm: np.ndarray) -> np.ndarray:
+        return self.start_mm + t * (self.end_mm - self.start_mm)
+
+
 def solve_equilibrium(
     model: ElasticModel,
     rest_mm: np.ndarray,
@@ -108,9 +129,11 @@ def solve_equilibrium(
     """Equilibrium with nodes `fixed_nodes` (k,) at `fixed_positions_mm` (k, 3).
 
     With x0_mm (a warm start, e.g. the previous optimizer iterate) Newton starts there, the jump of
-    the fixed nodes to their targets taken by one predicted load step; if that fails it falls back to
-    loading the prescribed displacement from the rest shape in `load_steps` increments (the FEM's
-    `solve_static`, which halves a failing step). A rest shape with inverted or degenerate elements
+    the fixed nodes from where x0 has them to their targets taken by one predicted load step, then,
+    if that fails, in WARM_START_STEPS steps; only then does it fall back to loading the prescribed
+    displacement from the rest shape in `load_steps` increments (the FEM's `solve_static`, which
+    halves a failing step). A line search's long trial step is the usual case for the split: from
+    rest, a wide-open jaw costs many times the Newton iterations. A rest shape with inverted or degenerate elements
     (a warp too strong) has no equilibrium: `converged` is False.
     """
     from worker.engine.errors import InputError
@@ -128,11 +151,17 @@ def solve_equilibrium(
                              max_iterations_per_step=tol.EQUILIBRIUM_MAX_NEWTON)
     result, total = None, 0
     if x0_mm is not None:
-        try:
-            result = solve_static(body, constraints, load_steps=1, x0=x0_mm, tolerances=tight)
+        start = np.asarray(x0_mm, dtype=np.float64).reshape(-1, 3)
+        ramp = [_Ramp(np.asarray(fixed_nodes), start[fixed_nodes], np.asarray(fixed_positions_mm))]
+        for steps in (1, WARM_START_STEPS):
+            try:
+                result = solve_static(body, ramp, load_steps=steps, x0=start, tolerances=tight)
+            except InputError:  # the warm start inverts an element of this rest shape
+                result = None
+                break
             total += result.newton_iterations
-        except InputError:  # the warm start inverts an element of this rest shape
-            result = None
+            if result.converged:
+                break
     if result is None or not result.converged:
         result = solve_static(body, constraints, load_steps=max(int(load_steps), 1), tolerances=tight)
         total += result.newton_iterations
