@@ -67,7 +67,10 @@ def test_projects_crud_and_pagination(stack: Stack, user: httpx.Client) -> None:
     listed = user.get("/api/projects")
     assert [p["id"] for p in listed.json()] == ids and listed.headers["x-total-count"] == "3"
     page = user.get("/api/projects", params={"limit": 2, "offset": 1})
-    assert [p["id"] for p in page.json()] == ids[1:]
+    assert [p["id"] for p in page.json()] == ids[1:] and page.headers["x-total-count"] == "3"
+    # the total rides on the rows; a page past the end counts separately and still knows it
+    beyond = user.get("/api/projects", params={"limit": 2, "offset": 5})
+    assert beyond.json() == [] and beyond.headers["x-total-count"] == "3"
     assert user.get(f"/api/projects/{ids[0]}").json()["name"] == "face 0"
     assert user.patch(f"/api/projects/{ids[0]}", json={"name": "renamed"}).json()["name"] == "renamed"
     assert user.delete(f"/api/projects/{ids[2]}").status_code == 204
