@@ -82,6 +82,9 @@ def test_thickness_from_fitted_actuation_reports_every_expression(meshed_bundle,
     project = json.loads((meshed_bundle / "project.json").read_text())
     assert sorted(rows) == sorted(t["name"] for t in project["targets"])
     assert [n for n, p in rows.items() if p["in_thickness_set"]] == POSES[:1]
+    assert set(fit["stages"]["actuation"]["poses"]) == set(POSES)
+    assert all(o["message"] for o in fit["stages"]["actuation"]["poses"].values())
+    assert thick["stages"]["thickness"]["iterations"] <= 1 and thick["stages"]["thickness"]["message"]
     for pose in fit["poses"]:
         row = rows[pose["name"]]
         assert row["actuation"] == pytest.approx(pose["actuation"], abs=1e-12)

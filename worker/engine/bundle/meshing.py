@@ -50,9 +50,15 @@ def inner_surface_vertices(bundle: Bundle) -> np.ndarray:
     head = load_surface(bundle.inner_path)
     if head.n_vertices == outer.n_vertices:
         return head.vertices_mm
+    return project_onto_head(outer, head.vertices_mm, head.faces)
+
+
+def project_onto_head(outer: Any, head_vertices_mm: np.ndarray, head_faces: np.ndarray) -> np.ndarray:
+    """Per outer vertex (outer: a Surface) the head-surface point along its smoothed inward normal
+    (n, 3) mm; near the rim, where the head may end before the face does, the closest head point."""
     import trimesh
 
-    mesh = trimesh.Trimesh(head.vertices_mm, head.faces, process=False)
+    mesh = trimesh.Trimesh(head_vertices_mm, head_faces, process=False)
     inward = -smoothed_vertex_normals(outer.vertices_mm, outer.faces)
     locations, ray_ids, _ = mesh.ray.intersects_location(outer.vertices_mm, inward, multiple_hits=False)
     inner = np.full_like(outer.vertices_mm, np.nan)
@@ -61,7 +67,6 @@ def inner_surface_vertices(bundle: Bundle) -> np.ndarray:
     inner[ray_ids[good]] = locations[good]
     missing = np.isnan(inner[:, 0])
     if missing.any():
-        # Near the rim the head may end before the face does: fall back to the closest head point.
         closest, _, _ = trimesh.proximity.closest_point(mesh, outer.vertices_mm[missing])
         inner[missing] = closest
     return inner

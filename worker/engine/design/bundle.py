@@ -159,6 +159,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             check_min_thickness(field, min_thickness)
         signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
         records, iterations, converged = {}, 0, True
+        stages: dict[str, Any] = {}  # how each stage ended: iterations, converged, the optimizer's message
         actuation = {t.name: (t.actuation if t.actuation is not None else rest_p) for t in all_targets}
         actuation.update(_start_actuation(start_actuation or {}, bundle, {t.name for t in all_targets}))
 
@@ -175,16 +176,19 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
                     equilibria[t.name] = _solve(model, rest_now, pm, actuation[t.name])
             jobs = [(make_pose(t, actuation[t.name]), rest_now, method, checkpoint_dir, max_iterations, stage,
                      dict(signature, stage=stage, pose=t.name)) for t in all_targets]
-            histories, counts = [], []
-            for i, (p_fit, history, nit, success, x_fit) in enumerate(
+            histories, counts, outcomes = [], [], {}
+            for i, (p_fit, history, nit, success, x_fit, message) in enumerate(
                     _fit_each(model, jobs, workers, callback, stage)):
                 name = all_targets[i].name
                 actuation[name], equilibria[name] = p_fit, x_fit
                 histories.append(history)
                 counts.append(nit)
+                outcomes[name] = {"iterations": nit, "converged": bool(success), "message": message}
                 converged = converged and success
             iterations += max(counts)  # the fits run side by side: the stage takes its longest
             records[stage] = _combined_history(histories)
+            stages[stage] = {"iterations": max(counts),
+                             "converged": all(o["converged"] for o in outcomes.values()), "poses": outcomes}
 
         alpha = np.ones(field.n_samples) if field is not None else None
         rest0 = pm.mesh.points_mm
@@ -220,12 +224,15 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             equilibria.clear()  # the rest shape changed
             equilibria.update({t.name: x for t, x in zip(thickness_set, res.poses_x_mm, strict=True)})
             records["thickness"] = res.history
+            stages["thickness"] = {"iterations": res.nit, "converged": bool(res.success),
+                                   "message": res.message}
             iterations += res.nit
             converged = converged and res.success
             if what == "both":
                 fit_actuation(alpha, "actuation_refit")
         rest = field.rest(alpha) if field is not None else rest0
         pose_rows = []
+        thickness_names = {c.name for c in thickness_set} if what != "actuation" else set()
         (out / "poses").mkdir(exist_ok=True)
         from worker.engine.geometry import save_surface
 
@@ -238,20 +245,24 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             pose_rows.append({"name": t.name, "error_maps": maps,
                               "actuation": dict(zip([a.name for a in bundle.actuators],
                                                     map(float, actuation[t.name]), strict=True)),
-                              "in_thickness_set": t.name in {c.name for c in thickness_set},
+                              "in_thickness_set": t.name in thickness_names,
                               "error_mm_before": before[t.name], "error_mm_after": _errors(pm, x, t)})
         summary: dict[str, Any] = {
             "method": method, "what": what, "iterations": iterations,
             "wall_seconds": time.perf_counter() - start, "converged": bool(converged),
             "n_nodes": pm.mesh.n_nodes, "n_tets": pm.mesh.n_tets, "workers": workers, "poses": pose_rows,
-            "pose_selection": selection,
+            "pose_selection": selection, "stages": stages,
         }
         if field is not None:
             # Inner nodes on the rim edge also carry the outer tag (zero gap): not skin thickness.
             thickness = field.thickness_mm(alpha)[~pm.mesh.outer[field.inner_nodes]]
             change = np.linalg.norm(rest - rest0, axis=1)
+            # The skin's thinnest spots (beside the trimmed openings and the nose core) are where the
+            # mesh put them: alpha <= 1 never thickens, so compare with the unoptimized skin's.
+            unoptimized = field.thickness_mm(np.ones_like(alpha))[~pm.mesh.outer[field.inner_nodes]]
             summary["thickness"] = {"alpha": [float(a) for a in alpha],
                                     "min_thickness_mm": float(thickness.min()),
+                                    "min_thickness_mm_unoptimized": float(unoptimized.min()),
                                     "max_change_mm": float(change.max()),
                                     "samples_uv": field.samples_uv.tolist()}
         else:
@@ -363,11 +374,12 @@ def _solve(model, rest, pose_model, p):
 
 
 def _fit_one(model, pose, rest_mm, method, checkpoint_dir, max_iterations, stage, signature, callback=None):
-    """p_act of one expression on a fixed skin: (p_act, history, iterations, success, equilibrium)."""
+    """p_act of one expression on a fixed skin:
+    (p_act, history, iterations, success, equilibrium, the optimizer's message)."""
     prob = DesignProblem(model=model, poses=[pose], field=None, optimize_thickness=False,
                          optimize_actuation=True, meta={"rest_mm": rest_mm, "signature": signature})
     res = _run(prob, method, 1, callback, checkpoint_dir, max_iterations, stage)
-    return prob.actuation(res.x, 0), res.history, res.nit, res.success, res.poses_x_mm[0]
+    return prob.actuation(res.x, 0), res.history, res.nit, res.success, res.poses_x_mm[0], res.message
 
 
 _FIT_MODEL = None

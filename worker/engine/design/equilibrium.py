@@ -133,8 +133,8 @@ def solve_equilibrium(
     if that fails, in WARM_START_STEPS steps; only then does it fall back to loading the prescribed
     displacement from the rest shape in `load_steps` increments (the FEM's `solve_static`, which
     halves a failing step). A line search's long trial step is the usual case for the split: from
-    rest, a wide-open jaw costs many times the Newton iterations. A rest shape with inverted or degenerate elements
-    (a warp too strong) has no equilibrium: `converged` is False.
+    rest, a wide-open jaw costs many times the Newton iterations. A rest shape with inverted or
+    degenerate elements (a warp too strong) has no equilibrium: `converged` is False.
     """
     from worker.engine.errors import InputError
     from worker.engine.fem import Dirichlet, solve_static

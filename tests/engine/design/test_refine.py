@@ -1,0 +1,64 @@
+"""Regional refinement on the coarse demo skin: the local mesh starts where the coarse skin is (its
+walls at the coarse equilibrium, its error over the region close to the coarse one), the optimization
+does not raise the objective, and bad regions are refused with one line and exit 2."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from worker.cli.main import main
+from worker.engine.design import optimize_bundle
+from worker.engine.design.refine import refine_region, region_vertices
+from worker.engine.errors import InputError
+
+FOREHEAD = {"box_mm": [[-60.0, 55.0, 0.0], [60.0, 200.0, 200.0]]}
+
+
+@pytest.fixture(scope="module")
+def coarse(meshed_bundle, tmp_path_factory):
+    out = tmp_path_factory.mktemp("coarse")
+    optimize_bundle(meshed_bundle, out, what="thickness", poses=["brow_raise"], max_iterations=1)
+    return out
+
+
+@pytest.mark.slow
+def test_refined_forehead_starts_at_the_coarse_skin_and_does_not_get_worse(meshed_bundle, coarse, tmp_path):
+    summary = refine_region(meshed_bundle, coarse, tmp_path, FOREHEAD, target_edge_mm=6.0,
+                            poses=["brow_raise"], max_iterations=3, samples=8)
+    assert summary["n_tets"] > 0 and summary["held_nodes"] > 0
+    row = summary["poses"][0]
+    # The local mesh at the coarse thickness reproduces the coarse deformation over the region
+    # (what differs is the discretization), and the optimization does not make it worse.
+    assert abs(row["error_mm_before"]["mean"] - row["error_mm_coarse"]["mean"]) < 0.2
+    assert row["error_mm_after"]["mean"] <= row["error_mm_before"]["mean"] + 1e-9
+    rows = json.loads((tmp_path / "convergence_refine.json").read_text())
+    assert rows[-1]["objective"] <= rows[0]["objective"]
+    assert (tmp_path / "refined_skin.vtu").stat().st_size > 0
+
+
+def test_region_specs_are_checked():
+    vertices = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [5.0, 5.0, 5.0]])
+    assert region_vertices({"box_mm": [[-1, -1, -1], [2, 2, 2]]}, vertices).tolist() == [0, 1, 2]
+    assert region_vertices({"scan_vertices": [2, 0, 1, 1]}, vertices).tolist() == [0, 1, 2]
+    for spec, message in (({"sphere": 3}, "exactly one of"),
+                          ({"box_mm": [[0, 0, 0], [0, 1, 1]]}, "x0 < x1"),
+                          ({"scan_vertices": [0, 9]}, "must lie in 0..3"),
+                          ({"box_mm": [[4, 4, 4], [6, 6, 6]]}, "selects 1 scan vertices")):
+        with pytest.raises(InputError, match=message):
+            region_vertices(spec, vertices)
+
+
+def test_bad_refine_inputs_exit_2_with_one_line(meshed_bundle, coarse, tmp_path, capsys):
+    cases = [
+        (["--from", str(tmp_path), "--region", json.dumps(FOREHEAD)], "no readable optimize result.json"),
+        (["--from", str(coarse), "--region", "{box"], "not JSON"),
+        (["--from", str(coarse), "--region", "@" + str(tmp_path / "none.json")], "cannot read"),
+        (["--from", str(coarse), "--region", json.dumps(FOREHEAD), "--poses", "yawn"], "no target named"),
+    ]
+    for extra, message in cases:
+        code = main(["refine", str(meshed_bundle), "--edge", "6", "--out", str(tmp_path / "o"), *extra])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and message in err[0], (extra, err)

@@ -1,0 +1,233 @@
+"""Regional refinement (beyond the paper's whole-face optimization): the thickness of one region of the
+face, optimized again on a finer local mesh, with the rest of the skin held at the coarse solution.
+
+The paper refined its forehead by hand on a finer mesh. Here, from a coarse `optimize` result:
+
+1. The region is a set of outer-scan vertices (`{"scan_vertices": [...]}`, or `{"box_mm": [[x0, y0,
+   z0], [x1, y1, z1]]}` for the vertices inside an axis-aligned box). Its triangles form the local
+   outer surface; the local inner surface is the coarse optimized skin's inner side under each of
+   its vertices (so the local skin starts from the coarse thickness); a wall closes the cut.
+2. fTetWild meshes that shell at the fine edge (`target_edge_mm`).
+3. Each expression is first simulated on the coarse optimized skin at its actuation. On the local
+   mesh, the wall nodes (the cut and any stretch of the face's own rim) are held where the coarse
+   equilibrium has them, interpolated by the coarse mesh's barycentric embedding; the inner nodes
+   under a link's scan vertices follow that link (its m(p_act) transform, or rest for a static link);
+   every other node is free. Those interpolated coarse states are also each pose's starting state.
+4. The thickness of the local skin is optimized over the expressions by the adjoint method (a
+   thickness field of its own, frozen near links and walls so the region joins the coarse skin), and
+   each expression's error over the region is reported three ways: on the coarse skin, on the local
+   mesh before its optimization (the discretization's share) and after.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from worker.engine.errors import InputError
+from worker.engine.progress import ProgressCallback, report
+
+from . import tolerances as tol
+from .elastic import ElasticModel
+from .problem import DesignProblem, FixedRig, Pose
+from .thickness import build_thickness_field
+
+REFINE_SAMPLES = 60          # thickness samples of the local field
+MATCH_POINTS_MAX = 1500      # region scan vertices in E_match (evenly subsampled; errors use all)
+
+
+def region_vertices(region: dict[str, Any], scan_vertices_mm: np.ndarray) -> np.ndarray:
+    """Sorted outer-scan vertex ids of a region spec; InputError naming what is wrong."""
+    if not isinstance(region, dict) or len(region) != 1 or not set(region) <= {"scan_vertices", "box_mm"}:
+        raise InputError('refine region: give exactly one of {"scan_vertices": [...]} or {"box_mm": '
+                         "[[x0, y0, z0], [x1, y1, z1]]}")
+    if "scan_vertices" in region:
+        try:
+            ids = np.unique(np.asarray(region["scan_vertices"], dtype=np.int64))
+        except (TypeError, ValueError):
+            raise InputError("refine region: scan_vertices must be vertex indices") from None
+        if ids.size and (ids[0] < 0 or ids[-1] >= len(scan_vertices_mm)):
+            raise InputError(f"refine region: scan vertex ids must lie in 0..{len(scan_vertices_mm) - 1}")
+    else:
+        try:
+            box = np.asarray(region["box_mm"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError("refine region: box_mm must be two corners of three numbers") from None
+        if box.shape != (2, 3) or not np.all(box[0] < box[1]):
+            raise InputError("refine region: box_mm must be [[x0, y0, z0], [x1, y1, z1]] with x0 < x1 etc.")
+        ids = np.flatnonzero(np.all((scan_vertices_mm >= box[0]) & (scan_vertices_mm <= box[1]), axis=1))
+    if ids.size < 3:
+        raise InputError(f"refine region selects {ids.size} scan vertices; it needs a patch of triangles")
+    return ids
+
+
+def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], target_edge_mm: float,
+                  poses: list[str] | None = None, workers: int = 1,
+                  max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS, samples: int = REFINE_SAMPLES,
+                  callback: ProgressCallback | None = None) -> dict[str, Any]:
+    """Refine the thickness of `region` on a local mesh at `target_edge_mm` (module docstring) with
+    `samples` thickness samples; writes DIR/result.json, refined_skin.vtu (the optimized local rest
+    skin) and the convergence record."""
+    from worker.engine.bundle.format import open_bundle
+    from worker.engine.bundle.meshing import project_onto_head
+    from worker.engine.geometry import Surface, build_shell, embed_points, read_skin_vtu, tetrahedralize_shell
+    from worker.engine.head import build_pose_model
+    from worker.engine.head.links import scan_vertex_under
+
+    from .adjoint import optimize_adjoint
+    from .bundle import FREEZE_RADIUS_MM, _matching, _outer_triangles, _select, _solve
+    from .record import ConvergenceRecord
+    from .validation import moduli_mpa
+
+    start = time.perf_counter()
+    if not target_edge_mm > 0:
+        raise InputError(f"target edge must be positive, got {target_edge_mm}")
+    coarse_dir, out = Path(coarse_dir), Path(out_dir)
+    try:
+        coarse_result = json.loads((coarse_dir / "result.json").read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise InputError(f"{coarse_dir}: no readable optimize result.json ({error})") from None
+    if not (coarse_dir / "optimized_skin.vtu").is_file():
+        raise InputError(f"{coarse_dir}: optimized_skin.vtu is missing (not an optimize result folder)")
+    out.mkdir(parents=True, exist_ok=True)
+    with open_bundle(bundle_path) as bundle:
+        targets = _select(bundle, poses)
+        fitted = {p["name"]: p["actuation"] for p in coarse_result.get("poses", [])}
+        names = [a.name for a in bundle.actuators]
+        missing = [t.name for t in targets if t.name not in fitted]
+        if missing:
+            raise InputError(f"{coarse_dir}/result.json has no actuation for {', '.join(missing)}")
+        actuation = {t.name: np.array([fitted[t.name][n] for n in names], dtype=np.float64) for t in targets}
+
+        report(callback, "setup", message="coarse skin and its equilibria")
+        coarse_mesh = read_skin_vtu(coarse_dir / "optimized_skin.vtu")
+        coarse = build_pose_model(bundle, mesh=coarse_mesh)
+        mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
+        coarse_model = ElasticModel(coarse_mesh.tets, coarse_mesh.n_nodes, mu, kappa)
+        coarse_x = {t.name: _solve(coarse_model, coarse_mesh.points_mm, coarse, actuation[t.name])
+                    for t in targets}
+
+        report(callback, "mesh", message="local shell and mesh")
+        scan = bundle.outer
+        ids = region_vertices(region, scan.vertices_mm)
+        inside = np.zeros(scan.n_vertices, dtype=bool)
+        inside[ids] = True
+        faces = scan.faces[inside[scan.faces].all(axis=1)]
+        if not len(faces):
+            raise InputError("refine region holds no whole triangle of the scan")
+        used = np.unique(faces)
+        local_of = np.full(scan.n_vertices, -1)
+        local_of[used] = np.arange(len(used))
+        patch = Surface(scan.vertices_mm[used], local_of[faces])
+        coarse_faces = coarse_mesh.boundary_faces()
+        head_faces = coarse_faces[coarse_mesh.inner[coarse_faces].all(axis=1)]
+        inner = project_onto_head(patch, coarse_mesh.points_mm, head_faces)
+        shell = build_shell(patch, inner)
+        fine_mesh = tetrahedralize_shell(shell, target_edge_mm, callback=callback)
+        fine_model = ElasticModel(fine_mesh.tets, fine_mesh.n_nodes, mu, kappa)
+
+        # Where the fine nodes sit in the coarse skin: their starting states and the walls' targets.
+        to_coarse = embed_points(coarse_mesh.points_mm, coarse_mesh.tets, fine_mesh.points_mm).S
+        walls = np.flatnonzero(fine_mesh.rim)
+        inner_nodes = np.flatnonzero(fine_mesh.inner & ~fine_mesh.rim)
+        under = used[scan_vertex_under(fine_mesh.points_mm[inner_nodes], patch.vertices_mm, inner)]
+        transforms = {t.name: coarse.head_map.transforms(actuation[t.name]) for t in targets}
+        # A node goes to the first link whose scan vertices it lies under, as in the bundle's own
+        # selection; wall nodes keep the coarse state.
+        link_groups, taken = [], np.zeros(fine_mesh.n_nodes, dtype=bool)
+        taken[walls] = True
+        for link in bundle.links:
+            region_ids = link.region.get("scan_vertices")
+            if region_ids is None:
+                continue
+            members = inner_nodes[np.isin(under, np.asarray(region_ids)) & ~taken[inner_nodes]]
+            if members.size:
+                taken[members] = True
+                link_groups.append((link, members))
+        held = np.concatenate([walls] + [m for _, m in link_groups])
+
+        matching_ids = used[np.unique(np.linspace(0, len(used) - 1, min(MATCH_POINTS_MAX, len(used)))
+                                      .astype(np.int64))]
+        fine_embedding = embed_points(fine_mesh.points_mm, fine_mesh.tets, scan.vertices_mm[used])
+        rows = local_of[matching_ids]
+        s = _matching(fine_embedding.S, rows)
+        pose_list = []
+        for t in targets:
+            x_start = np.asarray(to_coarse @ coarse_x[t.name])
+            positions = [x_start[walls]]
+            for link, members in link_groups:
+                m = transforms[t.name][link.name] if link.kind == "moving" else np.eye(4)
+                positions.append(fine_mesh.points_mm[members] @ m[:3, :3].T + m[:3, 3])
+            rig = FixedRig(held, np.concatenate(positions))
+            x_start[held] = rig.positions(np.zeros(0))
+            pose_list.append(Pose(t.name, rig, np.zeros(0), s, t.surface.vertices_mm[matching_ids],
+                                  x0_mm=x_start))
+
+        field = build_thickness_field(fine_mesh.points_mm, _outer_triangles(fine_mesh), held,
+                                      np.flatnonzero(fine_mesh.inner), samples,
+                                      smoothing_iterations=10, freeze_radius_mm=FREEZE_RADIUS_MM)
+        design = bundle.design or {}
+        problem = DesignProblem(model=fine_model, poses=pose_list, field=field, optimize_thickness=True,
+                                optimize_actuation=False,
+                                min_thickness_mm=float(design.get("min_thickness_mm", 0.0)))
+        report(callback, "refine", message=f"{fine_mesh.n_tets} local tets, {len(targets)} expressions")
+        result = optimize_adjoint(problem, workers=workers, callback=callback, max_iterations=max_iterations,
+                                  stage="refine")
+
+        def region_error(points_mm, target):
+            e = np.linalg.norm(points_mm - target.surface.vertices_mm[used], axis=1)
+            return {"mean": float(e.mean()), "max": float(e.max())}
+
+        rest0 = fine_mesh.points_mm
+        rows_out = []
+        for i, t in enumerate(targets):
+            before = _equilibrium_or_start(fine_model, rest0, pose_list[i])
+            rows_out.append({
+                "name": t.name,
+                "error_mm_coarse": region_error(coarse.embedding.apply(coarse_x[t.name])[used], t),
+                "error_mm_before": region_error(fine_embedding.apply(before), t),
+                "error_mm_after": region_error(fine_embedding.apply(result.poses_x_mm[i]), t),
+            })
+        alpha = problem.alpha(result.x)
+        rest = field.rest(alpha)
+        _write_local_skin(out / "refined_skin.vtu", fine_mesh, rest)
+        ConvergenceRecord(result.history).save(out, "convergence_refine")
+        thickness = field.thickness_mm(alpha)
+        summary = {
+            "method": "adjoint", "region_scan_vertices": int(len(used)),
+            "target_edge_mm": float(target_edge_mm),
+            "n_tets": int(fine_mesh.n_tets), "n_nodes": int(fine_mesh.n_nodes),
+            "coarse_tets": int(coarse_mesh.n_tets), "held_nodes": int(len(held)),
+            "iterations": int(result.nit), "converged": bool(result.success), "message": result.message,
+            "wall_seconds": time.perf_counter() - start,
+            "thickness": {"alpha": [float(a) for a in alpha], "min_thickness_mm": float(thickness.min()),
+                          "max_change_mm": float(np.linalg.norm(rest - rest0, axis=1).max())},
+            "poses": rows_out,
+        }
+        (out / "result.json").write_text(json.dumps(summary, indent=1))
+        return summary
+
+
+def _equilibrium_or_start(model, rest_mm, pose) -> np.ndarray:
+    """The local skin's equilibrium at its starting thickness (warm from the coarse state)."""
+    from .equilibrium import solve_equilibrium
+
+    eq = solve_equilibrium(model, rest_mm, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0)),
+                           x0_mm=pose.x0_mm)
+    return eq.x_mm
+
+
+def _write_local_skin(path: Path, mesh, rest_mm: np.ndarray) -> None:
+    import meshio
+
+    meshio.write(path, meshio.Mesh(rest_mm, [("tetra", mesh.tets)],
+                                   point_data={"outer": mesh.outer.astype(np.uint8),
+                                               "inner": mesh.inner.astype(np.uint8),
+                                               "rim": mesh.rim.astype(np.uint8)}))
+
+
+__all__ = ["refine_region", "region_vertices"]
