@@ -59,15 +59,16 @@ def _validate(args) -> None:
 
 def _one(args) -> None:
     """Child process: one optimize_bundle run; prints wall time and peak RSS."""
-    from worker.cli.commands.optimize import read_result_actuation
+    from worker.cli.commands.optimize import read_result_actuation, read_result_states
     from worker.engine.design import optimize_bundle
     from worker.engine.design import tolerances as tol
 
     poses = args.poses.split(",") if args.poses else None
     start = read_result_actuation(args.actuation_from) if args.actuation_from else None
+    states = read_result_states(args.actuation_from) if args.actuation_from else None
     t0 = time.perf_counter()
     s = optimize_bundle(args.bundle, args.out, method=args.method, what=args.what, poses=poses,
-                        workers=args.workers, start_actuation=start,
+                        workers=args.workers, start_actuation=start, start_states=states,
                         max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024

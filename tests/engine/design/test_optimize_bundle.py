@@ -75,9 +75,13 @@ def test_thickness_from_fitted_actuation_reports_every_expression(meshed_bundle,
     # Fit once, then optimize the thickness on a subset from those actuations: the run starts where
     # the fit ended (its "before" is the fit's "after") and also reports the expressions left out.
     fit = optimize_bundle(meshed_bundle, tmp_path / "fit", what="actuation", poses=POSES, max_iterations=2)
-    start = {p["name"]: p["actuation"] for p in fit["poses"]}
+    from worker.cli.commands.optimize import read_result_actuation, read_result_states
+
+    start = read_result_actuation(str(tmp_path / "fit" / "result.json"))
+    states = read_result_states(str(tmp_path / "fit" / "result.json"))
+    assert sorted(states) == sorted(POSES) and all(x.shape == (fit["n_nodes"], 3) for x in states.values())
     thick = optimize_bundle(meshed_bundle, tmp_path / "thk", what="thickness", poses=POSES[:1],
-                            max_iterations=1, start_actuation=start)
+                            max_iterations=1, start_actuation=start, start_states=states)
     rows = {p["name"]: p for p in thick["poses"]}
     project = json.loads((meshed_bundle / "project.json").read_text())
     assert sorted(rows) == sorted(t["name"] for t in project["targets"])

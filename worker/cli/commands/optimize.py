@@ -22,7 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--select-poses", type=int, default=None, metavar="K",
                         help="optimize the thickness on the K most informative of the --poses targets")
     parser.add_argument("--actuation-from", default=None, metavar="RESULT_JSON",
-                        help="start every target's actuation from an earlier result.json (its fitted values)")
+                        help="start every target's actuation (and, on the same mesh, its equilibrium) "
+                             "from an earlier result.json")
     parser.add_argument("--workers", type=int, default=1, help="worker processes for per-pose work")
     parser.add_argument("--max-iterations", type=int, default=None)
     parser.add_argument("--checkpoint-dir", default=None, help="save state here and resume from it")
@@ -44,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
                               max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS,
                               select_poses=args.select_poses,
                               start_actuation=read_result_actuation(args.actuation_from)
+                              if args.actuation_from else None,
+                              start_states=read_result_states(args.actuation_from)
                               if args.actuation_from else None)
     brief = {"converged": summary["converged"], "iterations": summary["iterations"],
              "wall_seconds": round(summary["wall_seconds"], 2),
@@ -74,3 +77,22 @@ def read_result_actuation(path: str) -> dict:
         raise InputError(f"--actuation-from: {path} is not an optimize result "
                          "(no poses[] with name and actuation)")
     return {p["name"]: p["actuation"] for p in poses}
+
+
+def read_result_states(path: str) -> dict:
+    """target name -> equilibrium (n, 3) from the states/*.npy an optimize result lists (missing or
+    unreadable ones are left out: the run then simulates that target from rest)."""
+    from pathlib import Path
+
+    import numpy as np
+
+    root = Path(path).parent
+    states = {}
+    for pose in json.loads(Path(path).read_text()).get("poses", []):
+        state = pose.get("state") if isinstance(pose, dict) else None
+        if isinstance(state, str) and (root / state).is_file():
+            try:
+                states[pose["name"]] = np.load(root / state, allow_pickle=False)
+            except (OSError, ValueError):
+                continue
+    return states

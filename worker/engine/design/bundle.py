@@ -100,14 +100,18 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
                     callback: ProgressCallback | None = None, checkpoint_dir=None,
                     max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
                     select_poses: int | None = None,
-                    start_actuation: dict[str, Any] | None = None) -> dict[str, Any]:
+                    start_actuation: dict[str, Any] | None = None,
+                    start_states: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
     """Optimize actuation and/or thickness for a bundle; write result.json, the optimized rest skin
     (optimized_skin.vtu), its inner surface (inner_surface.stl), per-target deformed outer surfaces
     (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir.
     select_poses: optimize the thickness on this many automatically chosen poses of `poses`.
     start_actuation: target name -> actuator values (a list in head order, or a dict by actuator
     name, as an earlier result's poses[].actuation) to use instead of the bundle's, e.g. actuations
-    fitted once and reused for thickness runs on several pose sets.
+    fitted once and reused for thickness runs on several pose sets. start_states: target name -> an
+    earlier run's equilibrium (n, 3) for that actuation (its states/NAME.npy), tried before a
+    forward simulation from rest; states of another mesh are ignored. Each target's final
+    equilibrium is written to states/NAME.npy.
 
     Every target is reported: with what "actuation" those of `poses`, otherwise all of them, so the
     expressions left out of the thickness set show what the new skin does to them."""
@@ -162,6 +166,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         stages: dict[str, Any] = {}  # how each stage ended: iterations, converged, the optimizer's message
         actuation = {t.name: (t.actuation if t.actuation is not None else rest_p) for t in all_targets}
         actuation.update(_start_actuation(start_actuation or {}, bundle, {t.name for t in all_targets}))
+        start_states = {name: np.asarray(x, dtype=np.float64) for name, x in (start_states or {}).items()
+                        if np.shape(x) == (pm.mesh.n_nodes, 3)}
 
         equilibria: dict[str, np.ndarray] = {}  # target -> equilibrium at the current rest and p_act
 
@@ -194,7 +200,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         rest0 = pm.mesh.points_mm
         before, before_surfaces = {}, {}
         for t in all_targets:
-            x0 = _solve(model, rest0, pm, actuation[t.name])
+            x0 = _solve(model, rest0, pm, actuation[t.name], start_states.get(t.name))
             equilibria[t.name] = x0
             before[t.name] = _errors(pm, x0, t)
             before_surfaces[t.name] = pm.embedding.apply(x0)
@@ -234,18 +240,21 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         pose_rows = []
         thickness_names = {c.name for c in thickness_set} if what != "actuation" else set()
         (out / "poses").mkdir(exist_ok=True)
+        (out / "states").mkdir(exist_ok=True)
         from worker.engine.geometry import save_surface
 
         for t in all_targets:
             x = equilibria[t.name] if t.name in equilibria else _solve(model, rest, pm, actuation[t.name])
             after_surface = pm.embedding.apply(x)
             save_surface(out / "poses" / f"{t.name}.ply", after_surface, pm.scan_faces)
+            np.save(out / "states" / f"{t.name}.npy", np.asarray(x, dtype=np.float64))
             maps = write_pose_error_maps(out / "errors", t.name, pm.scan_faces, t.surface.vertices_mm,
                                          before_surfaces[t.name], after_surface)
             pose_rows.append({"name": t.name, "error_maps": maps,
                               "actuation": dict(zip([a.name for a in bundle.actuators],
                                                     map(float, actuation[t.name]), strict=True)),
                               "in_thickness_set": t.name in thickness_names,
+                              "state": f"states/{t.name}.npy",
                               "error_mm_before": before[t.name], "error_mm_after": _errors(pm, x, t)})
         summary: dict[str, Any] = {
             "method": method, "what": what, "iterations": iterations,
@@ -357,15 +366,25 @@ def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -
     return {"png": "thickness.png", "skins": summaries}
 
 
-def _solve(model, rest, pose_model, p):
+def _solve(model, rest, pose_model, p, x0_mm=None):
     """Forward simulation for the report, as `simulate-pose` does it (`PoseModel.solve`: the moving
     links ramped along their rigid motion, else along the actuators' path; a straight-line ramp of
     the link nodes would squeeze the skin between a turning jaw and the static links half-way), at
     the FEM's default tolerance (1e-8 relative, far below what a distance in mm shows; the
-    optimizers' own equilibria are solved much tighter)."""
+    optimizers' own equilibria are solved much tighter). x0_mm: a state to try first (an earlier
+    run's equilibrium for this actuation): one Newton solve from it instead of a ramp from rest."""
     from .equilibrium import _fem_body
 
-    result, _ = pose_model.solve(np.asarray(p, dtype=np.float64), load_steps=8, body=_fem_body(model, rest))
+    p = np.asarray(p, dtype=np.float64)
+    body = _fem_body(model, rest)
+    result = None
+    if x0_mm is not None:
+        try:
+            result, _ = pose_model.solve(p, load_steps=1, x0=x0_mm, body=body)
+        except InputError:  # the state inverts an element of this rest shape
+            result = None
+    if result is None or not result.converged:
+        result, _ = pose_model.solve(p, load_steps=8, body=body)
     if not result.converged:
         values = np.round(np.asarray(p, dtype=np.float64), 3).tolist()
         raise NotConverged(f"the forward simulation of actuation {values} found no equilibrium from rest "

@@ -25,7 +25,9 @@ projection of the element stiffnesses; alternative: the paper's identity shift K
 ×10 until the factorization succeeds). The backtracking line search is on the total energy, which is
 infinite for any inverted element, so no accepted step inverts an element. A step converges when the
 free-dof force residual is below 1e-8 of the step's first residual (the linearized out-of-balance
-force that the predictor removes) or below an absolute round-off floor. A step that fails is halved.
+force that the predictor removes) or below an absolute round-off floor; a step whose Newton iteration
+stalls is accepted if its residual is below 1e-8 of the constraints' reaction forces (the rounding of
+the forces, met after halvings have made the first residual tiny). A step that fails is halved.
 """
 
 from __future__ import annotations
@@ -412,12 +414,17 @@ def solve_static(
                     # its solves are then exact, where the tangent at the equilibrium itself would
                     # cost an assembly and a refinement sweep per step for no fewer iterations
                     break
-                if iterations_here == tol.max_iterations_per_step:
-                    break
                 window = tol.stagnation_window
-                if iterations_here >= window and history[-1 - window]["residual_norm_n"] < (
-                    tol.stagnation_factor * residual
-                ):
+                stalled = iterations_here == tol.max_iterations_per_step or (
+                    iterations_here >= window
+                    and history[-1 - window]["residual_norm_n"] < tol.stagnation_factor * residual
+                )
+                if stalled:
+                    # Settled below the problem's own force scale (the links' reactions): after a
+                    # few halvings a step's first residual is so small that 1e-8 of it lies under
+                    # the rounding of the forces themselves, and halving again cannot help.
+                    reactions = float(np.linalg.norm(g[fixed]))
+                    step_ok = residual <= tol.relative_residual * max(first_residual, reactions)
                     break
                 # near the solution a chord step with the factorization at hand is nearly as good
                 # as a Newton step and costs no assembly of K nor factorization
@@ -468,7 +475,9 @@ def solve_static(
                 x = x_prev
             break
         cuts += 1
-        log.info("load step to t=%.4g failed; halving the increment", t)
+        log.info("load step to t=%.6g failed (first residual %.3g N, last %.3g N after %d iterations, "
+                 "reactions %.3g N); halving the increment", t, first_residual, residual, iterations_here,
+                 float(np.linalg.norm(g[fixed])))
         pending.insert(0, halfway)
         energy, g, K = body.energy_gradient_hessian(x_prev.reshape(-1, 3), load_factor=t_prev)
         factor(K, x_prev, t_prev)
