@@ -59,9 +59,9 @@ def _validate(args) -> None:
 
 def _one(args) -> None:
     """Child process: one optimize_bundle run; prints wall time and peak RSS."""
-    from worker.cli.commands.optimize import read_result_actuation, read_result_states
     from worker.engine.design import optimize_bundle
     from worker.engine.design import tolerances as tol
+    from worker.engine.design.results import read_result_actuation, read_result_states
 
     poses = args.poses.split(",") if args.poses else None
     start = read_result_actuation(args.actuation_from) if args.actuation_from else None
@@ -86,6 +86,7 @@ def _one(args) -> None:
 
 def _demo(args) -> None:
     poses = {"actuation": args.fit_pose, "thickness": args.thickness_poses}
+    rows: dict[tuple[str, str, int], dict] = {}
     for what in args.stages.split(","):
         for method in ("adjoint", "penalty"):
             for workers in (1, 2):
@@ -104,6 +105,18 @@ def _demo(args) -> None:
                     cmd += ["--max-iterations", str(args.max_iterations)]
                 proc = subprocess.run(cmd, capture_output=True, text=True)
                 print(proc.stdout.strip() or proc.stderr.strip().splitlines()[-1], flush=True)
+                if proc.returncode in (0, 1) and proc.stdout.strip():
+                    rows[(what, method, workers)] = json.loads(proc.stdout.strip().splitlines()[-1])
+    # The ratios to each row's reference: penalty against adjoint (1 worker), 2 workers against 1.
+    for (what, method, workers), row in rows.items():
+        reference = rows.get((what, "adjoint", 1))
+        if reference is None or (method, workers) == ("adjoint", 1):
+            continue
+        label = "penalty / adjoint" if method == "penalty" else "adjoint, 1 / 2 workers"
+        ratio = (row["wall_s"] / reference["wall_s"] if method == "penalty"
+                 else reference["optimizer_s"] / row["optimizer_s"])
+        what_ratio = "wall" if method == "penalty" else "optimizer time"
+        print(f"{what}: {label}: {ratio:.2f}x ({what_ratio})", flush=True)
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ import numpy as np
 
 from worker.engine.design import shapes
 from worker.engine.design.elastic import ElasticModel
-from worker.engine.design.equilibrium import _Ramp, solve_equilibrium
+from worker.engine.design.equilibrium import solve_equilibrium, warm_ramp
 from worker.engine.design.problem import rotation_matrix
 
 MU, KAPPA = 0.0265, 0.433  # MPa: E = 78 kPa, nu = 0.47
@@ -22,7 +22,7 @@ def _twisted(body, degrees: float) -> np.ndarray:
 
 def test_the_warm_ramp_starts_at_the_warm_start():
     start, end = np.zeros((2, 3)), np.ones((2, 3))
-    ramp = _Ramp(np.array([3, 5]), start, end)
+    ramp = warm_ramp(np.array([3, 5]), start, end)
     rest = np.full((6, 3), 7.0)  # a Dirichlet ramp would start here
     assert np.allclose(ramp.targets_at(0.0, rest), start)
     assert np.allclose(ramp.targets_at(0.25, rest), 0.25)

@@ -75,7 +75,7 @@ def test_thickness_from_fitted_actuation_reports_every_expression(meshed_bundle,
     # Fit once, then optimize the thickness on a subset from those actuations: the run starts where
     # the fit ended (its "before" is the fit's "after") and also reports the expressions left out.
     fit = optimize_bundle(meshed_bundle, tmp_path / "fit", what="actuation", poses=POSES, max_iterations=2)
-    from worker.cli.commands.optimize import read_result_actuation, read_result_states
+    from worker.engine.design.results import read_result_actuation, read_result_states
 
     start = read_result_actuation(str(tmp_path / "fit" / "result.json"))
     states = read_result_states(str(tmp_path / "fit" / "result.json"))

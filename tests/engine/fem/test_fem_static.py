@@ -226,3 +226,18 @@ def test_predictor_and_chord_steps_reach_the_pure_newton_equilibrium_with_fewer_
     assert fast.factorizations < pure.factorizations
     # from the second step on, one factorization per step suffices
     assert fast.factorizations <= 1 + 3 + (5 - 1)
+
+
+def test_an_element_crushed_by_its_constraints_fails_cleanly():
+    # Tet (0, 1, 2, 3) has every node prescribed and node 3 is driven through the face (0, 1, 2):
+    # no free node can relieve it, so no equilibrium exists past the point where it inverts. The
+    # halved load steps close in on that point; the solve must end as not converged, with a reason.
+    from worker.engine.fem import TetMesh
+
+    points = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10], [5, 5, 12]])
+    body = ElasticBody(TetMesh(points, np.array([[0, 1, 2, 3], [1, 2, 3, 4]])), NeoHookean(78_000.0, 0.45))
+    pushed = points[:4].copy()
+    pushed[3, 2] = -10.0
+    result = solve_static(body, [Dirichlet.positions([0, 1, 2, 3], pushed)], load_steps=4)
+    assert not result.converged
+    assert "failed" in result.message

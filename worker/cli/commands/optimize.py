@@ -33,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from worker.engine.design import optimize_bundle
     from worker.engine.design import tolerances as tol
+    from worker.engine.design.results import read_result_actuation, read_result_states
     from worker.engine.errors import InputError
 
     if args.workers < 1:
@@ -57,42 +58,3 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps(brief))
     return 0 if summary["converged"] else 1
 
-
-def read_result_actuation(path: str) -> dict:
-    """target name -> {actuator: value} from an optimize result.json."""
-    from pathlib import Path
-
-    from worker.engine.errors import InputError
-
-    try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(f"--actuation-from: {path} does not exist") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"--actuation-from: {path} is not a readable JSON file ({error})") from None
-    poses = data.get("poses") if isinstance(data, dict) else None
-    if not isinstance(poses, list) or not all(
-            isinstance(p, dict) and isinstance(p.get("name"), str) and isinstance(p.get("actuation"), dict)
-            for p in poses):
-        raise InputError(f"--actuation-from: {path} is not an optimize result "
-                         "(no poses[] with name and actuation)")
-    return {p["name"]: p["actuation"] for p in poses}
-
-
-def read_result_states(path: str) -> dict:
-    """target name -> equilibrium (n, 3) from the states/*.npy an optimize result lists (missing or
-    unreadable ones are left out: the run then simulates that target from rest)."""
-    from pathlib import Path
-
-    import numpy as np
-
-    root = Path(path).parent
-    states = {}
-    for pose in json.loads(Path(path).read_text()).get("poses", []):
-        state = pose.get("state") if isinstance(pose, dict) else None
-        if isinstance(state, str) and (root / state).is_file():
-            try:
-                states[pose["name"]] = np.load(root / state, allow_pickle=False)
-            except (OSError, ValueError):
-                continue
-    return states

@@ -101,21 +101,13 @@ _FEM_BODIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 WARM_START_STEPS = 4
 
 
-@dataclass(frozen=True, eq=False)
-class _Ramp:
-    """Fixed nodes moved in straight lines from `start_mm` (load fraction 0: where a warm start has
-    them) to `end_mm` (1); `fem.solve_static` takes it like a `Dirichlet`, whose ramps start at rest."""
+def warm_ramp(nodes: np.ndarray, start_mm: np.ndarray, end_mm: np.ndarray):
+    """The fixed nodes moved in straight lines from where a warm start has them (t = 0) to their
+    targets (t = 1); a Dirichlet's ramps start at rest instead."""
+    from worker.engine.fem import PathConstraint
 
-    nodes: np.ndarray
-    start_mm: np.ndarray
-    end_mm: np.ndarray
-
-    @property
-    def constrained_axes(self) -> np.ndarray:
-        return np.ones(3, dtype=bool)
-
-    def targets_at(self, t: float, rest_points_mm: np.ndarray) -> np.ndarray:
-        return self.start_mm + t * (self.end_mm - self.start_mm)
+    start_mm, end_mm = np.asarray(start_mm, dtype=np.float64), np.asarray(end_mm, dtype=np.float64)
+    return PathConstraint(np.asarray(nodes), lambda t, _rest: start_mm + t * (end_mm - start_mm))
 
 
 def solve_equilibrium(
@@ -152,7 +144,7 @@ def solve_equilibrium(
     result, total = None, 0
     if x0_mm is not None:
         start = np.asarray(x0_mm, dtype=np.float64).reshape(-1, 3)
-        ramp = [_Ramp(np.asarray(fixed_nodes), start[fixed_nodes], np.asarray(fixed_positions_mm))]
+        ramp = [warm_ramp(fixed_nodes, start[fixed_nodes], fixed_positions_mm)]
         for steps in (1, WARM_START_STEPS):
             try:
                 result = solve_static(body, ramp, load_steps=steps, x0=start, tolerances=tight)

@@ -79,29 +79,27 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
     from worker.engine.head.links import scan_vertex_under
 
     from .adjoint import optimize_adjoint
-    from .bundle import FREEZE_RADIUS_MM, _matching, _outer_triangles, _select, _solve
+    from .bundle import FREEZE_RADIUS_MM, _matching, _outer_triangles, _select, _solve, _start_actuation
     from .record import ConvergenceRecord
+    from .results import read_result_actuation
     from .validation import moduli_mpa
 
     start = time.perf_counter()
     if not target_edge_mm > 0:
         raise InputError(f"target edge must be positive, got {target_edge_mm}")
     coarse_dir, out = Path(coarse_dir), Path(out_dir)
-    try:
-        coarse_result = json.loads((coarse_dir / "result.json").read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise InputError(f"{coarse_dir}: no readable optimize result.json ({error})") from None
+    if not (coarse_dir / "result.json").is_file():
+        raise InputError(f"{coarse_dir}: no readable optimize result.json (not an optimize result folder)")
+    fitted = read_result_actuation(str(coarse_dir / "result.json"), where="--from")
     if not (coarse_dir / "optimized_skin.vtu").is_file():
         raise InputError(f"{coarse_dir}: optimized_skin.vtu is missing (not an optimize result folder)")
     out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
         targets = _select(bundle, poses)
-        fitted = {p["name"]: p["actuation"] for p in coarse_result.get("poses", [])}
-        names = [a.name for a in bundle.actuators]
         missing = [t.name for t in targets if t.name not in fitted]
         if missing:
             raise InputError(f"{coarse_dir}/result.json has no actuation for {', '.join(missing)}")
-        actuation = {t.name: np.array([fitted[t.name][n] for n in names], dtype=np.float64) for t in targets}
+        actuation = _start_actuation(fitted, bundle, {t.name for t in targets})
 
         report(callback, "setup", message="coarse skin and its equilibria")
         coarse_mesh = read_skin_vtu(coarse_dir / "optimized_skin.vtu")

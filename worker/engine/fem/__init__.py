@@ -5,7 +5,7 @@ these. Heavy work runs in numba kernels (`kernels`) and a sparse direct solver (
 """
 
 from .body import ElasticBody
-from .constraints import Dirichlet
+from .constraints import Dirichlet, PathConstraint
 from .linear_solver import NotPositiveDefinite, SparseSPDSolver
 from .material import NeoHookean
 from .mesh import TetMesh, orient_positive, read_tet_mesh, validate_rest_mesh
@@ -13,6 +13,7 @@ from .static import StaticResult, solve_static
 
 __all__ = [
     "Dirichlet",
+    "PathConstraint",
     "ElasticBody",
     "NeoHookean",
     "NotPositiveDefinite",

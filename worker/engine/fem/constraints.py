@@ -4,11 +4,14 @@ Three kinds, each giving prescribed positions at load fraction t ∈ [0, 1] (NaN
 prescribed positions (linear ramp from rest), a rigid 4×4 transform of the rest positions (ramped
 along the rotation: rotation vector scaled by t, about the nodes' rest centroid, so the path stays
 rigid at every t and a clamped end turns in place instead of sweeping a wide arc), and per-axis
-displacements where `None` leaves a component free (sliding and symmetry planes).
+displacements where `None` leaves a component free (sliding and symmetry planes). `PathConstraint`
+takes any path instead: positions_at(t, rest of its nodes), for motions no ramp from rest describes
+(a head's links moving as its actuators travel; a warm start's nodes going from where they stand).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,3 +121,22 @@ class Dirichlet:
         partial = Rotation.from_rotvec(t * Rotation.from_matrix(rotation).as_rotvec()).as_matrix()
         moved_centroid = centroid + t * (rotation @ centroid + translation - centroid)
         return moved_centroid + (rest - centroid) @ partial.T
+
+
+@dataclass(frozen=True, eq=False)
+class PathConstraint:
+    """`nodes` (k,) at positions_at(t, rest_mm) (k, 3) for load fraction t, rest_mm being the nodes'
+    rest positions; every component prescribed. `solve_static` takes it like a Dirichlet."""
+
+    nodes: np.ndarray
+    positions_at: Callable[[float, np.ndarray], np.ndarray]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "nodes", _node_array(self.nodes))
+
+    @property
+    def constrained_axes(self) -> np.ndarray:
+        return np.ones(3, dtype=bool)
+
+    def targets_at(self, t: float, rest_points_mm: np.ndarray) -> np.ndarray:
+        return np.asarray(self.positions_at(t, np.asarray(rest_points_mm, dtype=np.float64)[self.nodes]))

@@ -25,9 +25,8 @@ projection of the element stiffnesses; alternative: the paper's identity shift K
 ×10 until the factorization succeeds). The backtracking line search is on the total energy, which is
 infinite for any inverted element, so no accepted step inverts an element. A step converges when the
 free-dof force residual is below 1e-8 of the step's first residual (the linearized out-of-balance
-force that the predictor removes) or below an absolute round-off floor; a step whose Newton iteration
-stalls is accepted if its residual is below 1e-8 of the constraints' reaction forces (the rounding of
-the forces, met after halvings have made the first residual tiny). A step that fails is halved.
+force that the predictor removes) or below an absolute round-off floor. A step that fails is halved,
+down to an increment of 1e-9 of the load.
 """
 
 from __future__ import annotations
@@ -414,17 +413,12 @@ def solve_static(
                     # its solves are then exact, where the tangent at the equilibrium itself would
                     # cost an assembly and a refinement sweep per step for no fewer iterations
                     break
+                if iterations_here == tol.max_iterations_per_step:
+                    break
                 window = tol.stagnation_window
-                stalled = iterations_here == tol.max_iterations_per_step or (
-                    iterations_here >= window
-                    and history[-1 - window]["residual_norm_n"] < tol.stagnation_factor * residual
-                )
-                if stalled:
-                    # Settled below the problem's own force scale (the links' reactions): after a
-                    # few halvings a step's first residual is so small that 1e-8 of it lies under
-                    # the rounding of the forces themselves, and halving again cannot help.
-                    reactions = float(np.linalg.norm(g[fixed]))
-                    step_ok = residual <= tol.relative_residual * max(first_residual, reactions)
+                if iterations_here >= window and history[-1 - window]["residual_norm_n"] < (
+                    tol.stagnation_factor * residual
+                ):
                     break
                 # near the solution a chord step with the factorization at hand is nearly as good
                 # as a Newton step and costs no assembly of K nor factorization

@@ -10,7 +10,6 @@ the bundle check can run it on the inner surface before any tet mesh exists.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -125,37 +124,23 @@ def link_constraints(links: Sequence[Any], nodes: dict[str, np.ndarray],
     return constraints
 
 
-@dataclass(frozen=True, eq=False)
-class LinkPath:
-    """A link's nodes carried along the head's own motion: at load fraction t they sit where the
-    link puts them when the actuators are at `actuation_at(t)`; `transform_at(t)` gives that 4x4.
-    The FEM's `solve_static` takes it like a `Dirichlet` (nodes, constrained_axes, targets_at). A jaw
-    driven this way turns about its hinge, where a ramp of its final transform swings its nodes'
-    centroid along a straight chord."""
-
-    nodes: np.ndarray
-    transform_at: Callable[[float], np.ndarray]
-
-    @property
-    def constrained_axes(self) -> np.ndarray:
-        return np.ones(3, dtype=bool)
-
-    def targets_at(self, t: float, rest_points_mm: np.ndarray) -> np.ndarray:
-        matrix = self.transform_at(t)
-        rest = np.asarray(rest_points_mm, dtype=np.float64)[self.nodes]
-        return rest @ matrix[:3, :3].T + matrix[:3, 3]
-
-
 def link_paths(links: Sequence[Any], nodes: dict[str, np.ndarray],
                transforms_at: Callable[[float], dict[str, np.ndarray]]) -> list[Any]:
     """Constraints that move every moving link along `transforms_at(t)` (a dict of 4x4 per moving
-    link for load fraction t) and hold every static link, in link order."""
-    from worker.engine.fem import Dirichlet
+    link for load fraction t) and hold every static link, in link order. A jaw driven this way turns
+    about its hinge, where a ramp of its final transform swings its nodes' centroid along a chord."""
+    from worker.engine.fem import Dirichlet, PathConstraint
+
+    def carried(name: str):
+        def positions_at(t: float, rest_mm: np.ndarray) -> np.ndarray:
+            matrix = transforms_at(t)[name]
+            return rest_mm @ matrix[:3, :3].T + matrix[:3, 3]
+        return positions_at
 
     constraints: list[Any] = []
     for link in links:
         if link.kind == "moving":
-            constraints.append(LinkPath(nodes[link.name], lambda t, name=link.name: transforms_at(t)[name]))
+            constraints.append(PathConstraint(nodes[link.name], carried(link.name)))
         else:
             constraints.append(Dirichlet.transform(nodes[link.name], np.eye(4)))
     return constraints
