@@ -7,6 +7,7 @@ fresh `FACECLONING_DATA_DIR` works at once. When `frontend/dist` exists it is se
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from http import HTTPStatus
@@ -56,7 +57,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             directory.mkdir(parents=True, exist_ok=True)
         if settings.auto_migrate:
             migrate(settings)
+        # Everything imported so far lives as long as the process. Frozen, the ~100k objects are left out
+        # of every later collection; unfrozen, each full collection walked them all (50–200 ms measured on
+        # the 2-core machine), stalling every request in flight.
+        gc.collect()
+        gc.freeze()
         yield
+        gc.unfreeze()  # an app that stops inside a longer-lived process (the tests) leaks nothing
 
     app = FastAPI(
         title="facecloning",

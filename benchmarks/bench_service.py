@@ -3,10 +3,11 @@
 1. Scaling: one multi-pose `simulate` job (each pose a separate subtask) on 1, then 2 Celery worker
    processes; the service's own job timestamps (created → finished) give the time. Each worker process
    is limited to one numerical thread, so the figure shows what a second worker *process* (another
-   machine, in production) adds.
+   machine, in production) adds. `--repeats` alternating pairs of runs; the medians are compared.
 2. Latency: 50 concurrent clients alternately list projects and poll the job while a multi-pose job
    runs on one worker; p50 / p95 / max latency, throughput and the error count. Twice: as monitoring
-   clients do, each polling once per `--poll-interval-s` (default 1 s, phases spread), and closed-loop
+   clients do, each polling once per `--poll-interval-s` (default 1 s, phases spread evenly over the
+   period, every client built before the clock starts), and closed-loop
    (every client sends its next request the moment the last one returns: the server's throughput
    limit, where latency is concurrency / throughput).
 
@@ -91,28 +92,37 @@ async def hammer(
 ) -> tuple[list[float], int]:
     latencies: list[float] = []
     errors = 0
+    # Every client is built before the clock starts: an httpx client loads its TLS trust store when it
+    # is made (~15 ms of CPU each), and building 50 inside the timed loop blocked the event loop for
+    # most of a second, so the first clients' phases ran out together and they polled in one burst of
+    # 30+ requests every period instead of spread evenly across it.
+    pool = [
+        httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=30)
+        for _ in range(clients)
+    ]
+    start = time.perf_counter()
 
-    async def one_client(index: int) -> None:
+    async def one_client(index: int, client: httpx.AsyncClient) -> None:
         nonlocal errors
-        async with httpx.AsyncClient(
-            base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=30
-        ) as client:
-            if interval_s:
-                await asyncio.sleep(interval_s * index / clients)  # spread the clients' phases
-            for i in range(requests):
-                due = time.perf_counter() + interval_s
-                path = "/api/projects" if (i + index) % 2 == 0 else f"/api/jobs/{job_id}"
-                started = time.perf_counter()
-                try:
-                    response = await client.get(path)
-                    ok = response.status_code == 200
-                except httpx.HTTPError:
-                    ok = False
-                latencies.append(time.perf_counter() - started)
-                errors += not ok
-                await asyncio.sleep(max(0.0, due - time.perf_counter()))
+        # A fixed schedule, phases spread over one period: a slow answer delays this client only.
+        next_at = start + interval_s * index / clients
+        for i in range(requests):
+            await asyncio.sleep(max(0.0, next_at - time.perf_counter()))
+            next_at += interval_s
+            path = "/api/projects" if (i + index) % 2 == 0 else f"/api/jobs/{job_id}"
+            started = time.perf_counter()
+            try:
+                response = await client.get(path)
+                ok = response.status_code == 200
+            except httpx.HTTPError:
+                ok = False
+            latencies.append(time.perf_counter() - started)
+            errors += not ok
 
-    await asyncio.gather(*(one_client(i) for i in range(clients)))
+    try:
+        await asyncio.gather(*(one_client(i, c) for i, c in enumerate(pool)))
+    finally:
+        await asyncio.gather(*(c.aclose() for c in pool))
     return latencies, errors
 
 
@@ -123,10 +133,15 @@ def main() -> int:
     # 24k tets and 10 load steps: about 1.5 s per pose, so the job's cost is the poses', not the queue's
     parser.add_argument("--divisions", default="40,10,10", help="bar mesh cells per axis")
     parser.add_argument("--load-steps", type=int, default=10)
+    parser.add_argument("--repeats", type=int, default=3, help="1- and 2-worker runs of the scaling job")
     parser.add_argument("--clients", type=int, default=50)
     parser.add_argument("--requests", type=int, default=20, help="requests per client")
-    parser.add_argument("--worker-niceness", type=int, default=10,
-                        help="nice value of the workers, as `make serve` starts them (0: same as the API)")
+    parser.add_argument(
+        "--worker-niceness",
+        type=int,
+        default=10,
+        help="nice value of the workers, as `make serve` starts them (0: same as the API)",
+    )
     parser.add_argument("--poll-interval-s", type=float, default=1.0, help="monitoring clients' poll period")
     parser.add_argument("--api-processes", type=int, default=2, help="uvicorn worker processes")
     args = parser.parse_args()
@@ -158,17 +173,23 @@ def main() -> int:
             work = upload(client, project, args.poses, divisions, args.load_steps)
             # The latency run needs a job that outlasts the 50 clients' requests.
             long_job = upload(client, project, 6 * args.poses, divisions, args.load_steps)
-            for workers in (1, 2):
-                for _ in range(workers):
-                    stack.start_worker(niceness=args.worker_niceness)
-                wait_done(client, submit(client, project, warm))  # import + JIT in the worker processes
-                job = wait_done(client, submit(client, project, work))
-                results[f"workers_{workers}_s"] = job_seconds(job)
-                print(
-                    f"{workers} worker(s): {args.poses} poses in {results[f'workers_{workers}_s']:.1f} s",
-                    flush=True,
-                )
-                stack.stop_workers()
+            # Alternating 1- and 2-worker runs, the median of each: one pass scatters by ±15 % on the
+            # shared VM, and alternating spreads a slow spell over both counts.
+            timings: dict[int, list[float]] = {1: [], 2: []}
+            for _ in range(args.repeats):
+                for workers in (1, 2):
+                    for _ in range(workers):
+                        stack.start_worker(niceness=args.worker_niceness)
+                    wait_done(client, submit(client, project, warm))  # import + JIT in the worker processes
+                    job = wait_done(client, submit(client, project, work))
+                    timings[workers].append(job_seconds(job))
+                    print(
+                        f"{workers} worker(s): {args.poses} poses in {timings[workers][-1]:.1f} s", flush=True
+                    )
+                    stack.stop_workers()
+            for workers, seconds in timings.items():
+                results[f"workers_{workers}_s"] = statistics.median(seconds)
+                results[f"workers_{workers}_all_s"] = seconds
             results["speedup"] = results["workers_1_s"] / results["workers_2_s"]
 
             stack.start_worker(niceness=args.worker_niceness)
@@ -217,11 +238,12 @@ def main() -> int:
             f"{m['p50_ms']:.1f} | {m['p95_ms']:.1f} | {m['max_ms']:.1f} | {m['errors']} | "
             f"{m['job_still_running']} |"
         )
-    print("\n| database | poses | 1 worker s | 2 workers s | speed-up |")
+    print("\n| database | poses | 1 worker s (median; all) | 2 workers s (median; all) | speed-up |")
     print("|---|---|---|---|---|")
+    every = {w: ", ".join(f"{s:.1f}" for s in r[f"workers_{w}_all_s"]) for w in (1, 2)}
     print(
-        f"| {r['database']} | {r['poses']} | {r['workers_1_s']:.1f} | {r['workers_2_s']:.1f} | "
-        f"{r['speedup']:.2f}× |"
+        f"| {r['database']} | {r['poses']} | {r['workers_1_s']:.1f}; {every[1]} | "
+        f"{r['workers_2_s']:.1f}; {every[2]} | {r['speedup']:.2f}× |"
     )
     return 0 if r["polling"]["errors"] == 0 and r["closed_loop"]["errors"] == 0 else 1
 

@@ -126,25 +126,41 @@ def owned_project(session: Session, user: User, project_id: int) -> Project:
     return project
 
 
+# Each lookup below is one query, ownership included: a monitoring client polls `read_job` every
+# second, so a second round trip for the project would be a third of that request's database time.
+
+
 def owned_file(session: Session, user: User, file_id: int) -> File:
-    row = session.get(File, file_id)
-    if row is None or session.get(Project, row.project_id).owner_id != user.id:
+    row = session.scalar(
+        select(File)
+        .join(Project, Project.id == File.project_id)
+        .where(File.id == file_id, Project.owner_id == user.id)
+    )
+    if row is None:
         raise not_found("file", file_id)
     return row
 
 
 def owned_job(session: Session, user: User, job_id: int) -> Job:
-    job = session.get(Job, job_id)
-    if job is None or session.get(Project, job.project_id).owner_id != user.id:
+    job = session.scalar(
+        select(Job)
+        .join(Project, Project.id == Job.project_id)
+        .where(Job.id == job_id, Project.owner_id == user.id)
+    )
+    if job is None:
         raise not_found("job", job_id)
     return job
 
 
 def owned_artifact(session: Session, user: User, artifact_id: int) -> Artifact:
-    artifact = session.get(Artifact, artifact_id)
+    artifact = session.scalar(
+        select(Artifact)
+        .join(Job, Job.id == Artifact.job_id)
+        .join(Project, Project.id == Job.project_id)
+        .where(Artifact.id == artifact_id, Project.owner_id == user.id)
+    )
     if artifact is None:
         raise not_found("artifact", artifact_id)
-    owned_job(session, user, artifact.job_id)
     return artifact
 
 

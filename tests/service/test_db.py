@@ -1,6 +1,7 @@
-"""The database layer's round-trip savers keep their promises on both databases: read-only sessions
-read but refuse to write (and write nothing), and a pooled PostgreSQL connection that the server
-dropped while it sat idle is replaced before a request sees it."""
+"""The request path's savers keep their promises on both databases: read-only sessions
+read but refuse to write (and write nothing), a pooled PostgreSQL connection that the server
+dropped while it sat idle is replaced before a request sees it, and the running app's start-up heap
+is left out of garbage collections."""
 
 from __future__ import annotations
 
@@ -61,8 +62,9 @@ def test_read_sessions_read_and_refuse_to_write(settings: Settings) -> None:
         assert session.scalars(select(User.name)).all() == ["alice"]
 
 
-def test_a_connection_dropped_while_idle_is_replaced(postgres_settings: Settings,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_connection_dropped_while_idle_is_replaced(
+    postgres_settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import psycopg
 
     monkeypatch.setattr(db, "PING_AFTER_IDLE_S", 0.0)
@@ -75,3 +77,18 @@ def test_a_connection_dropped_while_idle_is_replaced(postgres_settings: Settings
     with factory() as session:  # would fail with "server closed the connection" without the ping
         second = session.scalar(text("SELECT pg_backend_pid()"))
     assert second != first
+
+
+def test_the_app_keeps_its_start_up_heap_out_of_collections(settings: Settings) -> None:
+    """Full garbage collections over the imported modules' ~100k objects stalled every request in
+    flight for 50–200 ms; the running app has them frozen, and gives them back when it stops."""
+    import gc
+
+    from fastapi.testclient import TestClient
+
+    from backend.main import create_app
+
+    with TestClient(create_app(settings)) as client:
+        assert client.get("/api/health").status_code == 200
+        assert gc.get_freeze_count() > 10_000
+    assert gc.get_freeze_count() == 0
