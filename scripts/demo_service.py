@@ -6,9 +6,9 @@ Steps, each a job over the REST API whose artifacts are downloaded to OUT_DIR/<N
                   (default 9 mm: ~7k tets, minutes on a small machine; the bundle asks for 4.5 mm);
                   the bundle is then uploaded again with that mesh as its ready skin, for every later job
   simulate-pose   each expression in FACECLONING_DEMO_POSES (default smile) at its hand-set actuation
-  fit-actuation   the actuation that best matches each expression (FACECLONING_DEMO_ITERATIONS, default 8);
-                  the bundle is uploaded again with the fitted actuations as the targets' actuations
-  optimize        the skin's thickness over those expressions at the fitted actuations
+  fit-actuation   the actuation that best matches each expression (FACECLONING_DEMO_ITERATIONS, default 8)
+  optimize        the skin's thickness over those expressions, starting from the fit's actuations and
+                  equilibria (`actuation_from`: the fit-actuation job)
   errors          error maps of each expression's scan against the simulation at the hand-set
                   actuation (before) and against the optimized skin at the fitted one (after)
   mold            the injection mold of the optimized skin (of the meshed skin if optimize failed)
@@ -195,7 +195,6 @@ def read_bundle(bundle_zip: bytes) -> tuple[dict, dict[str, bytes]]:
 
 def run(demo: Demo, bundle_zip: bytes, project: dict, scans: dict[str, bytes]) -> None:
     targets = {t["name"]: t for t in project["targets"]}
-    actuators = [a["name"] for a in project["head"]["actuators"]]
     print(f"project {demo.project}: uploading the demo bundle ({len(bundle_zip) / 1e6:.1f} MB)", flush=True)
     bundle = demo.upload("bundle", "demo.zip", bundle_zip, "application/zip")
     demo.outcomes.append(("upload", "succeeded", f"file {bundle}"))
@@ -235,21 +234,16 @@ def run(demo: Demo, bundle_zip: bytes, project: dict, scans: dict[str, bytes]) -
     if fit is None:
         demo.skip("optimize", "no fitted actuation")
     else:
-        fitted = {name: s["poses"][0]["actuation"] for name, s in fit["summary"]["poses"].items()}
-
-        def with_fitted(data: dict) -> None:
-            with_mesh(data)
-            for target in data["targets"]:
-                if target["name"] in fitted:
-                    target["actuation"] = [fitted[target["name"]][name] for name in actuators]
-
-        fitted_bundle = demo.upload(
-            "bundle", "demo-fitted.zip", rebundled(meshed_zip, with_fitted), "application/zip"
-        )
         optimized = demo.job(
             "optimize",
             "optimize",
-            {"bundle": fitted_bundle, "what": "thickness", "poses": POSES, "max_iterations": ITERATIONS},
+            {
+                "bundle": meshed,
+                "what": "thickness",
+                "poses": POSES,
+                "actuation_from": fit["id"],
+                "max_iterations": ITERATIONS,
+            },
             lambda j: (
                 design_figures(j["summary"]["poses"])
                 + f"; thickness ≥ {j['summary']['thickness']['min_thickness_mm']:.1f} mm"

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # `make test-frontend`: the browser app's suite. Installs the locked npm packages, runs the vitest unit
-# tests (colour mapping, mesh decoding, progress stream client), builds the app into frontend/dist, then
+# tests (colour mapping, mesh decoding, progress stream client, job form defaults), builds the app into frontend/dist, then
 # runs the Playwright end-to-end test against the real backend + worker (started on free ports with a
 # temporary data directory by frontend/e2e/stack.mjs), once in Debian's Chromium and once in Debian's
 # Firefox ESR (on a private Xvfb display). Screenshots of every main view land in

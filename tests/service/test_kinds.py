@@ -335,6 +335,47 @@ def test_optimize_job(stack: Stack, user: httpx.Client, project: int, bundle_dir
     )
 
 
+def test_optimize_starts_from_a_fit_actuation_job(
+    stack: Stack, user: httpx.Client, project: int, bundle_dir: Path
+) -> None:
+    """`actuation_from` (the CLI's `--actuation-from`): the thickness run starts at the fitted 3 mm, not
+    the bundle's hand-set 1 mm, and from the fit's own equilibrium, so its 'before' error is the fit's
+    'after' error. A job of another kind is refused at submission."""
+    bundle = upload_bundle(user, project, bundle_dir)
+    target = small_bundle.TARGET
+    fit = succeeded(
+        user, project, "fit-actuation", {"bundle": bundle, "targets": [target], "max_iterations": 4}
+    )
+    [fitted] = fit["summary"]["poses"][target]["poses"]
+    assert fitted["actuation"]["lift"] == pytest.approx(small_bundle.TARGET_LIFT_MM, abs=0.15)
+    job = succeeded(
+        user,
+        project,
+        "optimize",
+        {"bundle": bundle, "what": "thickness", "actuation_from": fit["id"], "max_iterations": 2},
+    )
+    [pose] = job["summary"]["poses"]
+    assert pose["actuation"] == fitted["actuation"]  # the thickness stage keeps the actuation it starts with
+    assert pose["error_mm_before"]["mean"] == pytest.approx(fitted["error_mm_after"]["mean"], rel=1e-3)
+    # ... and an optimize job's result starts the next one just as well
+    again = succeeded(
+        user,
+        project,
+        "optimize",
+        {"bundle": bundle, "what": "thickness", "actuation_from": job["id"], "max_iterations": 1},
+    )
+    assert again["summary"]["poses"][0]["actuation"] == fitted["actuation"]
+
+    refused(user, project, "optimize", {"bundle": bundle, "actuation_from": 10**6}, "is not a succeeded job")
+    refused(
+        user,
+        project,
+        "mold",
+        {"source_job": fit["id"]},
+        f"source_job {fit['id']} is a fit-actuation job; mold reads the results of mesh or optimize jobs",
+    )
+
+
 def test_mold_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
     """The mold of the bundle's ready skin mesh: a core and six outer parts, every STL downloadable,
     and the cavity holds the skin's volume (the tet mesh's, computed here)."""

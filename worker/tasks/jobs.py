@@ -268,7 +268,7 @@ def materialize(
         row = session.get(File, file_id)
         inputs[file_id] = store.copy_to(row.sha256, work_dir / "inputs" / f"{file_id}-{row.name}")
     source_dir = None
-    source_job = job.params.get("source_job")
+    source_job = kind.source_job(params)
     if source_job is not None:
         source_dir = work_dir / "source"
         for artifact in session.scalars(select(Artifact).where(Artifact.job_id == int(source_job))):

@@ -81,6 +81,9 @@ class OptimizeParams(Params):
     poses: list[str] | None = None
     # optimize the thickness on this many automatically chosen poses of `poses` (design/selection.py)
     select_poses: int | None = Field(default=None, ge=1, le=10_000)
+    # a succeeded fit-actuation or optimize job: its actuations (and, on the same mesh, equilibria)
+    # start this run, as the CLI's `--actuation-from RESULT.json` does
+    actuation_from: DbId | None = None
 
 
 class ErrorsParams(Params):
@@ -125,6 +128,10 @@ class JobKind:
     plan: Callable[[Params, dict[int, dict[str, Any]]], list[tuple[str, dict[str, Any]]]]
     run: Callable[[Callable[..., dict[str, Any]], StepContext], dict[str, Any]]
     fan_out: bool = False
+    # the parameter naming an earlier job whose artifacts this one reads (`StepContext.source_dir`),
+    # and the kinds that job may be
+    source_field: str | None = None
+    source_kinds: tuple[str, ...] = ()
 
     @property
     def engine(self) -> str:
@@ -148,6 +155,10 @@ class JobKind:
             first = error.errors()[0]
             where = ".".join(str(part) for part in first["loc"]) or "params"
             raise InputError(f"{self.name} params.{where}: {first['msg']}") from error
+
+    def source_job(self, params: Params) -> int | None:
+        """The earlier job whose artifacts the parameters name, if any."""
+        return getattr(params, self.source_field) if self.source_field else None
 
     def file_ids(self, params: Params) -> dict[int, str]:
         """Every file id the parameters reference, with the file kind it must have."""
@@ -309,8 +320,10 @@ def _plan_optimize(params: Params, meta: dict[int, dict[str, Any]]) -> list[tupl
             raise InputError("optimize params.select_poses: pose selection needs what 'thickness' or 'both'")
         candidates = len(params.poses) if params.poses else (len(facts.targets) if facts.checked else None)
         if candidates is not None and params.select_poses > candidates:
-            raise InputError(f"optimize params.select_poses: cannot select {params.select_poses} poses "
-                             f"from {candidates} candidate targets")
+            raise InputError(
+                f"optimize params.select_poses: cannot select {params.select_poses} poses "
+                f"from {candidates} candidate targets"
+            )
     return _single(params, meta)
 
 
@@ -335,6 +348,9 @@ def _iterations(params: dict[str, Any]) -> dict[str, Any]:
 
 def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
     p = ctx.params
+    start: dict[str, Any] = {}
+    if p.get("actuation_from") is not None:
+        start = _fitted_start(ctx.source_dir, int(p["actuation_from"]))
     return _call(
         function,
         ctx,
@@ -344,8 +360,26 @@ def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
         what=p.get("what", "both"),
         poses=p.get("poses"),
         select_poses=p.get("select_poses"),
+        **start,
         **_iterations(p),
     )
+
+
+def _fitted_start(source_dir: Path | None, job_id: int) -> dict[str, Any]:
+    """`start_actuation` and `start_states` from an earlier job's result.json files: one at the top of
+    an optimize job's artifacts, one per target (TARGET/result.json) of a fit-actuation job's."""
+    from worker.engine.design.results import read_result_actuation, read_result_states
+
+    results = sorted(source_dir.rglob("result.json")) if source_dir is not None else []
+    if not results:
+        raise InputError(f"optimize params.actuation_from: job {job_id} left no result.json")
+    actuation: dict[str, Any] = {}
+    states: dict[str, Any] = {}
+    for path in results:
+        where = f"optimize params.actuation_from: job {job_id}'s {path.relative_to(source_dir)}"
+        actuation.update(read_result_actuation(str(path), where=where))
+        states.update(read_result_states(str(path)))
+    return {"start_actuation": actuation, "start_states": states}
 
 
 def _run_errors(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
@@ -434,6 +468,8 @@ KINDS: dict[str, JobKind] = {
             {"bundle": "bundle"},
             _plan_optimize,
             _run_optimize,
+            source_field="actuation_from",
+            source_kinds=("fit-actuation", "optimize"),
         ),
         JobKind(
             "errors",
@@ -444,7 +480,17 @@ KINDS: dict[str, JobKind] = {
             _single,
             _run_errors,
         ),
-        JobKind("mold", "fabrication", "make_mold", MoldParams, {"bundle": "bundle"}, _single, _run_mold),
+        JobKind(
+            "mold",
+            "fabrication",
+            "make_mold",
+            MoldParams,
+            {"bundle": "bundle"},
+            _single,
+            _run_mold,
+            source_field="source_job",
+            source_kinds=("mesh", "optimize"),
+        ),
     ]
 }
 

@@ -85,14 +85,21 @@ def create_job(project_id: PathId, body: JobCreate, user: CurrentUser, session: 
                 f"file {file_id} is a {row.kind} file; {body.kind} needs a {file_kind} file there",
             )
         meta[file_id] = row.meta
-    source_job = getattr(params, "source_job", None)
+    source_job = kind.source_job(params)
     if source_job is not None:
         source = session.get(Job, source_job)
         if source is None or source.project_id != project_id or source.state != "succeeded":
             raise ApiError(
                 422,
                 "validation_error",
-                f"source_job {source_job} is not a succeeded job of project {project_id}",
+                f"{kind.source_field} {source_job} is not a succeeded job of project {project_id}",
+            )
+        if source.kind not in kind.source_kinds:
+            raise ApiError(
+                422,
+                "validation_error",
+                f"{kind.source_field} {source_job} is a {source.kind} job; {kind.name} reads the results "
+                f"of {' or '.join(kind.source_kinds)} jobs",
             )
     try:
         steps = kind.plan(params, meta)

@@ -3,7 +3,8 @@
  *
  * The kinds come from the service (`GET /api/kinds`); a kind whose engine is not installed in this
  * build is shown but cannot be started. Parameters are JSON, prefilled from the project's files
- * (its bundle, its first target) so the common case is one click.
+ * (its bundle, its first target) and runs (an optimization starts from the latest actuation fit;
+ * a mold is made from the latest optimized skin) so the common case is one click.
  */
 import { describeError, formatDuration, formatTime, h, messageBox } from '../ui.js';
 
@@ -11,8 +12,13 @@ export const name = 'jobs';
 
 const FINAL = new Set(['succeeded', 'failed', 'cancelled']);
 
-/** Default parameters of each kind for this project (docs/api.md, Jobs). */
-export function defaultParams(kind, ctx, bundle) {
+/** The newest succeeded job of one of `kinds` among `jobs` (newest first, as the API lists them). */
+function latestSucceeded(jobs, ...kinds) {
+  return jobs.find((job) => job.state === 'succeeded' && kinds.includes(job.kind)) || null;
+}
+
+/** Default parameters of each kind for this project (docs/api.md, Jobs); `jobs`: its runs, newest first. */
+export function defaultParams(kind, ctx, bundle, jobs = []) {
   const bundleId = ctx.bundleFile ? ctx.bundleFile.id : null;
   const targets = bundle ? bundle.targets : [];
   const scans = ctx.filesOf('scan');
@@ -26,9 +32,18 @@ export function defaultParams(kind, ctx, bundle) {
       return { bundle: bundleId, poses: [pose] };
     }
     case 'fit-actuation': return { bundle: bundleId, targets: firstTarget ? [firstTarget.name] : [] };
-    case 'optimize': return { bundle: bundleId, method: 'adjoint', what: 'both' };
+    case 'optimize': {
+      // After "Actuation" (fit-actuation) comes "Thickness": at the fitted actuations, from their equilibria.
+      const fit = latestSucceeded(jobs, 'fit-actuation');
+      return fit
+        ? { bundle: bundleId, method: 'adjoint', what: 'thickness', actuation_from: fit.id }
+        : { bundle: bundleId, method: 'adjoint', what: 'both' };
+    }
     case 'mesh': return { bundle: bundleId };
-    case 'mold': return { bundle: bundleId, parts: 6 };
+    case 'mold': {
+      const optimized = latestSucceeded(jobs, 'optimize');
+      return optimized ? { source_job: optimized.id, parts: 6 } : { bundle: bundleId, parts: 6 };
+    }
     case 'errors': return { a: scans[0] ? scans[0].id : null, b: scans[1] ? scans[1].id : null, align: false };
     case 'fit-material': return { samples: ctx.filesOf('material').map((f) => f.id), test: 'auto' };
     case 'simulate': return { problem: (ctx.filesOf('problem')[0] || {}).id ?? null };
@@ -39,7 +54,8 @@ export function defaultParams(kind, ctx, bundle) {
 export async function render(app, [projectId]) {
   const ctx = await app.projectContext(Number(projectId));
   app.frame(ctx, 'jobs');
-  const [kinds, bundle] = await Promise.all([app.api.listKinds(), ctx.bundle().catch(() => null)]);
+  const [kinds, bundle, initialJobs] = await Promise.all([
+    app.api.listKinds(), ctx.bundle().catch(() => null), app.api.listJobs(ctx.id)]);
   const kindSelect = h('select', { id: 'job-kind', name: 'kind' }, ...kinds.map((k) => h('option', {
     value: k.kind, disabled: !k.available, title: k.detail || k.engine,
   }, k.available ? k.kind : `${k.kind} (not installed)`)));
@@ -50,7 +66,8 @@ export async function render(app, [projectId]) {
 
   const preferred = ['simulate-pose', 'fit-actuation', 'optimize', 'mesh'].find((k) => kinds.some((x) => x.kind === k && x.available));
   if (preferred) kindSelect.value = preferred;
-  const fill = () => { params.value = JSON.stringify(defaultParams(kindSelect.value, ctx, bundle), null, 2); };
+  let latestJobs = initialJobs;
+  const fill = () => { params.value = JSON.stringify(defaultParams(kindSelect.value, ctx, bundle, latestJobs), null, 2); };
   kindSelect.addEventListener('change', fill);
   fill();
 
@@ -78,6 +95,7 @@ export async function render(app, [projectId]) {
 
   async function refresh() {
     const jobs = await app.api.listJobs(ctx.id);
+    latestJobs = jobs;
     history.replaceChildren(...(jobs.length ? jobs.map((job) => h('tr', { dataset: { jobId: String(job.id), state: job.state } },
       h('td', {}, h('a', { href: `#/projects/${ctx.id}/jobs/${job.id}` }, `#${job.id}`)),
       h('td', {}, job.kind), h('td', {}, h('span', { class: `state ${job.state}` }, job.state)),

@@ -1,0 +1,32 @@
+// The job form's defaults follow the user's journey: a thickness optimization starts from the latest
+// actuation fit, a mold is made from the latest optimized skin, and without those runs each starts
+// from the project's bundle.
+import { describe, expect, it } from 'vitest';
+import { defaultParams } from '../../src/views/jobs.js';
+
+const ctx = { bundleFile: { id: 7 }, filesOf: () => [] };
+const bundle = { targets: [{ name: 'smile' }], actuators: [{ name: 'jaw', rest: 0 }] };
+// newest first, as GET /api/projects/{id}/jobs lists them
+const jobs = [
+  { id: 12, kind: 'fit-actuation', state: 'failed' },
+  { id: 11, kind: 'optimize', state: 'succeeded' },
+  { id: 10, kind: 'fit-actuation', state: 'succeeded' },
+  { id: 9, kind: 'fit-actuation', state: 'succeeded' },
+];
+
+describe('defaultParams', () => {
+  it('optimizes the thickness from the newest succeeded actuation fit', () => {
+    expect(defaultParams('optimize', ctx, bundle, jobs)).toEqual({
+      bundle: 7, method: 'adjoint', what: 'thickness', actuation_from: 10,
+    });
+  });
+
+  it('makes the mold of the newest optimized skin', () => {
+    expect(defaultParams('mold', ctx, bundle, jobs)).toEqual({ source_job: 11, parts: 6 });
+  });
+
+  it('starts from the bundle when the project has no such run', () => {
+    expect(defaultParams('optimize', ctx, bundle, [])).toEqual({ bundle: 7, method: 'adjoint', what: 'both' });
+    expect(defaultParams('mold', ctx, bundle)).toEqual({ bundle: 7, parts: 6 });
+  });
+});
