@@ -1,5 +1,5 @@
 """Every bundle and material job kind through the whole service — mesh, simulate-pose, fit-actuation,
-optimize, mold, fit-material — submitted over HTTP, run by a real Celery worker on a real Redis,
+optimize, refine, mold, fit-material — submitted over HTTP, run by a real Celery worker on a real Redis,
 reporting progress, and yielding artifacts whose content is checked against what is known about the
 input: the small bundle's target was simulated at a known actuation (`small_bundle`), so simulating
 that actuation reproduces it and fitting the actuation recovers it. Bad parameters are refused at
@@ -373,6 +373,48 @@ def test_optimize_starts_from_a_fit_actuation_job(
         "mold",
         {"source_job": fit["id"]},
         f"source_job {fit['id']} is a fit-actuation job; mold reads the results of mesh or optimize jobs",
+    )
+
+
+def test_refine_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """The CLI's `refine` as a job: the cap's +y half meshed finely over an optimize job's skin, its
+    thickness optimized again; the local mesh starts within 0.2 mm of the coarse error over the region
+    and the optimization does not raise it. Bad regions and sources are refused at submission."""
+    bundle = upload_bundle(user, project, bundle_dir)
+    coarse = succeeded(
+        user, project, "optimize", {"bundle": bundle, "what": "thickness", "max_iterations": 1}
+    )
+    half = {"box_mm": [[-60.0, 5.0, 0.0], [60.0, 60.0, 60.0]]}
+    params = {"bundle": bundle, "source_job": coarse["id"], "region": half, "target_edge_mm": 4.0}
+    job = succeeded(user, project, "refine", {**params, "samples": 6, "max_iterations": 2})
+    assert "refine" in progress_stages(user, job["id"])
+    assert {"result.json", "refined_skin.vtu", "convergence_refine.json"} <= set(artifacts(user, job["id"]))
+    summary = job["summary"]
+    assert summary["n_tets"] > summary["coarse_tets"] / 4 and summary["held_nodes"] > 0
+    [row] = summary["poses"]
+    assert row["name"] == small_bundle.TARGET
+    assert abs(row["error_mm_before"]["mean"] - row["error_mm_coarse"]["mean"]) < 0.2
+    assert row["error_mm_after"]["mean"] <= row["error_mm_before"]["mean"] + 1e-9
+    no_server_paths(stack, job)
+
+    refused(user, project, "refine", {**params, "region": {}}, "exactly one of 'scan_vertices' or 'box_mm'")
+    refused(user, project, "refine", {**params, "region": {"scan_vertices": [1, 2]}}, "region.scan_vertices")
+    refused(user, project, "refine", {**params, "target_edge_mm": 0}, "target_edge_mm")
+    refused(user, project, "refine", {**params, "poses": ["yawn"]}, "no target named 'yawn'")
+    refused(
+        user,
+        project,
+        "refine",
+        {**params, "source_job": job["id"]},
+        f"source_job {job['id']} is a refine job; refine reads the results of optimize jobs",
+    )
+    failed(
+        user,
+        project,
+        "refine",
+        {**params, "region": {"box_mm": [[500.0, 500.0, 500.0], [600.0, 600.0, 600.0]]}},
+        "main: ",
+        "selects 0 scan vertices",
     )
 
 

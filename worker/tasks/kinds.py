@@ -86,6 +86,31 @@ class OptimizeParams(Params):
     actuation_from: DbId | None = None
 
 
+class RegionSpec(BaseModel):
+    """The region to refine: scan vertex ids, or an axis-aligned box in the scan's frame."""
+
+    model_config = ConfigDict(extra="forbid")
+    scan_vertices: list[Annotated[int, Field(ge=0, le=2**31 - 1)]] | None = Field(default=None, min_length=3)
+    box_mm: tuple[tuple[Finite, Finite, Finite], tuple[Finite, Finite, Finite]] | None = None
+
+    @model_validator(mode="after")
+    def _one_way(self) -> RegionSpec:
+        if (self.scan_vertices is None) == (self.box_mm is None):
+            raise ValueError("give exactly one of 'scan_vertices' or 'box_mm'")
+        return self
+
+
+class RefineParams(Params):
+    bundle: DbId
+    # the succeeded optimize job whose skin and actuations are refined (the CLI's `--from OPT_DIR`)
+    source_job: DbId
+    region: RegionSpec
+    target_edge_mm: float = Field(gt=0.2, le=50.0)
+    poses: list[str] | None = None
+    samples: int = Field(default=60, ge=1, le=10_000)
+    max_iterations: int | None = Field(default=None, ge=1, le=10_000)
+
+
 class ErrorsParams(Params):
     a: DbId
     b: DbId
@@ -382,6 +407,32 @@ def _fitted_start(source_dir: Path | None, job_id: int) -> dict[str, Any]:
     return {"start_actuation": actuation, "start_states": states}
 
 
+def _plan_refine(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    assert isinstance(params, RefineParams)
+    facts = BundleFacts(meta.get(params.bundle))
+    for index, name in enumerate(params.poses or []):
+        facts.require_target(name, f"refine params.poses.{index}", dense=True)
+    return _single(params, meta)
+
+
+def _run_refine(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    p = ctx.params
+    if ctx.source_dir is None:
+        raise InputError(f"refine params.source_job: job {p['source_job']} left no results")
+    return _call(
+        function,
+        ctx,
+        str(ctx.inputs[p["bundle"]]),
+        str(ctx.source_dir),
+        str(ctx.out_dir),
+        {key: value for key, value in p["region"].items() if value is not None},
+        float(p["target_edge_mm"]),
+        poses=p.get("poses"),
+        samples=int(p.get("samples", 60)),
+        **_iterations(p),
+    )
+
+
 def _run_errors(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
     p = ctx.params
     return _call(
@@ -470,6 +521,17 @@ KINDS: dict[str, JobKind] = {
             _run_optimize,
             source_field="actuation_from",
             source_kinds=("fit-actuation", "optimize"),
+        ),
+        JobKind(
+            "refine",
+            "design.refine",
+            "refine_region",
+            RefineParams,
+            {"bundle": "bundle"},
+            _plan_refine,
+            _run_refine,
+            source_field="source_job",
+            source_kinds=("optimize",),
         ),
         JobKind(
             "errors",

@@ -17,6 +17,31 @@ function latestSucceeded(jobs, ...kinds) {
   return jobs.find((job) => job.state === 'succeeded' && kinds.includes(job.kind)) || null;
 }
 
+/**
+ * A starting region for `refine`: the top quarter (+y) of the neutral surface's bounding box, padded by
+ * 1 mm: the forehead of a face scanned upright. The user edits it to the region they want.
+ */
+export function upperQuarterBox(positions) {
+  const lo = [Infinity, Infinity, Infinity];
+  const hi = [-Infinity, -Infinity, -Infinity];
+  for (let i = 0; i < positions.length; i += 3) {
+    for (let k = 0; k < 3; k += 1) {
+      lo[k] = Math.min(lo[k], positions[i + k]);
+      hi[k] = Math.max(hi[k], positions[i + k]);
+    }
+  }
+  const round = (v) => Math.round(v * 10) / 10;
+  return [[lo[0] - 1, hi[1] - (hi[1] - lo[1]) / 4, lo[2] - 1].map(round), [hi[0] + 1, hi[1] + 1, hi[2] + 1].map(round)];
+}
+
+function refineRegion(bundle) {
+  try {
+    return { box_mm: upperQuarterBox(bundle.mesh(bundle.neutralPath).positions) };
+  } catch {
+    return { box_mm: null };  // no readable neutral surface: the user gives the region
+  }
+}
+
 /** Default parameters of each kind for this project (docs/api.md, Jobs); `jobs`: its runs, newest first. */
 export function defaultParams(kind, ctx, bundle, jobs = []) {
   const bundleId = ctx.bundleFile ? ctx.bundleFile.id : null;
@@ -38,6 +63,16 @@ export function defaultParams(kind, ctx, bundle, jobs = []) {
       return fit
         ? { bundle: bundleId, method: 'adjoint', what: 'thickness', actuation_from: fit.id }
         : { bundle: bundleId, method: 'adjoint', what: 'both' };
+    }
+    case 'refine': {
+      const optimized = latestSucceeded(jobs, 'optimize');
+      const edge = bundle && bundle.project.skin && Number(bundle.project.skin.target_edge_mm);
+      return {
+        bundle: bundleId,
+        source_job: optimized ? optimized.id : null,
+        region: bundle ? refineRegion(bundle) : { box_mm: null },
+        target_edge_mm: edge > 0 ? Math.round(edge * 5) / 10 : 2,  // half the whole skin's edge
+      };
     }
     case 'mesh': return { bundle: bundleId };
     case 'mold': {
