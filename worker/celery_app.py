@@ -19,7 +19,7 @@ from backend.core.config import get_settings
 
 settings = get_settings()
 
-app = Celery("facecloning", include=["worker.tasks.jobs"])
+app = Celery("facecloning", include=["worker.tasks.jobs", "worker.tasks.spread"])
 app.conf.update(
     broker_url=settings.redis_url,
     broker_connection_retry_on_startup=True,

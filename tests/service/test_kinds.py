@@ -376,6 +376,42 @@ def test_optimize_starts_from_a_fit_actuation_job(
     )
 
 
+def test_optimize_shares_its_poses_with_another_worker(
+    stack: Stack, user: httpx.Client, project: int, bundle_dir: Path, tmp_path: Path
+) -> None:
+    """The thickness stage over two poses with a second worker running: that worker evaluates some of
+    the poses (its share is counted in the summary), and the result is the engine's on its own."""
+    import shutil
+
+    from worker.engine.design import optimize_bundle
+
+    data = json.loads((bundle_dir / "project.json").read_text())
+    [target] = data["targets"]
+    targets = [target, {**target, "name": "lift_twin", "actuation": [2.0]}]
+    bundle = upload_bundle(user, project, bundle_dir, targets=targets)
+    helper = stack.start_worker()
+    try:
+        stack.wait_worker_ready(helper)
+        params = {"bundle": bundle, "what": "thickness", "max_iterations": 2}
+        job = succeeded(user, project, "optimize", params)
+    finally:
+        stack.kill_worker(helper)
+    counts = job["summary"]["pose_evaluations"]
+    assert counts["here"] > 0 and counts["elsewhere"] > 0, counts
+    result = json.loads(download(user, artifacts(user, job["id"])["result.json"]))
+    assert result["pose_evaluations"] == counts
+
+    alone_bundle = tmp_path / "bundle"
+    shutil.copytree(bundle_dir, alone_bundle)
+    (alone_bundle / "project.json").write_text(json.dumps({**data, "targets": targets}))
+    alone = optimize_bundle(alone_bundle, tmp_path / "out", what="thickness", max_iterations=2)
+    assert job["summary"]["iterations"] == alone["iterations"]
+    np.testing.assert_allclose(job["summary"]["thickness"]["alpha"], alone["thickness"]["alpha"], rtol=1e-6)
+    for shared, own in zip(job["summary"]["poses"], alone["poses"], strict=True):
+        assert shared["error_mm_after"]["mean"] == pytest.approx(own["error_mm_after"]["mean"], rel=1e-6)
+    assert not any((stack.data_dir / "exchange").iterdir()), "the stage removes its exchange folder"
+
+
 def test_refine_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
     """The CLI's `refine` as a job: the cap's +y half meshed finely over an optimize job's skin, its
     thickness optimized again; the local mesh starts within 0.2 mm of the coarse error over the region

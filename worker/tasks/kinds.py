@@ -372,22 +372,38 @@ def _iterations(params: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    from worker.tasks.spread import CelerySpread
+
     p = ctx.params
     start: dict[str, Any] = {}
     if p.get("actuation_from") is not None:
         start = _fitted_start(ctx.source_dir, int(p["actuation_from"]))
-    return _call(
-        function,
-        ctx,
-        str(ctx.inputs[p["bundle"]]),
-        str(ctx.out_dir),
-        method=p.get("method", "adjoint"),
-        what=p.get("what", "both"),
-        poses=p.get("poses"),
-        select_poses=p.get("select_poses"),
-        **start,
-        **_iterations(p),
-    )
+    spread = CelerySpread()  # per-pose work shared with whichever workers are free
+    try:
+        summary = _call(
+            function,
+            ctx,
+            str(ctx.inputs[p["bundle"]]),
+            str(ctx.out_dir),
+            method=p.get("method", "adjoint"),
+            what=p.get("what", "both"),
+            poses=p.get("poses"),
+            select_poses=p.get("select_poses"),
+            spread=spread,
+            **start,
+            **_iterations(p),
+        )
+    finally:
+        spread.close()
+    if spread.batch:
+        # how the per-pose work was shared: computed by this step, by other workers
+        summary["pose_evaluations"] = spread.counts()
+        written = ctx.out_dir / "result.json"
+        if written.is_file():
+            data = json.loads(written.read_text())
+            data["pose_evaluations"] = summary["pose_evaluations"]
+            written.write_text(json.dumps(data, indent=1))
+    return summary
 
 
 def _fitted_start(source_dir: Path | None, job_id: int) -> dict[str, Any]:

@@ -7,7 +7,8 @@ dJ/dz = -lambda_i^T dg_f/dz + (S_D^T r)^T dx_D/dp with K_ff lambda_i = S_f^T r_i
 with the stiffness already factored for the last Newton step. The Gauss-Newton variant solves with
 all columns dg_f/dz at once to get the Jacobian of the residuals, and steps by a projected,
 Levenberg-damped Gauss-Newton with the parameter bounds as true bounds; `solver="lbfgsb"` uses
-SciPy's L-BFGS-B on (J, dJ/dz) instead. Per-pose work is independent and runs in worker processes.
+SciPy's L-BFGS-B on (J, dJ/dz) instead. Per-pose work is independent and runs in worker processes,
+or through a `Spread` (spread.py) wherever that sends it.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from . import tolerances as tol
 from .equilibrium import free_dofs, solve_equilibrium
 from .problem import DesignProblem, point_errors_mm
 from .record import Checkpoint, ConvergenceRecord
+from .spread import Spread
 
 
 @dataclass
@@ -124,12 +126,14 @@ def _worker_evaluate(args):
 
 
 class PoseEvaluator:
-    """Runs evaluate_pose for every pose, serially or in `workers` spawned processes."""
+    """Runs evaluate_pose for every pose: serially, in `workers` spawned processes, or through `spread`
+    (which takes precedence)."""
 
-    def __init__(self, problem: DesignProblem, workers: int = 1):
+    def __init__(self, problem: DesignProblem, workers: int = 1, spread: Spread | None = None):
         self.problem = problem
         self.pool = None
-        if workers > 1 and len(problem.poses) > 1:
+        self.spread = spread if len(problem.poses) > 1 else None
+        if self.spread is None and workers > 1 and len(problem.poses) > 1:
             self.pool = ProcessPoolExecutor(
                 max_workers=min(workers, len(problem.poses)), mp_context=multiprocessing.get_context("spawn"),
                 initializer=_init_worker, initargs=(problem,))
@@ -137,6 +141,8 @@ class PoseEvaluator:
     def __call__(self, z, xs, mode):
         xs = xs if xs is not None else [pose.x0_mm for pose in self.problem.poses]
         jobs = [(i, z, xs[i], mode) for i in range(len(self.problem.poses))]
+        if self.spread is not None:
+            return self.spread.map(evaluate_pose, self.problem, jobs)
         if self.pool is None:
             return [evaluate_pose(self.problem, *job) for job in jobs]
         return list(self.pool.map(_worker_evaluate, jobs))
@@ -194,6 +200,7 @@ def optimize_adjoint(
     callback: ProgressCallback | None = None,
     checkpoint_dir=None,
     stage: str = "optimize",
+    spread: Spread | None = None,
 ) -> DesignResult:
     """Minimize the reduced objective over z within the problem's bounds (see module docstring)."""
     start = time.perf_counter()
@@ -208,7 +215,7 @@ def optimize_adjoint(
     iteration = 0
     if state:
         z, xs, iteration = state["z"], list(state["xs"]), int(state["iteration"])
-    evaluator = PoseEvaluator(problem, workers)
+    evaluator = PoseEvaluator(problem, workers, spread)
     try:
         if solver == "lbfgsb":
             return _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,

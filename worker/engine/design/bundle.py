@@ -101,7 +101,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
                     max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
                     select_poses: int | None = None,
                     start_actuation: dict[str, Any] | None = None,
-                    start_states: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+                    start_states: dict[str, np.ndarray] | None = None,
+                    spread=None) -> dict[str, Any]:
     """Optimize actuation and/or thickness for a bundle; write result.json, the optimized rest skin
     (optimized_skin.vtu), its inner surface (inner_surface.stl), per-target deformed outer surfaces
     (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir.
@@ -111,7 +112,9 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
     fitted once and reused for thickness runs on several pose sets. start_states: target name -> an
     earlier run's equilibrium (n, 3) for that actuation (its states/NAME.npy), tried before a
     forward simulation from rest; states of another mesh are ignored. Each target's final
-    equilibrium is written to states/NAME.npy.
+    equilibrium is written to states/NAME.npy. spread: a `spread.Spread` that takes the per-pose
+    work (the adjoint thickness stage's evaluations, the expressions' forward simulations) beyond this
+    process (the service's workers).
 
     Every target is reported: with what "actuation" those of `poses`, otherwise all of them, so the
     expressions left out of the thickness set show what the new skin does to them."""
@@ -177,9 +180,9 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             # problem, without every pose backtracking whenever one pose's step is too long.
             nonlocal iterations, converged
             rest_now = field.rest(field_alpha) if field is not None else pm.mesh.points_mm
-            for t in all_targets:  # those left out of the thickness set start from a forward simulation
-                if t.name not in equilibria:
-                    equilibria[t.name] = _solve(model, rest_now, pm, actuation[t.name])
+            # those left out of the thickness set start from a forward simulation
+            equilibria.update(_solve_all(spread, model, rest_now, pm, [
+                (t.name, actuation[t.name], None) for t in all_targets if t.name not in equilibria]))
             jobs = [(make_pose(t, actuation[t.name]), rest_now, method, checkpoint_dir, max_iterations, stage,
                      dict(signature, stage=stage, pose=t.name)) for t in all_targets]
             histories, counts, outcomes = [], [], {}
@@ -199,8 +202,10 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         alpha = np.ones(field.n_samples) if field is not None else None
         rest0 = pm.mesh.points_mm
         before, before_surfaces = {}, {}
+        starts = _solve_all(spread, model, rest0, pm, [
+            (t.name, actuation[t.name], start_states.get(t.name)) for t in all_targets])
         for t in all_targets:
-            x0 = _solve(model, rest0, pm, actuation[t.name], start_states.get(t.name))
+            x0 = starts[t.name]
             equilibria[t.name] = x0
             before[t.name] = _errors(pm, x0, t)
             before_surfaces[t.name] = pm.embedding.apply(x0)
@@ -225,7 +230,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             prob = DesignProblem(model=model, poses=plist, field=field, optimize_thickness=True,
                                  optimize_actuation=False, min_thickness_mm=min_thickness,
                                  meta={"signature": dict(signature, stage="thickness")})
-            res = _run(prob, method, workers, callback, checkpoint_dir, max_iterations, "thickness")
+            res = _run(prob, method, workers, callback, checkpoint_dir, max_iterations, "thickness", spread)
             alpha = prob.alpha(res.x)
             equilibria.clear()  # the rest shape changed
             equilibria.update({t.name: x for t, x in zip(thickness_set, res.poses_x_mm, strict=True)})
@@ -243,8 +248,10 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         (out / "states").mkdir(exist_ok=True)
         from worker.engine.geometry import save_surface
 
+        equilibria.update(_solve_all(spread, model, rest, pm, [
+            (t.name, actuation[t.name], None) for t in all_targets if t.name not in equilibria]))
         for t in all_targets:
-            x = equilibria[t.name] if t.name in equilibria else _solve(model, rest, pm, actuation[t.name])
+            x = equilibria[t.name]
             after_surface = pm.embedding.apply(x)
             save_surface(out / "poses" / f"{t.name}.ply", after_surface, pm.scan_faces)
             np.save(out / "states" / f"{t.name}.npy", np.asarray(x, dtype=np.float64))
@@ -366,6 +373,19 @@ def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -
     return {"png": "thickness.png", "skins": summaries}
 
 
+def _solve_all(spread, model, rest, pose_model, wanted) -> dict[str, np.ndarray]:
+    """`_solve` for every (name, actuation, start state) of `wanted`, through `spread` when given."""
+    if spread is None or len(wanted) < 2:
+        return {name: _solve(model, rest, pose_model, p, x0) for name, p, x0 in wanted}
+    states = spread.map(_solve_shared, (model, rest, pose_model), [(p, x0) for _, p, x0 in wanted])
+    return {name: x for (name, _, _), x in zip(wanted, states, strict=True)}
+
+
+def _solve_shared(shared, p, x0_mm):
+    model, rest, pose_model = shared
+    return _solve(model, rest, pose_model, p, x0_mm)
+
+
 def _solve(model, rest, pose_model, p, x0_mm=None):
     """Forward simulation for the report, as `simulate-pose` does it (`PoseModel.solve`: the moving
     links ramped along their rigid motion, else along the actuators' path; a straight-line ramp of
@@ -461,12 +481,12 @@ def _combined_history(histories: list[list[dict]]) -> list[dict]:
     return rows
 
 
-def _run(problem, method, workers, callback, checkpoint_dir, max_iterations, stage):
+def _run(problem, method, workers, callback, checkpoint_dir, max_iterations, stage, spread=None):
     if method == "adjoint":
         from .adjoint import optimize_adjoint
 
         return optimize_adjoint(problem, workers=workers, callback=callback, checkpoint_dir=checkpoint_dir,
-                                max_iterations=max_iterations, stage=stage)
+                                max_iterations=max_iterations, stage=stage, spread=spread)
     from .penalty import optimize_penalty
 
     return optimize_penalty(problem, callback=callback, checkpoint_dir=checkpoint_dir,

@@ -1,0 +1,175 @@
+"""Service benchmark: one multi-pose thickness optimization (`optimize`, what "thickness") on 1, then 2
+Celery worker processes, each limited to one numerical thread, so the second process stands for a
+second machine. With two, the other worker evaluates its share of every round's poses
+(worker/tasks/poses.py); the job's own created → finished timestamps give the times, and both runs
+must reach the same thickness.
+
+The bundle: a folder with a ready skin mesh (`skin.mesh`); by default the suite's ~10k-tet demo skin
+(tests/engine/demo/demo_skin.py, built and cached on first use). Runs the real stack (private Redis,
+uvicorn, workers, SQLite or PostgreSQL) from `tests.service.stack`; prints a Markdown row for
+docs/benchmarks.md and writes benchmarks/results/service-design-<db>.json.
+Usage: `.venv/bin/python benchmarks/bench_service_design.py [BUNDLE_DIR] [--poses a,b,...]
+[--max-iterations 3] [--database postgresql]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import sys
+import tempfile
+import zipfile
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from benchmarks.bench_service import ONE_THREAD, job_seconds, wait_done  # noqa: E402
+from tests.service.stack import RedisServer, Stack, drop_schema, postgres_schema  # noqa: E402
+
+EIGHT_POSES = "smile,jaw_open,brow_raise,pucker,lip_funnel,cheek_puff,mouth_left,surprise"
+
+
+def zipped(folder: Path) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(folder).as_posix())
+    return buffer.getvalue()
+
+
+def stage_starts(client, job: dict) -> dict[str, float]:  # type: ignore[no-untyped-def]
+    """When each progress stage first reported, in seconds after the job was created."""
+    created = datetime.fromisoformat(job["created_at"])
+    starts: dict[str, float] = {}
+    after = 0
+    while True:
+        events = client.get(f"/api/jobs/{job['id']}/log", params={"after": after, "limit": 200}).json()
+        if not events:
+            return starts
+        for event in events:
+            stage = event["data"].get("stage") if event["kind"] == "progress" else None
+            if stage and stage not in starts:
+                starts[stage] = round((datetime.fromisoformat(event["at"]) - created).total_seconds(), 1)
+        after = events[-1]["id"]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("bundle", nargs="?", default=None, help="bundle folder with skin.mesh")
+    parser.add_argument("--poses", default=EIGHT_POSES, help="the thickness set (comma-separated targets)")
+    parser.add_argument("--max-iterations", type=int, default=3)
+    parser.add_argument("--database", choices=["sqlite", "postgresql"], default="sqlite")
+    args = parser.parse_args()
+    if args.bundle is None:
+        from tests.engine.demo.demo_skin import meshed_bundle_dir
+
+        bundle_dir = meshed_bundle_dir()
+    else:
+        bundle_dir = Path(args.bundle)
+    poses = [p for p in args.poses.split(",") if p]
+    results: dict = {"database": args.database, "bundle": bundle_dir.name, "poses": poses}
+    with tempfile.TemporaryDirectory() as tmp:
+        redis = RedisServer(Path(tmp) / "redis")
+        redis.start()
+        schema = None
+        if args.database == "sqlite":
+            url = f"sqlite:///{Path(tmp) / 'bench.db'}"
+        else:
+            schema, url = postgres_schema()
+        stack = Stack(args.database, url, Path(tmp), redis)
+        stack.env.update(ONE_THREAD)
+        stack.env["FACECLONING_MAX_UPLOAD_MB"] = "200"
+        try:
+            token = stack.run_cli("admin", "create-user", "bench", "--admin").stdout.strip().splitlines()[-1]
+            stack.start_api()
+            client = stack.client(token)
+            client.timeout = 300
+            project = client.post("/api/projects", json={"name": "bench"}).json()["id"]
+            response = client.post(
+                f"/api/projects/{project}/files",
+                params={"kind": "bundle", "name": "bundle.zip"},
+                content=zipped(bundle_dir),
+                headers={"Content-Type": "application/zip"},
+            )
+            response.raise_for_status()
+            bundle = response.json()["id"]
+            params = {
+                "bundle": bundle,
+                "what": "thickness",
+                "poses": poses,
+                "max_iterations": args.max_iterations,
+            }
+            for workers in (1, 2):
+                started = [stack.start_worker() for _ in range(workers)]
+                for worker in started:
+                    stack.wait_worker_ready(worker)
+                # Warm every worker process (imports, numba's compilation) as a long-lived one is: a short
+                # run over two poses, which the other worker helps with.
+                warm = {**params, "poses": poses[:2], "max_iterations": 1}
+                response = client.post(
+                    f"/api/projects/{project}/jobs", json={"kind": "optimize", "params": warm}
+                )
+                response.raise_for_status()
+                wait_done(client, response.json()["id"], timeout_s=3600)
+                response = client.post(
+                    f"/api/projects/{project}/jobs", json={"kind": "optimize", "params": params}
+                )
+                response.raise_for_status()
+                job = wait_done(client, response.json()["id"], timeout_s=3600)
+                summary = job["summary"]
+                stages = stage_starts(client, job)
+                results[f"workers_{workers}"] = {
+                    "seconds": job_seconds(job),
+                    "iterations": summary["iterations"],
+                    "pose_evaluations": summary.get("pose_evaluations"),
+                    "stage_starts_s": stages,
+                    "alpha": summary["thickness"]["alpha"],
+                    "objective_message": summary["stages"]["thickness"]["message"]
+                    if "stages" in summary and "thickness" in summary["stages"]
+                    else None,
+                }
+                print(
+                    f"{workers} worker(s): {job_seconds(job):.1f} s, {summary.get('pose_evaluations')}, "
+                    f"stages start at {stages} s",
+                    flush=True,
+                )
+                stack.stop_workers()
+        finally:
+            stack.stop()
+            redis.stop()
+            if schema:
+                drop_schema(schema)
+    one, two = results["workers_1"], results["workers_2"]
+    results["speedup"] = one["seconds"] / two["seconds"]
+    results["alpha_max_difference"] = float(np.max(np.abs(np.subtract(one["alpha"], two["alpha"]))))
+    out = REPO / "benchmarks" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"service-design-{args.database}.json").write_text(json.dumps(results, indent=2))
+    shared = two["pose_evaluations"] or {}
+    columns = (
+        "poses | iterations | 1 worker s | 2 workers s | speed-up | evaluations here / elsewhere | max Δα"
+    )
+    print(f"\n| database | {columns} |")
+    print("|---|---|---|---|---|---|---|---|")
+    cells = [
+        args.database,
+        len(poses),
+        f"{one['iterations']} / {two['iterations']}",
+        f"{one['seconds']:.1f}",
+        f"{two['seconds']:.1f}",
+        f"{results['speedup']:.2f}×",
+        f"{shared.get('here')} / {shared.get('elsewhere')}",
+        f"{results['alpha_max_difference']:.1e}",
+    ]
+    print("| " + " | ".join(str(c) for c in cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
