@@ -37,6 +37,9 @@ SPREAD_ITEM = "facecloning.spread_item"
 CLAIM_TTL_S = 15  # a claimer that stops refreshing (killed, cut off) loses its item this long after
 POLL_S = 0.02
 BATCH_TTL_S = 3600  # how long a finished batch's marker tells late messages they are stale
+OFFER_BACKOFF_S = (
+    60  # a broker that refused an offer is not asked again for this long (each try costs seconds)
+)
 
 
 def exchange_root() -> Path:
@@ -88,11 +91,18 @@ class CelerySpread:
     """The engine's `Spread` over Celery (module docstring). `here` and `elsewhere` count the items
     computed by this process and by other workers; `close()` removes the exchange folder."""
 
-    def __init__(self, root: Path | None = None) -> None:
+    def __init__(
+        self,
+        root: Path | None = None,
+        client: redis.Redis | None = None,
+        send: Callable[[str, int, int], object] | None = None,
+    ) -> None:
         self.run = uuid.uuid4().hex
         self.dir = (root or exchange_root()) / self.run
         self.dir.mkdir(parents=True)
-        self.redis = _redis()
+        self.redis = client or _redis()
+        self.send = send or _offer
+        self.offer_after = 0.0  # after a failed offer, the step goes on alone for OFFER_BACKOFF_S
         self.batch = 0
         self.here = 0
         self.elsewhere = 0
@@ -125,11 +135,12 @@ class CelerySpread:
         shared_name = self._shared_file(shared)
         for index, item in enumerate(items):
             _write(self.dir / f"{self.batch}-{index}-in.pkl", (function, shared_name, item))
-        try:
-            for index in range(len(items)):
-                spread_item.apply_async(args=[self.run, self.batch, index], expires=BATCH_TTL_S)
-        except Exception:  # the broker is away: nobody else will help with this batch
-            pass
+        if time.monotonic() >= self.offer_after:
+            try:
+                for index in range(len(items)):
+                    self.send(self.run, self.batch, index)
+            except Exception:  # the broker is away: nobody else helps, and a new offer waits a while
+                self.offer_after = time.monotonic() + OFFER_BACKOFF_S
         pending = object()
         results: list[Any] = [pending] * len(items)
         for index, item in enumerate(items):
@@ -160,6 +171,10 @@ class CelerySpread:
     def close(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
         self.redis.close()
+
+
+def _offer(run: str, batch: int, index: int) -> None:
+    spread_item.apply_async(args=[run, batch, index], expires=BATCH_TTL_S, retry=False)
 
 
 _shared_cache: dict[tuple[str, str], Any] = {}  # (run, file) -> object, in a helping worker (latest only)

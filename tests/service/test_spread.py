@@ -1,0 +1,137 @@
+"""`CelerySpread`, the step side and the helper side, against a private real Redis: results come back in
+order whoever computes them; a helper takes items the step has not claimed; a helper that dies (its
+claim left to expire) or whose call fails (its claim given back) costs the step time, never a result;
+with Redis away the step computes everything itself; the exchange folder is removed at the end."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import redis
+
+from tests.service.stack import RedisServer
+from worker.tasks import spread as spread_module
+from worker.tasks.spread import CelerySpread, spread_item
+
+
+def scaled(shared: dict, value: float, delay_s: float = 0.0) -> float:
+    """The batch function: module level, as the engine's are (sent by reference)."""
+    time.sleep(delay_s)
+    if value < 0:
+        raise ValueError(f"negative value {value}")
+    return shared["factor"] * value
+
+
+@pytest.fixture()
+def private_redis(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """Both sides claim in a Redis of their own. The step's offers (Celery messages, which the
+    integration test in test_kinds sends to real workers) are recorded in `OFFERS` instead."""
+    server = RedisServer(tmp_path / "redis")
+    server.start()
+    monkeypatch.setattr(spread_module, "_redis", lambda: redis.Redis.from_url(server.url))
+    monkeypatch.setattr(spread_module, "exchange_root", lambda: tmp_path / "exchange")
+    monkeypatch.setattr(spread_module, "CLAIM_TTL_S", 1)
+    OFFERS.clear()
+    try:
+        yield server.url
+    finally:
+        server.stop()
+
+
+OFFERS: list[tuple[str, int, int]] = []
+
+
+def new_spread(tmp_path: Path) -> CelerySpread:
+    return CelerySpread(tmp_path / "exchange", send=lambda *offer: OFFERS.append(offer))
+
+
+def helper(run: str, batch: int, order: list[int], timeout_s: float = 10) -> threading.Thread:
+    """Another worker: takes the items of `order` as their messages would reach it."""
+
+    def work() -> None:
+        folder = spread_module.exchange_root() / run
+        deadline = time.monotonic() + timeout_s
+        while not (folder / f"{batch}-{order[0]}-in.pkl").exists() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        for index in order:
+            spread_item(run, batch, index)
+
+    thread = threading.Thread(target=work, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_alone_the_step_computes_every_item_in_order(private_redis: str, tmp_path: Path) -> None:
+    spread = new_spread(tmp_path)
+    shared = {"factor": 2.0}
+    assert spread.map(scaled, shared, [(1.0,), (2.0,), (3.0,)]) == [2.0, 4.0, 6.0]
+    assert OFFERS == [(spread.run, 1, 0), (spread.run, 1, 1), (spread.run, 1, 2)]
+    assert spread.map(scaled, shared, [(5.0,), (6.0,)]) == [10.0, 12.0]
+    assert spread.counts() == {"here": 5, "elsewhere": 0, "waited_s": pytest.approx(0.0, abs=0.1)}
+    assert len(list(spread.dir.glob("shared-*.pkl"))) == 1, "a shared object is written once"
+    spread.close()
+    assert not any((tmp_path / "exchange").iterdir())
+
+
+def test_a_helper_takes_the_items_the_step_has_not_reached(private_redis: str, tmp_path: Path) -> None:
+    spread = new_spread(tmp_path)
+    items = [(float(v), 0.2) for v in range(6)]
+    other = helper(spread.run, 1, order=[5, 4, 3, 2, 1, 0])
+    assert spread.map(scaled, {"factor": 3.0}, items) == [3.0 * v for v in range(6)]
+    other.join(5)
+    counts = spread.counts()
+    assert counts["here"] + counts["elsewhere"] == 6 and counts["elsewhere"] >= 2, counts
+    spread.close()
+
+
+def test_a_dead_helpers_item_is_computed_by_the_step(private_redis: str, tmp_path: Path) -> None:
+    spread = new_spread(tmp_path)
+    # a helper claimed item 1 of the coming batch and died: nobody refreshes its claim
+    spread.redis.set(spread_module._claim_key(spread.run, 1, 1), "helper", ex=1)
+    started = time.perf_counter()
+    assert spread.map(scaled, {"factor": 1.0}, [(1.0,), (2.0,), (3.0,)]) == [1.0, 2.0, 3.0]
+    assert time.perf_counter() - started >= 0.9, "the step waited for the claim to expire"
+    assert spread.counts()["here"] == 3
+    spread.close()
+
+
+def test_a_failing_item_is_raised_by_the_step(private_redis: str, tmp_path: Path) -> None:
+    spread = new_spread(tmp_path)
+    claim = spread_module._claim_key(spread.run, 1, 2)
+    claimed_after_failure: list[int] = []
+
+    def failing_helper() -> None:
+        folder = spread.dir
+        while not (folder / "1-2-in.pkl").exists():
+            time.sleep(0.005)
+        spread_item(spread.run, 1, 2)  # its call raises: it must give the item back
+        claimed_after_failure.append(int(spread.redis.exists(claim)))
+
+    other = threading.Thread(target=failing_helper, daemon=True)
+    other.start()
+    with pytest.raises(ValueError, match="negative value -1"):
+        spread.map(scaled, {"factor": 1.0}, [(1.0, 0.5), (2.0, 0.5), (-1.0,)])
+    other.join(5)
+    assert claimed_after_failure == [0], "the helper gave its claim back at once"
+    spread.close()
+
+
+def test_with_redis_away_the_step_computes_everything(tmp_path: Path) -> None:
+    from tests.service.stack import free_port
+
+    def broker_away(*_offer: object) -> None:
+        OFFERS.append(_offer)  # type: ignore[arg-type]
+        raise ConnectionError("broker away")
+
+    OFFERS.clear()
+    away = redis.Redis.from_url(f"redis://127.0.0.1:{free_port()}/0", socket_connect_timeout=1)
+    spread = CelerySpread(tmp_path / "exchange", client=away, send=broker_away)
+    assert spread.map(scaled, {"factor": 2.0}, [(1.0,), (2.0,)]) == [2.0, 4.0]
+    assert spread.map(scaled, {"factor": 2.0}, [(3.0,)]) == [6.0]
+    assert spread.counts()["here"] == 3
+    assert len(OFFERS) == 1, "after a refused offer the step stops offering for a while"
+    spread.close()
