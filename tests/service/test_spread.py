@@ -77,6 +77,16 @@ def test_alone_the_step_computes_every_item_in_order(private_redis: str, tmp_pat
     assert not any((tmp_path / "exchange").iterdir())
 
 
+def test_a_new_attempt_removes_what_a_killed_one_left(private_redis: str, tmp_path: Path) -> None:
+    killed = CelerySpread(tmp_path / "exchange", send=lambda *offer: None, name="7-main")
+    killed.map(scaled, {"factor": 1.0}, [(1.0,)])  # ... and its worker dies: close() never runs
+    other_step = new_spread(tmp_path)
+    again = CelerySpread(tmp_path / "exchange", send=lambda *offer: None, name="7-main")
+    assert not killed.dir.exists() and again.dir.exists() and other_step.dir.exists()
+    again.close()
+    other_step.close()
+
+
 def test_a_helper_takes_the_items_the_step_has_not_reached(private_redis: str, tmp_path: Path) -> None:
     spread = new_spread(tmp_path)
     items = [(float(v), 0.2) for v in range(6)]

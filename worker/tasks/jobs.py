@@ -374,6 +374,7 @@ def run_step(self: Any, step_id: int) -> None:
             out_dir=out_dir,
             checkpoint_dir=settings.checkpoint_dir / str(job_id) / key,
             callback=run.callback,
+            name=f"{job_id}-{key}",
         )
         summary = summary_json(kind.run(function, context), work_dir)
         scrub_json_files(out_dir, work_dir)

@@ -141,6 +141,7 @@ class StepContext:
     out_dir: Path
     checkpoint_dir: Path
     callback: ProgressCallback
+    name: str = "step"  # "<job id>-<step key>": names what this step leaves in shared folders
 
 
 @dataclass
@@ -378,7 +379,7 @@ def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
     start: dict[str, Any] = {}
     if p.get("actuation_from") is not None:
         start = _fitted_start(ctx.source_dir, int(p["actuation_from"]))
-    spread = CelerySpread()  # per-pose work shared with whichever workers are free
+    spread = CelerySpread(name=ctx.name)  # per-pose work shared with whichever workers are free
     try:
         summary = _call(
             function,

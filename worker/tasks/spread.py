@@ -88,17 +88,23 @@ def _kept_alive(client: redis.Redis, key: str) -> Iterator[None]:
 
 
 class CelerySpread:
-    """The engine's `Spread` over Celery (module docstring). `here` and `elsewhere` count the items
-    computed by this process and by other workers; `close()` removes the exchange folder."""
+    """The engine's `Spread` over Celery (module docstring). `name` names the step (`<job>-<key>`): a
+    new attempt removes what an earlier one left. `here` and `elsewhere` count the items computed by
+    this process and by other workers; `close()` removes the exchange folder."""
 
     def __init__(
         self,
         root: Path | None = None,
         client: redis.Redis | None = None,
         send: Callable[[str, int, int], object] | None = None,
+        name: str = "step",
     ) -> None:
-        self.run = uuid.uuid4().hex
-        self.dir = (root or exchange_root()) / self.run
+        root = root or exchange_root()
+        # An earlier attempt of the same step (its worker killed) left its folder: nobody reads it now.
+        for stale in root.glob(f"{name}+*"):  # "+": no step key holds one
+            shutil.rmtree(stale, ignore_errors=True)
+        self.run = f"{name}+{uuid.uuid4().hex}"
+        self.dir = root / self.run
         self.dir.mkdir(parents=True)
         self.redis = client or _redis()
         self.send = send or _offer
