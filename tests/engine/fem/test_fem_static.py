@@ -197,6 +197,26 @@ def test_iteration_limit_reports_non_convergence(bar_mesh):
     assert not result.converged and result.newton_iterations == 1
 
 
+def test_increments_below_the_floor_end_the_solve_not_crash_it(bar_mesh):
+    """With cuts to spare, a load path that cannot be followed past some t (the far face pushed through
+    the clamped one) is halved down to MIN_LOAD_INCREMENT and the solve ends, not converged, with its
+    reason. Without the floor the halving goes on through every cut allowed (here all 200; on the test
+    head's links it went on until the increment rounded to zero, a ZeroDivisionError in the predictor)."""
+    from worker.engine.fem import static
+
+    X = bar_mesh.points_mm
+    body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.45))
+    left, right = np.flatnonzero(np.isclose(X[:, 0], 0.0)), np.flatnonzero(np.isclose(X[:, 0], LENGTH))
+    constraints = [
+        Dirichlet.displacement(left, [0, 0, 0]),
+        Dirichlet.displacement(right, [-1.5 * LENGTH, 0, 0]),
+    ]
+    result = solve_static(body, constraints, load_steps=1, tolerances=NewtonTolerances(max_step_cuts=200))
+    assert not result.converged and "failed after" in result.message
+    # ~30 halvings reach 1e-9, far fewer than the 200 allowed: the floor stopped it
+    assert 20 <= result.step_cuts <= -np.log2(static.MIN_LOAD_INCREMENT) + 2
+
+
 def test_callback_can_cancel(bar_mesh):
     body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.45))
     seen = []
