@@ -398,8 +398,10 @@ def test_optimize_shares_its_poses_with_another_worker(
         stack.kill_worker(helper)
     counts = job["summary"]["pose_evaluations"]
     assert counts["here"] > 0 and counts["elsewhere"] > 0, counts
-    result = json.loads(download(user, artifacts(user, job["id"])["result.json"]))
+    names = artifacts(user, job["id"])
+    result = json.loads(download(user, names["result.json"]))
     assert result["pose_evaluations"] == counts
+    assert {"errors/lift.png", "errors/lift_twin.png", "errors/lift_twin_after.ply"} <= set(names)
 
     alone_bundle = tmp_path / "bundle"
     shutil.copytree(bundle_dir, alone_bundle)
@@ -409,7 +411,10 @@ def test_optimize_shares_its_poses_with_another_worker(
     np.testing.assert_allclose(job["summary"]["thickness"]["alpha"], alone["thickness"]["alpha"], rtol=1e-6)
     for shared, own in zip(job["summary"]["poses"], alone["poses"], strict=True):
         assert shared["error_mm_after"]["mean"] == pytest.approx(own["error_mm_after"]["mean"], rel=1e-6)
-    assert not any((stack.data_dir / "exchange").iterdir()), "the stage removes its exchange folder"
+    for name in ("lift", "lift_twin"):  # error maps rendered by either worker: the same as alone
+        shared_map = json.loads(download(user, names[f"errors/{name}.json"]))
+        assert shared_map == json.loads((tmp_path / "out" / "errors" / f"{name}.json").read_text())
+    assert not any((stack.data_dir / "exchange").iterdir()), "the step removes its exchange folder"
 
 
 def test_refine_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:

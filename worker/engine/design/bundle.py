@@ -250,14 +250,15 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
 
         equilibria.update(_solve_all(spread, model, rest, pm, [
             (t.name, actuation[t.name], None) for t in all_targets if t.name not in equilibria]))
+        after_surfaces = {t.name: pm.embedding.apply(equilibria[t.name]) for t in all_targets}
+        all_maps = _write_error_maps_all(spread, out / "errors", pm.scan_faces, [
+            (t.name, t.surface.vertices_mm, before_surfaces[t.name], after_surfaces[t.name])
+            for t in all_targets])
         for t in all_targets:
             x = equilibria[t.name]
-            after_surface = pm.embedding.apply(x)
-            save_surface(out / "poses" / f"{t.name}.ply", after_surface, pm.scan_faces)
+            save_surface(out / "poses" / f"{t.name}.ply", after_surfaces[t.name], pm.scan_faces)
             np.save(out / "states" / f"{t.name}.npy", np.asarray(x, dtype=np.float64))
-            maps = write_pose_error_maps(out / "errors", t.name, pm.scan_faces, t.surface.vertices_mm,
-                                         before_surfaces[t.name], after_surface)
-            pose_rows.append({"name": t.name, "error_maps": maps,
+            pose_rows.append({"name": t.name, "error_maps": all_maps[t.name],
                               "actuation": dict(zip([a.name for a in bundle.actuators],
                                                     map(float, actuation[t.name]), strict=True)),
                               "in_thickness_set": t.name in thickness_names,
@@ -351,6 +352,29 @@ def write_pose_error_maps(out_dir: Path, name: str, faces: np.ndarray, target_mm
     render_panels(out_dir / f"{name}.png", panels)
     (out_dir / f"{name}.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def _write_error_maps_all(spread, out_dir: Path, faces: np.ndarray, wanted) -> dict[str, dict[str, Any]]:
+    """`write_pose_error_maps` for every (name, target, before, after) of `wanted`; through `spread`
+    when given (the rendering is a quarter of a 10k-tet optimization's time), the files written here."""
+    if spread is None or len(wanted) < 2:
+        return {name: write_pose_error_maps(out_dir, name, faces, *surfaces) for name, *surfaces in wanted}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    maps = {}
+    for (name, *_), (summary, files) in zip(wanted, spread.map(_error_map_files, faces, wanted), strict=True):
+        for file_name, content in files.items():
+            (out_dir / file_name).write_bytes(content)
+        maps[name] = summary
+    return maps
+
+
+def _error_map_files(faces, name, target_mm, before_mm, after_mm) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """One expression's error maps, rendered wherever `spread` runs this, returned as file contents."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        summary = write_pose_error_maps(Path(folder), name, faces, target_mm, before_mm, after_mm)
+        return summary, {path.name: path.read_bytes() for path in Path(folder).iterdir()}
 
 
 def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -> dict[str, Any]:
