@@ -113,8 +113,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
     earlier run's equilibrium (n, 3) for that actuation (its states/NAME.npy), tried before a
     forward simulation from rest; states of another mesh are ignored. Each target's final
     equilibrium is written to states/NAME.npy. spread: a `spread.Spread` that takes the per-pose
-    work (the adjoint thickness stage's evaluations, the expressions' forward simulations) beyond this
-    process (the service's workers).
+    work (the adjoint thickness stage's evaluations, the expressions' forward simulations and error
+    maps) beyond this process (the service's workers).
 
     Every target is reported: with what "actuation" those of `poses`, otherwise all of them, so the
     expressions left out of the thickness set show what the new skin does to them."""
