@@ -35,7 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from tests.service.problems import bar_poses_zip  # noqa: E402
-from tests.service.stack import RedisServer, Stack, drop_schema, postgres_schema, wait_for  # noqa: E402
+from tests.service.stack import private_stack, wait_for  # noqa: E402
 
 ONE_THREAD = {
     "OMP_NUM_THREADS": "1",
@@ -152,77 +152,60 @@ def main() -> int:
         "divisions": divisions,
         "load_steps": args.load_steps,
     }
-    with tempfile.TemporaryDirectory() as tmp:
-        redis = RedisServer(Path(tmp) / "redis")
-        redis.start()
-        schema = None
-        if args.database == "sqlite":
-            url = f"sqlite:///{Path(tmp) / 'bench.db'}"
-        else:
-            schema, url = postgres_schema()
-        stack = Stack(args.database, url, Path(tmp), redis)
-        stack.env.update(ONE_THREAD)
-        stack.env["FACECLONING_MAX_UPLOAD_MB"] = "50"
-        try:
-            created = stack.run_cli("admin", "create-user", "bench", "--admin")
-            token = created.stdout.strip().splitlines()[-1]
-            stack.start_api(args.api_processes)
-            client = stack.client(token)
-            project = client.post("/api/projects", json={"name": "bench"}).json()["id"]
-            warm = upload(client, project, 2, divisions, args.load_steps)
-            work = upload(client, project, args.poses, divisions, args.load_steps)
-            # The latency run needs a job that outlasts the 50 clients' requests.
-            long_job = upload(client, project, 6 * args.poses, divisions, args.load_steps)
-            # Alternating 1- and 2-worker runs, the median of each: one pass scatters by ±15 % on the
-            # shared VM, and alternating spreads a slow spell over both counts.
-            timings: dict[int, list[float]] = {1: [], 2: []}
-            for _ in range(args.repeats):
-                for workers in (1, 2):
-                    for _ in range(workers):
-                        stack.start_worker(niceness=args.worker_niceness)
-                    wait_done(client, submit(client, project, warm))  # import + JIT in the worker processes
-                    job = wait_done(client, submit(client, project, work))
-                    timings[workers].append(job_seconds(job))
-                    print(
-                        f"{workers} worker(s): {args.poses} poses in {timings[workers][-1]:.1f} s", flush=True
-                    )
-                    stack.stop_workers()
-            for workers, seconds in timings.items():
-                results[f"workers_{workers}_s"] = statistics.median(seconds)
-                results[f"workers_{workers}_all_s"] = seconds
-            results["speedup"] = results["workers_1_s"] / results["workers_2_s"]
+    env = {**ONE_THREAD, "FACECLONING_MAX_UPLOAD_MB": "50"}
+    with tempfile.TemporaryDirectory() as tmp, private_stack(args.database, Path(tmp), env) as stack:
+        created = stack.run_cli("admin", "create-user", "bench", "--admin")
+        token = created.stdout.strip().splitlines()[-1]
+        stack.start_api(args.api_processes)
+        client = stack.client(token)
+        project = client.post("/api/projects", json={"name": "bench"}).json()["id"]
+        warm = upload(client, project, 2, divisions, args.load_steps)
+        work = upload(client, project, args.poses, divisions, args.load_steps)
+        # The latency run needs a job that outlasts the 50 clients' requests.
+        long_job = upload(client, project, 6 * args.poses, divisions, args.load_steps)
+        # Alternating 1- and 2-worker runs, the median of each: one pass scatters by ±15 % on the
+        # shared VM, and alternating spreads a slow spell over both counts.
+        timings: dict[int, list[float]] = {1: [], 2: []}
+        for _ in range(args.repeats):
+            for workers in (1, 2):
+                for _ in range(workers):
+                    stack.start_worker(niceness=args.worker_niceness)
+                wait_done(client, submit(client, project, warm))  # import + JIT in the worker processes
+                job = wait_done(client, submit(client, project, work))
+                timings[workers].append(job_seconds(job))
+                print(f"{workers} worker(s): {args.poses} poses in {timings[workers][-1]:.1f} s", flush=True)
+                stack.stop_workers()
+        for workers, seconds in timings.items():
+            results[f"workers_{workers}_s"] = statistics.median(seconds)
+            results[f"workers_{workers}_all_s"] = seconds
+        results["speedup"] = results["workers_1_s"] / results["workers_2_s"]
 
-            stack.start_worker(niceness=args.worker_niceness)
-            wait_done(client, submit(client, project, warm))
-            job_id = submit(client, project, long_job)
-            wait_for(
-                lambda: client.get(f"/api/jobs/{job_id}").json()["state"] == "running", 120, "the job to run"
+        stack.start_worker(niceness=args.worker_niceness)
+        wait_done(client, submit(client, project, warm))
+        job_id = submit(client, project, long_job)
+        wait_for(
+            lambda: client.get(f"/api/jobs/{job_id}").json()["state"] == "running", 120, "the job to run"
+        )
+        results["clients"] = args.clients
+        for mode, interval in (("polling", args.poll_interval_s), ("closed_loop", 0.0)):
+            started = time.perf_counter()
+            latencies, errors = asyncio.run(
+                hammer(stack.url, token, job_id, args.clients, args.requests, interval)
             )
-            results["clients"] = args.clients
-            for mode, interval in (("polling", args.poll_interval_s), ("closed_loop", 0.0)):
-                started = time.perf_counter()
-                latencies, errors = asyncio.run(
-                    hammer(stack.url, token, job_id, args.clients, args.requests, interval)
-                )
-                took = time.perf_counter() - started
-                running = client.get(f"/api/jobs/{job_id}").json()["state"] == "running"
-                latencies.sort()
-                results[mode] = {
-                    "interval_s": interval,
-                    "requests": len(latencies),
-                    "errors": errors,
-                    "requests_per_s": len(latencies) / took,
-                    "p50_ms": 1000 * statistics.median(latencies),
-                    "p95_ms": 1000 * latencies[int(0.95 * (len(latencies) - 1))],
-                    "max_ms": 1000 * latencies[-1],
-                    "job_still_running": running,
-                }
-            client.post(f"/api/jobs/{job_id}/cancel")
-        finally:
-            stack.stop()
-            redis.stop()
-            if schema:
-                drop_schema(schema)
+            took = time.perf_counter() - started
+            running = client.get(f"/api/jobs/{job_id}").json()["state"] == "running"
+            latencies.sort()
+            results[mode] = {
+                "interval_s": interval,
+                "requests": len(latencies),
+                "errors": errors,
+                "requests_per_s": len(latencies) / took,
+                "p50_ms": 1000 * statistics.median(latencies),
+                "p95_ms": 1000 * latencies[int(0.95 * (len(latencies) - 1))],
+                "max_ms": 1000 * latencies[-1],
+                "job_still_running": running,
+            }
+        client.post(f"/api/jobs/{job_id}/cancel")
     out = REPO / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"service-{args.database}.json").write_text(json.dumps(results, indent=2))

@@ -16,12 +16,10 @@ Usage: `.venv/bin/python benchmarks/bench_service_design.py [BUNDLE_DIR] [--pose
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import statistics
 import sys
 import tempfile
-import zipfile
 from datetime import datetime
 from pathlib import Path
 
@@ -31,18 +29,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.bench_service import ONE_THREAD, job_seconds, wait_done  # noqa: E402
-from tests.service.stack import RedisServer, Stack, drop_schema, postgres_schema  # noqa: E402
+from tests.service.stack import private_stack, zipped  # noqa: E402
 
 EIGHT_POSES = "smile,jaw_open,brow_raise,pucker,lip_funnel,cheek_puff,mouth_left,surprise"
-
-
-def zipped(folder: Path) -> bytes:
-    buffer = io.BytesIO()
-    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
-        for path in sorted(folder.rglob("*")):
-            if path.is_file():
-                archive.write(path, path.relative_to(folder).as_posix())
-    return buffer.getvalue()
 
 
 def submit(client, project: int, params: dict) -> int:  # type: ignore[no-untyped-def]
@@ -83,71 +72,56 @@ def main() -> int:
         bundle_dir = Path(args.bundle)
     poses = [p for p in args.poses.split(",") if p]
     results: dict = {"database": args.database, "bundle": bundle_dir.name, "poses": poses}
-    with tempfile.TemporaryDirectory() as tmp:
-        redis = RedisServer(Path(tmp) / "redis")
-        redis.start()
-        schema = None
-        if args.database == "sqlite":
-            url = f"sqlite:///{Path(tmp) / 'bench.db'}"
-        else:
-            schema, url = postgres_schema()
-        stack = Stack(args.database, url, Path(tmp), redis)
-        stack.env.update(ONE_THREAD)
-        stack.env["FACECLONING_MAX_UPLOAD_MB"] = "200"
-        try:
-            token = stack.run_cli("admin", "create-user", "bench", "--admin").stdout.strip().splitlines()[-1]
-            stack.start_api()
-            client = stack.client(token)
-            client.timeout = 300
-            project = client.post("/api/projects", json={"name": "bench"}).json()["id"]
-            response = client.post(
-                f"/api/projects/{project}/files",
-                params={"kind": "bundle", "name": "bundle.zip"},
-                content=zipped(bundle_dir),
-                headers={"Content-Type": "application/zip"},
-            )
-            response.raise_for_status()
-            bundle = response.json()["id"]
-            params = {
-                "bundle": bundle,
-                "what": "thickness",
-                "poses": poses,
-                "max_iterations": args.max_iterations,
-            }
-            runs: dict[int, list[dict]] = {1: [], 2: []}
-            # Alternating 1- and 2-worker runs (`--repeats` pairs); the medians are compared.
-            for _ in range(args.repeats):
-                for workers in (1, 2):
-                    started = [stack.start_worker() for _ in range(workers)]
-                    for worker in started:
-                        stack.wait_worker_ready(worker)
-                    # Warm every worker process (imports, numba's compilation) as a long-lived one is:
-                    # a short run over two poses, which the other worker helps with.
-                    wait_done(
-                        client, submit(client, project, {**params, "poses": poses[:2], "max_iterations": 1})
-                    )
-                    job = wait_done(client, submit(client, project, params), timeout_s=3600)
-                    summary = job["summary"]
-                    run = {
-                        "seconds": job_seconds(job),
-                        "iterations": summary["iterations"],
-                        "pose_evaluations": summary.get("pose_evaluations"),
-                        "stage_starts_s": stage_starts(client, job),
-                        "alpha": summary["thickness"]["alpha"],
-                    }
-                    runs[workers].append(run)
-                    print(
-                        f"{workers} worker(s): {run['seconds']:.1f} s, {run['pose_evaluations']}, "
-                        f"stages start at {run['stage_starts_s']} s",
-                        flush=True,
-                    )
-                    stack.stop_workers()
-            results["runs"] = runs
-        finally:
-            stack.stop()
-            redis.stop()
-            if schema:
-                drop_schema(schema)
+    env = {**ONE_THREAD, "FACECLONING_MAX_UPLOAD_MB": "200"}
+    with tempfile.TemporaryDirectory() as tmp, private_stack(args.database, Path(tmp), env) as stack:
+        token = stack.run_cli("admin", "create-user", "bench", "--admin").stdout.strip().splitlines()[-1]
+        stack.start_api()
+        client = stack.client(token)
+        client.timeout = 300
+        project = client.post("/api/projects", json={"name": "bench"}).json()["id"]
+        response = client.post(
+            f"/api/projects/{project}/files",
+            params={"kind": "bundle", "name": "bundle.zip"},
+            content=zipped(bundle_dir),
+            headers={"Content-Type": "application/zip"},
+        )
+        response.raise_for_status()
+        bundle = response.json()["id"]
+        params = {
+            "bundle": bundle,
+            "what": "thickness",
+            "poses": poses,
+            "max_iterations": args.max_iterations,
+        }
+        runs: dict[int, list[dict]] = {1: [], 2: []}
+        # Alternating 1- and 2-worker runs (`--repeats` pairs); the medians are compared.
+        for _ in range(args.repeats):
+            for workers in (1, 2):
+                started = [stack.start_worker() for _ in range(workers)]
+                for worker in started:
+                    stack.wait_worker_ready(worker)
+                # Warm every worker process (imports, numba's compilation) as a long-lived one is:
+                # a short run over two poses, which the other worker helps with.
+                wait_done(
+                    client, submit(client, project, {**params, "poses": poses[:2], "max_iterations": 1})
+                )
+                job = wait_done(client, submit(client, project, params), timeout_s=3600)
+                summary = job["summary"]
+                run = {
+                    "seconds": job_seconds(job),
+                    "iterations": summary["iterations"],
+                    "pose_evaluations": summary.get("pose_evaluations"),
+                    "stage_starts_s": stage_starts(client, job),
+                    "alpha": summary["thickness"]["alpha"],
+                }
+                runs[workers].append(run)
+                print(
+                    f"{workers} worker(s): {run['seconds']:.1f} s, {run['pose_evaluations']}, "
+                    f"stages start at {run['stage_starts_s']} s",
+                    flush=True,
+                )
+                stack.stop_workers()
+        results["runs"] = runs
     seconds = {w: [r["seconds"] for r in runs[w]] for w in (1, 2)}
     results["median_s"] = {w: statistics.median(seconds[w]) for w in (1, 2)}
     results["speedup"] = results["median_s"][1] / results["median_s"][2]

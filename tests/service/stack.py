@@ -6,6 +6,7 @@ Heartbeats and staleness are shortened so that a killed worker's step is recover
 
 from __future__ import annotations
 
+import io
 import os
 import signal
 import socket
@@ -13,6 +14,9 @@ import subprocess
 import sys
 import time
 import uuid
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -241,3 +245,35 @@ def drop_schema(schema: str) -> None:
 
     with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as connection:
         connection.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
+
+
+@contextmanager
+def private_stack(database: str, directory: Path, env: dict[str, str] | None = None) -> Iterator[Stack]:
+    """A stack of its own for a benchmark: a private Redis and a fresh SQLite file or PostgreSQL
+    schema (API and workers are the caller's to start), all torn down at exit."""
+    redis = RedisServer(directory / "redis")
+    redis.start()
+    schema = None
+    if database == "sqlite":
+        url = f"sqlite:///{directory / 'bench.db'}"
+    else:
+        schema, url = postgres_schema()
+    stack = Stack(database, url, directory, redis)
+    stack.env.update(env or {})
+    try:
+        yield stack
+    finally:
+        stack.stop()
+        redis.stop()
+        if schema:
+            drop_schema(schema)
+
+
+def zipped(folder: Path) -> bytes:
+    """A folder as a zip (a bundle, as a user would upload it)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(folder).as_posix())
+    return buffer.getvalue()

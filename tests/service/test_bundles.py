@@ -13,19 +13,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.stack import Stack
+from tests.service.stack import Stack, zipped
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "engine" / "demo"))
 import demo_skin  # noqa: E402  (the demo bundle, built once per test session)
-
-
-def zipped(folder: Path) -> bytes:
-    buffer = io.BytesIO()
-    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
-        for path in sorted(folder.rglob("*")):
-            if path.is_file():
-                archive.write(path, path.relative_to(folder).as_posix())
-    return buffer.getvalue()
 
 
 @pytest.mark.parametrize("stack", ["sqlite"], indirect=True)

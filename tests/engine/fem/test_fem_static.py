@@ -175,15 +175,19 @@ def test_bad_constraints_are_input_errors(bar_mesh):
         solve_static(body, [Dirichlet.displacement([0], [0, 0, 0])], load_steps=0)
 
 
-def test_a_problem_that_would_invert_elements_fails_without_inverting(bar_mesh):
+def _pushed_through(bar_mesh):
+    """The bar with its far face pushed through the clamped one: impossible without inversion."""
     X = bar_mesh.points_mm
     body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.45))
     left, right = np.flatnonzero(np.isclose(X[:, 0], 0.0)), np.flatnonzero(np.isclose(X[:, 0], LENGTH))
-    # push the far face through the clamped one: impossible without inversion
-    constraints = [
+    return body, [
         Dirichlet.displacement(left, [0, 0, 0]),
         Dirichlet.displacement(right, [-1.5 * LENGTH, 0, 0]),
     ]
+
+
+def test_a_problem_that_would_invert_elements_fails_without_inverting(bar_mesh):
+    body, constraints = _pushed_through(bar_mesh)
     result = solve_static(body, constraints, load_steps=1, tolerances=NewtonTolerances(max_step_cuts=3))
     assert not result.converged and result.step_cuts == 3 and "failed" in result.message
     assert body.element_J(result.x_mm).min() > 0
@@ -204,13 +208,7 @@ def test_increments_below_the_floor_end_the_solve_not_crash_it(bar_mesh):
     head's links it went on until the increment rounded to zero, a ZeroDivisionError in the predictor)."""
     from worker.engine.fem import static
 
-    X = bar_mesh.points_mm
-    body = ElasticBody(bar_mesh, NeoHookean(78_000.0, 0.45))
-    left, right = np.flatnonzero(np.isclose(X[:, 0], 0.0)), np.flatnonzero(np.isclose(X[:, 0], LENGTH))
-    constraints = [
-        Dirichlet.displacement(left, [0, 0, 0]),
-        Dirichlet.displacement(right, [-1.5 * LENGTH, 0, 0]),
-    ]
+    body, constraints = _pushed_through(bar_mesh)
     result = solve_static(body, constraints, load_steps=1, tolerances=NewtonTolerances(max_step_cuts=200))
     assert not result.converged and "failed after" in result.message
     # ~30 halvings reach 1e-9, far fewer than the 200 allowed: the floor stopped it
