@@ -58,14 +58,16 @@ def test_bad_settings(meshed_bundle, tmp_path):
 @pytest.mark.slow
 def test_actuation_fits_in_worker_processes_match_the_serial_ones(meshed_bundle, tmp_path):
     # Each expression is fitted on its own; in two spawned processes the results must be those of
-    # the serial run (same optimizer, same starting point), in the targets' order.
+    # the serial run (same optimizer, same starting point), in the targets' order. To 1e-7, not
+    # bit for bit: the worker processes run numba on one thread, the serial run on the machine's, so
+    # sums are taken in another order (a CI run differed by 1.008e-9 in one actuation value).
     settings = {"what": "actuation", "poses": POSES, "max_iterations": 2}
     serial = optimize_bundle(meshed_bundle, tmp_path / "one", **settings)
     parallel = optimize_bundle(meshed_bundle, tmp_path / "two", workers=2, **settings)
     assert [p["name"] for p in parallel["poses"]] == POSES
     for a, b in zip(serial["poses"], parallel["poses"], strict=True):
-        assert a["actuation"] == pytest.approx(b["actuation"], abs=1e-9)
-        assert a["error_mm_after"]["mean"] == pytest.approx(b["error_mm_after"]["mean"], rel=1e-9)
+        assert a["actuation"] == pytest.approx(b["actuation"], abs=1e-7)
+        assert a["error_mm_after"]["mean"] == pytest.approx(b["error_mm_after"]["mean"], rel=1e-7)
     rows = json.loads((tmp_path / "two" / "convergence_actuation.json").read_text())
     assert rows[0]["iteration"] == 0 and rows[-1]["objective"] <= rows[0]["objective"]
 
