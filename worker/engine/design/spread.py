@@ -1,10 +1,11 @@
 """Spreading per-pose work beyond this process.
 
 An optimization's per-pose work (each pose's equilibrium and sensitivities at a trial point, each
-expression's forward simulation and error maps for the report) is independent from pose to pose. Given a `Spread`,
-the design code hands such a batch to it instead of running it here; the service's workers implement
-one (worker/tasks/spread.py) so that idle workers, on this machine or others, take a share. Without
-one, the batch runs here (or in the optimizer's own `workers` processes), as it always did.
+expression's forward simulation and error maps for the report) is independent from pose to pose.
+Given a `Spread`, the design code hands such a batch to it instead of running it here; the service's
+workers implement one (worker/tasks/spread.py) so that idle workers, on this machine or others, take
+a share. Without one, the batch runs here (or in the optimizer's own `workers` processes), as it
+always did.
 """
 
 from __future__ import annotations
