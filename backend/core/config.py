@@ -81,6 +81,11 @@ class Settings(BaseSettings):
         return self.data_dir / "scratch"
 
     @property
+    def exchange_dir(self) -> Path:
+        """Where a running step and the workers helping it swap items and results (tasks/spread.py)."""
+        return self.data_dir / "exchange"
+
+    @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
 

@@ -65,6 +65,16 @@ def helper(run: str, batch: int, order: list[int], timeout_s: float = 10) -> thr
     return thread
 
 
+def within(timeout_s: float, call):  # type: ignore[no-untyped-def]
+    """`call()`'s value, failing (not hanging) if it takes longer than `timeout_s`."""
+    box: list = []
+    thread = threading.Thread(target=lambda: box.append(call()), daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    assert box, f"still waiting after {timeout_s} s"
+    return box[0]
+
+
 def test_alone_the_step_computes_every_item_in_order(private_redis: str, tmp_path: Path) -> None:
     spread = new_spread(tmp_path)
     shared = {"factor": 2.0}
@@ -103,7 +113,8 @@ def test_a_dead_helpers_item_is_computed_by_the_step(private_redis: str, tmp_pat
     # a helper claimed item 1 of the coming batch and died: nobody refreshes its claim
     spread.redis.set(spread_module._claim_key(spread.run, 1, 1), "helper", ex=1)
     started = time.perf_counter()
-    assert spread.map(scaled, {"factor": 1.0}, [(1.0,), (2.0,), (3.0,)]) == [1.0, 2.0, 3.0]
+    results = within(10, lambda: spread.map(scaled, {"factor": 1.0}, [(1.0,), (2.0,), (3.0,)]))
+    assert results == [1.0, 2.0, 3.0]
     assert time.perf_counter() - started >= 0.9, "the step waited for the claim to expire"
     assert spread.counts()["here"] == 3
     spread.close()

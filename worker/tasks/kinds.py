@@ -290,6 +290,11 @@ class BundleFacts:
         if dense and not self.targets[name].get("dense", True):
             raise InputError(f"{where}: target {name!r} has no vertex correspondence with the outer scan")
 
+    def require_dense_targets(self, names: list[str] | None, where: str) -> None:
+        """`require_target` (dense) for each name of the list at `where` (`where.0`, `where.1`, ...)."""
+        for index, name in enumerate(names or []):
+            self.require_target(name, f"{where}.{index}", dense=True)
+
 
 def _plan_poses(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
     assert isinstance(params, SimulatePoseParams)
@@ -329,8 +334,7 @@ def _plan_targets(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple
     if len(set(params.targets)) != len(params.targets):
         raise InputError("fit-actuation params.targets: target names must be unique")
     facts = BundleFacts(meta.get(params.bundle))
-    for index, name in enumerate(params.targets):
-        facts.require_target(name, f"fit-actuation params.targets.{index}", dense=True)
+    facts.require_dense_targets(params.targets, "fit-actuation params.targets")
     return [(name, {"target": name}) for name in params.targets]
 
 
@@ -339,8 +343,7 @@ def _plan_optimize(params: Params, meta: dict[int, dict[str, Any]]) -> list[tupl
     facts = BundleFacts(meta.get(params.bundle))
     if facts.checked and not facts.targets:
         raise InputError("optimize: the bundle has no targets to optimize for")
-    for index, name in enumerate(params.poses or []):
-        facts.require_target(name, f"optimize params.poses.{index}", dense=True)
+    facts.require_dense_targets(params.poses, "optimize params.poses")
     if params.select_poses is not None:
         if params.what == "actuation":
             raise InputError("optimize params.select_poses: pose selection needs what 'thickness' or 'both'")
@@ -427,8 +430,7 @@ def _fitted_start(source_dir: Path | None, job_id: int) -> dict[str, Any]:
 def _plan_refine(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
     assert isinstance(params, RefineParams)
     facts = BundleFacts(meta.get(params.bundle))
-    for index, name in enumerate(params.poses or []):
-        facts.require_target(name, f"refine params.poses.{index}", dense=True)
+    facts.require_dense_targets(params.poses, "refine params.poses")
     return _single(params, meta)
 
 

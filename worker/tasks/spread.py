@@ -43,7 +43,7 @@ OFFER_BACKOFF_S = (
 
 
 def exchange_root() -> Path:
-    return get_settings().data_dir / "exchange"
+    return get_settings().exchange_dir
 
 
 def _redis() -> redis.Redis:
