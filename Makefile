@@ -6,16 +6,19 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 REQUIREMENTS := requirements/engine.txt requirements/service.txt requirements/gateway.txt requirements/test.txt
 PIP_INSTALL := $(BIN)/pip install -q --disable-pip-version-check
+# Source archives (sfepy, the project itself) build in isolated environments: their tools are pinned too.
+BUILD_PINS := --build-constraint requirements/build-constraints.txt
 
 .PHONY: install test test-python test-frontend demo serve bench lint clean
 
-$(STAMP): pyproject.toml $(REQUIREMENTS) requirements/constraints.txt $(wildcard requirements/apt-*.txt)
+$(STAMP): pyproject.toml $(REQUIREMENTS) requirements/constraints.txt requirements/build-constraints.txt \
+          $(wildcard requirements/apt-*.txt)
 	bash scripts/install_system_deps.sh
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "facecloning needs Python 3.11 (set PYTHON=...)"'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(PIP_INSTALL) pip==25.3
-	$(PIP_INSTALL) -c requirements/constraints.txt $(addprefix -r ,$(REQUIREMENTS))
-	$(PIP_INSTALL) --no-deps -e .
+	$(PIP_INSTALL) $(BUILD_PINS) -c requirements/constraints.txt $(addprefix -r ,$(REQUIREMENTS))
+	$(PIP_INSTALL) $(BUILD_PINS) --no-deps -e .
 	touch $@
 
 install: $(STAMP)
