@@ -42,6 +42,7 @@ class MeshParams(Params):
     bundle: DbId
     target_edge_mm: float | None = Field(default=None, gt=0.2, le=50.0)
     epsilon_rel: float | None = Field(default=None, gt=0.0, le=0.1)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
 
 
 class FitMaterialParams(Params):
@@ -249,7 +250,8 @@ def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
 
 def _run_mesh(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
     extra = {
-        key: ctx.params[key] for key in ("target_edge_mm", "epsilon_rel") if ctx.params.get(key) is not None
+        key: ctx.params[key] for key in ("target_edge_mm", "epsilon_rel", "seed")
+        if ctx.params.get(key) is not None
     }
     return _call(function, ctx, str(ctx.inputs[ctx.params["bundle"]]), str(ctx.out_dir), **extra)
 

@@ -31,11 +31,18 @@ def test_refined_forehead_starts_at_the_coarse_skin_and_does_not_get_worse(meshe
     assert summary["n_tets"] > 0 and summary["held_nodes"] > 0
     row = summary["poses"][0]
     # The local mesh at the coarse thickness reproduces the coarse deformation over the region
-    # (what differs is the discretization), and the optimization does not make it worse.
+    # (what differs is the discretization).
     assert abs(row["error_mm_before"]["mean"] - row["error_mm_coarse"]["mean"]) < 0.2
-    assert row["error_mm_after"]["mean"] <= row["error_mm_before"]["mean"] + 1e-9
+    # The optimization never accepts a step that raises what it minimizes: the objective (squared
+    # distances at the matched points plus the smoothness term), iteration after iteration.
     rows = json.loads((tmp_path / "convergence_refine.json").read_text())
-    assert rows[-1]["objective"] <= rows[0]["objective"]
+    objectives = [r["objective"] for r in rows]
+    assert len(objectives) >= 2 and all(b <= a for a, b in zip(objectives, objectives[1:], strict=False))
+    assert objectives[-1] < objectives[0]
+    # The mean distance over every region vertex is not that objective: a step that lowers the squared
+    # error and the smoothness term may move it either way by a hair (+0.0006 mm on one valid mesh),
+    # but never visibly.
+    assert row["error_mm_after"]["mean"] <= 1.01 * row["error_mm_before"]["mean"]
     assert (tmp_path / "refined_skin.vtu").stat().st_size > 0
 
 

@@ -101,6 +101,22 @@ def test_embedding_is_exact_at_rest_and_for_affine_motion(cap_shell, cap_mesh):
     assert np.allclose(moved, outer.vertices_mm @ A.T + b, atol=1e-8)
 
 
+def test_meshing_is_reproducible_and_the_seed_picks_the_mesh(cap_shell, cap_mesh):
+    # fTetWild seeds its triangle-insertion shuffle from std::random_device: unseeded, every run of this
+    # cap gave another mesh. With the seeded library preloaded, the same seed gives the same mesh to
+    # the bit, whatever the thread count, and another seed an independent one.
+    _, shell = cap_shell
+    assert cap_mesh.info["deterministic"] and cap_mesh.info["seed"] == 0
+    for threads in (0, 1):
+        again = tetrahedralize_shell(shell, target_edge_mm=6.0, epsilon_rel=2e-3, num_threads=threads)
+        np.testing.assert_array_equal(again.points_mm, cap_mesh.points_mm)
+        np.testing.assert_array_equal(again.tets, cap_mesh.tets)
+    other = tetrahedralize_shell(shell, target_edge_mm=6.0, epsilon_rel=2e-3, seed=1)
+    assert other.info["deterministic"] and other.info["seed"] == 1
+    assert other.points_mm.shape != cap_mesh.points_mm.shape or not np.array_equal(
+        other.points_mm, cap_mesh.points_mm)
+
+
 def test_dihedral_angles_of_known_tets():
     regular = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
     corner = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)

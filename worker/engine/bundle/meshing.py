@@ -80,15 +80,18 @@ def bundle_shell(bundle: Bundle) -> Shell:
 
 def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
                   callback: ProgressCallback | None = None, epsilon_rel: float | None = None,
-                  num_opt_iter: int | None = None, shell: Shell | None = None) -> SkinMesh:
+                  num_opt_iter: int | None = None, shell: Shell | None = None, seed: int = 0) -> SkinMesh:
     """The bundle's tet mesh: read from `skin.mesh`, or meshed now at target_edge_mm (default: the
     bundle's `skin.target_edge_mm`) with fTetWild's envelope epsilon_rel (default: geometry's), from
-    `shell` when the caller already built the bundle's shell."""
+    `shell` when the caller already built the bundle's shell. The same inputs and `seed` give the same
+    mesh; another seed gives an independent mesh of the same skin."""
     if bundle.skin_kind == "mesh":
         return read_skin_vtu(bundle.mesh_path)
     report(callback, "shell", message="building the skin shell")
     shell = shell or bundle_shell(bundle)
-    options: dict[str, Any] = {} if epsilon_rel is None else {"epsilon_rel": epsilon_rel}
+    options: dict[str, Any] = {"seed": seed}
+    if epsilon_rel is not None:
+        options["epsilon_rel"] = epsilon_rel
     if num_opt_iter is not None:
         options["num_opt_iter"] = num_opt_iter
     mesh = tetrahedralize_shell(shell, target_edge_mm or bundle.target_edge_mm, callback=callback, **options)
@@ -109,8 +112,8 @@ def save_embedding(path: Path, S: sp.csr_matrix) -> None:
 
 def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None,
                 target_edge_mm: float | None = None, epsilon_rel: float | None = None,
-                num_opt_iter: int | None = None) -> dict[str, Any]:
-    """Mesh a bundle's skin and write skin.vtu, embedding.npz, shell.ply and summary.json under out_dir.
+                num_opt_iter: int | None = None, seed: int = 0) -> dict[str, Any]:
+    """Mesh a bundle's skin (fTetWild seeded by `seed`: reproducible) and write skin.vtu, embedding.npz, shell.ply and summary.json under out_dir.
 
     Returns the summary: mesh quality (tets, nodes, min dihedral angle, inverted/degenerate tets, Hausdorff
     distance meshed outer boundary ↔ scan), shell figures and the embedding error at rest.
@@ -122,7 +125,8 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
         if shell is not None:
             save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)
-        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell)
+        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell,
+                             seed=seed)
         report(callback, "quality", message="mesh quality and embedding")
         quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
         embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)

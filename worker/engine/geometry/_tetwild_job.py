@@ -4,7 +4,8 @@ fTetWild writes `__tracked_surface.stl` into the current directory and holds the
 engine runs it in a child process whose working directory is a private temporary folder: the parent stays
 responsive to cancellation and nothing is written next to the user's files. The child asks the kernel
 to kill it when its parent dies (no thread of its own could notice while fTetWild holds the GIL), so a
-killed CLI or worker leaves no fTetWild behind.
+killed CLI or worker leaves no fTetWild behind. It also records whether the seeded std::random_device
+(`_seeded_random`, preloaded by the parent) is the one fTetWild calls: then the mesh is reproducible.
 Usage: python -m worker.engine.geometry._tetwild_job IN.npz OUT.npz [PARENT_PID]
 """
 
@@ -31,6 +32,29 @@ def die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
+GETVAL = "_ZNSt13random_device9_M_getvalEv"  # std::random_device::_M_getval(), the one draw fTetWild makes
+
+
+def random_device_is_seeded() -> bool:
+    """True when the process-wide std::random_device draw resolves to the preloaded seeded library."""
+    import ctypes
+    import os
+
+    preloaded = [path for path in os.environ.get("LD_PRELOAD", "").split(os.pathsep)
+                 if path.endswith(".so") and "_seeded_random" in os.path.basename(path)]
+    if not preloaded:
+        return False
+    try:
+        seeded = ctypes.cast(getattr(ctypes.CDLL(preloaded[0]), GETVAL), ctypes.c_void_p).value
+        # pytetwild loads libstdc++; the global lookup then finds the first definition in load order.
+        import pytetwild  # noqa: F401
+
+        active = ctypes.cast(getattr(ctypes.CDLL(None), GETVAL), ctypes.c_void_p).value
+    except (OSError, AttributeError):
+        return False
+    return seeded is not None and seeded == active
+
+
 def main(in_path: str, out_path: str) -> None:
     import pytetwild
 
@@ -43,7 +67,8 @@ def main(in_path: str, out_path: str) -> None:
         # fTetWild's native ordering gives negatively oriented tets; VTK ordering gives positive volume.
         vtk_ordering=True, quiet=True,
     )
-    np.savez(out_path, points=np.asarray(points, dtype=np.float64), tets=np.asarray(tets, dtype=np.int64))
+    np.savez(out_path, points=np.asarray(points, dtype=np.float64), tets=np.asarray(tets, dtype=np.int64),
+             seeded=random_device_is_seeded())
 
 
 if __name__ == "__main__":

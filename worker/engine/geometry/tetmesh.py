@@ -2,14 +2,17 @@
 
 The closed shell from `shell.build_shell` is meshed with fTetWild (pytetwild 0.2.3, pinned: 0.4.x imports
 pyvista at module import; 0.2.3 has the same `tetrahedralize(..., vtk_ordering=)` core and no such
-dependency). fTetWild does not keep input vertices and is not deterministic, so the mesh is described only
-through geometry: boundary nodes are tagged `outer` / `inner` / `rim` by the shell triangle nearest to the
+dependency). fTetWild shuffles its input triangles from std::random_device; the child process it runs in
+preloads `_seeded_random` (a seeded replacement, see its source), so the same shell, settings and `seed`
+give the same mesh on every run and thread count, and another seed an independent mesh of the same shape.
+fTetWild does not keep input vertices, so the mesh is described only through geometry: boundary nodes are tagged `outer` / `inner` / `rim` by the shell triangle nearest to the
 boundary face they lie on, and the report gives tets, nodes, minimum dihedral angle and the Hausdorff
 distance from the meshed outer boundary to the scan.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -90,16 +93,22 @@ def min_dihedral_angles_deg(points_mm: np.ndarray, tets: np.ndarray) -> np.ndarr
 
 def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
                          epsilon_rel: float = tol.TETWILD_EPSILON_REL, num_opt_iter: int = 20,
-                         stop_energy: float = 20.0, num_threads: int = 0,
+                         stop_energy: float = 20.0, num_threads: int = 0, seed: int = 0,
                          callback: ProgressCallback | None = None) -> SkinMesh:
     """Mesh the shell with fTetWild at `target_edge_mm` and tag the boundary nodes.
 
     fTetWild runs in a child process inside a private temporary directory (it writes
-    `__tracked_surface.stl` into its working directory). The callback is polled every second and may
-    cancel the run (the child is killed). Returns a SkinMesh with `info` holding the wall time.
+    `__tracked_surface.stl` into its working directory), with its random draws seeded by `seed`. The
+    callback is polled every second and may cancel the run (the child is killed). Returns a SkinMesh
+    with `info` holding the wall time, the seed and whether the seeding took effect (`deterministic`).
     """
     if not target_edge_mm > 0:
         raise InputError(f"target_edge_mm must be positive, got {target_edge_mm}")
+    if not 0 <= seed < 2**63:
+        raise InputError(f"seed must be an integer in [0, 2^63), got {seed}")
+    if not 0 < epsilon_rel <= 0.1 or not 0 <= num_opt_iter <= 1000:
+        raise InputError(f"epsilon_rel must lie in (0, 0.1] and num_opt_iter in 0..1000, got "
+                         f"{epsilon_rel} and {num_opt_iter}")
     report(callback, "tetrahedralize", message=f"fTetWild at {target_edge_mm:g} mm edges")
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="facecloning-tetwild-") as work:
@@ -111,7 +120,7 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
                  edge_mm=target_edge_mm, epsilon_rel=epsilon_rel, num_opt_iter=num_opt_iter,
                  stop_energy=stop_energy,
                  num_threads=num_threads)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path), **seeded_random_env(seed))
         process = subprocess.Popen(
             [sys.executable, "-m", "worker.engine.geometry._tetwild_job", str(in_path), str(out_path),
              str(os.getpid())],
@@ -130,6 +139,7 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
             raise RuntimeError(f"fTetWild failed (exit {process.returncode}): {stderr.strip()[-500:]}")
         data = np.load(out_path)
         points, tets = data["points"], data["tets"]
+        deterministic = bool(data["seeded"])
     wall_s = time.perf_counter() - started
     points, tets = _drop_unused_nodes(points, tets)
     volumes = tet_volumes_mm3(points, tets)
@@ -140,7 +150,23 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
     report(callback, "tetrahedralize", message=f"{len(tets)} tets, {len(points)} nodes")
     return SkinMesh(points, tets, outer, inner, rim,
                     info={"tetwild_wall_s": wall_s, "target_edge_mm": float(target_edge_mm),
-                          "epsilon_rel": float(epsilon_rel)})
+                          "epsilon_rel": float(epsilon_rel), "seed": int(seed),
+                          "deterministic": deterministic})
+
+
+def seeded_random_library() -> Path | None:
+    """Path of the built `_seeded_random` shared library, or None where it was not built."""
+    spec = importlib.util.find_spec("worker.engine.geometry._seeded_random")
+    return Path(spec.origin) if spec is not None and spec.origin else None
+
+
+def seeded_random_env(seed: int) -> dict[str, str]:
+    """Environment for the fTetWild child: the seeded random_device preloaded (Linux), and its seed."""
+    library = seeded_random_library()
+    env = {"FACECLONING_TETWILD_SEED": str(int(seed))}
+    if library is not None and sys.platform.startswith("linux"):
+        env["LD_PRELOAD"] = os.pathsep.join(filter(None, [str(library), os.environ.get("LD_PRELOAD")]))
+    return env
 
 
 def _drop_unused_nodes(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
