@@ -113,7 +113,8 @@ def save_embedding(path: Path, S: sp.csr_matrix) -> None:
 def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None,
                 target_edge_mm: float | None = None, epsilon_rel: float | None = None,
                 num_opt_iter: int | None = None, seed: int = 0) -> dict[str, Any]:
-    """Mesh a bundle's skin (fTetWild seeded by `seed`: reproducible) and write skin.vtu, embedding.npz, shell.ply and summary.json under out_dir.
+    """Mesh a bundle's skin (fTetWild seeded by `seed`: reproducible) and write skin.vtu, embedding.npz,
+    shell.ply and summary.json under out_dir.
 
     Returns the summary: mesh quality (tets, nodes, min dihedral angle, inverted/degenerate tets, Hausdorff
     distance meshed outer boundary ↔ scan), shell figures and the embedding error at rest.

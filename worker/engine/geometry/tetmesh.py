@@ -5,7 +5,8 @@ pyvista at module import; 0.2.3 has the same `tetrahedralize(..., vtk_ordering=)
 dependency). fTetWild shuffles its input triangles from std::random_device; the child process it runs in
 preloads `_seeded_random` (a seeded replacement, see its source), so the same shell, settings and `seed`
 give the same mesh on every run and thread count, and another seed an independent mesh of the same shape.
-fTetWild does not keep input vertices, so the mesh is described only through geometry: boundary nodes are tagged `outer` / `inner` / `rim` by the shell triangle nearest to the
+fTetWild does not keep input vertices, so the mesh is described only through geometry: boundary nodes
+are tagged `outer` / `inner` / `rim` by the shell triangle nearest to the
 boundary face they lie on, and the report gives tets, nodes, minimum dihedral angle and the Hausdorff
 distance from the meshed outer boundary to the scan.
 """
