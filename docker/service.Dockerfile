@@ -3,12 +3,17 @@
 FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 FACECLONING_DATA_DIR=/data
 WORKDIR /app
+# A C compiler for the project's one C file (the mesher's seeded random device, see requirements/apt-engine.txt).
+RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev && rm -rf /var/lib/apt/lists/*
 COPY requirements/ requirements/
-RUN pip install --no-cache-dir -c requirements/constraints.txt \
+# pip 25.3 for --build-constraint: source builds (the project itself) use pinned tools too.
+RUN pip install --no-cache-dir pip==25.3 && pip install --no-cache-dir \
+      --build-constraint requirements/build-constraints.txt -c requirements/constraints.txt \
       -r requirements/engine.txt -r requirements/service.txt -r requirements/gateway.txt
 COPY pyproject.toml README.md ./
 COPY worker/ worker/
 COPY backend/ backend/
 COPY hardware_gateway/ hardware_gateway/
-RUN pip install --no-cache-dir --no-deps -e . && mkdir -p /data
+RUN pip install --no-cache-dir --build-constraint requirements/build-constraints.txt --no-deps -e . \
+      && mkdir -p /data
 EXPOSE 8000

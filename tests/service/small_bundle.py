@@ -2,8 +2,8 @@
 (50 mm radius, 50° cap) over a head 8 mm beneath it, one moving link (the lower rim, lifted along +z by
 one actuator) and one static link (the crown), calibration samples from that exact mechanism, and one
 dense target made by simulating the skin at a known actuation. Its skin is a ready tet mesh
-(`skin.mesh`) of prisms between the cap and the head, split into tets by vertex order: the same mesh on
-every run (fTetWild's is not deterministic), so jobs on it skip meshing and their outputs repeat.
+(`skin.mesh`) of prisms between the cap and the head, split into tets by vertex order, so jobs on it
+skip meshing (seconds of fTetWild saved per job) and their outputs repeat.
 """
 
 from __future__ import annotations

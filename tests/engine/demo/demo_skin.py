@@ -16,8 +16,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-# The issue's "about 10k tets for tests" (10,030 when measured: fTetWild varies run to run); the ~60k
-# mesh is in benchmarks/.
+# About 10k tets for tests (10,402 at seed 0: fTetWild is seeded, so every machine meshes the same); the
+# ~60k mesh is in benchmarks/.
 TEST_EDGE_MM = 7.5
 TEST_EPSILON_REL = 5e-3
 TEST_OPT_ITERATIONS = 10
@@ -48,7 +48,7 @@ def _mesh_key() -> str:
     files = sorted(demo_bundle_dir().rglob("*"))
     for entry in MESH_CODE:
         path = REPO / entry
-        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+        files += sorted([*path.rglob("*.py"), *path.rglob("*.c")]) if path.is_dir() else [path]
     for file in files:
         if file.is_file():
             digest.update(file.name.encode())
@@ -69,6 +69,20 @@ def demo_mesh_dir() -> Path:
         shutil.copytree(_work() / "mesh", cached, dirs_exist_ok=True)
         return _work() / "mesh"
     return cached
+
+
+@functools.cache
+def demo_mesh_dir_of_seed(seed: int) -> Path:
+    """Another valid mesh of the demo skin at the test settings (the mesher's `seed`), not cached
+    across runs: what must hold on every mesh is tested on a few of them."""
+    if seed == 0:
+        return demo_mesh_dir()
+    from worker.engine.bundle import mesh_bundle
+
+    out = _work() / f"mesh-seed{seed}"
+    mesh_bundle(demo_bundle_dir(), out, target_edge_mm=TEST_EDGE_MM, epsilon_rel=TEST_EPSILON_REL,
+                num_opt_iter=TEST_OPT_ITERATIONS, seed=seed)
+    return out
 
 
 @functools.cache

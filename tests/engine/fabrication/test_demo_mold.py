@@ -4,13 +4,21 @@ from __future__ import annotations
 
 import json
 
+import manifold3d as m3d
 import numpy as np
+import pytest
 import trimesh
 
 from worker.cli.main import main
 from worker.engine.fabrication import skin_surface_from_tets
 from worker.engine.fabrication.files import _read_tet_mesh
-from worker.engine.fabrication.mold import MoldParameters, build_mold
+from worker.engine.fabrication.mold import (
+    MoldParameters,
+    _outer_parts_in_one_piece,
+    _relieve_pinches,
+    build_mold,
+    pinched_edges,
+)
 from worker.engine.fabrication.skin import tet_volumes_mm3
 from worker.engine.fabrication.tolerances import PINCH_OPEN_MM
 
@@ -22,7 +30,17 @@ def _merged_edge_counts(path) -> np.ndarray:
     return np.unique(edges, axis=0, return_counts=True)[1]
 
 
-def test_demo_skin_mold(demo_mesh, tmp_path):
+@pytest.fixture(scope="module", params=[0, 1, 2], ids=lambda seed: f"seed{seed}")
+def demo_mesh_of_seed(request, demo_mesh):
+    """The test mesh (seed 0) and two other valid meshes of the same skin: the mold must hold on each.
+    Seed 0 once gave the front part a stray piece in a nostril and a pinched edge under the lip."""
+    import demo_skin
+
+    return demo_skin.demo_mesh_dir_of_seed(request.param)
+
+
+def test_demo_skin_mold(demo_mesh_of_seed, tmp_path):
+    demo_mesh = demo_mesh_of_seed
     out = tmp_path / "mold"
     assert main(["mold", str(demo_mesh), "--parts", "6", "--out", str(out)]) == 0
     summary = json.loads((out / "mold.json").read_text())
@@ -39,6 +57,7 @@ def test_demo_skin_mold(demo_mesh, tmp_path):
         if part["role"] == "outer":
             assert part["demolding"]["demoldable"], part["name"]
             assert part["demolding"]["undercut_faces"] == 0 and part["demolding"]["rays_blocked"] == 0
+            assert part["pieces"] == 1, part["name"]  # one printable solid, not loose bits
     # Silicone against the skin's volume summed over its tets (read here, not taken from mold.json).
     points, tets, _ = _read_tet_mesh(demo_mesh / "skin.vtu", demo_mesh)
     skin_ml = float(np.abs(tet_volumes_mm3(points, tets)).sum()) / 1000
@@ -90,3 +109,27 @@ def test_demo_skin_opened_is_closed(demo_mesh):
     assert (np.unique(edges, axis=0, return_counts=True)[1] == 2).all()
     tets_mm3 = np.abs(tet_volumes_mm3(points, tets)).sum()
     assert abs(skin.volume_mm3() - tets_mm3) < 1e-4 * tets_mm3
+
+
+def test_a_part_touching_itself_along_an_edge_is_opened():
+    # Two cubes meeting along one edge make one solid that manifold3d keeps 2-manifold by symbolic
+    # perturbation, but whose STL has an edge of four triangles. The relief opens it and costs only a
+    # thin void along the edge.
+    solid = m3d.Manifold.cube([10.0, 10.0, 10.0]) + m3d.Manifold.cube([10.0, 10.0, 10.0]).translate(
+        [10.0, 10.0, 0.0])
+    assert len(pinched_edges(solid)) > 0
+    repairs = {"pinch_reliefs": 0}
+    (opened,), reliefs = _relieve_pinches([solid], repairs)
+    assert len(pinched_edges(opened)) == 0 and repairs["pinch_reliefs"] > 0
+    assert opened.volume() + (reliefs ^ solid).volume() == pytest.approx(solid.volume(), rel=1e-12)
+    assert solid.volume() - opened.volume() < 0.1  # mm³: a hair-thin relief along a 10 mm edge
+
+
+def test_stray_pieces_of_an_outer_part_join_the_core():
+    core = m3d.Manifold.cube([10.0, 10.0, 10.0])
+    outer = m3d.Manifold.compose([m3d.Manifold.cube([30.0, 30.0, 5.0]).translate([0.0, 0.0, 20.0]),
+                                  m3d.Manifold.cube([2.0, 2.0, 2.0]).translate([50.0, 0.0, 0.0])])
+    repairs = {"stray_pieces_to_core": 0}
+    new_core, new_outer = _outer_parts_in_one_piece([core, outer], repairs)
+    assert len(new_outer.decompose()) == 1 and new_outer.volume() == pytest.approx(4500.0)
+    assert new_core.volume() == pytest.approx(1008.0) and repairs["stray_pieces_to_core"] == 1

@@ -149,6 +149,7 @@ def mold_from_skin(
         "front_axis": [float(x) for x in mold.front],
         "up": [float(x) for x in mold.up],
         "keys": mold.keys,
+        "repairs": mold.repairs,
         "parameters": {k: v for k, v in vars(params).items()},
         "skin_file": "skin.stl",
     }

@@ -95,6 +95,9 @@ class Mold:
     # Provenance of cavity faces in the parts: the skin's run id, and (run id, base size) of the sweep
     # whose first triangles are copies of skin faces.
     cavity_tags: dict[str, Any]
+    # What the construction had to mend on this mesh: stray pieces of outer parts moved to the core,
+    # pinched edges opened (see _outer_parts_in_one_piece, _relieve_pinches).
+    repairs: dict[str, int] = field(default_factory=dict)
 
 
 def front_axis(skin: SkinSurface) -> np.ndarray:
@@ -148,7 +151,9 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
     report(callback, "mold", message="front region")
     solids, keys, voids, cavity, block, port, vent, directions, cavity_tags = _build_local(local, params)
     to_world = np.hstack([rotation.T, origin[:, None]]).tolist()
-    world = [solid.transform(to_world) for solid in solids]
+    repairs = cavity_tags.pop("repairs")
+    # In the frame the STL files are written in: a pinch is judged at their float32 positions.
+    world, reliefs = _relieve_pinches([solid.transform(to_world) for solid in solids], repairs)
     parts = []
     for k, solid in enumerate(world):
         direction = rotation.T @ (np.array([0.0, 0.0, -1.0]) if k == 0 else directions[k - 1])
@@ -158,8 +163,9 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
     for key in keys:
         key["center_mm"] = (rotation.T @ np.asarray(key["center_mm"]) + origin).tolist()
         key["axis"] = (rotation.T @ np.asarray(key["axis"])).tolist()
-    return Mold(parts, block.transform(to_world), cavity.transform(to_world), voids.transform(to_world),
-                front, up, rotation.T @ port + origin, rotation.T @ vent + origin, keys, cavity_tags)
+    return Mold(parts, block.transform(to_world), cavity.transform(to_world),
+                voids.transform(to_world) + reliefs, front, up, rotation.T @ port + origin,
+                rotation.T @ vent + origin, keys, cavity_tags, repairs)
 
 
 def _build_local(skin: SkinSurface, params: MoldParameters):
@@ -229,6 +235,8 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
         vent, vent + up * reach, params.vent_diameter_mm / 2)
     channels = (channels ^ block) - cavity
     solids = [_without_slivers(solid - channels) for solid in solids]
+    repairs = {"stray_pieces_to_core": 0, "pinch_reliefs": 0}
+    solids = _outer_parts_in_one_piece(solids, repairs)
     pulls = [-z, *directions]
     keys: list[dict[str, Any]] = []
     clearances = m3d.Manifold()
@@ -237,10 +245,68 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     # Degenerate debris: where the skin's faces meet a cut at a vertex, a Boolean may leave a fold of
     # zero-area triangles (a pair back to back), an edge of four triangles once an STL reader merges
     # vertices. Simplifying at manifold3d's own precision removes exactly those and moves nothing.
-    solids = [solid.simplify() for solid in solids]
+    solids = _outer_parts_in_one_piece([solid.simplify() for solid in solids], repairs)
     voids = cavity + channels + clearances
-    cavity_tags = {"cavity": run_id(cavity), "sweep": base_tag}
+    cavity_tags = {"cavity": run_id(cavity), "sweep": base_tag, "repairs": repairs}
     return solids, keys, voids, cavity, block, port, vent, directions, cavity_tags
+
+
+def _outer_parts_in_one_piece(solids: list[m3d.Manifold], repairs: dict[str, int]) -> list[m3d.Manifold]:
+    """Each outer part reduced to its largest piece; the strays join the core.
+
+    On some meshes the front region leaves a pocket of itself cut off from the rest (in a nostril,
+    between core inserts): a loose piece that cannot be printed and assembled with its part. The core
+    is peeled out of the flexible skin, and loose inserts of it are removed with it, so a stray
+    belongs there. `solids[0]` is the core.
+    """
+    solids = list(solids)
+    for k in range(1, len(solids)):
+        pieces = solids[k].decompose()
+        if len(pieces) <= 1:
+            continue
+        pieces.sort(key=lambda piece: piece.volume(), reverse=True)
+        solids[k] = pieces[0]
+        solids[0] = solids[0] + m3d.Manifold.compose(pieces[1:])
+        repairs["stray_pieces_to_core"] += len(pieces) - 1
+    return solids
+
+
+def pinched_edges(solid: m3d.Manifold) -> np.ndarray:
+    """(k, 2, 3) mm: edges not shared by exactly two triangles once the solid is read from an STL.
+
+    A slicer reads float32 positions and merges vertices that coincide; where a part touches itself
+    along an edge (two lobes meeting, each manifold on its own) that edge then has four triangles.
+    """
+    vertices, faces = to_arrays(solid)
+    positions, merged = np.unique(vertices.astype(np.float32), axis=0, return_inverse=True)
+    merged_faces = merged.ravel()[faces]
+    edges = np.sort(merged_faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    return positions[unique[counts != 2]].astype(np.float64)
+
+
+def _relieve_pinches(solids: list[m3d.Manifold], repairs: dict[str, int]
+                     ) -> tuple[list[m3d.Manifold], m3d.Manifold]:
+    """Open every pinched edge of every part by a thin relief (a void of PINCH_RELIEF_MM radius around
+    it, taken from all parts), so each part reads back as a closed 2-manifold. Returns the parts and
+    the reliefs (voids: the reassembly check counts them; a few hundredths of a mm³ each)."""
+    radius = tolerances.PINCH_RELIEF_MM
+    reliefs = m3d.Manifold()
+    for _ in range(3):  # a relief's own walls could in principle pinch again; measured: one pass
+        edges = [edge for solid in solids for edge in pinched_edges(solid)]
+        if not edges:
+            break
+        for a, b in edges:
+            axis = b - a
+            length = float(np.linalg.norm(axis))
+            if length < 1e-9:
+                reliefs = reliefs + m3d.Manifold.sphere(radius, 16).translate(list(map(float, a)))
+                continue
+            axis /= length
+            reliefs = reliefs + cylinder_between(a - radius * axis, b + radius * axis, radius, 12)
+        repairs["pinch_reliefs"] += len(edges)
+        solids = [solid - reliefs for solid in solids]
+    return solids, reliefs
 
 
 def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray,

@@ -35,3 +35,6 @@ OUTLINE_INSET_MM = 0.05
 # Where the tet mesh's boundary touches itself (a slit closed by the mesher), each sheet's copy of the
 # shared nodes moves this far into its own side: far above Boolean precision, far below a printer's.
 PINCH_OPEN_MM = 0.01
+# Radius of the void opened around an edge where a part touches itself (mold._relieve_pinches): wide
+# enough to separate the two lobes at float32 precision, far below what silicone fills or a printer makes.
+PINCH_RELIEF_MM = 0.05
