@@ -117,6 +117,24 @@ def test_meshing_is_reproducible_and_the_seed_picks_the_mesh(cap_shell, cap_mesh
         other.points_mm, cap_mesh.points_mm)
 
 
+def test_debris_joined_only_at_an_edge_or_point_is_dropped():
+    from worker.engine.geometry.tetmesh import without_debris
+
+    # Two big tets sharing a face, a tiny one touching them along an edge, another at a point only.
+    points = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10], [10, 10, 10],
+                       [0.1, 0.1, 0.1], [0.1, 0.2, 0.1], [0.2, 0.3, 0.1],
+                       [-0.1, -0.1, -0.1], [-0.2, 0.0, 0.0], [0.0, -0.2, 0.0]], dtype=float)
+    body = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
+    edge_touching = np.array([[0, 1, 5, 6]])
+    point_touching = np.array([[0, 8, 9, 10]])
+    kept, dropped = without_debris(points, np.vstack([body, edge_touching, point_touching]))
+    assert dropped == 2 and kept.tolist() == body.tolist()
+    # A second piece of real size is no debris: it stays, and the mesh is refused downstream.
+    far = np.array([[20, 0, 0], [30, 0, 0], [20, 10, 0], [20, 0, 10]], dtype=float)
+    kept, dropped = without_debris(np.vstack([points[:5], far]), np.vstack([body, [[5, 6, 7, 8]]]))
+    assert dropped == 0 and len(kept) == 3
+
+
 def test_dihedral_angles_of_known_tets():
     regular = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
     corner = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)

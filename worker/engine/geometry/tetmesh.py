@@ -142,6 +142,7 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
         points, tets = data["points"], data["tets"]
         deterministic = bool(data["seeded"])
     wall_s = time.perf_counter() - started
+    tets, debris = without_debris(points, tets)
     points, tets = _drop_unused_nodes(points, tets)
     volumes = tet_volumes_mm3(points, tets)
     if np.any(volumes < 0):
@@ -152,7 +153,7 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
     return SkinMesh(points, tets, outer, inner, rim,
                     info={"tetwild_wall_s": wall_s, "target_edge_mm": float(target_edge_mm),
                           "epsilon_rel": float(epsilon_rel), "seed": int(seed),
-                          "deterministic": deterministic})
+                          "deterministic": deterministic, "debris_tets_dropped": debris})
 
 
 def seeded_random_library() -> Path | None:
@@ -168,6 +169,33 @@ def seeded_random_env(seed: int) -> dict[str, str]:
     if library is not None and sys.platform.startswith("linux"):
         env["LD_PRELOAD"] = os.pathsep.join(filter(None, [str(library), os.environ.get("LD_PRELOAD")]))
     return env
+
+
+def without_debris(points_mm: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, int]:
+    """The tets less the debris fTetWild may leave: groups of tets joined to the skin only along an
+    edge or at a point (not through a face) whose volume is below DEBRIS_VOLUME_FRACTION of the whole.
+
+    Measured: one seed of the demo skin at the test settings left a single 0.36 mm³ tet at the lips
+    touching the rest along an edge; a skin in two pieces cannot be simulated as one body or cast.
+    Returns (kept tets, number dropped); a second piece of real size is kept (and refused downstream).
+    """
+    import scipy.sparse as sp
+
+    local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+    _, face_id = np.unique(np.sort(tets[:, local].reshape(-1, 3), axis=1), axis=0, return_inverse=True)
+    face_id = face_id.ravel()
+    owner = np.repeat(np.arange(len(tets)), 4)
+    order = np.argsort(face_id, kind="stable")
+    shared = face_id[order][1:] == face_id[order][:-1]
+    a, b = owner[order][:-1][shared], owner[order][1:][shared]
+    graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(len(tets), len(tets)))
+    count, label = sp.csgraph.connected_components(graph, directed=False)
+    if count == 1:
+        return tets, 0
+    volume = np.bincount(label, weights=np.abs(tet_volumes_mm3(points_mm, tets)), minlength=count)
+    debris = volume < tol.DEBRIS_VOLUME_FRACTION * volume.sum()
+    keep = ~debris[label]
+    return tets[keep], int((~keep).sum())
 
 
 def _drop_unused_nodes(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -26,6 +26,10 @@ TETWILD_EPSILON_REL = 1e-3
 # this from the shell (relative to the target edge length) is reported as unclassified.
 TAG_DISTANCE_FRACTION_OF_EDGE = 0.5
 
+# Groups of tets joined to the rest only along edges or at points, and smaller than this fraction of
+# the skin's volume, are mesher debris and dropped (tetmesh.without_debris): one 0.36 mm³ tet was seen.
+DEBRIS_VOLUME_FRACTION = 1e-3
+
 # Tets whose minimum dihedral angle is below this are called degenerate by the quality report.
 DEGENERATE_DIHEDRAL_DEG = 1.0
 
