@@ -140,3 +140,17 @@ def test_not_a_bundle(tmp_path, capsys):
     _check_fails(tmp_path / "empty", capsys, "project.json not found")
     shutil.copyfile(__file__, tmp_path / "x.zip")
     _check_fails(tmp_path / "x.zip", capsys, "neither a bundle folder nor a .zip")
+
+
+def test_written_calibration_reads_back(tmp_path):
+    from worker.engine.bundle import read_calibration, write_calibration
+    from worker.engine.head import Actuator
+
+    actuators = [Actuator("a", -2.0, 5.0, 0.0), Actuator("b", 0.0, 10.0, 0.0)]
+    rng = np.random.default_rng(3)
+    actuations = rng.uniform([-2.0, 0.0], [5.0, 10.0], size=(7, 2))
+    poses = rng.normal(size=(7, 3, 6))
+    write_calibration(tmp_path / "c.csv", actuators, ["x", "y", "z"], actuations, poses)
+    read_actuations, read_poses = read_calibration(tmp_path / "c.csv", actuators, ["x", "y", "z"])
+    assert np.allclose(read_actuations, actuations, atol=5e-5)
+    assert np.allclose(read_poses, poses, atol=5e-6)

@@ -347,6 +347,17 @@ def calibration_columns(actuators: list[Actuator], moving_links: list[str]) -> l
     return [a.name for a in actuators] + [f"{link}_{c}" for link in moving_links for c in POSE_COORDS]
 
 
+def write_calibration(path: Path, actuators: list[Actuator], moving_links: list[str], actuations: np.ndarray,
+                      poses: np.ndarray) -> None:
+    """Write a calibration CSV that `read_calibration` reads back: actuations (N, a), poses (N, L, 6) in
+    moving_links order (translations to 1e-5 mm, rotations to 1e-5 rad)."""
+    with Path(path).open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(calibration_columns(actuators, moving_links))
+        for row, pose in zip(actuations, poses, strict=True):
+            writer.writerow([f"{v:.4f}" for v in row] + [f"{v:.5f}" for v in np.ravel(pose)])
+
+
 def read_calibration(path: Path, actuators: list[Actuator],
                      moving_links: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """Rows of a calibration CSV → actuations (N, a) and poses (N, L, 6). Every actuator column and each

@@ -11,7 +11,6 @@ the ICT-FaceKit MIT licence text, which must travel with anything derived from t
 
 from __future__ import annotations
 
-import csv
 import json
 import shutil
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from worker.engine.bundle.format import write_calibration
 from worker.engine.geometry import boundary_loops, load_surface, offset_inward, save_surface
 
 from . import mechanism
@@ -77,12 +77,7 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
 
     actuations, poses = mechanism.calibration_samples(origins, CALIBRATION_SAMPLES)
     moving_names = [d.name for d in mechanism.MOVING_LINKS]
-    with (out / "calibration.csv").open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow([a.name for a in mechanism.ACTUATORS]
-                        + [f"{n}_{c}" for n in moving_names for c in ("tx", "ty", "tz", "rx", "ry", "rz")])
-        for row, pose in zip(actuations, poses, strict=True):
-            writer.writerow([f"{v:.4f}" for v in row] + [f"{v:.5f}" for v in pose.ravel()])
+    write_calibration(out / "calibration.csv", mechanism.ACTUATORS, moving_names, actuations, poses)
 
     targets = []
     for stem, actuation in mechanism.HAND_SET.items():
