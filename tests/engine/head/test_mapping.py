@@ -112,3 +112,20 @@ def test_demo_mechanism_is_reproduced_within_tracking_noise():
     for link in mechanism.MOVING_LINKS:
         assert head_map.fit_report["links"][link.name]["actuators"] == sorted(
             link.actuators, key=[a.name for a in mechanism.ACTUATORS].index)
+
+
+def test_screw_motion_of_a_twist_is_the_exact_rotation_about_its_axis():
+    """A twist about origin o whose linear part is the velocity of o rotating about a hinge h moves o
+    along the arc: o -> h + R (o - h) (analytic oracle); pose_to_twist inverts it."""
+    from worker.engine.head.mapping import pose_to_twist, twist_to_pose
+
+    origin, hinge = np.array([0.0, -45.0, 110.0]), np.array([0.0, -10.0, 50.0])
+    for angle in (1e-8, 0.05, 0.3, 1.2):
+        omega = np.array([angle, 0.0, 0.0])
+        twist = np.concatenate([np.cross(omega, origin - hinge), omega])
+        pose = twist_to_pose(twist)[0]
+        rotation = Rotation.from_rotvec(omega).as_matrix()
+        assert np.allclose(origin + pose[:3], hinge + rotation @ (origin - hinge), atol=1e-9)
+        assert np.allclose(pose_to_twist(pose)[0], twist, atol=1e-9)
+    slide = np.array([1.0, -2.0, 0.5, 0.0, 0.0, 0.0])
+    assert np.allclose(twist_to_pose(slide)[0], slide)

@@ -45,6 +45,36 @@ def matrix_to_pose(matrix: np.ndarray, origin_mm: np.ndarray) -> np.ndarray:
     return np.concatenate([translation, rotvec])
 
 
+def _screw_matrix(rotvecs: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) V(ω) = I + (1 - cos θ)/θ² W + (θ - sin θ)/θ³ W² (W = [ω]x, θ = |ω|): the map from a
+    twist's linear part to the translation of its screw motion (series near θ = 0)."""
+    theta = np.linalg.norm(rotvecs, axis=1)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta ** 2 / 24.0, (1.0 - np.cos(safe)) / safe ** 2)
+    b = np.where(small, 1.0 / 6.0 - theta ** 2 / 120.0, (safe - np.sin(safe)) / safe ** 3)
+    w = np.zeros((len(rotvecs), 3, 3))
+    w[:, 0, 1], w[:, 0, 2], w[:, 1, 2] = -rotvecs[:, 2], rotvecs[:, 1], -rotvecs[:, 0]
+    w -= np.transpose(w, (0, 2, 1))
+    return np.eye(3) + a[:, None, None] * w + b[:, None, None] * (w @ w)
+
+
+def twist_to_pose(twists: np.ndarray) -> np.ndarray:
+    """Poses (N, 6) of the screw motions exp(twist) for twists (N, 6) = (v mm, ω rad) about the same
+    origin: a rotation by |ω| about a fixed axis plus a slide along it, the motion of a lever or a slide
+    driven by one actuator. (v, 0) is a straight slide by v; pose rotation = ω."""
+    twists = np.atleast_2d(twists)
+    translation = np.einsum("nij,nj->ni", _screw_matrix(twists[:, 3:]), twists[:, :3])
+    return np.concatenate([translation, twists[:, 3:]], axis=1)
+
+
+def pose_to_twist(poses: np.ndarray) -> np.ndarray:
+    """Inverse of `twist_to_pose` (rotations below pi): twists (N, 6) of poses (N, 6)."""
+    poses = np.atleast_2d(poses)
+    linear = np.linalg.solve(_screw_matrix(poses[:, 3:]), poses[:, :3, None])[:, :, 0]
+    return np.concatenate([linear, poses[:, 3:]], axis=1)
+
+
 def quadratic_features(scaled: np.ndarray) -> np.ndarray:
     """Features (N, 1 + k + k(k+1)/2) of scaled actuator values (N, k): 1, u_i, u_i u_j (i <= j)."""
     n, k = scaled.shape
