@@ -38,7 +38,9 @@ def view_basis(view_direction: np.ndarray, up: np.ndarray) -> np.ndarray:
     return np.array([np.cross(up, toward), up, toward])
 
 
-def _draw(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, colormap: str) -> None:
+def draw_panel(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, colormap: str) -> None:
+    """Draw one panel into a matplotlib axis, seen along basis (from `view_basis`); values on the
+    colour scale [vmin, vmax] of `colormap`."""
     from matplotlib.collections import PolyCollection
 
     vertices = np.asarray(panel.vertices_mm, dtype=float)
@@ -97,7 +99,7 @@ def render_panels(
     figure = Figure(figsize=(panel_size_in * len(panels) + 0.9, panel_size_in * 1.2), dpi=dpi)
     axes = figure.subplots(1, len(panels), squeeze=False)[0]
     for axis, panel in zip(axes, panels, strict=True):
-        _draw(axis, panel, basis, vmin_mm, vmax_mm, colormap)
+        draw_panel(axis, panel, basis, vmin_mm, vmax_mm, colormap)
     if any(panel.values_mm is not None for panel in panels):
         mappable = ScalarMappable(Normalize(vmin_mm, vmax_mm), colormaps[colormap])
         figure.colorbar(mappable, ax=list(axes), fraction=0.03, pad=0.02, label=colorbar_label)
