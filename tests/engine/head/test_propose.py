@@ -1,0 +1,190 @@
+"""`head propose` on a face whose expressions a known head made: it must find that head's anchors (within
+5 mm) and their motion directions (within 10°), write a head the bundle reader accepts, and refuse bad
+input with one line and exit 2.
+
+The known head: four anchors on a spherical cap (a face-sized patch, 2 mm grid), each moved rigidly by
+one actuator (a jaw-like rotation about a hinge 60 mm behind, two slides, a brow lever), the skin around
+each blending smoothly into the static surroundings; six expressions are combinations of the actuators.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from worker.cli.main import main
+from worker.engine.bundle import check_bundle, load_bundle
+from worker.engine.geometry import save_surface
+from worker.engine.head.propose import propose_head
+
+SPHERE_RADIUS_MM = 120.0
+RIGID_RADIUS_MM = 8.0  # each anchor's region moves rigidly out to here ...
+BLEND_RADIUS_MM = 20.0  # ... and blends into the still skin by here
+
+
+def _cap() -> tuple[np.ndarray, np.ndarray]:
+    """A 121 x 121 mm spherical cap at 2 mm spacing: vertices (3721, 3) mm, faces (7200, 3), normals +z."""
+    grid = np.linspace(-60.0, 60.0, 61)
+    x, y = np.meshgrid(grid, grid, indexing="xy")
+    z = np.sqrt(SPHERE_RADIUS_MM ** 2 - x ** 2 - y ** 2)
+    vertices = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    faces = []
+    for row in range(60):
+        for column in range(60):
+            a = row * 61 + column
+            faces += [[a, a + 1, a + 62], [a, a + 62, a + 61]]
+    return vertices, np.array(faces)
+
+
+def _on_cap(x: float, y: float) -> np.ndarray:
+    return np.array([x, y, np.sqrt(SPHERE_RADIUS_MM ** 2 - x ** 2 - y ** 2)])
+
+
+def _rotation_about(axis: np.ndarray, point_mm: np.ndarray, angle_rad: float) -> np.ndarray:
+    matrix = np.eye(4)
+    matrix[:3, :3] = Rotation.from_rotvec(angle_rad * np.asarray(axis) / np.linalg.norm(axis)).as_matrix()
+    matrix[:3, 3] = point_mm - matrix[:3, :3] @ point_mm
+    return matrix
+
+
+def _slide(direction: np.ndarray, length_mm: float) -> np.ndarray:
+    matrix = np.eye(4)
+    matrix[:3, 3] = length_mm * np.asarray(direction) / np.linalg.norm(direction)
+    return matrix
+
+
+JAW_CENTRE = _on_cap(0.0, -45.0)
+HINGE_MM = np.array([0.0, -10.0, JAW_CENTRE[2] - 60.0])
+BROW_PIVOT_MM = _on_cap(-30.0, 30.0) - np.array([0.0, 0.0, 50.0])
+# name: (anchor centre, motion of one actuator unit (4x4), unit)
+KNOWN = {
+    "jaw": (JAW_CENTRE, lambda u: _rotation_about([1.0, 0.0, 0.0], HINGE_MM, np.radians(u))),
+    "corner": (_on_cap(35.0, -15.0), lambda u: _slide([0.8, 0.3, -0.5], u)),
+    "brow": (_on_cap(-30.0, 30.0), lambda u: _rotation_about([-1.0, 0.0, 0.0], BROW_PIVOT_MM, u / 50.0)),
+    "cheek": (_on_cap(30.0, 35.0), lambda u: _slide([0.0, 0.86, 0.5], u)),
+}
+# Actuator values (jaw deg, corner mm, brow mm, cheek mm) of the six expressions.
+EXPRESSIONS = {
+    "open": (15.0, 0.0, 0.0, 0.0),
+    "pull": (0.0, 8.0, 0.0, 0.0),
+    "lift": (0.0, 0.0, 6.0, 5.0),
+    "talk": (8.0, -4.0, 0.0, 0.0),
+    "sneer": (0.0, 5.0, -4.0, 6.0),
+    "all": (10.0, 6.0, 5.0, -3.0),
+}
+
+
+def _known_velocity(name: str) -> np.ndarray:
+    """Unit direction in which the known anchor's centre moves as its actuator starts to move."""
+    centre, motion = KNOWN[name]
+    matrix = motion(1e-3)
+    velocity = matrix[:3, :3] @ centre + matrix[:3, 3] - centre
+    return velocity / np.linalg.norm(velocity)
+
+
+def _expression(vertices: np.ndarray, values: tuple[float, ...]) -> np.ndarray:
+    """Each known anchor's region moved rigidly, blended (smoothstep in distance) into the still skin."""
+    moved = vertices.copy()
+    for (centre, motion), value in zip(KNOWN.values(), values, strict=True):
+        distance = np.linalg.norm(vertices - centre, axis=1)
+        s = np.clip((BLEND_RADIUS_MM - distance) / (BLEND_RADIUS_MM - RIGID_RADIUS_MM), 0.0, 1.0)
+        weight = s * s * (3.0 - 2.0 * s)
+        matrix = motion(value)
+        moved += weight[:, None] * (vertices @ matrix[:3, :3].T + matrix[:3, 3] - vertices)
+    return moved
+
+
+@pytest.fixture(scope="module")
+def known_face(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("known_face")
+    vertices, faces = _cap()
+    save_surface(folder / "neutral.obj", vertices, faces)
+    for index, (name, values) in enumerate(EXPRESSIONS.items(), start=1):
+        save_surface(folder / f"expr_{index:02d}_{name}.obj", _expression(vertices, values), faces)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def proposal(known_face, tmp_path_factory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("proposed")
+    summary = propose_head(known_face, out, expressions=None, n_actuators=4)
+    return summary, out
+
+
+def _recovery(summary: dict) -> dict[str, tuple[float, float]]:
+    """Per known anchor: (distance mm to the nearest proposed anchor, angle deg between its motion and
+    that anchor's actuator motion)."""
+    links = summary["links"]
+    origins = np.array([link["origin_mm"] for link in links])
+    found = {}
+    for name, (centre, _) in KNOWN.items():
+        distance = np.linalg.norm(origins - centre, axis=1)
+        link = links[int(np.argmin(distance))]
+        angles = []
+        for motion in link["motions"]:
+            direction = np.asarray(motion["anchor_motion_per_unit_mm"])
+            cosine = abs(direction @ _known_velocity(name)) / np.linalg.norm(direction)
+            angles.append(np.degrees(np.arccos(min(cosine, 1.0))))
+        found[name] = (float(distance.min()), float(min(angles)))
+    return found
+
+
+def test_propose_recovers_the_known_layout(proposal):
+    summary, _ = proposal
+    assert len(summary["actuators"]) == 4
+    found = _recovery(summary)
+    print({name: (round(d, 2), round(a, 2)) for name, (d, a) in found.items()})
+    links = summary["links"]
+    nearest = {min(range(len(links)), key=lambda i: np.linalg.norm(np.array(links[i]["origin_mm"])
+                                                                   - KNOWN[name][0])) for name in KNOWN}
+    assert len(nearest) == 4, "each known anchor has a proposed anchor of its own"
+    for name, (distance_mm, angle_deg) in found.items():
+        assert distance_mm < 5.0, (name, distance_mm)
+        assert angle_deg < 10.0, (name, angle_deg)
+    for name, reach in summary["reach"]["per_expression"].items():
+        assert reach > 0.8, (name, reach)
+
+
+def test_proposed_actuators_follow_the_known_ones(proposal):
+    """Across the expressions, each proposed actuator's values are proportional to one known actuator's,
+    a different one for each."""
+    summary, _ = proposal
+    known = np.array(list(EXPRESSIONS.values()))
+    matched = set()
+    for actuator in summary["actuators"]:
+        values = np.array([actuator["expression_values"][name] for name in EXPRESSIONS])
+        correlation = [abs(np.corrcoef(values, known[:, k])[0, 1]) for k in range(4)]
+        assert max(correlation) > 0.98, (actuator["name"], correlation)
+        matched.add(int(np.argmax(correlation)))
+    assert len(matched) == 4
+
+
+def test_proposed_head_is_a_bundle_the_reader_accepts(proposal):
+    summary, out = proposal
+    bundle = load_bundle(out)
+    assert [a.name for a in bundle.actuators] == [a["name"] for a in summary["actuators"]]
+    assert len(bundle.moving_links) == len(summary["links"]) and len(bundle.targets) == len(EXPRESSIONS)
+    for target in bundle.targets:
+        assert target.actuation is not None
+    checked = check_bundle(out)
+    # Slides are fitted exactly; the jaw's arc (a 16.5° range) to a quadratic, as a real lever's is.
+    assert checked["calibration"]["fit_residual"]["translation_max_mm"] < 0.1
+    assert all(checked["links"][link.name]["nodes"] > 0 for link in bundle.links)
+    data = json.loads((out / "proposal.json").read_text())
+    assert set(data["reach"]["per_expression"]) == set(EXPRESSIONS)
+    assert (out / "anchors.png").stat().st_size > 10_000
+
+
+def test_bad_input_is_one_line_and_exit_2(known_face, tmp_path, capsys):
+    assert main(["head", "propose", str(known_face), "--expressions", "open,nope", "--actuators", "4",
+                 "--out", str(tmp_path / "a")]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "nope" in error, error
+    assert main(["head", "propose", str(tmp_path / "missing"), "--actuators", "4",
+                 "--out", str(tmp_path / "b")]) == 2
+    assert main(["head", "propose", str(known_face), "--actuators", "0", "--out", str(tmp_path / "c")]) == 2
+    assert capsys.readouterr().err.count("\n") == 2
