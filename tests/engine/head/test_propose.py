@@ -188,3 +188,26 @@ def test_bad_input_is_one_line_and_exit_2(known_face, tmp_path, capsys):
                  "--out", str(tmp_path / "b")]) == 2
     assert main(["head", "propose", str(known_face), "--actuators", "0", "--out", str(tmp_path / "c")]) == 2
     assert capsys.readouterr().err.count("\n") == 2
+
+
+def test_on_the_demo_bundle_it_proposes_a_believable_head(demo_bundle, tmp_path):
+    """The ICT face's 15 expressions through the demo bundle: 16 actuators reach most of the motion, the
+    chin's anchors open the mouth (down and back), the brows' rise, each eyelid gets an anchor that
+    closes it, and the result (the demo's skull, the proposed head) passes the bundle check."""
+    summary = propose_head(demo_bundle, tmp_path / "p", n_actuators=16)
+    reach = summary["reach"]
+    print({name: round(value, 3) for name, value in reach["per_expression"].items()})
+    assert len(summary["actuators"]) == 16 and reach["overall"] > 0.8 and reach["mean"] > 0.65
+    assert min(reach["per_expression"].values()) > 0.4
+    values = {a["name"]: a["expression_values"] for a in summary["actuators"]}
+    # (origin mm, travel mm of the origin in each expression) per anchor motion
+    moves = [(np.array(link["origin_mm"]),
+              {name: np.array(m["anchor_motion_per_unit_mm"]) * value
+               for name, value in values[m["actuator"]].items()})
+             for link in summary["links"] for m in link["motions"]]
+    chin = [t["jaw_open"] for origin, t in moves if origin[1] < -55.0 and abs(origin[0]) < 20.0]
+    assert chin and all(t[1] < -5.0 and t[2] < 0.0 for t in chin if np.linalg.norm(t) > 5.0)
+    assert max(t["brow_raise"][1] for origin, t in moves if origin[1] > 50.0) > 3.0
+    lids = {np.sign(origin[0]) for origin, t in moves if 30.0 < origin[1] < 48.0 and t["eye_blink"][1] < -2.0}
+    assert lids == {-1.0, 1.0}, "an anchor closes each eyelid"
+    check_bundle(tmp_path / "p")
