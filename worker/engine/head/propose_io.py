@@ -181,8 +181,9 @@ def _draw_link(axis, basis: np.ndarray, pad_mm: np.ndarray, link: Any, number: i
 
 
 def render_anchors(path: Path, proposal: Any) -> None:
-    """anchors.png: the face shaded by its RMS motion over the expressions; each anchor's pad and number;
-    per actuator that drives it an arrow of its origin's travel (colour: the actuator, listed)."""
+    """anchors.png: the face shaded by its RMS motion over the expressions; the still rim; each anchor's
+    pad and number; per actuator that drives it an arrow of its origin's travel (colour: the actuator,
+    listed)."""
     from matplotlib import colormaps
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
@@ -199,11 +200,14 @@ def render_anchors(path: Path, proposal: Any) -> None:
     for axis, (title, (direction, up)) in zip(axes, VIEWS.items(), strict=True):
         basis = view_basis(np.asarray(direction), np.asarray(up))
         draw_panel(axis, Panel(motion.neutral_mm, motion.faces, title, rms), basis, 0.0, vmax, "Greys")
+        still = motion.neutral_mm[proposal.still_rim] @ basis.T
+        axis.scatter(still[:, 0], still[:, 1], s=2, marker="s", color="tab:cyan", zorder=2)
         for number, link in enumerate(proposal.links, start=1):
             _draw_link(axis, basis, motion.neutral_mm[link.pad.vertices], link, number,
                        {name: (colours[names.index(name)], proposal.actuators[names.index(name)])
                         for name in link.twists})
     handles = [Line2D([], [], color=c, lw=2, label=n) for n, c in zip(names, colours, strict=True)]
+    handles.append(Line2D([], [], color="tab:cyan", marker="s", lw=0, label="still rim"))
     axes[0].legend(handles=handles, loc="lower left", fontsize=6, ncol=2, framealpha=0.8)
     mappable = ScalarMappable(Normalize(0.0, vmax), colormaps["Greys"])
     figure.colorbar(mappable, ax=list(axes), fraction=0.03, pad=0.02,
