@@ -5,6 +5,7 @@ input with one line and exit 2.
 The known head: four anchors on a spherical cap (a face-sized patch, 2 mm grid), each moved rigidly by
 one actuator (a jaw-like rotation about a hinge 60 mm behind, two slides, a brow lever), the skin around
 each blending smoothly into the static surroundings; six expressions are combinations of the actuators.
+A second head drives both mouth corners from one actuator: the aid must couple them.
 """
 
 from __future__ import annotations
@@ -60,12 +61,23 @@ def _slide(direction: np.ndarray, length_mm: float) -> np.ndarray:
 JAW_CENTRE = _on_cap(0.0, -45.0)
 HINGE_MM = np.array([0.0, -10.0, JAW_CENTRE[2] - 60.0])
 BROW_PIVOT_MM = _on_cap(-30.0, 30.0) - np.array([0.0, 0.0, 50.0])
-# name: (anchor centre, motion of one actuator unit (4x4), unit)
+CORNER_LEFT, CORNER_RIGHT = _on_cap(35.0, -15.0), _on_cap(-35.0, -15.0)
+
+
+def _jaw(u: float) -> np.ndarray:
+    return _rotation_about([1.0, 0.0, 0.0], HINGE_MM, np.radians(u))
+
+
+def _brow(u: float) -> np.ndarray:
+    return _rotation_about([-1.0, 0.0, 0.0], BROW_PIVOT_MM, u / 50.0)
+
+
+# name: (anchor centre, its motion (4x4) for a value of its actuator, index of that actuator)
 KNOWN = {
-    "jaw": (JAW_CENTRE, lambda u: _rotation_about([1.0, 0.0, 0.0], HINGE_MM, np.radians(u))),
-    "corner": (_on_cap(35.0, -15.0), lambda u: _slide([0.8, 0.3, -0.5], u)),
-    "brow": (_on_cap(-30.0, 30.0), lambda u: _rotation_about([-1.0, 0.0, 0.0], BROW_PIVOT_MM, u / 50.0)),
-    "cheek": (_on_cap(30.0, 35.0), lambda u: _slide([0.0, 0.86, 0.5], u)),
+    "jaw": (JAW_CENTRE, _jaw, 0),
+    "corner": (CORNER_LEFT, lambda u: _slide([0.8, 0.3, -0.5], u), 1),
+    "brow": (_on_cap(-30.0, 30.0), _brow, 2),
+    "cheek": (_on_cap(30.0, 35.0), lambda u: _slide([0.0, 0.86, 0.5], u), 3),
 }
 # Actuator values (jaw deg, corner mm, brow mm, cheek mm) of the six expressions.
 EXPRESSIONS = {
@@ -76,36 +88,49 @@ EXPRESSIONS = {
     "sneer": (0.0, 5.0, -4.0, 6.0),
     "all": (10.0, 6.0, 5.0, -3.0),
 }
+# One motor, two anchors: a smile actuator pulls both mouth corners (mirrored slides).
+COUPLED = {
+    "jaw": (JAW_CENTRE, _jaw, 0),
+    "corner_left": (CORNER_LEFT, lambda u: _slide([0.8, 0.3, -0.5], u), 1),
+    "corner_right": (CORNER_RIGHT, lambda u: _slide([-0.8, 0.3, -0.5], u), 1),
+    "brow": (_on_cap(-30.0, 30.0), _brow, 2),
+}
+COUPLED_EXPRESSIONS = {"open": (15.0, 0.0, 0.0), "smile": (0.0, 8.0, 0.0), "lift": (0.0, 0.0, 6.0),
+                       "talk": (8.0, -4.0, 0.0), "sneer": (0.0, 5.0, -4.0), "all": (10.0, 6.0, 5.0)}
 
 
-def _known_velocity(name: str) -> np.ndarray:
+def _known_velocity(known: dict, name: str) -> np.ndarray:
     """Unit direction in which the known anchor's centre moves as its actuator starts to move."""
-    centre, motion = KNOWN[name]
+    centre, motion, _ = known[name]
     matrix = motion(1e-3)
     velocity = matrix[:3, :3] @ centre + matrix[:3, 3] - centre
     return velocity / np.linalg.norm(velocity)
 
 
-def _expression(vertices: np.ndarray, values: tuple[float, ...]) -> np.ndarray:
+def _expression(vertices: np.ndarray, known: dict, values: tuple[float, ...]) -> np.ndarray:
     """Each known anchor's region moved rigidly, blended (smoothstep in distance) into the still skin."""
     moved = vertices.copy()
-    for (centre, motion), value in zip(KNOWN.values(), values, strict=True):
+    for centre, motion, actuator in known.values():
         distance = np.linalg.norm(vertices - centre, axis=1)
         s = np.clip((BLEND_RADIUS_MM - distance) / (BLEND_RADIUS_MM - RIGID_RADIUS_MM), 0.0, 1.0)
         weight = s * s * (3.0 - 2.0 * s)
-        matrix = motion(value)
+        matrix = motion(values[actuator])
         moved += weight[:, None] * (vertices @ matrix[:3, :3].T + matrix[:3, 3] - vertices)
     return moved
 
 
-@pytest.fixture(scope="module")
-def known_face(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("known_face")
+def _write_face(folder: Path, known: dict, expressions: dict) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
     vertices, faces = _cap()
     save_surface(folder / "neutral.obj", vertices, faces)
-    for index, (name, values) in enumerate(EXPRESSIONS.items(), start=1):
-        save_surface(folder / f"expr_{index:02d}_{name}.obj", _expression(vertices, values), faces)
+    for index, (name, values) in enumerate(expressions.items(), start=1):
+        save_surface(folder / f"expr_{index:02d}_{name}.obj", _expression(vertices, known, values), faces)
     return folder
+
+
+@pytest.fixture(scope="module")
+def known_face(tmp_path_factory) -> Path:
+    return _write_face(tmp_path_factory.mktemp("known_face"), KNOWN, EXPRESSIONS)
 
 
 @pytest.fixture(scope="module")
@@ -115,32 +140,32 @@ def proposal(known_face, tmp_path_factory) -> tuple[dict, Path]:
     return summary, out
 
 
-def _recovery(summary: dict) -> dict[str, tuple[float, float]]:
+def _nearest_link(summary: dict, point_mm: np.ndarray) -> dict:
+    origins = np.array([link["origin_mm"] for link in summary["links"]])
+    return summary["links"][int(np.argmin(np.linalg.norm(origins - point_mm, axis=1)))]
+
+
+def _recovery(summary: dict, known: dict) -> dict[str, tuple[float, float]]:
     """Per known anchor: (distance mm to the nearest proposed anchor, angle deg between its motion and
-    that anchor's actuator motion)."""
-    links = summary["links"]
-    origins = np.array([link["origin_mm"] for link in links])
+    that anchor's nearest actuator motion)."""
     found = {}
-    for name, (centre, _) in KNOWN.items():
-        distance = np.linalg.norm(origins - centre, axis=1)
-        link = links[int(np.argmin(distance))]
+    for name, (centre, _, _) in known.items():
+        link = _nearest_link(summary, centre)
         angles = []
         for motion in link["motions"]:
             direction = np.asarray(motion["anchor_motion_per_unit_mm"])
-            cosine = abs(direction @ _known_velocity(name)) / np.linalg.norm(direction)
+            cosine = abs(direction @ _known_velocity(known, name)) / np.linalg.norm(direction)
             angles.append(np.degrees(np.arccos(min(cosine, 1.0))))
-        found[name] = (float(distance.min()), float(min(angles)))
+        found[name] = (float(np.linalg.norm(np.array(link["origin_mm"]) - centre)), float(min(angles)))
     return found
 
 
 def test_propose_recovers_the_known_layout(proposal):
     summary, _ = proposal
     assert len(summary["actuators"]) == 4
-    found = _recovery(summary)
+    found = _recovery(summary, KNOWN)
     print({name: (round(d, 2), round(a, 2)) for name, (d, a) in found.items()})
-    links = summary["links"]
-    nearest = {min(range(len(links)), key=lambda i: np.linalg.norm(np.array(links[i]["origin_mm"])
-                                                                   - KNOWN[name][0])) for name in KNOWN}
+    nearest = {_nearest_link(summary, centre)["name"] for centre, _, _ in KNOWN.values()}
     assert len(nearest) == 4, "each known anchor has a proposed anchor of its own"
     for name, (distance_mm, angle_deg) in found.items():
         assert distance_mm < 5.0, (name, distance_mm)
@@ -161,6 +186,21 @@ def test_proposed_actuators_follow_the_known_ones(proposal):
         assert max(correlation) > 0.98, (actuator["name"], correlation)
         matched.add(int(np.argmax(correlation)))
     assert len(matched) == 4
+
+
+def test_one_actuator_driving_two_anchors_is_found_as_one(tmp_path):
+    face = _write_face(tmp_path / "face", COUPLED, COUPLED_EXPRESSIONS)
+    summary = propose_head(face, tmp_path / "out", n_actuators=3)
+    assert len(summary["actuators"]) == 3
+    found = _recovery(summary, COUPLED)
+    print({name: (round(d, 2), round(a, 2)) for name, (d, a) in found.items()})
+    for name, (distance_mm, angle_deg) in found.items():
+        assert distance_mm < 5.0 and angle_deg < 10.0, (name, distance_mm, angle_deg)
+    left, right = (_nearest_link(summary, centre) for centre in (CORNER_LEFT, CORNER_RIGHT))
+    assert left["name"] != right["name"]
+    assert [m["actuator"] for m in left["motions"]] == [m["actuator"] for m in right["motions"]], \
+        "both corners hang on the one smile actuator"
+    assert len(left["motions"]) == 1
 
 
 def test_proposed_head_is_a_bundle_the_reader_accepts(proposal):
