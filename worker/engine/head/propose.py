@@ -2,12 +2,13 @@
 
 From a neutral face and its expressions it proposes where a head should anchor the skin and how each
 anchor must move: candidate pads over the moving skin with their rigid motions per expression
-(`pads.py`), N actuators chosen greedily by the share of the expressions' motion they reach
-(`layout.py`), each driving one anchor along one principal direction over the range the expressions
-span. The result is a bundle whose `head` section is that mechanism (links with their scan-vertex
-pads, actuators with ranges, calibration samples generated from it) and whose targets carry the
-actuation the layout proposes for each expression, plus `proposal.json` (scores, per-expression reach,
-every anchor's motion) and `anchors.png` (the anchors and their motions on the face).
+(`pads.py`); anchors, each moved along its principal directions, chosen greedily by the mean share of
+the expressions' motion they reach and coupled into N actuators (`layout.py`; one actuator may drive
+several anchors), with ranges over what the expressions ask. The result is a bundle whose `head`
+section is that mechanism (links with their scan-vertex pads, actuators with ranges, calibration
+samples generated from it) and whose targets carry the actuation the layout proposes for each
+expression, plus `proposal.json` (scores, per-expression reach, every anchor's motion) and
+`anchors.png` (the anchors and their motions on the face).
 
 Each actuator is a screw joint: value x principal twist, a rotation about a fixed axis (a lever) or a
 straight slide; a link with two actuators moves by the screw of their summed twists. The calibration
