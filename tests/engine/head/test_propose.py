@@ -227,7 +227,9 @@ def test_bad_input_is_one_line_and_exit_2(known_face, tmp_path, capsys):
     assert main(["head", "propose", str(tmp_path / "missing"), "--actuators", "4",
                  "--out", str(tmp_path / "b")]) == 2
     assert main(["head", "propose", str(known_face), "--actuators", "0", "--out", str(tmp_path / "c")]) == 2
-    assert capsys.readouterr().err.count("\n") == 2
+    assert main(["head", "propose", str(known_face), "--pad-radius", "9", "--out", str(tmp_path / "d")]) == 2
+    assert main(["head", "propose", str(known_face), "--out", str(known_face)]) == 2
+    assert capsys.readouterr().err.count("\n") == 4
 
 
 def test_on_the_demo_bundle_it_proposes_a_believable_head(demo_bundle, tmp_path):

@@ -19,15 +19,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          help="bundle folder or .zip, or a folder with neutral.obj and expression OBJs")
     propose.add_argument("--expressions", help="comma-separated expression names (default: all)")
     propose.add_argument("--actuators", type=int, default=13, help="number of actuators (default 13)")
+    propose.add_argument("--pad-radius", type=float, default=None,
+                         help="anchor pad radius in mm (default 4; larger pads drag more skin)")
     propose.add_argument("--out", required=True, help="output folder (a bundle with the proposed head)")
     propose.set_defaults(run=run_propose)
 
 
 def run_propose(args: argparse.Namespace) -> int:
+    from worker.engine.head import tolerances
     from worker.engine.head.propose import propose_head
 
     names = args.expressions.split(",") if args.expressions else None
-    summary = propose_head(args.source, args.out, expressions=names, n_actuators=args.actuators)
+    radius = tolerances.PAD_RADIUS_MM if args.pad_radius is None else args.pad_radius
+    summary = propose_head(args.source, args.out, expressions=names, n_actuators=args.actuators,
+                           pad_radius_mm=radius)
     reach = summary["reach"]
     worst = min(reach["per_expression"].items(), key=lambda item: item[1])
     print(f"head propose: {len(summary['links'])} anchors, {len(summary['actuators'])} actuators from "

@@ -90,6 +90,7 @@ class Proposal:
     reach_uncoupled: np.ndarray
     candidates: int
     requested: int
+    pad_radius_mm: float
 
     @property
     def overall_reach(self) -> float:
@@ -165,18 +166,22 @@ def _still_rim(motion: FaceMotion, taken: np.ndarray, band_mm: float) -> np.ndar
 
 
 def propose_layout(motion: FaceMotion, n_actuators: int, callback: ProgressCallback | None = None,
-                   spacing_mm: float = tol.CANDIDATE_SPACING_MM) -> Proposal:
-    """The layout of n_actuators for a face's motion (see the module docstring)."""
+                   pad_radius_mm: float = tol.PAD_RADIUS_MM) -> Proposal:
+    """The layout of n_actuators for a face's motion with pads of pad_radius_mm (see the module
+    docstring)."""
     if n_actuators < 1:
         raise InputError(f"--actuators: need at least 1, got {n_actuators}")
-    seeds = candidate_seeds(motion, spacing_mm, tol.MOVING_RMS_MM)
+    if not 0.0 < pad_radius_mm < tol.MIN_ANCHOR_SPACING_MM / 2.0:
+        raise InputError(f"--pad-radius: must be in (0, {tol.MIN_ANCHOR_SPACING_MM / 2.0:g}) mm (anchors "
+                         f"keep {tol.MIN_ANCHOR_SPACING_MM:g} mm apart), got {pad_radius_mm:g}")
+    seeds = candidate_seeds(motion, tol.CANDIDATE_SPACING_MM, tol.MOVING_RMS_MM)
     if seeds.size == 0:
         raise InputError(f"the expressions move no vertex by {tol.MOVING_RMS_MM} mm RMS: nothing to drive")
     report(callback, "propose", message=f"{seeds.size} candidate pads")
-    reach_mm = tol.PAD_RADIUS_MM + 3.0 * tol.INFLUENCE_MM
+    reach_mm = pad_radius_mm + 3.0 * tol.INFLUENCE_MM
     distances = geodesic_distances(motion, seeds, reach_mm)
-    pads = candidate_pads(motion, distances, seeds)
-    drives = build_drives(motion, pads, influence_weights(distances, tol.PAD_RADIUS_MM, tol.INFLUENCE_MM))
+    pads = candidate_pads(motion, distances, seeds, pad_radius_mm)
+    drives = build_drives(motion, pads, influence_weights(distances, pad_radius_mm, tol.INFLUENCE_MM))
     report(callback, "propose", message=f"{len(drives.pad_of)} drives; choosing {n_actuators}")
     selection = select_drives(drives, pads, tol.DRIVES_PER_ACTUATOR * n_actuators)
     report(callback, "propose", message=f"{len(selection.drives)} anchor drives; coupling into "
@@ -184,9 +189,9 @@ def propose_layout(motion: FaceMotion, n_actuators: int, callback: ProgressCallb
     grouping = group_drives(drives, selection, n_actuators)
     links, actuators = _mechanism(pads, drives, selection, grouping)
     taken = np.concatenate([link.pad.vertices for link in links])
-    still = _still_rim(motion, taken, band_mm=2.0 * tol.PAD_RADIUS_MM)
+    still = _still_rim(motion, taken, band_mm=tol.STILL_RIM_BAND_MM)
     return Proposal(motion, links, actuators, still, grouping.reach, list(np.cumsum(selection.gains)),
-                    selection.reach, len(pads), n_actuators)
+                    selection.reach, len(pads), n_actuators, pad_radius_mm)
 
 
 def _link_summary(link: ProposedLink, actuators: dict[str, ProposedActuator]) -> dict[str, Any]:
@@ -227,7 +232,8 @@ def proposal_summary(proposal: Proposal) -> dict[str, Any]:
                   "mean_by_drive_count": [round(float(v), 5) for v in proposal.reach_by_drive]},
         "expression_rms_mm": per_expression(np.sqrt(energy / area.sum()), 4),
         "still_rim_vertices": int(proposal.still_rim.size),
-        "settings": {"pad_radius_mm": tol.PAD_RADIUS_MM, "candidate_spacing_mm": tol.CANDIDATE_SPACING_MM,
+        "settings": {"pad_radius_mm": proposal.pad_radius_mm,
+                     "candidate_spacing_mm": tol.CANDIDATE_SPACING_MM,
                      "min_anchor_spacing_mm": tol.MIN_ANCHOR_SPACING_MM, "influence_mm": tol.INFLUENCE_MM,
                      "moving_rms_mm": tol.MOVING_RMS_MM, "range_margin": tol.RANGE_MARGIN,
                      "drives_per_actuator": tol.DRIVES_PER_ACTUATOR},
@@ -235,7 +241,8 @@ def proposal_summary(proposal: Proposal) -> dict[str, Any]:
 
 
 def propose_head(source: str | Path, out_dir: str | Path, expressions: list[str] | None = None,
-                 n_actuators: int = 13, callback: ProgressCallback | None = None) -> dict[str, Any]:
+                 n_actuators: int = 13, callback: ProgressCallback | None = None,
+                 pad_radius_mm: float = tol.PAD_RADIUS_MM) -> dict[str, Any]:
     """The `facecloning head propose` entry point: read the face (a bundle, or a folder with neutral.obj
     and expression OBJs), propose n_actuators, write the bundle, proposal.json and anchors.png under
     out_dir; return the summary. Raises InputError on bad input."""
@@ -243,7 +250,7 @@ def propose_head(source: str | Path, out_dir: str | Path, expressions: list[str]
     with read_face_motion(source, expressions) as (motion, origin):
         if out.resolve() == origin.root.resolve():
             raise InputError(f"--out: {out} is the input itself; write the proposal elsewhere")
-        proposal = propose_layout(motion, n_actuators, callback=callback)
+        proposal = propose_layout(motion, n_actuators, callback=callback, pad_radius_mm=pad_radius_mm)
         summary = proposal_summary(proposal)
         out.mkdir(parents=True, exist_ok=True)
         write_proposed_bundle(out, proposal, origin)

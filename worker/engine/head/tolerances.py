@@ -37,7 +37,9 @@ DRIVES_PER_ACTUATOR = 2
 MIN_DRIVE_GAIN = 0.005
 # Principal directions offered per pad (its motion across the expressions is at most this many-fold).
 DIRECTIONS_PER_PAD = 2
-# Rim vertices that move less than this in every expression are glued (the static rim link). Not less:
+# The still rim is the band this wide along the outer boundary (the demo head's rim band is 6 mm) ...
+STILL_RIM_BAND_MM = 8.0
+# ... of rim vertices that move less than this in every expression are glued (the static rim link). Not less:
 # ICT's brow shapes drag the whole forehead rim by 1-2 mm, and a head must hold its skin somewhere.
 STILL_MM = 2.0
 # Actuator ranges: the expressions' extent plus this share on each side.
