@@ -219,6 +219,13 @@ def test_proposed_head_is_a_bundle_the_reader_accepts(proposal):
     assert (out / "anchors.png").stat().st_size > 10_000
 
 
+def test_a_proposed_bundle_is_input_too_even_with_the_output_inside_it(proposal):
+    summary, out = proposal
+    again = propose_head(out, out / "again", n_actuators=4)
+    assert again["reach"]["per_expression"] == summary["reach"]["per_expression"]
+    assert load_bundle(out / "again").targets and not (out / "again" / "again").exists()
+
+
 def test_bad_input_is_one_line_and_exit_2(known_face, tmp_path, capsys):
     assert main(["head", "propose", str(known_face), "--expressions", "open,nope", "--actuators", "4",
                  "--out", str(tmp_path / "a")]) == 2

@@ -125,6 +125,8 @@ def select_drives(drives: Drives, pads: list[Pad], count: int,
             break
         chosen.append(best)
         gains.append(float(gain[best]) / total)
+    if not chosen:
+        raise InputError(f"no anchor reaches {min_gain:.1%} of the expressions' motion: nothing to drive")
     values, residual = _fit(drives, chosen)
     reach = 1.0 - residual / np.maximum(drives.expression_mm2, 1e-300)
     return Selection(chosen, values, reach, gains)

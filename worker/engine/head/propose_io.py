@@ -135,8 +135,13 @@ def _project_for_face(out: Path, proposal: Any, source: FaceSource) -> dict[str,
 
 def _project_for_bundle(out: Path, proposal: Any, source: FaceSource) -> dict[str, Any]:
     old_calibration = source.data["head"].get("calibration")
-    shutil.copytree(source.root, out, dirs_exist_ok=True,
-                    ignore=lambda folder, names: [n for n in names if n in (PROJECT_FILE, old_calibration)])
+
+    def skipped(folder: str, names: list[str]) -> list[str]:
+        # The old project and calibration, and `out` itself when it lies inside the bundle.
+        return [n for n in names if n in (PROJECT_FILE, old_calibration)
+                or (Path(folder) / n).resolve() == out.resolve()]
+
+    shutil.copytree(source.root, out, dirs_exist_ok=True, ignore=skipped)
     data = copy.deepcopy(source.data)
     data["head"] = head_section(proposal)
     order = list(source.expression_paths)
