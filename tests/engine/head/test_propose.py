@@ -217,6 +217,8 @@ def test_proposed_head_is_a_bundle_the_reader_accepts(proposal):
     data = json.loads((out / "proposal.json").read_text())
     assert set(data["reach"]["per_expression"]) == set(EXPRESSIONS)
     assert (out / "anchors.png").stat().st_size > 10_000
+    with (out / "candidates.csv").open() as handle:
+        assert sum(1 for _ in handle) == summary["candidates"] + 1
 
 
 def test_a_proposed_bundle_is_input_too_even_with_the_output_inside_it(proposal):

@@ -2,8 +2,9 @@
 head layout (anchors, their actuators and ranges) that reaches the face's expressions.
 
 Writes DIR as a bundle with the proposed head (project.json, calibration.csv, the face files), plus
-proposal.json (reach per expression, every anchor's motion) and anchors.png. Exit 2 with one line on bad
-input (unknown expression, mismatched vertex counts, no face found, fewer than one actuator).
+proposal.json (reach per expression, every anchor's motion), anchors.png and candidates.csv. Exit 2
+with one line on bad input (unknown expression, mismatched vertex counts, no face found, fewer than one
+actuator, a pad radius out of range, --out equal to the input).
 """
 
 from __future__ import annotations

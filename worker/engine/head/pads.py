@@ -56,13 +56,16 @@ class FaceMotion:
 
 @dataclass
 class Pad:
-    """One candidate pad. vertices: (p,) scan vertex ids; centroid_mm: (3,) area-weighted centroid (the
-    twists' origin); twists: (K, 6) per expression (tx, ty, tz mm, rx, ry, rz rad); rigid_share: share
-    of the pad's motion its rigid fits explain; directions: (d, 6) principal twists, each scaled so that
-    one unit moves the pad by 1 mm RMS; direction_shares: (d,) share of the pad's rigid motion along each."""
+    """One candidate pad. vertices: (p,) scan vertex ids; area_mm2: their area; centroid_mm: (3,)
+    area-weighted centroid (the twists' origin); twists: (K, 6) per expression (v mm, ω rad, see
+    `weighted_kabsch`); motion_mm2: area-weighted squared displacement over the pad and the
+    expressions; rigid_share: share of it the rigid fits explain; directions: (d, 6) principal twists,
+    each scaled so that one unit moves the pad by 1 mm RMS; direction_shares: (d,) share of the pad's
+    rigid motion along each."""
 
     seed: int
     vertices: np.ndarray
+    area_mm2: float
     centroid_mm: np.ndarray
     twists: np.ndarray
     motion_mm2: float
@@ -160,7 +163,8 @@ def candidate_pads(motion: FaceMotion, distances_mm: np.ndarray, seeds: np.ndarr
         jacobian = twist_jacobian(points, centroid)
         principal, shares = principal_directions(twists, jacobian, weights, min(directions, len(twists)))
         rigid_share = 1.0 - float(residual.sum()) / max(motion_mm2, 1e-300)
-        pads.append(Pad(int(seed), vertices, centroid, twists, motion_mm2, rigid_share, principal, shares))
+        pads.append(Pad(int(seed), vertices, float(weights.sum()), centroid, twists, motion_mm2, rigid_share,
+                        principal, shares))
     return pads
 
 

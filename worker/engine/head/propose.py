@@ -7,8 +7,8 @@ the expressions' motion they reach and coupled into N actuators (`layout.py`; on
 several anchors), with ranges over what the expressions ask. The result is a bundle whose `head`
 section is that mechanism (links with their scan-vertex pads, actuators with ranges, calibration
 samples generated from it) and whose targets carry the actuation the layout proposes for each
-expression, plus `proposal.json` (scores, per-expression reach, every anchor's motion) and
-`anchors.png` (the anchors and their motions on the face).
+expression, plus `proposal.json` (scores, per-expression reach, every anchor's motion), `anchors.png`
+(the anchors and their motions on the face) and `candidates.csv` (every candidate pad's score).
 
 Each actuator is a screw joint: value x principal twist, a rotation about a fixed axis (a lever) or a
 straight slide; a link with two actuators moves by the screw of their summed twists. The calibration
@@ -34,7 +34,7 @@ from .actuators import Actuator
 from .layout import Drives, Grouping, Selection, build_drives, group_drives, influence_weights, select_drives
 from .mapping import twist_to_pose
 from .pads import FaceMotion, Pad, candidate_pads, candidate_seeds, geodesic_distances
-from .propose_io import read_face_motion, render_anchors, write_proposed_bundle
+from .propose_io import read_face_motion, render_anchors, write_candidates, write_proposed_bundle
 
 
 @dataclass
@@ -79,7 +79,8 @@ class ProposedLink:
 class Proposal:
     """A proposed layout: links (in the order they were chosen), actuators, the still rim vertices, the
     reach (K,) per expression, the mean reach after each added drive (before coupling) and with every
-    drive on its own actuator; fewer actuators than requested when more would add too little."""
+    drive on its own actuator, every candidate pad; fewer actuators than requested when more would add
+    too little."""
 
     motion: FaceMotion
     links: list[ProposedLink]
@@ -88,7 +89,7 @@ class Proposal:
     reach: np.ndarray
     reach_by_drive: list[float]
     reach_uncoupled: np.ndarray
-    candidates: int
+    candidates: list[Pad]
     requested: int
     pad_radius_mm: float
 
@@ -191,7 +192,7 @@ def propose_layout(motion: FaceMotion, n_actuators: int, callback: ProgressCallb
     taken = np.concatenate([link.pad.vertices for link in links])
     still = _still_rim(motion, taken, band_mm=tol.STILL_RIM_BAND_MM)
     return Proposal(motion, links, actuators, still, grouping.reach, list(np.cumsum(selection.gains)),
-                    selection.reach, len(pads), n_actuators, pad_radius_mm)
+                    selection.reach, pads, n_actuators, pad_radius_mm)
 
 
 def _link_summary(link: ProposedLink, actuators: dict[str, ProposedActuator]) -> dict[str, Any]:
@@ -225,7 +226,7 @@ def proposal_summary(proposal: Proposal) -> dict[str, Any]:
         "actuators": [{"name": a.name, "unit": "mm", "min": a.min, "max": a.max, "links": a.links,
                        "expression_values": per_expression(a.values, 4)} for a in proposal.actuators],
         "links": [_link_summary(link, by_name) for link in proposal.links],
-        "candidates": proposal.candidates, "actuators_requested": proposal.requested,
+        "candidates": len(proposal.candidates), "actuators_requested": proposal.requested,
         "reach": {"overall": round(proposal.overall_reach, 5), "mean": round(float(proposal.reach.mean()), 5),
                   "per_expression": per_expression(proposal.reach),
                   "uncoupled_per_expression": per_expression(proposal.reach_uncoupled),
@@ -255,7 +256,8 @@ def propose_head(source: str | Path, out_dir: str | Path, expressions: list[str]
         out.mkdir(parents=True, exist_ok=True)
         write_proposed_bundle(out, proposal, origin)
     render_anchors(out / "anchors.png", proposal)
-    summary["files"] = {"bundle": "project.json", "picture": "anchors.png"}
+    write_candidates(out / "candidates.csv", proposal.candidates, motion.names)
+    summary["files"] = {"bundle": "project.json", "picture": "anchors.png", "candidates": "candidates.csv"}
     (out / "proposal.json").write_text(json.dumps(summary, indent=1))
     report(callback, "propose", message=f"reach {summary['reach']['overall']:.3f}")
     return summary

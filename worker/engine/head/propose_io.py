@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import csv
 import json
 import re
 import shutil
@@ -28,7 +29,7 @@ from worker.engine.evaluate.render import Panel, draw_panel, view_basis
 from worker.engine.geometry import load_surface
 
 from .mapping import twist_to_pose
-from .pads import FaceMotion
+from .pads import FaceMotion, Pad
 
 PLACEHOLDER_SKIN_MM = 10.0
 PLACEHOLDER_MATERIAL = {"youngs_modulus_pa": 78000.0, "poisson_ratio": 0.47, "density_kg_m3": 1070.0}
@@ -163,6 +164,21 @@ def write_proposed_bundle(out: Path, proposal: Any, source: FaceSource) -> None:
     write_calibration(out / "calibration.csv", [a.as_actuator() for a in proposal.actuators],
                       [link.name for link in proposal.links], actuations, poses)
     (out / PROJECT_FILE).write_text(json.dumps(project, indent=1))
+
+
+def write_candidates(path: Path, pads: list[Pad], names: list[str]) -> None:
+    """candidates.csv, one row per candidate pad: seed vertex, centroid mm, pad size, RMS motion mm over
+    the pad and the expressions, the share of it the pad's rigid fits explain, the shares of its rigid
+    motion along its first two principal directions."""
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["seed_vertex", "x_mm", "y_mm", "z_mm", "pad_vertices", "motion_rms_mm",
+                         "rigid_share", "direction_1_share", "direction_2_share"])
+        for pad in pads:
+            shares = list(pad.direction_shares) + [0.0] * (2 - len(pad.direction_shares))
+            writer.writerow([pad.seed, *np.round(pad.centroid_mm, 3), pad.vertices.size,
+                             round(float(np.sqrt(pad.motion_mm2 / pad.area_mm2 / len(names))), 4),
+                             round(pad.rigid_share, 5), *np.round(shares[:2], 5)])
 
 
 VIEWS = {"front": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)), "side (from +x)": ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))}
