@@ -3,6 +3,11 @@
 A check reads the staged (not yet committed) file and returns its `meta` for the database, or raises
 `Rejected` with the HTTP status, error code and a one-line reason; the route then discards the staged
 bytes, so a refused upload leaves nothing behind.
+
+A check reads no more than its `Limits` allow: a zip is judged from its central directory (member
+count, total uncompressed size, ratio) before any member is decompressed, and members are then read
+in chunks that stop at their declared size; CSVs are read row by row; an OBJ is parsed from its own
+bytes, never following `mtllib` to other files.
 """
 
 from __future__ import annotations
@@ -13,15 +18,50 @@ import json
 import math
 import re
 import zipfile
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from backend import names
+from backend.core.config import Settings
+
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")
 BINARY = "application/octet-stream"
 CSV_TYPES = {"text/csv", "text/plain", BINARY}
 ZIP_TYPES = {"application/zip", "application/x-zip-compressed", BINARY}
+
+
+# Below this many uncompressed bytes an archive's ratio is not judged: a few small, repetitive
+# members (JSON, CSV) deflate far better than 100x and cannot hurt anyone.
+RATIO_FLOOR_BYTES = 1 << 20
+CHUNK_BYTES = 1 << 20
+
+
+@dataclass(frozen=True)
+class Limits:
+    """How much an upload check may read (the `max_*` fields of `Settings`)."""
+
+    zip_members: int
+    unzipped_bytes: int
+    zip_ratio: float
+    json_bytes: int
+    csv_rows: int
+    csv_cell_chars: int
+    load_steps: int
+
+    @classmethod
+    def of(cls, settings: Settings) -> Limits:
+        return cls(
+            zip_members=settings.max_zip_members,
+            unzipped_bytes=settings.max_unzipped_bytes,
+            zip_ratio=settings.max_zip_ratio,
+            json_bytes=settings.max_json_bytes,
+            csv_rows=settings.max_csv_rows,
+            csv_cell_chars=settings.max_csv_cell_chars,
+            load_steps=settings.max_load_steps,
+        )
 
 
 class Rejected(Exception):
@@ -34,7 +74,7 @@ class Rejected(Exception):
 class UploadKind:
     suffixes: tuple[str, ...]
     content_types: frozenset[str]
-    check: Callable[[Path, str], dict[str, Any]]
+    check: Callable[[Path, str, Limits], dict[str, Any]]
 
 
 def check_name(name: str) -> str:
@@ -53,14 +93,23 @@ def media_type(content_type: str | None) -> str:
     return (content_type or "").split(";")[0].strip().lower()
 
 
-def _check_mesh(path: Path, name: str) -> dict[str, Any]:
+def _check_mesh(path: Path, name: str, _limits: Limits) -> dict[str, Any]:
     import numpy as np
     import trimesh
 
     suffix = Path(name).suffix.lower().lstrip(".")
     try:
         # process=False and maintain_order=True: vertex order is the correspondence between scans.
-        mesh = trimesh.load(str(path), file_type=suffix, process=False, maintain_order=True, force="mesh")
+        # From bytes with no name, so that trimesh has no folder to resolve an OBJ's `mtllib` (or a
+        # texture) against: an upload must not make the API open other files on the server.
+        mesh = trimesh.load(
+            io.BytesIO(path.read_bytes()),
+            file_type=suffix,
+            resolver=None,
+            process=False,
+            maintain_order=True,
+            force="mesh",
+        )
     except Exception as error:
         raise Rejected(
             422,
@@ -87,18 +136,72 @@ def _check_mesh(path: Path, name: str) -> dict[str, Any]:
     }
 
 
-def _safe_members(archive: zipfile.ZipFile, name: str) -> list[str]:
-    members = archive.namelist()
-    for member in members:
+def _safe_members(archive: zipfile.ZipFile, name: str, limits: Limits) -> list[str]:
+    """The members' names, once the central directory says the archive is within `limits` and every
+    member decompresses (within its declared size) and passes its CRC."""
+    infos = archive.infolist()
+    if len(infos) > limits.zip_members:
+        raise Rejected(
+            422,
+            "invalid_bundle",
+            f"{name!r} has {len(infos)} members; at most {limits.zip_members} are allowed",
+        )
+    for info in infos:
+        member = info.filename
         parts = PurePosixPath(member).parts
         if member.startswith(("/", "\\")) or ".." in parts or "\\" in member or ":" in member:
             raise Rejected(
                 422, "invalid_bundle", f"{name!r}: member {member!r} would land outside the bundle"
             )
-    bad = archive.testzip()
-    if bad is not None:
-        raise Rejected(422, "invalid_bundle", f"{name!r}: member {bad!r} is corrupt")
-    return members
+    total = sum(info.file_size for info in infos)
+    if total > limits.unzipped_bytes:
+        raise Rejected(
+            422,
+            "invalid_bundle",
+            f"{name!r} would be {total} bytes uncompressed; the limit is {limits.unzipped_bytes} bytes",
+        )
+    packed = max(1, sum(info.compress_size for info in infos))
+    if total > RATIO_FLOOR_BYTES and total / packed > limits.zip_ratio:
+        raise Rejected(
+            422,
+            "invalid_bundle",
+            f"{name!r} has a compression ratio of {total / packed:.0f}; "
+            f"at most {limits.zip_ratio:g} is allowed",
+        )
+    for info in infos:
+        if not info.is_dir():
+            _read_member(archive, info, name, keep=False)
+    return [info.filename for info in infos]
+
+
+def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, keep: bool = True) -> bytes:
+    """A member's bytes (or b"" when not `keep`), read in chunks and refused past its declared size:
+    the central directory was judged, so a member that would decompress further is corrupt."""
+    chunks, read = [], 0
+    try:
+        with archive.open(info) as handle:
+            while chunk := handle.read(CHUNK_BYTES):
+                read += len(chunk)
+                if read > info.file_size:
+                    raise zipfile.BadZipFile("larger than its header says")
+                if keep:
+                    chunks.append(chunk)
+    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError) as error:
+        raise Rejected(
+            422, "invalid_bundle", f"{name!r}: member {info.filename!r} is corrupt or unsupported ({error})"
+        ) from error
+    return b"".join(chunks)
+
+
+def _read_json_member(archive: zipfile.ZipFile, member: str, name: str, limits: Limits) -> bytes:
+    info = archive.getinfo(member)
+    if info.file_size > limits.json_bytes:
+        raise Rejected(
+            422,
+            "invalid_bundle",
+            f"{name!r}: {member} is {info.file_size} bytes; JSON members may be at most {limits.json_bytes}",
+        )
+    return _read_member(archive, info, name)
 
 
 def _open_zip(path: Path, name: str) -> zipfile.ZipFile:
@@ -108,16 +211,16 @@ def _open_zip(path: Path, name: str) -> zipfile.ZipFile:
         raise Rejected(422, "invalid_bundle", f"{name!r} is not a zip archive") from error
 
 
-def _check_bundle(path: Path, name: str) -> dict[str, Any]:
+def _check_bundle(path: Path, name: str, limits: Limits) -> dict[str, Any]:
     with _open_zip(path, name) as archive:
-        members = _safe_members(archive, name)
+        members = _safe_members(archive, name, limits)
         roots = [
             m for m in members if PurePosixPath(m).name == "project.json" and len(PurePosixPath(m).parts) <= 2
         ]
         if not roots:
             raise Rejected(422, "invalid_bundle", f"{name!r} has no project.json")
         try:
-            project = json.loads(archive.read(roots[0]))
+            project = json.loads(_read_json_member(archive, roots[0], name, limits))
         except ValueError as error:
             raise Rejected(422, "invalid_bundle", f"{name!r}: project.json is not JSON ({error})") from error
     if not isinstance(project, dict):
@@ -148,52 +251,105 @@ def _problem_json(data: bytes, label: str) -> dict[str, Any]:
     return problem
 
 
-def _check_problem(path: Path, name: str) -> dict[str, Any]:
-    if name.lower().endswith(".json"):
-        _problem_json(path.read_bytes(), repr(name))
-        return {"problems": [name]}
+def _mesh_member(mesh: Any) -> str | None:
+    """The archive member a top-level problem's `mesh` names, or None when it could leave the
+    archive: absolute, with a `..` part, a backslash or a drive. `./` parts are allowed and dropped."""
+    if not isinstance(mesh, str) or "\\" in mesh or ":" in mesh or mesh.startswith("/"):
+        return None
+    parts = [part for part in mesh.split("/") if part != "."]
+    if not parts or any(part in ("", "..") for part in parts):
+        return None
+    return "/".join(parts)
+
+
+def _check_problem(path: Path, name: str, limits: Limits) -> dict[str, Any]:
     with _open_zip(path, name) as archive:
-        members = set(_safe_members(archive, name))
+        members = set(_safe_members(archive, name, limits))
         problems = sorted(m for m in members if m.endswith(".json") and "/" not in m)
         if not problems:
             raise Rejected(422, "invalid_input", f"{name!r} holds no PROBLEM .json at its top level")
         for member in problems:
-            problem = _problem_json(archive.read(member), f"{name!r}:{member}")
-            mesh = str(PurePosixPath(member).parent / str(problem["mesh"]))
-            if PurePosixPath(mesh).as_posix().lstrip("./") not in {m.lstrip("./") for m in members}:
+            # the problem's stem names its step, hence the step's folders on the workers
+            if not names.is_key(PurePosixPath(member).stem):
                 raise Rejected(
                     422,
                     "invalid_input",
-                    f"{name!r}:{member} names mesh {problem['mesh']!r}, which is not in the archive",
+                    f"{name!r}: problem {member!r} names a pose, so its stem must be {names.KEY_RULE}",
+                )
+            label = f"{name!r}:{member}"
+            problem = _problem_json(_read_json_member(archive, member, name, limits), label)
+            mesh = _mesh_member(problem["mesh"])
+            if mesh is None:
+                raise Rejected(
+                    422,
+                    "invalid_input",
+                    f"{label}: mesh {problem['mesh']!r} must be a path inside the archive, relative to the "
+                    "problem file, with no '..' part",
+                )
+            if mesh not in members:
+                raise Rejected(
+                    422,
+                    "invalid_input",
+                    f"{label} names mesh {problem['mesh']!r}, which is not in the archive",
+                )
+            steps = problem.get("load_steps")
+            if isinstance(steps, int) and steps > limits.load_steps:
+                raise Rejected(
+                    422,
+                    "invalid_input",
+                    f"{label}: load_steps is {steps}; at most {limits.load_steps} allowed",
                 )
     return {"problems": problems}
 
 
-def _check_csv(path: Path, name: str) -> dict[str, Any]:
+def _check_csv(path: Path, name: str, limits: Limits) -> dict[str, Any]:
+    header: list[str] | None = None
+    rows = numeric = 0
     try:
-        text = path.read_bytes().decode("utf-8-sig")
+        with path.open(encoding="utf-8-sig", newline="") as handle:
+            reader = csv.reader(handle)
+            for row in reader:
+                if not any(cell.strip() for cell in row):
+                    continue
+                if any(len(cell) > limits.csv_cell_chars for cell in row):
+                    raise Rejected(
+                        422,
+                        "invalid_csv",
+                        f"{name!r} line {reader.line_num}: a field of more than {limits.csv_cell_chars} "
+                        "characters",
+                    )
+                if header is None:
+                    header = row
+                    continue
+                rows += 1
+                if rows > limits.csv_rows:
+                    raise Rejected(422, "invalid_csv", f"{name!r} has more than {limits.csv_rows} data rows")
+                if len(row) != len(header):
+                    raise Rejected(
+                        422,
+                        "invalid_csv",
+                        f"{name!r} line {reader.line_num}: {len(row)} fields, header has {len(header)}",
+                    )
+                for cell in row:
+                    try:
+                        numeric += math.isfinite(float(cell))
+                    except ValueError:
+                        pass
     except UnicodeDecodeError as error:
         raise Rejected(422, "invalid_csv", f"{name!r} is not UTF-8 text") from error
-    rows = list(csv.reader(io.StringIO(text)))
-    rows = [row for row in rows if any(cell.strip() for cell in row)]
-    if len(rows) < 2:
+    except csv.Error as error:
+        # the csv module's own field limit (131,072 characters) is the only way here on valid UTF-8
+        raise Rejected(
+            422,
+            "invalid_csv",
+            f"{name!r} is not a readable CSV ({error}); fields may hold at most "
+            f"{limits.csv_cell_chars} characters",
+        ) from error
+    if header is None or rows == 0:
         raise Rejected(422, "invalid_csv", f"{name!r} needs a header and at least one data row")
-    header, width = rows[0], len(rows[0])
-    for number, row in enumerate(rows[1:], start=2):
-        if len(row) != width:
-            raise Rejected(
-                422, "invalid_csv", f"{name!r} line {number}: {len(row)} fields, header has {width}"
-            )
-    numeric = 0
-    for row in rows[1:]:
-        for cell in row:
-            try:
-                numeric += math.isfinite(float(cell))
-            except ValueError:
-                pass
     if numeric == 0:
         raise Rejected(422, "invalid_csv", f"{name!r} has no numeric values")
-    return {"columns": [cell.strip() for cell in header], "rows": len(rows) - 1}
+    return {"columns": [cell.strip() for cell in header], "rows": rows}
 
 
 MESH_TYPES = frozenset(
@@ -213,7 +369,8 @@ MESH_TYPES = frozenset(
 KINDS: dict[str, UploadKind] = {
     "scan": UploadKind((".obj", ".ply", ".stl"), MESH_TYPES, _check_mesh),
     "bundle": UploadKind((".zip",), frozenset(ZIP_TYPES), _check_bundle),
-    "problem": UploadKind((".zip", ".json"), frozenset(ZIP_TYPES | {"application/json"}), _check_problem),
+    # zips only: a lone PROBLEM.json names a mesh that is not there
+    "problem": UploadKind((".zip",), frozenset(ZIP_TYPES), _check_problem),
     "calibration": UploadKind((".csv",), frozenset(CSV_TYPES), _check_csv),
     "material": UploadKind((".csv",), frozenset(CSV_TYPES), _check_csv),
 }

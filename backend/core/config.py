@@ -33,6 +33,33 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = 8000
     max_upload_mb: float = 200.0
+    # What an upload may make the API read. A zip is refused from its central directory, before any
+    # member is decompressed, when it declares more than `max_zip_members` members, more than
+    # `max_unzipped_mb` in all, or a ratio above `max_zip_ratio` (a real bundle's OBJ and VTU text
+    # deflates 3-10×; 1 MB of zeros deflates 1000×); members are then read in chunks that stop at
+    # their declared size, since headers can lie. A JSON member is parsed only under `max_json_mb`.
+    max_zip_members: int = 1000
+    max_unzipped_mb: float = 512.0
+    max_zip_ratio: float = 100.0
+    max_json_mb: float = 64.0
+    # CSVs are read row by row: at most this many rows, each cell at most this many characters.
+    max_csv_rows: int = 200_000
+    max_csv_cell_chars: int = 1000
+    # Work one job may ask for: steps (poses) per job, and load steps per simulation problem.
+    max_job_steps: int = 256
+    max_load_steps: int = 10_000
+    # A step is tried at most this many times: one whose worker died (killed, out of memory, past its
+    # hard time limit) is requeued until then, and then fails its job with that reason, so one poison
+    # step cannot take out every worker in turn.
+    max_step_attempts: int = 3
+    # Celery's time limits per job kind, in seconds (the soft limit fails the step with a clear
+    # reason; the hard one, `time_limit_grace_s` later, kills a step stuck in native code).
+    # Kinds not named get `default_time_limit_s`.
+    time_limits_s: dict[str, float] = Field(
+        default_factory=lambda: {"simulate": 3600.0, "simulate-pose": 3600.0, "errors": 600.0}
+    )
+    default_time_limit_s: float = 6 * 3600.0
+    time_limit_grace_s: float = 60.0
     cors_origins: str = "http://localhost:5173,http://127.0.0.1:5173"
     auto_migrate: bool = True
     # A running subtask refreshes its heartbeat this often; one silent for `stale_after_s` is taken
@@ -88,6 +115,18 @@ class Settings(BaseSettings):
     @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def max_unzipped_bytes(self) -> int:
+        return int(self.max_unzipped_mb * 1024 * 1024)
+
+    @property
+    def max_json_bytes(self) -> int:
+        return int(self.max_json_mb * 1024 * 1024)
+
+    def time_limit_s(self, kind: str) -> float:
+        """The soft time limit of a step of job kind `kind`."""
+        return float(self.time_limits_s.get(kind, self.default_time_limit_s))
 
     @property
     def cors_origin_list(self) -> list[str]:

@@ -45,3 +45,8 @@ def bar_poses_zip(
             }
             archive.writestr(f"pose_{i}.json", json.dumps(problem))
     return buffer.getvalue()
+
+
+# A pose no test waits for: measured 77 of its load steps in 20 s on the 2-core machine, so about
+# 40 minutes in all. The tests that kill, time out or cancel it rely on its never finishing first.
+ENDLESS_POSE = {"divisions": (40, 10, 10), "load_steps": 10_000}

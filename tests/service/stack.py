@@ -109,6 +109,7 @@ class Stack:
             "REDIS_URL": redis.url,
             "FACECLONING_DATA_DIR": str(data_dir),
             "FACECLONING_MAX_UPLOAD_MB": "4",
+            "FACECLONING_MAX_UNZIPPED_MB": "16",
             "FACECLONING_HEARTBEAT_S": "0.5",
             "FACECLONING_STALE_AFTER_S": "3",
             "FACECLONING_RECOVERY_INTERVAL_S": "1",

@@ -1,7 +1,7 @@
 """`simulate_problem`: the `facecloning simulate PROBLEM.json --out DIR` contract as a function.
 
-PROBLEM.json names a tetrahedral mesh (relative to the JSON file), a neo-Hookean material, optional
-gravity and a list of Dirichlet constraints; we solve the static equilibrium and write
+PROBLEM.json names a tetrahedral mesh (relative to the JSON file, inside its folder), a neo-Hookean
+material, optional gravity and a list of Dirichlet constraints; we solve the static equilibrium and write
 `DIR/result.vtu` (rest mesh with point data `displacement_mm` and cell data `J`) and
 `DIR/summary.json`. Every way the file can be wrong raises `InputError` with one line naming the
 problem (unknown key, missing file, no tetrahedra, node out of range, node in two constraints, NaN,
@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 import numpy as np
@@ -41,7 +41,7 @@ def _number(value: Any, what: str) -> float:
 
 def _load_problem(problem_path: Path) -> dict[str, Any]:
     if not problem_path.is_file():
-        raise InputError(f"problem file not found: {problem_path}")
+        raise InputError(f"problem file not found: {problem_path.name}")
     try:
         problem = json.loads(problem_path.read_text(), parse_constant=_reject_constant)
     except json.JSONDecodeError as error:
@@ -59,6 +59,26 @@ def _load_problem(problem_path: Path) -> dict[str, Any]:
         if key not in problem:
             raise InputError(f"{problem_path.name} lacks the required key {key!r}")
     return problem
+
+
+def _mesh_path(problem_path: Path, mesh: Any) -> Path:
+    """The mesh file a problem names: relative to the problem's folder and inside it (no absolute
+    path, no `..` part, no link out), so that a problem read by a service opens no other file.
+    Errors name the mesh as the problem wrote it, never where the folder is."""
+    if not isinstance(mesh, str) or not mesh:
+        raise InputError("mesh must be a file name (relative to the problem file)")
+    relative = PurePath(mesh.replace("\\", "/"))
+    if relative.is_absolute() or relative.drive or mesh.startswith(("/", "\\")):
+        raise InputError("mesh must be a path relative to the problem file, not an absolute path")
+    if ".." in relative.parts:
+        raise InputError(f"mesh {mesh!r} must be a path inside the problem's folder, with no '..' part")
+    folder = problem_path.parent.resolve()
+    path = problem_path.parent / relative
+    if not path.resolve().is_relative_to(folder):
+        raise InputError(f"mesh {mesh!r} leads out of the problem's folder")
+    if not path.is_file():
+        raise InputError(f"mesh file not found: {mesh!r} (relative to {problem_path.name})")
+    return path
 
 
 def _material(spec: Any):
@@ -114,8 +134,7 @@ def simulate_problem(
     started = time.perf_counter()
     problem_path = Path(problem_json_path)
     problem = _load_problem(problem_path)
-    if not isinstance(problem["mesh"], str) or not problem["mesh"]:
-        raise InputError("mesh must be a file name (relative to the problem file)")
+    mesh_path = _mesh_path(problem_path, problem["mesh"])
     material = _material(problem["material"])
     has_density, has_gravity = "density_kg_m3" in problem, "gravity_m_s2" in problem
     if has_density != has_gravity:
@@ -130,7 +149,7 @@ def simulate_problem(
     if isinstance(load_steps, bool) or not isinstance(load_steps, int) or load_steps < 1:
         raise InputError(f"load_steps must be a positive integer, got {load_steps!r}")
     constraints = _constraints(problem["constraints"])
-    mesh = read_tet_mesh(problem_path.parent / problem["mesh"])
+    mesh = read_tet_mesh(mesh_path)
     body = ElasticBody(mesh, material, density_kg_m3=density, gravity_m_s2=gravity)
 
     result = solve_static(body, constraints, load_steps=load_steps, callback=callback)

@@ -25,11 +25,13 @@ from pathlib import Path
 from typing import Any
 
 from celery import group
+from celery.exceptions import SoftTimeLimitExceeded
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
-from backend.core.config import get_settings
+from backend import names
+from backend.core.config import Settings, get_settings
 from backend.crud import ensure_blob
 from backend.db import session_scope
 from backend.models import Artifact, File, Job, JobEvent, JobStep
@@ -73,21 +75,49 @@ def enqueue_steps(step_ids: list[int]) -> None:
     """Send one message per step (after the rows describing them are committed), as one group."""
     if not step_ids:
         return
+    settings = get_settings()
     task_ids = {step_id: uuid.uuid4().hex for step_id in step_ids}
     with session_scope() as session:
+        kinds = dict(
+            session.execute(
+                select(JobStep.id, Job.kind)
+                .join(Job, Job.id == JobStep.job_id)
+                .where(JobStep.id.in_(step_ids))
+            ).all()
+        )
         for step_id, task_id in task_ids.items():
             session.execute(
                 update(JobStep).where(JobStep.id == step_id).values(task_id=task_id, enqueued_at=now())
             )
     try:
         group(
-            app.signature(RUN_STEP, args=[step_id], task_id=task_id) for step_id, task_id in task_ids.items()
+            app.signature(
+                RUN_STEP, args=[step_id], task_id=task_id, **time_limits(settings, kinds.get(step_id))
+            )
+            for step_id, task_id in task_ids.items()
         ).apply_async()
     except Exception:
         # Not sent: mark the steps unsent, so the next recovery round sends them.
         with session_scope() as session:
             session.execute(update(JobStep).where(JobStep.id.in_(step_ids)).values(enqueued_at=None))
         raise
+
+
+def time_limits(settings: Settings, kind: str | None) -> dict[str, float]:
+    """Celery's per-message soft and hard time limits for a step of job kind `kind`."""
+    soft = settings.time_limit_s(kind or "")
+    return {"soft_time_limit": soft, "time_limit": soft + settings.time_limit_grace_s}
+
+
+def step_dir(root: Path, job_id: int, key: str) -> Path:
+    """`root/<job>/<key>`, the folder of one step under `root` (scratch, checkpoints); refused with
+    InputError unless the key is a plain name and the folder resolves inside `root`."""
+    if not names.is_key(key):
+        raise InputError(f"step key {key!r} is not a plain name")
+    try:
+        return names.inside(root, str(int(job_id)), key)
+    except ValueError as error:
+        raise InputError(f"step {key!r}: {error}") from error
 
 
 class StepRun:
@@ -102,6 +132,7 @@ class StepRun:
         self.done = threading.Event()
         self.last_write = 0.0
         self.last_stage = ""
+        self.kind = ""
 
     def heartbeat(self) -> None:
         while not self.done.wait(self.settings.heartbeat_s):
@@ -188,6 +219,12 @@ def claim(step_id: int) -> tuple[int, str, int] | None:
         if job_id is None:
             return None
         lock_job(session, job_id)
+        spent = session.get(JobStep, step_id)
+        if spent.attempts >= settings.max_step_attempts and (
+            spent.state == "queued" or (spent.state == "running" and _aware(spent.heartbeat_at) < stale)
+        ):
+            give_up(session, spent, settings.max_step_attempts)
+            return None
         claimed = session.execute(
             update(JobStep)
             .where(
@@ -236,25 +273,58 @@ def finish_if_cancelled(session: Session, job: Job) -> None:
         add_event(session, job.id, "state", {"state": "cancelled"})
 
 
-def fail_job(job_id: int, step_key: str, attempt: int, message: str, log: str | None = None) -> None:
+def _aware(moment: datetime | None) -> datetime:
+    if moment is None:
+        return datetime.min.replace(tzinfo=UTC)
+    return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
+
+
+def fail_job(
+    job_id: int, step_key: str, attempt: int, message: str, log: str | None = None, worker: str | None = None
+) -> bool:
+    """Fail the step (and with it the job) if this attempt, on `worker`, still owns it; False when
+    another worker took the step over meanwhile, whose result then decides."""
     with session_scope() as session:
         lock_job(session, job_id)
-        session.execute(
+        owned = session.execute(
             update(JobStep)
-            .where(JobStep.job_id == job_id, JobStep.key == step_key, JobStep.attempts == attempt)
+            .where(
+                JobStep.job_id == job_id,
+                JobStep.key == step_key,
+                JobStep.attempts == attempt,
+                JobStep.state == "running",
+                JobStep.worker == (worker or worker_name()),
+            )
             .values(state="failed", error=message, finished_at=now())
-        )
-        job = session.get(Job, job_id)
+        ).rowcount
+        if not owned:
+            return False
         if log:
             add_event(session, job_id, "log", {"level": "error", "message": log[-4000:]}, step=step_key)
-        if job.state not in FINAL_STATES:
-            job.state, job.error, job.finished_at, job.stage = "failed", message, now(), "failed"
-            session.execute(
-                update(JobStep)
-                .where(JobStep.job_id == job_id, JobStep.state == "queued")
-                .values(state="cancelled")
-            )
-            add_event(session, job_id, "state", {"state": "failed", "error": message})
+        _fail(session, session.get(Job, job_id), message)
+    return True
+
+
+def _fail(session: Session, job: Job, message: str) -> None:
+    if job.state not in FINAL_STATES:
+        job.state, job.error, job.finished_at, job.stage = "failed", message, now(), "failed"
+        session.execute(
+            update(JobStep)
+            .where(JobStep.job_id == job.id, JobStep.state == "queued")
+            .values(state="cancelled")
+        )
+        add_event(session, job.id, "state", {"state": "failed", "error": message})
+
+
+def give_up(session: Session, step: JobStep, limit: int) -> None:
+    """Fail a step that used up its attempts without a result, and its job (the job is locked)."""
+    message = (
+        f"{step.key}: gave up after {step.attempts} attempts (at most {limit}); each ended without a "
+        f"result: its worker was lost (killed, out of memory, or past its hard time limit)"
+    )
+    step.state, step.error, step.finished_at = "failed", message, now()
+    add_event(session, step.job_id, "log", {"level": "error", "message": message}, step=step.key)
+    _fail(session, session.get(Job, step.job_id), message)
 
 
 def materialize(
@@ -282,8 +352,14 @@ def store_outputs(
     """Record the step's outputs and completion atomically; False when the step is no longer ours."""
     import mimetypes
 
-    files = sorted(p for p in out_dir.rglob("*") if p.is_file())
-    stored = [(path, *store.put_file(path)) for path in files]
+    named = []
+    for path in sorted(p for p in out_dir.rglob("*") if p.is_file()):
+        relative = path.relative_to(out_dir).as_posix()
+        name = f"{run.key}/{relative}" if fan_out else relative
+        if not names.is_relative_name(name):
+            raise InputError(f"{run.key}: output {relative!r} is not a plain relative name")
+        named.append((path, name))
+    stored = [(name, *store.put_file(path)) for path, name in named]
     with session_scope() as session:
         lock_job(session, run.job_id)
         owned = session.execute(
@@ -299,10 +375,8 @@ def store_outputs(
         if not owned:
             session.rollback()
             return False
-        for path, sha256, size in stored:
+        for name, sha256, size in stored:
             ensure_blob(session, sha256, size)
-            relative = path.relative_to(out_dir).as_posix()
-            name = f"{run.key}/{relative}" if fan_out else relative
             existing = session.scalar(
                 select(Artifact).where(Artifact.job_id == run.job_id, Artifact.name == name)
             )
@@ -352,12 +426,13 @@ def run_step(self: Any, step_id: int) -> None:
     run = StepRun(step_id, job_id, key, attempt)
     beat = threading.Thread(target=run.heartbeat, name=f"heartbeat-{step_id}", daemon=True)
     beat.start()
-    work_dir = settings.scratch_dir / str(job_id) / key
     try:
+        work_dir = step_dir(settings.scratch_dir, job_id, key)
+        checkpoint_dir = step_dir(settings.checkpoint_dir, job_id, key)
         with session_scope() as session:
             job = session.get(Job, job_id)
             step = session.get(JobStep, step_id)
-            kind = KINDS[job.kind]
+            kind, run.kind = KINDS[job.kind], job.kind
             params, args = dict(job.params), dict(step.args)
             shutil.rmtree(work_dir, ignore_errors=True)  # never store a previous attempt's partial outputs
             store = BlobStore(settings.blob_dir)
@@ -372,7 +447,7 @@ def run_step(self: Any, step_id: int) -> None:
             source_dir=source_dir,
             work_dir=work_dir,
             out_dir=out_dir,
-            checkpoint_dir=settings.checkpoint_dir / str(job_id) / key,
+            checkpoint_dir=checkpoint_dir,
             callback=run.callback,
             name=f"{job_id}-{key}",
         )
@@ -392,9 +467,13 @@ def run_step(self: Any, step_id: int) -> None:
                     .values(state="cancelled", finished_at=now())
                 )
                 finish_if_cancelled(session, session.get(Job, job_id))
+    except SoftTimeLimitExceeded:
+        run.done.set()
+        limit = time_limits(settings, run.kind)["soft_time_limit"]
+        fail_job(job_id, key, attempt, f"{key}: ran past its time limit of {limit:g} s", worker=run.worker)
     except (InputError, NotConverged, EngineUnavailable) as error:
         run.done.set()
-        fail_job(job_id, key, attempt, f"{key}: {error}")
+        fail_job(job_id, key, attempt, f"{key}: {error}", worker=run.worker)
     except TRANSIENT as error:
         run.done.set()
         with session_scope() as session:
@@ -412,6 +491,7 @@ def run_step(self: Any, step_id: int) -> None:
             attempt,
             f"{key}: internal error: {type(error).__name__}: {error}",
             log=traceback.format_exc(),
+            worker=run.worker,
         )
     finally:
         run.done.set()
@@ -422,6 +502,7 @@ def recover() -> list[int]:
     settings = get_settings()
     stale = now() - timedelta(seconds=settings.stale_after_s)
     lost_message = now() - timedelta(seconds=settings.lost_message_after_s)
+    spent: list[tuple[int, int]] = []  # (step, job): lost on their last attempt
     with session_scope() as session:
         orphans = session.scalars(
             select(JobStep.id)
@@ -439,6 +520,10 @@ def recover() -> list[int]:
             )
         ).all()
         for step_id in orphans:
+            step = session.get(JobStep, step_id)
+            if step.state == "running" and step.attempts >= settings.max_step_attempts:
+                spent.append((step_id, step.job_id))
+                continue
             session.execute(
                 update(JobStep)
                 .where(JobStep.id == step_id, JobStep.state == "running", JobStep.heartbeat_at < stale)
@@ -450,9 +535,16 @@ def recover() -> list[int]:
                 "log",
                 {"level": "warning", "message": f"step {step_id} requeued by {worker_name()}"},
             )
-    enqueue_steps(list(orphans))
+    for step_id, job_id in spent:
+        with session_scope() as session:
+            lock_job(session, job_id)  # job first, as everywhere, then re-read the step under it
+            step = session.get(JobStep, step_id, populate_existing=True)
+            if step.state == "running" and _aware(step.heartbeat_at) < stale:
+                give_up(session, step, settings.max_step_attempts)
+    requeued = [step_id for step_id in orphans if step_id not in {step for step, _job in spent}]
+    enqueue_steps(requeued)
     settle_jobs()
-    return list(orphans)
+    return requeued
 
 
 def settle_jobs() -> None:

@@ -20,6 +20,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from backend.names import KEY_PATTERN
 from worker.engine.errors import InputError
 from worker.engine.progress import ProgressCallback
 
@@ -56,7 +57,8 @@ class FitMaterialParams(Params):
 
 class PoseSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.-]+$")
+    # names the step, hence its folders on the workers and its artifacts: never '.', '..' or hidden
+    name: str = Field(min_length=1, max_length=100, pattern=KEY_PATTERN)
     actuation: list[Finite] | None = None
     target: str | None = None
 
@@ -219,7 +221,7 @@ def _single(_params: Params, _meta: dict[int, dict[str, Any]]) -> list[tuple[str
     return [("main", {})]
 
 
-# --- simulate: one PROBLEM.json, or a zip of several (one per pose) -------------------------------
+# --- simulate: a zip of PROBLEM.json files (one per pose) and their meshes -------------------------
 
 
 def _plan_simulate(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
@@ -235,12 +237,10 @@ def _plan_simulate(params: Params, meta: dict[int, dict[str, Any]]) -> list[tupl
 def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
     source = ctx.inputs[ctx.params["problem"]]
     problem_dir = ctx.work_dir / "problem"
-    if source.suffix == ".zip":
-        with zipfile.ZipFile(source) as archive:
-            archive.extractall(problem_dir)
-    else:
-        problem_dir.mkdir(parents=True, exist_ok=True)
-        (problem_dir / source.name).write_bytes(source.read_bytes())
+    if source.suffix != ".zip":
+        raise InputError(f"simulate: problem file {source.name.split('-', 1)[-1]!r} is not a zip")
+    with zipfile.ZipFile(source) as archive:  # its names and sizes were checked at upload
+        archive.extractall(problem_dir)
     return _call(function, ctx, str(problem_dir / ctx.args["problem_json"]), str(ctx.out_dir))
 
 

@@ -8,6 +8,7 @@ its kind's checks is moved into place and recorded, so a refused upload leaves n
 
 from __future__ import annotations
 
+import shutil
 import tempfile
 import zipfile
 from pathlib import Path
@@ -18,7 +19,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from sqlalchemy import select
 
-from backend import crud, uploads
+from backend import crud, names, uploads
 from backend.api.deps import (
     ApiError,
     CurrentUser,
@@ -95,7 +96,7 @@ async def upload_file(
     try:
         if staged.size_bytes == 0:
             raise uploads.Rejected(411, "length_required", "the request body (the file's bytes) is empty")
-        meta = await run_in_threadpool(spec.check, staged.path, name)
+        meta = await run_in_threadpool(spec.check, staged.path, name, uploads.Limits.of(settings))
     except uploads.Rejected as error:
         store.discard(staged)
         raise _reject(error) from error
@@ -203,12 +204,19 @@ def export_bundle(
         zipfile.ZipFile(store.path(bundle.sha256)) as source,
         zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as out,
     ):
-        for member in source.infolist():
-            out.writestr(member, source.read(member))
+        for member in source.infolist():  # checked at upload: names inside the bundle
+            if member.is_dir():
+                out.writestr(member, b"")
+                continue
+            with source.open(member) as reader, out.open(member, "w") as writer:
+                shutil.copyfileobj(reader, writer, 1 << 20)
         jobs = session.scalars(select(Job).where(Job.project_id == project.id, Job.state == "succeeded"))
         for job in jobs:
             for artifact in session.scalars(select(Artifact).where(Artifact.job_id == job.id)):
-                out.write(store.path(artifact.sha256), f"results/{job.id}-{job.kind}/{artifact.name}")
+                # Workers record only plain relative names; one that is not (recorded before they
+                # checked) would leave results/ (zipfile folds `..` away), so it stays out.
+                if names.is_relative_name(artifact.name):
+                    out.write(store.path(artifact.sha256), f"results/{job.id}-{job.kind}/{artifact.name}")
     background.add_task(path.unlink, missing_ok=True)
     return FileResponse(
         path, media_type="application/zip", filename=f"project-{project.id}.zip", background=background

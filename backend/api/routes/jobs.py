@@ -13,7 +13,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import select, update
 
-from backend import crud
+from backend import crud, names
 from backend.api.deps import (
     ApiError,
     CurrentUser,
@@ -58,7 +58,9 @@ def list_job_kinds(_user: CurrentUser) -> list[JobKindOut]:
 
 
 @router.post("/projects/{project_id}/jobs", operation_id="create_job", response_model=JobOut, status_code=201)
-def create_job(project_id: PathId, body: JobCreate, user: CurrentUser, session: SessionDep) -> JobOut:
+def create_job(
+    project_id: PathId, body: JobCreate, user: CurrentUser, session: SessionDep, settings: SettingsDep
+) -> JobOut:
     from worker.tasks.jobs import add_event, enqueue_steps
 
     owned_project(session, user, project_id)
@@ -105,6 +107,19 @@ def create_job(project_id: PathId, body: JobCreate, user: CurrentUser, session: 
         steps = kind.plan(params, meta)
     except InputError as error:
         raise ApiError(422, "validation_error", str(error)) from error
+    if len(steps) > settings.max_job_steps:
+        raise ApiError(
+            422,
+            "validation_error",
+            f"{kind.name}: {len(steps)} steps (poses) in one job; at most {settings.max_job_steps} allowed",
+        )
+    for key, _args in steps:  # a key names the step's folders on the workers
+        if not names.is_key(key):
+            raise ApiError(
+                422,
+                "validation_error",
+                f"{kind.name}: step name {key!r} must be {names.KEY_RULE}",
+            )
     job, step_ids = crud.create_job(session, project_id, kind.name, params.model_dump(mode="json"), steps)
     try:
         enqueue_steps(step_ids)
@@ -142,7 +157,9 @@ def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut
     from worker.celery_app import app
     from worker.tasks.jobs import add_event, finish_if_cancelled, lock_job
 
-    owned_job(session, user, job_id)
+    # an admin may stop anyone's job (one that is hogging the workers); others only their own
+    if not (user.is_admin and session.get(Job, job_id) is not None):
+        owned_job(session, user, job_id)
     lock_job(session, job_id)
     job = session.get(Job, job_id, populate_existing=True)
     if job.state in FINAL:
@@ -150,7 +167,8 @@ def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut
     job.cancel_requested = True
     session.execute(update(Job).where(Job.id == job_id, Job.state.not_in(FINAL)).values(state="cancelling"))
     session.refresh(job)
-    add_event(session, job_id, "log", {"level": "info", "message": f"cancel requested by {user.name}"})
+    who = f"admin {user.name}" if user.is_admin else user.name
+    add_event(session, job_id, "log", {"level": "info", "message": f"cancel requested by {who}"})
     waiting = list(
         session.scalars(select(JobStep.task_id).where(JobStep.job_id == job_id, JobStep.state == "queued"))
     )

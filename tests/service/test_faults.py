@@ -1,0 +1,125 @@
+"""One bad job must not take out the workers: a step whose worker dies each time it runs it fails its
+job after `max_step_attempts` with that reason while the next job still runs; a step past its kind's
+time limit fails with that reason and leaves its worker alive. Each on a private stack (its own
+settings), on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.service.problems import ENDLESS_POSE, bar_poses_zip
+from tests.service.stack import Stack, private_stack, wait_for
+from tests.service.test_jobs import attempts_by_step, wait_state
+
+pytestmark = pytest.mark.integration
+
+FINAL = ("succeeded", "failed", "cancelled")
+ENDLESS = (ENDLESS_POSE["divisions"], ENDLESS_POSE["load_steps"])
+
+
+@contextmanager
+def started_stack(database: str, directory: Path, env: dict[str, str]) -> Iterator[Stack]:
+    with private_stack(database, directory, env) as stack:
+        stack.admin_token = stack.bootstrap_admin()
+        stack.start_api()
+        yield stack
+
+
+def submit(client: httpx.Client, divisions: tuple[int, int, int], load_steps: int) -> int:
+    project = client.post("/api/projects", json={"name": f"p-{uuid.uuid4().hex[:6]}"}).json()["id"]
+    problem = client.post(
+        f"/api/projects/{project}/files",
+        params={"kind": "problem", "name": "p.zip"},
+        content=bar_poses_zip(1, divisions, load_steps),
+        headers={"Content-Type": "application/zip"},
+    )
+    assert problem.status_code == 201, problem.text
+    job = client.post(
+        f"/api/projects/{project}/jobs",
+        json={"kind": "simulate", "params": {"problem": problem.json()["id"]}},
+    )
+    assert job.status_code == 201, job.text
+    return job.json()["id"]
+
+
+@pytest.mark.parametrize("database", ["sqlite", "postgresql"])
+def test_poison_step_fails_after_its_attempts_and_the_next_job_runs(database: str, tmp_path: Path) -> None:
+    """The test kills the worker each time it runs the poison step (as an out-of-memory kill would):
+    after the second attempt the next worker to find it stale fails the job, and runs the other one."""
+    with started_stack(database, tmp_path, {"FACECLONING_MAX_STEP_ATTEMPTS": "2"}) as stack:
+        with stack.client(stack.new_user()) as user:
+            stack.wait_worker_ready(stack.start_worker())
+            poison = submit(user, *ENDLESS)
+            normal = submit(user, (8, 2, 2), 4)
+            for attempt in (1, 2):
+                wait_for(
+                    lambda: attempts_by_step(user, poison)["pose_0"] == attempt,  # noqa: B023
+                    120,
+                    f"attempt {attempt} of the poison step",
+                )
+                [worker] = stack.workers
+                stack.kill_worker(worker)
+                stack.start_worker()
+            final = wait_state(user, poison, FINAL, timeout_s=120)
+            assert final["state"] == "failed"
+            assert (
+                "pose_0: gave up after 2 attempts" in final["error"] and "worker was lost" in final["error"]
+            )
+            assert attempts_by_step(user, poison)["pose_0"] == 2, "never a third attempt"
+            done = wait_state(user, normal, FINAL, timeout_s=120)
+            assert done["state"] == "succeeded", done["error"]
+            [worker] = stack.workers
+            assert worker.poll() is None, "the worker that gave up is alive"
+
+
+@pytest.mark.parametrize("database", ["sqlite", "postgresql"])
+def test_step_past_its_time_limit_fails_with_that_reason(database: str, tmp_path: Path) -> None:
+    env = {"FACECLONING_TIME_LIMITS_S": '{"simulate": 2}', "FACECLONING_TIME_LIMIT_GRACE_S": "60"}
+    with started_stack(database, tmp_path, env) as stack:
+        with stack.client(stack.new_user()) as user:
+            worker = stack.start_worker()
+            job = submit(user, *ENDLESS)
+            final = wait_state(user, job, FINAL, timeout_s=120)
+            assert final["state"] == "failed"
+            assert final["error"] == "pose_0: ran past its time limit of 2 s"
+            assert attempts_by_step(user, job)["pose_0"] == 1
+            assert worker.poll() is None and stack.workers == [worker]
+
+
+def test_a_worker_that_lost_its_step_cannot_fail_the_job(
+    stack: Stack, user: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Its step was taken over (attempt 2 on another worker): the old attempt's failure is refused,
+    the owner's counts. Rows written directly: a running step with no heartbeat, which no recovery
+    round touches."""
+    from backend.core.config import Settings, get_settings
+    from backend.db import session_factory
+    from backend.models import Job, JobStep
+    from worker.tasks.jobs import fail_job
+
+    project = user.post("/api/projects", json={"name": "lost"}).json()["id"]
+    settings = Settings(database_url=stack.env["DATABASE_URL"], data_dir=stack.data_dir)
+    with session_factory(settings)() as session:
+        job = Job(project_id=project, kind="simulate", params={}, state="running")
+        session.add(job)
+        session.flush()
+        session.add(JobStep(job_id=job.id, key="pose_0", state="running", attempts=2, worker="new:2"))
+        session.commit()
+        job_id = job.id
+    for name in ("DATABASE_URL", "FACECLONING_DATA_DIR"):
+        monkeypatch.setenv(name, stack.env[name])
+    get_settings.cache_clear()
+    try:
+        assert fail_job(job_id, "pose_0", 1, "pose_0: stale failure", worker="old:1") is False
+        assert user.get(f"/api/jobs/{job_id}").json()["state"] == "running"
+        assert fail_job(job_id, "pose_0", 2, "pose_0: real failure", worker="new:2") is True
+    finally:
+        get_settings.cache_clear()
+    final = user.get(f"/api/jobs/{job_id}").json()
+    assert final["state"] == "failed" and final["error"] == "pose_0: real failure"
