@@ -18,6 +18,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from backend.api.routes import files, health, jobs, projects, users
 from backend.core.config import Settings, get_settings
@@ -36,6 +37,46 @@ CODES = {
     415: "unsupported_media_type",
     422: "validation_error",
 }
+
+
+# What every response says about how a browser may use it: never sniff a download into HTML, never
+# frame a page (clickjacking), run scripts only from this origin. Connections may go anywhere: the
+# actuation view talks to a hardware gateway at an address the user types in. The Swagger page
+# (`/api/docs`) loads its scripts from a CDN and inlines one, so it alone goes without the CSP.
+SECURITY_HEADERS = [
+    (b"x-content-type-options", b"nosniff"),
+    (b"x-frame-options", b"DENY"),
+    (b"referrer-policy", b"no-referrer"),
+]
+CONTENT_SECURITY_POLICY = (
+    b"default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
+    b"img-src 'self' data: blob:; worker-src 'self' blob:; connect-src 'self' http: https: ws: wss:; "
+    b"object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+NO_CSP_PATHS = ("/api/docs",)
+
+
+class SecurityHeaders:
+    """ASGI middleware adding `SECURITY_HEADERS` (and the CSP) to every HTTP response; plain ASGI, so
+    the SSE stream passes through unbuffered."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        extra = list(SECURITY_HEADERS)
+        if not scope["path"].startswith(NO_CSP_PATHS):
+            extra.append((b"content-security-policy", CONTENT_SECURITY_POLICY))
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), *extra]
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
 
 
 def _error(
@@ -102,6 +143,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         allow_headers=["Authorization", "Content-Type", "Last-Event-ID"],
         expose_headers=["X-Total-Count", "Content-Disposition"],
     )
+    app.add_middleware(SecurityHeaders)
     for module in (health, users, projects, files, jobs):
         app.include_router(module.router, prefix="/api")
     if (settings.frontend_dist / "index.html").is_file():

@@ -267,3 +267,15 @@ def test_step_folders_stay_inside_their_root(tmp_path: Path) -> None:
         with pytest.raises(InputError):
             step_dir(tmp_path, 7, key)
 
+
+def test_responses_carry_security_headers(stack: Stack, user: httpx.Client) -> None:
+    """No sniffing a download into HTML, no framing (clickjacking), scripts only from the app itself.
+    The Swagger page loads its scripts from a CDN, so it alone goes without the CSP."""
+    for response in (user.get("/api/health"), user.get("/api/projects"), user.get("/api/files/999999")):
+        assert response.headers["x-content-type-options"] == "nosniff"
+        assert response.headers["x-frame-options"] == "DENY"
+        csp = response.headers["content-security-policy"]
+        assert "default-src 'self'" in csp and "frame-ancestors 'none'" in csp
+    docs = user.get("/api/docs")
+    assert docs.status_code == 200 and "content-security-policy" not in docs.headers
+    assert docs.headers["x-frame-options"] == "DENY"
