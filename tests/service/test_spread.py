@@ -156,3 +156,33 @@ def test_with_redis_away_the_step_computes_everything(tmp_path: Path) -> None:
     assert spread.counts()["here"] == 3
     assert len(OFFERS) == 1, "after a refused offer the step stops offering for a while"
     spread.close()
+
+
+class Planted:
+    """What someone who can write a file and send a message would plant: unpickling it runs code."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        return (Path.touch, (self.marker,))
+
+
+def test_helper_unpickles_only_what_a_step_wrote(private_redis: str, tmp_path: Path) -> None:
+    """A message naming a planted file (or a folder outside the exchange) runs nothing: items carry
+    the service's signature, and run names are checked before any path is built from them."""
+    import pickle
+
+    marker = tmp_path / "ran"
+    run = "7-pose_0+" + "0" * 32
+    folder = spread_module.exchange_root() / run
+    folder.mkdir(parents=True)
+    (folder / "0-0-in.pkl").write_bytes(pickle.dumps(Planted(marker)))
+    spread_item(run, 0, 0)
+    assert not marker.exists(), "an unsigned item was unpickled"
+    outside = tmp_path / ("x+" + "0" * 32)
+    outside.mkdir()
+    (outside / "0-0-in.pkl").write_bytes(pickle.dumps(Planted(marker)))
+    for hostile in (f"../{outside.name}", str(outside), "..", ""):
+        spread_item(hostile, 0, 0)
+    assert not marker.exists(), "a run name led out of the exchange folder"

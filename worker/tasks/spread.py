@@ -12,14 +12,22 @@ local call would raise it. If Redis is away, the step computes everything itself
 
 Redis carries only keys and ids. The shared objects (pickled once each), the items and the results are
 files in the shared data directory's `exchange/<run>/`, written atomically and removed when the step
-ends. They are read only by these workers, from that folder, which clients cannot write.
+ends. They are read only by these workers, from that folder, which clients cannot write. Because a
+message names the file a helper unpickles, anyone who could send one (whoever reaches Redis) could
+otherwise make every worker run code: so a helper builds the path only from a run name of the form a
+step makes, inside the exchange folder, and unpickles only files that carry an HMAC under the
+service's secret key, which only a step (or a helper answering it) writes. Pickle stays, signed: the
+items are engine callables and their state, which no plain data format carries.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import hmac
 import os
 import pickle
+import re
 import shutil
 import threading
 import time
@@ -31,6 +39,7 @@ from typing import Any
 import redis
 
 from backend.core.config import get_settings
+from backend.names import inside
 from worker.celery_app import app
 
 SPREAD_ITEM = "facecloning.spread_item"
@@ -50,16 +59,31 @@ def _redis() -> redis.Redis:
     return redis.Redis.from_url(get_settings().redis_url, socket_timeout=5, socket_connect_timeout=5)
 
 
+# `<job>-<step key>+<32 hex digits>`, as `CelerySpread` names a run: nothing a path can be built from
+RUN_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,150}\+[0-9a-f]{32}$")
+TAG_BYTES = hashlib.sha256().digest_size
+
+
+def _tag(data: bytes) -> bytes:
+    return hmac.new(get_settings().secret_key.encode(), data, hashlib.sha256).digest()
+
+
 def _write(path: Path, value: Any) -> None:
+    data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
     partial = path.with_name(path.name + ".partial")
     with open(partial, "wb") as handle:
-        pickle.dump(value, handle, protocol=pickle.HIGHEST_PROTOCOL)
+        handle.write(_tag(data))
+        handle.write(data)
     os.replace(partial, path)  # readers see the whole file or none
 
 
 def _read(path: Path) -> Any:
-    with open(path, "rb") as handle:
-        return pickle.load(handle)
+    """Unpickle a file `_write` wrote; UnpicklingError for any other (no signature, or a wrong one)."""
+    blob = path.read_bytes()
+    tag, data = blob[:TAG_BYTES], blob[TAG_BYTES:]
+    if len(tag) != TAG_BYTES or not hmac.compare_digest(tag, _tag(data)):
+        raise pickle.UnpicklingError(f"{path.name} does not carry this service's signature")
+    return pickle.loads(data)
 
 
 def _claim_key(run: str, batch: int, index: int) -> str:
@@ -190,7 +214,11 @@ _shared_cache: dict[tuple[str, str], Any] = {}  # (run, file) -> object, in a he
 def spread_item(run: str, batch: int, index: int) -> None:
     """Compute one item of another step's batch, unless it is taken, done or gone. Acknowledged on
     receipt: if this worker dies, the step computes the item itself."""
-    folder = exchange_root() / run
+    if not (isinstance(run, str) and RUN_NAME.match(run)) or not all(
+        type(number) is int and number >= 0 for number in (batch, index)
+    ):
+        return  # not a message a step sent
+    folder = inside(exchange_root(), run)
     inputs = folder / f"{batch}-{index}-in.pkl"
     client = _redis()
     try:
