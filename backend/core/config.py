@@ -41,7 +41,7 @@ class Settings(BaseSettings):
     max_zip_members: int = 1000
     max_unzipped_mb: float = 512.0
     max_zip_ratio: float = 100.0
-    max_json_mb: float = 64.0
+    max_json_mb: float = 16.0
     # CSVs are read row by row: at most this many rows, each cell at most this many characters.
     max_csv_rows: int = 200_000
     max_csv_cell_chars: int = 1000
