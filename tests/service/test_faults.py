@@ -123,3 +123,37 @@ def test_a_worker_that_lost_its_step_cannot_fail_the_job(
         get_settings.cache_clear()
     final = user.get(f"/api/jobs/{job_id}").json()
     assert final["state"] == "failed" and final["error"] == "pose_0: real failure"
+
+
+def test_a_step_that_fails_or_is_cancelled_leaves_no_scratch(stack: Stack, user: httpx.Client) -> None:
+    """The worker removes its attempt's scratch folder before it writes the step's final state, so a
+    client that sees the job end sees the folder gone."""
+    import io
+    import json
+    import zipfile
+
+    project = user.post("/api/projects", json={"name": "scratch"}).json()["id"]
+    with zipfile.ZipFile(io.BytesIO(bar_poses_zip(1))) as source:
+        problem = json.loads(source.read("pose_0.json"))
+        problem["material"]["poisson_ratio"] = 0.5  # the engine refuses it: InputError on the worker
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w") as archive:
+            archive.writestr("bar.vtu", source.read("bar.vtu"))
+            archive.writestr("pose_0.json", json.dumps(problem))
+    jobs = []
+    for body in (buffer.getvalue(), bar_poses_zip(1, *ENDLESS)):
+        upload = user.post(
+            f"/api/projects/{project}/files",
+            params={"kind": "problem", "name": "p.zip"},
+            content=body,
+            headers={"Content-Type": "application/zip"},
+        ).json()
+        params = {"kind": "simulate", "params": {"problem": upload["id"]}}
+        jobs.append(user.post(f"/api/projects/{project}/jobs", json=params).json()["id"])
+    failing, endless = jobs
+    assert wait_state(user, failing, FINAL)["state"] == "failed"
+    wait_for(lambda: attempts_by_step(user, endless)["pose_0"] == 1, 120, "the endless step to start")
+    assert user.post(f"/api/jobs/{endless}/cancel").status_code == 202
+    assert wait_state(user, endless, FINAL)["state"] == "cancelled"
+    for job in jobs:
+        assert not (stack.data_dir / "scratch" / str(job)).exists(), job

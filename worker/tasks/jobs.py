@@ -13,6 +13,7 @@ restart.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import socket
@@ -133,6 +134,18 @@ class StepRun:
         self.last_write = 0.0
         self.last_stage = ""
         self.kind = ""
+        self.work_dir: Path | None = None  # this attempt's own scratch folder, once known
+
+    def end(self) -> None:
+        """The engine call is over: stop the heartbeat and remove this attempt's scratch folder (and
+        the step's and job's, once empty), before the step's final state is written, so that whoever
+        sees the job end sees the folders gone."""
+        self.done.set()
+        if self.work_dir is not None:
+            shutil.rmtree(self.work_dir, ignore_errors=True)
+            for folder in (self.work_dir.parent, self.work_dir.parent.parent):
+                with contextlib.suppress(OSError):  # not empty: another step's or attempt's
+                    folder.rmdir()
 
     def heartbeat(self) -> None:
         while not self.done.wait(self.settings.heartbeat_s):
@@ -427,14 +440,18 @@ def run_step(self: Any, step_id: int) -> None:
     beat = threading.Thread(target=run.heartbeat, name=f"heartbeat-{step_id}", daemon=True)
     beat.start()
     try:
-        work_dir = step_dir(settings.scratch_dir, job_id, key)
+        # Each attempt has its own scratch folder, so that one which lost its step to another
+        # cannot remove or mix into the new owner's; the checkpoints are the step's, shared.
+        step_scratch = step_dir(settings.scratch_dir, job_id, key)
         checkpoint_dir = step_dir(settings.checkpoint_dir, job_id, key)
+        for earlier in step_scratch.glob("attempt-*"):  # what killed attempts left
+            shutil.rmtree(earlier, ignore_errors=True)
+        work_dir = run.work_dir = step_scratch / f"attempt-{attempt}"
         with session_scope() as session:
             job = session.get(Job, job_id)
             step = session.get(JobStep, step_id)
             kind, run.kind = KINDS[job.kind], job.kind
             params, args = dict(job.params), dict(step.args)
-            shutil.rmtree(work_dir, ignore_errors=True)  # never store a previous attempt's partial outputs
             store = BlobStore(settings.blob_dir)
             inputs, source_dir = materialize(session, store, job, job.kind, work_dir)
         out_dir = work_dir / "out"
@@ -454,10 +471,10 @@ def run_step(self: Any, step_id: int) -> None:
         summary = summary_json(kind.run(function, context), work_dir)
         scrub_json_files(out_dir, work_dir)
         run.done.set()
-        if store_outputs(run, store, out_dir, kind.fan_out, summary):
-            shutil.rmtree(work_dir, ignore_errors=True)
+        store_outputs(run, store, out_dir, kind.fan_out, summary)  # False: no longer ours, nothing kept
+        run.end()
     except Cancelled:
-        run.done.set()
+        run.end()
         if not run.lost.is_set():
             with session_scope() as session:
                 lock_job(session, job_id)
@@ -468,14 +485,14 @@ def run_step(self: Any, step_id: int) -> None:
                 )
                 finish_if_cancelled(session, session.get(Job, job_id))
     except SoftTimeLimitExceeded:
-        run.done.set()
+        run.end()
         limit = time_limits(settings, run.kind)["soft_time_limit"]
         fail_job(job_id, key, attempt, f"{key}: ran past its time limit of {limit:g} s", worker=run.worker)
     except (InputError, NotConverged, EngineUnavailable) as error:
-        run.done.set()
+        run.end()
         fail_job(job_id, key, attempt, f"{key}: {error}", worker=run.worker)
     except TRANSIENT as error:
-        run.done.set()
+        run.end()
         with session_scope() as session:
             session.execute(
                 update(JobStep)
@@ -484,7 +501,7 @@ def run_step(self: Any, step_id: int) -> None:
             )
         raise self.retry(exc=error, countdown=min(60, 2**self.request.retries)) from error
     except Exception as error:
-        run.done.set()
+        run.end()
         fail_job(
             job_id,
             key,
@@ -494,7 +511,7 @@ def run_step(self: Any, step_id: int) -> None:
             worker=run.worker,
         )
     finally:
-        run.done.set()
+        run.end()
 
 
 def recover() -> list[int]:
