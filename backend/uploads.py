@@ -204,15 +204,32 @@ def _read_json_member(archive: zipfile.ZipFile, member: str, name: str, limits: 
     return _read_member(archive, info, name)
 
 
-def _open_zip(path: Path, name: str) -> zipfile.ZipFile:
+def _declared_members(path: Path) -> int | None:
+    """The member count a zip's end record declares (zip64 too), read without the central directory;
+    None when there is no end record (then `zipfile` refuses the file)."""
+    with path.open("rb") as handle:
+        # zipfile's own end-record reader (private, but unchanged since Python 2): the public API
+        # reads the whole central directory first, which is the cost this check is there to avoid
+        end = zipfile._EndRecData(handle)  # type: ignore[attr-defined]
+    return None if end is None else int(end[zipfile._ECD_ENTRIES_TOTAL])  # type: ignore[attr-defined]
+
+
+def _open_zip(path: Path, name: str, limits: Limits) -> zipfile.ZipFile:
     try:
+        declared = _declared_members(path)
+        if declared is not None and declared > limits.zip_members:
+            raise Rejected(
+                422,
+                "invalid_bundle",
+                f"{name!r} declares {declared} members; at most {limits.zip_members} are allowed",
+            )
         return zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError) as error:
         raise Rejected(422, "invalid_bundle", f"{name!r} is not a zip archive") from error
 
 
 def _check_bundle(path: Path, name: str, limits: Limits) -> dict[str, Any]:
-    with _open_zip(path, name) as archive:
+    with _open_zip(path, name, limits) as archive:
         members = _safe_members(archive, name, limits)
         roots = [
             m for m in members if PurePosixPath(m).name == "project.json" and len(PurePosixPath(m).parts) <= 2
@@ -263,7 +280,7 @@ def _mesh_member(mesh: Any) -> str | None:
 
 
 def _check_problem(path: Path, name: str, limits: Limits) -> dict[str, Any]:
-    with _open_zip(path, name) as archive:
+    with _open_zip(path, name, limits) as archive:
         members = set(_safe_members(archive, name, limits))
         problems = sorted(m for m in members if m.endswith(".json") and "/" not in m)
         if not problems:

@@ -136,6 +136,18 @@ def test_zip_bomb_is_refused_from_its_headers(stack: Stack, user: httpx.Client) 
     assert user.get(f"/api/projects/{project}/files").json() == []
 
 
+def test_zip_declaring_too_many_members_is_refused_before_its_directory_is_read(
+    stack: Stack, user: httpx.Client
+) -> None:
+    """Reading a central directory costs memory per member (a 200 MB zip of empty members holds
+    millions), so the count in the end record is judged first."""
+    data = bytearray(zip_of({"project.json": b'{"format": 1}'}))
+    end = data.rfind(b"PK\x05\x06")
+    data[end + 8 : end + 12] = (60_000).to_bytes(2, "little") * 2  # entries on this disk, in all
+    detail = refused(upload(user, new_project(user), "bundle", "b.zip", bytes(data), "application/zip"))
+    assert "60000 members" in detail
+
+
 def test_zip_member_larger_than_its_header_says_is_refused(stack: Stack, user: httpx.Client) -> None:
     """A central directory that understates a member's size must not let it decompress further."""
     data = bytearray(zip_of({"project.json": b'{"format": 1}' + b" " * 100_000}, zipfile.ZIP_DEFLATED))
