@@ -204,24 +204,36 @@ def _read_json_member(archive: zipfile.ZipFile, member: str, name: str, limits: 
     return _read_member(archive, info, name)
 
 
-def _declared_members(path: Path) -> int | None:
-    """The member count a zip's end record declares (zip64 too), read without the central directory;
-    None when there is no end record (then `zipfile` refuses the file)."""
+# Bytes of central directory allowed per member: a record is 46 bytes plus its name and extras.
+DIRECTORY_BYTES_PER_MEMBER = 1024
+
+
+def _end_record(path: Path) -> tuple[int, int] | None:
+    """(members, central directory bytes) as a zip's end record declares them (zip64 too), read
+    without the central directory; None when there is no end record (then `zipfile` refuses it)."""
     with path.open("rb") as handle:
-        # zipfile's own end-record reader (private, but unchanged since Python 2): the public API
+        # zipfile's own end-record reader (private, but unchanged for many releases): the public API
         # reads the whole central directory first, which is the cost this check is there to avoid
         end = zipfile._EndRecData(handle)  # type: ignore[attr-defined]
-    return None if end is None else int(end[zipfile._ECD_ENTRIES_TOTAL])  # type: ignore[attr-defined]
+    if end is None:
+        return None
+    return int(end[zipfile._ECD_ENTRIES_TOTAL]), int(end[zipfile._ECD_SIZE])  # type: ignore[attr-defined]
 
 
 def _open_zip(path: Path, name: str, limits: Limits) -> zipfile.ZipFile:
+    """The archive, once its end record is within `limits`: zipfile then reads exactly the declared
+    directory bytes, so neither a count nor a directory size can make it parse more."""
     try:
-        declared = _declared_members(path)
-        if declared is not None and declared > limits.zip_members:
+        declared = _end_record(path)
+        if declared is not None and declared[0] > limits.zip_members:
             raise Rejected(
                 422,
                 "invalid_bundle",
-                f"{name!r} declares {declared} members; at most {limits.zip_members} are allowed",
+                f"{name!r} declares {declared[0]} members; at most {limits.zip_members} are allowed",
+            )
+        if declared is not None and declared[1] > limits.zip_members * DIRECTORY_BYTES_PER_MEMBER:
+            raise Rejected(
+                422, "invalid_bundle", f"{name!r} declares a central directory of {declared[1]} bytes"
             )
         return zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError) as error:
