@@ -14,7 +14,7 @@ const KINDS = [
   ['bundle', 'project bundle (ZIP)'],
   ['calibration', 'head calibration samples (CSV)'],
   ['material', 'material force–displacement curve (CSV)'],
-  ['problem', 'simulation problem (JSON or ZIP)'],
+  ['problem', 'simulation problem (ZIP of PROBLEM.json files and their meshes)'],
 ];
 
 export async function render(app, [projectId]) {
