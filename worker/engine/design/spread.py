@@ -5,12 +5,14 @@ expression's forward simulation and error maps for the report) is independent fr
 Given a `Spread`, the design code hands such a batch to it instead of running it here; the service's
 workers implement one (worker/tasks/spread.py) so that idle workers, on this machine or others, take
 a share. Without one, the batch runs here (or in the optimizer's own `workers` processes), as it
-always did.
+always did; `LocalSpread` is that local default as a `Spread`.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Protocol, TypeVar
 
 T = TypeVar("T")
@@ -24,3 +26,56 @@ class Spread(Protocol):
     would raise it."""
 
     def map(self, function: Callable[..., T], shared: Any, items: list[tuple]) -> list[T]: ...
+
+
+class LocalSpread:
+    """A `Spread` on this machine: in this process (workers=1), else in `workers` spawned processes.
+    The pool lives until `close` (or the end of a `with` block) and is started again only when a
+    call names another `shared` object, so a caller may map in small batches (to report progress)
+    without paying each process's start (imports, numba's compilation: about 30 s) per batch."""
+
+    def __init__(self, workers: int = 1) -> None:
+        self.workers = max(1, int(workers))
+        self._pool: ProcessPoolExecutor | None = None
+        self._shared_id: int | None = None
+
+    def map(self, function: Callable[..., T], shared: Any, items: list[tuple]) -> list[T]:
+        if self.workers == 1 or len(items) < 2:
+            return [function(shared, *item) for item in items]
+        if self._pool is None or self._shared_id != id(shared):
+            self.close()
+            self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                             mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_init_local_worker, initargs=(shared,))
+            self._shared_id = id(shared)
+        return list(self._pool.map(_call_local, [(function, item) for item in items]))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool, self._shared_id = None, None
+
+    def __enter__(self) -> LocalSpread:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+_LOCAL_SHARED: Any = None
+
+
+def _init_local_worker(shared: Any) -> None:
+    global _LOCAL_SHARED
+    import numba
+
+    from .adjoint import exit_with_parent
+
+    exit_with_parent()
+    numba.set_num_threads(1)  # the processes already use the cores
+    _LOCAL_SHARED = shared
+
+
+def _call_local(job: tuple[Callable[..., Any], tuple]) -> Any:
+    function, item = job
+    return function(_LOCAL_SHARED, *item)
