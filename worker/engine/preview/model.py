@@ -1,0 +1,88 @@
+"""The reduced model of a designed skin as one file: `preview.npz` (float32 arrays), read back into a
+`PreviewModel` that predicts the outer scan surface for any actuation in microseconds.
+
+    outer(a) = rest_outer_mm + reshape(mean_mm + c(u(a)) @ basis, (q, 3)),  u = 2 (a - low) / (high - low) - 1
+
+with c the coefficient map of fit.py. The same arrays, in the same order, are what a browser needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from worker.engine.errors import InputError
+
+from .fit import CoefficientMap, normalize
+
+FORMAT = 1
+FILE_NAME = "preview.npz"
+
+
+@dataclass
+class PreviewModel:
+    """names: actuator names; low, high, rest: (n,) actuator ranges and rest values; rest_outer_mm:
+    (q, 3) the outer scan at rest; faces: (m, 3) its triangles; mean_mm: (3q,) mean displacement;
+    basis: (k, 3q) orthonormal displacement modes; coefficients: the map u -> (k,) mode weights."""
+
+    names: list[str]
+    low: np.ndarray
+    high: np.ndarray
+    rest: np.ndarray
+    rest_outer_mm: np.ndarray
+    faces: np.ndarray
+    mean_mm: np.ndarray
+    basis: np.ndarray
+    coefficients: CoefficientMap
+
+    def displacements_mm(self, actuations: np.ndarray) -> np.ndarray:
+        """(p, q, 3) predicted outer-surface displacements for actuations (p, n)."""
+        u = normalize(np.atleast_2d(actuations), self.low, self.high)
+        flat = self.mean_mm + self.coefficients(u) @ self.basis
+        return flat.reshape(len(u), -1, 3)
+
+    def predict_outer_mm(self, actuation: np.ndarray) -> np.ndarray:
+        """(q, 3) predicted outer surface, scan vertex order, for one actuation (n,)."""
+        return self.rest_outer_mm + self.displacements_mm(np.asarray(actuation, dtype=np.float64)[None])[0]
+
+    def save(self, path: Path) -> int:
+        """Write the model as float32 arrays (indices as int32, exponents as uint8); returns the bytes."""
+        c = self.coefficients
+        np.savez_compressed(
+            path, format=np.int32(FORMAT), names=np.array(self.names), low=_f32(self.low),
+            high=_f32(self.high), rest=_f32(self.rest), rest_outer_mm=_f32(self.rest_outer_mm),
+            faces=self.faces.astype(np.int32), mean_mm=_f32(self.mean_mm), basis=_f32(self.basis),
+            centers=_f32(c.centers), rbf_weights=_f32(c.rbf_weights), exponents=c.exponents.astype(np.uint8),
+            poly_weights=_f32(c.poly_weights), map_name=np.array(c.name),
+            map_parameter=np.float64(c.parameter), map_loo_rms=np.float64(c.loo_rms))
+        return Path(path).stat().st_size
+
+
+def load_preview(path: str | Path) -> PreviewModel:
+    """Read a preview.npz (or the folder holding one); InputError when it is missing or not one."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / FILE_NAME
+    if not path.is_file():
+        raise InputError(f"{path}: no {FILE_NAME} (not a `preview build` output)")
+    try:
+        data = np.load(path, allow_pickle=False)
+        if int(data["format"]) != FORMAT:
+            raise InputError(f"{path}: preview format {int(data['format'])}, this engine reads {FORMAT}")
+        f64 = {key: data[key].astype(np.float64) for key in
+               ("low", "high", "rest", "rest_outer_mm", "mean_mm", "basis", "centers", "rbf_weights",
+                "poly_weights")}
+        coefficients = CoefficientMap(str(data["map_name"]), f64["centers"], f64["rbf_weights"],
+                                      data["exponents"].astype(np.int64), f64["poly_weights"],
+                                      float(data["map_loo_rms"]), float(data["map_parameter"]))
+        return PreviewModel([str(n) for n in data["names"]], f64["low"], f64["high"], f64["rest"],
+                            f64["rest_outer_mm"], data["faces"].astype(np.int64), f64["mean_mm"],
+                            f64["basis"], coefficients)
+    except (KeyError, ValueError, OSError) as error:
+        raise InputError(f"{path}: not a readable preview model ({error})") from None
+
+
+def _f32(array: np.ndarray) -> np.ndarray:
+    return np.asarray(array, dtype=np.float32)
