@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,18 +16,7 @@ from worker.engine.head import simulate_pose
 from worker.engine.preview import build_preview, load_preview
 from worker.engine.preview.build import reach
 
-SAMPLES, HELD_OUT = 8, 6
-
-
-@pytest.fixture(scope="module")
-def bundle(tmp_path_factory) -> Path:
-    return small_bundle.build_small_bundle(tmp_path_factory.mktemp("preview") / "bundle")
-
-
-@pytest.fixture(scope="module")
-def built(bundle, tmp_path_factory) -> tuple[Path, dict]:
-    out = tmp_path_factory.mktemp("preview") / "out"
-    return out, build_preview(bundle, out, samples=SAMPLES, held_out=HELD_OUT, seed=3)
+from .conftest import HELD_OUT, SAMPLES
 
 
 def test_build_writes_a_compact_model_and_its_held_out_report(built):

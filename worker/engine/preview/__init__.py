@@ -3,6 +3,6 @@ fitted to FEM solves over the head's actuator ranges (build.py), stored in one s
 evaluated in microseconds (model.py), here or in a browser."""
 
 from .build import build_preview
-from .model import PreviewModel, load_preview
+from .model import PreviewModel, evaluate_preview, load_preview
 
-__all__ = ["build_preview", "PreviewModel", "load_preview"]
+__all__ = ["build_preview", "PreviewModel", "evaluate_preview", "load_preview"]

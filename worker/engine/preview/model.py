@@ -8,12 +8,16 @@ with c the coefficient map of fit.py. The same arrays, in the same order, are wh
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.geometry import save_surface
+from worker.engine.head import Actuator, check_actuation
 
 from .fit import CoefficientMap, normalize
 
@@ -46,6 +50,11 @@ class PreviewModel:
     def predict_outer_mm(self, actuation: np.ndarray) -> np.ndarray:
         """(q, 3) predicted outer surface, scan vertex order, for one actuation (n,)."""
         return self.rest_outer_mm + self.displacements_mm(np.asarray(actuation, dtype=np.float64)[None])[0]
+
+    @property
+    def actuators(self) -> list[Actuator]:
+        return [Actuator(name, float(lo), float(hi), float(r)) for name, lo, hi, r
+                in zip(self.names, self.low, self.high, self.rest, strict=True)]
 
     def save(self, path: Path) -> int:
         """Write the model as float32 arrays (indices as int32, exponents as uint8); returns the bytes."""
@@ -82,6 +91,22 @@ def load_preview(path: str | Path) -> PreviewModel:
                             f64["basis"], coefficients)
     except (KeyError, ValueError, OSError) as error:
         raise InputError(f"{path}: not a readable preview model ({error})") from None
+
+
+def evaluate_preview(preview_path: str | Path, actuation: Sequence[float] | np.ndarray,
+                     out_path: str | Path) -> dict[str, Any]:
+    """Write the predicted outer surface for `actuation` (one value per actuator, checked against the
+    ranges) to out_path (.ply, the scan's vertex order, as simulate-pose's deformed_outer.ply);
+    returns {"actuation": {name: value}, "vertices", "displacement_max_mm", "file"}."""
+    model = load_preview(preview_path)
+    values = check_actuation(actuation, model.actuators)
+    outer = model.predict_outer_mm(values)
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_surface(out, outer, model.faces)
+    moved = np.linalg.norm(outer - model.rest_outer_mm, axis=1)
+    return {"actuation": dict(zip(model.names, map(float, values), strict=True)), "vertices": len(outer),
+            "displacement_max_mm": float(moved.max()), "file": str(out)}
 
 
 def _f32(array: np.ndarray) -> np.ndarray:
