@@ -490,6 +490,32 @@ def test_mold_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Pa
     refused(user, project, "mold", {"source_job": 10**6}, "is not a succeeded job")
 
 
+def test_preview_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """The reduced model of the bundle's skin as a job: its file and report, and the model predicts the
+    target's surface from the actuation that made it (simulated, so known to within the FEM's error)."""
+    from worker.engine.geometry import load_surface
+    from worker.engine.preview import load_preview
+
+    bundle = upload_bundle(user, project, bundle_dir)
+    job = succeeded(user, project, "preview", {"bundle": bundle, "samples": 6, "held_out": 2, "seed": 1})
+    assert {"setup", "solve", "held-out"} <= progress_stages(user, job["id"])
+    names = artifacts(user, job["id"])
+    assert {"preview.npz", "preview.json", "worst_fem.ply", "worst_preview.ply"} <= set(names)
+    summary = job["summary"]
+    assert json.loads(download(user, names["preview.json"]))["held_out_error"] == summary["held_out_error"]
+    assert summary["held_out"]["solved"] == 2 and summary["held_out_error"]["max_mm"] < 0.05
+    no_server_paths(stack, job)
+    with downloaded(user, names["preview.npz"], ".npz") as path:
+        predicted = load_preview(path).predict_outer_mm(np.array([small_bundle.TARGET_LIFT_MM]))
+    target = load_surface(bundle_dir / "targets" / f"{small_bundle.TARGET}.ply").vertices_mm
+    assert np.linalg.norm(predicted - target, axis=1).max() < 0.05
+
+    refused(user, project, "preview", {"bundle": bundle, "samples": 2}, "samples")
+    refused(user, project, "preview", {"bundle": bundle, "held_out": 0}, "held_out")
+    refused(user, project, "preview", {"bundle": bundle, "source_job": job["id"]},
+            f"source_job {job['id']} is a preview job; preview reads the results of optimize jobs")
+
+
 @pytest.fixture()
 def material_csv(materials_data_dir: Path) -> Iterator[bytes]:
     yield (materials_data_dir / MATERIALS_CSV).read_bytes()

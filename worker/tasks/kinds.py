@@ -130,6 +130,16 @@ class MoldParams(Params):
         return self
 
 
+class PreviewParams(Params):
+    bundle: DbId
+    # a succeeded optimize job whose skin (optimized_skin.vtu) the preview models (the CLI's `--from`)
+    source_job: DbId | None = None
+    # FEM solves: about 2 s each at the 10k-tet test mesh on one core; 4096 + 1024 is hours on 2 workers
+    samples: int = Field(default=256, ge=4, le=4096)
+    held_out: int = Field(default=50, ge=1, le=1024)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+
+
 @dataclass
 class StepContext:
     """Everything one step's engine call needs, all local: no database, no Redis."""
@@ -489,6 +499,32 @@ def _run_mold(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict
     return summary
 
 
+def _run_preview(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    from worker.tasks.spread import CelerySpread
+
+    p = ctx.params
+    if p.get("source_job") is not None and ctx.source_dir is None:
+        raise InputError(f"preview params.source_job: job {p['source_job']} left no results")
+    spread = CelerySpread(name=ctx.name)  # the FEM poses shared with whichever workers are free
+    try:
+        summary = _call(
+            function,
+            ctx,
+            str(ctx.inputs[p["bundle"]]),
+            str(ctx.out_dir),
+            samples=int(p.get("samples", 256)),
+            held_out=int(p.get("held_out", 50)),
+            seed=int(p.get("seed", 0)),
+            source_dir=None if ctx.source_dir is None else str(ctx.source_dir),
+            spread=spread,
+        )
+    finally:
+        spread.close()
+    if spread.batch:
+        summary["pose_evaluations"] = spread.counts()
+    return summary
+
+
 KINDS: dict[str, JobKind] = {
     kind.name: kind
     for kind in [
@@ -573,6 +609,17 @@ KINDS: dict[str, JobKind] = {
             _run_mold,
             source_field="source_job",
             source_kinds=("mesh", "optimize"),
+        ),
+        JobKind(
+            "preview",
+            "preview",
+            "build_preview",
+            PreviewParams,
+            {"bundle": "bundle"},
+            _single,
+            _run_preview,
+            source_field="source_job",
+            source_kinds=("optimize",),
         ),
     ]
 }
