@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import zipfile
 
 import numpy as np
 import pytest
@@ -73,3 +74,10 @@ def test_reach_is_the_largest_fraction_of_a_range_side():
     low, high, rest = np.array([-6.0, 0.0]), np.array([12.0, 25.0]), np.array([0.0, 0.0])
     values = reach(np.array([[0.0, 0.0], [-3.0, 5.0], [6.0, 25.0]]), low, high, rest)
     np.testing.assert_allclose(values, [0.0, 0.5, 1.0])
+
+
+def test_model_file_stores_its_arrays_uncompressed_for_the_browser(built):
+    with zipfile.ZipFile(built[0] / "preview.npz") as archive:
+        infos = archive.infolist()
+    assert {i.filename for i in infos} >= {"basis.npy", "mean_mm.npy", "rest_outer_mm.npy", "centers.npy"}
+    assert all(i.compress_type == zipfile.ZIP_STORED for i in infos)

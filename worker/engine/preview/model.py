@@ -57,10 +57,12 @@ class PreviewModel:
                 in zip(self.names, self.low, self.high, self.rest, strict=True)]
 
     def save(self, path: Path) -> int:
-        """Write the model as float32 arrays (indices as int32, exponents as uint8); returns the bytes."""
+        """Write the model as float32 arrays (indices as int32, exponents as uint8); returns the bytes.
+        Stored, not deflated: float32 modes deflate by a few percent only, and a browser then reads
+        each array in place (frontend/src/npz.js) with no zip library."""
         c = self.coefficients
-        np.savez_compressed(
-            path, format=np.int32(FORMAT), names=np.array(self.names), low=_f32(self.low),
+        np.savez(
+            path, format=np.int32(FORMAT), names=np.array(self.names).astype("U64"), low=_f32(self.low),
             high=_f32(self.high), rest=_f32(self.rest), rest_outer_mm=_f32(self.rest_outer_mm),
             faces=self.faces.astype(np.int32), mean_mm=_f32(self.mean_mm), basis=_f32(self.basis),
             centers=_f32(c.centers), rbf_weights=_f32(c.rbf_weights), exponents=c.exponents.astype(np.uint8),
