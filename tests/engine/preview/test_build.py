@@ -81,3 +81,5 @@ def test_model_file_stores_its_arrays_uncompressed_for_the_browser(built):
         infos = archive.infolist()
     assert {i.filename for i in infos} >= {"basis.npy", "mean_mm.npy", "rest_outer_mm.npy", "centers.npy"}
     assert all(i.compress_type == zipfile.ZIP_STORED for i in infos)
+    with np.load(built[0] / "preview.npz") as arrays:  # C order: the browser reads rows in place
+        assert all(arrays[name].flags.c_contiguous for name in arrays.files)

@@ -64,8 +64,9 @@ class PreviewModel:
         np.savez(
             path, format=np.int32(FORMAT), names=np.array(self.names).astype("U64"), low=_f32(self.low),
             high=_f32(self.high), rest=_f32(self.rest), rest_outer_mm=_f32(self.rest_outer_mm),
-            faces=self.faces.astype(np.int32), mean_mm=_f32(self.mean_mm), basis=_f32(self.basis),
-            centers=_f32(c.centers), rbf_weights=_f32(c.rbf_weights), exponents=c.exponents.astype(np.uint8),
+            faces=np.ascontiguousarray(self.faces, dtype=np.int32), mean_mm=_f32(self.mean_mm),
+            basis=_f32(self.basis), centers=_f32(c.centers), rbf_weights=_f32(c.rbf_weights),
+            exponents=np.ascontiguousarray(c.exponents, dtype=np.uint8),
             poly_weights=_f32(c.poly_weights), map_name=np.array(c.name),
             map_parameter=np.float64(c.parameter), map_loo_rms=np.float64(c.loo_rms))
         return Path(path).stat().st_size
@@ -112,4 +113,5 @@ def evaluate_preview(preview_path: str | Path, actuation: Sequence[float] | np.n
 
 
 def _f32(array: np.ndarray) -> np.ndarray:
-    return np.asarray(array, dtype=np.float32)
+    # C order always: a transposed array would be saved Fortran-ordered, which readers must then undo
+    return np.ascontiguousarray(array, dtype=np.float32)
