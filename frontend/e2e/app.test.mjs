@@ -3,8 +3,9 @@
 // Chromium or Firefox ESR (FACECLONING_E2E_BROWSER=chromium|firefox, see browsers.mjs): sign in, create a
 // project, upload the demo bundle by drag and drop, start a job, watch its progress advance, open the
 // error map (magnitude and signed) and check its pixels and colour bar, move a slider and send the pose
-// to the head; then, on a small head whose skin is a ready tet mesh (pose_bundle.py), preview a pose
-// and simulate an expression. Every main view is saved under frontend/test-results/<browser>/.
+// to the head; then, on a small head whose skin is a ready tet mesh (pose_bundle.py), preview a pose,
+// drag a slider with the instant preview of a `preview` job (the face changes, no job is created, frame
+// times reported) and compare it with "Simulate exactly", and simulate an expression. Every main view is saved under frontend/test-results/<browser>/.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
 import fs from 'node:fs';
@@ -481,6 +482,66 @@ test(`a designer goes from sign-in to the error map and the head (${BROWSER})`, 
     const onMesh = await checkErrorMap(page, moved.range.min, moved.range.max);
     assert.ok(onMesh.length >= 40);
     await shot('18-pose-preview');
+  });
+
+  await t.test('the face follows a dragged slider from the instant preview, no job created; "Simulate exactly" shows the difference', async () => {
+    // The small head's reduced model: a preview job, submitted as a script would.
+    const pid = await projectId();
+    const made = await page.evaluate(async (id) => {
+      const app = window.facecloning;
+      const bundle = (await app.api.listFiles(id)).find((f) => f.kind === 'bundle');
+      return app.api.createJob(id, 'preview', { bundle: bundle.id, samples: 16, held_out: 4 });
+    }, pid);
+    let job = made;
+    for (const start = Date.now(); !['succeeded', 'failed', 'cancelled'].includes(job.state) && Date.now() - start < JOB_TIMEOUT_MS;) {
+      await new Promise((resolve) => setTimeout(resolve, 1000));
+      job = await page.evaluate((id) => window.facecloning.api.readJob(id), made.id);
+    }
+    assert.equal(job.state, 'succeeded', job.error);
+    await page.reload();
+    await page.waitForSelector('[data-testid=instant-state][data-state=shown]', { timeout: 60000 });
+    await page.waitForSelector('[data-testid=preview] canvas[data-rendered=true]');
+    assert.match(await page.textContent('[data-testid=instant-state]'), /expected error mean [0-9.]+ mm, p95/);
+    const jobsBefore = (await page.evaluate((id) => window.facecloning.api.listJobs(id), pid)).length;
+    const vertex = () => page.evaluate(() => {
+      const { positions } = window.facecloning.viewer.slots[0].data;
+      return Array.from(positions.subarray(0, 3 * 255));
+    });
+    const before = await vertex();
+    const canvasBefore = await page.locator('[data-testid=preview] canvas').screenshot();
+    // Drag the jaw slider most of its way with the mouse: one input event per pointer move.
+    const slider = await page.locator('input[type=range][data-actuator=jaw_open]').boundingBox();
+    const y = slider.y + slider.height / 2;
+    await page.mouse.move(slider.x + 4, y);
+    await page.mouse.down();
+    await page.mouse.move(slider.x + slider.width * 0.8, y, { steps: 60 });
+    await page.mouse.up();
+    await page.waitForSelector('[data-testid=preview] canvas[data-rendered=true]');
+    const after = await vertex();
+    const moved = Math.max(...after.map((v, i) => Math.abs(v - before[i])));
+    assert.ok(moved > 2, `the face moved only ${moved} mm`);
+    assert.notDeepEqual(await page.locator('[data-testid=preview] canvas').screenshot(), canvasBefore, 'the picture changed');
+    assert.equal((await page.evaluate((id) => window.facecloning.api.listJobs(id), pid)).length, jobsBefore, 'no job for a slider move');
+    const frames = await page.evaluate(() => window.facecloning.livePreview.frameTimesMs.slice());
+    assert.ok(frames.length >= 10, `${frames.length} frames timed`);
+    const sorted = frames.slice().sort((a, b) => a - b);
+    const figures = { browser: BROWSER, frames: frames.length, median_ms: sorted[Math.floor(sorted.length / 2)],
+      p95_ms: sorted[Math.min(sorted.length - 1, Math.floor(0.95 * sorted.length))], vertices: before.length / 3 };
+    t.diagnostic(`instant preview frame time (slider event -> drawn frame): ${JSON.stringify(figures)}`);
+    fs.mkdirSync(RESULTS, { recursive: true });
+    fs.writeFileSync(path.join(RESULTS, 'preview-frame-times.json'), JSON.stringify({ ...figures, frames_ms: frames }, null, 1));
+    await shot('18b-instant-preview');
+
+    await page.click('[data-testid=preview-pose]');
+    await page.waitForFunction(() => ['done', 'failed'].includes(document.querySelector('[data-testid=preview-state]').dataset.state), null, { timeout: JOB_TIMEOUT_MS });
+    assert.equal(await page.getAttribute('[data-testid=preview-state]', 'data-state'), 'done', await page.textContent('[data-testid=preview-state]'));
+    await page.waitForSelector('[data-testid=preview] canvas[data-rendered=true]');
+    assert.equal(await page.textContent('.colorbar-title'), 'preview − FEM (mm)');
+    const difference = Number(await page.getAttribute('[data-testid=preview-state]', 'data-difference-max-mm'));
+    assert.ok(difference >= 0 && difference < 2, `preview vs FEM: max ${difference} mm`);
+    const range = await page.evaluate(() => window.facecloning.viewer.range);
+    await checkErrorMap(page, range.min, range.max);
+    await shot('18c-preview-vs-fem');
   });
 
   await t.test('simulates the expression of the small head with a simulate-pose job and views its error against the target', async () => {

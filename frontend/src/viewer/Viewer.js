@@ -111,6 +111,24 @@ export class Viewer {
     this.requestRender();
   }
 
+  /**
+   * Moves a slot's vertices in place (same count and order: a preview following a slider), with no
+   * new GPU buffers; normals are recomputed and the field colours stay.
+   * @param {number} slot
+   * @param {Float32Array} positions  (3n,) mm
+   */
+  updatePositions(slot, positions) {
+    const s = this.slots[slot];
+    if (!s) throw new Error(`no surface in slot ${slot}`);
+    const attribute = s.mesh.geometry.getAttribute('position');
+    if (positions.length !== attribute.array.length) throw new Error(`${positions.length / 3} vertices for ${attribute.count}`);
+    attribute.array.set(positions);
+    attribute.needsUpdate = true;
+    s.mesh.geometry.computeVertexNormals();
+    s.mesh.geometry.computeBoundingSphere();
+    this.requestRender();
+  }
+
   /** Removes a slot's surface and frees its GPU buffers (views change often; leaks would pile up). */
   clearSlot(slot) {
     const s = this.slots[slot];

@@ -1,7 +1,8 @@
 /**
  * Actuation panel: one slider per actuator of the project's head (names, units, ranges and rest from
- * the bundle's head definition), a simulated preview of the pose (a `simulate-pose` job on the
- * service), and "send to head" through the hardware gateway with its connection state, the actual
+ * the bundle's head definition), the instant preview (the project's latest `preview` job's reduced
+ * model, evaluated here on every slider move: livePreview.js), "Simulate exactly" (a `simulate-pose`
+ * job; with a preview, its difference from the preview is shown), and "send to head" through the hardware gateway with its connection state, the actual
  * positions it reports, and an e-stop (button, or the Escape key anywhere on this page).
  */
 import { GatewayClient, actualPositions } from '../gateway.js';
@@ -9,6 +10,7 @@ import { openProgressStream } from '../stream.js';
 import { decodeMesh } from '../mesh.js';
 import { correspondenceDistance } from '../bundle.js';
 import { Viewer } from '../viewer/Viewer.js';
+import { LivePreview } from './livePreview.js';
 import { describeError, formatNumber, h, messageBox } from '../ui.js';
 
 export const name = 'actuation';
@@ -50,8 +52,8 @@ export async function render(app, [projectId]) {
       slider.setAttribute('aria-valuetext', `${formatNumber(clamped)} ${a.unit}`);
       onPoseChanged();
     };
-    slider.addEventListener('input', () => set(slider.value, slider));
-    number.addEventListener('change', () => set(number.value, number));
+    slider.addEventListener('input', (event) => { set(slider.value, slider); showInstant(event.timeStamp); });
+    number.addEventListener('change', (event) => { set(number.value, number); showInstant(event.timeStamp); });
     actualCells[a.name] = h('td', { class: 'actual', dataset: { actuator: a.name } }, '–');
     return {
       a, set,
@@ -133,12 +135,61 @@ export async function render(app, [projectId]) {
   window.addEventListener('keydown', onKey);
 
   // --- simulated preview ---------------------------------------------------------------------------
-  const placeholder = h('p', { class: 'stage-placeholder' }, 'Set the sliders and press "Simulate preview": the skin of that pose, coloured by how far it moved from the neutral face, appears here.');
+  const placeholder = h('p', { class: 'stage-placeholder' }, 'Set the sliders and press "Simulate exactly": the skin of that pose, coloured by how far it moved from the neutral face, appears here. With a succeeded `preview` job in this project, the face follows the sliders at once.');
   const stage = h('div', { class: 'viewer-stage small', dataset: { testid: 'preview' } }, placeholder);
   const previewState = h('span', { class: 'muted', role: 'status', 'aria-live': 'polite', dataset: { testid: 'preview-state', state: 'idle' } }, '');
+  const instantState = h('p', { class: 'muted', dataset: { testid: 'instant-state', state: 'none' } }, '');
   let viewer = null;
   let stream = null;
+  let live = null;
+  let showing = 'none'; // what slot 0 holds: 'none', 'instant' (the reduced model) or 'exact' (a job's)
   const setPreviewState = (state, text) => { previewState.dataset.state = state; previewState.textContent = text; };
+  const currentActuation = () => actuators.map((a) => values[a.name]);
+
+  function ensureViewer() {
+    if (viewer) return viewer;
+    placeholder.remove();
+    viewer = new Viewer(stage);
+    // The page's viewer, as on the viewer page (tests read its state through it).
+    app.viewer = viewer;
+    return viewer;
+  }
+
+  /** The reduced model's face for the sliders' pose, drawn in the next frame. */
+  function showInstant(eventTimeStamp) {
+    if (!live) return;
+    const actuation = currentActuation();
+    if (showing !== 'instant') {
+      ensureViewer().setSurface(0, live.mesh(actuation), 'instant preview');
+      viewer.setRange(0, Math.max(1, Math.ceil(Math.max(...live.displacement, 4))));
+      showing = 'instant';
+    } else {
+      viewer.updatePositions(0, live.predict(actuation));
+    }
+    viewer.setField(0, live.displacement, { title: 'displacement (mm)', unit: 'mm', note: 'instant preview' });
+    const { text } = live.describe(actuation);
+    instantState.textContent = text;
+    instantState.dataset.state = 'shown';
+    if (eventTimeStamp !== undefined) live.timeFrame(eventTimeStamp);
+  }
+
+  async function loadInstant() {
+    try {
+      live = await LivePreview.load(app.api, ctx.id, ctx.bundleFile ? ctx.bundleFile.id : null);
+    } catch (error) {
+      instantState.textContent = `instant preview unavailable: ${describeError(error)}`;
+      instantState.dataset.state = 'failed';
+      return;
+    }
+    if (!live || live.model.names.join() !== actuators.map((a) => a.name).join()) {
+      live = null;
+      instantState.textContent = 'No instant preview: run a `preview` job on this bundle (Jobs page) and the face follows the sliders here.';
+      return;
+    }
+    app.livePreview = live;
+    showInstant();
+    viewer.frame();
+  }
 
   async function preview() {
     if (!ctx.bundleFile) return;
@@ -160,13 +211,22 @@ export async function render(app, [projectId]) {
       const surface = artifacts.find((a) => /\.ply$/i.test(a.name)) || artifacts.find((a) => /\.obj$/i.test(a.name));
       if (!surface) { setPreviewState('failed', `job #${job.id} left no surface`); return; }
       const mesh = decodeMesh(await app.api.artifactContent(surface.id));
-      if (!viewer) {
-        placeholder.remove();
-        viewer = new Viewer(stage);
-        // The page's viewer, as on the viewer page (tests read its state through it).
-        app.viewer = viewer;
+      ensureViewer().setSurface(0, mesh, 'simulated');
+      showing = 'exact';
+      if (live && live.model.vertexCount === mesh.positions.length / 3) {
+        // How far the instant preview of this pose is from the FEM's surface.
+        live.predict(actuation);
+        const difference = live.difference(mesh.positions);
+        const max = difference.reduce((a, b) => Math.max(a, b), 0);
+        const mean = difference.reduce((a, b) => a + b, 0) / difference.length;
+        viewer.setRange(0, Math.max(0.5, Math.ceil(2 * max) / 2));
+        viewer.setField(0, difference, { title: 'preview − FEM (mm)', unit: 'mm' });
+        viewer.frame();
+        previewState.dataset.differenceMeanMm = String(mean);
+        previewState.dataset.differenceMaxMm = String(max);
+        setPreviewState('done', `job #${job.id}: the FEM surface, coloured by its distance to the instant preview (mean ${formatNumber(mean)} mm, max ${formatNumber(max)} mm)`);
+        return;
       }
-      viewer.setSurface(0, mesh, 'preview');
       const neutral = bundle.neutralPath && bundle.has(bundle.neutralPath) ? bundle.mesh(bundle.neutralPath) : null;
       if (neutral && neutral.positions.length === mesh.positions.length) {
         // How far the pose moves each point of the skin from the neutral face.
@@ -189,8 +249,8 @@ export async function render(app, [projectId]) {
         h('thead', {}, h('tr', {}, ...['actuator', 'range', 'command', 'value', 'actual'].map((t) => h('th', { scope: 'col' }, t)))),
         h('tbody', {}, ...rows.map((r) => r.row))),
       h('div', { class: 'row' },
-        h('button', { onclick: () => rows.forEach((r) => r.set(r.a.rest)) }, 'Rest pose'),
-        h('button', { onclick: preview, disabled: !ctx.bundleFile, dataset: { testid: 'preview-pose' } }, 'Simulate preview'), previewState),
+        h('button', { onclick: () => { rows.forEach((r) => r.set(r.a.rest)); showInstant(); } }, 'Rest pose'),
+        h('button', { onclick: preview, disabled: !ctx.bundleFile, dataset: { testid: 'preview-pose' } }, 'Simulate exactly'), previewState),
       message),
     h('section', { class: 'card' },
       h('h2', {}, 'Head (hardware gateway)'),
@@ -204,8 +264,9 @@ export async function render(app, [projectId]) {
         h('button', { onclick: reset }, 'Reset faults'),
         h('button', { class: 'estop', onclick: estop, dataset: { testid: 'estop' }, 'aria-keyshortcuts': 'Escape' }, 'E-STOP (Esc)')),
       gatewayMessage),
-    h('section', { class: 'card' }, h('h2', {}, 'Simulated preview'), stage)));
+    h('section', { class: 'card' }, h('h2', {}, 'Preview'), instantState, stage)));
   if (localStorage.getItem(GATEWAY_URL_KEY)) connect();
+  loadInstant();
 
   return () => {
     window.removeEventListener('keydown', onKey);
@@ -214,5 +275,6 @@ export async function render(app, [projectId]) {
     if (stream) stream.close();
     if (viewer) viewer.dispose();
     if (app.viewer === viewer) app.viewer = null;
+    if (app.livePreview === live) app.livePreview = null;
   };
 }
