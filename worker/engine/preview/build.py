@@ -137,7 +137,7 @@ class PreviewBuild:
                                "max_mm": float(errors[worst].max()), "mean_mm": float(errors[worst].mean())}}
 
 
-def build_preview(bundle_path: str | Path, out_dir: str | Path, samples: int = 200, held_out: int = 50,
+def build_preview(bundle_path: str | Path, out_dir: str | Path, samples: int = 256, held_out: int = 50,
                   seed: int = 0, source_dir: str | Path | None = None, workers: int = 1,
                   spread: Spread | None = None, callback: ProgressCallback | None = None) -> dict[str, Any]:
     """Build the reduced model of a bundle's skin; write out_dir/preview.npz and preview.json (the
