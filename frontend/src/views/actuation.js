@@ -15,6 +15,12 @@ import { describeError, formatNumber, h, messageBox } from '../ui.js';
 
 export const name = 'actuation';
 
+/** The smallest 1, 2 or 5 x 10^k at or above x > 0. */
+function niceCeil(x) {
+  const power = 10 ** Math.floor(Math.log10(x));
+  return [1, 2, 5, 10].map((m) => m * power).find((v) => v >= x * (1 - 1e-9));
+}
+
 const GATEWAY_URL_KEY = 'facecloning.gateway.url';
 const GATEWAY_TOKEN_KEY = 'facecloning.gateway.token';
 const STATUS_PERIOD_MS = 1000;
@@ -219,7 +225,9 @@ export async function render(app, [projectId]) {
         const difference = live.difference(mesh.positions);
         const max = difference.reduce((a, b) => Math.max(a, b), 0);
         const mean = difference.reduce((a, b) => a + b, 0) / difference.length;
-        viewer.setRange(0, Math.max(0.5, Math.ceil(2 * max) / 2));
+        // The scale ends at the largest difference, rounded up to 1, 2 or 5 x 10^k: differences are
+        // often hundredths of a millimetre, which a fixed 0-0.5 mm scale would paint in one colour.
+        viewer.setRange(0, niceCeil(Math.max(max, 1e-3)));
         viewer.setField(0, difference, { title: 'preview − FEM (mm)', unit: 'mm' });
         viewer.frame();
         previewState.dataset.differenceMeanMm = String(mean);

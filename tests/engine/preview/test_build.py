@@ -30,7 +30,7 @@ def test_build_writes_a_compact_model_and_its_held_out_report(built):
     assert sum(b["poses"] for b in held["by_reach"]) == HELD_OUT
     assert held["mean_mm"] <= held["p95_mm"] <= held["max_mm"] < 0.05
     assert summary["model"]["map"] == summary["candidates"][0]["map"]
-    loo = [c["loo_rms_mm"] for c in summary["candidates"]]
+    loo = [c["loo_vertex_rms_mm"] for c in summary["candidates"]]
     assert loo == sorted(loo)
     assert len(load_surface(out / "worst_fem.ply").vertices_mm) == summary["vertices"]
 

@@ -200,6 +200,7 @@ def _build(build: PreviewBuild, out: Path, samples: int, held_out: int, seed: in
     save_surface(out / "worst_fem.ply", chosen.rest_outer_mm + truth[worst["index"]], chosen.faces)
     save_surface(out / "worst_preview.ply", chosen.predict_outer_mm(test[worst["index"]]), chosen.faces)
     floor = _basis_floor(pca, truth)
+    q = len(chosen.rest_outer_mm)
     return {
         "format": 1, "file": FILE_NAME, "bytes": size, "actuators": build.names,
         "low": build.low.tolist(), "high": build.high.tolist(), "rest": build.rest.tolist(),
@@ -210,8 +211,9 @@ def _build(build: PreviewBuild, out: Path, samples: int, held_out: int, seed: in
         "basis": {"modes": int(len(pca[1])), "energy_fraction": pca[2],
                   "energy_fraction_asked": ENERGY_FRACTION, "held_out_floor": floor},
         "model": {"map": candidates[0].name, "parameter": candidates[0].parameter,
-                  "loo_rms_mm": candidates[0].loo_rms, "numbers": candidates[0].n_numbers},
-        "candidates": [{"map": c.name, "loo_rms_mm": c.loo_rms, "parameter": c.parameter,
+                  "loo_vertex_rms_mm": candidates[0].loo_rms / np.sqrt(q),
+                  "numbers": candidates[0].n_numbers},
+        "candidates": [{"map": c.name, "loo_vertex_rms_mm": c.loo_rms / np.sqrt(q), "parameter": c.parameter,
                         "numbers": c.n_numbers,
                         "held_out": {k: r[k] for k in ("mean_mm", "p95_mm", "max_mm")}}
                        for c, r in zip(candidates, reports, strict=True)],

@@ -29,9 +29,10 @@ SMOOTHING_GRID = np.array([0.0, 1e-8, 1e-6, 1e-4, 1e-2])  # relative to the kern
 @dataclass
 class CoefficientMap:
     """c(u) as above. centers: (s, n) float; rbf_weights: (s, k); exponents: (f, n) int;
-    poly_weights: (f, k). name: e.g. "poly2", "rbf-cubic+poly1"; loo_rms: leave-one-out RMS error of
-    the coefficients on the training poses (mm, the basis being orthonormal); parameter: the chosen
-    ridge or smoothing."""
+    poly_weights: (f, k). name: e.g. "poly2", "rbf-cubic+poly1"; loo_rms: leave-one-out RMS over the
+    training poses of the coefficient vector's error, which is the norm of the whole displacement
+    field's error (mm, the basis being orthonormal; divide by sqrt(q) for a vertex RMS); parameter:
+    the chosen ridge or smoothing."""
 
     name: str
     centers: np.ndarray
