@@ -75,6 +75,11 @@ export function defaultParams(kind, ctx, bundle, jobs = []) {
       };
     }
     case 'mesh': return { bundle: bundleId };
+    case 'preview': {
+      // The instant preview of the newest optimized skin (its thickness), else of the bundle's skin.
+      const optimized = latestSucceeded(jobs, 'optimize');
+      return { bundle: bundleId, ...(optimized ? { source_job: optimized.id } : {}), samples: 256, held_out: 50 };
+    }
     case 'mold': {
       const optimized = latestSucceeded(jobs, 'optimize');
       return optimized ? { source_job: optimized.id, parts: 6 } : { bundle: bundleId, parts: 6 };

@@ -25,6 +25,11 @@ describe('defaultParams', () => {
     expect(defaultParams('mold', ctx, bundle, jobs)).toEqual({ source_job: 11, parts: 6 });
   });
 
+  it('previews the newest optimized skin, else the bundle\'s own', () => {
+    expect(defaultParams('preview', ctx, bundle, jobs)).toEqual({ bundle: 7, source_job: 11, samples: 256, held_out: 50 });
+    expect(defaultParams('preview', ctx, bundle)).toEqual({ bundle: 7, samples: 256, held_out: 50 });
+  });
+
   it('starts from the bundle when the project has no such run', () => {
     expect(defaultParams('optimize', ctx, bundle, [])).toEqual({ bundle: 7, method: 'adjoint', what: 'both' });
     expect(defaultParams('mold', ctx, bundle)).toEqual({ bundle: 7, parts: 6 });
