@@ -1,5 +1,6 @@
 """The reduced model of a designed skin as one file: `preview.npz` (float32 arrays), read back into a
-`PreviewModel` that predicts the outer scan surface for any actuation in microseconds.
+`PreviewModel` that predicts the outer scan surface for any actuation in milliseconds (one k x 3q
+product: 74 modes x 20,118 numbers on the demo head).
 
     outer(a) = rest_outer_mm + reshape(mean_mm + c(u(a)) @ basis, (q, 3)),  u = 2 (a - low) / (high - low) - 1
 
@@ -58,8 +59,9 @@ class PreviewModel:
 
     def save(self, path: Path) -> int:
         """Write the model as float32 arrays (indices as int32, exponents as uint8); returns the bytes.
-        Stored, not deflated: float32 modes deflate by a few percent only, and a browser then reads
-        each array in place (frontend/src/npz.js) with no zip library."""
+        Stored, not deflated: float32 modes deflate by 8 % only (6.4 MB stored, 5.9 MB deflated on
+        the demo head), and a browser then reads each array straight from the zip
+        (frontend/src/preview.js)."""
         c = self.coefficients
         np.savez(
             path, format=np.int32(FORMAT), names=np.array(self.names).astype("U64"), low=_f32(self.low),
