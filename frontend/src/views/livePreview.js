@@ -68,8 +68,9 @@ export class LivePreview {
     const reach = this.model.reach(actuation);
     const row = expectedError(this.report, reach);
     const where = row.reach ? `poses reaching ${formatNumber(row.reach[0])}–${formatNumber(row.reach[1])} of their ranges` : 'all held-out poses';
+    const poses = row.poses ?? this.report.held_out_error.poses;
     return {
-      text: `instant preview (job #${this.jobId}): expected error mean ${formatNumber(row.mean_mm)} mm, p95 ${formatNumber(row.p95_mm)} mm, max ${formatNumber(row.max_mm)} mm (${where}; ${row.poses ?? this.report.held_out_error.poses} FEM poses)`,
+      text: `instant preview (job #${this.jobId}): expected error mean ${formatNumber(row.mean_mm)} mm, p95 ${formatNumber(row.p95_mm)} mm, max ${formatNumber(row.max_mm)} mm (${where}; ${poses} held-out FEM pose${poses === 1 ? '' : 's'})`,
       row,
     };
   }
