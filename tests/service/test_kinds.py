@@ -516,6 +516,20 @@ def test_preview_job(stack: Stack, user: httpx.Client, project: int, bundle_dir:
             f"source_job {job['id']} is a preview job; preview reads the results of optimize jobs")
 
 
+def test_preview_of_an_optimized_skin(
+    stack: Stack, user: httpx.Client, project: int, bundle_dir: Path
+) -> None:
+    """With `source_job`, the preview models the optimize job's skin: the job reads its artifacts, and
+    no worker path reaches the client."""
+    bundle = upload_bundle(user, project, bundle_dir)
+    optimize = {"bundle": bundle, "what": "thickness", "max_iterations": 1}
+    optimized = succeeded(user, project, "optimize", optimize)
+    params = {"bundle": bundle, "source_job": optimized["id"], "samples": 4, "held_out": 1}
+    job = succeeded(user, project, "preview", params)
+    assert job["summary"]["source"] is not None and job["summary"]["held_out"]["solved"] == 1
+    no_server_paths(stack, job)
+
+
 @pytest.fixture()
 def material_csv(materials_data_dir: Path) -> Iterator[bytes]:
     yield (materials_data_dir / MATERIALS_CSV).read_bytes()
