@@ -10,7 +10,7 @@ import { openProgressStream } from '../stream.js';
 import { decodeMesh } from '../mesh.js';
 import { correspondenceDistance } from '../bundle.js';
 import { Viewer } from '../viewer/Viewer.js';
-import { LivePreview } from './livePreview.js';
+import { LivePreview, actuationOf } from './livePreview.js';
 import { describeError, formatNumber, h, messageBox } from '../ui.js';
 
 export const name = 'actuation';
@@ -75,6 +75,8 @@ export async function render(app, [projectId]) {
   const tokenInput = h('input', { id: 'gateway-token', type: 'password', value: localStorage.getItem(GATEWAY_TOKEN_KEY) || '', size: 24 });
   const connection = h('span', { class: 'connection unknown', dataset: { testid: 'gateway-state' } }, 'not connected');
   const liveBox = h('input', { id: 'live-send', type: 'checkbox' });
+  const actualBox = h('input', { id: 'show-actual', type: 'checkbox', onchange: () => showActual() });
+  let lastActual = {};
   let gateway = null;
   let statusTimer = null;
 
@@ -90,6 +92,8 @@ export async function render(app, [projectId]) {
       const actual = actualPositions(status);
       // Fixed decimals: registers come back as float32, and a resting actuator reads 1e-45, not 0.
       for (const a of actuators) actualCells[a.name].textContent = a.name in actual ? Number(actual[a.name]).toFixed(2) : '–';
+      lastActual = actual;
+      showActual();
     } catch (error) {
       connection.textContent = `unreachable: ${error.message}`;
       connection.className = 'connection error';
@@ -177,6 +181,24 @@ export async function render(app, [projectId]) {
     instantState.textContent = text;
     instantState.dataset.state = 'shown';
     if (eventTimeStamp !== undefined) live.timeFrame(eventTimeStamp);
+  }
+
+  /** The reduced model's face at the head's actual positions, beside the commanded one (slot 1). */
+  function showActual() {
+    const actual = live && actualBox.checked ? actuationOf(live.model.names, lastActual) : null;
+    if (!actual) {
+      if (viewer && viewer.slots[1]) { viewer.clearSlot(1); viewer.setLayout('single'); }
+      return;
+    }
+    if (!viewer || !viewer.slots[0]) return;
+    if (!viewer.slots[1]) {
+      viewer.setSurface(1, { positions: live.predictActual(actual), indices: live.model.faces, fields: {} }, 'actual pose');
+      viewer.setLayout('side-by-side');
+    } else {
+      viewer.updatePositions(1, live.predictActual(actual));
+    }
+    // The colour bar is shared: while it shows a difference map, the actual pose keeps its colours.
+    if (showing === 'instant') viewer.setField(1, live.actualDisplacement, { title: 'displacement (mm)', unit: 'mm' });
   }
 
   async function loadInstant() {
@@ -269,6 +291,7 @@ export async function render(app, [projectId]) {
       h('div', { class: 'row' },
         h('button', { class: 'primary', onclick: send, dataset: { testid: 'send-to-head' } }, 'Send to head'),
         liveBox, h('label', { for: 'live-send' }, ' send while moving'),
+        actualBox, h('label', { for: 'show-actual' }, ' preview the actual pose beside'),
         h('button', { onclick: reset }, 'Reset faults'),
         h('button', { class: 'estop', onclick: estop, dataset: { testid: 'estop' }, 'aria-keyshortcuts': 'Escape' }, 'E-STOP (Esc)')),
       gatewayMessage),

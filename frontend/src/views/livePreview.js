@@ -22,6 +22,15 @@ async function latestPreviewJob(api, projectId, bundleFileId) {
   return done[0] || null;
 }
 
+/**
+ * The actuation in the model's order from the gateway's actual positions ({name: value}), or null
+ * when the head reports no finite value for one of the model's actuators.
+ */
+export function actuationOf(names, actual) {
+  const values = names.map((name) => Number(actual[name]));
+  return values.every((v) => Number.isFinite(v)) && names.every((name) => name in actual) ? values : null;
+}
+
 export class LivePreview {
   constructor(model, report, jobId) {
     this.model = model;
@@ -29,6 +38,9 @@ export class LivePreview {
     this.jobId = jobId;
     this.positions = new Float32Array(model.size);
     this.displacement = new Float32Array(model.vertexCount);
+    // The head's actual pose (from the gateway), predicted into buffers of its own.
+    this.actualPositions = new Float32Array(model.size);
+    this.actualDisplacement = new Float32Array(model.vertexCount);
     this.frameTimesMs = [];
   }
 
@@ -52,15 +64,22 @@ export class LivePreview {
 
   /** Predicts into `positions` and the distance each vertex moved from rest into `displacement`. */
   predict(actuation) {
-    this.model.predict(actuation, this.positions);
+    return this.predictInto(actuation, this.positions, this.displacement);
+  }
+
+  /** As `predict`, into `actualPositions` and `actualDisplacement`. */
+  predictActual(actuation) {
+    return this.predictInto(actuation, this.actualPositions, this.actualDisplacement);
+  }
+
+  predictInto(actuation, positions, displacement) {
+    this.model.predict(actuation, positions);
     const rest = this.model.restOuter;
-    for (let i = 0; i < this.displacement.length; i++) {
-      const dx = this.positions[3 * i] - rest[3 * i];
-      const dy = this.positions[3 * i + 1] - rest[3 * i + 1];
-      const dz = this.positions[3 * i + 2] - rest[3 * i + 2];
-      this.displacement[i] = Math.hypot(dx, dy, dz);
+    for (let i = 0; i < displacement.length; i++) {
+      displacement[i] = Math.hypot(positions[3 * i] - rest[3 * i], positions[3 * i + 1] - rest[3 * i + 1],
+        positions[3 * i + 2] - rest[3 * i + 2]);
     }
-    return this.positions;
+    return positions;
   }
 
   /** The text beside the face: the held-out error of the model where this pose lies. */
