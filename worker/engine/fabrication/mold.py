@@ -280,6 +280,10 @@ def pinched_edges(solid: m3d.Manifold) -> np.ndarray:
     vertices, faces = to_arrays(solid)
     positions, merged = np.unique(vertices.astype(np.float32), axis=0, return_inverse=True)
     merged_faces = merged.ravel()[faces]
+    # A sliver whose corners merge at float32 has no area and no edges as a slicer reads it (the
+    # spherical cap's parts hold some of ~4e-10 mm² where a cut passes by its regular mesh's vertices);
+    # counted, its edges look pinched, and a relief around them only cuts more slivers.
+    merged_faces = merged_faces[(merged_faces[:, [0, 1, 2]] != merged_faces[:, [1, 2, 0]]).all(axis=1)]
     edges = np.sort(merged_faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     unique, counts = np.unique(edges, axis=0, return_counts=True)
     return positions[unique[counts != 2]].astype(np.float64)
