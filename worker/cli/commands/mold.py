@@ -24,6 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--clearance-mm", type=float, default=None, help="gap around registration pins")
     parser.add_argument("--draft-deg", type=float, default=None,
                         help="draft tolerance of the demolding check")
+    parser.add_argument("--pour-up", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                        help="up as the mold is poured (default: +y made perpendicular to the front axis): "
+                             "a vent at each high point of the cavity, the port at its lowest")
     parser.set_defaults(run=run)
 
 
@@ -37,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
         params.clearance_mm = args.clearance_mm
     if args.draft_deg is not None:
         params.draft_tolerance_deg = args.draft_deg
+    if args.pour_up is not None:
+        params.pour_up = tuple(args.pour_up)
     summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
     for part in summary["parts"]:
         check = part["demolding"]
@@ -44,6 +49,14 @@ def run(args: argparse.Namespace) -> int:
               f"pull {_fmt(part['pull_direction'])}, "
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
+    print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm, "
+          f"{len(summary['vents'])} vents")
+    for vent in summary["vents"]:
+        print(f"  vent at {_fmt(vent['point_mm'])} mm ({vent['surface']}), air pocket "
+              f"{vent['prominence_mm']:.2f} mm deep, opening {vent['opening_mm2']:.2f} mm2, "
+              f"towards {_fmt(vent['direction'])}"
+              + ("" if vent["into_cavity_after_mm"] is None else
+                 f", into the cavity above after {vent['into_cavity_after_mm']:.2f} mm (a sprue to trim)"))
     print(f"silicone {summary['silicone_volume_ml']:.1f} ml "
           f"(skin {summary['skin_volume_mm3'] / 1000:.1f} ml); "
           f"reassembly error {summary['reassembly_relative_error']:.1e}; wrote {args.out}/mold.json")

@@ -8,7 +8,7 @@ it runs on a headless worker.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -18,13 +18,28 @@ from .output import error_colors
 
 
 @dataclass
+class Marker:
+    """Points (k, 3) mm drawn over a panel's surface (never hidden by it), with a legend entry."""
+
+    points_mm: np.ndarray
+    label: str
+    color: str = "red"
+    symbol: str = "o"
+
+
+@dataclass
 class Panel:
-    """One picture: a surface (vertices (n, 3) mm, faces (m, 3)), optionally coloured by values (n,)."""
+    """One picture: a surface (vertices (n, 3) mm, faces (m, 3)), optionally coloured by values (n,),
+    with markers, seen along `view_direction` with `up` on screen when given (else those of
+    `render_panels`)."""
 
     vertices_mm: np.ndarray
     faces: np.ndarray
     title: str
     values_mm: np.ndarray | None = None
+    markers: list[Marker] = field(default_factory=list)
+    view_direction: tuple[float, float, float] | None = None
+    up: tuple[float, float, float] | None = None
 
 
 def view_basis(view_direction: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -65,6 +80,12 @@ def _draw(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, color
     collection = PolyCollection(corners[order, :, :2], facecolors=rgb[order], edgecolors="none",
                                 antialiased=False)
     axis.add_collection(collection)
+    for marker in panel.markers:
+        points = np.asarray(marker.points_mm, dtype=float).reshape(-1, 3) @ basis.T
+        axis.scatter(points[:, 0], points[:, 1], s=36, c=marker.color, marker=marker.symbol,
+                     edgecolors="black", linewidths=0.6, zorder=3, label=marker.label)
+    if panel.markers:
+        axis.legend(loc="lower left", fontsize=7, framealpha=0.8)
     low, high = screen[:, :2].min(axis=0), screen[:, :2].max(axis=0)
     pad = 0.03 * float((high - low).max())
     axis.set_xlim(low[0] - pad, high[0] + pad)
@@ -93,10 +114,10 @@ def render_panels(
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
-    basis = view_basis(np.asarray(view_direction), np.asarray(up))
     figure = Figure(figsize=(panel_size_in * len(panels) + 0.9, panel_size_in * 1.2), dpi=dpi)
     axes = figure.subplots(1, len(panels), squeeze=False)[0]
     for axis, panel in zip(axes, panels, strict=True):
+        basis = view_basis(np.asarray(panel.view_direction or view_direction), np.asarray(panel.up or up))
         _draw(axis, panel, basis, vmin_mm, vmax_mm, colormap)
     if any(panel.values_mm is not None for panel in panels):
         mappable = ScalarMappable(Normalize(vmin_mm, vmax_mm), colormaps[colormap])

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.evaluate.render import Marker, Panel, render_panels
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
@@ -144,8 +145,11 @@ def mold_from_skin(
         "outer_parts_demoldable": outer_ok,
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
                      "it stretches",
+        "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
+        "injection_port_opening_mm2": float(mold.port_opening_mm2),
         "vent_mm": [float(x) for x in mold.vent_mm],
+        "vents": [_json_vent(vent) for vent in mold.vents],
         "front_axis": [float(x) for x in mold.front],
         "up": [float(x) for x in mold.up],
         "keys": mold.keys,
@@ -161,9 +165,8 @@ def mold_from_skin(
 
 
 def render_exploded(path: Path, mold: Any) -> Path:
-    """PNG of the parts, each moved out along its pull direction, coloured by part (front-left view)."""
-    from worker.engine.evaluate.render import Panel, render_panels
-
+    """PNG of the parts, each moved out along its pull direction, coloured by part (front-left view),
+    and the cavity as poured, from the side and from the front, with the port, vents and keys."""
     size = float(np.linalg.norm(np.subtract(*np.reshape(mold.block.bounding_box(), (2, 3))[::-1])))
     vertices, faces, values, offset = [], [], [], 0
     for index, part in enumerate(mold.parts):
@@ -172,12 +175,47 @@ def render_exploded(path: Path, mold: Any) -> Path:
         faces.append(f + offset)
         values.append(np.full(len(v), index + 0.5))
         offset += len(v)
-    panel = Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
-                  np.concatenate(values))
     view = tuple(float(x) for x in mold.front + 0.8 * np.cross(mold.up, mold.front) + 0.5 * mold.up)
-    return render_panels(path, [panel], view_direction=view, up=tuple(float(x) for x in mold.up),
-                         vmin_mm=0.0, vmax_mm=10.0, colormap="tab10", colorbar_label="part",
-                         panel_size_in=6.0)
+    panels = [Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
+                    np.concatenate(values), view_direction=view, up=tuple(float(x) for x in mold.up))]
+    cavity_vertices, cavity_faces = to_arrays(mold.cavity)
+    markers = [Marker(np.array([mold.port_mm]), "injection port (lowest point)", "tab:blue", "v"),
+               Marker(np.array([vent["point_mm"] for vent in mold.vents]),
+                      f"vents ({len(mold.vents)}: high points)", "red", "^")]
+    if mold.keys:
+        markers.append(Marker(np.array([key["center_mm"] for key in mold.keys]),
+                              f"registration keys ({len(mold.keys)})", "tab:green", "s"))
+    # Seen across the pour's up (it points up on screen), from the side and from the front or, poured
+    # face-up, from below the chin.
+    standing = abs(float(mold.front @ mold.pour_up)) < 0.9
+    across = mold.front if standing else -mold.up
+    side = np.cross(mold.pour_up, across)
+    for title, direction in ((f"cavity as poured (up {_fmt3(mold.pour_up)} is up), side", side),
+                             ("cavity as poured, " + ("front" if standing else "from the chin"), across)):
+        panels.append(Panel(cavity_vertices, cavity_faces, title, markers=markers,
+                            view_direction=tuple(float(x) for x in direction)))
+    return render_panels(path, panels, up=tuple(float(x) for x in mold.pour_up), vmin_mm=0.0, vmax_mm=10.0,
+                         colormap="tab10", colorbar_label="part", panel_size_in=6.0)
+
+
+def _fmt3(vector: np.ndarray) -> str:
+    return "(" + ", ".join(f"{x:+.2f}" for x in vector) + ")"
+
+
+def _pour(mold: Any) -> dict[str, Any]:
+    return {"up": [float(x) for x in mold.pour_up],
+            "note": "stand the assembled mold with `up` pointing up (unless set, the mold's up: +y made "
+                    "perpendicular to the front axis, the block on its bottom face), inject at the port "
+                    "(the cavity's lowest point) until silicone rises in every vent"}
+
+
+def _json_vent(vent: dict[str, Any]) -> dict[str, Any]:
+    return {"point_mm": [float(x) for x in vent["point_mm"]],
+            "direction": [float(x) for x in vent["direction"]],
+            "prominence_mm": float(vent["prominence_mm"]), "surface": vent["surface"],
+            "opening_mm2": float(vent["opening_mm2"]),
+            "into_cavity_after_mm": None if vent["into_cavity_after_mm"] is None else float(
+                vent["into_cavity_after_mm"])}
 
 
 def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:

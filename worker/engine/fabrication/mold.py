@@ -14,8 +14,9 @@ points up:
    inside the cylinder one part pulls along +z; around it N-1 sectors each pull along their bisector
    tilted from z by `side_tilt_deg`. The cylinder is just wide enough that every cavity face outside it
    releases along its sector's direction (the nose, lips and eyes stay in the front part).
-3. Channels and keys. An injection port from the cavity's lowest point down out of the block, a vent
-   from its highest point up (gravity along -up); tapered registration pins across the interfaces that
+3. Channels and keys. The mold is poured standing `up` (+y unless set): an injection port from the
+   cavity's lowest point down out of the block, a vent from every local high point of the cavity's
+   ceiling up (`vents.py`); tapered registration pins across the interfaces that
    face the earlier-removed part's pull direction, with `clearance_mm` around them.
 4. Removal order: the core first, then the front part, then the sectors; each moves away from the
    parts still in place. `demolding.py` checks that on the finished solids, per part.
@@ -35,6 +36,7 @@ from worker.engine.progress import ProgressCallback, report
 from . import tolerances
 from .skin import INNER, OUTER, RIM, SkinSurface, check_watertight
 from .solids import box, cylinder_between, frustum, prism_union, run_id, sweep, to_arrays, to_manifold
+from .vents import air_channels
 from .visibility import blocked
 
 
@@ -49,11 +51,16 @@ class MoldParameters:
     side_tilt_deg: float = tolerances.SIDE_TILT_DEG
     port_diameter_mm: float = tolerances.PORT_DIAMETER_MM
     vent_diameter_mm: float = tolerances.VENT_DIAMETER_MM
+    vent_min_prominence_mm: float = tolerances.VENT_MIN_PROMINENCE_MM
     key_radius_mm: float = tolerances.KEY_RADIUS_MM
     key_length_mm: float = tolerances.KEY_LENGTH_MM
     keys: bool = True
     front: tuple[float, float, float] | None = None
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    # Up as the mold is poured (vents at the high points, the port at the lowest); None: `up` made
+    # perpendicular to the front axis (the block standing on its bottom face). The front axis pours
+    # face-up (the block on its back).
+    pour_up: tuple[float, float, float] | None = None
 
     def validate(self) -> None:
         if not 1 <= self.parts <= 16:
@@ -89,8 +96,9 @@ class Mold:
     voids: m3d.Manifold  # cavity + port + vent + key clearances: everything in the block not a part
     front: np.ndarray
     up: np.ndarray
-    port_mm: np.ndarray
-    vent_mm: np.ndarray
+    pour_up: np.ndarray  # up as poured
+    port_mm: np.ndarray  # the cavity's lowest point as poured: silicone goes in there
+    vent_mm: np.ndarray  # its highest point
     keys: list[dict[str, Any]]
     # Provenance of cavity faces in the parts: the skin's run id, and (run id, base size) of the sweep
     # whose first triangles are copies of skin faces.
@@ -98,6 +106,10 @@ class Mold:
     # What the construction had to mend on this mesh: stray pieces of outer parts moved to the core,
     # pinched edges opened (see _outer_parts_in_one_piece, _relieve_pinches).
     repairs: dict[str, int] = field(default_factory=dict)
+    # One per high point of the cavity as poured (`up` up), highest first (vents.py): point_mm,
+    # direction, prominence_mm, surface, opening_mm2. `vent_mm` is the first's point.
+    vents: list[dict[str, Any]] = field(default_factory=list)
+    port_opening_mm2: float = 0.0
 
 
 def front_axis(skin: SkinSurface) -> np.ndarray:
@@ -149,7 +161,10 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
     origin = skin.vertices_mm[np.unique(skin.faces[skin.labels == OUTER])].mean(axis=0)
     local = SkinSurface((skin.vertices_mm - origin) @ rotation.T, skin.faces, skin.labels)
     report(callback, "mold", message="front region")
-    solids, keys, voids, cavity, block, port, vent, directions, cavity_tags = _build_local(local, params)
+    pour_up = up if params.pour_up is None else np.asarray(params.pour_up, dtype=float)
+    pour_up = pour_up / np.linalg.norm(pour_up)
+    solids, keys, voids, cavity, block, air, directions, cavity_tags = _build_local(local, params,
+                                                                                    rotation @ pour_up)
     to_world = np.hstack([rotation.T, origin[:, None]]).tolist()
     repairs = cavity_tags.pop("repairs")
     # In the frame the STL files are written in: a pinch is judged at their float32 positions.
@@ -163,13 +178,16 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
     for key in keys:
         key["center_mm"] = (rotation.T @ np.asarray(key["center_mm"]) + origin).tolist()
         key["axis"] = (rotation.T @ np.asarray(key["axis"])).tolist()
+    vents = [{**vent, "point_mm": (rotation.T @ vent["point_mm"] + origin).tolist(),
+              "direction": (rotation.T @ vent["direction"]).tolist()} for vent in air.vents]
     return Mold(parts, block.transform(to_world), cavity.transform(to_world),
-                voids.transform(to_world) + reliefs, front, up, rotation.T @ port + origin,
-                rotation.T @ vent + origin, keys, cavity_tags, repairs)
+                voids.transform(to_world) + reliefs, front, up, pour_up, rotation.T @ air.port_mm + origin,
+                np.asarray(vents[0]["point_mm"]), keys, cavity_tags, repairs, vents, air.port_opening_mm2)
 
 
-def _build_local(skin: SkinSurface, params: MoldParameters):
-    """The mold in the local frame (front +z, up +y); returns solids in removal order and the rest."""
+def _build_local(skin: SkinSurface, params: MoldParameters, pour_up: np.ndarray):
+    """The mold in the local frame (front +z, up +y; `pour_up` the pour's up there); returns solids in
+    removal order and the rest."""
     # Its triangles keep their provenance (run id) in every part: that is how checks find cavity faces.
     cavity = to_manifold(skin.vertices_mm, skin.faces, "skin")
     low = skin.vertices_mm.min(axis=0) - params.wall_mm
@@ -229,11 +247,10 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
         if solid.is_empty() or solid.volume() <= 0:
             raise InputError(f"mold: part {k} came out empty; use fewer parts")
 
-    port, vent = _lowest_highest(skin, np.array([0.0, 1.0, 0.0]))
-    up = np.array([0.0, 1.0, 0.0])
-    channels = cylinder_between(port, port - up * reach, params.port_diameter_mm / 2) + cylinder_between(
-        vent, vent + up * reach, params.vent_diameter_mm / 2)
-    channels = (channels ^ block) - cavity
+    air = air_channels(skin.vertices_mm, skin.faces, skin.labels, pour_up, block, cavity, run_id(cavity),
+                       reach, params.port_diameter_mm / 2, params.vent_diameter_mm / 2,
+                       params.vent_min_prominence_mm)
+    channels = air.solid
     solids = [_without_slivers(solid - channels) for solid in solids]
     repairs = {"stray_pieces_to_core": 0, "pinch_reliefs": 0}
     solids = _outer_parts_in_one_piece(solids, repairs)
@@ -248,7 +265,7 @@ def _build_local(skin: SkinSurface, params: MoldParameters):
     solids = _outer_parts_in_one_piece([solid.simplify() for solid in solids], repairs)
     voids = cavity + channels + clearances
     cavity_tags = {"cavity": run_id(cavity), "sweep": base_tag, "repairs": repairs}
-    return solids, keys, voids, cavity, block, port, vent, directions, cavity_tags
+    return solids, keys, voids, cavity, block, air, directions, cavity_tags
 
 
 def _outer_parts_in_one_piece(solids: list[m3d.Manifold], repairs: dict[str, int]) -> list[m3d.Manifold]:
@@ -505,14 +522,6 @@ def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray,
     except InputError:
         pass
     return prism_union(vertices, faces, direction, reach), False
-
-
-def _lowest_highest(skin: SkinSurface, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cavity points for the port (lowest along up) and the vent (highest), on the outer surface."""
-    outer_vertices = np.unique(skin.faces[skin.labels == OUTER])
-    height = skin.vertices_mm[outer_vertices] @ up
-    return (skin.vertices_mm[outer_vertices[np.argmin(height)]].copy(),
-            skin.vertices_mm[outer_vertices[np.argmax(height)]].copy())
 
 
 def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out: m3d.Manifold,

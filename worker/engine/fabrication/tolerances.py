@@ -12,7 +12,14 @@ CLEARANCE_MM = 0.3                # gap between a registration pin and its hole
 DRAFT_TOLERANCE_DEG = 1.0         # a cavity face may oppose its part's pull by at most this
 SIDE_TILT_DEG = 60.0              # angle of the side parts' pull directions from the front axis
 PORT_DIAMETER_MM = 6.0            # injection port (at the lowest point of the cavity)
-VENT_DIAMETER_MM = 2.0            # vent (at the highest point of the cavity)
+VENT_DIAMETER_MM = 2.0            # vents (one at every high point of the cavity as poured)
+# A high point of the cavity whose pocket of air is shallower than this gets no vent (vents.py): a bubble
+# that thin leaves a blemish below what the skin's surface shows.
+VENT_MIN_PROMINENCE_MM = 0.5
+VENT_TILTS_DEG = (15.0, 30.0, 45.0, 60.0)  # a vent leans this far from up where straight up meets the skin
+# The port and vents start this far inside the cavity, so that each opens onto it over a disc, not a point;
+# less than the thinnest skin (about 1 mm), so a channel never reaches through the silicone.
+CHANNEL_SINK_MM = 0.5
 KEY_RADIUS_MM = 3.0               # base radius of a conical registration pin
 KEY_LENGTH_MM = 6.0               # pin length (half in each part)
 KEY_DRAFT_DEG = 10.0              # taper of the pins so they release along the pull direction

@@ -1,0 +1,69 @@
+"""Air in the pour: a vent at every high point of the cavity as poured, the port at the lowest point."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from fabrication_shells import close_offset
+
+from worker.engine.fabrication import MoldParameters, SkinSurface, build_mold, check_parts
+from worker.engine.fabrication.solids import to_arrays
+
+
+def _two_humped_plate(thickness_mm: float = 4.0, bend_radius_mm: float = 60.0) -> SkinSurface:
+    """A skin facing +z, bent about the y axis like a face, whose top edge (up = +y) rises to two humps
+    5 mm above the dip between them, at x = -15 and x = +15 mm (y = 25 mm): poured standing, each traps
+    air. A grid of 2 mm columns, 20 rows from the bottom edge (y = -20 mm) to the top."""
+    x = np.linspace(-25.0, 25.0, 26)
+    top = 20.0 + 5.0 * np.sin(np.pi * x / 30.0) ** 2
+    rows = np.linspace(0.0, 1.0, 21)
+    xs, fraction = np.meshgrid(x, rows, indexing="ij")
+    ys = -20.0 + fraction * (top[:, None] + 20.0)
+    outer = np.stack([xs, ys, thickness_mm - xs**2 / (2 * bend_radius_mm)], axis=-1).reshape(-1, 3)
+    index = np.arange(len(outer)).reshape(len(x), len(rows))
+    a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    # The inner side a copy shrunk towards a centre behind: the edge leans outward, as a cap's does.
+    centre = np.array([0.0, 0.0, -bend_radius_mm])
+    return close_offset(outer, faces, centre + (outer - centre) * (1 - thickness_mm / bend_radius_mm))
+
+
+def _closed_after_merge(solid) -> bool:
+    mesh = trimesh.Trimesh(*to_arrays(solid), process=True)
+    edges = np.sort(np.asarray(mesh.faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    return bool((np.unique(edges, axis=0, return_counts=True)[1] == 2).all())
+
+
+def test_a_cavity_with_two_high_points_gets_two_vents():
+    skin = _two_humped_plate()
+    mold = build_mold(skin, MoldParameters(parts=6))
+    # Poured with up = +y: the vents sit on the two humps, the port at the bottom edge.
+    assert np.allclose(mold.up, [0.0, 1.0, 0.0])
+    points = np.array([vent["point_mm"] for vent in mold.vents])
+    assert len(points) == 2, points
+    assert np.allclose(np.sort(points[:, 0]), [-15.0, 15.0], atol=1.0)
+    assert np.allclose(points[:, 1], 25.0, atol=0.05)
+    assert all(vent["prominence_mm"] >= 4.9 for vent in mold.vents)
+    assert all(vent["opening_mm2"] > 1.0 for vent in mold.vents)  # a hole, not a point of contact
+    assert mold.port_mm[1] == skin.vertices_mm[:, 1].min() and mold.port_opening_mm2 > 5.0
+    # The vents cut the parts without breaking them: closed, one piece, outer parts still pull free.
+    checks = check_parts(mold.parts, mold.cavity, mold.cavity_tags, 1.0)
+    for part, check in zip(mold.parts, checks, strict=True):
+        assert _closed_after_merge(part.solid), part.name
+        if part.role == "outer":
+            assert check["demoldable"] and len(part.solid.decompose()) == 1, part.name
+    volumes = sum(part.solid.volume() for part in mold.parts) + mold.voids.volume()
+    assert abs(volumes - mold.block.volume()) < 1e-6 * mold.block.volume()
+
+
+def test_ripples_below_the_tolerance_get_no_vent():
+    from worker.engine.fabrication.vents import high_points
+
+    # A dome of 10 mm with a ripple 0.1 mm deep on its flank: one high point (the top), not two.
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    vertices = np.asarray(sphere.vertices).copy()
+    flank = np.linalg.norm(vertices - [7.07, 7.07, 0.0], axis=1) < 2.0
+    vertices[flank] *= 1.01
+    peaks = high_points(vertices, np.asarray(sphere.faces), np.array([0.0, 1.0, 0.0]))
+    assert len(peaks) == 1 and peaks[0].point_mm[1] == vertices[:, 1].max()
+    assert len(high_points(vertices, np.asarray(sphere.faces), np.array([0.0, 1.0, 0.0]), 0.0)) > 1
