@@ -27,6 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--pour-up", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                         help="up as the mold is poured (default: +y made perpendicular to the front axis): "
                              "a vent at each high point of the cavity, the port at its lowest")
+    parser.add_argument("--elongation-at-break", type=float, default=None,
+                        help="the silicone's elongation at break, engineering strain (default 3.0 = 300 %%): "
+                             "the core's peel table is judged against it")
     parser.set_defaults(run=run)
 
 
@@ -40,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
         params.clearance_mm = args.clearance_mm
     if args.draft_deg is not None:
         params.draft_tolerance_deg = args.draft_deg
+    if args.elongation_at_break is not None:
+        params.elongation_at_break = args.elongation_at_break
     if args.pour_up is not None:
         params.pour_up = tuple(args.pour_up)
     summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
@@ -57,11 +62,31 @@ def run(args: argparse.Namespace) -> int:
               f"towards {_fmt(vent['direction'])}"
               + ("" if vent["into_cavity_after_mm"] is None else
                  f", into the cavity above after {vent['into_cavity_after_mm']:.2f} mm (a sprue to trim)"))
+    _print_peel(summary["peel"])
     print(f"silicone {summary['silicone_volume_ml']:.1f} ml "
           f"(skin {summary['skin_volume_mm3'] / 1000:.1f} ml); "
           f"reassembly error {summary['reassembly_relative_error']:.1e}; wrote {args.out}/mold.json")
     ok = summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
     return 0 if ok else 1
+
+
+_PEEL_ROWS = 10  # the regions of highest strain printed; mold.json lists them all
+
+
+def _print_peel(peel: dict) -> None:
+    print(f"peeling the skin off the core (pull {_fmt(peel['pull_direction'])}): {len(peel['regions'])} "
+          f"undercut regions, {peel['undercut_area_mm2']:.0f} mm2; "
+          f"allowed strain {peel['allowed_strain']:.2f} "
+          f"(elongation at break {peel['elongation_at_break']:.2f} / {peel['safety_factor']:.1f})")
+    print(f"  {'area mm2':>9} {'depth mm':>9} {'strain':>7} {'lip':>6}  {'peels':>5}  centroid mm")
+    for region in peel["regions"][:_PEEL_ROWS]:
+        print(f"  {region['area_mm2']:9.1f} {region['depth_mm']:9.2f} {region['strain']:7.2f} "
+              f"{'closed' if region['closed_lip'] else 'open':>6}  {str(region['peels']):>5}  "
+              f"{_fmt(region['centroid_mm'])}")
+    if len(peel["regions"]) > _PEEL_ROWS:
+        print(f"  ({len(peel['regions']) - _PEEL_ROWS} more, of lower strain, in mold.json)")
+    print("  the skin peels off" if peel["skin_peels_off"]
+          else "  NOT every region peels; the core is not split")
 
 
 def _fmt(vector: list[float]) -> str:

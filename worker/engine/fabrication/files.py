@@ -28,6 +28,7 @@ from worker.engine.progress import ProgressCallback, report
 from . import tolerances
 from .demolding import check_parts
 from .mold import MoldParameters, build_mold
+from .peel import core_skin_faces, peel_table
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
 
@@ -98,6 +99,10 @@ def mold_from_skin(
     mold = build_mold(skin, params, callback=callback)
     report(callback, "mold", message="checking demolding")
     check_parts(mold.parts, mold.cavity, mold.cavity_tags, params.draft_tolerance_deg)
+    core = mold.parts[0]
+    peel = peel_table(skin.vertices_mm, skin.faces,
+                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces)),
+                      core.pull_direction, params.elongation_at_break, params.draft_tolerance_deg)
     part_rows = []
     for part in mold.parts:
         vertices, faces = to_arrays(part.solid)
@@ -144,7 +149,8 @@ def mold_from_skin(
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
-                     "it stretches",
+                     "it stretches (see `peel`)",
+        "peel": peel,
         "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
         "injection_port_opening_mm2": float(mold.port_opening_mm2),

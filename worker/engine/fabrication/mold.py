@@ -55,6 +55,9 @@ class MoldParameters:
     key_radius_mm: float = tolerances.KEY_RADIUS_MM
     key_length_mm: float = tolerances.KEY_LENGTH_MM
     keys: bool = True
+    # The silicone's elongation at break (engineering strain; 3.0 = 300 %): peel.py checks the core's
+    # undercuts against it. Examples from the shared tensile tests are in docs/fabrication.md.
+    elongation_at_break: float = tolerances.ELONGATION_AT_BREAK
     front: tuple[float, float, float] | None = None
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
     # Up as the mold is poured (vents at the high points, the port at the lowest); None: `up` made
@@ -65,7 +68,8 @@ class MoldParameters:
     def validate(self) -> None:
         if not 1 <= self.parts <= 16:
             raise InputError(f"parts: {self.parts} outer parts requested, need 1 to 16")
-        for name in ("wall_mm", "port_diameter_mm", "vent_diameter_mm", "key_radius_mm", "key_length_mm"):
+        for name in ("wall_mm", "port_diameter_mm", "vent_diameter_mm", "key_radius_mm", "key_length_mm",
+                     "elongation_at_break"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name} must be positive, got {getattr(self, name)}")
         if self.clearance_mm < 0 or not 0 <= self.draft_tolerance_deg < 45:

@@ -45,3 +45,14 @@ PINCH_OPEN_MM = 0.01
 # Radius of the void opened around an edge where a part touches itself (mold._relieve_pinches): wide
 # enough to separate the two lobes at float32 precision, far below what silicone fills or a printer makes.
 PINCH_RELIEF_MM = 0.05
+# Peeling the skin off the core (peel.py). The default elongation at break is a conservative figure for
+# soft casting silicones: the shared tensile-to-failure curves (SRMD, strain from the crosshead) end at
+# 5.1-18.2 for Ecoflex, Dragon Skin, Mold Star, PlatSil, Body Double, SortaClear, 3.3 for WAGNERSIL 20 NF,
+# 1.9 for RTV615; the paper's GI-245 is not among them. Set it to the silicone cast (MoldParameters).
+ELONGATION_AT_BREAK = 3.0         # engineering strain at break (3.0 = 300 %)
+PEEL_SAFETY_FACTOR = 2.0          # a region peels when its strain is at most elongation / this
+# Undercut regions of the core smaller than this are not judged (mesh noise; the skin flexes over them).
+PEEL_MIN_AREA_MM2 = 1.0
+# Islands of at most this many faces inside an undercut region join it (a face that opposes the pull a hair
+# less than its neighbours would read as a closed lip round a neck of the core): a neck is many faces round.
+PEEL_PINHOLE_FACES = 4
