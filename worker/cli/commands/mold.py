@@ -66,7 +66,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"silicone {summary['silicone_volume_ml']:.1f} ml "
           f"(skin {summary['skin_volume_mm3'] / 1000:.1f} ml); "
           f"reassembly error {summary['reassembly_relative_error']:.1e}; wrote {args.out}/mold.json")
-    ok = summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
+    cavity = summary["cavity_check"]
+    print(f"cavity check: parts leave the cavity to {cavity['symmetric_difference_mm3']:.2e} mm3, overlap "
+          f"{cavity['parts_overlap_mm3']:.2e} mm3, cast {cavity['cast_volume_mm3'] / 1000:.3f} ml "
+          f"({cavity['cast_vs_skin_relative_error']:.1e} from the skin): "
+          f"{'ok' if cavity['ok'] else 'FAILED'}")
+    ok = (summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
+          and cavity["ok"])
     return 0 if ok else 1
 
 

@@ -31,6 +31,7 @@ from .mold import MoldParameters, build_mold
 from .peel import core_skin_faces, peel_table
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
+from .validate import cavity_check
 
 MESH_SUFFIXES = (".vtu", ".vtk", ".msh", ".mesh", ".xdmf", ".med", ".inp")
 
@@ -131,6 +132,7 @@ def mold_from_skin(
     silicone_mm3 = block_volume - parts_volume - channels_and_gaps
     reassembly_error = abs(parts_volume + voids_volume - block_volume) / block_volume
     silicone_error = abs(silicone_mm3 - reference) / reference
+    cavity = cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity, reference)
     outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
     summary = {
         "source": source,
@@ -146,6 +148,7 @@ def mold_from_skin(
         "silicone_volume_ml": silicone_mm3 / 1000.0,
         "silicone_vs_skin_relative_error": silicone_error,
         "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
+        "cavity_check": cavity,
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "

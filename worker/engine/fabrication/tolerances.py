@@ -25,7 +25,10 @@ KEY_LENGTH_MM = 6.0               # pin length (half in each part)
 KEY_DRAFT_DEG = 10.0              # taper of the pins so they release along the pull direction
 
 VOLUME_RELATIVE_TOLERANCE = 1e-3  # parts + cavity must reassemble the block to this
-SILICONE_RELATIVE_TOLERANCE = 1e-2  # cavity volume vs skin volume
+SILICONE_RELATIVE_TOLERANCE = 1e-3  # the cast's volume vs the skin's (tets): measured 4e-6 on the demo skin
+# What the assembled parts leave (block - parts - channels and key gaps) against the cavity, and the parts'
+# overlap, relative to the cavity's volume (validate.py): the Booleans' rounding is far below it.
+CAVITY_RELATIVE_TOLERANCE = 1e-6
 RAY_OFFSET_MM = 1e-3              # rays start this far off the surface they leave
 MAX_RAYS_PER_PART = 20000         # global (line-of-sight) demolding test samples per part
 # Cavity faces below this area (a 0.05 mm square, under a printer's resolution) are not judged.
