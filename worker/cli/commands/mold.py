@@ -1,8 +1,9 @@
 """`facecloning mold RESULT_DIR|BUNDLE|MESH --parts 6 --out DIR`: printable injection mold for the skin.
 
-Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ...) and DIR/mold.json with
-volumes, the silicone volume to mix (ml), each part's demoldability and print bounding box. Exit 1
-when a part is not watertight or the volume checks fail.
+Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ...), DIR/mold.png and
+DIR/mold.json with volumes, the silicone volume to mix (ml), each part's demoldability and print
+bounding box, the pour (port, vents), the core's peel table and the cavity check; prints the parts,
+the vents and the peel table. Exit 1 when a part is not watertight or the volume or cavity checks fail.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ points up:
    inside the cylinder one part pulls along +z; around it N-1 sectors each pull along their bisector
    tilted from z by `side_tilt_deg`. The cylinder is just wide enough that every cavity face outside it
    releases along its sector's direction (the nose, lips and eyes stay in the front part).
-3. Channels and keys. The mold is poured standing `up` (+y unless set): an injection port from the
+3. Channels and keys. The mold is poured with `pour_up` up (`up`, +y, unless set): an injection port from the
    cavity's lowest point down out of the block, a vent from every local high point of the cavity's
    ceiling up (`vents.py`); tapered registration pins across the interfaces that
    face the earlier-removed part's pull direction, with `clearance_mm` around them.
@@ -110,8 +110,9 @@ class Mold:
     # What the construction had to mend on this mesh: stray pieces of outer parts moved to the core,
     # pinched edges opened (see _outer_parts_in_one_piece, _relieve_pinches).
     repairs: dict[str, int] = field(default_factory=dict)
-    # One per high point of the cavity as poured (`up` up), highest first (vents.py): point_mm,
-    # direction, prominence_mm, surface, opening_mm2. `vent_mm` is the first's point.
+    # One per high point of the cavity as poured (`pour_up` up), highest first (vents.py): point_mm,
+    # direction, prominence_mm, surface, opening_mm2, into_cavity_after_mm. `vent_mm` is the first's
+    # point; the port's opening onto the cavity, mm².
     vents: list[dict[str, Any]] = field(default_factory=list)
     port_opening_mm2: float = 0.0
 
