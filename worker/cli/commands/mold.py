@@ -31,6 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--elongation-at-break", type=float, default=None,
                         help="the silicone's elongation at break, engineering strain (default 3.0 = 300 %%): "
                              "the core's peel table is judged against it")
+    parser.add_argument("--face-from-mesh", action="store_true",
+                        help="cast the tet mesh's boundary even where the mesher's shell (the scan on the "
+                             "face side) lies beside it")
     parser.set_defaults(run=run)
 
 
@@ -46,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
         params.draft_tolerance_deg = args.draft_deg
     if args.elongation_at_break is not None:
         params.elongation_at_break = args.elongation_at_break
+    if args.face_from_mesh:
+        params.face_from_scan = False
     if args.pour_up is not None:
         params.pour_up = tuple(args.pour_up)
     summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
@@ -55,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
               f"pull {_fmt(part['pull_direction'])}, "
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
+    print(f"face side: {summary['face_side']}" + (" (the mesher's shell: the scan at its resolution)"
+                                                 if summary["face_side"] == "scan" else ""))
     print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm, "
           f"{len(summary['vents'])} vents")
     for vent in summary["vents"]:

@@ -114,7 +114,7 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
                 target_edge_mm: float | None = None, epsilon_rel: float | None = None,
                 num_opt_iter: int | None = None, seed: int = 0) -> dict[str, Any]:
     """Mesh a bundle's skin (fTetWild seeded by `seed`: reproducible) and write skin.vtu, embedding.npz,
-    shell.ply and summary.json under out_dir.
+    shell.ply (with shell_labels.npy: outer / inner / rim per face) and summary.json under out_dir.
 
     Returns the summary: mesh quality (tets, nodes, min dihedral angle, inverted/degenerate tets, Hausdorff
     distance meshed outer boundary ↔ scan), shell figures and the embedding error at rest.
@@ -126,6 +126,9 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
         if shell is not None:
             save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)
+            # Outer / inner / rim per shell face: the mold casts the shell itself, whose outer side is
+            # the scan at its own resolution (the tet mesh's boundary lies up to a few mm off it).
+            np.save(out / "shell_labels.npy", np.asarray(shell.labels, dtype=np.int8))
         mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell,
                              seed=seed)
         report(callback, "quality", message="mesh quality and embedding")
@@ -135,7 +138,8 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
         save_embedding(out / "embedding.npz", embedding.S)
         summary = {"bundle": str(bundle_path), "mesh": quality, "embedding": embedding.summary(),
                    "files": {"mesh": "skin.vtu", "embedding": "embedding.npz",
-                             "shell": None if shell is None else "shell.ply"},
+                             "shell": None if shell is None else "shell.ply",
+                             "shell_labels": None if shell is None else "shell_labels.npy"},
                    "wall_s": time.perf_counter() - started}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -73,11 +73,37 @@ def make_mold(
             raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
                              "project.json to mesh one from")
         points, tets, tags = _read_tet_mesh(mesh_path, source_dir)
+        shell = _scan_shell(mesh_path) if params.face_from_scan else None
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
+    if shell is not None:
+        # The designed skin itself: the scan on the face side; the tets approximate it (their volume is
+        # reported beside the shell's).
+        return mold_from_skin(shell, out_dir, params, skin_volume_mm3=shell.volume_mm3(), callback=callback,
+                              source=str(mesh_path), face_side="scan", tet_volume_mm3=skin_volume)
     skin = skin_surface_from_tets(points, tets, tags)
     return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, callback=callback,
-                          source=str(mesh_path))
+                          source=str(mesh_path), tet_volume_mm3=skin_volume)
+
+
+def _scan_shell(mesh_path: Path) -> SkinSurface | None:
+    """The mesher's shell beside an unoptimized tet mesh (shell.ply + shell_labels.npy), else None.
+
+    Its outer side is the scan, vertex for vertex; an optimized skin's inner side is not the shell's.
+    """
+    folder = mesh_path.parent
+    if "optim" in mesh_path.name.lower() or not (folder / "shell.ply").is_file() or not (
+            folder / "shell_labels.npy").is_file():
+        return None
+    import trimesh
+
+    mesh = trimesh.load(folder / "shell.ply", process=False)
+    labels = np.load(folder / "shell_labels.npy")
+    if len(labels) != len(mesh.faces):
+        raise InputError(f"{folder.name}: shell_labels.npy has {len(labels)} labels for "
+                         f"{len(mesh.faces)} shell faces")
+    return SkinSurface(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64),
+                       labels.astype(np.int8))
 
 
 def mold_from_skin(
@@ -88,6 +114,8 @@ def mold_from_skin(
     callback: ProgressCallback | None = None,
     source: str = "",
     render: bool = True,
+    face_side: str = "skin surface",
+    tet_volume_mm3: float | None = None,
 ) -> dict[str, Any]:
     """Build, check and write the mold of a closed labelled skin surface (see `make_mold`).
 
@@ -137,6 +165,10 @@ def mold_from_skin(
     outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
     summary = {
         "source": source,
+        # "scan": the mesher's shell (the scan on the face side, at its resolution); "skin surface":
+        # the tet mesh's boundary or the surface given.
+        "face_side": face_side,
+        "tet_mesh_volume_mm3": tet_volume_mm3,
         "parts": part_rows,
         "n_outer_parts": params.parts,
         "block_volume_mm3": block_volume,

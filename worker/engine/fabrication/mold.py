@@ -58,6 +58,9 @@ class MoldParameters:
     # The silicone's elongation at break (engineering strain; 3.0 = 300 %): peel.py checks the core's
     # undercuts against it. Examples from the shared tensile tests are in docs/fabrication.md.
     elongation_at_break: float = tolerances.ELONGATION_AT_BREAK
+    # Cast the mesher's shell (shell.ply beside an unoptimized tet mesh: its outer side is the scan at
+    # the scan's resolution) rather than the tet mesh's boundary, which lies up to a few mm off the scan.
+    face_from_scan: bool = True
     front: tuple[float, float, float] | None = None
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
     # Up as the mold is poured (vents at the high points, the port at the lowest); None: `up` made

@@ -26,7 +26,8 @@ def cavity_check(parts: list[m3d.Manifold], block: m3d.Manifold, voids: m3d.Mani
     union = m3d.Manifold.batch_boolean(parts, m3d.OpType.Add)
     overlap = sum(part.volume() for part in parts) - union.volume()
     left = block - union - (voids - cavity)
-    difference = (left - cavity).volume() + (cavity - left).volume()
+    # Slivers of a Boolean's rounding can come out with a volume of either sign: judged by size.
+    difference = abs((left - cavity).volume()) + abs((cavity - left).volume())
     cavity_volume = cavity.volume()
     cast = left.volume()
     cast_error = abs(cast - skin_volume_mm3) / skin_volume_mm3
