@@ -1,8 +1,9 @@
 """`facecloning mold RESULT_DIR|BUNDLE|MESH --parts 6 --out DIR`: printable injection mold for the skin.
 
-Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ...) and DIR/mold.json with
-volumes, the silicone volume to mix (ml), each part's demoldability and print bounding box. Exit 1
-when a part is not watertight or the volume checks fail.
+Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ...), DIR/mold.png and
+DIR/mold.json with volumes, the silicone volume to mix (ml), each part's demoldability and print
+bounding box, the pour (port, vents), the core's peel table and the cavity check; prints the parts,
+the vents and the peel table. Exit 1 when a part is not watertight or the volume or cavity checks fail.
 """
 
 from __future__ import annotations
@@ -24,6 +25,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--clearance-mm", type=float, default=None, help="gap around registration pins")
     parser.add_argument("--draft-deg", type=float, default=None,
                         help="draft tolerance of the demolding check")
+    parser.add_argument("--pour-up", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                        help="up as the mold is poured (default: +y made perpendicular to the front axis): "
+                             "a vent at each high point of the cavity, the port at its lowest")
+    parser.add_argument("--elongation-at-break", type=float, default=None,
+                        help="the silicone's elongation at break, engineering strain (default 3.0 = 300 %%): "
+                             "the core's peel table is judged against it")
+    parser.add_argument("--face-from-mesh", action="store_true",
+                        help="cast the tet mesh's boundary even where the mesher's shell (the scan on the "
+                             "face side) lies beside it")
     parser.set_defaults(run=run)
 
 
@@ -37,6 +47,12 @@ def run(args: argparse.Namespace) -> int:
         params.clearance_mm = args.clearance_mm
     if args.draft_deg is not None:
         params.draft_tolerance_deg = args.draft_deg
+    if args.elongation_at_break is not None:
+        params.elongation_at_break = args.elongation_at_break
+    if args.face_from_mesh:
+        params.face_from_scan = False
+    if args.pour_up is not None:
+        params.pour_up = tuple(args.pour_up)
     summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
     for part in summary["parts"]:
         check = part["demolding"]
@@ -44,11 +60,47 @@ def run(args: argparse.Namespace) -> int:
               f"pull {_fmt(part['pull_direction'])}, "
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
+    print(f"face side: {summary['face_side']}" + (" (the mesher's shell: the scan at its resolution)"
+                                                 if summary["face_side"] == "scan" else ""))
+    print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm, "
+          f"{len(summary['vents'])} vents")
+    for vent in summary["vents"]:
+        print(f"  vent at {_fmt(vent['point_mm'])} mm ({vent['surface']}), air pocket "
+              f"{vent['prominence_mm']:.2f} mm deep, opening {vent['opening_mm2']:.2f} mm2, "
+              f"towards {_fmt(vent['direction'])}"
+              + ("" if vent["into_cavity_after_mm"] is None else
+                 f", into the cavity above after {vent['into_cavity_after_mm']:.2f} mm (a sprue to trim)"))
+    _print_peel(summary["peel"])
     print(f"silicone {summary['silicone_volume_ml']:.1f} ml "
           f"(skin {summary['skin_volume_mm3'] / 1000:.1f} ml); "
           f"reassembly error {summary['reassembly_relative_error']:.1e}; wrote {args.out}/mold.json")
-    ok = summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
+    cavity = summary["cavity_check"]
+    print(f"cavity check: parts leave the cavity to {cavity['symmetric_difference_mm3']:.2e} mm3, overlap "
+          f"{cavity['parts_overlap_mm3']:.2e} mm3, cast {cavity['cast_volume_mm3'] / 1000:.3f} ml "
+          f"({cavity['cast_vs_skin_relative_error']:.1e} from the skin): "
+          f"{'ok' if cavity['ok'] else 'FAILED'}")
+    ok = (summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
+          and cavity["ok"])
     return 0 if ok else 1
+
+
+_PEEL_ROWS = 10  # the regions of highest strain printed; mold.json lists them all
+
+
+def _print_peel(peel: dict) -> None:
+    print(f"peeling the skin off the core (pull {_fmt(peel['pull_direction'])}): {len(peel['regions'])} "
+          f"undercut regions, {peel['undercut_area_mm2']:.0f} mm2; "
+          f"allowed strain {peel['allowed_strain']:.2f} "
+          f"(elongation at break {peel['elongation_at_break']:.2f} / {peel['safety_factor']:.1f})")
+    print(f"  {'area mm2':>9} {'depth mm':>9} {'strain':>7} {'lip':>6}  {'peels':>5}  centroid mm")
+    for region in peel["regions"][:_PEEL_ROWS]:
+        print(f"  {region['area_mm2']:9.1f} {region['depth_mm']:9.2f} {region['strain']:7.2f} "
+              f"{'closed' if region['closed_lip'] else 'open':>6}  {str(region['peels']):>5}  "
+              f"{_fmt(region['centroid_mm'])}")
+    if len(peel["regions"]) > _PEEL_ROWS:
+        print(f"  ({len(peel['regions']) - _PEEL_ROWS} more, of lower strain, in mold.json)")
+    print("  the skin peels off" if peel["skin_peels_off"]
+          else "  NOT every region peels; the core is not split")
 
 
 def _fmt(vector: list[float]) -> str:

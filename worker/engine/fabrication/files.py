@@ -3,8 +3,9 @@
 `make_mold(source, out_dir, parts)` finds the skin's tetrahedral mesh, takes its boundary as the
 watertight skin (`skin.stl`), builds the mold (`mold.py`), checks every part (`demolding.py`) and
 writes one STL per part and `mold.json`: volumes, the silicone to mix (ml), each part's pull
-direction, demoldability and print bounding box, and the two volume checks (parts + cavity + channels
-reassemble the block; the cavity holds exactly the skin's volume).
+direction, demoldability and print bounding box, the pour (up, port, one vent per high point:
+`vents.py`), the core's peel table (`peel.py`), and the checks (parts + cavity + channels reassemble
+the block; the parts leave exactly the cavity, `validate.py`; the cast holds the skin's volume).
 
 Node tags: the skin mesh's point data names them, either as arrays `outer` / `inner` (non-zero =
 member) or one integer array `tag` / `node_tag` (0 outer, 1 inner, 2 rim); a folder may instead hold
@@ -22,13 +23,16 @@ from typing import Any
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.evaluate.render import Marker, Panel, render_panels
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
 from .demolding import check_parts
 from .mold import MoldParameters, build_mold
+from .peel import core_skin_faces, peel_table
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
+from .validate import cavity_check
 
 MESH_SUFFIXES = (".vtu", ".vtk", ".msh", ".mesh", ".xdmf", ".med", ".inp")
 
@@ -69,11 +73,37 @@ def make_mold(
             raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
                              "project.json to mesh one from")
         points, tets, tags = _read_tet_mesh(mesh_path, source_dir)
+        shell = _scan_shell(mesh_path) if params.face_from_scan else None
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
+    if shell is not None:
+        # The designed skin itself: the scan on the face side; the tets approximate it (their volume is
+        # reported beside the shell's).
+        return mold_from_skin(shell, out_dir, params, skin_volume_mm3=shell.volume_mm3(), callback=callback,
+                              source=str(mesh_path), face_side="scan", tet_volume_mm3=skin_volume)
     skin = skin_surface_from_tets(points, tets, tags)
     return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, callback=callback,
-                          source=str(mesh_path))
+                          source=str(mesh_path), tet_volume_mm3=skin_volume)
+
+
+def _scan_shell(mesh_path: Path) -> SkinSurface | None:
+    """The mesher's shell beside an unoptimized tet mesh (shell.ply + shell_labels.npy), else None.
+
+    Its outer side is the scan, vertex for vertex; an optimized skin's inner side is not the shell's.
+    """
+    folder = mesh_path.parent
+    if "optim" in mesh_path.name.lower() or not (folder / "shell.ply").is_file() or not (
+            folder / "shell_labels.npy").is_file():
+        return None
+    import trimesh
+
+    mesh = trimesh.load(folder / "shell.ply", process=False)
+    labels = np.load(folder / "shell_labels.npy")
+    if len(labels) != len(mesh.faces):
+        raise InputError(f"{folder.name}: shell_labels.npy has {len(labels)} labels for "
+                         f"{len(mesh.faces)} shell faces")
+    return SkinSurface(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64),
+                       labels.astype(np.int8))
 
 
 def mold_from_skin(
@@ -84,6 +114,8 @@ def mold_from_skin(
     callback: ProgressCallback | None = None,
     source: str = "",
     render: bool = True,
+    face_side: str = "skin surface",
+    tet_volume_mm3: float | None = None,
 ) -> dict[str, Any]:
     """Build, check and write the mold of a closed labelled skin surface (see `make_mold`).
 
@@ -97,6 +129,10 @@ def mold_from_skin(
     mold = build_mold(skin, params, callback=callback)
     report(callback, "mold", message="checking demolding")
     check_parts(mold.parts, mold.cavity, mold.cavity_tags, params.draft_tolerance_deg)
+    core = mold.parts[0]
+    peel = peel_table(skin.vertices_mm, skin.faces,
+                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces)),
+                      core.pull_direction, params.elongation_at_break, params.draft_tolerance_deg)
     part_rows = []
     for part in mold.parts:
         vertices, faces = to_arrays(part.solid)
@@ -125,9 +161,14 @@ def mold_from_skin(
     silicone_mm3 = block_volume - parts_volume - channels_and_gaps
     reassembly_error = abs(parts_volume + voids_volume - block_volume) / block_volume
     silicone_error = abs(silicone_mm3 - reference) / reference
+    cavity = cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity, reference)
     outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
     summary = {
         "source": source,
+        # "scan": the mesher's shell (the scan on the face side, at its resolution); "skin surface":
+        # the tet mesh's boundary or the surface given.
+        "face_side": face_side,
+        "tet_mesh_volume_mm3": tet_volume_mm3,
         "parts": part_rows,
         "n_outer_parts": params.parts,
         "block_volume_mm3": block_volume,
@@ -140,12 +181,17 @@ def mold_from_skin(
         "silicone_volume_ml": silicone_mm3 / 1000.0,
         "silicone_vs_skin_relative_error": silicone_error,
         "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
+        "cavity_check": cavity,
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
-                     "it stretches",
+                     "it stretches (see `peel`)",
+        "peel": peel,
+        "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
+        "injection_port_opening_mm2": float(mold.port_opening_mm2),
         "vent_mm": [float(x) for x in mold.vent_mm],
+        "vents": [_json_vent(vent) for vent in mold.vents],
         "front_axis": [float(x) for x in mold.front],
         "up": [float(x) for x in mold.up],
         "keys": mold.keys,
@@ -161,9 +207,8 @@ def mold_from_skin(
 
 
 def render_exploded(path: Path, mold: Any) -> Path:
-    """PNG of the parts, each moved out along its pull direction, coloured by part (front-left view)."""
-    from worker.engine.evaluate.render import Panel, render_panels
-
+    """PNG of the parts, each moved out along its pull direction, coloured by part (front-left view),
+    and the cavity as poured, from the side and from the front, with the port, vents and keys."""
     size = float(np.linalg.norm(np.subtract(*np.reshape(mold.block.bounding_box(), (2, 3))[::-1])))
     vertices, faces, values, offset = [], [], [], 0
     for index, part in enumerate(mold.parts):
@@ -172,12 +217,47 @@ def render_exploded(path: Path, mold: Any) -> Path:
         faces.append(f + offset)
         values.append(np.full(len(v), index + 0.5))
         offset += len(v)
-    panel = Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
-                  np.concatenate(values))
     view = tuple(float(x) for x in mold.front + 0.8 * np.cross(mold.up, mold.front) + 0.5 * mold.up)
-    return render_panels(path, [panel], view_direction=view, up=tuple(float(x) for x in mold.up),
-                         vmin_mm=0.0, vmax_mm=10.0, colormap="tab10", colorbar_label="part",
-                         panel_size_in=6.0)
+    panels = [Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
+                    np.concatenate(values), view_direction=view, up=tuple(float(x) for x in mold.up))]
+    cavity_vertices, cavity_faces = to_arrays(mold.cavity)
+    markers = [Marker(np.array([mold.port_mm]), "injection port (lowest point)", "tab:blue", "v"),
+               Marker(np.array([vent["point_mm"] for vent in mold.vents]),
+                      f"vents ({len(mold.vents)}: high points)", "red", "^")]
+    if mold.keys:
+        markers.append(Marker(np.array([key["center_mm"] for key in mold.keys]),
+                              f"registration keys ({len(mold.keys)})", "tab:green", "s"))
+    # Seen across the pour's up (it points up on screen), from the side and from the front or, poured
+    # face-up, from below the chin.
+    standing = abs(float(mold.front @ mold.pour_up)) < 0.9
+    across = mold.front if standing else -mold.up
+    side = np.cross(mold.pour_up, across)
+    for title, direction in ((f"cavity as poured (up {_fmt3(mold.pour_up)} is up), side", side),
+                             ("cavity as poured, " + ("front" if standing else "from the chin"), across)):
+        panels.append(Panel(cavity_vertices, cavity_faces, title, markers=markers,
+                            view_direction=tuple(float(x) for x in direction)))
+    return render_panels(path, panels, up=tuple(float(x) for x in mold.pour_up), vmin_mm=0.0, vmax_mm=10.0,
+                         colormap="tab10", colorbar_label="part", panel_size_in=6.0)
+
+
+def _fmt3(vector: np.ndarray) -> str:
+    return "(" + ", ".join(f"{x:+.2f}" for x in vector) + ")"
+
+
+def _pour(mold: Any) -> dict[str, Any]:
+    return {"up": [float(x) for x in mold.pour_up],
+            "note": "stand the assembled mold with `up` pointing up (unless set, the mold's up: +y made "
+                    "perpendicular to the front axis, the block on its bottom face), inject at the port "
+                    "(the cavity's lowest point) until silicone rises in every vent"}
+
+
+def _json_vent(vent: dict[str, Any]) -> dict[str, Any]:
+    return {"point_mm": [float(x) for x in vent["point_mm"]],
+            "direction": [float(x) for x in vent["direction"]],
+            "prominence_mm": float(vent["prominence_mm"]), "surface": vent["surface"],
+            "opening_mm2": float(vent["opening_mm2"]),
+            "into_cavity_after_mm": None if vent["into_cavity_after_mm"] is None else float(
+                vent["into_cavity_after_mm"])}
 
 
 def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:

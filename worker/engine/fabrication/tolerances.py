@@ -12,13 +12,23 @@ CLEARANCE_MM = 0.3                # gap between a registration pin and its hole
 DRAFT_TOLERANCE_DEG = 1.0         # a cavity face may oppose its part's pull by at most this
 SIDE_TILT_DEG = 60.0              # angle of the side parts' pull directions from the front axis
 PORT_DIAMETER_MM = 6.0            # injection port (at the lowest point of the cavity)
-VENT_DIAMETER_MM = 2.0            # vent (at the highest point of the cavity)
+VENT_DIAMETER_MM = 2.0            # vents (one at every high point of the cavity as poured)
+# A high point of the cavity whose pocket of air is shallower than this gets no vent (vents.py): a bubble
+# that thin leaves a blemish below what the skin's surface shows.
+VENT_MIN_PROMINENCE_MM = 0.5
+VENT_TILTS_DEG = (15.0, 30.0, 45.0, 60.0)  # a vent leans this far from up where straight up meets the skin
+# The port and vents start this far inside the cavity, so that each opens onto it over a disc, not a point;
+# less than the thinnest skin (about 1 mm), so a channel never reaches through the silicone.
+CHANNEL_SINK_MM = 0.5
 KEY_RADIUS_MM = 3.0               # base radius of a conical registration pin
 KEY_LENGTH_MM = 6.0               # pin length (half in each part)
 KEY_DRAFT_DEG = 10.0              # taper of the pins so they release along the pull direction
 
 VOLUME_RELATIVE_TOLERANCE = 1e-3  # parts + cavity must reassemble the block to this
-SILICONE_RELATIVE_TOLERANCE = 1e-2  # cavity volume vs skin volume
+SILICONE_RELATIVE_TOLERANCE = 1e-3  # the cast's volume vs the skin's (tets): measured 4e-6 on the demo skin
+# What the assembled parts leave (block - parts - channels and key gaps) against the cavity, and the parts'
+# overlap, relative to the cavity's volume (validate.py): the Booleans' rounding is far below it.
+CAVITY_RELATIVE_TOLERANCE = 1e-6
 RAY_OFFSET_MM = 1e-3              # rays start this far off the surface they leave
 MAX_RAYS_PER_PART = 20000         # global (line-of-sight) demolding test samples per part
 # Cavity faces below this area (a 0.05 mm square, under a printer's resolution) are not judged.
@@ -38,3 +48,14 @@ PINCH_OPEN_MM = 0.01
 # Radius of the void opened around an edge where a part touches itself (mold._relieve_pinches): wide
 # enough to separate the two lobes at float32 precision, far below what silicone fills or a printer makes.
 PINCH_RELIEF_MM = 0.05
+# Peeling the skin off the core (peel.py). The default elongation at break is a conservative figure for
+# soft casting silicones: the shared tensile-to-failure curves (SRMD, strain from the crosshead) end at
+# 5.1-18.2 for Ecoflex, Dragon Skin, Mold Star, PlatSil, Body Double, SortaClear, 3.3 for WAGNERSIL 20 NF,
+# 1.9 for RTV615; the paper's GI-245 is not among them. Set it to the silicone cast (MoldParameters).
+ELONGATION_AT_BREAK = 3.0         # engineering strain at break (3.0 = 300 %)
+PEEL_SAFETY_FACTOR = 2.0          # a region peels when its strain is at most elongation / this
+# Undercut regions of the core smaller than this are not judged (mesh noise; the skin flexes over them).
+PEEL_MIN_AREA_MM2 = 1.0
+# Islands of at most this many faces inside an undercut region join it (a face that opposes the pull a hair
+# less than its neighbours would read as a closed lip round a neck of the core): a neck is many faces round.
+PEEL_PINHOLE_FACES = 4
