@@ -88,6 +88,9 @@ services:
   head:
     <<: *python
     command: ["facecloning", "simulated-head", "--host", "0.0.0.0", "--port", "5020"]
+    # Its Modbus port takes any write: on a network of its own, only the gateway (which checks,
+    # clamps and slew-limits every command) reaches it.
+    networks: [head]
     healthcheck:
       test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 5020), 2)"]
       interval: 10s
@@ -96,10 +99,14 @@ services:
 
   gateway:
     <<: *python
-    command: ["facecloning", "gateway", "--head", "head:5020", "--port", "8100"]
+    # Every interface of its container: bound to loopback there, the published port would lead nowhere.
+    command: ["facecloning", "gateway", "--head", "head:5020", "--host", "0.0.0.0", "--port", "8100"]
+    networks: [default, head]
     environment:
       <<: *python-env
       GATEWAY_TOKEN: ${GATEWAY_TOKEN:?set GATEWAY_TOKEN}
+      # On the data volume: the audit trail of every command outlives the container.
+      GATEWAY_AUDIT_LOG: /data/gateway/audit.jsonl
     ports:
       - "127.0.0.1:8100:8100"
     depends_on:
@@ -127,6 +134,11 @@ services:
       timeout: 5s
       retries: 5
     restart: unless-stopped
+
+networks:
+  default:
+  head:
+    internal: true  # no route out: the head talks to the gateway and nothing else
 
 volumes:
   data:

@@ -81,3 +81,57 @@ def test_every_project_command_exists(compose: dict) -> None:
             assert callable(parsed.run), name
         else:
             pytest.fail(f"{name}: unexpected command {program}")
+
+
+def _listening_hosts(port: int) -> set[str]:
+    """Local addresses (hex, as /proc/net/tcp{,6} write them) of sockets listening on `port`."""
+    hosts = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as handle:
+            for row in handle.read().splitlines()[1:]:
+                local, state = row.split()[1], row.split()[3]
+                address, _, hex_port = local.partition(":")
+                if state == "0A" and int(hex_port, 16) == port:  # 0A: LISTEN
+                    hosts.add(address)
+    return hosts
+
+
+def test_gateway_listens_beyond_its_container(compose: dict, tmp_path) -> None:
+    # Inside its container the gateway must bind every interface: bound to loopback there, the
+    # published port 8100 led nowhere while its health check (from inside) still passed. Run here with
+    # the compose command line itself, only the head's address and the port made local.
+    from tests.gateway.conftest import free_port, wait_until
+
+    args = list(compose["services"]["gateway"]["command"][1:])
+    port = free_port()
+    args[args.index("--head") + 1] = f"127.0.0.1:{free_port()}"  # no head: the HTTP side binds anyway
+    args[args.index("--port") + 1] = str(port)
+    env = {**ENV, "GATEWAY_TOKEN": "gw", "GATEWAY_AUDIT_LOG": str(tmp_path / "audit.log")}
+    process = subprocess.Popen([str(BIN / "facecloning"), *args], cwd=REPO, env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        hosts = wait_until(lambda: _listening_hosts(port), 30, "the gateway's HTTP port", interval_s=0.05)
+    finally:
+        process.kill()
+        process.wait()
+    any_interface = {"00000000", "00000000000000000000000000000000"}
+    assert hosts <= any_interface, f"the gateway listens only on {hosts} (hex), not every interface"
+
+
+def test_only_the_gateway_reaches_the_simulated_head(compose: dict) -> None:
+    # The head's Modbus port takes any write: only the gateway, which checks and clamps, may reach it.
+    services = compose["services"]
+    head_networks = set(services["head"].get("networks", {"default": None}))
+    assert "default" not in head_networks, "the simulated head is on the default network"
+    sharing = {name for name, service in services.items() if name != "head"
+               and head_networks & set(service.get("networks", {"default": None}))}
+    assert sharing == {"gateway"}, sharing
+
+
+def test_gateway_audit_log_is_on_a_volume(compose: dict) -> None:
+    gateway = compose["services"]["gateway"]
+    log = gateway["environment"]["GATEWAY_AUDIT_LOG"]
+    # `docker-compose config` writes a mount as "source:target[:mode]" or as a mapping.
+    mounts = [volume["target"] if isinstance(volume, dict) else volume.split(":")[1]
+              for volume in gateway.get("volumes", [])]
+    assert any(log.startswith(target.rstrip("/") + "/") for target in mounts), (log, mounts)
