@@ -27,6 +27,7 @@ from hardware_gateway.audit import AuditLog
 from hardware_gateway.config import GatewaySettings
 from hardware_gateway.controller import ControllerTiming, GatewayController
 from hardware_gateway.head_client import HeadClient
+from hardware_gateway.limits import BodySizeLimit, SequenceLimits
 from hardware_gateway.register_map import RegisterMap, load_register_map
 from hardware_gateway.safety import CommandRejected
 
@@ -82,7 +83,9 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         head = HeadClient(register_map, settings.head_host, settings.head_port, settings.request_timeout_s)
-        controller = GatewayController(register_map, head, AuditLog(settings.audit_log), timing)
+        limits = SequenceLimits(settings.max_sequence_frames, settings.max_sequence_duration_s,
+                                settings.max_sequence_start_ahead_s)
+        controller = GatewayController(register_map, head, AuditLog(settings.audit_log), timing, limits)
         await controller.start()
         app.state.controller = controller
         try:
@@ -91,6 +94,8 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
             await controller.stop()
 
     app = FastAPI(title="facecloning hardware gateway", version="0.1.0", lifespan=lifespan)
+    # Outermost: a body over the limit is refused before anything reads or parses it.
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     # The browser app calls the gateway directly; CORS answers its preflight (the token still guards
     # every route, and a preflight carries none).
     app.add_middleware(

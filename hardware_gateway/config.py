@@ -40,6 +40,11 @@ class GatewaySettings(BaseSettings):
     reconnect_min_s: float = 0.1
     reconnect_max_s: float = 2.0
     audit_log: Path | None = REPO_ROOT / "var" / "gateway" / "audit.jsonl"
+    # Bounds on one request (hardware_gateway/limits.py): 4 MB holds 36,000 frames of 13 actuators.
+    max_body_bytes: int = 4_000_000
+    max_sequence_frames: int = 36_000
+    max_sequence_duration_s: float = 600.0
+    max_sequence_start_ahead_s: float = 10.0
     # Browser origins allowed to call the gateway, comma-separated (the UI is served by the backend,
     # another origin than the gateway's).
     cors_origins: str = (

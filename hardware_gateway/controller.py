@@ -28,6 +28,7 @@ from pymodbus.exceptions import ModbusException
 from hardware_gateway import register_map as rm
 from hardware_gateway.audit import AuditLog, jsonable
 from hardware_gateway.head_client import HeadClient, HeadReading, HeadReplyError
+from hardware_gateway.limits import SequenceLimits
 from hardware_gateway.safety import (
     ClampedPose,
     CommandRejected,
@@ -88,9 +89,11 @@ class GatewayController:
     """Relays poses to one head controller; every public coroutine is one audited command."""
 
     def __init__(
-        self, register_map: rm.RegisterMap, head: HeadClient, audit: AuditLog, timing: ControllerTiming
+        self, register_map: rm.RegisterMap, head: HeadClient, audit: AuditLog, timing: ControllerTiming,
+        limits: SequenceLimits | None = None,
     ) -> None:
         self.map, self.head, self.audit, self.timing = register_map, head, audit, timing
+        self.limits = limits or SequenceLimits()
         rest = register_map.rest_pose
         self.target: dict[str, float] = dict(rest)
         self.output: dict[str, float] = dict(rest)
@@ -343,10 +346,20 @@ class GatewayController:
                 raise CommandRejected("unknown_actuator", f"unknown actuator(s): {', '.join(unknown)}")
             if len(set(names)) != len(names):
                 raise CommandRejected("duplicate_actuator", "an actuator is named twice in 'actuators'")
+            # Counted before any frame is validated: the count alone decides a hopeless request.
+            if isinstance(frames, list) and len(frames) > self.limits.max_frames:
+                raise CommandRejected("too_many_frames", f"{len(frames)} frames, more than the "
+                                      f"{self.limits.max_frames} one sequence may hold")
             poses = validate_frames(self.map, names, frames)
             times = self._frame_times(len(poses), rate_hz, times_s)
+            if times and times[-1] > self.limits.max_duration_s:
+                raise CommandRejected("too_long", f"the sequence lasts {times[-1]:g} s, longer than "
+                                      f"{self.limits.max_duration_s:g} s")
             start_s = time.monotonic() + ((start_at_s - time.time()) if start_at_s is not None else 0.0)
             check_fresh(start_at_s, time.time(), self.timing.stale_after_s)
+            if start_at_s is not None and start_at_s - time.time() > self.limits.max_start_ahead_s:
+                raise CommandRejected("too_far_ahead", f"start_at_s lies {start_at_s - time.time():.0f} s "
+                                      f"ahead, more than {self.limits.max_start_ahead_s:g} s")
             self._refuse_unless_ready()
             if self.sequence is not None and self.sequence.state in ("scheduled", "playing"):
                 raise CommandRejected(

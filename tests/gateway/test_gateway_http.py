@@ -304,3 +304,25 @@ def test_browser_origin_passes_the_cors_preflight_but_still_needs_the_token(rig)
     )
     assert "access-control-allow-origin" not in refused.headers
     assert httpx.put(base + "/api/pose", headers={"Origin": origin}, json={"values": {}}).status_code == 401
+
+
+def test_huge_or_endless_sequences_are_refused_and_the_heartbeat_keeps_ticking(rig, gateway):
+    # Parsing a body of 10^6 frames on the gateway's event loop stalled the heartbeat (the head's
+    # watchdog then drops it) and would delay an e-stop: the body is refused by its size before it
+    # is read, and what fits is bounded in frames, duration and how far ahead it may start.
+    head, _ = rig
+    huge = json.dumps({"actuators": ["jaw_open"], "frames": [[1.0]] * 1_000_000, "rate_hz": 1000})
+    response = gateway.http.post("/api/sequence", content=huge, headers={"Content-Type": "application/json"})
+    assert response.status_code == 413 and response.json()["code"] == "too_large"
+    many = {"actuators": ["jaw_open"], "frames": [[1.0]] * 100_000, "rate_hz": 1000}
+    response = gateway.http.post("/api/sequence", json=many)
+    assert response.status_code == 422 and response.json()["code"] == "too_many_frames"
+    long = {"actuators": ["jaw_open"], "frames": [[1.0], [2.0]], "times_s": [0.0, 86_400.0]}
+    response = gateway.http.post("/api/sequence", json=long)
+    assert response.status_code == 422 and response.json()["code"] == "too_long"
+    later = {"actuators": ["jaw_open"], "frames": [[1.0]], "rate_hz": 30, "start_at_s": time.time() + 3600}
+    response = gateway.http.post("/api/sequence", json=later)
+    assert response.status_code == 422 and response.json()["code"] == "too_far_ahead"
+    state = head.head.snapshot()
+    assert not state.watchdog_tripped and state.heartbeat_alive
+    assert gateway.http.put("/api/pose", json={"values": {"jaw_open": 2.0}}).status_code == 200
