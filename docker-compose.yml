@@ -107,6 +107,8 @@ services:
       GATEWAY_TOKEN: ${GATEWAY_TOKEN:?set GATEWAY_TOKEN}
       # On the data volume: the audit trail of every command outlives the container.
       GATEWAY_AUDIT_LOG: /data/gateway/audit.jsonl
+      # So is the e-stop latch: a recreated container starts latched if the last one was.
+      GATEWAY_ESTOP_LATCH: /data/gateway/estop.json
     ports:
       - "127.0.0.1:8100:8100"
     depends_on:

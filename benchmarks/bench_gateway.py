@@ -100,6 +100,7 @@ def main() -> int:
         **os.environ,
         "GATEWAY_TOKEN": token,
         "GATEWAY_AUDIT_LOG": str(REPO / "var" / "gateway" / "bench.jsonl"),
+        "GATEWAY_ESTOP_LATCH": str(REPO / "var" / "gateway" / "bench-estop.json"),
     }
     head = subprocess.Popen(
         [*CLI, "simulated-head", "--port", str(head_port)], cwd=REPO, stdout=subprocess.DEVNULL

@@ -27,6 +27,7 @@ from hardware_gateway.audit import AuditLog
 from hardware_gateway.config import GatewaySettings
 from hardware_gateway.controller import ControllerTiming, GatewayController
 from hardware_gateway.head_client import HeadClient
+from hardware_gateway.latch import PersistedLatch
 from hardware_gateway.limits import BodySizeLimit, SequenceLimits
 from hardware_gateway.register_map import RegisterMap, load_register_map
 from hardware_gateway.safety import CommandRejected
@@ -85,7 +86,8 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
         head = HeadClient(register_map, settings.head_host, settings.head_port, settings.request_timeout_s)
         limits = SequenceLimits(settings.max_sequence_frames, settings.max_sequence_duration_s,
                                 settings.max_sequence_start_ahead_s)
-        controller = GatewayController(register_map, head, AuditLog(settings.audit_log), timing, limits)
+        controller = GatewayController(register_map, head, AuditLog(settings.audit_log), timing, limits,
+                                       PersistedLatch(settings.estop_latch))
         await controller.start()
         app.state.controller = controller
         try:

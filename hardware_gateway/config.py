@@ -40,6 +40,8 @@ class GatewaySettings(BaseSettings):
     reconnect_min_s: float = 0.1
     reconnect_max_s: float = 2.0
     audit_log: Path | None = REPO_ROOT / "var" / "gateway" / "audit.jsonl"
+    # The e-stop latch on disk (hardware_gateway/latch.py): a restarted gateway starts latched.
+    estop_latch: Path | None = REPO_ROOT / "var" / "gateway" / "estop.json"
     # Bounds on one request (hardware_gateway/limits.py): 4 MB holds 36,000 frames of 13 actuators.
     max_body_bytes: int = 4_000_000
     max_sequence_frames: int = 36_000

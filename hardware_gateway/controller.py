@@ -28,6 +28,7 @@ from pymodbus.exceptions import ModbusException
 from hardware_gateway import register_map as rm
 from hardware_gateway.audit import AuditLog, jsonable
 from hardware_gateway.head_client import HeadClient, HeadReading, HeadReplyError
+from hardware_gateway.latch import PersistedLatch
 from hardware_gateway.limits import SequenceLimits
 from hardware_gateway.safety import (
     ClampedPose,
@@ -90,7 +91,7 @@ class GatewayController:
 
     def __init__(
         self, register_map: rm.RegisterMap, head: HeadClient, audit: AuditLog, timing: ControllerTiming,
-        limits: SequenceLimits | None = None,
+        limits: SequenceLimits | None = None, latch: PersistedLatch | None = None,
     ) -> None:
         self.map, self.head, self.audit, self.timing = register_map, head, audit, timing
         self.limits = limits or SequenceLimits()
@@ -103,8 +104,11 @@ class GatewayController:
         self.link_error = ""  # the latest connect/IO error, while not connected
         self.lost_reason = ""  # why the link was last lost (kept after reconnecting)
         self.head_error = ""  # the last Modbus exception response from the head
-        self.estop_latched = False
-        self.estop_source = ""
+        self.latch = latch or PersistedLatch(None)
+        persisted = self.latch.load()
+        # Latched before a restart: stays latched (the supervisor tells the head on connecting).
+        self.estop_latched = persisted is not None
+        self.estop_source = persisted or ""
         self.reading: HeadReading | None = None
         self.reading_time_s: float | None = None
         self.heartbeat_counter = 0
@@ -451,6 +455,7 @@ class GatewayController:
 
     def _latch(self, source: str) -> None:
         self.estop_latched, self.estop_source = True, source
+        self.latch.set(source)
         self._abort_sequence(f"e-stop ({source})")
         self.target = dict(self.output)
 
@@ -499,6 +504,7 @@ class GatewayController:
                         f"the head still reports faults: {', '.join(self.fault_names(reading))}",
                     )
                 self.estop_latched, self.estop_source, self.head_error = False, "", ""
+                self.latch.clear()
                 self._reset_epoch += 1
                 await self.head.write_coil(self.map.enable_coil, True)
                 self._set_reading(reading)

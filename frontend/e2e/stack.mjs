@@ -109,6 +109,9 @@ export class Stack {
       this.spawn('simulated-head', FACECLONING, ['simulated-head', '--port', String(headPort)]);
       this.spawn('gateway', FACECLONING, ['gateway', '--head', `127.0.0.1:${headPort}`, '--port', String(this.gatewayPort)], {
         GATEWAY_TOKEN: this.gatewayToken, GATEWAY_CORS_ORIGINS: this.url,
+        // The test's own audit trail and e-stop latch: a latch it leaves must not reach the next run.
+        GATEWAY_AUDIT_LOG: path.join(this.dir, 'gateway-audit.jsonl'),
+        GATEWAY_ESTOP_LATCH: path.join(this.dir, 'gateway-estop.json'),
       });
       await waitFor('the gateway to answer', async () => {
         const r = await fetch(`${this.gatewayUrl}/api/status`, { headers: { Authorization: `Bearer ${this.gatewayToken}` } });

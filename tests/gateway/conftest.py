@@ -92,6 +92,8 @@ class GatewayProcess:
             **os.environ,
             "GATEWAY_TOKEN": TOKEN,
             "GATEWAY_AUDIT_LOG": str(audit_log),
+            # Its own e-stop latch file: a latch one test leaves must not start another's gateway latched.
+            "GATEWAY_ESTOP_LATCH": str(audit_log.with_suffix(".estop.json")),
             "GATEWAY_RECONNECT_MAX_S": "0.4",
             # The test machine is shared and loaded; a head that answers late is not what these tests
             # are about (a killed head refuses the connection at once, whatever this timeout).

@@ -148,3 +148,49 @@ def test_a_head_that_refuses_the_map_is_reported_apart_from_a_dead_link(tmp_path
 def test_simulated_head_on_a_taken_port_is_one_line_exit_2(head_thread, capsys):
     assert main(["simulated-head", "--port", str(head_thread.port)]) == 2
     assert "cannot listen on" in capsys.readouterr().err
+
+
+def test_an_estop_survives_a_gateway_restart(tmp_path):
+    # The latch lived only in memory: a gateway restarted after an e-stop (its head power-cycled, or
+    # the e-stop never delivered) came up unlatched and accepted poses. It is kept on disk now, and a
+    # restarted gateway comes up latched and tells the head before anything else.
+    from hardware_gateway.simulated_head import SimulatedHead, SimulatedHeadThread
+
+    env = {"GATEWAY_ESTOP_LATCH": str(tmp_path / "estop.json")}
+    head = SimulatedHeadThread(SimulatedHead(load_register_map()), port=free_port()).start()
+    gateway = GatewayProcess(head.port, tmp_path / "audit.jsonl", extra_env=env).start()
+    try:
+        gateway.wait_connected()
+        assert gateway.http.post("/api/estop").status_code == 200
+    finally:
+        gateway.kill()
+        head.stop()
+    head = SimulatedHeadThread(SimulatedHead(load_register_map()), port=free_port()).start()  # no e-stop
+    try:
+        gateway = GatewayProcess(head.port, tmp_path / "audit2.jsonl", extra_env=env).start()
+        try:
+            status = gateway.wait_connected()
+            assert status["estop_latched"] and "before a restart" in status["estop_source"], status
+            refused = gateway.http.put("/api/pose", json={"values": {"jaw_open": 5.0}})
+            assert refused.status_code == 409 and refused.json()["code"] == "estop_latched"
+            wait_until(lambda: head.head.snapshot().estop, 2, "the e-stop written to the new head")
+            assert gateway.http.post("/api/reset").status_code == 200
+        finally:
+            gateway.kill()
+        # The killed gateway's silence trips the head's watchdog: waited for, so that the next reset
+        # does not race it.
+        wait_until(lambda: head.head.snapshot().watchdog_tripped, 3, "the head's watchdog")
+        gateway = GatewayProcess(head.port, tmp_path / "audit3.jsonl", extra_env=env).start()
+        try:
+            status = gateway.wait_connected()
+            assert not status["estop_latched"], status  # the reset cleared it on disk too
+            # The watchdog fault needs its own reset (as in the watchdog test above), once the new
+            # gateway's heartbeat reaches the head.
+            wait_until(lambda: head.head.snapshot().heartbeat_alive, 3, "the new gateway's heartbeat")
+            reset = gateway.http.post("/api/reset")
+            assert reset.status_code == 200, reset.text
+            assert gateway.http.put("/api/pose", json={"values": {"jaw_open": 5.0}}).status_code == 200
+        finally:
+            gateway.kill()
+    finally:
+        head.stop()

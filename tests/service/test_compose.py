@@ -106,7 +106,8 @@ def test_gateway_listens_beyond_its_container(compose: dict, tmp_path) -> None:
     port = free_port()
     args[args.index("--head") + 1] = f"127.0.0.1:{free_port()}"  # no head: the HTTP side binds anyway
     args[args.index("--port") + 1] = str(port)
-    env = {**ENV, "GATEWAY_TOKEN": "gw", "GATEWAY_AUDIT_LOG": str(tmp_path / "audit.log")}
+    env = {**ENV, "GATEWAY_TOKEN": "gw", "GATEWAY_AUDIT_LOG": str(tmp_path / "audit.log"),
+           "GATEWAY_ESTOP_LATCH": str(tmp_path / "estop.json")}
     process = subprocess.Popen([str(BIN / "facecloning"), *args], cwd=REPO, env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
