@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import Response
-from sqlalchemy import Select, func, select
+from sqlalchemy import Select, func, select, update
 from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
@@ -35,6 +35,16 @@ def create_token(session: Session, settings: Settings, user: User) -> tuple[ApiT
     session.add(row)
     session.flush()
     return row, token
+
+
+def revoke_tokens(session: Session, user_id: int, token_id: int | None = None) -> int:
+    """Revoke one of a user's tokens (token_id) or all of them; returns how many were live."""
+    query = update(ApiToken).where(ApiToken.user_id == user_id, ApiToken.revoked.is_(False))
+    if token_id is not None:
+        query = query.where(ApiToken.id == token_id)
+    count = session.execute(query.values(revoked=True)).rowcount
+    session.commit()
+    return int(count)
 
 
 def paged(session: Session, query: Select[Any], limit: int, offset: int, response: Response) -> list[Any]:

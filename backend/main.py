@@ -8,6 +8,8 @@ fresh `FACECLONING_DATA_DIR` works at once. When `frontend/dist` exists it is se
 from __future__ import annotations
 
 import gc
+import logging
+import re
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from http import HTTPStatus
@@ -89,8 +91,30 @@ def _error(
     return JSONResponse({**body, **extra}, status_code=status, headers=headers)
 
 
+class RedactTokens(logging.Filter):
+    """Blanks `access_token=` values in log records: the progress stream takes a token in its query
+    string (EventSource cannot set headers), and uvicorn's access log writes the whole path."""
+
+    PATTERN = re.compile(r"(access_token=)[^&\s\"]*")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(self.PATTERN.sub(r"\1***", arg) if isinstance(arg, str) else arg
+                                for arg in record.args)
+        if isinstance(record.msg, str):
+            record.msg = self.PATTERN.sub(r"\1***", record.msg)
+        return True
+
+
+def _redact_access_log() -> None:
+    access = logging.getLogger("uvicorn.access")
+    if not any(isinstance(f, RedactTokens) for f in access.filters):
+        access.addFilter(RedactTokens())
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
+    _redact_access_log()
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

@@ -44,6 +44,19 @@ class TokenOut(BaseModel):
     token: str
 
 
+class TokenInfo(BaseModel):
+    """A token as listed: never its value (only its hash is stored)."""
+
+    id: int
+    created_at: datetime
+    expires_at: datetime | None
+    revoked: bool
+
+
+class RevokedCount(BaseModel):
+    revoked: int
+
+
 class ProjectCreate(BaseModel):
     name: str = Field(min_length=1, max_length=200)
 

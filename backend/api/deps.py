@@ -8,6 +8,7 @@ someone else's resource, exactly as for a missing one, so ids reveal nothing.
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
+from datetime import UTC, datetime, timedelta
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Query, Request
@@ -17,7 +18,7 @@ from sqlalchemy.orm import Session
 from backend.core.config import Settings
 from backend.core.security import hash_token
 from backend.db import read_session_factory, session_factory
-from backend.models import ApiToken, Artifact, File, Job, Project, User
+from backend.models import ApiToken, Artifact, File, Job, Project, User, utcnow
 
 # Ids are 32-bit integers in every supported database; bigger path ids are refused with 422.
 PathId = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -75,14 +76,26 @@ def _user_for(session: Session, settings: Settings, token: str | None) -> User:
         raise unauthorized("missing bearer token (Authorization: Bearer <token>)")
     # one query for token and user: it runs on every request, and the lazy load of `ApiToken.user`
     # would be a second round trip
-    user = session.scalar(
-        select(User)
+    row = session.execute(
+        select(User, ApiToken.revoked, ApiToken.created_at)
         .join(ApiToken, ApiToken.user_id == User.id)
-        .where(ApiToken.token_hash == hash_token(token, settings.secret_key), ApiToken.revoked.is_(False))
-    )
-    if user is None:
+        .where(ApiToken.token_hash == hash_token(token, settings.secret_key))
+    ).first()
+    if row is None or row.revoked:
         raise unauthorized("invalid or revoked token")
-    return user
+    expires_at = token_expiry(row.created_at, settings)
+    if expires_at is not None and expires_at <= utcnow():
+        raise unauthorized(f"token expired on {expires_at:%Y-%m-%d}; sign in with a newer one "
+                           "(POST /api/users/me/tokens, or `facecloning admin create-user`)")
+    return row.User
+
+
+def token_expiry(created_at: datetime, settings: Settings) -> datetime | None:
+    """When a token issued at `created_at` stops working (None: never)."""
+    if not settings.token_lifetime_days:
+        return None
+    aware = created_at if created_at.tzinfo else created_at.replace(tzinfo=UTC)  # SQLite drops the zone
+    return aware + timedelta(days=settings.token_lifetime_days)
 
 
 def _bearer(request: Request) -> str | None:

@@ -33,6 +33,9 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = 8000
     max_upload_mb: float = 200.0
+    # An API token stops working this many days after it was issued (0: never); a user makes a new
+    # one with POST /api/users/me/tokens and revokes old ones.
+    token_lifetime_days: float = Field(default=90.0, ge=0.0)
     # What an upload may make the API read. A zip is refused from its central directory, before any
     # member is decompressed, when it declares more than `max_zip_members` members, more than
     # `max_unzipped_mb` in all, or a ratio above `max_zip_ratio` (a real bundle's OBJ and VTU text

@@ -1,12 +1,15 @@
-"""Users and API tokens: who am I, create a user (admins), create another token for myself."""
+"""Users and API tokens: who am I, create a user (admins), make, list and revoke my own tokens, and
+revoke every token of a user (admins: how a user is disabled)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
+from sqlalchemy import select
 
 from backend import crud
-from backend.api.deps import AdminUser, ApiError, CurrentUser, SessionDep, SettingsDep
-from backend.schemas import TokenOut, UserCreate, UserOut, UserWithToken
+from backend.api.deps import AdminUser, ApiError, CurrentUser, PathId, SessionDep, SettingsDep, token_expiry
+from backend.models import ApiToken, User
+from backend.schemas import RevokedCount, TokenInfo, TokenOut, UserCreate, UserOut, UserWithToken
 
 router = APIRouter(prefix="/users", tags=["users"])
 
@@ -32,3 +35,26 @@ def create_token(user: CurrentUser, session: SessionDep, settings: SettingsDep) 
     row, token = crud.create_token(session, settings, user)
     session.commit()
     return TokenOut(id=row.id, token=token)
+
+
+@router.get("/me/tokens", operation_id="list_tokens", response_model=list[TokenInfo])
+def list_tokens(user: CurrentUser, session: SessionDep, settings: SettingsDep) -> list[TokenInfo]:
+    rows = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id))
+    return [TokenInfo(id=row.id, created_at=row.created_at, expires_at=token_expiry(row.created_at, settings),
+                      revoked=row.revoked) for row in rows]
+
+
+@router.delete("/me/tokens/{token_id}", operation_id="revoke_token", status_code=204)
+def revoke_token(token_id: PathId, user: CurrentUser, session: SessionDep) -> Response:
+    owned = session.scalar(select(ApiToken.id).where(ApiToken.id == token_id, ApiToken.user_id == user.id))
+    if owned is None:
+        raise ApiError(404, "not_found", f"token {token_id} not found")
+    crud.revoke_tokens(session, user.id, token_id)
+    return Response(status_code=204)
+
+
+@router.post("/{user_id}/revoke-tokens", operation_id="revoke_user_tokens", response_model=RevokedCount)
+def revoke_user_tokens(user_id: PathId, _admin: AdminUser, session: SessionDep) -> RevokedCount:
+    if session.get(User, user_id) is None:
+        raise ApiError(404, "not_found", f"user {user_id} not found")
+    return RevokedCount(revoked=crud.revoke_tokens(session, user_id))
