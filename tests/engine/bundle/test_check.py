@@ -154,3 +154,17 @@ def test_written_calibration_reads_back(tmp_path):
     read_actuations, read_poses = read_calibration(tmp_path / "c.csv", actuators, ["x", "y", "z"])
     assert np.allclose(read_actuations, actuations, atol=5e-5)
     assert np.allclose(read_poses, poses, atol=5e-6)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--seed", "-1"], "seed must be"),
+    (["--epsilon", "0"], "epsilon_rel must lie"),
+    (["--optimization-iterations", "-5"], "num_opt_iter must lie"),
+    (["--edge", "-3"], "target_edge_mm must be positive"),
+])
+def test_bad_mesher_settings_exit_2_and_write_nothing(demo_bundle, tmp_path, capsys, flags, message):
+    out = tmp_path / "mesh"
+    assert main(["mesh", str(demo_bundle), "--out", str(out), *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not out.exists()  # refused before the shell (seconds of work) was built or written

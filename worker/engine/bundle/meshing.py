@@ -22,6 +22,7 @@ from worker.engine.geometry import (
     Shell,
     SkinMesh,
     build_shell,
+    check_mesher_settings,
     embed_points,
     load_surface,
     offset_inward,
@@ -121,8 +122,10 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
     """
     started = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
+        if bundle.skin_kind != "mesh":  # bad settings refused before anything is written
+            check_mesher_settings(target_edge_mm or bundle.target_edge_mm, epsilon_rel, num_opt_iter, seed)
+        out.mkdir(parents=True, exist_ok=True)
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
         if shell is not None:
             save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)

@@ -103,13 +103,7 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
     callback is polled every second and may cancel the run (the child is killed). Returns a SkinMesh
     with `info` holding the wall time, the seed and whether the seeding took effect (`deterministic`).
     """
-    if not target_edge_mm > 0:
-        raise InputError(f"target_edge_mm must be positive, got {target_edge_mm}")
-    if not 0 <= seed < 2**63:
-        raise InputError(f"seed must be an integer in [0, 2^63), got {seed}")
-    if not 0 < epsilon_rel <= 0.1 or not 0 <= num_opt_iter <= 1000:
-        raise InputError(f"epsilon_rel must lie in (0, 0.1] and num_opt_iter in 0..1000, got "
-                         f"{epsilon_rel} and {num_opt_iter}")
+    check_mesher_settings(target_edge_mm, epsilon_rel, num_opt_iter, seed)
     report(callback, "tetrahedralize", message=f"fTetWild at {target_edge_mm:g} mm edges")
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="facecloning-tetwild-") as work:
@@ -169,6 +163,20 @@ def seeded_random_env(seed: int) -> dict[str, str]:
     if library is not None and sys.platform.startswith("linux"):
         env["LD_PRELOAD"] = os.pathsep.join(filter(None, [str(library), os.environ.get("LD_PRELOAD")]))
     return env
+
+
+def check_mesher_settings(target_edge_mm: float, epsilon_rel: float | None = None,
+                          num_opt_iter: int | None = None, seed: int = 0) -> None:
+    """Refuse settings fTetWild cannot use, with one InputError naming the first bad one (callers run
+    this before they write anything); None: the default, which is valid."""
+    if not target_edge_mm > 0:
+        raise InputError(f"target_edge_mm must be positive, got {target_edge_mm}")
+    if not 0 <= seed < 2**63:
+        raise InputError(f"seed must be an integer in [0, 2^63), got {seed}")
+    if epsilon_rel is not None and not 0 < epsilon_rel <= 0.1:
+        raise InputError(f"epsilon_rel must lie in (0, 0.1], got {epsilon_rel}")
+    if num_opt_iter is not None and not 0 <= num_opt_iter <= 1000:
+        raise InputError(f"num_opt_iter must lie in 0..1000, got {num_opt_iter}")
 
 
 def without_debris(points_mm: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, int]:
