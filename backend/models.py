@@ -124,6 +124,7 @@ class Job(Base):
     residual_norm_n: Mapped[float | None] = mapped_column(Float, nullable=True)
     match_error_mean_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     match_error_max_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    optimality: Mapped[float | None] = mapped_column(Float, nullable=True)
     message: Mapped[str] = mapped_column(Text, default="")
     eta_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)

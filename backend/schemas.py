@@ -101,6 +101,7 @@ class ProgressOut(BaseModel):
     residual_norm_n: float | None
     match_error_mean_mm: float | None
     match_error_max_mm: float | None
+    optimality: float | None
     message: str
     eta_s: float | None
     step: str | None
@@ -134,6 +135,7 @@ class JobOut(Out):
             residual_norm_n=job.residual_norm_n,
             match_error_mean_mm=job.match_error_mean_mm,
             match_error_max_mm=job.match_error_max_mm,
+            optimality=job.optimality,
             message=job.message,
             eta_s=job.eta_s,
             step=job.step,

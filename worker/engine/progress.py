@@ -26,6 +26,9 @@ class Progress:
     residual_norm_n: float | None = None
     match_error_mean_mm: float | None = None
     match_error_max_mm: float | None = None
+    # The optimizer's first-order optimality measure (projected gradient, objective units); where it
+    # approaches zero the optimization has converged, whatever the objective's size.
+    optimality: float | None = None
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 

@@ -205,6 +205,7 @@ def write_progress(run: StepRun, progress: Progress) -> None:
             "residual_norm_n": _float(progress.residual_norm_n),
             "match_error_mean_mm": _float(progress.match_error_mean_mm),
             "match_error_max_mm": _float(progress.match_error_max_mm),
+            "optimality": _float(progress.optimality),
             "message": progress.message[:2000],
             "eta_s": eta_s,
             "step": run.key,

@@ -29,6 +29,7 @@ export async function render(app, [projectId, jobId]) {
   const [iterDt, iterDd] = field('iteration', 'job-iteration');
   const [objDt, objDd] = field('objective', 'job-objective');
   const [errDt, errDd] = field('matching error mean / max', 'job-error');
+  const [optDt, optDd] = field('optimality (projected gradient)', 'job-optimality');
   const [etaDt, etaDd] = field('ETA', 'job-eta');
   const [msgDt, msgDd] = field('message', 'job-progress-message');
   const bar = h('progress', { max: 1, value: 0, 'aria-label': 'Job progress', dataset: { testid: 'job-progress' } });
@@ -69,6 +70,7 @@ export async function render(app, [projectId, jobId]) {
     if (p.match_error_mean_mm !== undefined && p.match_error_mean_mm !== null) {
       errDd.textContent = `${formatNumber(p.match_error_mean_mm)} / ${formatNumber(p.match_error_max_mm)} mm`;
     }
+    if (p.optimality !== undefined && p.optimality !== null) optDd.textContent = formatNumber(p.optimality, 3);
     if (p.message) msgDd.textContent = p.message;
     if (p.eta_s !== undefined) etaDd.textContent = FINAL.has(job.state) ? '–' : formatDuration(p.eta_s);
     // A fraction only where the job says how far it is: iterations of a known total, or finished steps
@@ -133,7 +135,7 @@ export async function render(app, [projectId, jobId]) {
     h('section', { class: 'card' },
       h('h1', {}, `Job #${job.id}: ${job.kind}`),
       h('div', { class: 'row' }, bar, barText, updates, connection, cancel),
-      h('dl', { class: 'facts' }, stateDt, stateDd, stageDt, stageDd, stepDt, stepDd, iterDt, iterDd, objDt, objDd, errDt, errDd, etaDt, etaDd, msgDt, msgDd),
+      h('dl', { class: 'facts' }, stateDt, stateDd, stageDt, stageDd, stepDt, stepDd, iterDt, iterDd, objDt, objDd, errDt, errDd, optDt, optDd, etaDt, etaDd, msgDt, msgDd),
       message,
       h('details', {}, h('summary', {}, 'Parameters'), params)),
     h('section', { class: 'card' }, h('h2', {}, 'Convergence'), canvas),

@@ -1,6 +1,7 @@
-"""Thickness parameterization (paper Sec. 6.2): MLS partition of unity and affine reproduction, the
-unwarped shape at alpha = 1, a fixed outer surface and frozen link regions, warping along h n, the
-density-driven sample placement, and the bad settings that must be refused."""
+"""Thickness parameterization (paper Sec. 6.2): the MLS warp is a non-negative partition of unity (so
+sample bounds bound every node), the unwarped shape at alpha = 1, a fixed outer surface, links held
+with a smooth taper, warping along h n, the density-driven sample placement, and the bad settings
+that must be refused."""
 
 from __future__ import annotations
 
@@ -14,36 +15,76 @@ from worker.engine.design.thickness import build_thickness_field, mls_weights, p
 from worker.engine.errors import InputError
 
 
-def test_mls_reproduces_affine_fields():
+def test_mls_warp_stays_between_its_samples():
     rng = np.random.default_rng(0)
     samples = rng.uniform(0, 10, (9, 2))
-    query = rng.uniform(0, 10, (50, 2))
+    query = np.r_[rng.uniform(0, 10, (50, 2)), [[1e4, -1e4]]]  # one point far from every sample
     phi = mls_weights(query, samples, 3.0)
-    assert np.allclose(phi.sum(1), 1.0)
-    alpha = 0.7 + 0.02 * samples[:, 0] - 0.03 * samples[:, 1]  # an affine height field
-    assert np.allclose(phi @ alpha, 0.7 + 0.02 * query[:, 0] - 0.03 * query[:, 1])
-    # A non-affine field is smoothed, not interpolated: the MLS warp is a low-pass field.
+    assert np.all(phi >= 0) and np.allclose(phi.sum(1), 1.0)
+    # A convex combination: whatever the heights, w never leaves [min alpha, max alpha], so the box
+    # bounds on the samples bound the warp at every node (the affine fit overshoots by ~6 %).
+    for _ in range(20):
+        alpha = rng.uniform(0.2, 1.0, 9)
+        w = phi @ alpha
+        assert w.min() >= alpha.min() - 1e-12 and w.max() <= alpha.max() + 1e-12
+    assert np.allclose(phi @ np.full(9, 0.7), 0.7)
+    # A non-constant field is smoothed, not interpolated: the MLS warp is a low-pass field.
     bump = np.zeros(9)
     bump[0] = 1.0
     assert (mls_weights(samples[:1], samples, 3.0) @ bump)[0] < 1.0
 
 
+def test_warp_tapers_smoothly_into_a_link():
+    # A block fine along x (1.25 mm), links at both ends, the whole free region thinned to 20 %:
+    # a mask would step w from 1 to 0.2 across one element at the freeze radius (0.64 / mm here);
+    # the taper bounds the slope by that of the smoothstep, 1.5 (1 - 0.2) / radius.
+    body = shapes.block(cells=(48, 4, 2))
+    radius_mm = 6.0
+    links = np.r_[body.link_a, body.link_b]
+    field = build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
+                                  taper_radius_mm=radius_mm)
+    w = field.warp(np.full(6, 0.2))
+    assert np.allclose(w[links], 1.0) and np.allclose(w[body.outer_nodes], 1.0)
+    x = body.points_mm[:, 0]
+    assert np.allclose(w[(x > radius_mm + 1e-9) & (x < 60 - radius_mm - 1e-9) & ~field.frozen], 0.2)
+    edges = np.unique(np.sort(body.tets[:, [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]].reshape(-1, 2), 1),
+                      axis=0)
+    inner = ~np.isin(edges, body.outer_nodes).any(1)  # the outer surface itself is held at w = 1
+    e = edges[inner]
+    slope = np.abs(w[e[:, 0]] - w[e[:, 1]]) / np.linalg.norm(body.points_mm[e[:, 0]] - body.points_mm[e[:, 1]], axis=1)
+    assert slope.max() <= 1.5 * 0.8 / radius_mm + 1e-9
+    # Around a link that is not held (design.frozen_regions leaves it out) the warp still reaches 1 on
+    # it, but over one node spacing (1.25 mm) instead of the taper radius.
+    field = build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
+                                  taper_radius_mm=radius_mm, held_link_nodes=body.link_a)
+    w = field.warp(np.full(6, 0.2))
+    assert np.allclose(w[body.link_b], 1.0)
+    near_b = (x > 60 - radius_mm) & (x < 60 - 1.2) & ~field.frozen
+    assert near_b.any() and np.allclose(w[near_b], 0.2)
+    near_a = (x < radius_mm) & ~field.frozen
+    assert near_a.any() and np.all(w[near_a] > 0.2 + 1e-6)
+
+
 def test_field_geometry_on_block():
     body = shapes.block()
     field = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
-                                  body.inner_nodes, 6, freeze_radius_mm=5.5)
+                                  body.inner_nodes, 6, taper_radius_mm=5.5)
     assert np.allclose(field.rest(np.ones(6)), body.points_mm)
     alpha = np.full(6, 0.5)
     warped = field.rest(alpha)
     moved = np.linalg.norm(warped - body.points_mm, axis=1) > 1e-12
     assert not moved[body.outer_nodes].any()
     assert not moved[body.link_a].any() and not moved[body.link_b].any()
-    assert not moved[np.abs(body.points_mm[:, 0] - 5.0) < 1e-9].any()  # within the freeze radius
-    # Uniform alpha = 0.5 halves the thickness of every free node along the block's normal (z).
-    free = ~field.frozen
+    # Within the taper radius the thinning is partial (a smoothstep of the distance to the link).
+    tapered = (np.abs(body.points_mm[:, 0] - 5.0) < 1e-9) & ~np.isin(np.arange(len(moved)), body.outer_nodes)
+    assert np.all((field.taper[tapered] > 0) & (field.taper[tapered] < 1))
+    # Uniform alpha = 0.5 halves the thickness of every fully free node along the block's normal (z).
+    free = field.taper >= 1.0
+    free[body.outer_nodes] = False
     assert np.allclose(warped[free, :2], body.points_mm[free, :2])
     assert np.allclose(10.0 - warped[free, 2], 0.5 * (10.0 - body.points_mm[free, 2]))
     assert np.allclose(field.thickness_mm(alpha)[free[body.inner_nodes]], 5.0)
+    assert np.all(field.thickness_mm(alpha) <= field.gap_mm + 1e-12)
     # dX/dalpha is the constant matrix the optimizers precompute.
     a2 = np.random.default_rng(1).uniform(0.5, 1, 6)
     assert np.allclose(field.rest(a2).ravel() - body.points_mm.ravel(), field.jacobian @ (a2 - 1))
@@ -64,9 +105,9 @@ def test_bad_settings_are_refused():
         build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 10_000)
     with pytest.raises(InputError, match="no free region"):
         build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
-                              freeze_radius_mm=100.0)
+                              taper_radius_mm=100.0)
     field = build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
-                                  freeze_radius_mm=5.5)
+                                  taper_radius_mm=5.5)
     model = ElasticModel(body.tets, len(body.points_mm), 0.03, 0.4)
     s = embedding_matrix(body.points_mm[body.outer_nodes], body.points_mm, body.tets)
     pose = Pose("p", FixedRig(links, body.points_mm[links]), np.zeros(0), s, body.points_mm[body.outer_nodes])

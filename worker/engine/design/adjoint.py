@@ -5,8 +5,9 @@ For parameters z = [alpha, p_act,1..m], every pose is solved to equilibrium g_f(
 J(z) = sum_i 1/2 |S_i x_i(z) - q_i|^2 + E_reg(alpha) then has the exact gradient
 dJ/dz = -lambda_i^T dg_f/dz + (S_D^T r)^T dx_D/dp with K_ff lambda_i = S_f^T r_i, one extra solve
 with the stiffness already factored for the last Newton step. The Gauss-Newton variant solves with
-all columns dg_f/dz at once to get the Jacobian of the residuals, and steps by a projected,
-Levenberg-damped Gauss-Newton with the parameter bounds as true bounds; `solver="lbfgsb"` uses
+all columns dg_f/dz at once to get the Jacobian of the residuals, and steps by a projected
+Levenberg-Marquardt on the Gauss-Newton model (a trust region in all but name) with the parameter
+bounds as true bounds, until the projected gradient is small; `solver="lbfgsb"` uses
 SciPy's L-BFGS-B on (J, dJ/dz) instead. Per-pose work is independent and runs in worker processes,
 or through a `Spread` (spread.py) wherever that sends it.
 """
@@ -220,71 +221,111 @@ def optimize_adjoint(
         if solver == "lbfgsb":
             return _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,
                            start, stage, iteration)
-        evals = evaluator(z, xs, "jacobian")
-        if not all(e["converged"] for e in evals):
-            return _failed(problem, z, evals, record, start, "equilibrium failed at the initial parameters")
-        f, g, h = assemble_objective(problem, z, evals, "jacobian")
-        if not record.rows:
-            record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0)
-        damping = tol.PENALTY_DAMPING_START
-        message, success = "maximum iterations reached", False
-        while iteration < max_iterations:
-            if _match(evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(evals))):
-                message, success = "matching energy at floor", True
-                break
-            active = ((z <= lo + 1e-14) & (g > 0)) | ((z >= hi - 1e-14) & (g < 0))
-            freev = ~active
-            if not np.any(freev) or np.max(np.abs(g[freev])) <= tol.OPTIMIZER_GRADIENT_TOL:
-                message, success = "projected gradient vanished", True
-                break
-            accepted = False
-            for _ in range(4):
-                hf = h[np.ix_(freev, freev)]
-                hf = hf + damping * np.diag(np.maximum(np.diag(hf), 1e-30))
-                step = np.zeros_like(z)
-                try:
-                    step[freev] = np.linalg.solve(hf, -g[freev])
-                except np.linalg.LinAlgError:
-                    damping *= 100
-                    continue
-                t = 1.0
-                for _ls in range(12):
-                    trial = np.clip(z + t * step, lo, hi)
-                    trial_evals = evaluator(trial, [e["x"] for e in evals], "jacobian")
-                    if all(e["converged"] for e in trial_evals):
-                        f_t, g_t, h_t = assemble_objective(problem, trial, trial_evals, "jacobian")
-                        if f_t <= f + tol.ARMIJO_C * float(g @ (trial - z)):
-                            accepted = True
-                            break
-                    t *= tol.LINE_SEARCH_SHRINK
-                if accepted:
-                    break
-                damping *= 100
-            if not accepted:
-                message, success = "line search failed (no decrease possible)", _match(evals) < 1e-12
-                break
-            dz = float(np.max(np.abs(trial - z)))
-            f_prev = f
-            z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
-            damping = max(damping / 10, tol.PENALTY_DAMPING_START)
-            iteration += 1
-            errs = _errors(evals)
-            row = record.add(iteration, f, errs, max(e["residual_norm_n"] for e in evals), dz)
-            checkpoint.save(record.rows, z=z, xs=np.stack([e["x"] for e in evals]), iteration=iteration)
-            report(callback, stage, iteration=iteration, total=max_iterations, objective=f,
-                   residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
-                   match_error_max_mm=row["match_error_max_mm"])
-            if dz <= tol.OPTIMIZER_STEP_TOL * (1 + np.max(np.abs(z))):
-                message, success = "step below tolerance", True
-                break
-            if f_prev - f <= tol.OPTIMIZER_STALL_REL * f_prev:
-                # A local minimum with residual (a target outside the head's gamut): nothing to gain.
-                message, success = "objective stalled", True
-                break
-        return DesignResult(z, f, iteration, success, message, [e["x"] for e in evals], record.rows,
-                            time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
+        return _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,
+                             start, stage, iteration)
     finally:
         evaluator.close()
+
+
+def optimality(z: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """First-order optimality of a box-constrained minimum: the projected gradient's infinity norm
+    (the gradient, less the components at a bound that point out of the box: the KKT residual of the
+    bounds). Zero exactly at a KKT point; not capped by the box's width, as |P(z - g) - z| would be,
+    so its fall from the start measures progress even where the first gradient is large."""
+    if not len(z):
+        return 0.0
+    pg = np.where((z <= lo) & (g > 0), 0.0, g)
+    pg = np.where((z >= hi) & (pg < 0), 0.0, pg)
+    return float(np.max(np.abs(pg)))
+
+
+def box_qp_step(g: np.ndarray, h: np.ndarray, damping: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """argmin_s g.s + 1/2 s (H + damping D) s subject to lo <= s <= hi, D = diag(H) (Marquardt's
+    scaling, so the damping is dimensionless and a large one turns the step toward the scaled
+    gradient - a trust region of shrinking radius). Solved exactly as the bounded least-squares
+    problem |L^T s + L^-1 g|^2 with L L^T = H + damping D (scipy's BVLS)."""
+    import scipy.linalg as sl
+
+    diag = np.diag(h).copy()
+    scale = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
+    a = h + damping * np.diag(scale)
+    for jitter in (0.0, 1e-12, 1e-9, 1e-6):
+        try:
+            chol = sl.cholesky(a + jitter * np.diag(scale), lower=True)
+            break
+        except np.linalg.LinAlgError:
+            continue
+    else:
+        raise np.linalg.LinAlgError("Gauss-Newton model not positive definite")
+    rhs = -sl.solve_triangular(chol, g, lower=True)
+    res = so.lsq_linear(chol.T, rhs, bounds=(lo, hi), method="bvls", tol=1e-14, max_iter=50 * len(g) + 100)
+    return np.clip(res.x, lo, hi)
+
+
+def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start, stage,
+                  iteration):
+    """Projected Levenberg-Marquardt on the Gauss-Newton model: each trial minimizes the damped model
+    within the bounds (box_qp_step); the damping follows the ratio of actual to predicted decrease
+    (Nielsen's rule), so a step the model overrates is retried shorter and turned toward the gradient
+    instead of being given up after a few halvings. Stops on the first-order optimality measure
+    (relative to the start's), on the matching floor, or on max iterations; never because one step
+    gained little."""
+    evals = evaluator(z, xs, "jacobian")
+    if not all(e["converged"] for e in evals):
+        return _failed(problem, z, evals, record, start, "equilibrium failed at the initial parameters")
+    f, g, h = assemble_objective(problem, z, evals, "jacobian")
+    opt = optimality(z, g, lo, hi)
+    opt0 = float(record.rows[0].get("optimality", opt)) if record.rows else opt
+    if not record.rows:
+        record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0, optimality=opt)
+    damping, growth = tol.LM_DAMPING_START, 2.0
+    message, success = "maximum iterations reached", False
+    trials = 0
+    while iteration < max_iterations:
+        if _match(evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(evals))):
+            message, success = "matching energy at floor", True
+            break
+        if opt <= max(tol.OPTIMALITY_REL * opt0, tol.OPTIMIZER_GRADIENT_TOL):
+            message, success = f"first-order optimal (optimality {opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)", True
+            break
+        if damping > tol.LM_DAMPING_MAX or trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations:
+            # Even a tiny step along the scaled gradient did not decrease the objective: the
+            # objective's rounding floor (its decrease is below what the equilibria resolve).
+            message = (f"no decrease possible at the equilibria's precision "
+                       f"(optimality {opt:.3g}, {opt / max(opt0, 1e-300):.2g} of the start's)")
+            success = False
+            break
+        step = box_qp_step(g, h, damping, lo - z, hi - z)
+        predicted = -float(g @ step + 0.5 * step @ h @ step)
+        trials += 1
+        if predicted <= 0.0 or not np.any(step):
+            damping, growth = damping * growth, growth * 2
+            continue
+        trial = np.clip(z + step, lo, hi)
+        trial_evals = evaluator(trial, [e["x"] for e in evals], "jacobian")
+        ratio = -np.inf
+        if all(e["converged"] for e in trial_evals):
+            f_t, g_t, h_t = assemble_objective(problem, trial, trial_evals, "jacobian")
+            ratio = (f - f_t) / predicted
+        if ratio <= tol.LM_ACCEPT_RATIO:
+            damping, growth = damping * growth, growth * 2
+            continue
+        dz = float(np.max(np.abs(trial - z)))
+        z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
+        damping = max(damping * max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3), tol.LM_DAMPING_MIN)
+        growth = 2.0
+        opt = optimality(z, g, lo, hi)
+        iteration += 1
+        errs = _errors(evals)
+        row = record.add(iteration, f, errs, max(e["residual_norm_n"] for e in evals), dz, optimality=opt,
+                         damping=damping)
+        checkpoint.save(record.rows, z=z, xs=np.stack([e["x"] for e in evals]), iteration=iteration)
+        report(callback, stage, iteration=iteration, total=max_iterations, objective=f,
+               residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
+               match_error_max_mm=row["match_error_max_mm"], optimality=opt,
+               extra={"optimality_rel": opt / max(opt0, 1e-300), "damping": damping})
+    return DesignResult(z, f, iteration, success, message, [e["x"] for e in evals], record.rows,
+                        time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
 
 
 def _failed(problem, z, evals, record, start, message):
@@ -302,6 +343,7 @@ def _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record,
             return np.inf, np.zeros_like(zz)
         cache["xs"], cache["evals"], cache["z"] = [e["x"] for e in evals], evals, zz.copy()
         f, g, _ = assemble_objective(problem, zz, evals, "gradient")
+        cache["g"] = g
         return f, g
 
     counter = {"it": iteration, "z": z.copy()}
@@ -312,7 +354,8 @@ def _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record,
         evals = cache["evals"]
         zz = intermediate.x
         row = record.add(counter["it"], intermediate.fun, _errors(evals),
-                         max(e["residual_norm_n"] for e in evals), float(np.max(np.abs(zz - counter["z"]))))
+                         max(e["residual_norm_n"] for e in evals), float(np.max(np.abs(zz - counter["z"]))),
+                         optimality=optimality(zz, cache["g"], lo, hi))
         counter["z"] = zz.copy()
         checkpoint.save(record.rows, z=zz, xs=np.stack(cache["xs"]), iteration=counter["it"])
         report(callback, stage, iteration=counter["it"], total=max_iterations, objective=intermediate.fun,

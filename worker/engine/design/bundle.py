@@ -30,13 +30,13 @@ from . import tolerances as tol
 from .elastic import ElasticModel
 from .problem import DesignProblem, Pose, Rig, point_errors_mm
 from .record import ConvergenceRecord
-from .thickness import build_thickness_field, check_min_thickness
+from .thickness import build_thickness_field, check_min_thickness, thin_spots
 from .validation import moduli_mpa
 
 WHATS = ("actuation", "thickness", "both")
 METHODS = ("adjoint", "penalty")
 MATCH_POINTS_MAX = 1500      # scan vertices used in E_match (evenly subsampled); errors use all
-FREEZE_RADIUS_MM = 5.0       # thickness frozen within this distance of every link's nodes
+TAPER_RADIUS_MM = 5.0        # the thickness blends into a held link's over this distance
 DEFAULT_SAMPLES = 60
 
 
@@ -143,6 +143,10 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
         model = ElasticModel(pm.mesh.tets, pm.mesh.n_nodes, mu, kappa)
         rig = HeadRig(pm)
+        if method == "penalty" and what != "actuation":
+            from .penalty import check_penalty_size
+
+            check_penalty_size(pm.mesh.n_nodes - len(rig.fixed_nodes), select_poses or len(chosen))
         n_scan = pm.embedding.S.shape[0]
         rows = np.unique(np.linspace(0, n_scan - 1, min(MATCH_POINTS_MAX, n_scan)).astype(np.int64))
         s = _matching(pm.embedding.S, rows)
@@ -162,7 +166,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
         if what != "actuation":
             field = build_thickness_field(pm.mesh.points_mm, _outer_triangles(pm.mesh), rig.fixed_nodes,
                                           np.flatnonzero(pm.mesh.inner), n_samples,
-                                          smoothing_iterations=10, freeze_radius_mm=FREEZE_RADIUS_MM)
+                                          smoothing_iterations=10, taper_radius_mm=TAPER_RADIUS_MM,
+                                          held_link_nodes=held_link_nodes(pm, design))
             check_min_thickness(field, min_thickness)
         signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
         records, iterations, converged = {}, 0, True
@@ -277,10 +282,17 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             # The skin's thinnest spots (beside the trimmed openings and the nose core) are where the
             # mesh put them: alpha <= 1 never thickens, so compare with the unoptimized skin's.
             unoptimized = field.thickness_mm(np.ones_like(alpha))[~pm.mesh.outer[field.inner_nodes]]
+            warp = field.warp(alpha)
+            inner = field.inner_nodes[~pm.mesh.outer[field.inner_nodes]]
             summary["thickness"] = {"alpha": [float(a) for a in alpha],
                                     "min_thickness_mm": float(thickness.min()),
                                     "min_thickness_mm_unoptimized": float(unoptimized.min()),
                                     "max_change_mm": float(change.max()),
+                                    # w <= 1 at every node: never thicker than the gap to the head
+                                    "warp_max": float(warp[inner].max()), "warp_min": float(warp[inner].min()),
+                                    "below_minimum": _below_minimum(field, alpha, min_thickness),
+                                    "head_thinner_than_minimum": thin_spots(field, min_thickness),
+                                    "held_links": held_link_names(pm, design),
                                     "samples_uv": field.samples_uv.tolist()}
         else:
             summary["thickness"] = None
@@ -291,6 +303,38 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             ConvergenceRecord(rows_).save(out, f"convergence_{stage}")
         (out / "result.json").write_text(json.dumps(summary, indent=1))
         return summary
+
+
+def held_link_names(pm: Any, design: dict) -> list[str]:
+    """The links around which the thickness is held (`design.frozen_regions`; every link when absent).
+    A name the head lacks is an InputError."""
+    names = [link.name for link in pm.links]
+    held = design.get("frozen_regions")
+    if held is None:
+        return names
+    if not isinstance(held, list) or not all(isinstance(h, str) for h in held):
+        raise InputError("design.frozen_regions: expected a list of link names")
+    unknown = sorted(set(held) - set(names))
+    if unknown:
+        raise InputError(f"design.frozen_regions: the head has no link {', '.join(map(repr, unknown))} "
+                         f"(links: {', '.join(names)})")
+    return [n for n in names if n in held]
+
+
+def held_link_nodes(pm: Any, design: dict) -> np.ndarray:
+    """Node ids of the links named by held_link_names."""
+    held = held_link_names(pm, design)
+    groups = [np.asarray(pm.link_nodes[n], dtype=np.int64) for n in held]
+    return np.unique(np.concatenate(groups)) if groups else np.zeros(0, dtype=np.int64)
+
+
+def _below_minimum(field, alpha: np.ndarray, min_thickness_mm: float) -> dict:
+    """Inner nodes thinner than the minimum where the head allows it (gap >= minimum): the penalty
+    lets the match trade a little of it; the most a node misses by says how much."""
+    gap, thickness = field.gap_mm, field.thickness_mm(alpha)
+    free = ~field.frozen[field.inner_nodes] & (gap >= min_thickness_mm)
+    miss = np.maximum(min_thickness_mm - thickness, 0.0)[free]
+    return {"inner_nodes": int((miss > 1e-6).sum()), "max_shortfall_mm": float(miss.max()) if len(miss) else 0.0}
 
 
 def _start_actuation(given: dict[str, Any], bundle, wanted: set[str]) -> dict[str, np.ndarray]:

@@ -17,6 +17,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from worker.engine.errors import InputError
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
@@ -24,6 +25,19 @@ from .adjoint import DesignResult, _scatter
 from .equilibrium import Factor, free_dofs, solve_equilibrium
 from .problem import DesignProblem, point_errors_mm
 from .record import Checkpoint, ConvergenceRecord
+
+
+def check_penalty_size(free_nodes: int, n_poses: int) -> None:
+    """Refuse, before any work, a penalty problem too large to finish: it couples every pose's state in
+    one Newton system whose gamma K^T K block fills in far beyond K's pattern. Measured on this
+    project's machines: 8 poses of the 60k-tet face (336k state unknowns) ran past 10 minutes at up
+    to 9.1 GB (docs/benchmarks.md); the limit leaves room below that."""
+    unknowns = 3 * free_nodes * n_poses
+    if unknowns > tol.PENALTY_MAX_STATE_UNKNOWNS:
+        raise InputError(
+            f"the penalty method would couple {n_poses} poses' {unknowns:,} state unknowns in one Newton "
+            f"system (at most {tol.PENALTY_MAX_STATE_UNKNOWNS:,}: above that it needs over 8 GB and 10 "
+            f"minutes); use the adjoint method or fewer poses")
 
 
 class PenaltyObjective:
@@ -61,6 +75,19 @@ class PenaltyObjective:
 
     def pack(self, xs: list[np.ndarray], z: np.ndarray) -> np.ndarray:
         return np.concatenate([x.ravel()[f] for x, f in zip(xs, self.free, strict=True)] + [z])
+
+    def project_thickness(self, y: np.ndarray) -> np.ndarray:
+        """y with its thickness samples clipped to the problem's bounds: the warp is a convex
+        combination of the samples, so this keeps every node within [the thinnest warp, its gap]
+        exactly (the paper penalized w > 1, which only makes it small)."""
+        if not self.problem.n_alpha:
+            return y
+        lo, hi = self.problem.bounds()
+        a = self.problem.n_alpha
+        y = y.copy()
+        start = int(self.offsets[-1])
+        y[start:start + a] = np.clip(y[start:start + a], lo[:a], hi[:a])
+        return y
 
     def _actuation_range(self, z):
         if not self.problem.optimize_actuation:
@@ -206,9 +233,9 @@ def optimize_penalty(
                 continue
             t = 1.0
             for _ls in range(tol.LINE_SEARCH_MAX):
-                trial = y + t * step
+                trial = obj.project_thickness(y + t * step)
                 f_t, rs_t, force_t = obj.value(trial)
-                if f_t <= f + tol.ARMIJO_C * t * float(step @ grad):
+                if f_t <= f + tol.ARMIJO_C * float((trial - y) @ grad):
                     accepted = True
                     break
                 t *= tol.LINE_SEARCH_SHRINK

@@ -250,8 +250,11 @@ class DesignProblem:
         value = self.gamma_undef * self.model.energy_nmm(rest, f.rest1_mm)
         over = np.maximum(alpha - 1.0, 0.0)
         value += self.gamma_fabrication * float(over @ over)
-        h = np.linalg.norm(f.offset_mm[f.inner_nodes], axis=1)
-        short = np.maximum(self.min_thickness_mm - f.thickness_mm(alpha), 0.0)
+        h = f.gap_mm
+        # Where the unwarped skin is already thinner than the minimum (a property of the head, see
+        # thin_spots), the most the design can do is not thin it further: the floor there is h itself,
+        # met at w = 1, so no penalty pulls on a bound that cannot be met.
+        short = np.maximum(np.minimum(self.min_thickness_mm, h) - f.thickness_mm(alpha), 0.0)
         short[f.frozen[f.inner_nodes]] = 0.0
         value += self.gamma_fabrication * float(short @ short)
         if not derivatives:

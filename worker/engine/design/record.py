@@ -1,7 +1,8 @@
 """Convergence record and checkpoints shared by both optimizers.
 
 `ConvergenceRecord` keeps one row per iteration (objective, matching error mean/max in mm, residual
-force norm in N, step, elapsed seconds), writes it as JSON and plots it as PNG. `Checkpoint` saves the
+force norm in N, step, elapsed seconds, and where the optimizer has them its first-order optimality
+and damping), writes it as JSON and plots it as PNG. `Checkpoint` saves the
 optimizer state every iteration into `checkpoint_dir` under a signature of the problem, so a rerun
 with the same arguments (a worker restarted after being killed) resumes where the last one stopped.
 """
@@ -22,7 +23,9 @@ class ConvergenceRecord:
         self._start = time.perf_counter() - (self.rows[-1]["time_s"] if self.rows else 0.0)
 
     def add(self, iteration: int, objective: float, errors_mm: np.ndarray, residual_norm_n: float,
-            step: float) -> dict:
+            step: float, optimality: float | None = None, damping: float | None = None) -> dict:
+        """One iteration's row; optimality is the optimizer's first-order measure (the projected
+        gradient's infinity norm) and damping its Levenberg-Marquardt damping, where it has them."""
         row = {
             "iteration": int(iteration),
             "objective": float(objective),
@@ -32,6 +35,10 @@ class ConvergenceRecord:
             "step": float(step),
             "time_s": time.perf_counter() - self._start,
         }
+        if optimality is not None:
+            row["optimality"] = float(optimality)
+        if damping is not None:
+            row["damping"] = float(damping)
         self.rows.append(row)
         return row
 
@@ -46,7 +53,8 @@ class ConvergenceRecord:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+        with_optimality = any("optimality" in r for r in self.rows)
+        fig, axes = plt.subplots(1, 4 if with_optimality else 3, figsize=(16 if with_optimality else 12, 3.4))
         it = [r["iteration"] for r in self.rows]
         axes[0].semilogy(it, [max(r["objective"], 1e-30) for r in self.rows], "o-")
         axes[0].set_title("objective")
@@ -56,6 +64,10 @@ class ConvergenceRecord:
         axes[1].legend()
         axes[2].semilogy(it, [max(r["residual_norm_n"], 1e-30) for r in self.rows], "o-")
         axes[2].set_title("residual force norm (N)")
+        if with_optimality:
+            rows = [r for r in self.rows if "optimality" in r]
+            axes[3].semilogy([r["iteration"] for r in rows], [max(r["optimality"], 1e-30) for r in rows], "o-")
+            axes[3].set_title("optimality |P(z - g) - z|")
         for ax in axes:
             ax.set_xlabel("iteration")
         fig.tight_layout()

@@ -79,7 +79,7 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
     from worker.engine.head.links import scan_vertex_under
 
     from .adjoint import optimize_adjoint
-    from .bundle import FREEZE_RADIUS_MM, _matching, _outer_triangles, _select, _solve, _start_actuation
+    from .bundle import TAPER_RADIUS_MM, _matching, _outer_triangles, _select, _solve, _start_actuation
     from .record import ConvergenceRecord
     from .results import read_result_actuation
     from .validation import moduli_mpa
@@ -167,7 +167,7 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
 
         field = build_thickness_field(fine_mesh.points_mm, _outer_triangles(fine_mesh), held,
                                       np.flatnonzero(fine_mesh.inner), samples,
-                                      smoothing_iterations=10, freeze_radius_mm=FREEZE_RADIUS_MM)
+                                      smoothing_iterations=10, taper_radius_mm=TAPER_RADIUS_MM)
         design = bundle.design or {}
         problem = DesignProblem(model=fine_model, poses=pose_list, field=field, optimize_thickness=True,
                                 optimize_actuation=False,

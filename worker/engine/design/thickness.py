@@ -1,14 +1,25 @@
 """The thickness parameterization of paper Sec. 6.2: a uv-parameterized outer surface, (u, v, h) per
-node, an MLS warping field w(u, v) from height samples alpha_i (eq. 14), and the linear map
-alpha -> rest positions X'(alpha) = r + w h n, whose Jacobian dX/dalpha is constant and precomputed.
+node, a moving-least-squares warping field w(u, v) from height samples alpha_i (eq. 14), and the
+linear map alpha -> rest positions X'(alpha) = r + w h n, whose Jacobian dX/dalpha is constant and
+precomputed.
+
+The MLS fit is of degree zero (Shepard weights: eq. 14 with a constant instead of an affine a(u, v)),
+not the paper's affine one. Affine MLS shape functions go negative (about -0.06 between samples), so
+sample bounds alpha in [0.2, 1] allowed w > 1 at nodes - a skin thicker than the gap to the head,
+silicone inside the skull - and the paper's answer, a penalty on w > 1, only makes that rare. Shepard
+weights are non-negative and sum to one: w at every node is a convex combination of the alphas, so
+the box bounds on the samples are exact bounds on every node's thickness (w h <= h, the gap).
 
 The outer surface is low-pass filtered (umbrella smoothing) and flattened to uv by projection on its
 best-fitting plane (the paper used "standard uv-mapping software"; a roughly area-preserving map is
 enough, and a face mask or a shell projects without folds). Every node gets the foot point r_a of its
 closest point on the filtered surface, the offset d_a = X_a - r_a (= h_a n_a) and the uv of the foot,
-so X'(1) reproduces the input mesh exactly. Outer-surface nodes and nodes near attachment links are
+so X'(1) reproduces the input mesh exactly. Outer-surface nodes and the attachment links' nodes are
 frozen (their rows of dX/dalpha are zero): the outer surface never moves and the skin keeps its
-thickness where it is fixed to the head.
+thickness where it is fixed to the head. Around the links the warp is tapered, not masked: w =
+1 + t (w_MLS - 1) with t a smoothstep of the distance to the link, 0 on it and 1 beyond the taper
+radius, so the thickness blends into the link over that distance instead of stepping from w to 1
+across one element (a ledge in the mold core at every attachment).
 """
 
 from __future__ import annotations
@@ -54,17 +65,30 @@ def planar_uv(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def mls_weights(query_uv: np.ndarray, samples_uv: np.ndarray, kernel_width: float) -> np.ndarray:
-    """Affine MLS shape functions phi (q, s): w(u) = sum_i phi_i(u) alpha_i minimizes eq. (14)
-    sum_i theta(|u - u_i|) (a(u) . (1, u_i, v_i) - alpha_i)^2 with a Gaussian theta; rows sum to one
-    (affine reproduction), so alpha = 1 leaves the shape unchanged."""
-    b = np.c_[np.ones(len(samples_uv)), samples_uv]  # (s, 3)
-    d2 = ((query_uv[:, None, :] - samples_uv[None, :, :]) ** 2).sum(-1)
-    theta = np.exp(-d2 / kernel_width**2)  # (q, s)
-    moment = np.einsum("qs,si,sj->qij", theta, b, b)
-    moment += 1e-12 * np.trace(moment, axis1=1, axis2=2)[:, None, None] * np.eye(3)
-    bq = np.c_[np.ones(len(query_uv)), query_uv]
-    coef = np.linalg.solve(moment, bq[:, :, None])[:, :, 0]  # M^-1 b(u)
-    return theta * (coef @ b.T)
+    """Degree-zero MLS (Shepard) shape functions phi (q, s): w(u) = sum_i phi_i(u) alpha_i minimizes
+    eq. (14) with a constant a(u), sum_i theta(|u - u_i|) (a(u) - alpha_i)^2, Gaussian theta. Rows are
+    non-negative and sum to one, so w lies between the smallest and the largest alpha everywhere and
+    alpha = 1 leaves the shape unchanged (see the module docstring for why not the affine fit)."""
+    d2 = ((query_uv[:, None, :] - samples_uv[None, :, :]) ** 2).sum(-1) / kernel_width**2
+    # Shifted by each row's nearest sample: far from every sample the Gaussians would underflow to 0/0.
+    theta = np.exp(-(d2 - d2.min(1, keepdims=True)))
+    return theta / theta.sum(1, keepdims=True)
+
+
+def link_taper(points_mm: np.ndarray, link_nodes: np.ndarray, radius_mm: float) -> np.ndarray:
+    """t (n,) in [0, 1]: 0 at the link nodes, rising as a C1 smoothstep of the distance to the
+    nearest of them to 1 at radius_mm (1 everywhere without links; 0 only on them for radius 0)."""
+    t = np.ones(len(points_mm))
+    if not len(link_nodes):
+        return t
+    if radius_mm <= 0:
+        t[link_nodes] = 0.0
+        return t
+    d = cKDTree(points_mm[link_nodes]).query(points_mm, distance_upper_bound=radius_mm)[0]
+    x = np.clip(d / radius_mm, 0.0, 1.0)  # inf (beyond the radius) clips to 1
+    t = x * x * (3.0 - 2.0 * x)
+    t[link_nodes] = 0.0
+    return t
 
 
 def place_samples(
@@ -98,9 +122,11 @@ def place_samples(
 class ThicknessField:
     """X'(alpha) = rest1 + jacobian @ (alpha - 1), flattened; see module docstring.
 
-    rest1_mm (n, 3) the unwarped rest shape; jacobian (3n, s) sparse dX/dalpha; phi (n, s) MLS shape
-    functions at every node's uv (zero rows for frozen nodes); offset_mm (n, 3) = h n; frozen (n,) bool;
-    samples_uv (s, 2); inner_nodes (k,) nodes on the inner surface, whose thickness is h_a w_a.
+    rest1_mm (n, 3) the unwarped rest shape; jacobian (3n, s) sparse dX/dalpha; phi (n, s) the warp's
+    shape functions at every node, the link taper included (zero rows for frozen nodes), so that
+    w = 1 + phi (alpha - 1); offset_mm (n, 3) = h n; frozen (n,) bool (outer surface and link nodes);
+    taper (n,) the link taper t; samples_uv (s, 2); inner_nodes (k,) nodes on the inner surface, whose
+    thickness is h_a w_a.
     """
 
     rest1_mm: np.ndarray
@@ -112,6 +138,7 @@ class ThicknessField:
     node_uv: np.ndarray
     kernel_width: float
     inner_nodes: np.ndarray
+    taper: np.ndarray | None = None
 
     @property
     def n_samples(self) -> int:
@@ -125,33 +152,43 @@ class ThicknessField:
         """w at every node (n,), 1 at frozen nodes."""
         return 1.0 + self.phi @ (np.asarray(alpha) - 1.0)
 
+    @property
+    def gap_mm(self) -> np.ndarray:
+        """The unwarped thickness h at the inner-surface nodes (k,) mm: the gap to the head, the most
+        skin any warp w <= 1 can leave there."""
+        return np.linalg.norm(self.offset_mm[self.inner_nodes], axis=1)
+
     def thickness_mm(self, alpha: np.ndarray) -> np.ndarray:
         """Skin thickness |w h| at the inner-surface nodes (k,) mm."""
-        h = np.linalg.norm(self.offset_mm[self.inner_nodes], axis=1)
-        return self.warp(alpha)[self.inner_nodes] * h
+        return self.warp(alpha)[self.inner_nodes] * self.gap_mm
 
 
 def build_thickness_field(
     points_mm: np.ndarray,
     outer_triangles: np.ndarray,
-    frozen_nodes: np.ndarray,
+    link_nodes: np.ndarray,
     inner_nodes: np.ndarray,
     n_samples: int,
     density=None,
     smoothing_iterations: int = 0,
     seed: int = 0,
-    freeze_radius_mm: float = 0.0,
+    taper_radius_mm: float = 0.0,
+    held_link_nodes: np.ndarray | None = None,
 ) -> ThicknessField:
     """Parameterize a skin mesh for thickness optimization.
 
-    points_mm (n, 3); outer_triangles (t, 3) node ids of the outer surface; frozen_nodes: the link nodes
-    (nodes within freeze_radius_mm of them are frozen too, and so are the outer-surface nodes);
-    inner_nodes: the inner surface (for the minimum thickness); density: None (uniform) or a callable
-    uv (q, 2) -> (q,) weights for the sample placement.
+    points_mm (n, 3); outer_triangles (t, 3) node ids of the outer surface; link_nodes: every
+    attachment link's nodes (prescribed in every pose, so their thickness never changes);
+    held_link_nodes: the nodes of the links whose surroundings keep their thickness, tapered over
+    taper_radius_mm (default: every link); around the other links the taper spans one node spacing,
+    just enough to avoid a step. inner_nodes: the inner surface (for the minimum thickness); density:
+    None (uniform) or a callable uv (q, 2) -> (q,) weights for the sample placement.
     """
     points = np.asarray(points_mm, dtype=np.float64)
     n = len(points)
     outer_nodes = np.unique(outer_triangles)
+    link_nodes = np.asarray(link_nodes, dtype=np.int64)
+    held = link_nodes if held_link_nodes is None else np.asarray(held_link_nodes, dtype=np.int64)
     if n_samples > n:
         raise InputError(f"more MLS samples ({n_samples}) than mesh nodes ({n})")
     outer_pts = smooth_surface(points[outer_nodes], np.searchsorted(outer_nodes, outer_triangles),
@@ -164,20 +201,18 @@ def build_thickness_field(
     node_uv = np.einsum("qk,qkd->qd", bary, uv_outer[tris[tri_id]])
     offset = points - foot
 
-    frozen = np.zeros(n, dtype=bool)
+    spacing_mm = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1])) if n > 1 else 0.0
+    taper = np.minimum(link_taper(points, held, taper_radius_mm), link_taper(points, link_nodes, spacing_mm))
+    frozen = taper <= 0.0
     frozen[outer_nodes] = True
-    frozen[np.asarray(frozen_nodes, dtype=np.int64)] = True
-    if freeze_radius_mm > 0 and len(frozen_nodes):
-        near = cKDTree(points[frozen_nodes]).query(points, distance_upper_bound=freeze_radius_mm)[0]
-        frozen |= np.isfinite(near)
-    free = ~frozen
+    # Samples live where the warp acts in full: a sample whose kernel covers tapered or frozen nodes
+    # alone could hardly be identified from any deformation.
+    free = (taper >= 1.0) & ~frozen
     if not np.any(free):
         raise InputError("no free region: every node is on the outer surface or near an attachment link")
     if n_samples > free.sum():
         raise InputError(f"more MLS samples ({n_samples}) than free nodes ({int(free.sum())})")
 
-    # Samples live over the free region only: a sample whose kernel covers frozen nodes alone could
-    # not be identified from any deformation.
     cand = node_uv[free]
     dens = np.ones(len(cand)) if density is None else np.asarray(density(cand), dtype=np.float64)
     samples = place_samples(cand, dens, n_samples, seed=seed)
@@ -186,12 +221,13 @@ def build_thickness_field(
     if area <= 1e-12:  # a 1-D free region (a bar): spacing along its length
         spacing = max(np.ptp(cand[:, 0]), np.ptp(cand[:, 1])) / n_samples
     width = tol.MLS_KERNEL_SPACING_FACTOR * spacing
-    phi = mls_weights(node_uv, samples, width)
+    phi = mls_weights(node_uv, samples, width) * taper[:, None]
     phi[frozen] = 0.0
+    phi[np.abs(phi) < 1e-14] = 0.0
     jac = (phi[:, None, :] * offset[:, :, None]).reshape(3 * n, n_samples)
     jac[np.abs(jac) < 1e-14] = 0.0
     return ThicknessField(points.copy(), sp.csr_matrix(jac), phi, offset, frozen, samples, node_uv, width,
-                          np.asarray(inner_nodes, dtype=np.int64))
+                          np.asarray(inner_nodes, dtype=np.int64), taper)
 
 
 def check_min_thickness(field: ThicknessField, min_thickness_mm: float) -> None:
@@ -205,3 +241,12 @@ def check_min_thickness(field: ThicknessField, min_thickness_mm: float) -> None:
     if free_inner.any() and min_thickness_mm > gap[free_inner].max():
         raise InputError(f"minimum thickness {min_thickness_mm:g} mm is above the available gap "
                          f"(at most {gap[free_inner].max():.3g} mm)")
+
+
+def thin_spots(field: ThicknessField, min_thickness_mm: float) -> dict:
+    """Where the head leaves less than the minimum thickness before any design (the warp only thins,
+    so no design can meet the minimum there): count of inner nodes, their share and the thinnest gap."""
+    gap = field.gap_mm
+    thin = gap < min_thickness_mm
+    return {"inner_nodes": int(thin.sum()), "share": float(thin.mean()) if len(gap) else 0.0,
+            "gap_min_mm": float(gap.min()) if len(gap) else 0.0, "min_thickness_mm": float(min_thickness_mm)}

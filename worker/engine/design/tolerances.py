@@ -17,8 +17,17 @@ EQUILIBRIUM_MAX_LOAD_STEPS = 32
 OPTIMIZER_MAX_ITERATIONS = 60
 OPTIMIZER_STEP_TOL = 1e-10          # relative step in the parameters below which we stop
 OPTIMIZER_OBJECTIVE_FLOOR_MM2 = 1e-18  # matching energy (mm^2) at which a zero-residual fit is done
-OPTIMIZER_STALL_REL = 1e-9          # relative decrease of the objective in one iteration that ends the run
 OPTIMIZER_GRADIENT_TOL = 1e-14      # projected-gradient infinity norm (objective units / parameter)
+# The adjoint Gauss-Newton stops when the first-order optimality |P(z - g) - z|_inf has fallen to
+# this share of its value at the start (a scale-free criterion: the objective's units and size
+# change with the number of matching points and poses).
+OPTIMALITY_REL = 1e-3
+# Its Levenberg-Marquardt damping (relative to the Gauss-Newton diagonal, Marquardt's scaling):
+LM_DAMPING_START = 1e-3
+LM_DAMPING_MIN = 1e-9
+LM_DAMPING_MAX = 1e12               # a step this damped is a tiny scaled-gradient step: nothing left
+LM_ACCEPT_RATIO = 1e-4              # accept a step that gains this share of the model's prediction
+LM_MAX_TRIALS_PER_ITERATION = 8     # bounds the equilibrium work of rejected trials
 LINE_SEARCH_SHRINK = 0.5
 LINE_SEARCH_MAX = 30
 ARMIJO_C = 1e-4
@@ -32,6 +41,7 @@ GAMMA_ACTUATION_RANGE = 1e3         # penalty method: squared excursion of p_act
 # Penalty method (eq. 10): gamma = PENALTY_WEIGHT / k^2 with k the median stiffness diagonal (N/mm),
 # so a residual force of one k*mm costs PENALTY_WEIGHT times a matching error of one mm.
 PENALTY_WEIGHT = 1e3
+PENALTY_MAX_STATE_UNKNOWNS = 200_000  # see penalty.check_penalty_size
 PENALTY_DAMPING_START = 1e-12       # Levenberg shift (relative to the Hessian diagonal) when needed
 
 # Thickness parameterization.

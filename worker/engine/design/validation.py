@@ -99,7 +99,7 @@ def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int |
     if n_samples is None:
         n_samples = {"block": 6, "shell": 6, "bar": 5}[shape]
     field = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
-                                  body.inner_nodes, n_samples, seed=seed, freeze_radius_mm=5.5)
+                                  body.inner_nodes, n_samples, seed=seed, taper_radius_mm=5.5)
     alpha_true = rng.uniform(0.6, 0.95, n_samples) if what != "actuation" else np.ones(n_samples)
     rest_true = field.rest(alpha_true)
     points = _surface_points(body, n_points, rng)
