@@ -122,3 +122,90 @@ def test_worker_processes_give_the_serial_result():
     parallel = optimize_adjoint(problem, workers=2)
     assert parallel.success and parallel.nit == serial.nit
     assert np.allclose(parallel.x, serial.x, atol=1e-10)
+
+
+def _unreachable_shell_problem(seed=2, noise_mm=4.0):
+    """A small face-like case: the shell's poses with targets the head cannot reach, as on the face (a
+    richer thickness than the 6-sample field can represent, plus a smooth 4 mm displacement no skin
+    makes) and a 2 mm minimum thickness: a local minimum with a large residual."""
+    from worker.engine.design import shapes
+    from worker.engine.design.equilibrium import solve_equilibrium
+    from worker.engine.design.problem import DesignProblem, Pose
+    from worker.engine.design.thickness import build_thickness_field
+
+    problem, _, _ = build_recovery_problem("shell", seed)
+    body = shapes.shell()
+    rng = np.random.default_rng(seed)
+    truth = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
+                                  body.inner_nodes, 20, seed=seed + 7, taper_radius_mm=5.5)
+    rest_true = truth.rest(rng.uniform(0.3, 1.0, 20))
+    poses = []
+    for pose in problem.poses:
+        eq = solve_equilibrium(problem.model, rest_true, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0)))
+        targets = (pose.matching @ eq.x_mm.ravel()).reshape(-1, 3)
+        targets = targets + noise_mm * np.sin(targets / 7.0 + rng.uniform(0, 6, 3))
+        poses.append(Pose(pose.name, pose.rig, pose.actuation, pose.matching, targets))
+    return DesignProblem(problem.model, poses, problem.field, gamma_undef=1e-9, min_thickness_mm=2.0)
+
+
+def _optimality_at(problem, z, xs):
+    from worker.engine.design.adjoint import optimality
+
+    evals = [evaluate_pose(problem, i, z, xs[i], "jacobian") for i in range(len(problem.poses))]
+    _, g, _ = assemble_objective(problem, z, evals, "jacobian")
+    return optimality(z, g, *problem.bounds())
+
+
+def test_gauss_newton_reaches_first_order_optimality_with_a_large_residual():
+    # The line-search Gauss-Newton this replaced stopped here after 19 iterations on "objective
+    # stalled", its projected gradient still at 1.7e-4 of the start's.
+    from worker.engine.design import tolerances as tol
+
+    problem = _unreachable_shell_problem()
+    result = optimize_adjoint(problem, max_iterations=60)
+    start = _optimality_at(problem, problem.initial(), [None] * len(problem.poses))
+    final = _optimality_at(problem, result.x, result.poses_x_mm)
+    assert result.success and result.message.startswith("first-order optimal")
+    assert final <= tol.OPTIMALITY_REL * start
+    # the record reports the measure (to the equilibria's precision: its re-solve differs by ~1e-6)
+    assert [row["optimality"] for row in result.history][-1] == pytest.approx(final, rel=1e-4)
+    objective = [row["objective"] for row in result.history]
+    assert all(b <= a for a, b in zip(objective, objective[1:], strict=False))
+    assert objective[-1] < 0.98 * objective[0]  # and the fit did something (3 %: most of it is unreachable)
+
+
+def test_local_model_step_minimizes_the_model_with_its_hinges_exactly():
+    # A quadratic plus a squared hinge (the minimum thickness), in a box: the model step at vanishing
+    # damping is the minimizer, which L-BFGS-B finds on the same (C1, convex) function.
+    import scipy.optimize as so
+
+    from worker.engine.design.adjoint import LocalModel
+
+    rng = np.random.default_rng(3)
+    n, k, gamma = 6, 10, 1e3
+    m = rng.normal(size=(n, n))
+    h_rest, g_rest = m @ m.T + 0.1 * np.eye(n), rng.normal(size=n) * 5
+    a, c = rng.normal(size=(k, n)) * 0.1, rng.normal(size=k) * 0.1
+    lo, hi = np.full(n, -2.0), np.full(n, 1.5)
+
+    def exact(s):
+        q = np.maximum(c - a @ s, 0)
+        return g_rest @ s + 0.5 * s @ h_rest @ s + gamma * q @ q
+
+    class Hinged:
+        def thickness_hinge(self):
+            return a, c, gamma
+
+    act = c > 0  # at z = 0: the objective's own derivatives include the hinges active there
+    g = g_rest - 2 * gamma * a[act].T @ c[act]
+    h = h_rest + 2 * gamma * a[act].T @ a[act]
+    model = LocalModel(Hinged(), np.zeros(n), g, h)
+    step = model.step(1e-14, lo, hi)
+    best = so.minimize(exact, np.zeros(n), method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
+                       options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10_000})
+    assert exact(step) <= best.fun + 1e-9 * abs(best.fun)
+    assert model.decrease(step) == pytest.approx(exact(np.zeros(n)) - exact(step), rel=1e-12)
+    # A model that knows only the hinges active at z steps into penalties it did not see.
+    from worker.engine.design.adjoint import box_qp_step
+
+    assert exact(box_qp_step(g, h, 1e-14, lo, hi)) > exact(step) + 1e-3 * abs(exact(step))

@@ -239,14 +239,15 @@ def optimality(z: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> 
     return float(np.max(np.abs(pg)))
 
 
-def box_qp_step(g: np.ndarray, h: np.ndarray, damping: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """argmin_s g.s + 1/2 s (H + damping D) s subject to lo <= s <= hi, D = diag(H) (Marquardt's
-    scaling, so the damping is dimensionless and a large one turns the step toward the scaled
-    gradient - a trust region of shrinking radius). Solved exactly as the bounded least-squares
-    problem |L^T s + L^-1 g|^2 with L L^T = H + damping D (scipy's BVLS)."""
+def box_qp_step(g: np.ndarray, h: np.ndarray, damping: float, lo: np.ndarray, hi: np.ndarray,
+                scale: np.ndarray | None = None) -> np.ndarray:
+    """argmin_s g.s + 1/2 s (H + damping D) s subject to lo <= s <= hi, D = diag(scale) (by default
+    diag(H): Marquardt's scaling, so the damping is dimensionless and a large one turns the step
+    toward the scaled gradient - a trust region of shrinking radius). Solved exactly as the bounded
+    least-squares problem |L^T s + L^-1 g|^2 with L L^T = H + damping D (scipy's BVLS)."""
     import scipy.linalg as sl
 
-    diag = np.diag(h).copy()
+    diag = np.diag(h).copy() if scale is None else np.asarray(scale, dtype=np.float64)
     scale = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
     a = h + damping * np.diag(scale)
     for jitter in (0.0, 1e-12, 1e-9, 1e-6):
@@ -260,6 +261,54 @@ def box_qp_step(g: np.ndarray, h: np.ndarray, damping: float, lo: np.ndarray, hi
     rhs = -sl.solve_triangular(chol, g, lower=True)
     res = so.lsq_linear(chol.T, rhs, bounds=(lo, hi), method="bvls", tol=1e-14, max_iter=50 * len(g) + 100)
     return np.clip(res.x, lo, hi)
+
+
+class LocalModel:
+    """The damped Gauss-Newton model of the objective around z, with the minimum-thickness hinge
+    carried exactly: m(s) = g.s + 1/2 s H s + gamma |max(c - A (z + s), 0)|^2 - (its value at 0),
+    with g and H the objective's derivatives less the hinge's. A model that only knew the hinges
+    active at z would promise thinning that the next node's penalty takes back, and every such
+    step would be rejected."""
+
+    def __init__(self, problem: DesignProblem, z: np.ndarray, g: np.ndarray, h: np.ndarray):
+        self.g, self.h, self.scale = g, h, np.diag(h).copy()
+        self.hinge = problem.thickness_hinge()
+        if self.hinge is not None:
+            a, c, gamma = self.hinge
+            self.q0 = c - a @ z  # hinge argument at s = 0; active where positive
+            act = self.q0 > 0
+            self.g = g + 2 * gamma * a[act].T @ self.q0[act]
+            self.h = h - 2 * gamma * a[act].T @ a[act]
+
+    def decrease(self, s: np.ndarray) -> float:
+        """m(0) - m(s): the decrease the model predicts for step s."""
+        out = -float(self.g @ s + 0.5 * s @ self.h @ s)
+        if self.hinge is not None:
+            a, _, gamma = self.hinge
+            q = np.maximum(self.q0 - a @ s, 0.0)
+            out += gamma * (float(np.maximum(self.q0, 0) @ np.maximum(self.q0, 0)) - float(q @ q))
+        return out
+
+    def step(self, damping: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The damped model's minimizer within lo <= s <= hi. With the hinge, an active-set
+        iteration: minimize with the hinges active at the last iterate, until the set repeats."""
+        if self.hinge is None:
+            return box_qp_step(self.g, self.h, damping, lo, hi, self.scale)
+        a, _, gamma = self.hinge
+        act = self.q0 > 0
+        best, best_value = np.zeros_like(self.g), 0.0
+        for _ in range(30):
+            g = self.g - 2 * gamma * a[act].T @ self.q0[act]
+            h = self.h + 2 * gamma * a[act].T @ a[act]
+            s = box_qp_step(g, h, damping, lo, hi, self.scale)
+            damped = self.decrease(s) - 0.5 * damping * float(s @ (self.scale * s))
+            if damped > best_value:
+                best, best_value = s, damped
+            new = (self.q0 - a @ s) > 0
+            if np.array_equal(new, act):
+                break
+            act = new
+        return best
 
 
 def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start, stage,
@@ -295,8 +344,9 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
                        f"(optimality {opt:.3g}, {opt / max(opt0, 1e-300):.2g} of the start's)")
             success = False
             break
-        step = box_qp_step(g, h, damping, lo - z, hi - z)
-        predicted = -float(g @ step + 0.5 * step @ h @ step)
+        model = LocalModel(problem, z, g, h)
+        step = model.step(damping, lo - z, hi - z)
+        predicted = model.decrease(step)
         trials += 1
         if predicted <= 0.0 or not np.any(step):
             damping, growth = damping * growth, growth * 2

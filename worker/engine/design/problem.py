@@ -240,6 +240,21 @@ class DesignProblem:
         return self.field.rest1_mm if self.field is not None else self.meta["rest_mm"]
 
     # --- regularization of the thickness (eq. 15 and the fabrication penalties) -----------------
+    def thickness_hinge(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """The minimum-thickness penalty as gamma |max(c - A z, 0)|^2, a squared hinge of a function
+        linear in z (rows: the free inner nodes; A (k, n_params), c (k,)), so that an optimizer can
+        carry it exactly in its local model; None when there is none."""
+        if not self.n_alpha or self.min_thickness_mm <= 0:
+            return None
+        f = self.field
+        h = f.gap_mm
+        free = ~f.frozen[f.inner_nodes]
+        phi = f.phi[f.inner_nodes][free] * h[free, None]  # thickness = h + phi (alpha - 1)
+        floor = np.minimum(self.min_thickness_mm, h[free])
+        a = np.zeros((int(free.sum()), self.n_params))
+        a[:, : self.n_alpha] = phi
+        return a, floor - h[free] + phi.sum(1), self.gamma_fabrication
+
     def regularization(self, z: np.ndarray, derivatives: bool = True):
         """E_reg(alpha) and, with derivatives, its gradient and PSD Hessian with respect to alpha."""
         if not self.n_alpha:

@@ -21,10 +21,10 @@ OPTIMIZER_GRADIENT_TOL = 1e-14      # projected-gradient infinity norm (objectiv
 # The adjoint Gauss-Newton stops when the first-order optimality |P(z - g) - z|_inf has fallen to
 # this share of its value at the start (a scale-free criterion: the objective's units and size
 # change with the number of matching points and poses).
-OPTIMALITY_REL = 1e-3
+OPTIMALITY_REL = 1e-4
 # Its Levenberg-Marquardt damping (relative to the Gauss-Newton diagonal, Marquardt's scaling):
-LM_DAMPING_START = 1e-3
-LM_DAMPING_MIN = 1e-9
+LM_DAMPING_START = 1e-6
+LM_DAMPING_MIN = 1e-12
 LM_DAMPING_MAX = 1e12               # a step this damped is a tiny scaled-gradient step: nothing left
 LM_ACCEPT_RATIO = 1e-4              # accept a step that gains this share of the model's prediction
 LM_MAX_TRIALS_PER_ITERATION = 8     # bounds the equilibrium work of rejected trials
