@@ -4,7 +4,7 @@
  * Bickel et al. show errors from blue (0 mm) to red (4 mm); the designer may move both ends. The
  * colours come from three's `Lut` ("rainbow": blue, cyan, green, yellow, red). `Lut` stores its
  * stops as sRGB-encoded triplets, while three's renderer expects vertex colours in linear sRGB, so
- * every colour written into a vertex buffer is converted here, once, in `fieldToVertexColors`. The
+ * every colour written into a vertex buffer is converted here, once per LUT entry, in `fieldToVertexColors`. The
  * colour bar, by contrast, is a texture tagged as sRGB and takes the LUT output unconverted.
  *
  * Errors have a sign (the engine's `error_mm` is positive where the surface lies outside the
@@ -73,8 +73,29 @@ export function srgbFor(lut, value) {
   return [c.r, c.g, c.b];
 }
 
+/** Each LUT's colours converted to linear once: the instant preview recolours 6,706 vertices on every
+ * slider event, and three conversions (powers) per vertex cost more than the lookup. */
+const linearTables = new WeakMap();
+
+function linearTable(lut) {
+  let table = linearTables.get(lut);
+  if (!table || table.length !== 3 * lut.lut.length) {
+    table = new Float32Array(3 * lut.lut.length);
+    const c = new Color();
+    lut.lut.forEach((colour, k) => {
+      c.setRGB(colour.r, colour.g, colour.b).convertSRGBToLinear();
+      table.set([c.r, c.g, c.b], 3 * k);
+    });
+    linearTables.set(lut, table);
+  }
+  return table;
+}
+
+const MISSING_VALUE_LINEAR = new Color().setRGB(...MISSING_VALUE_SRGB).convertSRGBToLinear();
+
 /**
- * Linear-sRGB vertex colours for a per-vertex field, ready for a `color` BufferAttribute.
+ * Linear-sRGB vertex colours for a per-vertex field, ready for a `color` BufferAttribute: the colour
+ * `srgbFor` gives each value (the LUT entry `Lut.getColor` picks), converted to linear.
  * @param {ArrayLike<number>} values  (n,) one value per vertex, in the field's unit (mm)
  * @param {Lut} lut
  * @param {Float32Array} [out]  (3n,) reused when given (a range change recolours in place)
@@ -83,13 +104,21 @@ export function srgbFor(lut, value) {
 export function fieldToVertexColors(values, lut, out) {
   const n = values.length;
   const colors = out && out.length === 3 * n ? out : new Float32Array(3 * n);
-  const c = new Color();
+  const table = linearTable(lut);
+  const { minV, maxV, n: steps } = lut;
   for (let i = 0; i < n; i++) {
-    const [r, g, b] = srgbFor(lut, values[i]);
-    c.setRGB(r, g, b).convertSRGBToLinear();
-    colors[3 * i] = c.r;
-    colors[3 * i + 1] = c.g;
-    colors[3 * i + 2] = c.b;
+    const value = values[i];
+    if (!Number.isFinite(value)) {
+      colors[3 * i] = MISSING_VALUE_LINEAR.r;
+      colors[3 * i + 1] = MISSING_VALUE_LINEAR.g;
+      colors[3 * i + 2] = MISSING_VALUE_LINEAR.b;
+      continue;
+    }
+    // Lut.getColor's index: clamp to the range, nearest of its samples.
+    const k = 3 * Math.round(((Math.max(minV, Math.min(maxV, value)) - minV) / (maxV - minV)) * steps);
+    colors[3 * i] = table[k];
+    colors[3 * i + 1] = table[k + 1];
+    colors[3 * i + 2] = table[k + 2];
   }
   return colors;
 }

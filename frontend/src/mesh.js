@@ -168,6 +168,45 @@ function validate(mesh) {
 }
 
 /**
+ * Area-weighted vertex normals of an indexed surface, written into `out`: what three's
+ * `BufferGeometry.computeVertexNormals` computes (the sum of (C - B) x (A - B) over a vertex's
+ * triangles, normalized), in plain typed-array loops. three's reads and writes every corner through
+ * attribute accessors, which took half of an instant-preview frame at 6,706 vertices.
+ * @param {Float32Array} positions  (3n,) mm
+ * @param {Uint32Array} indices  (3m,)
+ * @param {Float32Array} [out]  (3n,)
+ * @returns {Float32Array} out: unit normals (zero-area vertices keep a zero normal, as in three)
+ */
+export function vertexNormals(positions, indices, out = new Float32Array(positions.length)) {
+  out.fill(0);
+  for (let f = 0; f < indices.length; f += 3) {
+    const a = 3 * indices[f];
+    const b = 3 * indices[f + 1];
+    const c = 3 * indices[f + 2];
+    const bx = positions[b];
+    const by = positions[b + 1];
+    const bz = positions[b + 2];
+    const cbx = positions[c] - bx;
+    const cby = positions[c + 1] - by;
+    const cbz = positions[c + 2] - bz;
+    const abx = positions[a] - bx;
+    const aby = positions[a + 1] - by;
+    const abz = positions[a + 2] - bz;
+    const nx = cby * abz - cbz * aby;
+    const ny = cbz * abx - cbx * abz;
+    const nz = cbx * aby - cby * abx;
+    out[a] += nx; out[a + 1] += ny; out[a + 2] += nz;
+    out[b] += nx; out[b + 1] += ny; out[b + 2] += nz;
+    out[c] += nx; out[c + 1] += ny; out[c + 2] += nz;
+  }
+  for (let i = 0; i < out.length; i += 3) {
+    const scale = 1 / (Math.sqrt(out[i] * out[i] + out[i + 1] * out[i + 1] + out[i + 2] * out[i + 2]) || 1);
+    out[i] *= scale; out[i + 1] *= scale; out[i + 2] *= scale;
+  }
+  return out;
+}
+
+/**
  * A BufferGeometry sharing the decoded arrays, with normals for shading.
  * @param {DecodedMesh} mesh
  * @returns {BufferGeometry}

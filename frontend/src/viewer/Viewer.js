@@ -15,7 +15,7 @@ import {
 } from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { DEFAULT_ERROR_RANGE_MM, SIGNED_COLORMAP, fieldToVertexColors, makeLut } from '../colors.js';
-import { toGeometry } from '../mesh.js';
+import { toGeometry, vertexNormals } from '../mesh.js';
 import { BAR_MARGIN_PX, ColorBar } from './ColorBar.js';
 
 export const BACKGROUND = 0x20242b;
@@ -124,7 +124,9 @@ export class Viewer {
     if (positions.length !== attribute.array.length) throw new Error(`${positions.length / 3} vertices for ${attribute.count}`);
     attribute.array.set(positions);
     attribute.needsUpdate = true;
-    s.mesh.geometry.computeVertexNormals();
+    const normals = s.mesh.geometry.getAttribute('normal');
+    vertexNormals(attribute.array, s.mesh.geometry.index.array, normals.array);
+    normals.needsUpdate = true;
     s.mesh.geometry.computeBoundingSphere();
     this.requestRender();
   }
@@ -215,9 +217,16 @@ export class Viewer {
 
   updateColorBar() {
     if (this.slots.some((s) => s && s.values)) {
+      const shown = [this.lut, this.fieldTitle, this.fieldUnit, this.signed, this.fieldNote];
+      // The same bar again (a preview recoloured on every slider event) would rebuild its texture and
+      // tick labels for nothing.
+      if (this.colorBarShown && shown.every((x, i) => x === this.colorBarShown[i])) return;
       this.colorBar.update(this.lut, this.fieldTitle, this.fieldUnit, { signed: this.signed, note: this.fieldNote });
+      this.colorBarShown = shown;
+    } else {
+      this.colorBar.hide();
+      this.colorBarShown = null;
     }
-    else this.colorBar.hide();
   }
 
   /** Points the camera at the shown surfaces, looking along -z (scans face +z). */

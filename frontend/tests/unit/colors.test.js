@@ -58,6 +58,17 @@ describe('vertex colours', () => {
     expect(colors[4]).toBeLessThan(0.24);
   });
 
+  it('are, for every value across and beyond the scale, the linear form of the colour srgbFor gives', () => {
+    for (const scale of [makeLut(-0.5, 2.5), makeSignedLut(3)]) {
+      const values = Array.from({ length: 2001 }, (_, i) => -5 + i * 0.005);
+      const colors = fieldToVertexColors(values, scale);
+      values.forEach((v, i) => {
+        const srgb = srgbFor(scale, v);
+        for (let k = 0; k < 3; k++) expect(colors[3 * i + k]).toBeCloseTo(srgbToLinear(srgb[k]), 6);
+      });
+    }
+  });
+
   it('gives missing values a neutral grey instead of a scale colour', () => {
     const colors = fieldToVertexColors([Number.NaN], lut);
     expect(colors[0]).toBeCloseTo(colors[1], 6);

@@ -1,6 +1,7 @@
 // Mesh decoding keeps vertex order (correspondence) and per-vertex fields; files are built by hand here.
 import { describe, expect, it } from 'vitest';
-import { decodeMesh, decodeMeshJson, decodeObj, decodePly, toGeometry } from '../../src/mesh.js';
+import { BufferAttribute, BufferGeometry } from 'three';
+import { decodeMesh, decodeMeshJson, decodeObj, decodePly, toGeometry, vertexNormals } from '../../src/mesh.js';
 
 // A square split into two triangles, vertices deliberately not in any sorted order.
 const VERTICES = [[10, 0, 5], [0, 0, 0], [10, 10, 2.5], [0, 10, -1]];
@@ -118,5 +119,35 @@ describe('geometry', () => {
     for (let i = 0; i < 4; i++) {
       expect(Math.hypot(normal.getX(i), normal.getY(i), normal.getZ(i))).toBeCloseTo(1, 5);
     }
+  });
+});
+
+describe('vertex normals', () => {
+  it('are what three computes for the same indexed surface', () => {
+    // A bumpy 12 x 9 grid, with one triangle of zero area (a zero normal at its lone vertex, as in three).
+    const nx = 12;
+    const ny = 9;
+    const positions = [];
+    for (let j = 0; j < ny; j++) for (let i = 0; i < nx; i++) positions.push(3 * i, 2.5 * j, Math.sin(i) * Math.cos(0.7 * j) * 4);
+    const indices = [];
+    for (let j = 0; j + 1 < ny; j++) {
+      for (let i = 0; i + 1 < nx; i++) {
+        const a = j * nx + i;
+        indices.push(a, a + 1, a + nx + 1, a, a + nx + 1, a + nx);
+      }
+    }
+    positions.push(1, 1, 1);
+    indices.push(0, nx * ny, 0);
+    const p = new Float32Array(positions);
+    const index = new Uint32Array(indices);
+    const geometry = new BufferGeometry();
+    geometry.setAttribute('position', new BufferAttribute(p, 3));
+    geometry.setIndex(new BufferAttribute(index, 1));
+    geometry.computeVertexNormals();
+    const expected = geometry.getAttribute('normal').array;
+    const got = vertexNormals(p, index);
+    expect(got).toHaveLength(expected.length);
+    for (let k = 0; k < got.length; k++) expect(got[k]).toBeCloseTo(expected[k], 6);
+    expect(Array.from(got.subarray(3 * nx * ny))).toEqual([0, 0, 0]);
   });
 });
