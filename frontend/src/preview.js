@@ -7,8 +7,8 @@
  *   outer = rest_outer_mm + mean_mm + c @ basis                                                 (3q,)
  *
  * The same formula as `PreviewModel.displacements_mm` in Python; one evaluation is k x 3q
- * multiply-adds (about 1.3 M at 64 modes and 6,706 vertices: a millisecond or two), so it runs on the
- * page's thread and no Web Worker is needed.
+ * multiply-adds (1.5 M at the demo head's 74 modes and 6,706 vertices: about 2 ms in Chromium on these
+ * machines, docs/benchmarks.md), so it runs on the page's thread and no Web Worker is needed.
  */
 import { unzipSync } from 'fflate';
 
@@ -76,6 +76,9 @@ export class PreviewModel {
     this.nTerms = arrays.exponents.shape[0];
     this.polyWeights = get('poly_weights');
     this.mapName = get('map_name')[0] ?? String(get('map_name'));
+    // rest + mean, summed once: every prediction starts from it.
+    this.offset = new Float32Array(this.size);
+    for (let i = 0; i < this.size; i++) this.offset[i] = this.restOuter[i] + this.mean[i];
     this.coefficients = new Float64Array(this.modes);
     this.u = new Float64Array(this.low.length);
   }
@@ -106,11 +109,22 @@ export class PreviewModel {
       for (let m = 0; m < modes; m++) c[m] += phi * this.rbfWeights[s * modes + m];
     }
     const { basis, size } = this;
-    for (let i = 0; i < size; i++) out[i] = this.restOuter[i] + this.mean[i];
-    for (let m = 0; m < modes; m++) {
+    out.set(this.offset);
+    // Four modes per pass over `out`: a quarter of the reads and writes of it, the same sums (each
+    // pass adds its four terms in mode order).
+    let m = 0;
+    for (; m + 4 <= modes; m += 4) {
+      const [w0, w1, w2, w3] = [c[m], c[m + 1], c[m + 2], c[m + 3]];
+      const b0 = basis.subarray(m * size, (m + 1) * size);
+      const b1 = basis.subarray((m + 1) * size, (m + 2) * size);
+      const b2 = basis.subarray((m + 2) * size, (m + 3) * size);
+      const b3 = basis.subarray((m + 3) * size, (m + 4) * size);
+      for (let i = 0; i < size; i++) out[i] += w0 * b0[i] + w1 * b1[i] + w2 * b2[i] + w3 * b3[i];
+    }
+    for (; m < modes; m++) {
       const weight = c[m];
-      const row = m * size;
-      for (let i = 0; i < size; i++) out[i] += weight * basis[row + i];
+      const row = basis.subarray(m * size, (m + 1) * size);
+      for (let i = 0; i < size; i++) out[i] += weight * row[i];
     }
     return out;
   }

@@ -75,9 +75,13 @@ export class LivePreview {
   predictInto(actuation, positions, displacement) {
     this.model.predict(actuation, positions);
     const rest = this.model.restOuter;
+    // sqrt of the sum, not Math.hypot: hypot guards against overflow that millimetres never reach, at
+    // several times the cost, on every vertex of every slider event.
     for (let i = 0; i < displacement.length; i++) {
-      displacement[i] = Math.hypot(positions[3 * i] - rest[3 * i], positions[3 * i + 1] - rest[3 * i + 1],
-        positions[3 * i + 2] - rest[3 * i + 2]);
+      const dx = positions[3 * i] - rest[3 * i];
+      const dy = positions[3 * i + 1] - rest[3 * i + 1];
+      const dz = positions[3 * i + 2] - rest[3 * i + 2];
+      displacement[i] = Math.sqrt(dx * dx + dy * dy + dz * dz);
     }
     return positions;
   }

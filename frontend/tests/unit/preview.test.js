@@ -29,6 +29,32 @@ describe('preview model', () => {
     });
   });
 
+  it('predicts the same with a mode count that is not a multiple of four (the kernel\'s last modes)', () => {
+    // Mode 0 split into two halves, the second one last: the same surface, through five modes.
+    const modes = arrays.basis.shape[0];
+    const size = arrays.basis.shape[1];
+    const basis = new Float32Array((modes + 1) * size);
+    basis.set(arrays.basis.data);
+    basis.set(arrays.basis.data.subarray(0, size), modes * size);
+    const split = (weights) => {
+      const rows = weights.data.length / modes;
+      const out = new Float32Array(rows * (modes + 1));
+      for (let r = 0; r < rows; r++) {
+        for (let m = 0; m < modes; m++) out[r * (modes + 1) + m] = weights.data[r * modes + m];
+        out[r * (modes + 1)] /= 2;
+        out[r * (modes + 1) + modes] = out[r * (modes + 1)];
+      }
+      return { shape: [rows, modes + 1], data: out };
+    };
+    const model = new PreviewModel({ ...arrays, basis: { shape: [modes + 1, size], data: basis },
+      rbf_weights: split(arrays.rbf_weights), poly_weights: split(arrays.poly_weights) });
+    expected.poses.forEach((pose, i) => {
+      const out = model.predict(pose);
+      const worst = Math.max(...Array.from(out, (v, j) => Math.abs(v - expected.predicted_mm[i][j])));
+      expect(worst).toBeLessThan(1e-3);
+    });
+  });
+
   it('measures reach as the engine does and picks the error row of that region', () => {
     const model = new PreviewModel(arrays);
     expect(model.reach([0, 0, 0])).toBe(0);
