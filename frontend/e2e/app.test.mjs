@@ -5,7 +5,9 @@
 // error map (magnitude and signed) and check its pixels and colour bar, move a slider and send the pose
 // to the head; then, on a small head whose skin is a ready tet mesh (pose_bundle.py), preview a pose,
 // drag a slider with the instant preview of a `preview` job (the face changes, no job is created, frame
-// times reported) and compare it with "Simulate exactly", and simulate an expression. Every main view is saved under frontend/test-results/<browser>/.
+// times reported) and compare it with "Simulate exactly", show the preview of the head's actual positions
+// beside the commanded pose (a simulated head and gateway with the small head's actuators), and simulate
+// an expression. Every main view is saved under frontend/test-results/<browser>/.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
 import fs from 'node:fs';
@@ -13,7 +15,7 @@ import os from 'node:os';
 import path from 'node:path';
 import { strToU8, zipSync } from 'fflate';
 import { launchBrowser } from './browsers.mjs';
-import { REPO, Stack } from './stack.mjs';
+import { REPO, Stack, zipDirectory } from './stack.mjs';
 import { checkErrorMap } from './pixels.mjs';
 
 const BROWSER = process.env.FACECLONING_E2E_BROWSER || 'chromium';
@@ -28,6 +30,9 @@ let page;
 let bundleZip;
 let profile;
 let projectJson;
+
+/** Where pose_bundle.py writes the register map of its small head's controller. */
+const smallHeadMap = () => path.join(stack.dir, 'small-head-register-map.toml');
 
 async function projectId() {
   return page.evaluate(() => window.facecloning.project.id);
@@ -95,20 +100,6 @@ function barProblemZip(loadSteps) {
     'problem.json': strToU8(JSON.stringify(problem)),
     'bar.vtu': new Uint8Array(fs.readFileSync(path.join(bar, 'bar.vtu'))),
   });
-}
-
-/** Zips a bundle directory (the demo build writes a directory; the service takes the zip). */
-function zipDirectory(dir) {
-  const files = {};
-  const walk = (sub) => {
-    for (const entry of fs.readdirSync(path.join(dir, sub), { withFileTypes: true })) {
-      const rel = sub ? `${sub}/${entry.name}` : entry.name;
-      if (entry.isDirectory()) walk(rel);
-      else files[rel] = new Uint8Array(fs.readFileSync(path.join(dir, rel)));
-    }
-  };
-  walk('');
-  return Buffer.from(zipSync(files, { level: 6 }));
 }
 
 before(async () => {
@@ -433,7 +424,7 @@ test(`a designer goes from sign-in to the error map and the head (${BROWSER})`, 
     // A head whose skin is already a tet mesh (pose_bundle.py, from engine code): simulate-pose solves
     // it in seconds, where the demo face would first need minutes of fTetWild.
     const dir = path.join(stack.dir, 'pose-bundle');
-    const made = JSON.parse(stack.python([path.join(REPO, 'frontend', 'e2e', 'pose_bundle.py'), dir], 120000).trim().split('\n').pop());
+    const made = JSON.parse(stack.python([path.join(REPO, 'frontend', 'e2e', 'pose_bundle.py'), dir, smallHeadMap()], 120000).trim().split('\n').pop());
     const poseProject = JSON.parse(fs.readFileSync(path.join(dir, 'project.json'), 'utf8'));
     await page.goto(`${stack.url}/#/projects`);
     // Wait for the list: typing while the page is still loading it races the view's own rendering.
@@ -542,6 +533,73 @@ test(`a designer goes from sign-in to the error map and the head (${BROWSER})`, 
     const range = await page.evaluate(() => window.facecloning.viewer.range);
     await checkErrorMap(page, range.min, range.max);
     await shot('18c-preview-vs-fem');
+  });
+
+  await t.test('the gateway view shows the preview of the commanded pose and of the head\'s actual positions', async () => {
+    // A simulated head with the small head's actuators (its controller's register map from
+    // pose_bundle.py) behind a gateway of its own: the demo head's gateway has none of them.
+    const head = await stack.startHead('small-gateway', { registerMap: smallHeadMap() });
+    // Back to the instant preview of the sliders' pose (the FEM surface of "Simulate exactly" is shown).
+    await page.focus('input[type=range][data-actuator=jaw_open]');
+    await page.keyboard.press('ArrowLeft');
+    await page.waitForFunction(() => document.querySelector('.colorbar-title').textContent === 'displacement (mm)');
+    assert.equal(await page.getAttribute('[data-testid=preview-state]', 'data-state'), 'idle', 'the FEM surface\'s caption outlived it');
+    await page.fill('#gateway-url', head.url);
+    await page.fill('#gateway-token', head.token);
+    await page.click('text=Connect');
+    await page.waitForFunction(() => document.querySelector('[data-testid=gateway-state]').classList.contains('ok'), null, { timeout: 15000 });
+    await page.check('#show-actual');
+    // The head is at rest, the sliders are not: beside the commanded face, the model's face at rest.
+    await page.waitForFunction(() => window.facecloning.viewer.slots[1] && window.facecloning.viewer.layout === 'side-by-side', null, { timeout: 15000 });
+    // How far the shown actual face is from the model's prediction at the positions the gateway
+    // reports (computed here, apart from the page's buffers) and from the commanded face.
+    const surfaces = async () => {
+      const status = await (await fetch(`${head.url}/api/status`, { headers: { Authorization: `Bearer ${head.token}` } })).json();
+      return page.evaluate((actual) => {
+        const { viewer, livePreview } = window.facecloning;
+        const expected = livePreview.model.predict(livePreview.model.names.map((name) => actual[name]));
+        const [commanded, shown] = [0, 1].map((slot) => viewer.slots[slot].data.positions);
+        let fromActual = 0;
+        let fromCommanded = 0;
+        for (let i = 0; i < shown.length; i++) {
+          fromActual = Math.max(fromActual, Math.abs(shown[i] - expected[i]));
+          fromCommanded = Math.max(fromCommanded, Math.abs(shown[i] - commanded[i]));
+        }
+        return { actual, fromActual, fromCommanded };
+      }, status.actual);
+    };
+    // The page polls the status every second: wait until it shows the head at rest.
+    await page.waitForFunction(() => [...document.querySelectorAll('td.actual')].every((td) => Number(td.textContent) === 0));
+    await page.waitForSelector('[data-testid=preview] canvas[data-rendered=true]');
+    const atRest = await surfaces();
+    assert.ok(atRest.fromActual < 1e-3, `the actual pose's face is ${atRest.fromActual} mm from the model at ${JSON.stringify(atRest.actual)}`);
+    assert.ok(atRest.fromCommanded > 2, `the face at rest is only ${atRest.fromCommanded} mm from the commanded one`);
+    // Both faces are drawn, each in its half, coloured by displacement on the shared scale.
+    const halves = await page.evaluate(() => {
+      const v = window.facecloning.viewer;
+      return v.viewports().map((port) => {
+        const hit = v.surfaceAt(port.x + port.width / 2, v.size.height - port.y - port.height / 2);
+        return hit && hit.slot;
+      });
+    });
+    assert.deepEqual(halves, [0, 1]);
+    const range = await page.evaluate(() => window.facecloning.viewer.range);
+    await checkErrorMap(page, range.min, range.max);
+    await shot('18d-gateway-actual-at-rest');
+
+    // Sent: the head moves to the commanded pose, and its face to the commanded face.
+    const jaw = Number(await page.inputValue('input[type=range][data-actuator=jaw_open]'));
+    await page.click('[data-testid=send-to-head]');
+    await page.waitForFunction((target) => Math.abs(Number(document.querySelector('td.actual[data-actuator=jaw_open]').textContent) - target) < 0.01,
+      jaw, { timeout: 15000 });
+    await page.waitForFunction(() => {
+      const v = window.facecloning.viewer;
+      const [a, b] = [0, 1].map((slot) => v.slots[slot].data.positions);
+      return a.every((x, i) => Math.abs(x - b[i]) < 0.05);
+    }, null, { timeout: 15000 });
+    await shot('18e-gateway-actual-arrived');
+    await page.uncheck('#show-actual');
+    await page.waitForFunction(() => !window.facecloning.viewer.slots[1] && window.facecloning.viewer.layout === 'single');
   });
 
   await t.test('simulates the expression of the small head with a simulate-pose job and views its error against the target', async () => {

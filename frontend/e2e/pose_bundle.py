@@ -10,7 +10,9 @@ the face. The calibration samples come from that mechanism exactly; the target `
 equilibrium at one actuation, and its hand-set actuation is deliberately a little off, so the error map of
 `simulate-pose --target open` varies over the face.
 
-Run: `.venv/bin/python frontend/e2e/pose_bundle.py OUT_DIR` (writes the bundle folder; prints its summary).
+Run: `.venv/bin/python frontend/e2e/pose_bundle.py OUT_DIR [REGISTER_MAP]` (writes the bundle folder and,
+when named, the register map of this head's controller, for a simulated head and gateway of its own;
+prints its summary).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hardware_gateway.register_map import DEFAULT_REGISTER_MAP_PATH, load_register_map
 from worker.engine.fem.mesh import TetMesh, orient_positive
 from worker.engine.fem.structured import box_tet_mesh
 from worker.engine.geometry import SkinMesh, save_surface, write_skin_vtu
@@ -42,6 +45,8 @@ BROW_ORIGIN_MM = [0.0, 45.0, 0.0]
 TARGET_ACTUATION = [14.0, 4.0, 1.0]
 HAND_SET_ACTUATION = [10.0, 3.0, 0.0]  # a designer's first guess for the target
 SAMPLES = 40
+# The controller's slew limits (units/s): the demo head's, for degrees and millimetres.
+MAX_RATE_PER_S = {"deg": 120.0, "mm": 60.0}
 
 
 def node(i: int, j: int, k: int) -> int:
@@ -140,10 +145,30 @@ def write_bundle(out: Path) -> dict:
     return project
 
 
+def write_register_map(path: Path) -> None:
+    """The register map of this head's controller: the demo head's coils, heartbeat and status registers
+    (everything before its first actuator), then one float32 command and actual register pair per
+    actuator of ACTUATORS. Read back with the gateway's own parser, so a map it refuses fails here."""
+    common = DEFAULT_REGISTER_MAP_PATH.read_text(encoding="utf-8").split("[[actuators]]")[0]
+    entries = []
+    for i, a in enumerate(ACTUATORS):
+        entries.append("\n".join([
+            "[[actuators]]", f'name = "{a["name"]}"', f'unit = "{a["unit"]}"', f"min = {float(a['min'])}",
+            f"max = {float(a['max'])}", f"rest = {float(a['rest'])}",
+            f"max_rate_per_s = {MAX_RATE_PER_S[a['unit']]}", f"address = {2 * i}",
+            f"actual_address = {2 * i}",
+        ]))
+    text = f"# The small head of frontend/e2e/pose_bundle.py.\n{common}" + "\n\n".join(entries) + "\n"
+    path.write_text(text, encoding="utf-8")
+    load_register_map(path)
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
-        print("usage: pose_bundle.py OUT_DIR", file=sys.stderr)
+    if len(sys.argv) not in (2, 3):
+        print("usage: pose_bundle.py OUT_DIR [REGISTER_MAP]", file=sys.stderr)
         sys.exit(2)
     written = write_bundle(Path(sys.argv[1]))
+    if len(sys.argv) == 3:
+        write_register_map(Path(sys.argv[2]))
     print(json.dumps({"actuators": [a["name"] for a in written["head"]["actuators"]],
                       "targets": [t["name"] for t in written["targets"]]}))

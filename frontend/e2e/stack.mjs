@@ -8,10 +8,25 @@ import net from 'node:net';
 import os from 'node:os';
 import path from 'node:path';
 import { fileURLToPath } from 'node:url';
+import { zipSync } from 'fflate';
 
 export const REPO = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
 const BIN = path.join(REPO, '.venv', 'bin');
 export const FACECLONING = path.join(BIN, 'facecloning');
+
+/** Zips a bundle directory (the demo build writes a directory; the service takes the zip). */
+export function zipDirectory(dir) {
+  const files = {};
+  const walk = (sub) => {
+    for (const entry of fs.readdirSync(path.join(dir, sub), { withFileTypes: true })) {
+      const rel = sub ? `${sub}/${entry.name}` : entry.name;
+      if (entry.isDirectory()) walk(rel);
+      else files[rel] = new Uint8Array(fs.readFileSync(path.join(dir, rel)));
+    }
+  };
+  walk('');
+  return Buffer.from(zipSync(files, { level: 6 }));
+}
 
 export function freePort() {
   return new Promise((resolve, reject) => {
@@ -102,23 +117,33 @@ export class Stack {
     this.spawn('worker', path.join(BIN, 'celery'), ['-A', 'worker.celery_app', 'worker', '--loglevel=INFO', '--concurrency=1', '-n', `e2e-${process.pid}@%h`]);
     await waitFor('the backend to answer /api/health', async () => (await fetch(`${this.url}/api/health`)).ok, 60000, this.processes);
     if (gateway && this.hasCommand('gateway') && this.hasCommand('simulated-head')) {
-      const headPort = await freePort();
-      this.gatewayPort = await freePort();
-      this.gatewayToken = `e2e-gateway-token-${process.pid}`;
-      this.gatewayUrl = `http://127.0.0.1:${this.gatewayPort}`;
-      this.spawn('simulated-head', FACECLONING, ['simulated-head', '--port', String(headPort)]);
-      this.spawn('gateway', FACECLONING, ['gateway', '--head', `127.0.0.1:${headPort}`, '--port', String(this.gatewayPort)], {
-        GATEWAY_TOKEN: this.gatewayToken, GATEWAY_CORS_ORIGINS: this.url,
-        // The test's own audit trail and e-stop latch: a latch it leaves must not reach the next run.
-        GATEWAY_AUDIT_LOG: path.join(this.dir, 'gateway-audit.jsonl'),
-        GATEWAY_ESTOP_LATCH: path.join(this.dir, 'gateway-estop.json'),
-      });
-      await waitFor('the gateway to answer', async () => {
-        const r = await fetch(`${this.gatewayUrl}/api/status`, { headers: { Authorization: `Bearer ${this.gatewayToken}` } });
-        return r.status < 500;
-      }, 30000, this.processes);
+      ({ url: this.gatewayUrl, token: this.gatewayToken } = await this.startHead('gateway'));
     }
     return this;
+  }
+
+  /**
+   * Starts a simulated head and a hardware gateway in front of it (the demo head's register map unless
+   * one is named); resolves to the gateway's { url, token }. label names their logs and files.
+   */
+  async startHead(label, { registerMap = null } = {}) {
+    const headPort = await freePort();
+    const port = await freePort();
+    const token = `e2e-${label}-token-${process.pid}`;
+    const url = `http://127.0.0.1:${port}`;
+    const map = registerMap ? ['--register-map', registerMap] : [];
+    this.spawn(`${label}-simulated-head`, FACECLONING, ['simulated-head', '--port', String(headPort), ...map]);
+    this.spawn(label, FACECLONING, ['gateway', '--head', `127.0.0.1:${headPort}`, '--port', String(port), ...map], {
+      GATEWAY_TOKEN: token, GATEWAY_CORS_ORIGINS: this.url,
+      // The test's own audit trail and e-stop latch: a latch it leaves must not reach the next run.
+      GATEWAY_AUDIT_LOG: path.join(this.dir, `${label}-audit.jsonl`),
+      GATEWAY_ESTOP_LATCH: path.join(this.dir, `${label}-estop.json`),
+    });
+    await waitFor(`the ${label} to answer`, async () => {
+      const r = await fetch(`${url}/api/status`, { headers: { Authorization: `Bearer ${token}` } });
+      return r.status < 500;
+    }, 30000, this.processes);
+    return { url, token };
   }
 
   /** Waits until the worker process has connected to Redis (its log says "ready"). */

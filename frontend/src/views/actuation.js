@@ -170,6 +170,8 @@ export async function render(app, [projectId]) {
     if (!live) return;
     const actuation = currentActuation();
     if (showing !== 'instant') {
+      // The line under "Simulate exactly" described the FEM surface this replaces.
+      if (showing === 'exact') setPreviewState('idle', '');
       ensureViewer().setSurface(0, live.mesh(actuation), 'instant preview');
       viewer.setRange(0, Math.max(1, Math.ceil(Math.max(...live.displacement, 4))));
       showing = 'instant';
