@@ -8,7 +8,8 @@ BUNDLE: a meshed demo bundle (the demo bundle with the test mesh as skin.mesh, a
 tests/engine/demo/demo_skin.py's `meshed_bundle_dir` makes it). Builds the preview (`build_preview`)
 and prints the held-out error table (overall, by reach quartile, by dominant actuator), every candidate
 map's leave-one-out and held-out errors, the file size and the wall times, and renders the worst
-held-out pose (DIR/worst/errors.png: FEM | preview | their distance, `facecloning errors`). Timings on
+held-out pose (DIR/worst/errors.png: preview | FEM | their distance, as `facecloning errors` draws a
+pair, on a scale that ends at the pose's largest distance rounded up). Timings on
 a shared machine vary; docs/benchmarks.md says how loaded it was.
 """
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 from pathlib import Path
@@ -49,11 +51,20 @@ def print_tables(summary: dict) -> None:
               f"{h['p95_mm']:.3f} | {h['max_mm']:.3f} |")
 
 
-def render_worst(out: Path) -> dict:
-    """The worst held-out pose, FEM against preview, as `facecloning errors` draws a pair."""
+def nice_ceil(x: float) -> float:
+    """The smallest 1, 2 or 5 x 10^k at or above x > 0 (the Actuation page's difference scale)."""
+    power = 10.0 ** math.floor(math.log10(x))
+    return next(m * power for m in (1, 2, 5, 10) if m * power >= x * (1 - 1e-9))
+
+
+def render_worst(out: Path, summary: dict) -> dict:
+    """The worst held-out pose: preview | FEM | their distance. The paper's 0-4 mm scale would paint a
+    1.4 mm worst case in blues and greens, so the scale ends at its largest distance, rounded up."""
     from worker.engine.evaluate import error_map_files
 
-    return error_map_files(str(out / "worst_fem.ply"), str(out / "worst_preview.ply"), str(out / "worst"))
+    vmax_mm = nice_ceil(summary["held_out_error"]["worst_pose"]["max_mm"])
+    return error_map_files(str(out / "worst_preview.ply"), str(out / "worst_fem.ply"), str(out / "worst"),
+                           vmax_mm=vmax_mm)
 
 
 def main() -> None:
@@ -80,7 +91,7 @@ def main() -> None:
         cpu_s = sum(u.ru_utime + u.ru_stime for u in used)
         print(f"CPU time of the build, all processes: {cpu_s:.0f} s ({cpu_s / 2:.0f} s on 2 idle cores)")
     print_tables(summary)
-    worst = render_worst(out)
+    worst = render_worst(out, summary)
     print(f"worst held-out pose {summary['held_out_error']['worst_pose']['actuation']}: "
           f"{worst.get('png', 'errors.png')} in {out / 'worst'}")
 
