@@ -4,8 +4,9 @@
  * Bickel et al. show errors from blue (0 mm) to red (4 mm); the designer may move both ends. The
  * colours come from three's `Lut` ("rainbow": blue, cyan, green, yellow, red). `Lut` stores its
  * stops as sRGB-encoded triplets, while three's renderer expects vertex colours in linear sRGB, so
- * every colour written into a vertex buffer is converted here, once per LUT entry, in `fieldToVertexColors`. The
- * colour bar, by contrast, is a texture tagged as sRGB and takes the LUT output unconverted.
+ * every colour written into a vertex buffer is converted here, once per LUT entry, in
+ * `fieldToVertexColors`. The colour bar, by contrast, is a texture tagged as sRGB and takes the LUT
+ * output unconverted.
  *
  * Errors have a sign (the engine's `error_mm` is positive where the surface lies outside the
  * reference). The paper shows their size, so magnitudes on the rainbow scale are the default; a signed

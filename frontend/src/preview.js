@@ -7,8 +7,8 @@
  *   outer = rest_outer_mm + mean_mm + c @ basis                                                 (3q,)
  *
  * The same formula as `PreviewModel.displacements_mm` in Python; one evaluation is k x 3q
- * multiply-adds (1.5 M at the demo head's 74 modes and 6,706 vertices: about 2 ms in Chromium on these
- * machines, docs/benchmarks.md), so it runs on the page's thread and no Web Worker is needed.
+ * multiply-adds (1.5 M at the demo head's 74 modes and 6,706 vertices: 1.2-1.5 ms median in Chromium
+ * on these machines, with the displacements, docs/benchmarks.md), so it runs on the page's thread and no Web Worker is needed.
  */
 import { unzipSync } from 'fflate';
 
@@ -110,8 +110,8 @@ export class PreviewModel {
     }
     const { basis, size } = this;
     out.set(this.offset);
-    // Four modes per pass over `out`: a quarter of the reads and writes of it, the same sums (each
-    // pass adds its four terms in mode order).
+    // Four modes per pass over `out`: a quarter of the reads and writes of it; the same sum, rounded
+    // in another order (float64 arithmetic either way, float32 stores).
     let m = 0;
     for (; m + 4 <= modes; m += 4) {
       const [w0, w1, w2, w3] = [c[m], c[m + 1], c[m + 2], c[m + 3]];
