@@ -43,8 +43,11 @@ serve: install
 	bash scripts/ensure_services.sh
 	bash scripts/serve.sh
 
+# The benchmarks that run as they are; bench_design, bench_preview, bench_service_design and the browser
+# frame-time script take a bundle or a mode (their docstrings say how; figures in docs/benchmarks.md).
+BENCH_STANDALONE := bench_fem bench_material_fit bench_skin_mesh bench_service bench_gateway bench_hostile_uploads
 bench: install
-	for script in benchmarks/bench_*.py; do $(BIN)/python $$script || exit 1; done
+	for name in $(BENCH_STANDALONE); do $(BIN)/python benchmarks/$$name.py || exit 1; done
 
 lint: install
 	$(BIN)/ruff check worker backend hardware_gateway tests benchmarks
