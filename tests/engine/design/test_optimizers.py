@@ -209,3 +209,26 @@ def test_local_model_step_minimizes_the_model_with_its_hinges_exactly():
     from worker.engine.design.adjoint import box_qp_step
 
     assert exact(box_qp_step(g, h, 1e-14, lo, hi)) > exact(step) + 1e-3 * abs(exact(step))
+
+
+def test_secant_update_of_the_residual_curvature():
+    from worker.engine.design.adjoint import secant_update
+
+    rng = np.random.default_rng(5)
+    n = 7
+    secant = np.zeros((n, n))
+    for _ in range(5):
+        s, y, y_sharp = rng.normal(size=n), rng.normal(size=n), rng.normal(size=n)
+        y = y if y @ s > 0 else -y
+        new = secant_update(secant, s, y, y_sharp)
+        assert np.allclose(new, new.T)
+        # the secant condition holds after the sizing (S is scaled by tau <= 1 first)
+        assert np.allclose(new @ s, y_sharp)
+        secant = new
+    # A quadratic residual's curvature is recovered along the steps: r(z) = r0 + J z + 1/2 z A z (one
+    # residual), so (J_new - J_old)^T r_new = r_new A s exactly.
+    a = rng.normal(size=(n, n))
+    a = a + a.T
+    s = rng.normal(size=n)
+    out = secant_update(np.zeros((n, n)), s, a @ s + 10 * s, 2.0 * (a @ s))
+    assert np.allclose(out @ s, 2.0 * (a @ s))

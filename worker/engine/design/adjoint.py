@@ -6,8 +6,9 @@ J(z) = sum_i 1/2 |S_i x_i(z) - q_i|^2 + E_reg(alpha) then has the exact gradient
 dJ/dz = -lambda_i^T dg_f/dz + (S_D^T r)^T dx_D/dp with K_ff lambda_i = S_f^T r_i, one extra solve
 with the stiffness already factored for the last Newton step. The Gauss-Newton variant solves with
 all columns dg_f/dz at once to get the Jacobian of the residuals, and steps by a projected
-Levenberg-Marquardt on the Gauss-Newton model (a trust region in all but name) with the parameter
-bounds as true bounds, until the projected gradient is small; `solver="lbfgsb"` uses
+Levenberg-Marquardt on the Gauss-Newton model (a trust region in all but name; the model gains a
+secant estimate of the residuals' curvature, as NL2SOL's does) with the parameter bounds as true
+bounds, until the projected gradient is small; `solver="lbfgsb"` uses
 SciPy's L-BFGS-B on (J, dJ/dz) instead. Per-pose work is independent and runs in worker processes,
 or through a `Spread` (spread.py) wherever that sends it.
 """
@@ -270,8 +271,10 @@ class LocalModel:
     active at z would promise thinning that the next node's penalty takes back, and every such
     step would be rejected."""
 
-    def __init__(self, problem: DesignProblem, z: np.ndarray, g: np.ndarray, h: np.ndarray):
-        self.g, self.h, self.scale = g, h, np.diag(h).copy()
+    def __init__(self, problem: DesignProblem, z: np.ndarray, g: np.ndarray, h: np.ndarray,
+                 scale: np.ndarray | None = None):
+        self.g, self.h = g, h
+        self.scale = np.diag(h).copy() if scale is None else scale
         self.hinge = problem.thickness_hinge()
         if self.hinge is not None:
             a, c, gamma = self.hinge
@@ -328,6 +331,7 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
     if not record.rows:
         record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0, optimality=opt)
     damping, growth = tol.LM_DAMPING_START, 2.0
+    secant = np.zeros_like(h)  # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates
     message, success = "maximum iterations reached", False
     trials = 0
     while iteration < max_iterations:
@@ -344,8 +348,16 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
                        f"(optimality {opt:.3g}, {opt / max(opt0, 1e-300):.2g} of the start's)")
             success = False
             break
-        model = LocalModel(problem, z, g, h)
-        step = model.step(damping, lo - z, hi - z)
+        model, step = None, None
+        if secant is not None and tol.GN_RESIDUAL_CURVATURE:
+            try:
+                model = LocalModel(problem, z, g, h + secant, scale=np.diag(h).copy())
+                step = model.step(damping, lo - z, hi - z)
+            except np.linalg.LinAlgError:  # the secant term made the model indefinite: plain GN
+                model = None
+        if model is None:
+            model = LocalModel(problem, z, g, h)
+            step = model.step(damping, lo - z, hi - z)
         predicted = model.decrease(step)
         trials += 1
         if predicted <= 0.0 or not np.any(step):
@@ -361,6 +373,7 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
             damping, growth = damping * growth, growth * 2
             continue
         dz = float(np.max(np.abs(trial - z)))
+        secant = _residual_curvature_update(problem, secant, trial - z, g_t - g, evals, trial_evals)
         z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
         damping = max(damping * max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3), tol.LM_DAMPING_MIN)
         growth = 2.0
@@ -376,6 +389,39 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
                extra={"optimality_rel": opt / max(opt0, 1e-300), "damping": damping})
     return DesignResult(z, f, iteration, success, message, [e["x"] for e in evals], record.rows,
                         time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
+
+
+def _jacobian_times_residual(problem: DesignProblem, jacobians: list[dict], residuals: list[dict]) -> np.ndarray:
+    """sum_i J_i^T r_i with each pose's Jacobian from one evaluation and its residual from another."""
+    out = np.zeros(problem.n_params)
+    for i, (ej, er) in enumerate(zip(jacobians, residuals, strict=True)):
+        if "jacobian" in ej:
+            idx = _scatter(problem, i, ej["jacobian"][0])
+            out[idx] += ej["jacobian"].T @ er["r"]
+    return out
+
+
+def _residual_curvature_update(problem, secant, s, y, old, new):
+    """The secant update of the Gauss-Newton model's missing term after the step s (y: the change of
+    the gradient), with y# = (J_new - J_old)^T r_new from the two evaluations' pose Jacobians."""
+    y_sharp = _jacobian_times_residual(problem, new, new) - _jacobian_times_residual(problem, old, new)
+    return secant_update(secant, s, y, y_sharp)
+
+
+def secant_update(secant: np.ndarray, s: np.ndarray, y: np.ndarray, y_sharp: np.ndarray) -> np.ndarray:
+    """NL2SOL's update of S ~ sum_i r_i d2 r_i (Dennis, Gay & Welsch 1981): symmetric, S+ s = y#, least
+    change in the metric of y; S is sized down first where it overestimates the curvature along s.
+    Large residuals (targets the head cannot reach) make this term matter, small ones make it vanish."""
+    ys = float(y @ s)
+    if ys <= 1e-300:
+        return secant
+    s_s = secant @ s
+    curv = float(s @ s_s)
+    if curv != 0.0:
+        tau = min(1.0, abs(float(s @ y_sharp)) / abs(curv))
+        secant, s_s = tau * secant, tau * s_s
+    v = y_sharp - s_s
+    return secant + (np.outer(v, y) + np.outer(y, v)) / ys - float(v @ s) * np.outer(y, y) / ys**2
 
 
 def _failed(problem, z, evals, record, start, message):
