@@ -114,6 +114,9 @@ def test_checkpoint_resume_and_cancel(tmp_path):
     assert result.success
     assert seen and seen[0] == 3  # resumed after the second iteration, not from scratch
     assert [r["iteration"] for r in result.history][:3] == [0, 1, 2]
+    # and it went on as the uninterrupted run does (the model's damping and secant term resumed too)
+    whole = optimize_adjoint(problem)
+    assert result.nit == whole.nit and np.allclose(result.x, whole.x, rtol=1e-8, atol=1e-10)
 
 
 def test_worker_processes_give_the_serial_result():

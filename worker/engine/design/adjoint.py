@@ -223,7 +223,7 @@ def optimize_adjoint(
             return _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,
                            start, stage, iteration)
         return _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,
-                             start, stage, iteration)
+                             start, stage, iteration, state)
     finally:
         evaluator.close()
 
@@ -315,7 +315,7 @@ class LocalModel:
 
 
 def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start, stage,
-                  iteration):
+                  iteration, state=None):
     """Projected Levenberg-Marquardt on the Gauss-Newton model: each trial minimizes the damped model
     within the bounds (box_qp_step); the damping follows the ratio of actual to predicted decrease
     (Nielsen's rule), so a step the model overrates is retried shorter and turned toward the gradient
@@ -330,8 +330,12 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
     opt0 = float(record.rows[0].get("optimality", opt)) if record.rows else opt
     if not record.rows:
         record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0, optimality=opt)
+    # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates (kept in the checkpoint, so a
+    # resumed run goes on as the interrupted one would have)
+    secant = np.zeros_like(h)
     damping, growth = tol.LM_DAMPING_START, 2.0
-    secant = np.zeros_like(h)  # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates
+    if state is not None and np.shape(state.get("secant")) == h.shape:
+        secant, damping = np.asarray(state["secant"]), float(state["damping"])
     message, success = "maximum iterations reached", False
     trials = 0
     while iteration < max_iterations:
@@ -382,7 +386,8 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
         errs = _errors(evals)
         row = record.add(iteration, f, errs, max(e["residual_norm_n"] for e in evals), dz, optimality=opt,
                          damping=damping)
-        checkpoint.save(record.rows, z=z, xs=np.stack([e["x"] for e in evals]), iteration=iteration)
+        checkpoint.save(record.rows, z=z, xs=np.stack([e["x"] for e in evals]), iteration=iteration,
+                        secant=secant, damping=damping)
         report(callback, stage, iteration=iteration, total=max_iterations, objective=f,
                residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
                match_error_max_mm=row["match_error_max_mm"], optimality=opt,
