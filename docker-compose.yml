@@ -1,7 +1,8 @@
 # The facecloning service on containers: API, Celery workers (scale with `--scale worker=N`), Redis,
 # PostgreSQL, the hardware gateway with the simulated head, and the frontend.
 # Secrets come from the environment (or an .env file beside this one): FACECLONING_SECRET_KEY,
-# POSTGRES_PASSWORD, GATEWAY_TOKEN. Blobs and checkpoints live on the shared `data` volume, which
+# POSTGRES_PASSWORD, REDIS_PASSWORD (it sits in a URL: letters and digits, e.g. `openssl rand -hex 32`),
+# GATEWAY_TOKEN. Blobs and checkpoints live on the shared `data` volume, which
 # every backend and worker container mounts (workers on other machines need the same shared storage).
 x-python: &python
   build:
@@ -13,7 +14,8 @@ x-python: &python
     FACECLONING_SECRET_KEY: ${FACECLONING_SECRET_KEY:?set FACECLONING_SECRET_KEY}
     FACECLONING_DATA_DIR: /data
     DATABASE_URL: postgresql+psycopg://facecloning:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/facecloning
-    REDIS_URL: redis://redis:6379/0
+    # Whoever can queue a message makes a worker run it: Redis requires a password.
+    REDIS_URL: redis://:${REDIS_PASSWORD:?set REDIS_PASSWORD}@redis:6379/0
     FACECLONING_CORS_ORIGINS: ${FACECLONING_CORS_ORIGINS:-http://localhost:8080}
   volumes:
     - data:/data
@@ -59,12 +61,17 @@ services:
 
   redis:
     image: redis:7.0-alpine
-    # Append-only persistence: queued job messages survive a Redis restart.
-    command: ["redis-server", "--appendonly", "yes"]
+    # Append-only persistence: queued job messages survive a Redis restart. The password is read from
+    # stdin as configuration, so it is not on the server's command line.
+    command: ["sh", "-c", "exec redis-server - --appendonly yes <<EOF\nrequirepass \"$$REDIS_PASSWORD\"\nEOF\n"]
+    environment:
+      REDIS_PASSWORD: ${REDIS_PASSWORD:?set REDIS_PASSWORD}
+      REDISCLI_AUTH: ${REDIS_PASSWORD:?set REDIS_PASSWORD}  # the health check's redis-cli logs in
     volumes:
       - redis:/data
     healthcheck:
-      test: ["CMD", "redis-cli", "ping"]
+      # PONG only when logged in (without the password the answer is NOAUTH, and redis-cli exits 0).
+      test: ["CMD-SHELL", "redis-cli ping | grep -q PONG"]
       interval: 5s
       timeout: 3s
       retries: 10

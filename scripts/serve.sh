@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # `make serve`: the whole facecloning stack on this machine, in the foreground (Ctrl-C stops it all).
 #   Redis      the one at $REDIS_URL (default 127.0.0.1:6379) when it answers; else, for a local URL,
-#              redis-server is started on that port (apt-installed if missing)
+#              redis-server is started on that port (apt-installed if missing), requiring a password
+#              (the URL's, else one kept in $DATA/redis/password)
 #   API        uvicorn on 127.0.0.1:${FACECLONING_PORT:-8000}, SQLite under ${FACECLONING_DATA_DIR:-./var}
 #              (DATABASE_URL overrides), serving frontend/dist at / when it has been built
 #   worker     one Celery worker process
@@ -29,30 +30,10 @@ trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
 
-# host:port of REDIS_URL (redis://[user:pass@]host[:port][/db]).
-redis_hostport="${REDIS_URL#*://}"; redis_hostport="${redis_hostport##*@}"; redis_hostport="${redis_hostport%%/*}"
-REDIS_HOST="${redis_hostport%%:*}"
-REDIS_PORT="6379"; [ "$redis_hostport" != "$REDIS_HOST" ] && REDIS_PORT="${redis_hostport##*:}"
-redis_answers() { (exec 3<>"/dev/tcp/$REDIS_HOST/$REDIS_PORT") 2>/dev/null; }
-
-if ! redis_answers; then
-  case "$REDIS_HOST" in
-    127.0.0.1|localhost) ;;
-    *) echo "serve: Redis at $REDIS_HOST:$REDIS_PORT ($REDIS_URL) does not answer" >&2; exit 1 ;;
-  esac
-  if ! command -v redis-server >/dev/null; then
-    sudo=""; [ "$(id -u)" -ne 0 ] && sudo="sudo"
-    DEBIAN_FRONTEND=noninteractive $sudo apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends redis-server
-  fi
-  mkdir -p "$DATA/redis"
-  # Append-only persistence: queued job messages survive a Redis restart.
-  redis-server --bind 127.0.0.1 --port "$REDIS_PORT" --dir "$DATA/redis" --appendonly yes --save "" \
-    --logfile "$LOGS/redis.log" &
-  pids+=($!); essential+=($!)
-  for _ in $(seq 50); do redis_answers && break; sleep 0.1; done
-  redis_answers || { echo "serve: redis-server did not start (see $LOGS/redis.log)" >&2; exit 1; }
-fi
+# Our own Redis, password-protected, when nothing answers at a loopback REDIS_URL (scripts/local_redis.sh).
+source scripts/local_redis.sh
+start_local_redis "$DATA" "$LOGS" || exit 1
+if [ "$REDIS_PID" != 0 ]; then pids+=("$REDIS_PID"); essential+=("$REDIS_PID"); fi
 
 $BIN/facecloning admin migrate
 if [ ! -s "$DATA/admin.token" ]; then

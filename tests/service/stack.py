@@ -51,20 +51,27 @@ def answers(port: int) -> bool:
 
 
 class RedisServer:
-    def __init__(self, directory: Path) -> None:
+    """A private redis-server; with `password`, it requires it (`requirepass`, given on stdin so
+    that it is not on a command line) and `url` carries it."""
+
+    def __init__(self, directory: Path, password: str | None = None) -> None:
         self.port = free_port()
         self.directory = directory
+        self.password = password
         self.process: subprocess.Popen[bytes] | None = None
 
     @property
     def url(self) -> str:
-        return f"redis://127.0.0.1:{self.port}/0"
+        auth = f":{self.password}@" if self.password else ""
+        return f"redis://{auth}127.0.0.1:{self.port}/0"
 
     def start(self) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
+        config = f'requirepass "{self.password}"\n' if self.password else ""
         self.process = subprocess.Popen(
             [
                 "redis-server",
+                "-",  # the configuration file is stdin
                 "--port",
                 str(self.port),
                 "--bind",
@@ -78,9 +85,12 @@ class RedisServer:
                 "--dir",
                 str(self.directory),
             ],
+            stdin=subprocess.PIPE,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
+        self.process.stdin.write(config.encode())  # type: ignore[union-attr]
+        self.process.stdin.close()  # type: ignore[union-attr]
         wait_for(lambda: answers(self.port), 10, "redis-server")
 
     def stop(self) -> None:
@@ -249,10 +259,13 @@ def drop_schema(schema: str) -> None:
 
 
 @contextmanager
-def private_stack(database: str, directory: Path, env: dict[str, str] | None = None) -> Iterator[Stack]:
-    """A stack of its own for a benchmark: a private Redis and a fresh SQLite file or PostgreSQL
-    schema (API and workers are the caller's to start), all torn down at exit."""
-    redis = RedisServer(directory / "redis")
+def private_stack(
+    database: str, directory: Path, env: dict[str, str] | None = None, redis_password: str | None = None
+) -> Iterator[Stack]:
+    """A stack of its own for a benchmark: a private Redis (requiring `redis_password` when given) and
+    a fresh SQLite file or PostgreSQL schema (API and workers are the caller's to start), all torn
+    down at exit."""
+    redis = RedisServer(directory / "redis", redis_password)
     redis.start()
     schema = None
     if database == "sqlite":

@@ -10,8 +10,11 @@ import json
 import os
 import shutil
 import subprocess
+from pathlib import Path
+from urllib.parse import urlsplit
 
 import pytest
+import redis
 import yaml
 
 from tests.service.stack import BIN, REPO
@@ -20,6 +23,7 @@ ENV = {
     **os.environ,
     "FACECLONING_SECRET_KEY": "compose-check-secret-0123",
     "POSTGRES_PASSWORD": "pw",
+    "REDIS_PASSWORD": "redis0pw1",
     "GATEWAY_TOKEN": "gw",
 }
 
@@ -42,12 +46,57 @@ def test_required_services_with_health_checks(compose: dict) -> None:
     assert "ports" not in services["worker"], "workers must be scalable (--scale worker=N): no fixed ports"
 
 
-def test_missing_secrets_are_refused() -> None:
-    env = {k: v for k, v in ENV.items() if k != "FACECLONING_SECRET_KEY"}
+@pytest.mark.parametrize("secret", ["FACECLONING_SECRET_KEY", "REDIS_PASSWORD"])
+def test_missing_secrets_are_refused(secret: str) -> None:
+    env = {k: v for k, v in ENV.items() if k != secret}
     result = subprocess.run(
         ["docker-compose", "config", "-q"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60
     )
-    assert result.returncode != 0 and "FACECLONING_SECRET_KEY" in result.stderr
+    assert result.returncode != 0 and secret in result.stderr
+
+
+def test_every_redis_url_carries_the_password(compose: dict) -> None:
+    # Whoever reaches Redis can queue work for the workers: every client logs in.
+    urls = {name: service["environment"]["REDIS_URL"] for name, service in compose["services"].items()
+            if "REDIS_URL" in service.get("environment", {})}
+    assert {"backend", "worker"} <= set(urls)
+    for name, url in urls.items():
+        assert urlsplit(url).password == ENV["REDIS_PASSWORD"], (name, url)
+    redis_service = compose["services"]["redis"]
+    assert redis_service["environment"]["REDISCLI_AUTH"] == ENV["REDIS_PASSWORD"]
+    assert "PONG" in " ".join(redis_service["healthcheck"]["test"])  # redis-cli exits 0 on NOAUTH
+
+
+def test_compose_redis_requires_its_password(compose: dict, tmp_path) -> None:
+    # The compose command line itself, run here: only the port and the folder made local.
+    from tests.service.stack import free_port, wait_for
+
+    shell, flag, script = compose["services"]["redis"]["command"]
+    port = free_port()
+    script = script.replace("$$", "$").replace(
+        "--appendonly yes", f"--appendonly yes --port {port} --bind 127.0.0.1 --save '' --dir {tmp_path}"
+    )
+    assert ENV["REDIS_PASSWORD"] not in script  # not on the command line that `ps` shows
+    process = subprocess.Popen([shell, flag, script], env={**ENV}, cwd=tmp_path,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        anonymous = redis.Redis(port=port, socket_timeout=2)
+        wait_for(lambda: _refused(anonymous), 10, "redis-server")
+        assert redis.Redis(port=port, password=ENV["REDIS_PASSWORD"], socket_timeout=2).ping()
+        assert ENV["REDIS_PASSWORD"] not in Path(f"/proc/{process.pid}/cmdline").read_text()
+    finally:
+        process.kill()
+        process.wait()
+
+
+def _refused(client: redis.Redis) -> bool:
+    try:
+        client.ping()
+    except redis.AuthenticationError:
+        return True
+    except redis.ConnectionError:
+        return False
+    raise AssertionError("Redis answered without a password")
 
 
 def test_every_project_command_exists(compose: dict) -> None:
