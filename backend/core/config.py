@@ -51,6 +51,12 @@ class Settings(BaseSettings):
     # Work one job may ask for: steps (poses) per job, and load steps per simulation problem.
     max_job_steps: int = 256
     max_load_steps: int = 10_000
+    # Per-user quotas: the bytes a user's projects hold (uploads and job artifacts; an upload past it
+    # is a 413, and so is a new job once results fill it) and their queued or running jobs (a 429
+    # until one ends). The defaults leave room for one person's projects and a few jobs waiting behind
+    # each other; a deployment sets them to its disk and its number of workers.
+    max_user_stored_mb: float = Field(default=10240.0, gt=0)
+    max_user_unfinished_jobs: int = Field(default=8, ge=1)
     # A step is tried at most this many times: one whose worker died (killed, out of memory, past its
     # hard time limit) is requeued until then, and then fails its job with that reason, so one poison
     # step cannot take out every worker in turn.
@@ -118,6 +124,10 @@ class Settings(BaseSettings):
     @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def max_user_stored_bytes(self) -> int:
+        return int(self.max_user_stored_mb * 1024 * 1024)
 
     @property
     def max_unzipped_bytes(self) -> int:

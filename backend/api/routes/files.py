@@ -19,7 +19,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from sqlalchemy import select
 
-from backend import crud, names, uploads
+from backend import crud, names, quotas, uploads
 from backend.api.deps import (
     ApiError,
     CurrentUser,
@@ -60,13 +60,20 @@ def _reject(error: uploads.Rejected) -> ApiError:
     return ApiError(error.status, error.code, error.detail)
 
 
+def _over_quota(error: quotas.QuotaExceeded) -> ApiError:
+    return ApiError(error.status, error.code, error.detail)
+
+
 @router.post(
     "/projects/{project_id}/files",
     operation_id="upload_file",
     response_model=FileOut,
     status_code=201,
     openapi_extra=UPLOAD_BODY,
-    responses={413: {"description": "too large"}, 415: {"description": "wrong content type"}},
+    responses={
+        413: {"description": "too large, or over the storage quota"},
+        415: {"description": "wrong content type"},
+    },
 )
 async def upload_file(
     project_id: PathId,
@@ -78,6 +85,7 @@ async def upload_file(
     name: Annotated[str, Query(min_length=1, max_length=256)],
 ) -> File:
     owned_project(session, user, project_id)
+    user_id = user.id
     try:
         spec = uploads.check_request(kind, name, request.headers.get("content-type"))
     except uploads.Rejected as error:
@@ -88,10 +96,25 @@ async def upload_file(
         raise ApiError(413, "too_large", f"upload of {declared} bytes exceeds the limit of {limit} bytes")
     if declared is not None and declared == "0":
         raise ApiError(411, "length_required", "the request body (the file's bytes) is empty")
+    # The quota is judged before the body is read (from its declared length, else by stopping the
+    # stream where the user's room ends), and again, under the user's lock, before it is committed.
+    room = quotas.upload_room(session, settings, user_id)
+    try:
+        if declared is not None and declared.isdigit():
+            quotas.check_upload(session, settings, user_id, int(declared))
+        elif room == 0:
+            quotas.check_upload(session, settings, user_id, 1)
+    except quotas.QuotaExceeded as error:
+        raise _over_quota(error) from error
+    session.rollback()  # no transaction held open while the body streams in
     store = BlobStore(settings.blob_dir)
     try:
-        staged = await store.stage_stream(request.stream(), limit)
+        staged = await store.stage_stream(request.stream(), min(limit, room))
     except TooLarge as error:
+        if room < limit:
+            raise ApiError(
+                413, "quota_exceeded", f"upload exceeds the {room} bytes left of your storage quota"
+            ) from error
         raise ApiError(413, "too_large", f"upload exceeds the limit of {limit} bytes") from error
     try:
         if staged.size_bytes == 0:
@@ -103,6 +126,13 @@ async def upload_file(
     except BaseException:
         store.discard(staged)
         raise
+    quotas.lock_user(session, user_id)  # held until the file's row is committed
+    try:
+        quotas.check_upload(session, settings, user_id, staged.size_bytes)
+    except quotas.QuotaExceeded as error:
+        session.rollback()
+        store.discard(staged)
+        raise _over_quota(error) from error
     store.commit(staged)
     crud.ensure_blob(session, staged.sha256, staged.size_bytes)
     row = File(

@@ -13,7 +13,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import select, update
 
-from backend import crud, names
+from backend import crud, names, quotas
 from backend.api.deps import (
     ApiError,
     CurrentUser,
@@ -57,7 +57,13 @@ def list_job_kinds(_user: CurrentUser) -> list[JobKindOut]:
     return out
 
 
-@router.post("/projects/{project_id}/jobs", operation_id="create_job", response_model=JobOut, status_code=201)
+@router.post(
+    "/projects/{project_id}/jobs",
+    operation_id="create_job",
+    response_model=JobOut,
+    status_code=201,
+    responses={413: {"description": "storage quota full"}, 429: {"description": "too many unfinished jobs"}},
+)
 def create_job(
     project_id: PathId, body: JobCreate, user: CurrentUser, session: SessionDep, settings: SettingsDep
 ) -> JobOut:
@@ -120,6 +126,12 @@ def create_job(
                 "validation_error",
                 f"{kind.name}: step name {key!r} must be {names.KEY_RULE}",
             )
+    quotas.lock_user(session, user.id)  # held until the job's row is committed
+    try:
+        quotas.check_new_job(session, settings, user.id)
+    except quotas.QuotaExceeded as error:
+        session.rollback()
+        raise ApiError(error.status, error.code, error.detail) from error
     job, step_ids = crud.create_job(session, project_id, kind.name, params.model_dump(mode="json"), steps)
     try:
         enqueue_steps(step_ids)
