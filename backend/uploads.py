@@ -50,6 +50,7 @@ class Limits:
     csv_rows: int
     csv_cell_chars: int
     load_steps: int
+    tets: int
 
     @classmethod
     def of(cls, settings: Settings) -> Limits:
@@ -61,6 +62,7 @@ class Limits:
             csv_rows=settings.max_csv_rows,
             csv_cell_chars=settings.max_csv_cell_chars,
             load_steps=settings.max_load_steps,
+            tets=settings.max_tets,
         )
 
 
@@ -240,9 +242,29 @@ def _open_zip(path: Path, name: str, limits: Limits) -> zipfile.ZipFile:
         raise Rejected(422, "invalid_bundle", f"{name!r} is not a zip archive") from error
 
 
+# A VTU's <Piece NumberOfCells="..."> comes before its data arrays: within the first few hundred bytes.
+VTU_HEADER_BYTES = 64 * 1024
+VTU_PIECE = re.compile(rb"<Piece\b[^>]*?\bNumberOfCells\s*=\s*[\"'](\d+)[\"']")
+
+
+def _check_vtu_cells(archive: zipfile.ZipFile, member: str, name: str, limits: Limits, code: str) -> None:
+    """Refuse a VTU member declaring more cells than `limits.tets`, from its header alone (before
+    anything parses the mesh). Pieces after the first 64 KiB are counted by the worker, which
+    counts every mesh again before solving."""
+    with archive.open(member) as handle:
+        head = handle.read(VTU_HEADER_BYTES)
+    cells = sum(int(count) for count in VTU_PIECE.findall(head))
+    if cells > limits.tets:
+        detail = f"{name!r}: mesh {member!r} has {cells} cells; at most {limits.tets} tetrahedra allowed"
+        raise Rejected(422, code, detail)
+
+
 def _check_bundle(path: Path, name: str, limits: Limits) -> dict[str, Any]:
     with _open_zip(path, name, limits) as archive:
         members = _safe_members(archive, name, limits)
+        for member in members:
+            if member.lower().endswith(".vtu"):  # before check_bundle reads a skin mesh
+                _check_vtu_cells(archive, member, name, limits, "invalid_bundle")
         roots = [
             m for m in members if PurePosixPath(m).name == "project.json" and len(PurePosixPath(m).parts) <= 2
         ]
@@ -321,6 +343,8 @@ def _check_problem(path: Path, name: str, limits: Limits) -> dict[str, Any]:
                     "invalid_input",
                     f"{label} names mesh {problem['mesh']!r}, which is not in the archive",
                 )
+            if mesh.lower().endswith(".vtu"):
+                _check_vtu_cells(archive, mesh, name, limits, "invalid_input")
             steps = problem.get("load_steps")
             if isinstance(steps, int) and steps > limits.load_steps:
                 raise Rejected(

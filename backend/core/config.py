@@ -51,6 +51,10 @@ class Settings(BaseSettings):
     # Work one job may ask for: steps (poses) per job, and load steps per simulation problem.
     max_job_steps: int = 256
     max_load_steps: int = 10_000
+    # Tetrahedra of one mesh a job may compute on (an uploaded problem's or bundle's VTU, counted from
+    # its header at upload; any mesh again on the worker before it is solved). The 9 mm demo skin has
+    # ~7.7k tets, so a 3 mm one about 27 times that (~210k): twice that room.
+    max_tets: int = Field(default=500_000, ge=1)
     # Per-user quotas: the bytes a user's projects hold (uploads and job artifacts; an upload past it
     # is a 413, and so is a new job once results fill it) and their queued or running jobs (a 429
     # until one ends). The defaults leave room for one person's projects and a few jobs waiting behind

@@ -157,3 +157,48 @@ def test_a_step_that_fails_or_is_cancelled_leaves_no_scratch(stack: Stack, user:
     assert wait_state(user, endless, FINAL)["state"] == "cancelled"
     for job in jobs:
         assert not (stack.data_dir / "scratch" / str(job)).exists(), job
+
+
+def test_a_mesh_over_the_tet_bound_fails_its_job_before_it_is_solved(tmp_path: Path) -> None:
+    # Only VTU headers are counted at upload; a mesh in another format (here Gmsh's) is counted by the
+    # worker, which fails the step with the reason instead of solving it.
+    import io
+    import json
+    import zipfile
+
+    import meshio
+
+    with zipfile.ZipFile(io.BytesIO(bar_poses_zip(1))) as source:
+        (tmp_path / "bar.vtu").write_bytes(source.read("bar.vtu"))
+        problem = json.loads(source.read("pose_0.json"))
+    meshio.write(tmp_path / "bar.msh", meshio.read(tmp_path / "bar.vtu"), file_format="gmsh22", binary=False)
+    problem["mesh"] = "bar.msh"
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr("bar.msh", (tmp_path / "bar.msh").read_bytes())
+        archive.writestr("pose_0.json", json.dumps(problem))
+    with started_stack("sqlite", tmp_path / "stack", {"FACECLONING_MAX_TETS": "100"}) as stack:
+        with stack.client(stack.new_user()) as user:
+            stack.wait_worker_ready(stack.start_worker())
+            project = user.post("/api/projects", json={"name": "tets"}).json()["id"]
+            vtu = user.post(
+                f"/api/projects/{project}/files",
+                params={"kind": "problem", "name": "v.zip"},
+                content=bar_poses_zip(1),
+                headers={"Content-Type": "application/zip"},
+            )
+            assert vtu.status_code == 422 and "at most 100 tetrahedra" in vtu.json()["detail"]
+            msh = user.post(
+                f"/api/projects/{project}/files",
+                params={"kind": "problem", "name": "m.zip"},
+                content=buffer.getvalue(),
+                headers={"Content-Type": "application/zip"},
+            )
+            assert msh.status_code == 201, msh.text
+            job = user.post(
+                f"/api/projects/{project}/jobs",
+                json={"kind": "simulate", "params": {"problem": msh.json()["id"]}},
+            ).json()["id"]
+            final = wait_state(user, job, FINAL, timeout_s=120)
+            assert final["state"] == "failed"
+            assert final["error"] == "pose_0: mesh bar.msh has 192 tetrahedra; at most 100 allowed"

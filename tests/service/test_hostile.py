@@ -291,3 +291,30 @@ def test_responses_carry_security_headers(stack: Stack, user: httpx.Client) -> N
     docs = user.get("/api/docs")
     assert docs.status_code == 200 and "content-security-policy" not in docs.headers
     assert docs.headers["x-frame-options"] == "DENY"
+
+
+def test_meshes_over_the_tet_bound_are_refused_at_upload(stack: Stack, user: httpx.Client) -> None:
+    # A VTU declaring 10^9 cells: refused from its header, before anything parses the mesh (a problem's
+    # mesh, and a bundle's skin before the bundle check reads it).
+    members = bar_members()
+    huge = members["bar.vtu"].replace(b'NumberOfCells="192"', b'NumberOfCells="1000000000"')
+    project = new_project(user)
+    detail = refused(
+        upload(user, project, "problem", "p.zip", zip_of({**members, "bar.vtu": huge}), "application/zip")
+    )
+    assert "'bar.vtu' has 1000000000 cells; at most 500000 tetrahedra allowed" in detail
+    bundle = zip_of({"project.json": b'{"format": "facecloning-bundle/1"}', "skin/skin.vtu": huge})
+    detail = refused(upload(user, project, "bundle", "b.zip", bundle, "application/zip"))
+    assert "'skin/skin.vtu' has 1000000000 cells" in detail
+    assert user.get(f"/api/projects/{project}/files").json() == []
+
+
+def test_engine_refuses_a_mesh_over_its_tet_bound(tmp_path: Path) -> None:
+    from worker.engine.errors import InputError
+    from worker.engine.simulate import simulate_problem
+
+    for name, data in bar_members().items():
+        (tmp_path / name).write_bytes(data)
+    with pytest.raises(InputError, match=r"^mesh bar.vtu has 192 tetrahedra; at most 191 allowed$"):
+        simulate_problem(tmp_path / "pose_0.json", tmp_path / "out", max_tets=191)
+    assert not (tmp_path / "out").exists()

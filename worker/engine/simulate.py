@@ -124,9 +124,13 @@ def _constraints(spec: Any) -> list:
 
 
 def simulate_problem(
-    problem_json_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None
+    problem_json_path: str | Path,
+    out_dir: str | Path,
+    callback: ProgressCallback | None = None,
+    max_tets: int | None = None,
 ) -> dict[str, Any]:
-    """Solve PROBLEM.json, write result.vtu and summary.json under out_dir, return the summary."""
+    """Solve PROBLEM.json, write result.vtu and summary.json under out_dir, return the summary.
+    A mesh of more than `max_tets` tetrahedra (when given) is refused before anything is solved."""
     import meshio
 
     from worker.engine.fem import ElasticBody, read_tet_mesh, solve_static
@@ -149,7 +153,7 @@ def simulate_problem(
     if isinstance(load_steps, bool) or not isinstance(load_steps, int) or load_steps < 1:
         raise InputError(f"load_steps must be a positive integer, got {load_steps!r}")
     constraints = _constraints(problem["constraints"])
-    mesh = read_tet_mesh(mesh_path)
+    mesh = read_tet_mesh(mesh_path, max_tets=max_tets)
     body = ElasticBody(mesh, material, density_kg_m3=density, gravity_m_s2=gravity)
 
     result = solve_static(body, constraints, load_steps=load_steps, callback=callback)

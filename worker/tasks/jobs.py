@@ -467,6 +467,7 @@ def run_step(self: Any, step_id: int) -> None:
             checkpoint_dir=checkpoint_dir,
             callback=run.callback,
             name=f"{job_id}-{key}",
+            max_tets=settings.max_tets,
         )
         summary = summary_json(kind.run(function, context), work_dir)
         scrub_json_files(out_dir, work_dir)

@@ -155,6 +155,7 @@ class StepContext:
     checkpoint_dir: Path
     callback: ProgressCallback
     name: str = "step"  # "<job id>-<step key>": names what this step leaves in shared folders
+    max_tets: int | None = None  # the largest mesh the step may compute on (Settings.max_tets)
 
 
 @dataclass
@@ -252,7 +253,9 @@ def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
         raise InputError(f"simulate: problem file {source.name.split('-', 1)[-1]!r} is not a zip")
     with zipfile.ZipFile(source) as archive:  # its names and sizes were checked at upload
         archive.extractall(problem_dir)
-    return _call(function, ctx, str(problem_dir / ctx.args["problem_json"]), str(ctx.out_dir))
+    # Counted at upload only for VTU meshes (from their headers): every format is counted here.
+    bound = {"max_tets": ctx.max_tets} if "max_tets" in inspect.signature(function).parameters else {}
+    return _call(function, ctx, str(problem_dir / ctx.args["problem_json"]), str(ctx.out_dir), **bound)
 
 
 # --- bundle-based kinds ---------------------------------------------------------------------------

@@ -107,14 +107,15 @@ def orient_positive(mesh: TetMesh) -> TetMesh:
     return TetMesh(mesh.points_mm, tets)
 
 
-def read_tet_mesh(path: str | Path) -> TetMesh:
+def read_tet_mesh(path: str | Path, max_tets: int | None = None) -> TetMesh:
     """Read the tetrahedra of any mesh file meshio understands (VTU, MSH, MEDIT, ...). Points keep
-    the file's order (constraints name nodes by index); other cell types are ignored."""
+    the file's order (constraints name nodes by index); other cell types are ignored. A mesh of more
+    than `max_tets` tetrahedra (when given) is refused with InputError."""
     import meshio
 
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"mesh file not found: {path}")
+        raise InputError(f"mesh file not found: {path.name}")
     try:
         # meshio reports some failures by printing and calling sys.exit; keep the CLI to one line
         with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
@@ -125,6 +126,9 @@ def read_tet_mesh(path: str | Path) -> TetMesh:
     blocks = [block.data for block in data.cells if block.type == "tetra"]
     if not blocks:
         raise InputError(f"mesh {path.name} has no tetrahedra (linear 'tetra' cells)")
+    n_tets = sum(len(block) for block in blocks)
+    if max_tets is not None and n_tets > max_tets:
+        raise InputError(f"mesh {path.name} has {n_tets} tetrahedra; at most {max_tets} allowed")
     points = np.asarray(data.points, dtype=np.float64)
     if points.shape[1] == 2:
         raise InputError(f"mesh {path.name} is two-dimensional")
