@@ -318,3 +318,15 @@ def test_engine_refuses_a_mesh_over_its_tet_bound(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"^mesh bar.vtu has 192 tetrahedra; at most 191 allowed$"):
         simulate_problem(tmp_path / "pose_0.json", tmp_path / "out", max_tets=191)
     assert not (tmp_path / "out").exists()
+
+
+def test_mesh_bundle_refuses_a_mesh_past_the_tet_bound(tmp_path: Path) -> None:
+    # A mesh the lower bound let through is counted too (here the bundle's ready one).
+    from tests.service.small_bundle import build_small_bundle
+    from worker.engine.bundle import mesh_bundle
+    from worker.engine.errors import InputError
+
+    bundle = build_small_bundle(tmp_path / "bundle")
+    with pytest.raises(InputError, match=r"^the skin mesh has \d+ tetrahedra; at most 10 allowed"):
+        mesh_bundle(bundle, tmp_path / "out", max_tets=10)
+    assert not (tmp_path / "out" / "skin.vtu").exists()

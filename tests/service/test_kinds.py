@@ -155,6 +155,16 @@ def no_server_paths(stack: Stack, job: dict) -> None:
     assert str(stack.data_dir) not in text and "/tmp/" not in text, "no server paths in what clients see"
 
 
+def test_mesh_job_past_the_tet_bound_fails_before_meshing(
+    stack: Stack, user: httpx.Client, project: int, bundle_dir: Path
+) -> None:
+    """0.3 mm over the cap's ~40 cm³ is at least ~10⁷ regular tets: refused before fTetWild runs."""
+    bundle = upload_bundle(user, project, bundle_dir, meshed=False)
+    job = failed(user, project, "mesh", {"bundle": bundle, "target_edge_mm": 0.3}, "at most 500000 allowed")
+    assert job["error"].startswith("main: target_edge_mm 0.3 would mesh the skin ("), job["error"]
+    assert "tetrahedralize" not in progress_stages(user, job["id"])
+
+
 def test_mesh_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
     """fTetWild meshes the cap's shell: a valid tagged mesh whose outer nodes are the scan's vertices."""
     from worker.engine.geometry import read_skin_vtu

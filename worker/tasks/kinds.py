@@ -266,6 +266,8 @@ def _run_mesh(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict
         key: ctx.params[key] for key in ("target_edge_mm", "epsilon_rel", "seed")
         if ctx.params.get(key) is not None
     }
+    if "max_tets" in inspect.signature(function).parameters:
+        extra["max_tets"] = ctx.max_tets
     return _call(function, ctx, str(ctx.inputs[ctx.params["bundle"]]), str(ctx.out_dir), **extra)
 
 

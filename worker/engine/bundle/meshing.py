@@ -23,6 +23,7 @@ from worker.engine.geometry import (
     SkinMesh,
     build_shell,
     check_mesher_settings,
+    check_tet_bound,
     embed_points,
     load_surface,
     offset_inward,
@@ -113,9 +114,12 @@ def save_embedding(path: Path, S: sp.csr_matrix) -> None:
 
 def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None,
                 target_edge_mm: float | None = None, epsilon_rel: float | None = None,
-                num_opt_iter: int | None = None, seed: int = 0) -> dict[str, Any]:
+                num_opt_iter: int | None = None, seed: int = 0,
+                max_tets: int | None = None) -> dict[str, Any]:
     """Mesh a bundle's skin (fTetWild seeded by `seed`: reproducible) and write skin.vtu, embedding.npz,
     shell.ply (with shell_labels.npy: outer / inner / rim per face) and summary.json under out_dir.
+    With `max_tets`, a target edge that must give more tets is refused before fTetWild runs, and a
+    mesh that came out larger (or a ready skin.mesh that is) before skin.vtu is written.
 
     Returns the summary: mesh quality (tets, nodes, min dihedral angle, inverted/degenerate tets, Hausdorff
     distance meshed outer boundary ↔ scan), shell figures and the embedding error at rest.
@@ -125,8 +129,10 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
     with open_bundle(bundle_path) as bundle:
         if bundle.skin_kind != "mesh":  # bad settings refused before anything is written
             check_mesher_settings(target_edge_mm or bundle.target_edge_mm, epsilon_rel, num_opt_iter, seed)
-        out.mkdir(parents=True, exist_ok=True)
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
+        if shell is not None:
+            check_tet_bound(shell.enclosed_volume_mm3(), target_edge_mm or bundle.target_edge_mm, max_tets)
+        out.mkdir(parents=True, exist_ok=True)
         if shell is not None:
             save_surface(out / "shell.ply", shell.vertices_mm, shell.faces)
             # Outer / inner / rim per shell face: the mold casts the shell itself, whose outer side is
@@ -134,6 +140,9 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
             np.save(out / "shell_labels.npy", np.asarray(shell.labels, dtype=np.int8))
         mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell,
                              seed=seed)
+        if max_tets is not None and len(mesh.tets) > max_tets:
+            raise InputError(f"the skin mesh has {len(mesh.tets)} tetrahedra; at most {max_tets} allowed "
+                             "(a larger target_edge_mm gives fewer)")
         report(callback, "quality", message="mesh quality and embedding")
         quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
         embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)

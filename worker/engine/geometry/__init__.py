@@ -22,6 +22,7 @@ from .tetmesh import (
     SkinMesh,
     boundary_faces,
     check_mesher_settings,
+    check_tet_bound,
     min_dihedral_angles_deg,
     quality_report,
     read_skin_vtu,
@@ -35,5 +36,5 @@ __all__ = [
     "boundary_loops", "check_manifold", "check_no_self_intersections", "load_surface", "offset_inward",
     "save_surface", "self_intersecting_pairs", "smoothed_vertex_normals", "SkinMesh", "boundary_faces",
     "min_dihedral_angles_deg", "quality_report", "read_skin_vtu", "tet_volumes_mm3",
-    "tetrahedralize_shell", "write_skin_vtu", "check_mesher_settings",
+    "tetrahedralize_shell", "write_skin_vtu", "check_mesher_settings", "check_tet_bound",
 ]

@@ -179,6 +179,31 @@ def check_mesher_settings(target_edge_mm: float, epsilon_rel: float | None = Non
         raise InputError(f"num_opt_iter must lie in 0..1000, got {num_opt_iter}")
 
 
+# Tets per ideal (regular) tet of the target edge that fill a shell, measured with fTetWild on the demo
+# shell (395,373 mm³): 1.26 at 7.5 mm / ε 5e-3, 1.52 at 10 mm / ε 5e-3, 1.32 at 4.2 mm, 2.56 at 7.8 mm,
+# 3.99 at 9.5 mm (default ε: the envelope refines near the surface). Never below 1, so the ideal count
+# is a lower bound: a mesh it puts over a tet bound would be over it whatever fTetWild does.
+REGULAR_TET_VOLUME_PER_EDGE3 = 1.0 / (6.0 * 2.0**0.5)
+
+
+def fewest_tets(volume_mm3: float, target_edge_mm: float) -> int:
+    """A lower bound on the tets fTetWild makes of `volume_mm3` at `target_edge_mm`: the volume over
+    a regular tet's of that edge."""
+    return int(volume_mm3 / (REGULAR_TET_VOLUME_PER_EDGE3 * target_edge_mm**3))
+
+
+def check_tet_bound(volume_mm3: float, target_edge_mm: float, max_tets: int | None) -> None:
+    """Refuse (InputError), before any meshing, a target edge that must give more than `max_tets`."""
+    if max_tets is None:
+        return
+    fewest = fewest_tets(volume_mm3, target_edge_mm)
+    if fewest > max_tets:
+        raise InputError(
+            f"target_edge_mm {target_edge_mm:g} would mesh the skin ({volume_mm3 / 1000:.0f} cm³) into at "
+            f"least {fewest} tetrahedra; at most {max_tets} allowed (a larger target_edge_mm gives fewer)"
+        )
+
+
 def without_debris(points_mm: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, int]:
     """The tets less the debris fTetWild may leave: groups of tets joined to the skin only along an
     edge or at a point (not through a face) whose volume is below DEBRIS_VOLUME_FRACTION of the whole.
