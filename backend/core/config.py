@@ -72,6 +72,9 @@ class Settings(BaseSettings):
         default_factory=lambda: {"simulate": 3600.0, "simulate-pose": 3600.0, "errors": 600.0}
     )
     default_time_limit_s: float = 6 * 3600.0
+    # One item of a step's batch that a helping worker computes (worker/tasks/spread.py): past it the
+    # helper gives the item back and is free again; the step computes the item under its own limit.
+    spread_item_time_limit_s: float = Field(default=1800.0, gt=0)
     time_limit_grace_s: float = 60.0
     cors_origins: str = "http://localhost:5173,http://127.0.0.1:5173"
     auto_migrate: bool = True

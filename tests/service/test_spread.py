@@ -5,6 +5,8 @@ with Redis away the step computes everything itself; the exchange folder is remo
 
 from __future__ import annotations
 
+import functools
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -13,7 +15,8 @@ from pathlib import Path
 import pytest
 import redis
 
-from tests.service.stack import RedisServer
+from tests.service.spread_items import slow_in_a_helper
+from tests.service.stack import RedisServer, private_stack
 from worker.tasks import spread as spread_module
 from worker.tasks.spread import CelerySpread, spread_item
 
@@ -186,3 +189,43 @@ def test_helper_unpickles_only_what_a_step_wrote(private_redis: str, tmp_path: P
     for hostile in (f"../{outside.name}", str(outside), "..", ""):
         spread_item(hostile, 0, 0)
     assert not marker.exists(), "a run name led out of the exchange folder"
+
+
+@pytest.mark.integration
+def test_a_helper_past_the_item_time_limit_gives_the_item_back(tmp_path: Path, monkeypatch) -> None:
+    # A real worker takes item 1 while the step computes item 0; at its 1 s limit it gives the item
+    # back (it held it, refreshing its claim, for as long as the item took: the step waited for it).
+    from kombu import Connection
+
+    from backend.core.config import get_settings
+
+    env = {"FACECLONING_SPREAD_ITEM_TIME_LIMIT_S": "1", "FACECLONING_TIME_LIMIT_GRACE_S": "5"}
+    with private_stack("sqlite", tmp_path, env) as stack:
+        stack.bootstrap_admin()  # the worker's recovery loop reads the database
+        worker = stack.start_worker()
+        stack.wait_worker_ready(worker)
+        here = {**env, "FACECLONING_DATA_DIR": str(tmp_path), "REDIS_URL": stack.redis.url}
+        for name, value in here.items():
+            monkeypatch.setenv(name, value)
+        get_settings.cache_clear()
+        connection = Connection(stack.redis.url)
+        try:
+            spread = CelerySpread(
+                tmp_path / "exchange",
+                client=redis.Redis.from_url(stack.redis.url),
+                send=functools.partial(spread_module._offer, connection=connection),
+                name="7-slow",
+            )
+            started = time.monotonic()
+            shared = {"step_pid": os.getpid()}
+            results = within(30, lambda: spread.map(slow_in_a_helper, shared, [(0,), (1,)]))
+            elapsed = time.monotonic() - started
+            spread.close()
+        finally:
+            connection.release()
+            get_settings.cache_clear()
+        assert results == [0, 10]
+        assert spread.counts()["here"] == 2 and elapsed < 15, (spread.counts(), elapsed)
+        log = worker.log_path.read_text()  # type: ignore[attr-defined]
+        assert "Soft time limit (1" in log and "facecloning.spread_item" in log, log[-2000:]
+        assert worker.poll() is None  # the helper lives on

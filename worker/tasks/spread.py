@@ -203,8 +203,20 @@ class CelerySpread:
         self.redis.close()
 
 
-def _offer(run: str, batch: int, index: int) -> None:
-    spread_item.apply_async(args=[run, batch, index], expires=BATCH_TTL_S, retry=False)
+def _offer(run: str, batch: int, index: int, connection: object | None = None) -> None:
+    """Offer one item to every worker. A helper past the soft limit gives the item back (the step
+    computes it, under its own limit); one stuck in native code is killed at the hard limit, and its
+    claim expires."""
+    settings = get_settings()
+    soft = settings.spread_item_time_limit_s
+    spread_item.apply_async(
+        args=[run, batch, index],
+        expires=BATCH_TTL_S,
+        retry=False,
+        soft_time_limit=soft,
+        time_limit=soft + settings.time_limit_grace_s,
+        connection=connection,
+    )
 
 
 _shared_cache: dict[tuple[str, str], Any] = {}  # (run, file) -> object, in a helping worker (latest only)
@@ -234,7 +246,7 @@ def spread_item(run: str, batch: int, index: int) -> None:
                 _shared_cache[(run, shared_name)] = _read(folder / shared_name)
             try:
                 value = function(_shared_cache[(run, shared_name)], *item)
-            except Exception:
+            except Exception:  # its error, or its soft time limit (SoftTimeLimitExceeded)
                 client.delete(key)  # give it back: the step computes it and raises the error itself
                 return
             _write(folder / f"{batch}-{index}-out.pkl", value)
