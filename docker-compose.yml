@@ -112,6 +112,8 @@ services:
     environment:
       <<: *python-env
       GATEWAY_TOKEN: ${GATEWAY_TOKEN:?set GATEWAY_TOKEN}
+      # Users call the gateway with their own API tokens; the API says whose a token is.
+      GATEWAY_USERS_URL: http://backend:8000/api/users/me
       # On the data volume: the audit trail of every command outlives the container.
       GATEWAY_AUDIT_LOG: /data/gateway/audit.jsonl
       # So is the e-stop latch: a recreated container starts latched if the last one was.

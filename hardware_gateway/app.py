@@ -1,10 +1,12 @@
 """The gateway's HTTP + WebSocket API (FastAPI), for the backend and the browser.
 
-Routes are thin: each authenticates the bearer token shared with the backend, hands the request to
-the `GatewayController` and turns a refusal into one error model, `{"detail", "code"}` (422 for a
+Routes are thin: each authenticates the bearer token (the gateway's own, held by the operator, or a
+facecloning user's API token: hardware_gateway/users.py), hands the request to the
+`GatewayController` and turns a refusal into one error model, `{"detail", "code"}` (422 for a
 command that can never be valid, 409 for one the current state forbids, 503 while the head is
-unreachable, 401 without the token). `/api/ws` streams the status (actual positions, faults) at the
-poll rate; browsers cannot set headers on a WebSocket, so it also takes the token as `?token=`.
+unreachable, 401 without a valid token, 403 for a reset by a user who is not an admin). The audit
+trail names the caller (`user@ip:port`). `/api/ws` streams the status (actual positions, faults) at
+the poll rate; browsers cannot set headers on a WebSocket, so it also takes the token as `?token=`.
 """
 
 # No `from __future__ import annotations`: FastAPI must evaluate the Annotated dependencies declared
@@ -31,6 +33,7 @@ from hardware_gateway.latch import PersistedLatch
 from hardware_gateway.limits import BodySizeLimit, SequenceLimits
 from hardware_gateway.register_map import RegisterMap, load_register_map
 from hardware_gateway.safety import CommandRejected
+from hardware_gateway.users import OPERATOR, Caller, UserDirectory, UsersUnavailable
 
 # Refusals that depend on the current state rather than on the request itself.
 _STATUS_OF_CODE = {
@@ -69,6 +72,10 @@ class Unauthorized(Exception):
     """A request without the right bearer token."""
 
 
+class Forbidden(Exception):
+    """A request whose caller may not do what it asks."""
+
+
 def create_app(settings: GatewaySettings, register_map: RegisterMap | None = None) -> FastAPI:
     """Build the gateway app; the controller starts with the app (lifespan) and stops with it."""
     token = settings.effective_token()
@@ -80,6 +87,8 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
         reconnect_min_s=settings.reconnect_min_s,
         reconnect_max_s=settings.reconnect_max_s,
     )
+
+    users = UserDirectory(settings.users_url, settings.user_cache_s)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -94,6 +103,7 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
             yield
         finally:
             await controller.stop()
+            await users.close()
 
     app = FastAPI(title="facecloning hardware gateway", version="0.1.0", lifespan=lifespan)
     # Outermost: a body over the limit is refused before anything reads or parses it.
@@ -112,17 +122,27 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
 
     # The dependencies are coroutines on purpose: FastAPI runs plain `def` dependencies in a thread
     # pool, and those three thread hops were the largest cost in a profile of PUT /api/pose.
-    async def authenticated(credentials: Credentials) -> None:
-        if credentials is None or not secrets.compare_digest(
-            credentials.credentials.encode(), token.encode()
-        ):
+    async def caller_for(offered: str) -> Caller:
+        if secrets.compare_digest(offered.encode(), token.encode()):
+            return OPERATOR
+        caller = await users.caller(offered)
+        if caller is None:
             raise Unauthorized()
+        return caller
+
+    async def authenticated(credentials: Credentials) -> Caller:
+        if credentials is None:
+            raise Unauthorized()
+        return await caller_for(credentials.credentials)
 
     async def controller_of(request: Request) -> GatewayController:
         return request.app.state.controller
 
-    async def source_of(request: Request) -> str:
-        return f"{request.client.host}:{request.client.port}" if request.client else "unknown"
+    Authenticated = Annotated[Caller, Depends(authenticated)]
+
+    async def source_of(request: Request, caller: Authenticated) -> str:
+        address = f"{request.client.host}:{request.client.port}" if request.client else "unknown"
+        return f"{caller.name}@{address}"
 
     Controller = Annotated[GatewayController, Depends(controller_of)]
     Source = Annotated[str, Depends(source_of)]
@@ -130,6 +150,10 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
     @app.exception_handler(Unauthorized)
     async def _unauthorized(_request: Request, _error_: Unauthorized) -> JSONResponse:
         return _error(401, "unauthorized", "missing or wrong bearer token", {"WWW-Authenticate": "Bearer"})
+
+    @app.exception_handler(UsersUnavailable)
+    async def _users_unavailable(_request: Request, error: UsersUnavailable) -> JSONResponse:
+        return _error(503, "users_unavailable", f"cannot check the token: {error}")
 
     @app.exception_handler(CommandRejected)
     async def _rejected(_request: Request, error: CommandRejected) -> JSONResponse:
@@ -175,7 +199,12 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
         return await controller.estop(source)
 
     @api.post("/reset", operation_id="gateway_reset")
-    async def reset(controller: Controller, source: Source) -> dict[str, Any]:
+    async def reset(controller: Controller, source: Source, caller: Authenticated) -> Any:
+        # Anyone may stop the head; letting it move again is the operator's or an admin's decision.
+        if not caller.may_reset:
+            detail = "only an admin (or the gateway's operator token) may reset the e-stop"
+            controller.audit.record("reset", source, False, code="forbidden", detail=detail)
+            return _error(403, "forbidden", detail)
         return await controller.reset(source)
 
     @api.get("/audit", operation_id="gateway_audit")
@@ -192,7 +221,11 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
     ) -> None:
         header = websocket.headers.get("authorization", "")
         offered = header.removeprefix("Bearer ").strip() if header.startswith("Bearer ") else token_param
-        if offered is None or not secrets.compare_digest(offered.encode(), token.encode()):
+        try:
+            if offered is None:
+                raise Unauthorized()
+            await caller_for(offered)
+        except (Unauthorized, UsersUnavailable):
             await websocket.close(code=WS_POLICY_VIOLATION, reason="missing or wrong token")
             return
         controller: GatewayController = websocket.app.state.controller

@@ -39,6 +39,10 @@ class GatewaySettings(BaseSettings):
     request_timeout_s: float = 0.5
     reconnect_min_s: float = 0.1
     reconnect_max_s: float = 2.0
+    # The facecloning API's `GET /api/users/me`: with it, users call the gateway with their own API
+    # tokens (hardware_gateway/users.py), remembered for `user_cache_s`; without it only GATEWAY_TOKEN.
+    users_url: str | None = None
+    user_cache_s: float = 30.0
     audit_log: Path | None = REPO_ROOT / "var" / "gateway" / "audit.jsonl"
     # The e-stop latch on disk (hardware_gateway/latch.py): a restarted gateway starts latched.
     estop_latch: Path | None = REPO_ROOT / "var" / "gateway" / "estop.json"

@@ -56,6 +56,8 @@ nice -n "${FACECLONING_WORKER_NICENESS:-10}" \
 pids+=($!); essential+=($!)
 # Without a shared token the gateway runs in its local-demo mode (loopback only).
 [ -n "${GATEWAY_TOKEN:-}" ] || export GATEWAY_MODE="${GATEWAY_MODE:-development}"
+# Users call the gateway with their own API tokens; this API says whose a token is.
+export GATEWAY_USERS_URL="${GATEWAY_USERS_URL:-http://127.0.0.1:$FACECLONING_PORT/api/users/me}"
 if $BIN/facecloning simulated-head --help >/dev/null 2>&1 && $BIN/facecloning gateway --help >/dev/null 2>&1; then
   answers 5020 || { $BIN/facecloning simulated-head --port 5020 >>"$LOGS/head.log" 2>&1 & pids+=($!); }
   answers 8100 || { $BIN/facecloning gateway --head 127.0.0.1:5020 --port 8100 >>"$LOGS/gateway.log" 2>&1 & pids+=($!); }

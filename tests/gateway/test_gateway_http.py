@@ -96,7 +96,7 @@ def test_out_of_range_values_are_clamped_on_the_wire(rig, gateway):
         True,
         ["jaw_open", "upper_lip_raise"],
     )
-    assert audit["requested"]["jaw_open"] == 100.0 and audit["source"].startswith("127.0.0.1:")
+    assert audit["requested"]["jaw_open"] == 100.0 and audit["source"].startswith("operator@127.0.0.1:")
 
 
 @pytest.mark.parametrize(

@@ -22,7 +22,7 @@ function niceCeil(x) {
 }
 
 const GATEWAY_URL_KEY = 'facecloning.gateway.url';
-const GATEWAY_TOKEN_KEY = 'facecloning.gateway.token';
+const GATEWAY_TOKEN_KEY = 'facecloning.gateway.token'; // no longer written; removed where an older build left it
 const STATUS_PERIOD_MS = 1000;
 const LIVE_SEND_PERIOD_MS = 100;
 
@@ -72,7 +72,10 @@ export async function render(app, [projectId]) {
 
   // --- gateway -------------------------------------------------------------------------------------
   const urlInput = h('input', { id: 'gateway-url', value: localStorage.getItem(GATEWAY_URL_KEY) || 'http://127.0.0.1:8100', size: 28 });
-  const tokenInput = h('input', { id: 'gateway-token', type: 'password', value: localStorage.getItem(GATEWAY_TOKEN_KEY) || '', size: 24 });
+  // Empty: the gateway is called with this user's own API token (the gateway asks the API whose it is).
+  // A typed gateway (operator) token lives only in this page, never in localStorage.
+  localStorage.removeItem(GATEWAY_TOKEN_KEY);
+  const tokenInput = h('input', { id: 'gateway-token', type: 'password', value: '', size: 24, placeholder: 'your own token' });
   const connection = h('span', { class: 'connection unknown', dataset: { testid: 'gateway-state' } }, 'not connected');
   const liveBox = h('input', { id: 'live-send', type: 'checkbox' });
   const actualBox = h('input', { id: 'show-actual', type: 'checkbox', onchange: () => showActual() });
@@ -102,8 +105,7 @@ export async function render(app, [projectId]) {
 
   function connect() {
     localStorage.setItem(GATEWAY_URL_KEY, urlInput.value.trim());
-    localStorage.setItem(GATEWAY_TOKEN_KEY, tokenInput.value);
-    gateway = new GatewayClient(urlInput.value.trim(), tokenInput.value);
+    gateway = new GatewayClient(urlInput.value.trim(), tokenInput.value || app.api.token);
     clearInterval(statusTimer);
     statusTimer = setInterval(pollStatus, STATUS_PERIOD_MS);
     pollStatus();
