@@ -92,6 +92,9 @@ class Settings(BaseSettings):
     # lost work is recovered earlier, from the database heartbeats, by the recovery loop.
     visibility_timeout_s: int = 12 * 3600
     progress_min_interval_s: float = 0.2
+    # Progress events kept per job (the newest; state and log events are all kept): at one every
+    # 0.2 s per step, 10,000 are the last ~30 minutes of a one-step job.
+    max_job_progress_events: int = Field(default=10_000, ge=10)
     frontend_dist: Path = REPO_ROOT / "frontend" / "dist"
 
     @model_validator(mode="after")

@@ -5,6 +5,7 @@ settings), on SQLite and PostgreSQL."""
 
 from __future__ import annotations
 
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -33,10 +34,14 @@ def started_stack(database: str, directory: Path, env: dict[str, str]) -> Iterat
 
 def submit(client: httpx.Client, divisions: tuple[int, int, int], load_steps: int) -> int:
     project = client.post("/api/projects", json={"name": f"p-{uuid.uuid4().hex[:6]}"}).json()["id"]
+    return submit_to(client, project, bar_poses_zip(1, divisions, load_steps))
+
+
+def submit_to(client: httpx.Client, project: int, problem_zip: bytes) -> int:
     problem = client.post(
         f"/api/projects/{project}/files",
         params={"kind": "problem", "name": "p.zip"},
-        content=bar_poses_zip(1, divisions, load_steps),
+        content=problem_zip,
         headers={"Content-Type": "application/zip"},
     )
     assert problem.status_code == 201, problem.text
@@ -202,3 +207,50 @@ def test_a_mesh_over_the_tet_bound_fails_its_job_before_it_is_solved(tmp_path: P
             final = wait_state(user, job, FINAL, timeout_s=120)
             assert final["state"] == "failed"
             assert final["error"] == "pose_0: mesh bar.msh has 192 tetrahedra; at most 100 allowed"
+
+
+def test_every_ended_job_leaves_no_scratch_or_checkpoints(stack: Stack, user: httpx.Client) -> None:
+    """Folders a killed attempt would leave (planted here, since these steps write no checkpoints of
+    their own) are removed once their job ends in any way, by whatever ended it: a worker
+    (succeeded), the API (cancelled while queued), and they stay while their job still runs."""
+    project = user.post("/api/projects", json={"name": "leftovers"}).json()["id"]
+
+    def plant(job: int) -> list[Path]:
+        folders = [
+            stack.data_dir / root / str(job) / "pose_0" / "attempt-9" for root in ("checkpoints", "scratch")
+        ]
+        for folder in folders:
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "state.npz").write_bytes(b"x" * 1000)
+        return [folder.parent.parent for folder in folders]
+
+    endless = submit_to(user, project, bar_poses_zip(1, *ENDLESS))
+    wait_for(lambda: attempts_by_step(user, endless)["pose_0"] == 1, 120, "the endless step to start")
+    running = plant(endless)
+    queued = submit_to(user, project, bar_poses_zip(1))  # waits behind the endless one (one worker)
+    waiting = plant(queued)
+    time.sleep(3)  # several recovery rounds: the running job's folders and the queued one's stay
+    assert all(folder.exists() for folder in running + waiting)
+    assert user.post(f"/api/jobs/{queued}/cancel").status_code == 202  # ended by the API
+    assert wait_state(user, queued, FINAL)["state"] == "cancelled"
+    wait_for(lambda: not any(folder.exists() for folder in waiting), 20, "the cancelled job's folders to go")
+    assert user.post(f"/api/jobs/{endless}/cancel").status_code == 202
+    assert wait_state(user, endless, FINAL)["state"] == "cancelled"
+    wait_for(lambda: not any(folder.exists() for folder in running), 20, "the endless job's folders to go")
+    done = submit_to(user, project, bar_poses_zip(1))
+    planted = plant(done)
+    assert wait_state(user, done, FINAL)["state"] == "succeeded"
+    wait_for(lambda: not any(folder.exists() for folder in planted), 20, "the succeeded job's folders to go")
+
+
+def test_progress_events_are_capped(tmp_path: Path) -> None:
+    with started_stack("sqlite", tmp_path, {"FACECLONING_MAX_JOB_PROGRESS_EVENTS": "20"}) as stack:
+        with stack.client(stack.new_user()) as user:
+            stack.wait_worker_ready(stack.start_worker())
+            job = submit(user, (16, 4, 4), 300)
+            assert wait_state(user, job, FINAL, timeout_s=180)["state"] == "succeeded"
+            log = user.get(f"/api/jobs/{job}/log", params={"limit": 200}).json()
+    kinds = [event["kind"] for event in log]
+    assert 0 < kinds.count("progress") <= 22, kinds  # the cap, and at most a tenth over it
+    states = [event["data"]["state"] for event in log if event["kind"] == "state"]
+    assert states == ["queued", "running", "succeeded"]

@@ -27,7 +27,7 @@ from typing import Any
 
 from celery import group
 from celery.exceptions import SoftTimeLimitExceeded
-from sqlalchemy import func, or_, select, update
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
@@ -135,6 +135,7 @@ class StepRun:
         self.last_stage = ""
         self.kind = ""
         self.work_dir: Path | None = None  # this attempt's own scratch folder, once known
+        self.progress_written = 0
 
     def end(self) -> None:
         """The engine call is over: stop the heartbeat and remove this attempt's scratch folder (and
@@ -216,6 +217,28 @@ def write_progress(run: StepRun, progress: Progress) -> None:
             "progress",
             {**fields, "steps_done": job.steps_done, "steps_total": job.steps_total},
             step=run.key,
+        )
+        run.progress_written += 1
+        cap = run.settings.max_job_progress_events
+        if run.progress_written % max(1, cap // 10) == 0:  # at most a tenth over the cap, in between
+            prune_progress(session, run.job_id, cap)
+
+
+def prune_progress(session: Session, job_id: int, keep: int) -> None:
+    """Delete all but the newest `keep` progress events of a job (a long job writes ~5 a second per
+    step); its state and log events stay. Readers resume by event id, so a gap is harmless."""
+    newest_dropped = session.scalar(
+        select(JobEvent.id)
+        .where(JobEvent.job_id == job_id, JobEvent.kind == "progress")
+        .order_by(JobEvent.id.desc())
+        .offset(keep)
+        .limit(1)
+    )
+    if newest_dropped is not None:
+        session.execute(
+            delete(JobEvent).where(
+                JobEvent.job_id == job_id, JobEvent.kind == "progress", JobEvent.id <= newest_dropped
+            )
         )
 
 
@@ -472,7 +495,9 @@ def run_step(self: Any, step_id: int) -> None:
         summary = summary_json(kind.run(function, context), work_dir)
         scrub_json_files(out_dir, work_dir)
         run.done.set()
-        store_outputs(run, store, out_dir, kind.fan_out, summary)  # False: no longer ours, nothing kept
+        if store_outputs(run, store, out_dir, kind.fan_out, summary):  # False: no longer ours
+            # A finished step is never rerun: its checkpoints are of no more use.
+            shutil.rmtree(checkpoint_dir, ignore_errors=True)
         run.end()
     except Cancelled:
         run.end()
@@ -562,7 +587,40 @@ def recover() -> list[int]:
     requeued = [step_id for step_id in orphans if step_id not in {step for step, _job in spent}]
     enqueue_steps(requeued)
     settle_jobs()
+    sweep_job_folders(settings)
     return requeued
+
+
+def sweep_job_folders(settings: Settings) -> list[Path]:
+    """Remove the scratch and checkpoint folders of jobs that ended (succeeded, failed, cancelled:
+    by a worker, by the API's cancel, or given up after their workers died) once none of their steps
+    runs any more, and of jobs deleted with their project; returns what was removed. A step removes
+    its own scratch as it ends; this catches what no step was left to remove, and the checkpoints of
+    steps that will never run again."""
+    roots = [settings.scratch_dir, settings.checkpoint_dir]
+    found: dict[int, list[Path]] = {}
+    for root in roots:
+        with contextlib.suppress(FileNotFoundError):
+            for folder in root.iterdir():
+                if folder.is_dir() and folder.name.isdigit() and int(folder.name) < 2**31:
+                    found.setdefault(int(folder.name), []).append(folder)
+    if not found:
+        return []
+    with session_scope() as session:
+        states = dict(session.execute(select(Job.id, Job.state).where(Job.id.in_(found))).all())
+        # ended, or gone (its project deleted, which waits for its jobs to end)
+        ended = {job_id for job_id in found if states.get(job_id, "succeeded") in FINAL_STATES}
+        busy = set(
+            session.scalars(
+                select(JobStep.job_id).where(JobStep.job_id.in_(ended), JobStep.state == "running")
+            ).all()
+        )
+    removed = []
+    for job_id in sorted(ended - busy):
+        for folder in found[job_id]:
+            shutil.rmtree(names.inside(folder.parent, folder.name), ignore_errors=True)
+            removed.append(folder)
+    return removed
 
 
 def settle_jobs() -> None:
