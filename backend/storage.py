@@ -4,7 +4,13 @@ A blob's name is the SHA-256 of its bytes, stored as `<root>/ab/cdef...`. Writer
 temporary file under `<root>/tmp/`, hashing as they go and stopping at a size limit, then `os.replace`
 it into place, so a reader never sees a half-written blob and an interrupted upload leaves at most a
 temporary file that `discard` (or `collect_garbage`) removes. Identical content is stored once.
-Garbage collection removes only blobs that no database row references.
+Every blob is fsynced before its rename, and its folder after, so a crash leaves the whole blob or none.
+
+Garbage collection removes only blobs that no database row references and that nobody committed
+lately. A commit of content that is already stored touches the blob (its mtime is when it was last
+committed), and a row referencing it is written right after; the collector moves a candidate out of
+place first (atomically), then deletes it only if no commit touched it meanwhile, and a commit that
+finds its blob moved away puts its own copy in place. So a blob being committed is never collected.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import os
 import shutil
 import tempfile
 import time
+import uuid
 from collections.abc import AsyncIterator, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,21 +68,38 @@ class BlobStore:
                         raise TooLarge(f"upload exceeds {max_bytes} bytes")
                     digest.update(chunk)
                     out.write(chunk)
+                out.flush()
+                os.fsync(out.fileno())
         except BaseException:
             os.unlink(name)
             raise
         return Staged(Path(name), digest.hexdigest(), size)
 
     def commit(self, staged: Staged) -> str:
-        """Move a staged file into its content address (atomic; a duplicate is simply dropped)."""
+        """Move a staged file into its content address (atomic). A duplicate is dropped, and the
+        stored blob touched, which tells `collect_garbage` it is being committed again."""
         target = self.path(staged.sha256)
         target.parent.mkdir(parents=True, exist_ok=True)
         if target.exists():
-            staged.path.unlink(missing_ok=True)
+            try:
+                os.utime(target)
+            except FileNotFoundError:  # the collector moved it away just now: this copy replaces it
+                self._place(staged, target)
+            else:
+                staged.path.unlink(missing_ok=True)
         else:
-            os.chmod(staged.path, 0o444)
-            os.replace(staged.path, target)
+            self._place(staged, target)
         return staged.sha256
+
+    @staticmethod
+    def _place(staged: Staged, target: Path) -> None:
+        os.chmod(staged.path, 0o444)
+        os.replace(staged.path, target)
+        folder = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)  # the rename itself survives a crash
+        finally:
+            os.close(folder)
 
     def discard(self, staged: Staged) -> None:
         staged.path.unlink(missing_ok=True)
@@ -118,7 +142,16 @@ class BlobStore:
                 continue
             for blob in prefix.iterdir():
                 digest = prefix.name + blob.name
-                if digest not in keep and blob.stat().st_mtime < cutoff:
-                    blob.unlink()
-                    removed.append(digest)
+                if digest in keep or blob.stat().st_mtime >= cutoff:
+                    continue
+                grave = self.tmp / f"gc-{digest}-{uuid.uuid4().hex}"
+                try:
+                    os.replace(blob, grave)  # from now on a commit of this content puts its own copy
+                except FileNotFoundError:
+                    continue
+                if grave.stat().st_mtime >= cutoff:  # committed again between the look and the move
+                    os.replace(grave, blob)
+                    continue
+                grave.unlink()
+                removed.append(digest)
         return removed

@@ -55,6 +55,22 @@ def test_garbage_collection_keeps_referenced_and_recent_blobs(tmp_path: Path) ->
     assert not store.exists(sources["orphan"])
 
 
+def test_a_blob_committed_again_is_not_collected(tmp_path: Path) -> None:
+    # An upload whose content is stored already (an old, unreferenced blob) commits while the
+    # collector runs from a snapshot of the references taken before the upload's row existed.
+    store = BlobStore(tmp_path)
+    source = tmp_path / "scan.obj"
+    source.write_text("v 0 0 0\n")
+    digest = store.put_file(source)[0]
+    old = time.time() - 7200
+    os.utime(store.path(digest), (old, old))
+    snapshot: set[str] = set()  # no row references it yet
+    assert store.put_file(source)[0] == digest  # the duplicate commit
+    assert store.collect_garbage(snapshot, older_than_s=3600) == []
+    assert store.path(digest).read_text() == "v 0 0 0\n"
+    assert [p.name for p in store.tmp.iterdir()] == []
+
+
 def test_path_refuses_anything_but_a_digest(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
         BlobStore(tmp_path).path("../../etc/passwd" + "0" * 48)
