@@ -65,6 +65,10 @@ class Settings(BaseSettings):
     # hard time limit) is requeued until then, and then fails its job with that reason, so one poison
     # step cannot take out every worker in turn.
     max_step_attempts: int = 3
+    # A step that finds the disk full (ENOSPC, EDQUOT) is a fault of the service, not of its input:
+    # it is requeued (1, 2, 4, ... s later, at most 60 s) this many times, not counted as an attempt,
+    # and then fails its job saying so.
+    disk_full_retries: int = Field(default=5, ge=0)
     # Celery's time limits per job kind, in seconds (the soft limit fails the step with a clear
     # reason; the hard one, `time_limit_grace_s` later, kills a step stuck in native code).
     # Kinds not named get `default_time_limit_s`.

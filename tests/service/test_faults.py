@@ -5,6 +5,8 @@ settings), on SQLite and PostgreSQL."""
 
 from __future__ import annotations
 
+import contextlib
+import subprocess
 import time
 import uuid
 from collections.abc import Iterator
@@ -254,3 +256,66 @@ def test_progress_events_are_capped(tmp_path: Path) -> None:
     assert 0 < kinds.count("progress") <= 22, kinds  # the cap, and at most a tenth over it
     states = [event["data"]["state"] for event in log if event["kind"] == "state"]
     assert states == ["queued", "running", "succeeded"]
+
+
+@contextmanager
+def full_disk(folder: Path) -> Iterator[Path]:
+    """`folder` on a tmpfs of its own, filled to the last byte (a real ENOSPC, no mock); yields the
+    filler, whose removal frees the space. Needs to mount (root), else the test is skipped."""
+    folder.mkdir(parents=True, exist_ok=True)
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(folder)], capture_output=True, text=True
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"a full disk is made by mounting a tmpfs, which needs root: {mounted.stderr.strip()}")
+    try:
+        filler = folder / "filler"
+        with contextlib.suppress(OSError), filler.open("wb") as handle:
+            while True:
+                handle.write(b"\0" * 4096)
+                handle.flush()
+        yield filler
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+def test_a_full_disk_is_a_fault_retried_not_bad_input(tmp_path: Path) -> None:
+    env = {"FACECLONING_DISK_FULL_RETRIES": "2"}
+    with started_stack("sqlite", tmp_path, env) as stack:
+        with stack.client(stack.new_user()) as user:
+            stack.wait_worker_ready(stack.start_worker())
+            project = user.post("/api/projects", json={"name": "full"}).json()["id"]
+            problem = bar_poses_zip(1)
+            with full_disk(stack.data_dir / "blobs" / "tmp"):  # where uploads are received
+                refused = user.post(
+                    f"/api/projects/{project}/files",
+                    params={"kind": "problem", "name": "p.zip"},
+                    content=problem,
+                    headers={"Content-Type": "application/zip"},
+                )
+                assert refused.status_code == 503 and refused.json()["code"] == "storage_full", refused.text
+            with full_disk(stack.data_dir / "scratch") as filler:  # where steps work
+                job = submit_to(user, project, problem)
+
+                def retried() -> bool:
+                    log = user.get(f"/api/jobs/{job}/log", params={"limit": 200}).json()
+                    return any("no space left on" in str(event["data"]) for event in log)
+
+                wait_for(retried, 60, "the step to meet the full disk")
+                filler.unlink()  # space freed: the retry succeeds
+                final = wait_state(user, job, FINAL, timeout_s=120)
+                assert final["state"] == "succeeded", final["error"]
+                assert final["attempts"] == 1  # a full disk is not an attempt used up
+                filler.write_bytes(b"")
+                with contextlib.suppress(OSError), filler.open("wb") as handle:
+                    while True:
+                        handle.write(b"\0" * 4096)
+                        handle.flush()
+                stuck = submit_to(user, project, problem)
+                final = wait_state(user, stuck, FINAL, timeout_s=120)
+            assert final["state"] == "failed"
+            assert final["error"] == (
+                "pose_0: no space left on the worker's disk (3 tries): a fault of the service, not of "
+                "this job's input; run the job again once space is freed"
+            )
+            assert str(stack.data_dir) not in final["error"]

@@ -21,6 +21,7 @@ import threading
 import time
 import traceback
 import uuid
+from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,7 @@ from backend.core.config import Settings, get_settings
 from backend.crud import ensure_blob
 from backend.db import session_scope
 from backend.models import Artifact, File, Job, JobEvent, JobStep
-from backend.storage import BlobStore
+from backend.storage import BlobStore, disk_full
 from worker.celery_app import app
 from worker.engine.errors import Cancelled, InputError, NotConverged
 from worker.engine.progress import Progress
@@ -44,6 +45,24 @@ from worker.tasks.kinds import KINDS, EngineUnavailable, StepContext, scrub_json
 
 FINAL_STATES = ("succeeded", "failed", "cancelled")
 TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
+
+
+class DiskFull(Exception):
+    """The step's disk (scratch, checkpoints, blobs) is full: a fault, retried, never bad input."""
+
+
+@contextlib.contextmanager
+def disk_full_as_fault() -> Iterator[None]:
+    """Re-raise a full disk, however the engine wrapped it (an InputError "cannot write ..."), as
+    `DiskFull`."""
+    try:
+        yield
+    except DiskFull:
+        raise
+    except Exception as error:
+        if disk_full(error):
+            raise DiskFull("no space left on device") from error
+        raise
 RUN_STEP = "facecloning.run_step"
 
 
@@ -463,42 +482,43 @@ def run_step(self: Any, step_id: int) -> None:
     beat = threading.Thread(target=run.heartbeat, name=f"heartbeat-{step_id}", daemon=True)
     beat.start()
     try:
-        # Each attempt has its own scratch folder, so that one which lost its step to another
-        # cannot remove or mix into the new owner's; the checkpoints are the step's, shared.
-        step_scratch = step_dir(settings.scratch_dir, job_id, key)
-        checkpoint_dir = step_dir(settings.checkpoint_dir, job_id, key)
-        for earlier in step_scratch.glob("attempt-*"):  # what killed attempts left
-            shutil.rmtree(earlier, ignore_errors=True)
-        work_dir = run.work_dir = step_scratch / f"attempt-{attempt}"
-        with session_scope() as session:
-            job = session.get(Job, job_id)
-            step = session.get(JobStep, step_id)
-            kind, run.kind = KINDS[job.kind], job.kind
-            params, args = dict(job.params), dict(step.args)
-            store = BlobStore(settings.blob_dir)
-            inputs, source_dir = materialize(session, store, job, job.kind, work_dir)
-        out_dir = work_dir / "out"
-        out_dir.mkdir(parents=True)
-        function = kind.load()
-        context = StepContext(
-            params=params,
-            args=args,
-            inputs=inputs,
-            source_dir=source_dir,
-            work_dir=work_dir,
-            out_dir=out_dir,
-            checkpoint_dir=checkpoint_dir,
-            callback=run.callback,
-            name=f"{job_id}-{key}",
-            max_tets=settings.max_tets,
-        )
-        summary = summary_json(kind.run(function, context), work_dir)
-        scrub_json_files(out_dir, work_dir)
-        run.done.set()
-        if store_outputs(run, store, out_dir, kind.fan_out, summary):  # False: no longer ours
-            # A finished step is never rerun: its checkpoints are of no more use.
-            shutil.rmtree(checkpoint_dir, ignore_errors=True)
-        run.end()
+        with disk_full_as_fault():
+            # Each attempt has its own scratch folder, so that one which lost its step to another
+            # cannot remove or mix into the new owner's; the checkpoints are the step's, shared.
+            step_scratch = step_dir(settings.scratch_dir, job_id, key)
+            checkpoint_dir = step_dir(settings.checkpoint_dir, job_id, key)
+            for earlier in step_scratch.glob("attempt-*"):  # what killed attempts left
+                shutil.rmtree(earlier, ignore_errors=True)
+            work_dir = run.work_dir = step_scratch / f"attempt-{attempt}"
+            with session_scope() as session:
+                job = session.get(Job, job_id)
+                step = session.get(JobStep, step_id)
+                kind, run.kind = KINDS[job.kind], job.kind
+                params, args = dict(job.params), dict(step.args)
+                store = BlobStore(settings.blob_dir)
+                inputs, source_dir = materialize(session, store, job, job.kind, work_dir)
+            out_dir = work_dir / "out"
+            out_dir.mkdir(parents=True)
+            function = kind.load()
+            context = StepContext(
+                params=params,
+                args=args,
+                inputs=inputs,
+                source_dir=source_dir,
+                work_dir=work_dir,
+                out_dir=out_dir,
+                checkpoint_dir=checkpoint_dir,
+                callback=run.callback,
+                name=f"{job_id}-{key}",
+                max_tets=settings.max_tets,
+            )
+            summary = summary_json(kind.run(function, context), work_dir)
+            scrub_json_files(out_dir, work_dir)
+            run.done.set()
+            if store_outputs(run, store, out_dir, kind.fan_out, summary):  # False: no longer ours
+                # A finished step is never rerun: its checkpoints are of no more use.
+                shutil.rmtree(checkpoint_dir, ignore_errors=True)
+            run.end()
     except Cancelled:
         run.end()
         if not run.lost.is_set():
@@ -510,6 +530,20 @@ def run_step(self: Any, step_id: int) -> None:
                     .values(state="cancelled", finished_at=now())
                 )
                 finish_if_cancelled(session, session.get(Job, job_id))
+    except DiskFull as error:
+        run.end()
+        retries = self.request.retries
+        if retries < settings.disk_full_retries and requeue_disk_full(run):
+            retry = {"countdown": min(60, 2**retries), "max_retries": settings.disk_full_retries}
+            raise self.retry(exc=error, **retry) from error
+        fail_job(
+            job_id,
+            key,
+            attempt,
+            f"{key}: no space left on the worker's disk ({retries + 1} tries): a fault of the service, "
+            "not of this job's input; run the job again once space is freed",
+            worker=run.worker,
+        )
     except SoftTimeLimitExceeded:
         run.end()
         limit = time_limits(settings, run.kind)["soft_time_limit"]
@@ -538,6 +572,32 @@ def run_step(self: Any, step_id: int) -> None:
         )
     finally:
         run.end()
+
+
+def requeue_disk_full(run: StepRun) -> bool:
+    """Put a step that found the disk full back in the queue, as if this attempt had not been made
+    (it says nothing about the step); False when the step is no longer ours."""
+    with session_scope() as session:
+        lock_job(session, run.job_id)
+        owned = session.execute(
+            update(JobStep)
+            .where(
+                JobStep.id == run.step_id,
+                JobStep.attempts == run.attempt,
+                JobStep.worker == run.worker,
+                JobStep.state == "running",
+            )
+            .values(state="queued", enqueued_at=now(), attempts=JobStep.attempts - 1)
+        ).rowcount
+        if owned:
+            add_event(
+                session,
+                run.job_id,
+                "log",
+                {"level": "warning", "message": f"no space left on {run.worker}'s disk; retrying"},
+                step=run.key,
+            )
+    return bool(owned)
 
 
 def recover() -> list[int]:

@@ -32,7 +32,7 @@ from backend.api.deps import (
 )
 from backend.models import Artifact, File, Job
 from backend.schemas import FileKind, FileOut
-from backend.storage import BlobStore, TooLarge
+from backend.storage import BlobStore, TooLarge, disk_full
 
 router = APIRouter(tags=["files"])
 
@@ -62,6 +62,11 @@ def _reject(error: uploads.Rejected) -> ApiError:
 
 def _over_quota(error: quotas.QuotaExceeded) -> ApiError:
     return ApiError(error.status, error.code, error.detail)
+
+
+def _storage_full() -> ApiError:
+    # 503: the server's fault and passing; the same upload succeeds once space is freed.
+    return ApiError(503, "storage_full", "the server's storage is full; try the upload again later")
 
 
 @router.post(
@@ -110,6 +115,10 @@ async def upload_file(
     store = BlobStore(settings.blob_dir)
     try:
         staged = await store.stage_stream(request.stream(), min(limit, room))
+    except OSError as error:
+        if disk_full(error):
+            raise _storage_full() from error
+        raise
     except TooLarge as error:
         if room < limit:
             raise ApiError(
@@ -133,7 +142,13 @@ async def upload_file(
         session.rollback()
         store.discard(staged)
         raise _over_quota(error) from error
-    store.commit(staged)
+    try:
+        store.commit(staged)
+    except OSError as error:
+        store.discard(staged)
+        if disk_full(error):
+            raise _storage_full() from error
+        raise
     crud.ensure_blob(session, staged.sha256, staged.size_bytes)
     row = File(
         project_id=project_id,
