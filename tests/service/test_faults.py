@@ -6,6 +6,7 @@ settings), on SQLite and PostgreSQL."""
 from __future__ import annotations
 
 import contextlib
+import json
 import subprocess
 import time
 import uuid
@@ -17,7 +18,7 @@ import httpx
 import pytest
 
 from tests.service.problems import ENDLESS_POSE, bar_poses_zip
-from tests.service.stack import Stack, private_stack, wait_for
+from tests.service.stack import REPO, Stack, private_stack, wait_for
 from tests.service.test_jobs import attempts_by_step, wait_state
 
 pytestmark = pytest.mark.integration
@@ -319,3 +320,41 @@ def test_a_full_disk_is_a_fault_retried_not_bad_input(tmp_path: Path) -> None:
                 "this job's input; run the job again once space is freed"
             )
             assert str(stack.data_dir) not in final["error"]
+
+
+def test_job_errors_show_no_server_paths_or_tracebacks(
+    stack: Stack, user: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An internal error as the worker reports it (its message naming a scratch file, its traceback):
+    the user sees the file's name and where the details are, not the worker's folders or code."""
+    from backend.core.config import Settings, get_settings
+    from backend.db import session_factory
+    from backend.models import Job, JobStep
+    from worker.tasks.jobs import fail_job
+
+    project = user.post("/api/projects", json={"name": "paths"}).json()["id"]
+    settings = Settings(database_url=stack.env["DATABASE_URL"], data_dir=stack.data_dir)
+    with session_factory(settings)() as session:
+        job = Job(project_id=project, kind="simulate", params={}, state="running")
+        session.add(job)
+        session.flush()
+        session.add(JobStep(job_id=job.id, key="pose_0", state="running", attempts=1, worker="w:1"))
+        session.commit()
+        job_id = job.id
+    scratch = stack.data_dir / "scratch" / str(job_id) / "pose_0" / "attempt-1" / "out" / "result.vtu"
+    message = f"pose_0: internal error: FileNotFoundError: [Errno 2] No such file or directory: '{scratch}'"
+    traceback = f'Traceback (most recent call last):\n  File "{REPO}/worker/tasks/jobs.py", line 1\n'
+    for name in ("DATABASE_URL", "FACECLONING_DATA_DIR"):
+        monkeypatch.setenv(name, stack.env[name])
+    get_settings.cache_clear()
+    try:
+        assert fail_job(job_id, "pose_0", 1, message, log=traceback, worker="w:1")
+    finally:
+        get_settings.cache_clear()
+    final = user.get(f"/api/jobs/{job_id}").json()
+    assert final["error"] == (
+        "pose_0: internal error: FileNotFoundError: [Errno 2] No such file or directory: 'result.vtu'"
+    )
+    shown = json.dumps(user.get(f"/api/jobs/{job_id}/log").json())
+    assert "Traceback" not in shown and str(REPO) not in shown and str(stack.data_dir) not in shown
+    assert "details in the log of worker w:1" in shown

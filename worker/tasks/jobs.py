@@ -14,7 +14,9 @@ restart.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+import re
 import shutil
 import socket
 import threading
@@ -42,6 +44,8 @@ from worker.celery_app import app
 from worker.engine.errors import Cancelled, InputError, NotConverged
 from worker.engine.progress import Progress
 from worker.tasks.kinds import KINDS, EngineUnavailable, StepContext, scrub_json_files, summary_json
+
+logger = logging.getLogger(__name__)
 
 FINAL_STATES = ("succeeded", "failed", "cancelled")
 TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
@@ -334,11 +338,24 @@ def _aware(moment: datetime | None) -> datetime:
     return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
 
 
+# An absolute path (two or more parts, not inside a word or a number like 10/20): users see its name.
+ABSOLUTE_PATH = re.compile(r"(?<![\w.:/])/(?:[\w.+@-]+/)+([\w.+@-]+)")
+
+
+def public_text(text: str) -> str:
+    """`text` with every absolute path cut to its last part: a job's error is shown to its user, who
+    need not learn the worker's folders (or that a path exists on the server)."""
+    return ABSOLUTE_PATH.sub(r"\1", text)
+
+
 def fail_job(
     job_id: int, step_key: str, attempt: int, message: str, log: str | None = None, worker: str | None = None
 ) -> bool:
     """Fail the step (and with it the job) if this attempt, on `worker`, still owns it; False when
-    another worker took the step over meanwhile, whose result then decides."""
+    another worker took the step over meanwhile, whose result then decides. `message` is shown to the
+    job's user (absolute paths cut to names); `log` (a traceback) goes to this worker's own log only,
+    and the job's log says where it is."""
+    message = public_text(message)
     with session_scope() as session:
         lock_job(session, job_id)
         owned = session.execute(
@@ -355,7 +372,10 @@ def fail_job(
         if not owned:
             return False
         if log:
-            add_event(session, job_id, "log", {"level": "error", "message": log[-4000:]}, step=step_key)
+            reference = f"job {job_id} step {step_key} attempt {attempt}"
+            logger.error("%s failed: %s\n%s", reference, message, log)
+            where = f"details in the log of worker {worker or worker_name()} ({reference})"
+            add_event(session, job_id, "log", {"level": "error", "message": where}, step=step_key)
         _fail(session, session.get(Job, job_id), message)
     return True
 
