@@ -24,6 +24,9 @@ x-python: &python
 services:
   backend:
     <<: *python
+    # A container past its memory limit is killed instead of starving the machine; uploads are bounded
+    # (docs/api.md), a bundle's geometry check is what needs the most here.
+    mem_limit: ${FACECLONING_API_MEMORY:-4g}
     command: ["uvicorn", "backend.main:app", "--host", "0.0.0.0", "--port", "8000", "--proxy-headers"]
     ports:
       - "127.0.0.1:8000:8000"
@@ -41,6 +44,9 @@ services:
 
   worker:
     <<: *python
+    # A step that takes its worker past this is killed (as an out-of-memory kill would) and retried up
+    # to FACECLONING_MAX_STEP_ATTEMPTS times, on a fresh worker each time.
+    mem_limit: ${FACECLONING_WORKER_MEMORY:-16g}
     command: ["celery", "-A", "worker.celery_app", "worker", "--pool", "prefork", "--concurrency", "1",
               "-Q", "facecloning", "--without-gossip", "--without-mingle", "--loglevel", "info"]
     environment:
@@ -61,6 +67,10 @@ services:
 
   redis:
     image: redis:7.0-alpine
+    # Its own user: the image drops root only when the command is redis-server itself, and here it
+    # is a shell (which reads the password).
+    user: redis
+    mem_limit: 1g
     # Append-only persistence: queued job messages survive a Redis restart. The password is read from
     # stdin as configuration, so it is not on the server's command line.
     command: ["sh", "-c", "exec redis-server - --appendonly yes <<EOF\nrequirepass \"$$REDIS_PASSWORD\"\nEOF\n"]
@@ -79,6 +89,7 @@ services:
 
   postgres:
     image: postgres:15-alpine
+    mem_limit: 2g
     environment:
       POSTGRES_USER: facecloning
       POSTGRES_DB: facecloning
@@ -94,6 +105,7 @@ services:
 
   head:
     <<: *python
+    mem_limit: 512m
     command: ["facecloning", "simulated-head", "--host", "0.0.0.0", "--port", "5020"]
     # Its Modbus port takes any write: on a network of its own, only the gateway (which checks,
     # clamps and slew-limits every command) reaches it.
@@ -106,6 +118,7 @@ services:
 
   gateway:
     <<: *python
+    mem_limit: 512m
     # Every interface of its container: bound to loopback there, the published port would lead nowhere.
     command: ["facecloning", "gateway", "--head", "head:5020", "--host", "0.0.0.0", "--port", "8100"]
     networks: [default, head]
@@ -134,6 +147,7 @@ services:
       context: .
       dockerfile: docker/frontend.Dockerfile
     image: facecloning-frontend:0.1.0
+    mem_limit: 256m
     ports:
       - "127.0.0.1:8080:80"
     depends_on:

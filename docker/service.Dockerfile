@@ -16,4 +16,8 @@ COPY backend/ backend/
 COPY hardware_gateway/ hardware_gateway/
 RUN pip install --no-cache-dir --build-constraint requirements/build-constraints.txt --no-deps -e . \
       && mkdir -p /data
+# Not root: a process that hostile input subverted holds only this user's rights. /data is its own, and
+# so is a new `data` volume (Docker copies the mount point's owner into it).
+RUN useradd --system --uid 10001 --no-create-home facecloning && chown facecloning /data
+USER facecloning
 EXPOSE 8000

@@ -185,3 +185,15 @@ def test_gateway_audit_log_is_on_a_volume(compose: dict) -> None:
     mounts = [volume["target"] if isinstance(volume, dict) else volume.split(":")[1]
               for volume in gateway.get("volumes", [])]
     assert any(log.startswith(target.rstrip("/") + "/") for target in mounts), (log, mounts)
+
+
+def test_every_container_has_a_memory_limit_and_none_runs_as_root(compose: dict) -> None:
+    # One hostile upload or step must not take the machine's memory; subverted, a process holds only
+    # its own user's rights.
+    services = compose["services"]
+    for name, service in services.items():
+        assert service.get("mem_limit"), f"{name} has no memory limit"
+    dockerfile = (REPO / "docker" / "service.Dockerfile").read_text().splitlines()
+    users = [line.split()[1] for line in dockerfile if line.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0"), "the service image runs as root"
+    assert services["redis"].get("user") == "redis"  # its shell command keeps the image from dropping root
