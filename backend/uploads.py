@@ -17,6 +17,9 @@ import io
 import json
 import math
 import re
+import subprocess
+import sys
+import tempfile
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -25,7 +28,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from backend import names
-from backend.core.config import Settings
+from backend.core.config import REPO_ROOT, Settings
 
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")
 BINARY = "application/octet-stream"
@@ -51,6 +54,8 @@ class Limits:
     csv_cell_chars: int
     load_steps: int
     tets: int
+    check_memory_bytes: int
+    check_time_s: float
 
     @classmethod
     def of(cls, settings: Settings) -> Limits:
@@ -63,6 +68,8 @@ class Limits:
             csv_cell_chars=settings.max_csv_cell_chars,
             load_steps=settings.max_load_steps,
             tets=settings.max_tets,
+            check_memory_bytes=int(settings.bundle_check_memory_mb * 1024 * 1024),
+            check_time_s=settings.bundle_check_time_limit_s,
         )
 
 
@@ -278,18 +285,53 @@ def _check_bundle(path: Path, name: str, limits: Limits) -> dict[str, Any]:
         raise Rejected(422, "invalid_bundle", f"{name!r}: project.json must hold an object")
     meta: dict[str, Any] = {"files": len(members), "format": project.get("format")}
     try:
-        from worker.engine.bundle import check_bundle
+        import worker.engine.bundle  # noqa: F401
     except Exception:  # the bundle engine is optional: structural checks above still apply
         return meta
-    from worker.engine.errors import InputError
-
-    try:
-        summary = check_bundle(str(path))
-    except InputError as error:
-        raise Rejected(422, "invalid_bundle", f"{name!r}: {error}") from error
+    summary = _check_bundle_apart(path, name, limits)
     if isinstance(summary, dict):
-        meta["summary"] = json.loads(json.dumps(summary, default=str))
+        meta["summary"] = summary
     return meta
+
+
+# The engine's check in a child process, its address space capped (what it allocates, its imports too).
+CHECK_LAUNCHER = (
+    "import resource, sys; limit = int(sys.argv[1]); resource.setrlimit(resource.RLIMIT_AS, (limit, limit)); "
+    "from worker.cli.main import main; sys.exit(main(sys.argv[2:]))"
+)
+EXIT_BAD_INPUT = 2  # the CLI's exit status for an InputError (one line on stderr)
+# How a process past RLIMIT_AS dies: Python's own, malloc's, and the loader's (an import cut short).
+OUT_OF_MEMORY = ("MemoryError", "Cannot allocate memory", "failed to map segment")
+
+
+def _check_bundle_apart(path: Path, name: str, limits: Limits) -> Any:
+    """`facecloning bundle check` on the upload, in a process of its own under `limits`' memory and
+    time: its summary, or the refusal it printed; over a limit, a refusal naming it."""
+    with tempfile.TemporaryDirectory(prefix="bundle-check-") as folder:
+        out = Path(folder) / "summary.json"
+        command = [sys.executable, "-c", CHECK_LAUNCHER, str(limits.check_memory_bytes),
+                   "bundle", "check", str(path), "--out", str(out)]  # fmt: skip
+        try:
+            done = subprocess.run(
+                command, capture_output=True, text=True, timeout=limits.check_time_s, cwd=REPO_ROOT
+            )
+        except subprocess.TimeoutExpired as error:
+            raise Rejected(
+                422, "invalid_bundle", f"{name!r}: the bundle check ran past its {limits.check_time_s:g} s"
+            ) from error
+        if done.returncode == 0:
+            return json.loads(out.read_text())
+    said = done.stderr.strip().splitlines()
+    if done.returncode == EXIT_BAD_INPUT and said:
+        reason = said[-1].split(": error: ", 1)[-1]
+        raise Rejected(422, "invalid_bundle", f"{name!r}: {reason}")
+    if done.returncode < 0 or any(sign in line for line in said for sign in OUT_OF_MEMORY):
+        raise Rejected(
+            422,
+            "invalid_bundle",
+            f"{name!r}: the bundle check needed more than its {limits.check_memory_bytes // 2**20} MB",
+        )
+    raise RuntimeError(f"bundle check exited {done.returncode}: {said[-1] if said else ''}")
 
 
 def _problem_json(data: bytes, label: str) -> dict[str, Any]:

@@ -45,6 +45,11 @@ class Settings(BaseSettings):
     max_unzipped_mb: float = 512.0
     max_zip_ratio: float = 100.0
     max_json_mb: float = 16.0
+    # A bundle's geometry check (the engine's check_bundle: surfaces, links, the actuator fit) runs in
+    # a process of its own with these limits, so no upload can take the API's memory or time. The
+    # small test bundle needs ~100 MB and 3 s (most of it imports); past a limit the upload is a 422.
+    bundle_check_memory_mb: float = Field(default=2048.0, gt=0)
+    bundle_check_time_limit_s: float = Field(default=120.0, gt=0)
     # CSVs are read row by row: at most this many rows, each cell at most this many characters.
     max_csv_rows: int = 200_000
     max_csv_cell_chars: int = 1000

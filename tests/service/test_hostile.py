@@ -330,3 +330,27 @@ def test_mesh_bundle_refuses_a_mesh_past_the_tet_bound(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"^the skin mesh has \d+ tetrahedra; at most 10 allowed"):
         mesh_bundle(bundle, tmp_path / "out", max_tets=10)
     assert not (tmp_path / "out" / "skin.vtu").exists()
+
+
+@pytest.mark.parametrize(
+    ("limit", "refusal"),
+    [
+        ({"FACECLONING_BUNDLE_CHECK_TIME_LIMIT_S": "0.3"}, "the bundle check ran past its 0.3 s"),
+        ({"FACECLONING_BUNDLE_CHECK_MEMORY_MB": "200"}, "the bundle check needed more than its 200 MB"),
+    ],
+)
+def test_the_bundle_check_runs_apart_within_limits(tmp_path: Path, limit: dict, refusal: str) -> None:
+    # The engine's geometry check ran in the API's process, unbounded in memory and time; now in a
+    # child under limits (tiny here, so the small test bundle is over them), and the API answers on.
+    from tests.service.small_bundle import build_small_bundle
+    from tests.service.stack import zipped
+    from tests.service.test_faults import started_stack
+
+    bundle = zipped(build_small_bundle(tmp_path / "bundle"))
+    with started_stack("sqlite", tmp_path / "stack", limit) as stack:
+        with stack.client(stack.new_user()) as user:
+            project = new_project(user)
+            detail = refused(upload(user, project, "bundle", "b.zip", bundle, "application/zip"))
+            assert detail == f"'b.zip': {refusal}"
+            assert user.get(f"/api/projects/{project}/files").json() == []
+            assert user.get("/api/health").status_code == 200

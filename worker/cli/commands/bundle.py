@@ -25,7 +25,7 @@ def run_check(args: argparse.Namespace) -> int:
     from worker.engine.bundle import check_bundle
 
     summary = check_bundle(args.bundle)
-    text = json.dumps(summary, indent=2)
+    text = json.dumps(summary, indent=2, default=str)
     if args.out:
         Path(args.out).write_text(text)
     validation = summary["calibration"]["validation"]
