@@ -49,6 +49,7 @@ logger = logging.getLogger(__name__)
 
 FINAL_STATES = ("succeeded", "failed", "cancelled")
 TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
+RUN_STEP = "facecloning.run_step"
 
 
 class DiskFull(Exception):
@@ -67,7 +68,6 @@ def disk_full_as_fault() -> Iterator[None]:
         if disk_full(error):
             raise DiskFull("no space left on device") from error
         raise
-RUN_STEP = "facecloning.run_step"
 
 
 def now() -> datetime:
