@@ -358,3 +358,27 @@ def test_job_errors_show_no_server_paths_or_tracebacks(
     shown = json.dumps(user.get(f"/api/jobs/{job_id}/log").json())
     assert "Traceback" not in shown and str(REPO) not in shown and str(stack.data_dir) not in shown
     assert "details in the log of worker w:1" in shown
+
+
+def test_a_backlog_is_not_sent_again_and_lost_messages_are(tmp_path: Path) -> None:
+    """A step queued behind a busy worker longer than FACECLONING_LOST_MESSAGE_AFTER_S: its message
+    is still in the queue, so no recovery round sends another (every worker sent one every round);
+    once the queue lost it (a Redis restarted without its data), the next round sends it again."""
+    import redis
+
+    env = {"FACECLONING_LOST_MESSAGE_AFTER_S": "1"}
+    with started_stack("sqlite", tmp_path, env) as stack:
+        queue = redis.Redis.from_url(stack.redis.url)
+        with stack.client(stack.new_user()) as user:
+            stack.wait_worker_ready(stack.start_worker())
+            endless = submit(user, *ENDLESS)
+            wait_for(lambda: attempts_by_step(user, endless)["pose_0"] == 1, 120, "the endless step to start")
+            waiting = submit(user, (8, 2, 2), 4)
+            wait_for(lambda: queue.llen("facecloning") == 1, 10, "the waiting step's message")
+            time.sleep(5)  # five recovery rounds, each past the lost-message age
+            assert queue.llen("facecloning") == 1
+            queue.delete("facecloning")  # lost with a Redis that forgot its data
+            wait_for(lambda: queue.llen("facecloning") == 1, 20, "the lost message to be sent again")
+            for job in (waiting, endless):
+                assert user.post(f"/api/jobs/{job}/cancel").status_code == 202
+                assert wait_state(user, job, FINAL)["state"] == "cancelled"

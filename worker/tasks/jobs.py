@@ -28,6 +28,7 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
+import redis
 from celery import group
 from celery.exceptions import SoftTimeLimitExceeded
 from sqlalchemy import delete, func, or_, select, update
@@ -642,6 +643,11 @@ def recover() -> list[int]:
                 ),
             )
         ).all()
+        long_queued = [
+            step_id
+            for step_id in orphans
+            if (step := session.get(JobStep, step_id)).state == "queued" and step.enqueued_at is not None
+        ]
         for step_id in orphans:
             step = session.get(JobStep, step_id)
             if step.state == "running" and step.attempts >= settings.max_step_attempts:
@@ -665,10 +671,29 @@ def recover() -> list[int]:
             if step.state == "running" and _aware(step.heartbeat_at) < stale:
                 give_up(session, step, settings.max_step_attempts)
     requeued = [step_id for step_id in orphans if step_id not in {step for step, _job in spent}]
+    requeued = [step_id for step_id in requeued if step_id not in waiting_in_queue(long_queued)]
     enqueue_steps(requeued)
     settle_jobs()
     sweep_job_folders(settings)
     return requeued
+
+
+def waiting_in_queue(step_ids: list[int]) -> set[int]:
+    """Of steps sent long ago and still queued, those whose messages are presumably still in the
+    queue: all of them while it holds at least as many messages (a backlog behind busy workers,
+    which re-sending would only grow, from every worker, every `lost_message_after_s`), none when
+    it holds fewer (a Redis that restarted without its data lost them) or cannot be asked."""
+    if not step_ids:
+        return set()
+    try:
+        client = redis.Redis.from_url(get_settings().redis_url, socket_timeout=5, socket_connect_timeout=5)
+        try:
+            waiting = int(client.llen(app.conf.task_default_queue))
+        finally:
+            client.close()
+    except redis.RedisError:
+        return set()
+    return set(step_ids) if waiting >= len(step_ids) else set()
 
 
 def sweep_job_folders(settings: Settings) -> list[Path]:
