@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from fastapi import Response
-from sqlalchemy import Select, func, select, update
+from sqlalchemy import Select, delete, func, select, update
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
 from backend.core.security import hash_token, new_token
-from backend.models import ApiToken, Blob, Job, JobEvent, JobStep, User
+from backend.models import ApiToken, Artifact, Blob, File, Job, JobEvent, JobStep, User
 
 
 class NameTaken(Exception):
@@ -78,10 +80,43 @@ def create_job(
 
 
 def ensure_blob(session: Session, sha256: str, size_bytes: int) -> None:
-    """Record a stored blob; a concurrent writer of the same content is not an error."""
+    """Record a stored blob; a concurrent writer of the same content is not an error. The row is
+    written even when it exists, so that it stays locked until the caller commits the row that
+    references it: `forget_blobs` cannot delete it in between."""
     values = {"sha256": sha256, "size_bytes": size_bytes}
     if session.get_bind().dialect.name == "postgresql":
         from sqlalchemy.dialects.postgresql import insert
     else:
         from sqlalchemy.dialects.sqlite import insert
-    session.execute(insert(Blob).values(**values).on_conflict_do_nothing(index_elements=["sha256"]))
+    statement = insert(Blob).values(**values)
+    session.execute(
+        statement.on_conflict_do_update(
+            index_elements=["sha256"], set_={"size_bytes": statement.excluded.size_bytes}
+        )
+    )
+
+
+def forget_blobs(session: Session, digests: Iterable[str], exists: Callable[[str], bool]) -> list[str]:
+    """Delete the rows of blobs whose files garbage collection removed, unless one came back (a
+    commit put its copy in place: `exists`) or a row references it now; returns those deleted.
+    Commits. A row an upload is committing a reference to is locked by its `ensure_blob`: the
+    delete waits for it, and then fails on the reference, which keeps the row."""
+    forgotten = []
+    for digest in digests:
+        if exists(digest):
+            continue
+        try:
+            with session.begin_nested():
+                deleted = session.execute(
+                    delete(Blob).where(
+                        Blob.sha256 == digest,
+                        ~select(File.id).where(File.sha256 == digest).exists(),
+                        ~select(Artifact.id).where(Artifact.sha256 == digest).exists(),
+                    )
+                ).rowcount
+        except IntegrityError:  # referenced after all
+            continue
+        if deleted:
+            forgotten.append(digest)
+    session.commit()
+    return forgotten

@@ -74,3 +74,102 @@ def test_a_blob_committed_again_is_not_collected(tmp_path: Path) -> None:
 def test_path_refuses_anything_but_a_digest(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
         BlobStore(tmp_path).path("../../etc/passwd" + "0" * 48)
+
+
+@pytest.mark.parametrize("database", ["sqlite", "postgresql"])
+def test_gc_cannot_forget_a_blob_row_an_upload_is_referencing(database: str, tmp_path: Path) -> None:
+    """The upload has recorded the blob (`ensure_blob`) and not yet committed its file row when the
+    collector, whose file was gone, deletes the blob's row: the delete waits for the upload and then
+    keeps the row, and the upload commits (its reference was a foreign-key error)."""
+    import threading
+
+    from sqlalchemy import select
+
+    from backend import crud
+    from backend.core.config import Settings
+    from backend.db import migrate, session_factory
+    from backend.models import Blob, File, Project, User
+    from tests.service.stack import drop_schema, postgres_schema
+
+    schema = None
+    if database == "sqlite":
+        url = f"sqlite:///{tmp_path / 'gc.db'}"
+    else:
+        schema, url = postgres_schema()
+    try:
+        settings = Settings(database_url=url, data_dir=tmp_path)
+        migrate(settings)
+        sessions = session_factory(settings)
+        digest = hashlib.sha256(b"scan").hexdigest()
+        with sessions() as setup:
+            user = User(name="gc")
+            setup.add(user)
+            setup.flush()
+            project = Project(owner_id=user.id, name="p")
+            setup.add(project)
+            crud.ensure_blob(setup, digest, 4)  # an old blob nothing references
+            setup.commit()
+            project_id = project.id
+        upload, collector = sessions(), sessions()
+        crud.ensure_blob(upload, digest, 4)  # the upload of the same content, in flight
+        forgotten: list[list[str]] = []
+
+        def collect() -> None:
+            forgotten.append(crud.forget_blobs(collector, [digest], lambda _digest: False))  # file gone
+
+        gc = threading.Thread(target=collect)
+        gc.start()
+        time.sleep(0.5)  # the collector waits on the upload's row
+        upload.add(File(project_id=project_id, kind="scan", name="s.obj", content_type="model/obj",
+                        size_bytes=4, sha256=digest, meta={}))  # fmt: skip
+        upload.commit()
+        gc.join(30)
+        assert forgotten == [[]]
+        with sessions() as check:
+            assert check.get(Blob, digest) is not None
+            assert check.scalar(select(File.sha256)) == digest
+        upload.close()
+        collector.close()
+    finally:
+        if schema:
+            drop_schema(schema)
+
+
+def test_admin_gc_removes_unreferenced_blobs_and_their_rows(tmp_path: Path) -> None:
+    import subprocess
+
+    from backend import crud
+    from backend.core.config import Settings
+    from backend.db import migrate, session_factory
+    from backend.models import Blob, File, Project, User
+    from tests.service.stack import BIN, REPO
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'gc.db'}", data_dir=tmp_path)
+    migrate(settings)
+    store = BlobStore(settings.blob_dir)
+    digests = {}
+    for name in ("kept", "orphan"):
+        (tmp_path / name).write_text(name)
+        digests[name] = store.put_file(tmp_path / name)[0]
+        old = time.time() - 7200
+        os.utime(store.path(digests[name]), (old, old))
+    with session_factory(settings)() as session:
+        user = User(name="gc")
+        session.add(user)
+        session.flush()
+        project = Project(owner_id=user.id, name="p")
+        session.add(project)
+        session.flush()
+        for digest in digests.values():
+            crud.ensure_blob(session, digest, 4)
+        session.add(File(project_id=project.id, kind="scan", name="k.obj", content_type="model/obj",
+                         size_bytes=4, sha256=digests["kept"], meta={}))  # fmt: skip
+        session.commit()
+    env = {**os.environ, "DATABASE_URL": settings.resolved_database_url}
+    env["FACECLONING_DATA_DIR"] = str(tmp_path)
+    done = subprocess.run([str(BIN / "facecloning"), "admin", "gc"], env=env, cwd=REPO, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0 and "removed 1 unreferenced blob(s)" in done.stdout, done.stderr
+    assert store.exists(digests["kept"]) and not store.exists(digests["orphan"])
+    with session_factory(settings)() as session:
+        assert session.get(Blob, digests["orphan"]) is None and session.get(Blob, digests["kept"]) is not None

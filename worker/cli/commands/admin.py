@@ -85,19 +85,18 @@ def migrate(_args: argparse.Namespace) -> int:
 def collect_garbage(args: argparse.Namespace) -> int:
     from sqlalchemy import select, union
 
+    from backend import crud
     from backend.core.config import get_settings
     from backend.db import session_factory
-    from backend.models import Artifact, Blob, File
+    from backend.models import Artifact, File
     from backend.storage import BlobStore
 
     settings = get_settings()
+    store = BlobStore(settings.blob_dir)
     with session_factory(settings)() as session:
         referenced = set(session.scalars(union(select(File.sha256), select(Artifact.sha256))))
-        removed = BlobStore(settings.blob_dir).collect_garbage(referenced, args.older_than_s)
-        for digest in removed:
-            blob = session.get(Blob, digest)
-            if blob is not None:
-                session.delete(blob)
-        session.commit()
+        session.rollback()  # the snapshot is taken; hold no transaction while the files are removed
+        removed = store.collect_garbage(referenced, args.older_than_s)
+        crud.forget_blobs(session, removed, store.exists)
     print(f"removed {len(removed)} unreferenced blob(s)")
     return 0
