@@ -139,7 +139,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         redoc_url=None,
         responses={
             status: {"model": ErrorOut, "description": code}
-            for status, code in [(401, "unauthorized"), (404, "not_found"), (422, "validation_error")]
+            for status, code in [
+                (400, "bad_request"),
+                (401, "unauthorized"),
+                (404, "not_found"),
+                (422, "validation_error"),
+            ]
         },
     )
     app.state.settings = settings

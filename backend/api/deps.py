@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from datetime import UTC, datetime, timedelta
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Query, Request
 from sqlalchemy import select
@@ -19,6 +19,7 @@ from backend.core.config import Settings
 from backend.core.security import hash_token
 from backend.db import read_session_factory, session_factory
 from backend.models import ApiToken, Artifact, File, Job, Project, User, utcnow
+from backend.schemas import ErrorOut
 
 # Ids are 32-bit integers in every supported database; bigger path ids are refused with 422.
 PathId = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -51,6 +52,12 @@ async def get_session(settings: SettingsDep, request: Request) -> AsyncIterator[
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
+
+
+def errors(*statuses: tuple[int, str]) -> dict[int | str, dict[str, Any]]:
+    """An operation's `responses`: its error statuses (besides 400, 401, 404 and 422, which every
+    operation documents), each `{"detail", "code"}`, described by its codes."""
+    return {status: {"model": ErrorOut, "description": codes} for status, codes in statuses}
 
 
 class ApiError(HTTPException):

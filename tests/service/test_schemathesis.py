@@ -1,5 +1,6 @@
 """Property-based checks of the whole OpenAPI surface with schemathesis: whatever it sends (fuzzing and
-stateful phases, a few examples per operation, fixed seed), the server never answers 5xx."""
+stateful phases, a few examples per operation, fixed seed), the server never answers 5xx, and every
+answer is one its schema documents (status, content type, headers, body); invalid requests are refused."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import pytest
 from tests.service.stack import BIN, Stack
 
 
-@pytest.mark.parametrize("stack", ["sqlite"], indirect=True)
 def test_schemathesis_finds_no_server_error(stack: Stack) -> None:
     token = stack.new_user()
     result = subprocess.run(
@@ -20,10 +20,15 @@ def test_schemathesis_finds_no_server_error(stack: Stack) -> None:
             f"{stack.url}/api/openapi.json",
             "-H",
             f"Authorization: Bearer {token}",
+            # Every check but one: positive_data_acceptance expects every schema-valid request to be
+            # accepted, and an upload's content (a PNG named as a scan) or a job's kind-dependent
+            # params are judged beyond what a schema can say; those 4xx are the point.
             "--checks",
-            "not_a_server_error",
+            "all",
+            "--exclude-checks",
+            "positive_data_acceptance",
             "--max-examples",
-            "3",
+            "10",
             "--seed",
             "7",
             "--request-timeout",

@@ -27,6 +27,7 @@ from backend.api.deps import (
     PathId,
     SessionDep,
     SettingsDep,
+    errors,
     owned_file,
     owned_project,
 )
@@ -75,10 +76,12 @@ def _storage_full() -> ApiError:
     response_model=FileOut,
     status_code=201,
     openapi_extra=UPLOAD_BODY,
-    responses={
-        413: {"description": "too large, or over the storage quota"},
-        415: {"description": "wrong content type"},
-    },
+    responses=errors(
+        (411, "length_required"),
+        (413, "too_large, quota_exceeded"),
+        (415, "unsupported_media_type"),
+        (503, "storage_full"),
+    ),
 )
 async def upload_file(
     project_id: PathId,
@@ -199,7 +202,12 @@ def download_file(
     )
 
 
-@router.delete("/files/{file_id}", operation_id="delete_file", status_code=204)
+@router.delete(
+    "/files/{file_id}",
+    operation_id="delete_file",
+    status_code=204,
+    responses=errors((409, "conflict: an input of a job that has not ended")),
+)
 def delete_file(file_id: PathId, user: CurrentUser, session: SessionDep) -> Response:
     row = owned_file(session, user, file_id)
     for job in session.scalars(
@@ -224,7 +232,7 @@ def _referenced_files(job: Job) -> set[int]:
 @router.get(
     "/projects/{project_id}/bundle",
     operation_id="export_bundle",
-    responses={200: {"content": {"application/zip": {}}}},
+    responses={200: {"content": {"application/zip": {}}}, **errors((409, "conflict: no bundle file"))},
 )
 def export_bundle(
     project_id: PathId,

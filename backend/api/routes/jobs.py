@@ -22,6 +22,7 @@ from backend.api.deps import (
     SessionDep,
     SettingsDep,
     StreamUser,
+    errors,
     owned_artifact,
     owned_job,
     owned_project,
@@ -62,7 +63,11 @@ def list_job_kinds(_user: CurrentUser) -> list[JobKindOut]:
     operation_id="create_job",
     response_model=JobOut,
     status_code=201,
-    responses={413: {"description": "storage quota full"}, 429: {"description": "too many unfinished jobs"}},
+    responses=errors(
+        (409, "engine_unavailable"),
+        (413, "quota_exceeded: your stored bytes fill your quota"),
+        (429, "too_many_jobs: your unfinished jobs at their quota"),
+    ),
 )
 def create_job(
     project_id: PathId, body: JobCreate, user: CurrentUser, session: SessionDep, settings: SettingsDep
@@ -164,7 +169,13 @@ async def read_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> Jo
     return JobOut.of(owned_job(session, user, job_id))
 
 
-@router.post("/jobs/{job_id}/cancel", operation_id="cancel_job", response_model=JobOut, status_code=202)
+@router.post(
+    "/jobs/{job_id}/cancel",
+    operation_id="cancel_job",
+    response_model=JobOut,
+    status_code=202,
+    responses=errors((409, "conflict: the job already ended")),
+)
 def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut:
     from worker.celery_app import app
     from worker.tasks.jobs import add_event, finish_if_cancelled, lock_job

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Response
 from sqlalchemy import func, select
 
 from backend import crud
-from backend.api.deps import ApiError, CurrentUser, PageDep, PathId, SessionDep, owned_project
+from backend.api.deps import ApiError, CurrentUser, PageDep, PathId, SessionDep, errors, owned_project
 from backend.models import Job, Project
 from backend.schemas import ProjectCreate, ProjectOut, ProjectUpdate
 
@@ -44,7 +44,12 @@ def update_project(
     return project
 
 
-@router.delete("/{project_id}", operation_id="delete_project", status_code=204)
+@router.delete(
+    "/{project_id}",
+    operation_id="delete_project",
+    status_code=204,
+    responses=errors((409, "conflict: a job of the project has not ended")),
+)
 def delete_project(project_id: PathId, user: CurrentUser, session: SessionDep) -> Response:
     project = owned_project(session, user, project_id)
     active = session.scalar(

@@ -7,7 +7,16 @@ from fastapi import APIRouter, Response
 from sqlalchemy import select
 
 from backend import crud
-from backend.api.deps import AdminUser, ApiError, CurrentUser, PathId, SessionDep, SettingsDep, token_expiry
+from backend.api.deps import (
+    AdminUser,
+    ApiError,
+    CurrentUser,
+    PathId,
+    SessionDep,
+    SettingsDep,
+    errors,
+    token_expiry,
+)
 from backend.models import ApiToken, User
 from backend.schemas import RevokedCount, TokenInfo, TokenOut, UserCreate, UserOut, UserWithToken
 
@@ -19,7 +28,13 @@ async def read_current_user(user: CurrentUser) -> UserOut:
     return UserOut.model_validate(user)
 
 
-@router.post("", operation_id="create_user", response_model=UserWithToken, status_code=201)
+@router.post(
+    "",
+    operation_id="create_user",
+    response_model=UserWithToken,
+    status_code=201,
+    responses=errors((403, "forbidden: not an admin"), (409, "conflict: the name is taken")),
+)
 def create_user(
     body: UserCreate, _admin: AdminUser, session: SessionDep, settings: SettingsDep
 ) -> UserWithToken:
@@ -53,7 +68,12 @@ def revoke_token(token_id: PathId, user: CurrentUser, session: SessionDep) -> Re
     return Response(status_code=204)
 
 
-@router.post("/{user_id}/revoke-tokens", operation_id="revoke_user_tokens", response_model=RevokedCount)
+@router.post(
+    "/{user_id}/revoke-tokens",
+    operation_id="revoke_user_tokens",
+    response_model=RevokedCount,
+    responses=errors((403, "forbidden: not an admin")),
+)
 def revoke_user_tokens(user_id: PathId, _admin: AdminUser, session: SessionDep) -> RevokedCount:
     if session.get(User, user_id) is None:
         raise ApiError(404, "not_found", f"user {user_id} not found")
