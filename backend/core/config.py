@@ -45,16 +45,35 @@ class Settings(BaseSettings):
     max_unzipped_mb: float = 512.0
     max_zip_ratio: float = 100.0
     max_json_mb: float = 16.0
+    # A bundle's geometry check (the engine's check_bundle: surfaces, links, the actuator fit) runs in
+    # a process of its own with these limits, so no upload can take the API's memory or time. The
+    # small test bundle needs ~100 MB and 3 s (most of it imports); past a limit the upload is a 422.
+    bundle_check_memory_mb: float = Field(default=2048.0, gt=0)
+    bundle_check_time_limit_s: float = Field(default=120.0, gt=0)
     # CSVs are read row by row: at most this many rows, each cell at most this many characters.
     max_csv_rows: int = 200_000
     max_csv_cell_chars: int = 1000
     # Work one job may ask for: steps (poses) per job, and load steps per simulation problem.
     max_job_steps: int = 256
     max_load_steps: int = 10_000
+    # Tetrahedra of one mesh a job may compute on (an uploaded problem's or bundle's VTU, counted from
+    # its header at upload; any mesh again on the worker before it is solved). The 9 mm demo skin has
+    # ~7.7k tets, so a 3 mm one about 27 times that (~210k): twice that room.
+    max_tets: int = Field(default=500_000, ge=1)
+    # Per-user quotas: the bytes a user's projects hold (uploads and job artifacts; an upload past it
+    # is a 413, and so is a new job once results fill it) and their queued or running jobs (a 429
+    # until one ends). The defaults leave room for one person's projects and a few jobs waiting behind
+    # each other; a deployment sets them to its disk and its number of workers.
+    max_user_stored_mb: float = Field(default=10240.0, gt=0)
+    max_user_unfinished_jobs: int = Field(default=8, ge=1)
     # A step is tried at most this many times: one whose worker died (killed, out of memory, past its
     # hard time limit) is requeued until then, and then fails its job with that reason, so one poison
     # step cannot take out every worker in turn.
     max_step_attempts: int = 3
+    # A step that finds the disk full (ENOSPC, EDQUOT) is a fault of the service, not of its input:
+    # it is requeued (1, 2, 4, ... s later, at most 60 s) this many times, not counted as an attempt,
+    # and then fails its job saying so.
+    disk_full_retries: int = Field(default=5, ge=0)
     # Celery's time limits per job kind, in seconds (the soft limit fails the step with a clear
     # reason; the hard one, `time_limit_grace_s` later, kills a step stuck in native code).
     # Kinds not named get `default_time_limit_s`.
@@ -62,6 +81,9 @@ class Settings(BaseSettings):
         default_factory=lambda: {"simulate": 3600.0, "simulate-pose": 3600.0, "errors": 600.0}
     )
     default_time_limit_s: float = 6 * 3600.0
+    # One item of a step's batch that a helping worker computes (worker/tasks/spread.py): past it the
+    # helper gives the item back and is free again; the step computes the item under its own limit.
+    spread_item_time_limit_s: float = Field(default=1800.0, gt=0)
     time_limit_grace_s: float = 60.0
     cors_origins: str = "http://localhost:5173,http://127.0.0.1:5173"
     auto_migrate: bool = True
@@ -79,6 +101,9 @@ class Settings(BaseSettings):
     # lost work is recovered earlier, from the database heartbeats, by the recovery loop.
     visibility_timeout_s: int = 12 * 3600
     progress_min_interval_s: float = 0.2
+    # Progress events kept per job (the newest; state and log events are all kept): at one every
+    # 0.2 s per step, 10,000 are the last ~30 minutes of a one-step job.
+    max_job_progress_events: int = Field(default=10_000, ge=10)
     frontend_dist: Path = REPO_ROOT / "frontend" / "dist"
 
     @model_validator(mode="after")
@@ -118,6 +143,10 @@ class Settings(BaseSettings):
     @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def max_user_stored_bytes(self) -> int:
+        return int(self.max_user_stored_mb * 1024 * 1024)
 
     @property
     def max_unzipped_bytes(self) -> int:

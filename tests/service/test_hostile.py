@@ -291,3 +291,66 @@ def test_responses_carry_security_headers(stack: Stack, user: httpx.Client) -> N
     docs = user.get("/api/docs")
     assert docs.status_code == 200 and "content-security-policy" not in docs.headers
     assert docs.headers["x-frame-options"] == "DENY"
+
+
+def test_meshes_over_the_tet_bound_are_refused_at_upload(stack: Stack, user: httpx.Client) -> None:
+    # A VTU declaring 10^9 cells: refused from its header, before anything parses the mesh (a problem's
+    # mesh, and a bundle's skin before the bundle check reads it).
+    members = bar_members()
+    huge = members["bar.vtu"].replace(b'NumberOfCells="192"', b'NumberOfCells="1000000000"')
+    project = new_project(user)
+    detail = refused(
+        upload(user, project, "problem", "p.zip", zip_of({**members, "bar.vtu": huge}), "application/zip")
+    )
+    assert "'bar.vtu' has 1000000000 cells; at most 500000 tetrahedra allowed" in detail
+    bundle = zip_of({"project.json": b'{"format": "facecloning-bundle/1"}', "skin/skin.vtu": huge})
+    detail = refused(upload(user, project, "bundle", "b.zip", bundle, "application/zip"))
+    assert "'skin/skin.vtu' has 1000000000 cells" in detail
+    assert user.get(f"/api/projects/{project}/files").json() == []
+
+
+def test_engine_refuses_a_mesh_over_its_tet_bound(tmp_path: Path) -> None:
+    from worker.engine.errors import InputError
+    from worker.engine.simulate import simulate_problem
+
+    for name, data in bar_members().items():
+        (tmp_path / name).write_bytes(data)
+    with pytest.raises(InputError, match=r"^mesh bar.vtu has 192 tetrahedra; at most 191 allowed$"):
+        simulate_problem(tmp_path / "pose_0.json", tmp_path / "out", max_tets=191)
+    assert not (tmp_path / "out").exists()
+
+
+def test_mesh_bundle_refuses_a_mesh_past_the_tet_bound(tmp_path: Path) -> None:
+    # A mesh the lower bound let through is counted too (here the bundle's ready one).
+    from tests.service.small_bundle import build_small_bundle
+    from worker.engine.bundle import mesh_bundle
+    from worker.engine.errors import InputError
+
+    bundle = build_small_bundle(tmp_path / "bundle")
+    with pytest.raises(InputError, match=r"^the skin mesh has \d+ tetrahedra; at most 10 allowed"):
+        mesh_bundle(bundle, tmp_path / "out", max_tets=10)
+    assert not (tmp_path / "out" / "skin.vtu").exists()
+
+
+@pytest.mark.parametrize(
+    ("limit", "refusal"),
+    [
+        ({"FACECLONING_BUNDLE_CHECK_TIME_LIMIT_S": "0.3"}, "the bundle check ran past its 0.3 s"),
+        ({"FACECLONING_BUNDLE_CHECK_MEMORY_MB": "200"}, "the bundle check needed more than its 200 MB"),
+    ],
+)
+def test_the_bundle_check_runs_apart_within_limits(tmp_path: Path, limit: dict, refusal: str) -> None:
+    # The engine's geometry check ran in the API's process, unbounded in memory and time; now in a
+    # child under limits (tiny here, so the small test bundle is over them), and the API answers on.
+    from tests.service.small_bundle import build_small_bundle
+    from tests.service.stack import zipped
+    from tests.service.test_faults import started_stack
+
+    bundle = zipped(build_small_bundle(tmp_path / "bundle"))
+    with started_stack("sqlite", tmp_path / "stack", limit) as stack:
+        with stack.client(stack.new_user()) as user:
+            project = new_project(user)
+            detail = refused(upload(user, project, "bundle", "b.zip", bundle, "application/zip"))
+            assert detail == f"'b.zip': {refusal}"
+            assert user.get(f"/api/projects/{project}/files").json() == []
+            assert user.get("/api/health").status_code == 200

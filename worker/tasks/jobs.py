@@ -14,20 +14,24 @@ restart.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+import re
 import shutil
 import socket
 import threading
 import time
 import traceback
 import uuid
+from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
+import redis
 from celery import group
 from celery.exceptions import SoftTimeLimitExceeded
-from sqlalchemy import func, or_, select, update
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
@@ -36,15 +40,35 @@ from backend.core.config import Settings, get_settings
 from backend.crud import ensure_blob
 from backend.db import session_scope
 from backend.models import Artifact, File, Job, JobEvent, JobStep
-from backend.storage import BlobStore
+from backend.storage import BlobStore, disk_full
 from worker.celery_app import app
 from worker.engine.errors import Cancelled, InputError, NotConverged
 from worker.engine.progress import Progress
 from worker.tasks.kinds import KINDS, EngineUnavailable, StepContext, scrub_json_files, summary_json
 
+logger = logging.getLogger(__name__)
+
 FINAL_STATES = ("succeeded", "failed", "cancelled")
 TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
 RUN_STEP = "facecloning.run_step"
+
+
+class DiskFull(Exception):
+    """The step's disk (scratch, checkpoints, blobs) is full: a fault, retried, never bad input."""
+
+
+@contextlib.contextmanager
+def disk_full_as_fault() -> Iterator[None]:
+    """Re-raise a full disk, however the engine wrapped it (an InputError "cannot write ..."), as
+    `DiskFull`."""
+    try:
+        yield
+    except DiskFull:
+        raise
+    except Exception as error:
+        if disk_full(error):
+            raise DiskFull("no space left on device") from error
+        raise
 
 
 def now() -> datetime:
@@ -135,6 +159,7 @@ class StepRun:
         self.last_stage = ""
         self.kind = ""
         self.work_dir: Path | None = None  # this attempt's own scratch folder, once known
+        self.progress_written = 0
 
     def end(self) -> None:
         """The engine call is over: stop the heartbeat and remove this attempt's scratch folder (and
@@ -218,6 +243,28 @@ def write_progress(run: StepRun, progress: Progress) -> None:
             {**fields, "steps_done": job.steps_done, "steps_total": job.steps_total},
             step=run.key,
         )
+        run.progress_written += 1
+        cap = run.settings.max_job_progress_events
+        if run.progress_written % max(1, cap // 10) == 0:  # at most a tenth over the cap, in between
+            prune_progress(session, run.job_id, cap)
+
+
+def prune_progress(session: Session, job_id: int, keep: int) -> None:
+    """Delete all but the newest `keep` progress events of a job (a long job writes ~5 a second per
+    step); its state and log events stay. Readers resume by event id, so a gap is harmless."""
+    newest_dropped = session.scalar(
+        select(JobEvent.id)
+        .where(JobEvent.job_id == job_id, JobEvent.kind == "progress")
+        .order_by(JobEvent.id.desc())
+        .offset(keep)
+        .limit(1)
+    )
+    if newest_dropped is not None:
+        session.execute(
+            delete(JobEvent).where(
+                JobEvent.job_id == job_id, JobEvent.kind == "progress", JobEvent.id <= newest_dropped
+            )
+        )
 
 
 def _float(value: Any) -> float | None:
@@ -293,11 +340,24 @@ def _aware(moment: datetime | None) -> datetime:
     return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
 
 
+# An absolute path (two or more parts, not inside a word or a number like 10/20): users see its name.
+ABSOLUTE_PATH = re.compile(r"(?<![\w.:/])/(?:[\w.+@-]+/)+([\w.+@-]+)")
+
+
+def public_text(text: str) -> str:
+    """`text` with every absolute path cut to its last part: a job's error is shown to its user, who
+    need not learn the worker's folders (or that a path exists on the server)."""
+    return ABSOLUTE_PATH.sub(r"\1", text)
+
+
 def fail_job(
     job_id: int, step_key: str, attempt: int, message: str, log: str | None = None, worker: str | None = None
 ) -> bool:
     """Fail the step (and with it the job) if this attempt, on `worker`, still owns it; False when
-    another worker took the step over meanwhile, whose result then decides."""
+    another worker took the step over meanwhile, whose result then decides. `message` is shown to the
+    job's user (absolute paths cut to names); `log` (a traceback) goes to this worker's own log only,
+    and the job's log says where it is."""
+    message = public_text(message)
     with session_scope() as session:
         lock_job(session, job_id)
         owned = session.execute(
@@ -314,7 +374,10 @@ def fail_job(
         if not owned:
             return False
         if log:
-            add_event(session, job_id, "log", {"level": "error", "message": log[-4000:]}, step=step_key)
+            reference = f"job {job_id} step {step_key} attempt {attempt}"
+            logger.error("%s failed: %s\n%s", reference, message, log)
+            where = f"details in the log of worker {worker or worker_name()} ({reference})"
+            add_event(session, job_id, "log", {"level": "error", "message": where}, step=step_key)
         _fail(session, session.get(Job, job_id), message)
     return True
 
@@ -441,39 +504,43 @@ def run_step(self: Any, step_id: int) -> None:
     beat = threading.Thread(target=run.heartbeat, name=f"heartbeat-{step_id}", daemon=True)
     beat.start()
     try:
-        # Each attempt has its own scratch folder, so that one which lost its step to another
-        # cannot remove or mix into the new owner's; the checkpoints are the step's, shared.
-        step_scratch = step_dir(settings.scratch_dir, job_id, key)
-        checkpoint_dir = step_dir(settings.checkpoint_dir, job_id, key)
-        for earlier in step_scratch.glob("attempt-*"):  # what killed attempts left
-            shutil.rmtree(earlier, ignore_errors=True)
-        work_dir = run.work_dir = step_scratch / f"attempt-{attempt}"
-        with session_scope() as session:
-            job = session.get(Job, job_id)
-            step = session.get(JobStep, step_id)
-            kind, run.kind = KINDS[job.kind], job.kind
-            params, args = dict(job.params), dict(step.args)
-            store = BlobStore(settings.blob_dir)
-            inputs, source_dir = materialize(session, store, job, job.kind, work_dir)
-        out_dir = work_dir / "out"
-        out_dir.mkdir(parents=True)
-        function = kind.load()
-        context = StepContext(
-            params=params,
-            args=args,
-            inputs=inputs,
-            source_dir=source_dir,
-            work_dir=work_dir,
-            out_dir=out_dir,
-            checkpoint_dir=checkpoint_dir,
-            callback=run.callback,
-            name=f"{job_id}-{key}",
-        )
-        summary = summary_json(kind.run(function, context), work_dir)
-        scrub_json_files(out_dir, work_dir)
-        run.done.set()
-        store_outputs(run, store, out_dir, kind.fan_out, summary)  # False: no longer ours, nothing kept
-        run.end()
+        with disk_full_as_fault():
+            # Each attempt has its own scratch folder, so that one which lost its step to another
+            # cannot remove or mix into the new owner's; the checkpoints are the step's, shared.
+            step_scratch = step_dir(settings.scratch_dir, job_id, key)
+            checkpoint_dir = step_dir(settings.checkpoint_dir, job_id, key)
+            for earlier in step_scratch.glob("attempt-*"):  # what killed attempts left
+                shutil.rmtree(earlier, ignore_errors=True)
+            work_dir = run.work_dir = step_scratch / f"attempt-{attempt}"
+            with session_scope() as session:
+                job = session.get(Job, job_id)
+                step = session.get(JobStep, step_id)
+                kind, run.kind = KINDS[job.kind], job.kind
+                params, args = dict(job.params), dict(step.args)
+                store = BlobStore(settings.blob_dir)
+                inputs, source_dir = materialize(session, store, job, job.kind, work_dir)
+            out_dir = work_dir / "out"
+            out_dir.mkdir(parents=True)
+            function = kind.load()
+            context = StepContext(
+                params=params,
+                args=args,
+                inputs=inputs,
+                source_dir=source_dir,
+                work_dir=work_dir,
+                out_dir=out_dir,
+                checkpoint_dir=checkpoint_dir,
+                callback=run.callback,
+                name=f"{job_id}-{key}",
+                max_tets=settings.max_tets,
+            )
+            summary = summary_json(kind.run(function, context), work_dir)
+            scrub_json_files(out_dir, work_dir)
+            run.done.set()
+            if store_outputs(run, store, out_dir, kind.fan_out, summary):  # False: no longer ours
+                # A finished step is never rerun: its checkpoints are of no more use.
+                shutil.rmtree(checkpoint_dir, ignore_errors=True)
+            run.end()
     except Cancelled:
         run.end()
         if not run.lost.is_set():
@@ -485,6 +552,20 @@ def run_step(self: Any, step_id: int) -> None:
                     .values(state="cancelled", finished_at=now())
                 )
                 finish_if_cancelled(session, session.get(Job, job_id))
+    except DiskFull as error:
+        run.end()
+        retries = self.request.retries
+        if retries < settings.disk_full_retries and requeue_disk_full(run):
+            retry = {"countdown": min(60, 2**retries), "max_retries": settings.disk_full_retries}
+            raise self.retry(exc=error, **retry) from error
+        fail_job(
+            job_id,
+            key,
+            attempt,
+            f"{key}: no space left on the worker's disk ({retries + 1} tries): a fault of the service, "
+            "not of this job's input; run the job again once space is freed",
+            worker=run.worker,
+        )
     except SoftTimeLimitExceeded:
         run.end()
         limit = time_limits(settings, run.kind)["soft_time_limit"]
@@ -515,6 +596,32 @@ def run_step(self: Any, step_id: int) -> None:
         run.end()
 
 
+def requeue_disk_full(run: StepRun) -> bool:
+    """Put a step that found the disk full back in the queue, as if this attempt had not been made
+    (it says nothing about the step); False when the step is no longer ours."""
+    with session_scope() as session:
+        lock_job(session, run.job_id)
+        owned = session.execute(
+            update(JobStep)
+            .where(
+                JobStep.id == run.step_id,
+                JobStep.attempts == run.attempt,
+                JobStep.worker == run.worker,
+                JobStep.state == "running",
+            )
+            .values(state="queued", enqueued_at=now(), attempts=JobStep.attempts - 1)
+        ).rowcount
+        if owned:
+            add_event(
+                session,
+                run.job_id,
+                "log",
+                {"level": "warning", "message": f"no space left on {run.worker}'s disk; retrying"},
+                step=run.key,
+            )
+    return bool(owned)
+
+
 def recover() -> list[int]:
     """Requeue steps whose worker went silent, and steps whose message was lost; returns their ids."""
     settings = get_settings()
@@ -537,6 +644,11 @@ def recover() -> list[int]:
                 ),
             )
         ).all()
+        long_queued = [
+            step_id
+            for step_id in orphans
+            if (step := session.get(JobStep, step_id)).state == "queued" and step.enqueued_at is not None
+        ]
         for step_id in orphans:
             step = session.get(JobStep, step_id)
             if step.state == "running" and step.attempts >= settings.max_step_attempts:
@@ -560,9 +672,61 @@ def recover() -> list[int]:
             if step.state == "running" and _aware(step.heartbeat_at) < stale:
                 give_up(session, step, settings.max_step_attempts)
     requeued = [step_id for step_id in orphans if step_id not in {step for step, _job in spent}]
+    requeued = [step_id for step_id in requeued if step_id not in waiting_in_queue(long_queued)]
     enqueue_steps(requeued)
     settle_jobs()
+    sweep_job_folders(settings)
     return requeued
+
+
+def waiting_in_queue(step_ids: list[int]) -> set[int]:
+    """Of steps sent long ago and still queued, those whose messages are presumably still in the
+    queue: all of them while it holds at least as many messages (a backlog behind busy workers,
+    which re-sending would only grow, from every worker, every `lost_message_after_s`), none when
+    it holds fewer (a Redis that restarted without its data lost them) or cannot be asked."""
+    if not step_ids:
+        return set()
+    try:
+        client = redis.Redis.from_url(get_settings().redis_url, socket_timeout=5, socket_connect_timeout=5)
+        try:
+            waiting = int(client.llen(app.conf.task_default_queue))
+        finally:
+            client.close()
+    except redis.RedisError:
+        return set()
+    return set(step_ids) if waiting >= len(step_ids) else set()
+
+
+def sweep_job_folders(settings: Settings) -> list[Path]:
+    """Remove the scratch and checkpoint folders of jobs that ended (succeeded, failed, cancelled:
+    by a worker, by the API's cancel, or given up after their workers died) once none of their steps
+    runs any more, and of jobs deleted with their project; returns what was removed. A step removes
+    its own scratch as it ends; this catches what no step was left to remove, and the checkpoints of
+    steps that will never run again."""
+    roots = [settings.scratch_dir, settings.checkpoint_dir]
+    found: dict[int, list[Path]] = {}
+    for root in roots:
+        with contextlib.suppress(FileNotFoundError):
+            for folder in root.iterdir():
+                if folder.is_dir() and folder.name.isdigit() and int(folder.name) < 2**31:
+                    found.setdefault(int(folder.name), []).append(folder)
+    if not found:
+        return []
+    with session_scope() as session:
+        states = dict(session.execute(select(Job.id, Job.state).where(Job.id.in_(found))).all())
+        # ended, or gone (its project deleted, which waits for its jobs to end)
+        ended = {job_id for job_id in found if states.get(job_id, "succeeded") in FINAL_STATES}
+        busy = set(
+            session.scalars(
+                select(JobStep.job_id).where(JobStep.job_id.in_(ended), JobStep.state == "running")
+            ).all()
+        )
+    removed = []
+    for job_id in sorted(ended - busy):
+        for folder in found[job_id]:
+            shutil.rmtree(names.inside(folder.parent, folder.name), ignore_errors=True)
+            removed.append(folder)
+    return removed
 
 
 def settle_jobs() -> None:

@@ -13,7 +13,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import select, update
 
-from backend import crud, names
+from backend import crud, names, quotas
 from backend.api.deps import (
     ApiError,
     CurrentUser,
@@ -22,6 +22,7 @@ from backend.api.deps import (
     SessionDep,
     SettingsDep,
     StreamUser,
+    errors,
     owned_artifact,
     owned_job,
     owned_project,
@@ -57,7 +58,17 @@ def list_job_kinds(_user: CurrentUser) -> list[JobKindOut]:
     return out
 
 
-@router.post("/projects/{project_id}/jobs", operation_id="create_job", response_model=JobOut, status_code=201)
+@router.post(
+    "/projects/{project_id}/jobs",
+    operation_id="create_job",
+    response_model=JobOut,
+    status_code=201,
+    responses=errors(
+        (409, "engine_unavailable"),
+        (413, "quota_exceeded: your stored bytes fill your quota"),
+        (429, "too_many_jobs: your unfinished jobs at their quota"),
+    ),
+)
 def create_job(
     project_id: PathId, body: JobCreate, user: CurrentUser, session: SessionDep, settings: SettingsDep
 ) -> JobOut:
@@ -120,6 +131,12 @@ def create_job(
                 "validation_error",
                 f"{kind.name}: step name {key!r} must be {names.KEY_RULE}",
             )
+    quotas.lock_user(session, user.id)  # held until the job's row is committed
+    try:
+        quotas.check_new_job(session, settings, user.id)
+    except quotas.QuotaExceeded as error:
+        session.rollback()
+        raise ApiError(error.status, error.code, error.detail) from error
     job, step_ids = crud.create_job(session, project_id, kind.name, params.model_dump(mode="json"), steps)
     try:
         enqueue_steps(step_ids)
@@ -152,7 +169,13 @@ async def read_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> Jo
     return JobOut.of(owned_job(session, user, job_id))
 
 
-@router.post("/jobs/{job_id}/cancel", operation_id="cancel_job", response_model=JobOut, status_code=202)
+@router.post(
+    "/jobs/{job_id}/cancel",
+    operation_id="cancel_job",
+    response_model=JobOut,
+    status_code=202,
+    responses=errors((409, "conflict: the job already ended")),
+)
 def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut:
     from worker.celery_app import app
     from worker.tasks.jobs import add_event, finish_if_cancelled, lock_job
