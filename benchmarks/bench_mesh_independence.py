@@ -50,7 +50,8 @@ def _simulate_targets(bundle_dir: Path) -> tuple[dict[str, np.ndarray], np.ndarr
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--edge", type=float, default=7.5)
     parser.add_argument("--epsilon", type=float, default=5e-3)
@@ -71,7 +72,8 @@ def main() -> None:
         if not (mesh_dir / "summary.json").is_file():
             mesh_bundle(bundle, mesh_dir, target_edge_mm=args.edge, epsilon_rel=args.epsilon,
                         num_opt_iter=args.iterations, seed=seed)
-        faces[seed], neutral, tets[seed] = _simulate_targets(_meshed_bundle(bundle, mesh_dir, out / f"b{seed}"))
+        meshed = _meshed_bundle(bundle, mesh_dir, out / f"b{seed}")
+        faces[seed], neutral, tets[seed] = _simulate_targets(meshed)
     print("tets:", tets)
     report = {"settings": vars(args), "n_tets": tets, "expressions": {}}
     for name in faces[seeds[0]]:
@@ -85,7 +87,8 @@ def main() -> None:
                                 "worst_vertex": worst, "worst_at_mm": neutral[worst].round(1).tolist()}
         report["expressions"][name] = {"moving_vertices": int(moving.sum()), "pairs": rows}
         print(f"{name:16s} {int(moving.sum()):5d} moving  " + "  ".join(
-            f"{k}: {v['mean_mm']:.3f}/{v['max_mm']:.2f} (v{v['worst_vertex']})" for k, v in rows.items()), flush=True)
+            f"{k}: {v['mean_mm']:.3f}/{v['max_mm']:.2f} (v{v['worst_vertex']})" for k, v in rows.items()),
+              flush=True)
     (out / "independence.json").write_text(json.dumps(report, indent=1))
 
 

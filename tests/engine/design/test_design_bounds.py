@@ -29,7 +29,8 @@ def _thicker_targets(seed: int):
     rest_true = truth.rest(alpha_true)
     poses = []
     for pose in problem.poses:
-        eq = solve_equilibrium(problem.model, rest_true, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0)))
+        eq = solve_equilibrium(problem.model, rest_true, pose.rig.fixed_nodes,
+                               pose.rig.positions(np.zeros(0)))
         assert eq.converged
         poses.append(Pose(pose.name, pose.rig, pose.actuation, pose.matching,
                           (pose.matching @ eq.x_mm.ravel()).reshape(-1, 3)))
@@ -66,7 +67,8 @@ def _wedge():
 def test_a_minimum_the_head_cannot_give_is_reported_not_penalized():
     body, points = _wedge()
     links = np.r_[body.link_a, body.link_b]
-    field = build_thickness_field(points, body.outer_triangles, links, body.inner_nodes, 6, taper_radius_mm=5.5)
+    field = build_thickness_field(points, body.outer_triangles, links, body.inner_nodes, 6,
+                                  taper_radius_mm=5.5)
     model = ElasticModel(body.tets, len(points), 0.03, 0.4)
     pose = Pose("rest", FixedRig(links, points[links]), np.zeros(0),
                 np.zeros((0, 3 * len(points))), np.zeros((0, 3)))

@@ -144,7 +144,8 @@ def _unreachable_shell_problem(seed=2, noise_mm=4.0):
     rest_true = truth.rest(rng.uniform(0.3, 1.0, 20))
     poses = []
     for pose in problem.poses:
-        eq = solve_equilibrium(problem.model, rest_true, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0)))
+        eq = solve_equilibrium(problem.model, rest_true, pose.rig.fixed_nodes,
+                               pose.rig.positions(np.zeros(0)))
         targets = (pose.matching @ eq.x_mm.ravel()).reshape(-1, 3)
         targets = targets + noise_mm * np.sin(targets / 7.0 + rng.uniform(0, 6, 3))
         poses.append(Pose(pose.name, pose.rig, pose.actuation, pose.matching, targets))

@@ -47,11 +47,12 @@ def test_warp_tapers_smoothly_into_a_link():
     assert np.allclose(w[links], 1.0) and np.allclose(w[body.outer_nodes], 1.0)
     x = body.points_mm[:, 0]
     assert np.allclose(w[(x > radius_mm + 1e-9) & (x < 60 - radius_mm - 1e-9) & ~field.frozen], 0.2)
-    edges = np.unique(np.sort(body.tets[:, [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]].reshape(-1, 2), 1),
-                      axis=0)
+    pairs = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+    edges = np.unique(np.sort(body.tets[:, pairs].reshape(-1, 2), 1), axis=0)
     inner = ~np.isin(edges, body.outer_nodes).any(1)  # the outer surface itself is held at w = 1
     e = edges[inner]
-    slope = np.abs(w[e[:, 0]] - w[e[:, 1]]) / np.linalg.norm(body.points_mm[e[:, 0]] - body.points_mm[e[:, 1]], axis=1)
+    lengths = np.linalg.norm(body.points_mm[e[:, 0]] - body.points_mm[e[:, 1]], axis=1)
+    slope = np.abs(w[e[:, 0]] - w[e[:, 1]]) / lengths
     assert slope.max() <= 1.5 * 0.8 / radius_mm + 1e-9
     # Around a link that is not held (design.frozen_regions leaves it out) the warp still reaches 1 on
     # it, but over one node spacing (1.25 mm) instead of the taper radius.

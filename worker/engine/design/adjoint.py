@@ -314,8 +314,8 @@ class LocalModel:
         return best
 
 
-def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start, stage,
-                  iteration, state=None):
+def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start,
+                  stage, iteration, state=None):
     """Projected Levenberg-Marquardt on the Gauss-Newton model: each trial minimizes the damped model
     within the bounds (box_qp_step); the damping follows the ratio of actual to predicted decrease
     (Nielsen's rule), so a step the model overrates is retried shorter and turned toward the gradient
@@ -329,7 +329,8 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
     opt = optimality(z, g, lo, hi)
     opt0 = float(record.rows[0].get("optimality", opt)) if record.rows else opt
     if not record.rows:
-        record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0, optimality=opt)
+        record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0,
+                   optimality=opt)
     # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates (kept in the checkpoint, so a
     # resumed run goes on as the interrupted one would have)
     secant = np.zeros_like(h)
@@ -343,7 +344,8 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
             message, success = "matching energy at floor", True
             break
         if opt <= max(tol.OPTIMALITY_REL * opt0, tol.OPTIMIZER_GRADIENT_TOL):
-            message, success = f"first-order optimal (optimality {opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)", True
+            message = f"first-order optimal (optimality {opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)"
+            success = True
             break
         if damping > tol.LM_DAMPING_MAX or trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations:
             # Even a tiny step along the scaled gradient did not decrease the objective: the
@@ -396,7 +398,8 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
                         time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
 
 
-def _jacobian_times_residual(problem: DesignProblem, jacobians: list[dict], residuals: list[dict]) -> np.ndarray:
+def _jacobian_times_residual(problem: DesignProblem, jacobians: list[dict],
+                             residuals: list[dict]) -> np.ndarray:
     """sum_i J_i^T r_i with each pose's Jacobian from one evaluation and its residual from another."""
     out = np.zeros(problem.n_params)
     for i, (ej, er) in enumerate(zip(jacobians, residuals, strict=True)):

@@ -289,7 +289,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
                                     "min_thickness_mm_unoptimized": float(unoptimized.min()),
                                     "max_change_mm": float(change.max()),
                                     # w <= 1 at every node: never thicker than the gap to the head
-                                    "warp_max": float(warp[inner].max()), "warp_min": float(warp[inner].min()),
+                                    "warp_max": float(warp[inner].max()),
+                                    "warp_min": float(warp[inner].min()),
                                     "below_minimum": _below_minimum(field, alpha, min_thickness),
                                     "head_thinner_than_minimum": thin_spots(field, min_thickness),
                                     "held_links": held_link_names(pm, design),
@@ -334,7 +335,8 @@ def _below_minimum(field, alpha: np.ndarray, min_thickness_mm: float) -> dict:
     gap, thickness = field.gap_mm, field.thickness_mm(alpha)
     free = ~field.frozen[field.inner_nodes] & (gap >= min_thickness_mm)
     miss = np.maximum(min_thickness_mm - thickness, 0.0)[free]
-    return {"inner_nodes": int((miss > 1e-6).sum()), "max_shortfall_mm": float(miss.max()) if len(miss) else 0.0}
+    return {"inner_nodes": int((miss > 1e-6).sum()),
+            "max_shortfall_mm": float(miss.max()) if len(miss) else 0.0}
 
 
 def _start_actuation(given: dict[str, Any], bundle, wanted: set[str]) -> dict[str, np.ndarray]:

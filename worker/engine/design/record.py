@@ -66,8 +66,9 @@ class ConvergenceRecord:
         axes[2].set_title("residual force norm (N)")
         if with_optimality:
             rows = [r for r in self.rows if "optimality" in r]
-            axes[3].semilogy([r["iteration"] for r in rows], [max(r["optimality"], 1e-30) for r in rows], "o-")
-            axes[3].set_title("optimality |P(z - g) - z|")
+            axes[3].semilogy([r["iteration"] for r in rows], [max(r["optimality"], 1e-30) for r in rows],
+                             "o-")
+            axes[3].set_title("optimality (projected gradient)")
         for ax in axes:
             ax.set_xlabel("iteration")
         fig.tight_layout()
