@@ -1,9 +1,10 @@
 """`facecloning mold RESULT_DIR|BUNDLE|MESH --parts 6 --out DIR`: printable injection mold for the skin.
 
-Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ...), DIR/mold.png and
-DIR/mold.json with volumes, the silicone volume to mix (ml), each part's demoldability and print
-bounding box, the pour (port, vents), the core's peel table and the cavity check; prints the parts,
-the vents and the peel table. Exit 1 when a part is not watertight or the volume or cavity checks fail.
+Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ..., core_piece_1 ... where
+the core is split), DIR/mold.png and DIR/mold.json with volumes, the silicone volume to mix (ml), each
+part's demoldability and print bounding box, the pour (port, vents), the core's peel table and the
+cavity check; prints the parts, the vents, the peel table and where the core was split. Exit 1 when a
+part is not watertight or the volume or cavity checks fail.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
     for part in summary["parts"]:
         check = part["demolding"]
-        print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, "
+        print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, {part['pieces']} piece(s), "
               f"pull {_fmt(part['pull_direction'])}, "
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
@@ -99,8 +100,16 @@ def _print_peel(peel: dict) -> None:
               f"{_fmt(region['centroid_mm'])}")
     if len(peel["regions"]) > _PEEL_ROWS:
         print(f"  ({len(peel['regions']) - _PEEL_ROWS} more, of lower strain, in mold.json)")
-    print("  the skin peels off" if peel["skin_peels_off"]
-          else "  NOT every region peels; the core is not split")
+    for split in peel["splits"]:
+        where = _fmt(split["region"]["centroid_mm"])
+        strain = f"strain {split['strain']:.2f} > {split['allowed_strain']:.2f}"
+        if split["split"]:
+            print(f"  core split at {where} mm ({strain}): {', '.join(split['pieces'])} pulled "
+                  f"{_fmt(split['pull_direction'])}, removed last")
+        else:
+            print(f"  NOT split at {where} mm ({strain}): {split['reason']}")
+    print("  the skin peels off the core" + (" and its pieces" if peel["core_split"] else "")
+          if peel["skin_peels_off"] else "  NOT every region of the core peels (see above)")
 
 
 def _fmt(vector: list[float]) -> str:

@@ -27,6 +27,7 @@ from worker.engine.evaluate.render import Marker, Panel, render_panels
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
+from .core_split import split_core
 from .demolding import check_parts
 from .mold import MoldParameters, build_mold
 from .peel import core_skin_faces, peel_table
@@ -127,12 +128,18 @@ def mold_from_skin(
     out.mkdir(parents=True, exist_ok=True)
     write_stl(out / "skin.stl", skin.vertices_mm, skin.faces)
     mold = build_mold(skin, params, callback=callback)
+    report(callback, "mold", message="splitting the core where the skin does not peel off")
+    splits = split_core(mold, skin, params)
     report(callback, "mold", message="checking demolding")
     check_parts(mold.parts, mold.cavity, mold.cavity_tags, params.draft_tolerance_deg)
     core = mold.parts[0]
+    # The table of the core as it is cast: a region cut off with a piece is no longer on it.
     peel = peel_table(skin.vertices_mm, skin.faces,
-                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces)),
+                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces),
+                                      skin.face_normals()[1]),
                       core.pull_direction, params.elongation_at_break, params.draft_tolerance_deg)
+    peel["core_split"] = any(split["split"] for split in splits)
+    peel["splits"] = splits
     part_rows = []
     for part in mold.parts:
         vertices, faces = to_arrays(part.solid)
@@ -163,6 +170,7 @@ def mold_from_skin(
     silicone_error = abs(silicone_mm3 - reference) / reference
     cavity = cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity, reference)
     outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
+    pieces_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "core_piece")
     summary = {
         "source": source,
         # "scan": the mesher's shell (the scan on the face side, at its resolution); "skin surface":
@@ -184,8 +192,10 @@ def mold_from_skin(
         "cavity_check": cavity,
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
+        "core_pieces_demoldable": pieces_ok,
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
-                     "it stretches (see `peel`)",
+                     "it stretches (see `peel`); where it would stretch past the silicone's limit the core "
+                     "is split (`peel.splits`) and the pieces (role core_piece) come out last, rigidly",
         "peel": peel,
         "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],

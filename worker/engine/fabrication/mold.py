@@ -314,15 +314,17 @@ def pinched_edges(solid: m3d.Manifold) -> np.ndarray:
     return positions[unique[counts != 2]].astype(np.float64)
 
 
-def _relieve_pinches(solids: list[m3d.Manifold], repairs: dict[str, int]
+def _relieve_pinches(solids: list[m3d.Manifold], repairs: dict[str, int], only: list[int] | None = None
                      ) -> tuple[list[m3d.Manifold], m3d.Manifold]:
-    """Open every pinched edge of every part by a thin relief (a void of PINCH_RELIEF_MM radius around
-    it, taken from all parts), so each part reads back as a closed 2-manifold. Returns the parts and
-    the reliefs (voids: the reassembly check counts them; a few hundredths of a mm³ each)."""
+    """Open every pinched edge of every part (or of the parts `only` names) by a thin relief (a void of
+    PINCH_RELIEF_MM radius around it, taken from all parts), so each part reads back as a closed
+    2-manifold. Returns the parts and the reliefs (voids: the reassembly check counts them; a few
+    hundredths of a mm³ each)."""
     radius = tolerances.PINCH_RELIEF_MM
     reliefs = m3d.Manifold()
+    judged = range(len(solids)) if only is None else only
     for _ in range(3):  # a relief's own walls could in principle pinch again; measured: one pass
-        edges = [edge for solid in solids for edge in pinched_edges(solid)]
+        edges = [edge for k in judged for edge in pinched_edges(solids[k])]
         if not edges:
             break
         for a, b in edges:

@@ -20,7 +20,7 @@ aside in. With A the projected region's area and P the length of all its outline
 
 A region peels when its strain is at most the silicone's elongation at break divided by
 `PEEL_SAFETY_FACTOR`. These are estimates from the geometry (no FEM): they rank the regions and flag the
-ones to look at; where one does not peel the core is not split (yet), and `mold.json` says so.
+ones to look at; where one does not peel the core is split there (core_split.py) and `mold.json` says so.
 """
 
 from __future__ import annotations
@@ -36,16 +36,24 @@ from . import tolerances
 from .visibility import frame_along
 
 
-def core_skin_faces(core: m3d.Manifold, cavity_run_id: int, n_skin_faces: int) -> np.ndarray:
-    """(m,) bool over the skin's faces: those (or pieces of them) that lie on the core, by provenance."""
+def core_skin_faces(core: m3d.Manifold, cavity_run_id: int, n_skin_faces: int,
+                    skin_areas_mm2: np.ndarray | None = None) -> np.ndarray:
+    """(m,) bool over the skin's faces: those that lie on the core, by provenance; with the skin's face
+    areas, only those of which more than half lies on it (a cut across a face leaves a strip of it on
+    the other side, which holds nothing)."""
     mesh = core.to_mesh64()
     run_index = np.asarray(mesh.run_index).astype(np.int64) // 3
     face_id = np.asarray(mesh.face_id).astype(np.int64)
-    result = np.zeros(n_skin_faces, dtype=bool)
+    on_core = np.zeros(n_skin_faces)
+    tri = np.asarray(mesh.vert_properties)[:, :3][np.asarray(mesh.tri_verts).astype(np.int64)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     for run, original in enumerate(np.asarray(mesh.run_original_id)):
         if original == cavity_run_id:
-            result[face_id[run_index[run]:run_index[run + 1]]] = True
-    return result
+            rows = slice(run_index[run], run_index[run + 1])
+            np.add.at(on_core, face_id[rows], area[rows] if skin_areas_mm2 is not None else 1.0)
+    if skin_areas_mm2 is None:
+        return on_core > 0
+    return on_core > 0.5 * np.asarray(skin_areas_mm2)
 
 
 def peel_table(vertices_mm: np.ndarray, faces: np.ndarray, on_core: np.ndarray, pull: np.ndarray,
@@ -56,6 +64,34 @@ def peel_table(vertices_mm: np.ndarray, faces: np.ndarray, on_core: np.ndarray, 
     vertices_mm: (n, 3) mm; faces: (m, 3) outward skin triangles; on_core: (m,) bool; pull: (3,) the
     core's pull direction. Returns the table (`regions`, largest strain first) and its summary.
     """
+    pull = np.asarray(pull, dtype=float) / np.linalg.norm(pull)
+    judged, small, undercut_area = judged_regions(vertices_mm, faces, on_core, pull, elongation_at_break,
+                                                  draft_tolerance_deg)
+    regions = [region for region, _ in judged]
+    allowed = elongation_at_break / tolerances.PEEL_SAFETY_FACTOR
+    return {
+        "pull_direction": pull.tolist(),
+        "elongation_at_break": float(elongation_at_break),
+        "safety_factor": tolerances.PEEL_SAFETY_FACTOR,
+        "allowed_strain": float(allowed),
+        "regions": regions,
+        "small_regions_not_judged": small,
+        "undercut_area_mm2": undercut_area,
+        "max_strain": max((region["strain"] for region in regions), default=0.0),
+        "skin_peels_off": all(region["peels"] for region in regions),
+        "core_split": False,
+        "splits": [],
+        "note": "strain estimated from the geometry of each undercut region (no FEM); where a region does "
+                "not peel the core is split there (core_split.py, `splits`) into pieces that come out "
+                "rigidly; a region no straight pull frees stays, and needs a silicone that stretches further",
+    }
+
+
+def judged_regions(vertices_mm: np.ndarray, faces: np.ndarray, on_core: np.ndarray, pull: np.ndarray,
+                   elongation_at_break: float, draft_tolerance_deg: float = tolerances.DRAFT_TOLERANCE_DEG
+                   ) -> tuple[list[tuple[dict[str, Any], np.ndarray]], int, float]:
+    """The core's undercut regions, largest strain first, each as (figures, rows of `faces`); the count
+    of regions too small to judge; the undercut area (mm²)."""
     vertices = np.asarray(vertices_mm, dtype=float)
     faces = np.asarray(faces, dtype=np.int64)
     tri = vertices[faces]
@@ -75,23 +111,9 @@ def peel_table(vertices_mm: np.ndarray, faces: np.ndarray, on_core: np.ndarray, 
         centroid = tri[rows].mean(axis=1).T @ area[rows] / area[rows].sum()
         region.update(area_mm2=float(area[rows].sum()), faces=int(len(rows)), centroid_mm=centroid.tolist())
         region["peels"] = bool(region["strain"] <= allowed)
-        regions.append(region)
-    regions.sort(key=lambda region: -region["strain"])
-    return {
-        "pull_direction": pull.tolist(),
-        "elongation_at_break": float(elongation_at_break),
-        "safety_factor": tolerances.PEEL_SAFETY_FACTOR,
-        "allowed_strain": float(allowed),
-        "regions": regions,
-        "small_regions_not_judged": small,
-        "undercut_area_mm2": float(area[undercut].sum()),
-        "max_strain": max((region["strain"] for region in regions), default=0.0),
-        "skin_peels_off": all(region["peels"] for region in regions),
-        "core_split": False,
-        "note": "strain estimated from the geometry of each undercut region (no FEM); where a region does "
-                "not peel the core is not split: cut the core there into pieces that come out one by one, "
-                "or use a silicone that stretches further",
-    }
+        regions.append((region, rows))
+    regions.sort(key=lambda pair: -pair[0]["strain"])
+    return regions, small, float(area[undercut].sum())
 
 
 def _face_pairs(faces: np.ndarray) -> np.ndarray:

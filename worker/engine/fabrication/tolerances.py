@@ -30,6 +30,7 @@ SILICONE_RELATIVE_TOLERANCE = 1e-3  # the cast's volume vs the skin's (tets): me
 # overlap, relative to the cavity's volume (validate.py): the Booleans' rounding is far below it.
 CAVITY_RELATIVE_TOLERANCE = 1e-6
 RAY_OFFSET_MM = 1e-3              # rays start this far off the surface they leave
+ON_SURFACE_MM = 1e-7              # a part's vertex this close to another part's surface lies on it
 MAX_RAYS_PER_PART = 20000         # global (line-of-sight) demolding test samples per part
 # Cavity faces below this area (a 0.05 mm square, under a printer's resolution) are not judged.
 SLIVER_AREA_MM2 = 2.5e-3
@@ -59,3 +60,12 @@ PEEL_MIN_AREA_MM2 = 1.0
 # Islands of at most this many faces inside an undercut region join it (a face that opposes the pull a hair
 # less than its neighbours would read as a closed lip round a neck of the core): a neck is many faces round.
 PEEL_PINHOLE_FACES = 4
+# Splitting the core where the peel fails (core_split.py): a piece's pull is the region's mean normal or
+# tilted from it by one of these, at this many azimuths.
+CORE_SPLIT_TILTS_DEG = (15.0, 30.0, 45.0, 60.0)
+CORE_SPLIT_AZIMUTHS = 8
+# The cutting sweep starts this far inside the skin, so that it cuts the core's faces across (a base on
+# the skin's faces would coincide with them); the strips it leaves on neighbouring skin faces are about
+# this wide, so their area stays under SLIVER_AREA_MM2 for edges under 2.5 mm: not judged, not printable.
+CORE_SPLIT_SINK_MM = 1e-3
+CORE_SPLIT_MAX_PIECES = 12        # cuts tried per mold (each takes one failing region, or part of one)
