@@ -372,7 +372,8 @@ def test_optimize_starts_from_a_fit_actuation_job(
         project,
         "mold",
         {"source_job": fit["id"]},
-        f"source_job {fit['id']} is a fit-actuation job; mold reads the results of mesh or optimize jobs",
+        f"source_job {fit['id']} is a fit-actuation job; mold reads the results of mesh or optimize or "
+        "refine jobs",
     )
 
 

@@ -608,7 +608,8 @@ KINDS: dict[str, JobKind] = {
             _single,
             _run_mold,
             source_field="source_job",
-            source_kinds=("mesh", "optimize"),
+            # a refine job's results hold the coarse skin beside the region: the mold merges them
+            source_kinds=("mesh", "optimize", "refine"),
         ),
         JobKind(
             "preview",

@@ -32,6 +32,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--elongation-at-break", type=float, default=None,
                         help="the silicone's elongation at break, engineering strain (default 3.0 = 300 %%): "
                              "the core's peel table is judged against it")
+    parser.add_argument("--refined", type=Path, default=None, metavar="REFINE_DIR",
+                        help="a `facecloning refine` result of this optimize result: its region is merged "
+                             "into the skin (a refine folder given as the source holds the coarse skin "
+                             "itself)")
     parser.add_argument("--face-from-mesh", action="store_true",
                         help="cast the tet mesh's boundary even where the mesher's shell (the scan on the "
                              "face side) lies beside it")
@@ -54,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         params.face_from_scan = False
     if args.pour_up is not None:
         params.pour_up = tuple(args.pour_up)
-    summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
+    summary = make_mold(args.source, args.out, parts=args.parts, parameters=params, refined=args.refined)
     for part in summary["parts"]:
         check = part["demolding"]
         print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, {part['pieces']} piece(s), "
@@ -63,6 +67,11 @@ def run(args: argparse.Namespace) -> int:
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
     print(f"face side: {summary['face_side']}" + (" (the mesher's shell: the scan at its resolution)"
                                                  if summary["face_side"] == "scan" else ""))
+    if summary["refined_region"] is not None:
+        region = summary["refined_region"]
+        print(f"refined region ({region['source']}) merged: {region['vertices_moved']} inner vertices moved, "
+              f"up to {region['max_offset_mm']:.2f} mm (mean {region['mean_offset_mm']:.2f}), volume "
+              f"{region['volume_change_mm3'] / 1000:+.2f} ml")
     print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm, "
           f"{len(summary['vents'])} vents")
     for vent in summary["vents"]:

@@ -22,6 +22,7 @@ The paper refined its forehead by hand on a finer mesh. Here, from a coarse `opt
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -71,7 +72,7 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
                   callback: ProgressCallback | None = None) -> dict[str, Any]:
     """Refine the thickness of `region` on a local mesh at `target_edge_mm` (module docstring) with
     `samples` thickness samples; writes DIR/result.json, refined_skin.vtu (the optimized local rest
-    skin) and the convergence record."""
+    skin), coarse_skin.vtu (the coarse optimized skin, copied) and the convergence record."""
     from worker.engine.bundle.format import open_bundle
     from worker.engine.bundle.meshing import project_onto_head
     from worker.engine.geometry import Surface, build_shell, embed_points, read_skin_vtu, tetrahedralize_shell
@@ -193,6 +194,9 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
         alpha = problem.alpha(result.x)
         rest = field.rest(alpha)
         _write_local_skin(out / "refined_skin.vtu", fine_mesh, rest)
+        # The whole skin the region belongs to, beside it: a refine result then molds on its own (the
+        # region merged back into it, worker/engine/fabrication/refined.py).
+        shutil.copyfile(coarse_dir / "optimized_skin.vtu", out / "coarse_skin.vtu")
         ConvergenceRecord(result.history).save(out, "convergence_refine")
         thickness = field.thickness_mm(alpha)
         summary = {

@@ -31,11 +31,14 @@ from .core_split import split_core
 from .demolding import check_parts
 from .mold import MoldParameters, build_mold
 from .peel import core_skin_faces, peel_table
+from .refined import merge_refined_region
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
 from .validate import cavity_check
 
 MESH_SUFFIXES = (".vtu", ".vtk", ".msh", ".mesh", ".xdmf", ".med", ".inp")
+# What `facecloning refine` writes: the optimized local skin and a copy of the coarse one it refines.
+REFINED_MESH, COARSE_MESH = "refined_skin.vtu", "coarse_skin.vtu"
 
 
 def make_mold(
@@ -44,14 +47,27 @@ def make_mold(
     parts: int = tolerances.DEFAULT_PARTS,
     callback: ProgressCallback | None = None,
     parameters: MoldParameters | None = None,
+    refined: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Mold for the skin in `source`; writes skin.stl, one STL per part and mold.json; returns the summary."""
+    """Mold for the skin in `source`; writes skin.stl, one STL per part and mold.json; returns the summary.
+
+    A `facecloning refine` result (`refined`: its folder or refined_skin.vtu) is merged into the skin
+    first (refined.py); a refine folder given as `source` is merged into the coarse skin it holds.
+    """
     params = parameters or MoldParameters()
     params.parts = parts
     params.validate()
     source = Path(source)
     if not source.exists():
         raise InputError(f"mold source {source}: no such file or folder")
+    refined_path = _refined_mesh(Path(refined)) if refined is not None else None
+    if refined_path is None and source.is_dir() and (source / REFINED_MESH).is_file():
+        # A refine result holds the coarse skin its region belongs to: it molds on its own.
+        refined_path = source / REFINED_MESH
+        if not (source / COARSE_MESH).is_file():
+            raise InputError(f"{source.name}: a refine result without {COARSE_MESH}; give the optimize "
+                             f"result folder as the source and this folder with --refined")
+        source = source / COARSE_MESH
     with tempfile.TemporaryDirectory() as scratch:
         if source.is_file() and source.suffix.lower() == ".zip":
             try:
@@ -74,9 +90,18 @@ def make_mold(
             raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
                              "project.json to mesh one from")
         points, tets, tags = _read_tet_mesh(mesh_path, source_dir)
-        shell = _scan_shell(mesh_path) if params.face_from_scan else None
+        shell = _scan_shell(mesh_path) if params.face_from_scan and refined_path is None else None
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
+    if refined_path is not None:
+        region = skin_surface_from_tets(*_read_tet_mesh(refined_path, refined_path.parent))
+        skin, figures = merge_refined_region(skin_surface_from_tets(points, tets, tags), region)
+        report(callback, "mold", message=f"refined region merged: {figures['vertices_moved']} inner vertices "
+                                         f"moved, up to {figures['max_offset_mm']:.2f} mm")
+        return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin.volume_mm3(), callback=callback,
+                              source=str(mesh_path), face_side="skin surface, refined region merged",
+                              tet_volume_mm3=skin_volume,
+                              refined={"source": refined_path.name, **figures})
     if shell is not None:
         # The designed skin itself: the scan on the face side; the tets approximate it (their volume is
         # reported beside the shell's).
@@ -117,6 +142,7 @@ def mold_from_skin(
     render: bool = True,
     face_side: str = "skin surface",
     tet_volume_mm3: float | None = None,
+    refined: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Build, check and write the mold of a closed labelled skin surface (see `make_mold`).
 
@@ -177,6 +203,8 @@ def mold_from_skin(
         # the tet mesh's boundary or the surface given.
         "face_side": face_side,
         "tet_mesh_volume_mm3": tet_volume_mm3,
+        # The refine result merged into the skin (refined.py), its figures; None when there was none.
+        "refined_region": refined,
         "parts": part_rows,
         "n_outer_parts": params.parts,
         "block_volume_mm3": block_volume,
@@ -286,6 +314,15 @@ def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
 def _bounding_box(vertices: np.ndarray) -> dict[str, list[float]]:
     low, high = vertices.min(axis=0), vertices.max(axis=0)
     return {"min": low.tolist(), "max": high.tolist(), "size": (high - low).tolist()}
+
+
+def _refined_mesh(path: Path) -> Path:
+    """The refined local skin of a refine result folder, or the mesh file given."""
+    mesh = path / REFINED_MESH if path.is_dir() else path
+    if not mesh.is_file():
+        raise InputError(f"refined region {path}: no such file" if not path.is_dir()
+                         else f"refined region {path.name}: no {REFINED_MESH} (not a refine result folder)")
+    return mesh
 
 
 def _bundle_root(folder: Path) -> Path | None:

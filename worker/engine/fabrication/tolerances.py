@@ -69,3 +69,7 @@ CORE_SPLIT_AZIMUTHS = 8
 # this wide, so their area stays under SLIVER_AREA_MM2 for edges under 2.5 mm: not judged, not printable.
 CORE_SPLIT_SINK_MM = 1e-3
 CORE_SPLIT_MAX_PIECES = 12        # cuts tried per mold (each takes one failing region, or part of one)
+# Merging a refined region into the whole skin (refined.py): a coarse inner vertex moves along its normal
+# onto the refined inner side when that is at most this far (the design changes thickness by a few mm;
+# farther is another part of the surface).
+REFINED_MAX_OFFSET_MM = 5.0
