@@ -41,6 +41,7 @@ from .mold import (
     _unobstructed,
     _without_bowties,
     _without_slivers,
+    pinched_edges,
 )
 from .peel import core_skin_faces, judged_regions
 from .skin import SkinSurface
@@ -59,6 +60,7 @@ def split_core(mold: Mold, skin: SkinSurface, params: MoldParameters) -> list[di
     normals, areas = skin.face_normals()
     reach = 2.0 * float(np.linalg.norm(np.subtract(*np.reshape(mold.block.bounding_box(), (2, 3))[::-1])))
     records: list[dict[str, Any]] = []
+    core_clean = None  # whether the core read back closed before the first cut
     given_up: list[np.ndarray] = []  # regions (face rows) no direction frees any of
     for _ in range(tolerances.CORE_SPLIT_MAX_PIECES):
         failing = [(region, rows) for region, rows in _regions_on_core(mold, skin, params)
@@ -71,6 +73,8 @@ def split_core(mold: Mold, skin: SkinSurface, params: MoldParameters) -> list[di
             given_up.append(rows)
             continue
         direction, pieces, rest, share = found
+        if core_clean is None:
+            core_clean = len(pinched_edges(mold.parts[0].solid)) == 0
         mold.parts[0].solid = rest
         names = []
         for piece in pieces:
@@ -86,10 +90,12 @@ def split_core(mold: Mold, skin: SkinSurface, params: MoldParameters) -> list[di
                             "reason": "no straight pull frees a piece of the core there that leaves every "
                                       "other part free (a pocket the skin closes round it)"})
     if any(record["split"] for record in records):
-        # Only the pieces' edges: the core's own (on a skin that crosses itself) were judged when the
-        # mold was built, and relieving them again would cut it up.
-        pieces = [k for k, part in enumerate(mold.parts) if part.role == "core_piece"]
-        solids, reliefs = _relieve_pinches([part.solid for part in mold.parts], mold.repairs, pieces)
+        # The pieces' edges, and the core's where it was clean before the cuts: pinches left on it when
+        # the mold was built (a skin that crosses itself) were relieved as far as they can be, and
+        # relieving them again cuts it up (291 pieces on a test face that crosses itself).
+        judged = [k for k, part in enumerate(mold.parts)
+                  if part.role == "core_piece" or (k == 0 and core_clean)]
+        solids, reliefs = _relieve_pinches([part.solid for part in mold.parts], mold.repairs, judged)
         for part, solid in zip(mold.parts, solids, strict=True):
             part.solid = solid
         mold.voids = mold.voids + reliefs
@@ -198,11 +204,12 @@ def _removable(mold: Mold, pieces: list[m3d.Manifold], rest: m3d.Manifold, direc
                 "demoldable"]:
             return False
     together = m3d.Manifold.compose(pieces)
-    # The core's loose inserts in front of the skin (pockets the front sweep does not reach) are lifted
-    # out by hand, not pulled back through the skin: a ray of the core that meets the skin before the
-    # piece is not one the piece stops. (The skin is peeled over the rest of the core, so a ray that
-    # meets the piece first is.)
-    core = MoldPart(name="core", solid=rest, pull_direction=mold.parts[0].pull_direction, role="core",
+    # The core's body (its largest piece) is pulled back with the piece still in place: a ray of it that
+    # meets the skin first is where the skin is peeled over it, one that meets the piece first is stopped.
+    # Its loose inserts in front of the skin (pockets the front sweep does not reach) are lifted out by
+    # hand with the pieces cut from them, not pulled back through the skin, and are not judged.
+    body = max(rest.decompose(), key=lambda solid: solid.volume())
+    core = MoldPart(name="core", solid=body, pull_direction=mold.parts[0].pull_direction, role="core",
                     order=0)
     # Seeded as `check_parts` seeds each part's sample of rays: the same rays.
     return rays_blocked_by(core, together, mold.cavity_tags, already=mold.cavity, seed=0) == 0 and all(
