@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import manifold3d as m3d
 import numpy as np
+import pytest
 import trimesh
 from fabrication_shells import close_offset
 
@@ -54,6 +56,33 @@ def test_a_cavity_with_two_high_points_gets_two_vents():
             assert check["demoldable"] and len(part.solid.decompose()) == 1, part.name
     volumes = sum(part.solid.volume() for part in mold.parts) + mold.voids.volume()
     assert abs(volumes - mold.block.volume()) < 1e-6 * mold.block.volume()
+    # Each channel is open: it opens onto the cavity (the openings above) and from there its axis runs
+    # free of every part out of the block.
+    low, high = np.reshape(mold.block.bounding_box(), (2, 3))
+    channels = [(np.asarray(vent["point_mm"]), np.asarray(vent["direction"])) for vent in mold.vents]
+    channels.append((mold.port_mm, -mold.pour_up))
+    for point, direction in channels:
+        axis = point + np.arange(0.1, 200.0, 0.1)[:, None] * direction
+        axis = axis[((axis > low) & (axis < high)).all(axis=1)]
+        assert min((axis[-1] - low).min(), (high - axis[-1]).min()) < 0.2  # it reaches the block's face
+        for part in mold.parts:
+            assert not trimesh.Trimesh(*to_arrays(part.solid), process=False).contains(axis).any(), part.name
+
+
+def test_a_vent_closed_by_a_part_is_reported():
+    from worker.engine.fabrication.validate import channel_open
+
+    skin = _two_humped_plate()
+    mold = build_mold(skin, MoldParameters(parts=6))
+    point, direction = np.asarray(mold.vents[0]["point_mm"]), np.asarray(mold.vents[0]["direction"])
+    solids = [part.solid for part in mold.parts]
+    assert channel_open(solids, mold.block, point, direction, None)["open"]
+    # A plug 5 mm up the vent: the check finds it.
+    plug = m3d.Manifold.sphere(2.0, 24).translate(
+        list(map(float, point + 5.0 * direction)))
+    closed = channel_open([*solids, plug], mold.block, point, direction, None)
+    assert not closed["open"]
+    assert np.linalg.norm(np.asarray(closed["blocked_at_mm"]) - point) == pytest.approx(5.0 - 2.0, abs=0.3)
 
 
 def test_ripples_below_the_tolerance_get_no_vent():

@@ -4,7 +4,7 @@ Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ..., co
 the core is split), DIR/mold.png and DIR/mold.json with volumes, the silicone volume to mix (ml), each
 part's demoldability and print bounding box, the pour (port, vents), the core's peel table and the
 cavity check; prints the parts, the vents, the peel table and where the core was split. Exit 1 when a
-part is not watertight or the volume or cavity checks fail.
+part is not watertight, the volume or cavity checks fail or a channel is closed.
 """
 
 from __future__ import annotations
@@ -72,8 +72,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"refined region ({region['source']}) merged: {region['vertices_moved']} inner vertices moved, "
               f"up to {region['max_offset_mm']:.2f} mm (mean {region['mean_offset_mm']:.2f}), volume "
               f"{region['volume_change_mm3'] / 1000:+.2f} ml")
-    print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm, "
-          f"{len(summary['vents'])} vents")
+    print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm "
+          f"(opening {summary['injection_port_opening_mm2']:.1f} mm2), {len(summary['vents'])} vents; every "
+          f"channel open from the cavity to the outside: {summary['air_channels_open']}")
     for vent in summary["vents"]:
         print(f"  vent at {_fmt(vent['point_mm'])} mm ({vent['surface']}), air pocket "
               f"{vent['prominence_mm']:.2f} mm deep, opening {vent['opening_mm2']:.2f} mm2, "
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
           f"({cavity['cast_vs_skin_relative_error']:.1e} from the skin): "
           f"{'ok' if cavity['ok'] else 'FAILED'}")
     ok = (summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
-          and cavity["ok"])
+          and cavity["ok"] and summary["air_channels_open"])
     return 0 if ok else 1
 
 

@@ -25,6 +25,8 @@ class Marker:
     label: str
     color: str = "red"
     symbol: str = "o"
+    # (k, 2, 3) mm: a line from each point (a channel's axis), drawn under the marker in its colour
+    segments_mm: np.ndarray | None = None
 
 
 @dataclass
@@ -84,10 +86,14 @@ def draw_panel(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, 
     axis.add_collection(collection)
     for marker in panel.markers:
         points = np.asarray(marker.points_mm, dtype=float).reshape(-1, 3) @ basis.T
+        if marker.segments_mm is not None:
+            for segment in np.asarray(marker.segments_mm, dtype=float).reshape(-1, 2, 3) @ basis.T:
+                axis.plot(segment[:, 0], segment[:, 1], color=marker.color, linewidth=1.5, zorder=2)
         axis.scatter(points[:, 0], points[:, 1], s=36, c=marker.color, marker=marker.symbol,
                      edgecolors="black", linewidths=0.6, zorder=3, label=marker.label)
     if panel.markers:
-        axis.legend(loc="lower left", fontsize=7, framealpha=0.8)
+        # Below the picture: inside it, a corner of the legend hid the port at the chin.
+        axis.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), fontsize=7, framealpha=0.8, ncol=2)
     low, high = screen[:, :2].min(axis=0), screen[:, :2].max(axis=0)
     pad = 0.03 * float((high - low).max())
     axis.set_xlim(low[0] - pad, high[0] + pad)

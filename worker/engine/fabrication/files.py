@@ -34,7 +34,7 @@ from .peel import core_skin_faces, peel_table
 from .refined import merge_refined_region
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
-from .validate import cavity_check
+from .validate import cavity_check, channel_length_mm, channel_open
 
 MESH_SUFFIXES = (".vtu", ".vtk", ".msh", ".mesh", ".xdmf", ".med", ".inp")
 # What `facecloning refine` writes: the optimized local skin and a copy of the coarse one it refines.
@@ -195,6 +195,12 @@ def mold_from_skin(
     reassembly_error = abs(parts_volume + voids_volume - block_volume) / block_volume
     silicone_error = abs(silicone_mm3 - reference) / reference
     cavity = cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity, reference)
+    solids = [part.solid for part in mold.parts]
+    port_channel = channel_open(solids, mold.block, mold.port_mm, -mold.pour_up, None)
+    vents = [{**_json_vent(vent), "channel": channel_open(solids, mold.block, np.asarray(vent["point_mm"]),
+                                                          np.asarray(vent["direction"]),
+                                                          vent["into_cavity_after_mm"])}
+             for vent in mold.vents]
     outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
     pieces_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "core_piece")
     summary = {
@@ -228,8 +234,13 @@ def mold_from_skin(
         "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
         "injection_port_opening_mm2": float(mold.port_opening_mm2),
+        "injection_port_channel": port_channel,
         "vent_mm": [float(x) for x in mold.vent_mm],
-        "vents": [_json_vent(vent) for vent in mold.vents],
+        "vents": vents,
+        # Every channel opens onto the cavity and its axis runs free of the parts to the outside (or, for
+        # a vent that ends in the cavity above, to there): validate.channel_open on the finished parts.
+        "air_channels_open": bool(port_channel["open"] and mold.port_opening_mm2 > 0 and all(
+            vent["channel"]["open"] and vent["opening_mm2"] > 0 for vent in vents)),
         "front_axis": [float(x) for x in mold.front],
         "up": [float(x) for x in mold.up],
         "keys": mold.keys,
@@ -246,7 +257,8 @@ def mold_from_skin(
 
 def render_exploded(path: Path, mold: Any) -> Path:
     """PNG of the parts, each moved out along its pull direction, coloured by part (front-left view),
-    and the cavity as poured, from the side and from the front, with the port, vents and keys."""
+    and the cavity as poured, from the side and from the front, with the port, the vents (each with its
+    channel's axis to where it leaves the block) and the keys."""
     size = float(np.linalg.norm(np.subtract(*np.reshape(mold.block.bounding_box(), (2, 3))[::-1])))
     vertices, faces, values, offset = [], [], [], 0
     for index, part in enumerate(mold.parts):
@@ -259,9 +271,14 @@ def render_exploded(path: Path, mold: Any) -> Path:
     panels = [Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
                     np.concatenate(values), view_direction=view, up=tuple(float(x) for x in mold.up))]
     cavity_vertices, cavity_faces = to_arrays(mold.cavity)
-    markers = [Marker(np.array([mold.port_mm]), "injection port (lowest point)", "tab:blue", "v"),
+    markers = [Marker(np.array([mold.port_mm]), "injection port (lowest point) and its channel",
+                      "tab:blue", "v",
+                      segments_mm=_channel_axis(mold.block, mold.port_mm, -mold.pour_up, None)[None]),
                Marker(np.array([vent["point_mm"] for vent in mold.vents]),
-                      f"vents ({len(mold.vents)}: high points)", "red", "^")]
+                      f"vents ({len(mold.vents)}: high points) and their channels", "red", "^",
+                      segments_mm=np.array([
+                          _channel_axis(mold.block, vent["point_mm"], vent["direction"],
+                                        vent["into_cavity_after_mm"]) for vent in mold.vents]))]
     if mold.keys:
         markers.append(Marker(np.array([key["center_mm"] for key in mold.keys]),
                               f"registration keys ({len(mold.keys)})", "tab:green", "s"))
@@ -276,6 +293,12 @@ def render_exploded(path: Path, mold: Any) -> Path:
                             view_direction=tuple(float(x) for x in direction)))
     return render_panels(path, panels, up=tuple(float(x) for x in mold.pour_up), vmin_mm=0.0, vmax_mm=10.0,
                          colormap="tab10", colorbar_label="part", panel_size_in=6.0)
+
+
+def _channel_axis(block: Any, point: Any, direction: Any, length_mm: float | None) -> np.ndarray:
+    """(2, 3) mm: a channel's axis from its cavity point to its end (validate.channel_length_mm)."""
+    point, direction = np.asarray(point, dtype=float), np.asarray(direction, dtype=float)
+    return np.array([point, point + channel_length_mm(block, point, direction, length_mm) * direction])
 
 
 def _fmt3(vector: np.ndarray) -> str:

@@ -20,6 +20,7 @@ VENT_TILTS_DEG = (15.0, 30.0, 45.0, 60.0)  # a vent leans this far from up where
 # The port and vents start this far inside the cavity, so that each opens onto it over a disc, not a point;
 # less than the thinnest skin (about 1 mm), so a channel never reaches through the silicone.
 CHANNEL_SINK_MM = 0.5
+CHANNEL_SAMPLE_MM = 0.25          # a channel's axis is checked free of parts at points this far apart
 KEY_RADIUS_MM = 3.0               # base radius of a conical registration pin
 KEY_LENGTH_MM = 6.0               # pin length (half in each part)
 KEY_DRAFT_DEG = 10.0              # taper of the pins so they release along the pull direction
