@@ -132,10 +132,7 @@ def test_core_split_where_the_skin_would_tear(funnel_molds):
     piece = pieces[0]
     assert piece["pieces"] == 1 and piece["watertight"] and piece["demolding"]["demoldable"]
     assert piece["removal_order"] == len(torn["parts"]) - 1  # after the core and the outer parts
-    # Forwards, out of the funnel's mouth: +z, or tilted from it as far as the funnel's wall allows.
-    # (Straight along +z the cut's wall lies on the throat's, and rays of the core along it graze the
-    # piece's edge, so on this mesh the split takes the next direction, 15 degrees off.)
-    assert piece["pull_direction"][2] > np.cos(np.radians(30.0))
+    assert np.allclose(piece["pull_direction"], [0.0, 0.0, 1.0], atol=1e-9)  # out of the funnel's mouth
     # The core keeps no region the skin cannot peel over, and the mold still leaves exactly the cavity.
     assert torn["peel"]["skin_peels_off"] and torn["peel"]["core_split"] and torn["core_pieces_demoldable"]
     assert torn["cavity_check"]["ok"]
