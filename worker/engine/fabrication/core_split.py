@@ -44,7 +44,7 @@ from .mold import (
     pinched_edges,
 )
 from .peel import core_skin_faces, judged_regions
-from .skin import SkinSurface
+from .skin import SkinSurface, vertex_normals
 
 
 def split_core(mold: Mold, skin: SkinSurface, params: MoldParameters) -> list[dict[str, Any]]:
@@ -156,7 +156,7 @@ def _free_piece(mold: Mold, skin: SkinSurface, rows: np.ndarray, normals: np.nda
     options.sort(key=lambda option: -option[0])  # stable: the least tilted first among equals
     # The sweep's base sunk into the skin along the vertex normals: sunk along d, its walls would slide
     # down the skin's faces that are parallel to d at the region's edge (a throat's wall) and lie on them.
-    sunk = skin.vertices_mm - tolerances.CORE_SPLIT_SINK_MM * _vertex_normals(skin)
+    sunk = skin.vertices_mm - tolerances.CORE_SPLIT_SINK_MM * vertex_normals(skin.vertices_mm, skin.faces)
     for share, direction, patch in options:
         cell, _ = _sweep_cell(sunk, skin.faces[patch], direction, reach)
         pieces = [piece for piece in (core ^ cell).decompose()
@@ -170,16 +170,6 @@ def _free_piece(mold: Mold, skin: SkinSurface, rows: np.ndarray, normals: np.nda
         if _removable(mold, pieces, rest, direction, params):
             return direction, pieces, rest, share
     return None
-
-
-def _vertex_normals(skin: SkinSurface) -> np.ndarray:
-    """(n, 3) unit area-weighted outward normals of the skin's vertices."""
-    tri = skin.vertices_mm[skin.faces]
-    weighted = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals = np.zeros_like(skin.vertices_mm)
-    for k in range(3):
-        np.add.at(normals, skin.faces[:, k], weighted)
-    return normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
 
 
 def _holds_faces(piece: m3d.Manifold, cavity_id: int, in_region: np.ndarray) -> bool:

@@ -25,7 +25,7 @@ import trimesh
 from worker.engine.errors import InputError
 
 from . import tolerances
-from .skin import INNER, SkinSurface, check_watertight
+from .skin import INNER, SkinSurface, check_watertight, vertex_normals
 
 
 def merge_refined_region(coarse: SkinSurface, refined: SkinSurface) -> tuple[SkinSurface, dict[str, Any]]:
@@ -41,7 +41,7 @@ def merge_refined_region(coarse: SkinSurface, refined: SkinSurface) -> tuple[Ski
     inner_vertices = np.unique(coarse.faces[coarse.labels == INNER])
     mesh = trimesh.Trimesh(refined.vertices_mm, patch, process=False)
     points = coarse.vertices_mm[inner_vertices]
-    normals = _vertex_normals(coarse.vertices_mm, coarse.faces[coarse.labels == INNER])[inner_vertices]
+    normals = vertex_normals(coarse.vertices_mm, coarse.faces[coarse.labels == INNER])[inner_vertices]
     closest, covered = _along_normals(mesh, points, normals)
     if not covered.any():
         raise InputError("refined skin: its region covers no part of the coarse skin's inner side (is it a "
@@ -62,16 +62,6 @@ def merge_refined_region(coarse: SkinSurface, refined: SkinSurface) -> tuple[Ski
         "mean_offset_mm": float(moved.mean()),
         "volume_change_mm3": float(merged.volume_mm3() - coarse.volume_mm3()),
     }
-
-
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) unit area-weighted normals (zero for vertices of no face)."""
-    tri = vertices[faces]
-    weighted = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], weighted)
-    return normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
 
 
 def _along_normals(mesh: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray

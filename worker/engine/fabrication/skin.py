@@ -50,6 +50,18 @@ class SkinSurface:
         return cross / np.maximum(length, 1e-300)[:, None], 0.5 * length
 
 
+def vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(n, 3) unit area-weighted outward normals of a surface's vertices (zero for a vertex of no face)."""
+    vertices = np.asarray(vertices_mm, dtype=float)
+    faces = np.asarray(faces)
+    tri = vertices[faces]
+    weighted = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(normals, faces[:, k], weighted)
+    return normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+
+
 def tet_volumes_mm3(points_mm: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Signed volume of each tet, (m,) mm^3."""
     p = np.asarray(points_mm, dtype=float)[np.asarray(tets)]

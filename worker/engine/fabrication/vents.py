@@ -29,7 +29,7 @@ import scipy.sparse as sp
 import trimesh
 
 from . import tolerances
-from .skin import LABEL_NAMES
+from .skin import LABEL_NAMES, vertex_normals
 from .solids import cylinder_between, to_arrays
 from .visibility import blocked
 
@@ -53,7 +53,7 @@ def high_points(vertices_mm: np.ndarray, faces: np.ndarray, up: np.ndarray,
     vertices = np.asarray(vertices_mm, dtype=float)
     height = vertices @ np.asarray(up, dtype=float)
     prominence = _prominence(height, _neighbours(np.asarray(faces), len(vertices)))
-    ceiling = _vertex_normals(vertices, np.asarray(faces)) @ np.asarray(up, dtype=float) > 0
+    ceiling = vertex_normals(vertices, np.asarray(faces)) @ np.asarray(up, dtype=float) > 0
     peaks = np.flatnonzero(ceiling & (prominence >= min_prominence_mm))
     peaks = peaks[np.argsort(-height[peaks], kind="stable")]
     return [HighPoint(int(v), vertices[v].copy(), float(prominence[v])) for v in peaks]
@@ -63,16 +63,6 @@ def _neighbours(faces: np.ndarray, n: int) -> sp.csr_matrix:
     edges = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
     return (graph + graph.T).tocsr()
-
-
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted outward vertex normals (n, 3), not normalized (only their direction is used)."""
-    tri = vertices[faces]
-    weighted = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], weighted)
-    return normals
 
 
 def _prominence(height: np.ndarray, graph: sp.csr_matrix) -> np.ndarray:
