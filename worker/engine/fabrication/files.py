@@ -1,11 +1,13 @@
 """The `facecloning mold` entry point: from a skin tet mesh (result folder, bundle, or file) to STL parts.
 
 `make_mold(source, out_dir, parts)` finds the skin's tetrahedral mesh, takes its boundary as the
-watertight skin (`skin.stl`), builds the mold (`mold.py`), checks every part (`demolding.py`) and
-writes one STL per part and `mold.json`: volumes, the silicone to mix (ml), each part's pull
-direction, demoldability and print bounding box, the pour (up, port, one vent per high point:
-`vents.py`), the core's peel table (`peel.py`), and the checks (parts + cavity + channels reassemble
-the block; the parts leave exactly the cavity, `validate.py`; the cast holds the skin's volume).
+watertight skin (`skin.stl`; a refine result's region merged into it first, `refined.py`), builds the
+mold (`mold.py`), splits the core where the skin would tear peeling off it (`core_split.py`), checks
+every part (`demolding.py`) and writes one STL per part and `mold.json`: volumes, the silicone to mix
+(ml), each part's pull direction, demoldability and print bounding box, the pour (up, port, one vent
+per high point: `vents.py`), the core's peel table and splits (`peel.py`), and the checks (parts +
+cavity + channels reassemble the block; the parts leave exactly the cavity and every channel is open,
+`validate.py`; the cast holds the skin's volume).
 
 Node tags: the skin mesh's point data names them, either as arrays `outer` / `inner` (non-zero =
 member) or one integer array `tag` / `node_tag` (0 outer, 1 inner, 2 rim); a folder may instead hold
