@@ -1,9 +1,10 @@
 """`facecloning mold RESULT_DIR|BUNDLE|MESH --parts 6 --out DIR`: printable injection mold for the skin.
 
-Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ...), DIR/mold.png and
-DIR/mold.json with volumes, the silicone volume to mix (ml), each part's demoldability and print
-bounding box, the pour (port, vents), the core's peel table and the cavity check; prints the parts,
-the vents and the peel table. Exit 1 when a part is not watertight or the volume or cavity checks fail.
+Writes DIR/skin.stl, one STL per mold part (core, outer_1_front, outer_2 ..., core_piece_1 ... where
+the core is split), DIR/mold.png and DIR/mold.json with volumes, the silicone volume to mix (ml), each
+part's demoldability and print bounding box, the pour (port, vents), the core's peel table and the
+cavity check; prints the parts, the vents, the peel table and where the core was split. Exit 1 when a
+part is not watertight, the volume or cavity checks fail or a channel is closed.
 """
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--elongation-at-break", type=float, default=None,
                         help="the silicone's elongation at break, engineering strain (default 3.0 = 300 %%): "
                              "the core's peel table is judged against it")
+    parser.add_argument("--refined", type=Path, default=None, metavar="REFINE_DIR",
+                        help="a `facecloning refine` result of this optimize result: its region is merged "
+                             "into the skin (a refine folder given as the source holds the coarse skin "
+                             "itself)")
     parser.add_argument("--face-from-mesh", action="store_true",
                         help="cast the tet mesh's boundary even where the mesher's shell (the scan on the "
                              "face side) lies beside it")
@@ -53,17 +58,23 @@ def run(args: argparse.Namespace) -> int:
         params.face_from_scan = False
     if args.pour_up is not None:
         params.pour_up = tuple(args.pour_up)
-    summary = make_mold(args.source, args.out, parts=args.parts, parameters=params)
+    summary = make_mold(args.source, args.out, parts=args.parts, parameters=params, refined=args.refined)
     for part in summary["parts"]:
         check = part["demolding"]
-        print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, "
+        print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, {part['pieces']} piece(s), "
               f"pull {_fmt(part['pull_direction'])}, "
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
     print(f"face side: {summary['face_side']}" + (" (the mesher's shell: the scan at its resolution)"
                                                  if summary["face_side"] == "scan" else ""))
-    print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm, "
-          f"{len(summary['vents'])} vents")
+    if summary["refined_region"] is not None:
+        region = summary["refined_region"]
+        print(f"refined region ({region['source']}) merged: {region['vertices_moved']} inner vertices moved, "
+              f"up to {region['max_offset_mm']:.2f} mm (mean {region['mean_offset_mm']:.2f}), volume "
+              f"{region['volume_change_mm3'] / 1000:+.2f} ml")
+    print(f"poured with up {_fmt(summary['pour']['up'])}: port at {_fmt(summary['injection_port_mm'])} mm "
+          f"(opening {summary['injection_port_opening_mm2']:.1f} mm2), {len(summary['vents'])} vents; every "
+          f"channel open from the cavity to the outside: {summary['air_channels_open']}")
     for vent in summary["vents"]:
         print(f"  vent at {_fmt(vent['point_mm'])} mm ({vent['surface']}), air pocket "
               f"{vent['prominence_mm']:.2f} mm deep, opening {vent['opening_mm2']:.2f} mm2, "
@@ -80,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
           f"({cavity['cast_vs_skin_relative_error']:.1e} from the skin): "
           f"{'ok' if cavity['ok'] else 'FAILED'}")
     ok = (summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
-          and cavity["ok"])
+          and cavity["ok"] and summary["air_channels_open"])
     return 0 if ok else 1
 
 
@@ -99,8 +110,16 @@ def _print_peel(peel: dict) -> None:
               f"{_fmt(region['centroid_mm'])}")
     if len(peel["regions"]) > _PEEL_ROWS:
         print(f"  ({len(peel['regions']) - _PEEL_ROWS} more, of lower strain, in mold.json)")
-    print("  the skin peels off" if peel["skin_peels_off"]
-          else "  NOT every region peels; the core is not split")
+    for split in peel["splits"]:
+        where = _fmt(split["region"]["centroid_mm"])
+        strain = f"strain {split['strain']:.2f} > {split['allowed_strain']:.2f}"
+        if split["split"]:
+            print(f"  core split at {where} mm ({strain}): {', '.join(split['pieces'])} pulled "
+                  f"{_fmt(split['pull_direction'])}, removed last")
+        else:
+            print(f"  NOT split at {where} mm ({strain}): {split['reason']}")
+    print("  the skin peels off the core" + (" and its pieces" if peel["core_split"] else "")
+          if peel["skin_peels_off"] else "  NOT every region of the core peels (see above)")
 
 
 def _fmt(vector: list[float]) -> str:

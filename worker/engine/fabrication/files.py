@@ -1,11 +1,13 @@
 """The `facecloning mold` entry point: from a skin tet mesh (result folder, bundle, or file) to STL parts.
 
 `make_mold(source, out_dir, parts)` finds the skin's tetrahedral mesh, takes its boundary as the
-watertight skin (`skin.stl`), builds the mold (`mold.py`), checks every part (`demolding.py`) and
-writes one STL per part and `mold.json`: volumes, the silicone to mix (ml), each part's pull
-direction, demoldability and print bounding box, the pour (up, port, one vent per high point:
-`vents.py`), the core's peel table (`peel.py`), and the checks (parts + cavity + channels reassemble
-the block; the parts leave exactly the cavity, `validate.py`; the cast holds the skin's volume).
+watertight skin (`skin.stl`; a refine result's region merged into it first, `refined.py`), builds the
+mold (`mold.py`), splits the core where the skin would tear peeling off it (`core_split.py`), checks
+every part (`demolding.py`) and writes one STL per part and `mold.json`: volumes, the silicone to mix
+(ml), each part's pull direction, demoldability and print bounding box, the pour (up, port, one vent
+per high point: `vents.py`), the core's peel table and splits (`peel.py`), and the checks (parts +
+cavity + channels reassemble the block; the parts leave exactly the cavity and every channel is open,
+`validate.py`; the cast holds the skin's volume).
 
 Node tags: the skin mesh's point data names them, either as arrays `outer` / `inner` (non-zero =
 member) or one integer array `tag` / `node_tag` (0 outer, 1 inner, 2 rim); a folder may instead hold
@@ -27,14 +29,18 @@ from worker.engine.evaluate.render import Marker, Panel, render_panels
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
+from .core_split import split_core
 from .demolding import check_parts
 from .mold import MoldParameters, build_mold
 from .peel import core_skin_faces, peel_table
+from .refined import merge_refined_region
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
-from .validate import cavity_check
+from .validate import cavity_check, channel_length_mm, channel_open
 
 MESH_SUFFIXES = (".vtu", ".vtk", ".msh", ".mesh", ".xdmf", ".med", ".inp")
+# What `facecloning refine` writes: the optimized local skin and a copy of the coarse one it refines.
+REFINED_MESH, COARSE_MESH = "refined_skin.vtu", "coarse_skin.vtu"
 
 
 def make_mold(
@@ -43,14 +49,27 @@ def make_mold(
     parts: int = tolerances.DEFAULT_PARTS,
     callback: ProgressCallback | None = None,
     parameters: MoldParameters | None = None,
+    refined: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Mold for the skin in `source`; writes skin.stl, one STL per part and mold.json; returns the summary."""
+    """Mold for the skin in `source`; writes skin.stl, one STL per part and mold.json; returns the summary.
+
+    A `facecloning refine` result (`refined`: its folder or refined_skin.vtu) is merged into the skin
+    first (refined.py); a refine folder given as `source` is merged into the coarse skin it holds.
+    """
     params = parameters or MoldParameters()
     params.parts = parts
     params.validate()
     source = Path(source)
     if not source.exists():
         raise InputError(f"mold source {source}: no such file or folder")
+    refined_path = _refined_mesh(Path(refined)) if refined is not None else None
+    if refined_path is None and source.is_dir() and (source / REFINED_MESH).is_file():
+        # A refine result holds the coarse skin its region belongs to: it molds on its own.
+        refined_path = source / REFINED_MESH
+        if not (source / COARSE_MESH).is_file():
+            raise InputError(f"{source.name}: a refine result without {COARSE_MESH}; give the optimize "
+                             f"result folder as the source and this folder with --refined")
+        source = source / COARSE_MESH
     with tempfile.TemporaryDirectory() as scratch:
         if source.is_file() and source.suffix.lower() == ".zip":
             try:
@@ -73,9 +92,18 @@ def make_mold(
             raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
                              "project.json to mesh one from")
         points, tets, tags = _read_tet_mesh(mesh_path, source_dir)
-        shell = _scan_shell(mesh_path) if params.face_from_scan else None
+        shell = _scan_shell(mesh_path) if params.face_from_scan and refined_path is None else None
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
+    if refined_path is not None:
+        region = skin_surface_from_tets(*_read_tet_mesh(refined_path, refined_path.parent))
+        skin, figures = merge_refined_region(skin_surface_from_tets(points, tets, tags), region)
+        report(callback, "mold", message=f"refined region merged: {figures['vertices_moved']} inner vertices "
+                                         f"moved, up to {figures['max_offset_mm']:.2f} mm")
+        return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin.volume_mm3(), callback=callback,
+                              source=str(mesh_path), face_side="skin surface, refined region merged",
+                              tet_volume_mm3=skin_volume,
+                              refined={"source": refined_path.name, **figures})
     if shell is not None:
         # The designed skin itself: the scan on the face side; the tets approximate it (their volume is
         # reported beside the shell's).
@@ -116,6 +144,7 @@ def mold_from_skin(
     render: bool = True,
     face_side: str = "skin surface",
     tet_volume_mm3: float | None = None,
+    refined: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Build, check and write the mold of a closed labelled skin surface (see `make_mold`).
 
@@ -127,12 +156,18 @@ def mold_from_skin(
     out.mkdir(parents=True, exist_ok=True)
     write_stl(out / "skin.stl", skin.vertices_mm, skin.faces)
     mold = build_mold(skin, params, callback=callback)
+    report(callback, "mold", message="splitting the core where the skin does not peel off")
+    splits = split_core(mold, skin, params)
     report(callback, "mold", message="checking demolding")
     check_parts(mold.parts, mold.cavity, mold.cavity_tags, params.draft_tolerance_deg)
     core = mold.parts[0]
+    # The table of the core as it is cast: a region cut off with a piece is no longer on it.
     peel = peel_table(skin.vertices_mm, skin.faces,
-                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces)),
+                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces),
+                                      skin.face_normals()[1]),
                       core.pull_direction, params.elongation_at_break, params.draft_tolerance_deg)
+    peel["core_split"] = any(split["split"] for split in splits)
+    peel["splits"] = splits
     part_rows = []
     for part in mold.parts:
         vertices, faces = to_arrays(part.solid)
@@ -162,13 +197,22 @@ def mold_from_skin(
     reassembly_error = abs(parts_volume + voids_volume - block_volume) / block_volume
     silicone_error = abs(silicone_mm3 - reference) / reference
     cavity = cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity, reference)
+    solids = [part.solid for part in mold.parts]
+    port_channel = channel_open(solids, mold.block, mold.port_mm, -mold.pour_up, None)
+    vents = [{**_json_vent(vent), "channel": channel_open(solids, mold.block, np.asarray(vent["point_mm"]),
+                                                          np.asarray(vent["direction"]),
+                                                          vent["into_cavity_after_mm"])}
+             for vent in mold.vents]
     outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
+    pieces_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "core_piece")
     summary = {
         "source": source,
         # "scan": the mesher's shell (the scan on the face side, at its resolution); "skin surface":
         # the tet mesh's boundary or the surface given.
         "face_side": face_side,
         "tet_mesh_volume_mm3": tet_volume_mm3,
+        # The refine result merged into the skin (refined.py), its figures; None when there was none.
+        "refined_region": refined,
         "parts": part_rows,
         "n_outer_parts": params.parts,
         "block_volume_mm3": block_volume,
@@ -184,14 +228,21 @@ def mold_from_skin(
         "cavity_check": cavity,
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
+        "core_pieces_demoldable": pieces_ok,
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
-                     "it stretches (see `peel`)",
+                     "it stretches (see `peel`); where it would stretch past the silicone's limit the core "
+                     "is split (`peel.splits`) and the pieces (role core_piece) come out last, rigidly",
         "peel": peel,
         "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
         "injection_port_opening_mm2": float(mold.port_opening_mm2),
+        "injection_port_channel": port_channel,
         "vent_mm": [float(x) for x in mold.vent_mm],
-        "vents": [_json_vent(vent) for vent in mold.vents],
+        "vents": vents,
+        # Every channel opens onto the cavity and its axis runs free of the parts to the outside (or, for
+        # a vent that ends in the cavity above, to there): validate.channel_open on the finished parts.
+        "air_channels_open": bool(port_channel["open"] and mold.port_opening_mm2 > 0 and all(
+            vent["channel"]["open"] and vent["opening_mm2"] > 0 for vent in vents)),
         "front_axis": [float(x) for x in mold.front],
         "up": [float(x) for x in mold.up],
         "keys": mold.keys,
@@ -208,7 +259,8 @@ def mold_from_skin(
 
 def render_exploded(path: Path, mold: Any) -> Path:
     """PNG of the parts, each moved out along its pull direction, coloured by part (front-left view),
-    and the cavity as poured, from the side and from the front, with the port, vents and keys."""
+    and the cavity as poured, from the side and from the front, with the port, the vents (each with its
+    channel's axis to where it leaves the block) and the keys."""
     size = float(np.linalg.norm(np.subtract(*np.reshape(mold.block.bounding_box(), (2, 3))[::-1])))
     vertices, faces, values, offset = [], [], [], 0
     for index, part in enumerate(mold.parts):
@@ -221,9 +273,14 @@ def render_exploded(path: Path, mold: Any) -> Path:
     panels = [Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
                     np.concatenate(values), view_direction=view, up=tuple(float(x) for x in mold.up))]
     cavity_vertices, cavity_faces = to_arrays(mold.cavity)
-    markers = [Marker(np.array([mold.port_mm]), "injection port (lowest point)", "tab:blue", "v"),
+    markers = [Marker(np.array([mold.port_mm]), "injection port (lowest point) and its channel",
+                      "tab:blue", "v",
+                      segments_mm=_channel_axis(mold.block, mold.port_mm, -mold.pour_up, None)[None]),
                Marker(np.array([vent["point_mm"] for vent in mold.vents]),
-                      f"vents ({len(mold.vents)}: high points)", "red", "^")]
+                      f"vents ({len(mold.vents)}: high points) and their channels", "red", "^",
+                      segments_mm=np.array([
+                          _channel_axis(mold.block, vent["point_mm"], vent["direction"],
+                                        vent["into_cavity_after_mm"]) for vent in mold.vents]))]
     if mold.keys:
         markers.append(Marker(np.array([key["center_mm"] for key in mold.keys]),
                               f"registration keys ({len(mold.keys)})", "tab:green", "s"))
@@ -238,6 +295,12 @@ def render_exploded(path: Path, mold: Any) -> Path:
                             view_direction=tuple(float(x) for x in direction)))
     return render_panels(path, panels, up=tuple(float(x) for x in mold.pour_up), vmin_mm=0.0, vmax_mm=10.0,
                          colormap="tab10", colorbar_label="part", panel_size_in=6.0)
+
+
+def _channel_axis(block: Any, point: Any, direction: Any, length_mm: float | None) -> np.ndarray:
+    """(2, 3) mm: a channel's axis from its cavity point to its end (validate.channel_length_mm)."""
+    point, direction = np.asarray(point, dtype=float), np.asarray(direction, dtype=float)
+    return np.array([point, point + channel_length_mm(block, point, direction, length_mm) * direction])
 
 
 def _fmt3(vector: np.ndarray) -> str:
@@ -276,6 +339,15 @@ def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
 def _bounding_box(vertices: np.ndarray) -> dict[str, list[float]]:
     low, high = vertices.min(axis=0), vertices.max(axis=0)
     return {"min": low.tolist(), "max": high.tolist(), "size": (high - low).tolist()}
+
+
+def _refined_mesh(path: Path) -> Path:
+    """The refined local skin of a refine result folder, or the mesh file given."""
+    mesh = path / REFINED_MESH if path.is_dir() else path
+    if not mesh.is_file():
+        raise InputError(f"refined region {path}: no such file" if not path.is_dir()
+                         else f"refined region {path.name}: no {REFINED_MESH} (not a refine result folder)")
+    return mesh
 
 
 def _bundle_root(folder: Path) -> Path | None:

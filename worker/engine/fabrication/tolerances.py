@@ -20,6 +20,7 @@ VENT_TILTS_DEG = (15.0, 30.0, 45.0, 60.0)  # a vent leans this far from up where
 # The port and vents start this far inside the cavity, so that each opens onto it over a disc, not a point;
 # less than the thinnest skin (about 1 mm), so a channel never reaches through the silicone.
 CHANNEL_SINK_MM = 0.5
+CHANNEL_SAMPLE_MM = 0.25          # a channel's axis is checked free of parts at points this far apart
 KEY_RADIUS_MM = 3.0               # base radius of a conical registration pin
 KEY_LENGTH_MM = 6.0               # pin length (half in each part)
 KEY_DRAFT_DEG = 10.0              # taper of the pins so they release along the pull direction
@@ -30,6 +31,7 @@ SILICONE_RELATIVE_TOLERANCE = 1e-3  # the cast's volume vs the skin's (tets): me
 # overlap, relative to the cavity's volume (validate.py): the Booleans' rounding is far below it.
 CAVITY_RELATIVE_TOLERANCE = 1e-6
 RAY_OFFSET_MM = 1e-3              # rays start this far off the surface they leave
+ON_SURFACE_MM = 1e-7              # a part's vertex this close to another part's surface lies on it
 MAX_RAYS_PER_PART = 20000         # global (line-of-sight) demolding test samples per part
 # Cavity faces below this area (a 0.05 mm square, under a printer's resolution) are not judged.
 SLIVER_AREA_MM2 = 2.5e-3
@@ -59,3 +61,16 @@ PEEL_MIN_AREA_MM2 = 1.0
 # Islands of at most this many faces inside an undercut region join it (a face that opposes the pull a hair
 # less than its neighbours would read as a closed lip round a neck of the core): a neck is many faces round.
 PEEL_PINHOLE_FACES = 4
+# Splitting the core where the peel fails (core_split.py): a piece's pull is the region's mean normal or
+# tilted from it by one of these, at this many azimuths.
+CORE_SPLIT_TILTS_DEG = (15.0, 30.0, 45.0, 60.0)
+CORE_SPLIT_AZIMUTHS = 8
+# The cutting sweep starts this far inside the skin, so that it cuts the core's faces across (a base on
+# the skin's faces would coincide with them); the strips it leaves on neighbouring skin faces are about
+# this wide, so their area stays under SLIVER_AREA_MM2 for edges under 2.5 mm: not judged, not printable.
+CORE_SPLIT_SINK_MM = 1e-3
+CORE_SPLIT_MAX_PIECES = 12        # cuts tried per mold (each takes one failing region, or part of one)
+# Merging a refined region into the whole skin (refined.py): a coarse inner vertex moves along its normal
+# onto the refined inner side when that is at most this far (the design changes thickness by a few mm;
+# farther is another part of the surface).
+REFINED_MAX_OFFSET_MM = 5.0
