@@ -563,3 +563,33 @@ def test_fit_material_job(stack: Stack, user: httpx.Client, project: int, materi
     refused(user, project, "fit-material", {**params, "samples": []}, "samples")
     failed(user, project, "fit-material", {**params, "strain_range": [0.1, 0.5]}, "main: ", "strain range")
     failed(user, project, "fit-material", {**params, "specimen": "plate:1x2"}, "main: ")
+
+
+def test_face_recovery_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
+    """The face-scale validation as a job: its parameters checked against the bundle at submission,
+    the engine reached on the worker. The small cap is too small for it (every scan vertex lies near
+    a link or the rim, where the perturbation must be zero), and the job says so; the run itself is
+    tested on the demo face in tests/engine/design/test_face_recovery.py."""
+    bundle = upload_bundle(user, project, bundle_dir)
+    refused(
+        user, project, "face-recovery", {"bundle": bundle, "expressions": ["yawn"]}, "no target named 'yawn'"
+    )
+    refused(
+        user, project, "face-recovery", {"bundle": bundle, "expressions": [small_bundle.TARGET] * 2}, "unique"
+    )
+    refused(
+        user,
+        project,
+        "face-recovery",
+        {"bundle": bundle, "select_poses": 2, "expressions": [small_bundle.TARGET]},
+        "cannot select 2",
+    )
+    refused(user, project, "face-recovery", {"bundle": bundle, "target_edge_mm": 0}, "target_edge_mm")
+    failed(
+        user,
+        project,
+        "face-recovery",
+        {"bundle": bundle, "expressions": [small_bundle.TARGET], "target_edge_mm": small_bundle.EDGE_MM},
+        "main: ",
+        "no room for a perturbation",
+    )

@@ -142,6 +142,20 @@ class PreviewParams(Params):
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
 
 
+class FaceRecoveryParams(Params):
+    """`validate face-recovery` on an uploaded reference bundle (the demo bundle): see
+    design/face_recovery.py. Three meshes at these settings and one thickness optimization."""
+
+    bundle: DbId
+    seed: int = Field(default=0, ge=0, le=2**28)  # the mesher seeds are 3 seed .. 3 seed + 2
+    target_edge_mm: float = Field(default=7.5, gt=0.2, le=50.0)
+    epsilon_rel: float = Field(default=5e-3, gt=0.0, le=0.1)
+    expressions: list[str] | None = Field(default=None, min_length=1)
+    select_poses: int | None = Field(default=None, ge=1, le=10_000)
+    method: Literal["adjoint", "penalty"] = "adjoint"
+    max_iterations: int | None = Field(default=None, ge=1, le=10_000)
+
+
 @dataclass
 class StepContext:
     """Everything one step's engine call needs, all local: no database, no Redis."""
@@ -525,6 +539,51 @@ def _run_preview(function: Callable[..., dict[str, Any]], ctx: StepContext) -> d
     return summary
 
 
+def _plan_face_recovery(params: Params, meta: dict[int, dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    assert isinstance(params, FaceRecoveryParams)
+    facts = BundleFacts(meta.get(params.bundle))
+    names = params.expressions
+    if names is not None and len(set(names)) != len(names):
+        raise InputError("face-recovery params.expressions: target names must be unique")
+    for index, name in enumerate(names or []):
+        facts.require_target(name, f"face-recovery params.expressions.{index}")
+        if facts.checked and not facts.targets[name].get("actuation"):
+            raise InputError(
+                f"face-recovery params.expressions.{index}: target {name!r} has no hand-set actuation"
+            )
+    if params.select_poses is not None and names is not None and params.select_poses > len(names):
+        raise InputError(
+            f"face-recovery params.select_poses: cannot select {params.select_poses} poses "
+            f"from {len(names)} expressions"
+        )
+    return _single(params, meta)
+
+
+def _run_face_recovery(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
+    from worker.tasks.spread import CelerySpread
+
+    p = ctx.params
+    spread = CelerySpread(name=ctx.name)  # the optimization's per-pose work, as optimize's
+    try:
+        summary = _call(
+            function,
+            ctx,
+            str(ctx.out_dir),
+            bundle_path=str(ctx.inputs[p["bundle"]]),
+            seed=int(p.get("seed", 0)),
+            target_edge_mm=float(p.get("target_edge_mm", 7.5)),
+            epsilon_rel=float(p.get("epsilon_rel", 5e-3)),
+            expressions=p.get("expressions"),
+            select_poses=p.get("select_poses"),
+            method=p.get("method", "adjoint"),
+            spread=spread,
+            **_iterations(p),
+        )
+    finally:
+        spread.close()
+    return summary
+
+
 KINDS: dict[str, JobKind] = {
     kind.name: kind
     for kind in [
@@ -620,6 +679,15 @@ KINDS: dict[str, JobKind] = {
             _run_preview,
             source_field="source_job",
             source_kinds=("optimize",),
+        ),
+        JobKind(
+            "face-recovery",
+            "design.face_recovery",
+            "validate_face_recovery",
+            FaceRecoveryParams,
+            {"bundle": "bundle"},
+            _plan_face_recovery,
+            _run_face_recovery,
         ),
     ]
 }
