@@ -84,6 +84,11 @@ def test_bad_input_is_one_line_exit_2(args, message, tmp_path):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_an_expression_the_bundle_lacks_is_refused(demo_bundle, tmp_path):
+def test_bad_settings_are_refused(demo_bundle, tmp_path):
     with pytest.raises(InputError, match="no target named 'yawn'"):
         validate_face_recovery(tmp_path, bundle_path=demo_bundle, expressions=["smile", "yawn"])
+    with pytest.raises(InputError, match="cannot select 3 poses from 2"):
+        validate_face_recovery(tmp_path, bundle_path=demo_bundle, expressions=["smile", "frown"],
+                               select_poses=3)
+    with pytest.raises(InputError, match="unknown method"):
+        validate_face_recovery(tmp_path, bundle_path=demo_bundle, method="newton")

@@ -36,7 +36,7 @@ from worker.engine.head import build_pose_model
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
-from .bundle import optimize_bundle
+from .bundle import METHODS, optimize_bundle
 
 DEFAULT_EXPRESSIONS = ("jaw_open", "smile", "brow_raise", "cheek_puff")
 MOVING_MM = 1.0  # a vertex "moves" in an expression when A's simulation moves it further than this
@@ -127,6 +127,10 @@ class FaceRecovery:
         self.expressions = list(expressions or DEFAULT_EXPRESSIONS)
         if not self.expressions or len(set(self.expressions)) != len(self.expressions):
             raise InputError("expressions: give distinct target names")
+        if select_poses is not None and not 1 <= select_poses <= len(self.expressions):
+            raise InputError(f"cannot select {select_poses} poses from {len(self.expressions)} expressions")
+        if method not in METHODS:
+            raise InputError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
         self.select_poses = select_poses
         self.max_iterations = max_iterations
         self.method = method
