@@ -23,12 +23,20 @@ from worker.engine.errors import InputError
 EXPRESSIONS = ["smile", "brow_raise"]
 
 
-@pytest.mark.slow
-def test_face_recovery_on_the_demo(demo_bundle, tmp_path):
-    summary = validate_face_recovery(tmp_path, bundle_path=demo_bundle, seed=0, target_edge_mm=TEST_EDGE_MM,
+@pytest.fixture(scope="module")
+def recovery(demo_bundle, tmp_path_factory):
+    """One run, shared by the tests below: (its out_dir, the summary it returned)."""
+    out = tmp_path_factory.mktemp("face-recovery")
+    summary = validate_face_recovery(out, bundle_path=demo_bundle, seed=0, target_edge_mm=TEST_EDGE_MM,
                                      epsilon_rel=TEST_EPSILON_REL, num_opt_iter=TEST_OPT_ITERATIONS,
                                      expressions=EXPRESSIONS, max_iterations=10)
-    result = json.loads((tmp_path / "result.json").read_text())
+    return out, summary
+
+
+@pytest.mark.slow
+def test_face_recovery_on_the_demo(recovery):
+    out, summary = recovery
+    result = json.loads((out / "result.json").read_text())
     assert result == json.loads(json.dumps(summary))
     assert [row["name"] for row in result["expressions"]] == EXPRESSIONS
     assert set(result["mesher_seeds"].values()) == {0, 1, 2}
@@ -48,10 +56,15 @@ def test_face_recovery_on_the_demo(demo_bundle, tmp_path):
     assert thickness["perturbed_vertices"] > 0
     assert thickness["start_mm_mean"] > thickness["reference_mm_mean"]
     assert np.isfinite(thickness["excess_removed"])
-    # the warp only thins: B's skin never reaches past B's head
-    assert thickness["warp_max_inner"] <= 1.0 + 1e-9 and thickness["inner_nodes_inside_head"] == 0
     for name in ("perturbed_mesh/mesh/skin.vtu", "optimize/optimized_skin.vtu", "optimize/result.json"):
-        assert (tmp_path / name).stat().st_size > 0
+        assert (out / name).stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_no_inner_node_ends_inside_the_perturbed_head(recovery):
+    # The warp only thins (w <= 1 at every inner node): B's skin never reaches past B's head.
+    thickness = recovery[1]["thickness"]
+    assert thickness["warp_max_inner"] <= 1.0 + 1e-9 and thickness["inner_nodes_inside_head"] == 0
 
 
 def test_perturbation_is_zero_at_the_held_vertices_and_reaches_its_maximum():
