@@ -441,12 +441,7 @@ def store_outputs(
         lock_job(session, run.job_id)
         owned = session.execute(
             update(JobStep)
-            .where(
-                JobStep.id == run.step_id,
-                JobStep.worker == run.worker,
-                JobStep.attempts == run.attempt,
-                JobStep.state == "running",
-            )
+            .where(*_still_ours(run))
             .values(state="done", summary=summary, finished_at=now())
         ).rowcount
         if not owned:
@@ -596,6 +591,13 @@ def run_step(self: Any, step_id: int) -> None:
         run.end()
 
 
+def _still_ours(run: StepRun) -> tuple:
+    """The conditions under which the step row is still this run's: the same attempt, by this worker,
+    still running (a recovered or cancelled step is someone else's)."""
+    return (JobStep.id == run.step_id, JobStep.attempts == run.attempt, JobStep.worker == run.worker,
+            JobStep.state == "running")
+
+
 def requeue_disk_full(run: StepRun) -> bool:
     """Put a step that found the disk full back in the queue, as if this attempt had not been made
     (it says nothing about the step); False when the step is no longer ours."""
@@ -603,12 +605,7 @@ def requeue_disk_full(run: StepRun) -> bool:
         lock_job(session, run.job_id)
         owned = session.execute(
             update(JobStep)
-            .where(
-                JobStep.id == run.step_id,
-                JobStep.attempts == run.attempt,
-                JobStep.worker == run.worker,
-                JobStep.state == "running",
-            )
+            .where(*_still_ours(run))
             .values(state="queued", enqueued_at=now(), attempts=JobStep.attempts - 1)
         ).rowcount
         if owned:
