@@ -42,7 +42,7 @@ DEFAULT_EXPRESSIONS = ("jaw_open", "smile", "brow_raise", "cheek_puff")
 MOVING_MM = 1.0  # a vertex "moves" in an expression when A's simulation moves it further than this
 MAX_EXCESS = 0.8  # B is at most 1.8 x as thick as A: within the warp's reach (alpha >= 0.2 thins 5 x)
 # The field is zero within TAPER_START_MM of a link's or an opening's scan vertices and full beyond
-# TAPER_END_MM: past the optimizer's 5 mm freeze radius, so the thickness to recover lies where the
+# TAPER_END_MM: past the optimizer's 5 mm link taper, so the thickness to recover lies where the
 # warp may move, and the trimmed inner surface at the eyes is A's. On the demo face 2,521 of the
 # 6,706 scan vertices lie where the taper is above one half (1,910 with 8 -> 20 mm, which left the
 # perturbation below the remeshing noise of jaw_open: start 0.86 mm, floor 0.98 mm).
