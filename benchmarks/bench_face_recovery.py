@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -41,10 +42,15 @@ def main() -> None:
     rows = []
     for seed in (int(s) for s in args.seeds.split(",")):
         started = time.perf_counter()
+
+        def progress(p, started=started):  # where a long run is, on stderr
+            print(f"{time.perf_counter() - started:8.1f} s  {p.stage} {p.iteration}/{p.total or '-'}  "
+                  f"{p.message}", file=sys.stderr, flush=True)
+
         s = validate_face_recovery(Path(args.out) / str(seed), seed=seed, target_edge_mm=args.edge,
                                    epsilon_rel=args.epsilon, num_opt_iter=args.mesh_iterations,
                                    expressions=expressions, max_iterations=args.iterations,
-                                   workers=args.workers)
+                                   workers=args.workers, callback=progress)
         row = {"seed": seed, "n_tets": s["n_tets"], "wall_s": round(time.perf_counter() - started, 1),
                # ru_maxrss is in KiB on Linux; the optimizer's worker processes are counted apart
                "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
