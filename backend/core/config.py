@@ -100,6 +100,10 @@ class Settings(BaseSettings):
     # Longer than the longest job, so Redis never redelivers a message whose task is still running;
     # lost work is recovered earlier, from the database heartbeats, by the recovery loop.
     visibility_timeout_s: int = 12 * 3600
+    # Unreferenced blobs are collected by one worker's recovery loop this often (0: only by
+    # `facecloning admin gc`), those younger than blob_gc_min_age_s kept (an unfinished job's).
+    blob_gc_interval_s: float = Field(default=6 * 3600.0, ge=0)
+    blob_gc_min_age_s: float = Field(default=3600.0, ge=0)
     progress_min_interval_s: float = 0.2
     # Progress events kept per job (the newest; state and log events are all kept): at one every
     # 0.2 s per step, 10,000 are the last ~30 minutes of a one-step job.

@@ -135,16 +135,12 @@ def test_gc_cannot_forget_a_blob_row_an_upload_is_referencing(database: str, tmp
             drop_schema(schema)
 
 
-def test_admin_gc_removes_unreferenced_blobs_and_their_rows(tmp_path: Path) -> None:
-    import subprocess
-
+def _stored_pair(settings, tmp_path: Path) -> tuple[BlobStore, dict[str, str]]:
+    """Two blobs two hours old, 'kept' referenced by a file and 'orphan' by nothing."""
     from backend import crud
-    from backend.core.config import Settings
     from backend.db import migrate, session_factory
-    from backend.models import Blob, File, Project, User
-    from tests.service.stack import BIN, REPO
+    from backend.models import File, Project, User
 
-    settings = Settings(database_url=f"sqlite:///{tmp_path / 'gc.db'}", data_dir=tmp_path)
     migrate(settings)
     store = BlobStore(settings.blob_dir)
     digests = {}
@@ -165,6 +161,19 @@ def test_admin_gc_removes_unreferenced_blobs_and_their_rows(tmp_path: Path) -> N
         session.add(File(project_id=project.id, kind="scan", name="k.obj", content_type="model/obj",
                          size_bytes=4, sha256=digests["kept"], meta={}))  # fmt: skip
         session.commit()
+    return store, digests
+
+
+def test_admin_gc_removes_unreferenced_blobs_and_their_rows(tmp_path: Path) -> None:
+    import subprocess
+
+    from backend.core.config import Settings
+    from backend.db import session_factory
+    from backend.models import Blob
+    from tests.service.stack import BIN, REPO
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'gc.db'}", data_dir=tmp_path)
+    store, digests = _stored_pair(settings, tmp_path)
     env = {**os.environ, "DATABASE_URL": settings.resolved_database_url}
     env["FACECLONING_DATA_DIR"] = str(tmp_path)
     done = subprocess.run([str(BIN / "facecloning"), "admin", "gc"], env=env, cwd=REPO, capture_output=True,
@@ -173,3 +182,30 @@ def test_admin_gc_removes_unreferenced_blobs_and_their_rows(tmp_path: Path) -> N
     assert store.exists(digests["kept"]) and not store.exists(digests["orphan"])
     with session_factory(settings)() as session:
         assert session.get(Blob, digests["orphan"]) is None and session.get(Blob, digests["kept"]) is not None
+
+
+def test_workers_collect_garbage_on_their_own_once_per_interval(tmp_path: Path) -> None:
+    # The recovery loop every worker runs collects when the last collection is older than the
+    # interval, one collector at a time; a service left alone does not keep every orphan forever.
+    from backend.blob_gc import LOCK_NAME, STAMP_NAME, collect_if_due
+    from backend.core.config import Settings
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'gc.db'}", data_dir=tmp_path,
+                        blob_gc_interval_s=600)  # fmt: skip
+    store, digests = _stored_pair(settings, tmp_path)
+    (settings.blob_dir / LOCK_NAME).touch()  # another worker is collecting: leave it to that one
+    assert collect_if_due(settings) is None and store.exists(digests["orphan"])
+    (settings.blob_dir / LOCK_NAME).unlink()
+    assert collect_if_due(settings) == [digests["orphan"]]
+    assert store.exists(digests["kept"]) and not store.exists(digests["orphan"])
+    assert not (settings.blob_dir / LOCK_NAME).exists()
+    (tmp_path / "late").write_text("late")
+    late = store.put_file(tmp_path / "late")[0]
+    os.utime(store.path(late), (time.time() - 7200,) * 2)
+    assert collect_if_due(settings) is None and store.exists(late)  # not due again yet
+    old = time.time() - 601
+    os.utime(settings.blob_dir / STAMP_NAME, (old, old))
+    assert collect_if_due(settings) == [late]
+    off = Settings(database_url=settings.resolved_database_url, data_dir=tmp_path, blob_gc_interval_s=0)
+    os.utime(settings.blob_dir / STAMP_NAME, (0, 0))
+    assert collect_if_due(off) is None

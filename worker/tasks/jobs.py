@@ -36,6 +36,7 @@ from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from backend import names
+from backend.blob_gc import collect_if_due
 from backend.core.config import Settings, get_settings
 from backend.crud import ensure_blob
 from backend.db import session_scope
@@ -673,6 +674,7 @@ def recover() -> list[int]:
     enqueue_steps(requeued)
     settle_jobs()
     sweep_job_folders(settings)
+    collect_if_due(settings)
     return requeued
 
 

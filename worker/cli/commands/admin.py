@@ -83,20 +83,9 @@ def migrate(_args: argparse.Namespace) -> int:
 
 
 def collect_garbage(args: argparse.Namespace) -> int:
-    from sqlalchemy import select, union
-
-    from backend import crud
+    from backend.blob_gc import collect_unreferenced_blobs
     from backend.core.config import get_settings
-    from backend.db import session_factory
-    from backend.models import Artifact, File
-    from backend.storage import BlobStore
 
-    settings = get_settings()
-    store = BlobStore(settings.blob_dir)
-    with session_factory(settings)() as session:
-        referenced = set(session.scalars(union(select(File.sha256), select(Artifact.sha256))))
-        session.rollback()  # the snapshot is taken; hold no transaction while the files are removed
-        removed = store.collect_garbage(referenced, args.older_than_s)
-        crud.forget_blobs(session, removed, store.exists)
+    removed = collect_unreferenced_blobs(get_settings(), args.older_than_s)
     print(f"removed {len(removed)} unreferenced blob(s)")
     return 0
