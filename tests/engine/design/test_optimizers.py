@@ -236,3 +236,17 @@ def test_secant_update_of_the_residual_curvature():
     s = rng.normal(size=n)
     out = secant_update(np.zeros((n, n)), s, a @ s + 10 * s, 2.0 * (a @ s))
     assert np.allclose(out @ s, 2.0 * (a @ s))
+
+
+def test_a_parameter_a_rounding_error_short_of_its_bound_is_at_it():
+    # BVLS stops a step ~1e-16 short of a bound; counted as free, its gradient (pointing out of the
+    # box) kept the demo face's recovery from ever reaching the criterion ("no decrease possible" at
+    # 0.27 of the start's optimality, where the optimum had been reached).
+    from worker.engine.design.adjoint import optimality, snap_to_bounds
+
+    lo, hi = np.array([0.2, 0.2, 0.2]), np.array([1.0, 1.0, 1.0])
+    z = np.array([1.0 - 1e-15, 0.2 + 1e-15, 0.6])
+    g = np.array([-37.5, 12.0, 1e-3])
+    assert optimality(z, g, lo, hi) == pytest.approx(1e-3)
+    assert np.array_equal(snap_to_bounds(z, lo, hi), [1.0, 0.2, 0.6])
+    assert optimality(np.array([0.6, 0.6, 0.6]), g, lo, hi) == pytest.approx(37.5)

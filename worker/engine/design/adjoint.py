@@ -235,33 +235,66 @@ def optimality(z: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> 
     so its fall from the start measures progress even where the first gradient is large."""
     if not len(z):
         return 0.0
-    pg = np.where((z <= lo) & (g > 0), 0.0, g)
-    pg = np.where((z >= hi) & (pg < 0), 0.0, pg)
+    at_lo, at_hi = at_bounds(z, lo, hi)
+    pg = np.where(at_lo & (g > 0), 0.0, g)
+    pg = np.where(at_hi & (pg < 0), 0.0, pg)
     return float(np.max(np.abs(pg)))
+
+
+def at_bounds(z: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which parameters sit at their lower / upper bound, to BOUND_TOL_REL of the range: a bounded
+    least-squares step stops a rounding error short of a bound, and a parameter there is at it."""
+    slack = tol.BOUND_TOL_REL * np.maximum(hi - lo, 1.0)
+    return z <= lo + slack, z >= hi - slack
+
+
+def snap_to_bounds(z: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """z with the parameters within rounding of a bound put on it (see at_bounds)."""
+    at_lo, at_hi = at_bounds(z, lo, hi)
+    return np.where(at_lo, lo, np.where(at_hi, hi, z))
 
 
 def box_qp_step(g: np.ndarray, h: np.ndarray, damping: float, lo: np.ndarray, hi: np.ndarray,
                 scale: np.ndarray | None = None) -> np.ndarray:
     """argmin_s g.s + 1/2 s (H + damping D) s subject to lo <= s <= hi, D = diag(scale) (by default
     diag(H): Marquardt's scaling, so the damping is dimensionless and a large one turns the step
-    toward the scaled gradient - a trust region of shrinking radius). Solved exactly as the bounded
-    least-squares problem |L^T s + L^-1 g|^2 with L L^T = H + damping D (scipy's BVLS)."""
+    toward the scaled gradient - a trust region of shrinking radius).
+
+    Solved in the variables u = D^1/2 s, where the model's Hessian has a unit diagonal (on the face
+    the samples' diagonal entries span many decades, and unscaled the Cholesky factor lost the
+    step's accuracy until the damping was large), as the bounded least-squares problem
+    |L^T u + L^-1 g_u|^2 with L L^T = H_u + damping I (scipy's BVLS). The result is compared with
+    the model's Cauchy point (its minimizer along the projected scaled gradient), and the better of
+    the two is returned, so a step always gains at least what the gradient promises."""
     import scipy.linalg as sl
 
     diag = np.diag(h).copy() if scale is None else np.asarray(scale, dtype=np.float64)
     scale = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
-    a = h + damping * np.diag(scale)
+    d = np.sqrt(scale)
+    h_u = h / np.outer(d, d)
+    g_u, lo_u, hi_u = g / d, lo * d, hi * d
+    a = h_u + damping * np.eye(len(g))
     for jitter in (0.0, 1e-12, 1e-9, 1e-6):
         try:
-            chol = sl.cholesky(a + jitter * np.diag(scale), lower=True)
+            chol = sl.cholesky(a + jitter * np.eye(len(g)), lower=True)
             break
         except np.linalg.LinAlgError:
             continue
     else:
         raise np.linalg.LinAlgError("Gauss-Newton model not positive definite")
-    rhs = -sl.solve_triangular(chol, g, lower=True)
-    res = so.lsq_linear(chol.T, rhs, bounds=(lo, hi), method="bvls", tol=1e-14, max_iter=50 * len(g) + 100)
-    return np.clip(res.x, lo, hi)
+    rhs = -sl.solve_triangular(chol, g_u, lower=True)
+    res = so.lsq_linear(chol.T, rhs, bounds=(lo_u, hi_u), method="bvls", tol=1e-14,
+                        max_iter=50 * len(g) + 100)
+    u = np.clip(res.x, lo_u, hi_u)
+
+    def damped(v):
+        return float(g_u @ v + 0.5 * v @ (a @ v))
+
+    descent = np.clip(-g_u, lo_u, hi_u)  # the projected scaled gradient's direction, clipped at 1
+    curvature = float(descent @ (a @ descent))
+    cauchy = descent * min(1.0, max(0.0, -float(g_u @ descent)) / curvature) if curvature > 0 else descent
+    cauchy = np.clip(cauchy, lo_u, hi_u)
+    return (u if damped(u) <= damped(cauchy) else cauchy) / d
 
 
 class LocalModel:
@@ -334,7 +367,7 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
     # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates (kept in the checkpoint, so a
     # resumed run goes on as the interrupted one would have)
     secant = np.zeros_like(h)
-    damping, growth = tol.LM_DAMPING_START, 2.0
+    damping, growth, radius = tol.LM_DAMPING_START, 2.0, np.inf
     if state is not None and np.shape(state.get("secant")) == h.shape:
         secant, damping = np.asarray(state["secant"]), float(state["damping"])
     message, success = "maximum iterations reached", False
@@ -354,35 +387,45 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
                        f"(optimality {opt:.3g}, {opt / max(opt0, 1e-300):.2g} of the start's)")
             success = False
             break
+        # The box the step may take: the bounds, and a radius in each parameter that halves with every
+        # rejected trial. Marquardt's damping barely shortens the step in a parameter of little
+        # curvature, which then jumps to its bound - on the face a full thinning that inverts tets.
+        lo_s, hi_s = np.maximum(lo - z, -radius), np.minimum(hi - z, radius)
         model, step = None, None
         if secant is not None and tol.GN_RESIDUAL_CURVATURE:
             try:
                 model = LocalModel(problem, z, g, h + secant, scale=np.diag(h).copy())
-                step = model.step(damping, lo - z, hi - z)
+                step = model.step(damping, lo_s, hi_s)
             except np.linalg.LinAlgError:  # the secant term made the model indefinite: plain GN
                 model = None
         if model is None:
             model = LocalModel(problem, z, g, h)
-            step = model.step(damping, lo - z, hi - z)
+            step = model.step(damping, lo_s, hi_s)
         predicted = model.decrease(step)
         trials += 1
         if predicted <= 0.0 or not np.any(step):
-            damping, growth = damping * growth, growth * 2
+            damping, growth, radius = damping * growth, growth * 2, radius / 2
             continue
-        trial = np.clip(z + step, lo, hi)
+        trial = snap_to_bounds(np.clip(z + step, lo, hi), lo, hi)
         trial_evals = evaluator(trial, [e["x"] for e in evals], "jacobian")
         ratio = -np.inf
         if all(e["converged"] for e in trial_evals):
             f_t, g_t, h_t = assemble_objective(problem, trial, trial_evals, "jacobian")
             ratio = (f - f_t) / predicted
         if ratio <= tol.LM_ACCEPT_RATIO:
-            damping, growth = damping * growth, growth * 2
+            # an equilibrium lost (ratio -inf: an inverted rest shape) says the step was too long,
+            # not that the model's curvature is wrong: shorten it before damping it
+            if np.isfinite(ratio):
+                damping, growth = damping * growth, growth * 2
+            radius = max(float(np.abs(step).max()) / 4, 1e-12)
             continue
         dz = float(np.max(np.abs(trial - z)))
         secant = _residual_curvature_update(problem, secant, trial - z, g_t - g, evals, trial_evals)
         z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
         damping = max(damping * max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3), tol.LM_DAMPING_MIN)
         growth = 2.0
+        if ratio > 0.75 and dz >= 0.99 * radius:
+            radius = min(2 * radius, np.inf)
         opt = optimality(z, g, lo, hi)
         iteration += 1
         errs = _errors(evals)

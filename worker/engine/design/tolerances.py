@@ -23,6 +23,7 @@ OPTIMIZER_GRADIENT_TOL = 1e-14      # projected-gradient infinity norm (objectiv
 # change with the number of matching points and poses).
 OPTIMALITY_REL = 1e-4
 # Its Levenberg-Marquardt damping (relative to the Gauss-Newton diagonal, Marquardt's scaling):
+BOUND_TOL_REL = 1e-9                # a parameter this close to a bound (relative to its range) is at it
 LM_DAMPING_START = 1e-6
 LM_DAMPING_MIN = 1e-12
 LM_DAMPING_MAX = 1e12               # a step this damped is a tiny scaled-gradient step: nothing left
