@@ -125,6 +125,9 @@ class Stack:
             "FACECLONING_RECOVERY_INTERVAL_S": "1",
             "FACECLONING_PROGRESS_MIN_INTERVAL_S": "0.1",
             "PYTHONUNBUFFERED": "1",
+            # the repository on the path, so a worker can unpickle test-module functions a test
+            # spreads to it (tests.service.spread_items); the project itself is installed
+            "PYTHONPATH": os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p),
         }
         self.api: subprocess.Popen[bytes] | None = None
         self.workers: list[subprocess.Popen[bytes]] = []

@@ -578,9 +578,9 @@ def test_fit_material_job(stack: Stack, user: httpx.Client, project: int, materi
 
 def test_face_recovery_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:
     """The face-scale validation as a job: its parameters checked against the bundle at submission,
-    the engine reached on the worker. The small cap is too small for it (every scan vertex lies near
-    a link or the rim, where the perturbation must be zero), and the job says so; the run itself is
-    tested on the demo face in tests/engine/design/test_face_recovery.py."""
+    the whole run on the worker (on the small cap: three meshes, the targets, the optimization) and
+    its figures in the job's summary and result.json; the figures themselves are tested on the demo
+    face in tests/engine/design/test_face_recovery.py."""
     bundle = upload_bundle(user, project, bundle_dir)
     refused(
         user, project, "face-recovery", {"bundle": bundle, "expressions": ["yawn"]}, "no target named 'yawn'"
@@ -596,11 +596,12 @@ def test_face_recovery_job(stack: Stack, user: httpx.Client, project: int, bundl
         "cannot select 2",
     )
     refused(user, project, "face-recovery", {"bundle": bundle, "target_edge_mm": 0}, "target_edge_mm")
-    failed(
+    job = succeeded(
         user,
         project,
         "face-recovery",
         {"bundle": bundle, "expressions": [small_bundle.TARGET], "target_edge_mm": small_bundle.EDGE_MM},
-        "main: ",
-        "no room for a perturbation",
     )
+    summary = job["summary"]
+    assert summary["optimizer"]["message"] and summary["overall"]["start_mm"]["mean"] > 0
+    assert any(name.endswith("result.json") for name in artifacts(user, job["id"]))

@@ -16,7 +16,12 @@ import numpy as np
 import pytest
 from demo_skin import TEST_EDGE_MM, TEST_EPSILON_REL, TEST_OPT_ITERATIONS
 
-from worker.engine.design.face_recovery import perturbation_field, validate_face_recovery
+from worker.engine.design.face_recovery import (
+    TAPER_END_MM,
+    TAPER_START_MM,
+    perturbation_field,
+    validate_face_recovery,
+)
 from worker.engine.errors import InputError
 
 # jaw_open, the default's first, is left out: its remeshing floor is the largest (about 1 mm).
@@ -74,7 +79,8 @@ def test_perturbation_is_zero_at_the_held_vertices_and_reaches_its_maximum():
     excess = perturbation_field(points, held, seed=7)
     assert excess.min() >= 0.0 and excess.max() == pytest.approx(0.8)
     distance_mm = np.linalg.norm(points[:, None, :] - points[None, held, :], axis=2).min(1)
-    assert np.all(excess[distance_mm <= 8.0] == 0.0) and np.all(excess[distance_mm > 20.0] > 0.0)
+    assert np.all(excess[distance_mm <= TAPER_START_MM] == 0.0)
+    assert np.all(excess[distance_mm > TAPER_END_MM] > 0.0)
     assert np.array_equal(excess, perturbation_field(points, held, seed=7))
     assert not np.array_equal(excess, perturbation_field(points, held, seed=8))
     with pytest.raises(InputError, match="no room"):

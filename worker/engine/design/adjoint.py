@@ -376,10 +376,6 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
         if _match(evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(evals))):
             message, success = "matching energy at floor", True
             break
-        if opt <= max(tol.OPTIMALITY_REL * opt0, tol.OPTIMIZER_GRADIENT_TOL):
-            message = f"first-order optimal (optimality {opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)"
-            success = True
-            break
         if damping > tol.LM_DAMPING_MAX or trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations:
             # Even a tiny step along the scaled gradient did not decrease the objective: the
             # objective's rounding floor (its decrease is below what the equilibria resolve).
@@ -402,6 +398,14 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
             model = LocalModel(problem, z, g, h)
             step = model.step(damping, lo_s, hi_s)
         predicted = model.decrease(step)
+        # Converged: the projected gradient has fallen to OPTIMALITY_REL of the start's, and the model
+        # promises no more than OPTIMIZER_DECREASE_REL of the objective (a fit that can still reach
+        # a zero residual goes on: its objective falls with its gradient).
+        if opt <= max(tol.OPTIMALITY_REL * opt0, tol.OPTIMIZER_GRADIENT_TOL) and (
+                predicted <= tol.OPTIMIZER_DECREASE_REL * f):
+            message = f"first-order optimal (optimality {opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)"
+            success = True
+            break
         trials += 1
         if predicted <= 0.0 or not np.any(step):
             damping, growth, radius = damping * growth, growth * 2, radius / 2

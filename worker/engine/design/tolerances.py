@@ -22,6 +22,7 @@ OPTIMIZER_GRADIENT_TOL = 1e-14      # projected-gradient infinity norm (objectiv
 # this share of its value at the start (a scale-free criterion: the objective's units and size
 # change with the number of matching points and poses).
 OPTIMALITY_REL = 1e-4
+OPTIMIZER_DECREASE_REL = 1e-8       # ... and the model's step promises at most this share of it
 # Its Levenberg-Marquardt damping (relative to the Gauss-Newton diagonal, Marquardt's scaling):
 BOUND_TOL_REL = 1e-9                # a parameter this close to a bound (relative to its range) is at it
 LM_DAMPING_START = 1e-6
