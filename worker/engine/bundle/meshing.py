@@ -24,7 +24,7 @@ from worker.engine.geometry import (
     build_shell,
     check_mesher_settings,
     check_tet_bound,
-    embed_points,
+    embed_surface,
     load_surface,
     offset_inward,
     quality_report,
@@ -145,7 +145,7 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
                              "(a larger target_edge_mm gives fewer)")
         report(callback, "quality", message="mesh quality and embedding")
         quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
-        embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)
+        embedding = embed_surface(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm, bundle.outer.faces)
         write_skin_vtu(out / "skin.vtu", mesh)
         save_embedding(out / "embedding.npz", embedding.S)
         summary = {"bundle": str(bundle_path), "mesh": quality, "embedding": embedding.summary(),

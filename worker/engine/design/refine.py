@@ -76,6 +76,7 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
     from worker.engine.bundle.format import open_bundle
     from worker.engine.bundle.meshing import project_onto_head
     from worker.engine.geometry import Surface, build_shell, embed_points, read_skin_vtu, tetrahedralize_shell
+    from worker.engine.geometry.surface import vertex_normals
     from worker.engine.head import build_pose_model
     from worker.engine.head.links import scan_vertex_under
 
@@ -151,7 +152,9 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
 
         matching_ids = used[np.unique(np.linspace(0, len(used) - 1, min(MATCH_POINTS_MAX, len(used)))
                                       .astype(np.int64))]
-        fine_embedding = embed_points(fine_mesh.points_mm, fine_mesh.tets, scan.vertices_mm[used])
+        scan_normals = vertex_normals(scan.vertices_mm, scan.faces)[used]
+        fine_embedding = embed_points(fine_mesh.points_mm, fine_mesh.tets, scan.vertices_mm[used],
+                                      point_normals=scan_normals)
         rows = local_of[matching_ids]
         s = _matching(fine_embedding.S, rows)
         pose_list = []

@@ -5,7 +5,7 @@ along every boundary loop) → `tetrahedralize_shell` (fTetWild in a private tem
 and `embed_points` for the matrix S of eq. 11. Everything is in millimetres.
 """
 
-from .embedding import Embedding, embed_points
+from .embedding import Embedding, embed_points, embed_surface
 from .shell import INNER, OUTER, RIM, Shell, build_shell
 from .surface import (
     Surface,
@@ -32,7 +32,7 @@ from .tetmesh import (
 )
 
 __all__ = [
-    "Embedding", "embed_points", "INNER", "OUTER", "RIM", "Shell", "build_shell", "Surface",
+    "Embedding", "embed_points", "embed_surface", "INNER", "OUTER", "RIM", "Shell", "build_shell", "Surface",
     "boundary_loops", "check_manifold", "check_no_self_intersections", "load_surface", "offset_inward",
     "save_surface", "self_intersecting_pairs", "smoothed_vertex_normals", "SkinMesh", "boundary_faces",
     "min_dihedral_angles_deg", "quality_report", "read_skin_vtu", "tet_volumes_mm3",

@@ -122,6 +122,16 @@ def face_normals(vertices_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     return cross / np.maximum(double_area, 1e-300)[:, None], 0.5 * double_area
 
 
+def vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit vertex normals (n, 3): the area-weighted normals of each vertex's own faces (not smoothed,
+    so the two sides of a slit keep opposite normals)."""
+    normals, areas = face_normals(vertices_mm, faces)
+    summed = np.zeros_like(vertices_mm, dtype=np.float64)
+    for corner in range(3):
+        np.add.at(summed, faces[:, corner], normals * areas[:, None])
+    return summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-300)[:, None]
+
+
 def smoothed_vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray,
                             radius_mm: float = tol.NORMAL_SMOOTHING_RADIUS_MM) -> np.ndarray:
     """Vertex normals (n, 3) averaged over a Gaussian neighbourhood of `radius_mm` (σ) in space.

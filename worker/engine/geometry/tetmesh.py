@@ -30,6 +30,7 @@ from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
 from .shell import INNER, OUTER, RIM, Shell
+from .slits import slit_report
 
 
 @dataclass
@@ -144,10 +145,15 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
         tets[volumes < 0] = tets[volumes < 0][:, [0, 2, 1, 3]]
     outer, inner, rim = tag_boundary_nodes(points, tets, shell, target_edge_mm)
     report(callback, "tetrahedralize", message=f"{len(tets)} tets, {len(points)} nodes")
+    # fTetWild's envelope is relative to the input's bounding-box diagonal; slits narrower than twice
+    # it may be welded by this mesh (slits.py), so the summary says how much of the skin that is.
+    used_mm = shell.vertices_mm[used]
+    envelope_mm = epsilon_rel * float(np.linalg.norm(used_mm.max(axis=0) - used_mm.min(axis=0)))
+    slits = slit_report(used_mm, faces.reshape(-1, 3), envelope_mm)
     return SkinMesh(points, tets, outer, inner, rim,
                     info={"tetwild_wall_s": wall_s, "target_edge_mm": float(target_edge_mm),
                           "epsilon_rel": float(epsilon_rel), "seed": int(seed),
-                          "deterministic": deterministic, "debris_tets_dropped": debris})
+                          "deterministic": deterministic, "debris_tets_dropped": debris, **slits})
 
 
 def seeded_random_library() -> Path | None:

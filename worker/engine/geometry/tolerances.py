@@ -36,6 +36,9 @@ DEGENERATE_DIHEDRAL_DEG = 1.0
 # Number of nearest tets (by centroid) searched when locating an embedded point.
 EMBED_CANDIDATE_TETS = 32
 
+# Number of nearest boundary faces (by centroid) searched for a surface point's side (embedding.tets_by_side).
+EMBED_CANDIDATE_FACES = 24
+
 # Points farther than this outside every tet make the embedding fail (mm). fTetWild drops the slivers of
 # volume where a face shell crosses itself (nostril pockets, eyelid margins), leaving a few scan vertices
 # millimetres outside; they are embedded in their nearest tet and reported, not refused.
@@ -53,3 +56,4 @@ SHELL_REPAIR_ITERATIONS = 40
 # The least silicone between the face (a nostril pocket) and a core under it (mm); the pocket's trim grows
 # until no face vertex over the core is closer.
 SHELL_CORE_CLEARANCE_MM = 3.0
+

@@ -90,7 +90,7 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
     the bundle's own (`skin.mesh`, or meshed now at `skin.target_edge_mm`)."""
     from worker.engine.bundle.meshing import skin_mesh_for
     from worker.engine.fem import ElasticBody, NeoHookean, TetMesh
-    from worker.engine.geometry import embed_points
+    from worker.engine.geometry import embed_surface
 
     if mesh is None:
         mesh = skin_mesh_for(bundle, callback=callback)
@@ -111,7 +111,7 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
     link_nodes, released = release_crushed_elements(bundle.links, link_nodes, mesh.tets)
     material = NeoHookean(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
     body = ElasticBody(TetMesh(mesh.points_mm, mesh.tets), material)
-    embedding = embed_points(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm)
+    embedding = embed_surface(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm, bundle.outer.faces)
     return PoseModel(bundle, mesh, body, list(bundle.links), link_nodes, head_map, embedding,
                      bundle.outer.faces, released_link_nodes=released)
 
