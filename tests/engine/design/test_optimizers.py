@@ -250,3 +250,61 @@ def test_a_parameter_a_rounding_error_short_of_its_bound_is_at_it():
     assert optimality(z, g, lo, hi) == pytest.approx(1e-3)
     assert np.array_equal(snap_to_bounds(z, lo, hi), [1.0, 0.2, 0.6])
     assert optimality(np.array([0.6, 0.6, 0.6]), g, lo, hi) == pytest.approx(37.5)
+
+
+class _FoldingProblem:
+    """Six thickness parameters with a linear residual r = z - z* (an exact Gauss-Newton model) and one
+    rest tet that parameter 0 folds at z_0 = 0.9 (its apex moves 10 mm per unit of z_0 on a 1 mm tall
+    tet): the optimum z* = 0.25 lies beyond the fold for z_0 and is free for the other five. The shape
+    of the face's stall: a fold under a few samples, the rest of the field free to go on."""
+
+    def __init__(self):
+        import scipy.sparse as sp
+
+        self.n_params = self.n_alpha = 6
+        self.target = np.full(6, 0.25)
+        self.tets = np.array([[0, 1, 2, 3]])
+        self.rest1 = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+        jac = np.zeros((12, 6))
+        jac[11, 0] = 10.0  # node 3, z: X = X(1) + D (alpha - 1)
+        self.field = type("Field", (), {"jacobian": sp.csr_matrix(jac)})()
+        self.model = type("Model", (), {"tets": self.tets})()
+
+    def rest(self, z):
+        return self.rest1 + (self.field.jacobian @ (z - 1.0)).reshape(-1, 3)
+
+    def regularization(self, z, derivatives=True):
+        return 0.0, np.zeros(6), np.zeros((6, 6))
+
+    def actuation_slices(self):
+        return [slice(6, 6)]
+
+    def thickness_hinge(self):
+        return None
+
+    def evaluate(self, z, xs, mode):
+        from worker.engine.design.adjoint import tet_volumes_mm3
+
+        x = np.zeros((4, 3))
+        if tet_volumes_mm3(self.rest(z), self.tets)[0] <= 1e-3 / 6:  # the FEM refuses such a rest
+            return [{"x": x, "r": np.zeros(6), "residual_norm_n": np.inf, "converged": False}]
+        return [{"x": x, "r": z - self.target, "jacobian": np.eye(6), "residual_norm_n": 0.0,
+                 "converged": True}]
+
+
+def test_a_fold_under_one_parameter_does_not_hold_back_the_others():
+    # One radius for every parameter, shrunk to a quarter of each step that folded the rest shape and
+    # grown after a very good step that reached it, let all six creep at the step the fold allowed:
+    # after 30 iterations the free five had gone no further than the fold (0.9001, 0.65 from their
+    # optimum). Held back is only the parameter that folds the tet, which ends at the fold.
+    from worker.engine.design.adjoint import _gauss_newton
+    from worker.engine.design.record import Checkpoint, ConvergenceRecord
+
+    problem = _FoldingProblem()
+    lo, hi = np.full(6, 0.2), np.ones(6)
+    result = _gauss_newton(problem, problem.evaluate, np.ones(6), [None], lo, hi, 30, None,
+                           ConvergenceRecord(), Checkpoint(None, {}), 0.0, "thickness", 0)
+    assert np.abs(result.x[1:] - 0.25).max() < 1e-6
+    assert 0.9 < result.x[0] < 0.9 + 1e-3  # at the fold, not through it
+    objective = [row["objective"] for row in result.history]
+    assert all(b <= a for a, b in zip(objective, objective[1:], strict=False))

@@ -347,6 +347,46 @@ class LocalModel:
         return best
 
 
+def tet_volumes_mm3(points_mm: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Signed volumes (t,) of tets (t, 4) over points (n, 3), mm^3."""
+    a, b, c, d = (points_mm[tets[:, k]] for k in range(4))
+    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
+
+
+def folding_parameters(problem: DesignProblem, z: np.ndarray, step: np.ndarray) -> np.ndarray | None:
+    """The parameters to hold back when the step folds the rest shape X(z + step); None when it does
+    not. A tet folds when its rest volume falls below REST_FOLD_VOLUME_REL of the unwarped one: no
+    equilibrium exists there (the FEM refuses such a rest shape). Held back are the parameters whose
+    share of the folding tets' volume loss, to first order at z, makes up REST_FOLD_SHARE of it: the
+    few samples that thin around the fold, not the 200 that thin elsewhere."""
+    if problem.field is None or not problem.n_alpha:
+        return None
+    tets = problem.model.tets
+    unwarped = tet_volumes_mm3(problem.rest1, tets)
+    folded = np.flatnonzero(tet_volumes_mm3(problem.rest(z + step), tets)
+                            <= tol.REST_FOLD_VOLUME_REL * np.abs(unwarped))
+    if not len(folded):
+        return None
+    x = problem.rest(z)
+    a, b, c, d = (x[tets[folded, k]] for k in range(4))
+    grad = np.empty((len(folded), 4, 3))  # dV/dX of each folded tet's four nodes
+    grad[:, 3] = np.cross(b - a, c - a) / 6.0
+    grad[:, 2] = np.cross(d - a, b - a) / 6.0
+    grad[:, 1] = np.cross(c - a, d - a) / 6.0
+    grad[:, 0] = -grad[:, 1:].sum(axis=1)
+    rows = (3 * tets[folded][:, :, None] + np.arange(3)).reshape(len(folded), -1)
+    jac = problem.field.jacobian
+    loss = np.zeros(problem.n_params)  # each parameter's first-order change of the folded volumes
+    for e in range(len(folded)):
+        loss[: problem.n_alpha] += (grad[e].ravel() @ jac[rows[e]]) * step[: problem.n_alpha]
+    shrinking = np.flatnonzero(loss < 0)
+    if not len(shrinking):
+        return np.flatnonzero(step)
+    order = shrinking[np.argsort(loss[shrinking])]
+    share = np.cumsum(loss[order]) / loss[order].sum()
+    return order[: int(np.searchsorted(share, tol.REST_FOLD_SHARE)) + 1]
+
+
 def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start,
                   stage, iteration, state=None):
     """Projected Levenberg-Marquardt on the Gauss-Newton model: each trial minimizes the damped model
@@ -367,9 +407,11 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
     # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates (kept in the checkpoint, so a
     # resumed run goes on as the interrupted one would have)
     secant = np.zeros_like(h)
-    damping, growth, radius = tol.LM_DAMPING_START, 2.0, np.inf
+    damping, growth, radius = tol.LM_DAMPING_START, 2.0, np.full(len(z), np.inf)
     if state is not None and np.shape(state.get("secant")) == h.shape:
         secant, damping = np.asarray(state["secant"]), float(state["damping"])
+        if np.shape(state.get("radius")) == radius.shape:
+            radius = np.asarray(state["radius"], dtype=np.float64)
     message, success = "maximum iterations reached", False
     trials = 0
     while iteration < max_iterations:
@@ -383,9 +425,10 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
                        f"(optimality {opt:.3g}, {opt / max(opt0, 1e-300):.2g} of the start's)")
             success = False
             break
-        # The box the step may take: the bounds, and a radius in each parameter that halves with every
-        # rejected trial. Marquardt's damping barely shortens the step in a parameter of little
-        # curvature, which then jumps to its bound - on the face a full thinning that inverts tets.
+        # The box the step may take: the bounds, and a radius in each parameter, shrunk for the
+        # parameters whose step folded the rest shape (or for all, where an equilibrium was lost).
+        # Marquardt's damping barely shortens the step in a parameter of little curvature, which then
+        # jumps to its bound - on the face a full thinning that inverts tets.
         lo_s, hi_s = np.maximum(lo - z, -radius), np.minimum(hi - z, radius)
         model, step = None, None
         if secant is not None and tol.GN_RESIDUAL_CURVATURE:
@@ -408,35 +451,48 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
             break
         trials += 1
         if predicted <= 0.0 or not np.any(step):
-            damping, growth, radius = damping * growth, growth * 2, radius / 2
+            damping, growth = damping * growth, growth * 2
             continue
         trial = snap_to_bounds(np.clip(z + step, lo, hi), lo, hi)
+        # A step that folds the rest shape has no equilibria to evaluate: hold back the parameters
+        # that fold it (a quarter of their step), and only those. Held back all together, as one
+        # radius did, the face's 200 samples crept on at the step one fold allowed (1e-5).
+        folding = folding_parameters(problem, z, trial - z)
+        if folding is not None:
+            radius[folding] = np.maximum(np.abs(trial - z)[folding] / 4, 1e-12)
+            continue
         trial_evals = evaluator(trial, [e["x"] for e in evals], "jacobian")
         ratio = -np.inf
         if all(e["converged"] for e in trial_evals):
             f_t, g_t, h_t = assemble_objective(problem, trial, trial_evals, "jacobian")
             ratio = (f - f_t) / predicted
         if ratio <= tol.LM_ACCEPT_RATIO:
-            # an equilibrium lost (ratio -inf: an inverted rest shape) says the step was too long,
-            # not that the model's curvature is wrong: shorten it before damping it
-            if np.isfinite(ratio):
+            if np.isfinite(ratio):  # the model overrated the step: damp it (Nielsen)
                 damping, growth = damping * growth, growth * 2
-            radius = max(float(np.abs(step).max()) / 4, 1e-12)
+            else:
+                # an equilibrium lost on a valid rest shape says the step was too long, not that the
+                # model's curvature is wrong: shorten it in every parameter before damping it
+                radius = np.minimum(radius, max(float(np.abs(step).max()) / 4, 1e-12))
             continue
-        dz = float(np.max(np.abs(trial - z)))
+        dz = np.abs(trial - z)
         secant = _residual_curvature_update(problem, secant, trial - z, g_t - g, evals, trial_evals)
         z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
         damping = max(damping * max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3), tol.LM_DAMPING_MIN)
         growth = 2.0
-        if ratio > 0.75 and dz >= 0.99 * radius:
-            radius = min(2 * radius, np.inf)
+        # A parameter whose accepted step used half its radius or more gets twice the room; the
+        # model's accuracy is the damping's business, so any accepted step counts. (Growing only
+        # after a very good step at the radius, in one radius for all, kept it at the fold's size.)
+        near = dz >= 0.5 * radius
+        radius[near] = 2 * radius[near]
+        radius[radius >= (hi - lo)] = np.inf
+        dz = float(dz.max())
         opt = optimality(z, g, lo, hi)
         iteration += 1
         errs = _errors(evals)
         row = record.add(iteration, f, errs, max(e["residual_norm_n"] for e in evals), dz, optimality=opt,
-                         damping=damping)
+                         damping=damping, radius=float(radius.min()))
         checkpoint.save(record.rows, z=z, xs=np.stack([e["x"] for e in evals]), iteration=iteration,
-                        secant=secant, damping=damping)
+                        secant=secant, damping=damping, radius=radius)
         report(callback, stage, iteration=iteration, total=max_iterations, objective=f,
                residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
                match_error_max_mm=row["match_error_max_mm"], optimality=opt,

@@ -1,8 +1,8 @@
 """Convergence record and checkpoints shared by both optimizers.
 
 `ConvergenceRecord` keeps one row per iteration (objective, matching error mean/max in mm, residual
-force norm in N, step, elapsed seconds, and where the optimizer has them its first-order optimality
-and damping), writes it as JSON and plots it as PNG. `Checkpoint` saves the
+force norm in N, step, elapsed seconds, and where the optimizer has them its first-order optimality,
+damping and smallest step radius), writes it as JSON and plots it as PNG. `Checkpoint` saves the
 optimizer state every iteration into `checkpoint_dir` under a signature of the problem, so a rerun
 with the same arguments (a worker restarted after being killed) resumes where the last one stopped.
 """
@@ -23,9 +23,11 @@ class ConvergenceRecord:
         self._start = time.perf_counter() - (self.rows[-1]["time_s"] if self.rows else 0.0)
 
     def add(self, iteration: int, objective: float, errors_mm: np.ndarray, residual_norm_n: float,
-            step: float, optimality: float | None = None, damping: float | None = None) -> dict:
+            step: float, optimality: float | None = None, damping: float | None = None,
+            radius: float | None = None) -> dict:
         """One iteration's row; optimality is the optimizer's first-order measure (the projected
-        gradient's infinity norm) and damping its Levenberg-Marquardt damping, where it has them."""
+        gradient's infinity norm), damping its Levenberg-Marquardt damping and radius its smallest
+        step radius (absent while no parameter has one), where it has them."""
         row = {
             "iteration": int(iteration),
             "objective": float(objective),
@@ -39,6 +41,8 @@ class ConvergenceRecord:
             row["optimality"] = float(optimality)
         if damping is not None:
             row["damping"] = float(damping)
+        if radius is not None and np.isfinite(radius):
+            row["radius"] = float(radius)
         self.rows.append(row)
         return row
 

@@ -30,6 +30,11 @@ LM_DAMPING_MIN = 1e-12
 LM_DAMPING_MAX = 1e12               # a step this damped is a tiny scaled-gradient step: nothing left
 LM_ACCEPT_RATIO = 1e-4              # accept a step that gains this share of the model's prediction
 LM_MAX_TRIALS_PER_ITERATION = 8     # bounds the equilibrium work of rejected trials
+# A rest tet whose volume falls below this share of its unwarped volume folds the skin (the FEM refuses
+# a degenerate rest shape): a trial that does so is shortened, in the parameters that make up
+# REST_FOLD_SHARE of the folded volume's loss, before any equilibrium is solved.
+REST_FOLD_VOLUME_REL = 1e-3
+REST_FOLD_SHARE = 0.9
 GN_RESIDUAL_CURVATURE = True        # add NL2SOL's secant estimate of sum_i r_i d2 r_i to the model
 LINE_SEARCH_SHRINK = 0.5
 LINE_SEARCH_MAX = 30
