@@ -70,13 +70,16 @@ def _one(args) -> None:
     s = optimize_bundle(args.bundle, args.out, method=args.method, what=args.what, poses=poses,
                         workers=args.workers, start_actuation=start, start_states=states,
                         max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    peak_mb = usage.ru_maxrss / 1024
     child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     # The optimizer's own time (its convergence record's clock), without set-up and the forward
     # simulations of the before/after report.
     rows = json.loads((Path(args.out) / f"convergence_{args.what}.json").read_text())
     print(json.dumps({"method": args.method, "what": args.what, "workers": args.workers,
                       "wall_s": time.perf_counter() - t0, "optimizer_s": rows[-1]["time_s"],
+                      # CPU time of this process: on a shared machine, the figure that load does not inflate
+                      "cpu_s": usage.ru_utime + usage.ru_stime,
                       "peak_rss_mb": peak_mb,
                       "peak_rss_worker_mb": child_mb,
                       "n_tets": s["n_tets"], "iterations": s["iterations"], "converged": s["converged"],

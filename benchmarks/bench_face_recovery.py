@@ -13,6 +13,14 @@ expect tens of minutes per seed on a shared 2-core machine.
 
 The test settings (edge 7.5, epsilon 5e-3, 10 mesh iterations, 10 optimizer iterations) give the
 ~10k figures of docs/design.md.
+
+  python benchmarks/bench_face_recovery.py --rerun DIR [--iterations 40] [--workers 1] [--label L]
+
+re-runs only the optimization of an earlier run's output DIR (`validate face-recovery --out DIR`) on
+its perturbed bundle, into DIR/optimize_L, with the code as it is now, and prints the same figures
+(DIR/rerun_L/result.json); the meshes, targets and the floor's simulations are DIR's (the floor's are
+simulated once and kept as DIR/remeshed_NAME.npy). Minutes instead of the whole command's quarter hour
+at the test settings: to compare optimizers on the same meshes.
 """
 
 from __future__ import annotations
@@ -37,7 +45,12 @@ def main() -> None:
     parser.add_argument("--expressions", default=None, help="comma-separated (default: the engine's four)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="bench-face-recovery")
+    parser.add_argument("--rerun", default=None, help="an earlier run's output: re-run its optimization only")
+    parser.add_argument("--label", default="rerun", help="with --rerun: names DIR/optimize_LABEL")
     args = parser.parse_args()
+    if args.rerun:
+        _rerun(Path(args.rerun), args)
+        return
     expressions = args.expressions.split(",") if args.expressions else None
     rows = []
     for seed in (int(s) for s in args.seeds.split(",")):
@@ -75,6 +88,51 @@ def main() -> None:
         print(f"| {r['seed']} | {', '.join(str(n) for n in r['n_tets'].values())} | {o['start']:.3f} "
               f"| {o['optimized']:.3f} | {o['floor']:.3f} | {_percent(o['gap_closed'])} "
               f"| {_percent(r['excess_removed'])} | {r['iterations']} | {r['message']} | {r['wall_s']:.0f} |")
+
+
+def _rerun(out: Path, args) -> None:
+    """The optimization of an earlier run, again, on its own meshes; result.json as the command's."""
+    import numpy as np
+
+    from worker.engine.design import optimize_bundle
+    from worker.engine.design.face_recovery import FaceRecovery, _surface_vertices
+
+    earlier = json.loads((out / "result.json").read_text())
+    names = [r["name"] for r in earlier["expressions"]]
+    run = FaceRecovery(out / f"rerun_{args.label}", seed=earlier["seed"], expressions=names,
+                       max_iterations=args.iterations, workers=args.workers, **earlier["mesher"])
+    meshes = (out / "reference_mesh", out / "reference_remesh", out / "perturbed_mesh")
+    targets = {n: _surface_vertices(meshes[2] / "simulated_targets" / f"{n}.ply") for n in names}
+    cached = {n: out / f"remeshed_{n}.npy" for n in names}
+    if not all(c.is_file() for c in cached.values()):
+        for n, surface in run._simulate(meshes[1], "remeshed").items():
+            np.save(cached[n], surface)
+    remeshed = {n: np.load(c) for n, c in cached.items()}
+    started = time.perf_counter()
+    # FaceRecovery's summary reads the optimization from its own out/optimize
+    run.out.mkdir(parents=True, exist_ok=True)
+
+    def progress(p):
+        print(f"{time.perf_counter() - started:8.1f} s  {p.stage} {p.iteration}/{p.total or '-'}  "
+              f"{p.message} f={p.objective} opt={p.optimality}", file=sys.stderr, flush=True)
+
+    optimized = optimize_bundle(meshes[2], run.out / "optimize", what="thickness", poses=names,
+                                workers=args.workers, max_iterations=args.iterations, callback=progress)
+    s = run._summary(out / "reference", targets, remeshed, optimized, np.load(out / "perturbation.npy"),
+                     meshes)
+    s["wall_seconds"] = time.perf_counter() - started
+    (run.out / "result.json").write_text(json.dumps(s, indent=1))
+    rows = json.loads((run.out / "optimize" / "convergence_thickness.json").read_text())
+    o = s["overall"]
+    print(json.dumps({"label": args.label, "seed": s["seed"], "start": o["start_mm"]["mean"],
+                      "optimized": o["optimized_mm"]["mean"], "floor": o["floor_mm"]["mean"],
+                      "gap_closed": o["gap_closed"], "excess_removed": s["thickness"]["excess_removed"],
+                      "objective": [rows[0]["objective"], rows[-1]["objective"]],
+                      "optimality_rel": rows[-1]["optimality"] / rows[0]["optimality"],
+                      "iterations": s["optimizer"]["iterations"], "message": s["optimizer"]["message"],
+                      "optimizer_s": rows[-1]["time_s"], "wall_s": round(s["wall_seconds"], 1),
+                      "warp_max_inner": s["thickness"]["warp_max_inner"],
+                      "expressions": {r["name"]: _figures(r) for r in s["expressions"]}}), flush=True)
 
 
 def _figures(row) -> dict:
