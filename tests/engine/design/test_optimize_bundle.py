@@ -113,3 +113,26 @@ def test_bad_start_actuation(meshed_bundle, tmp_path, capsys):
                      "--actuation-from", str(path)])
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and message in err[0]
+
+
+def test_a_penalty_run_too_large_is_refused_before_any_simulation(meshed_bundle, tmp_path, monkeypatch,
+                                                                   capsys):
+    # The 10k test mesh's four expressions couple ~30,000 state unknowns; with the limit set below
+    # that, the run must end with one line naming the limit, before a single forward simulation (at
+    # 60k and the real limit, those came first and ran 10 minutes to 9 GB).
+    from worker.cli.main import main
+    from worker.engine.design import bundle as design_bundle
+    from worker.engine.design import tolerances as tol
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("a forward simulation ran before the penalty method's size check")
+
+    monkeypatch.setattr(tol, "PENALTY_MAX_STATE_UNKNOWNS", 20_000)
+    monkeypatch.setattr(design_bundle, "_solve_all", no_simulation)
+    code = main(["optimize", str(meshed_bundle), "--out", str(tmp_path / "o"), "--what", "thickness",
+                 "--method", "penalty", "--poses", "jaw_open,smile,brow_raise,cheek_puff"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "state unknowns" in err[0] and "adjoint" in err[0]
+    # the adjoint method is not refused (it is stopped here by the stand-in, after the check)
+    with pytest.raises(AssertionError, match="forward simulation ran"):
+        optimize_bundle(meshed_bundle, tmp_path / "a", what="thickness", poses=POSES)

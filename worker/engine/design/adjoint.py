@@ -413,15 +413,18 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
         if np.shape(state.get("radius")) == radius.shape:
             radius = np.asarray(state["radius"], dtype=np.float64)
     message, success = "maximum iterations reached", False
-    trials = 0
+    trials = folds = 0
     while iteration < max_iterations:
         if _match(evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(evals))):
             message, success = "matching energy at floor", True
             break
         if damping > tol.LM_DAMPING_MAX or trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations:
             # Even a tiny step along the scaled gradient did not decrease the objective: the
-            # objective's rounding floor (its decrease is below what the equilibria resolve).
-            message = (f"no decrease possible at the equilibria's precision "
+            # objective's rounding floor (its decrease is below what the equilibria resolve), or
+            # the rest shape's folds, which the model does not know, stop every step that descends.
+            where = (f"{folds} of {trials} trial steps folded the rest shape" if folds
+                     else "at the equilibria's precision")
+            message = (f"no decrease possible, {where} "
                        f"(optimality {opt:.3g}, {opt / max(opt0, 1e-300):.2g} of the start's)")
             success = False
             break
@@ -460,6 +463,7 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
         folding = folding_parameters(problem, z, trial - z)
         if folding is not None:
             radius[folding] = np.maximum(np.abs(trial - z)[folding] / 4, 1e-12)
+            folds += 1
             continue
         trial_evals = evaluator(trial, [e["x"] for e in evals], "jacobian")
         ratio = -np.inf
