@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
 from backend.core.security import hash_token, new_token
+from backend.jobs.states import JobState
 from backend.models import ApiToken, Artifact, Blob, File, Job, JobEvent, JobStep, User
 
 
@@ -69,12 +70,12 @@ def create_job(
     steps: list[tuple[str, dict[str, Any]]],
 ) -> tuple[Job, list[int]]:
     """The job row and its step rows, committed (the work is enqueued only after this)."""
-    job = Job(project_id=project_id, kind=kind, params=params, state="queued", steps_total=len(steps))
+    job = Job(project_id=project_id, kind=kind, params=params, state=JobState.QUEUED, steps_total=len(steps))
     session.add(job)
     session.flush()
     rows = [JobStep(job_id=job.id, key=key, args=args) for key, args in steps]
     session.add_all(rows)
-    session.add(JobEvent(job_id=job.id, kind="state", data={"state": "queued"}))
+    session.add(JobEvent(job_id=job.id, kind="state", data={"state": JobState.QUEUED}))
     session.commit()
     return job, [row.id for row in rows]
 

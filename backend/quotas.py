@@ -12,9 +12,9 @@ from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
+from backend.jobs.states import UNFINISHED
 from backend.models import Artifact, File, Job, Project, User
 
-UNFINISHED = ("queued", "running", "cancelling")
 MIB = 1024 * 1024
 
 

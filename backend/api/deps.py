@@ -18,6 +18,7 @@ from sqlalchemy.orm import Session
 from backend.core.config import Settings
 from backend.core.security import hash_token
 from backend.db import read_session_factory, session_factory
+from backend.jobs.queue import StepQueue, get_queue
 from backend.models import ApiToken, Artifact, File, Job, Project, User, utcnow
 from backend.schemas import ErrorOut
 
@@ -52,6 +53,14 @@ async def get_session(settings: SettingsDep, request: Request) -> AsyncIterator[
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
+
+
+async def get_job_queue() -> StepQueue:
+    """The queue jobs' steps are sent on (`backend.jobs.queue`), made on first use."""
+    return get_queue()
+
+
+QueueDep = Annotated[StepQueue, Depends(get_job_queue)]
 
 
 def errors(*statuses: tuple[int, str]) -> dict[int | str, dict[str, Any]]:

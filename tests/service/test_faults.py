@@ -108,8 +108,8 @@ def test_a_worker_that_lost_its_step_cannot_fail_the_job(
     round touches."""
     from backend.core.config import Settings, get_settings
     from backend.db import session_factory
+    from backend.jobs.lifecycle import fail_job
     from backend.models import Job, JobStep
-    from worker.tasks.jobs import fail_job
 
     project = user.post("/api/projects", json={"name": "lost"}).json()["id"]
     settings = Settings(database_url=stack.env["DATABASE_URL"], data_dir=stack.data_dir)
@@ -329,8 +329,8 @@ def test_job_errors_show_no_server_paths_or_tracebacks(
     the user sees the file's name and where the details are, not the worker's folders or code."""
     from backend.core.config import Settings, get_settings
     from backend.db import session_factory
+    from backend.jobs.lifecycle import fail_job
     from backend.models import Job, JobStep
-    from worker.tasks.jobs import fail_job
 
     project = user.post("/api/projects", json={"name": "paths"}).json()["id"]
     settings = Settings(database_url=stack.env["DATABASE_URL"], data_dir=stack.data_dir)

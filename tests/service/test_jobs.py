@@ -15,9 +15,9 @@ import meshio
 import numpy as np
 import pytest
 
+from backend.jobs.kinds import EngineUnavailable, JobKind, MeshParams, _single
 from tests.service.problems import bar_poses_zip
 from tests.service.stack import Stack, wait_for
-from worker.tasks.kinds import JobKind, MeshParams, _run_mesh, _single
 
 pytestmark = pytest.mark.integration
 
@@ -237,13 +237,16 @@ def test_unavailable_engine_kind_answers_409(stack: Stack, user: httpx.Client) -
 
 
 def test_a_kind_whose_engine_module_is_missing_is_unavailable() -> None:
-    from worker.tasks.kinds import EngineUnavailable
-
-    kind = JobKind(
-        "ghost", "no_such_package", "no_function", MeshParams, {"bundle": "bundle"}, _single, _run_mesh
-    )
+    kind = JobKind("ghost", "no_such_package", "no_function", MeshParams, {"bundle": "bundle"}, _single)
     with pytest.raises(EngineUnavailable, match="worker.engine.no_such_package.no_function"):
         kind.load()
+
+
+def test_every_job_kind_has_one_runner() -> None:
+    from backend.jobs.kinds import KINDS
+    from worker.tasks.kinds import RUNNERS
+
+    assert set(RUNNERS) == set(KINDS)
 
 
 def test_error_map_job_recovers_known_displacement(stack: Stack, user: httpx.Client) -> None:

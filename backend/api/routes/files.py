@@ -31,6 +31,8 @@ from backend.api.deps import (
     owned_file,
     owned_project,
 )
+from backend.jobs.kinds import KINDS
+from backend.jobs.states import UNFINISHED, JobState
 from backend.models import Artifact, File, Job
 from backend.schemas import FileKind, FileOut
 from backend.storage import BlobStore, TooLarge, disk_full
@@ -212,7 +214,7 @@ def delete_file(file_id: PathId, user: CurrentUser, session: SessionDep) -> Resp
     row = owned_file(session, user, file_id)
     for job in session.scalars(
         select(Job).where(
-            Job.project_id == row.project_id, Job.state.in_(("queued", "running", "cancelling"))
+            Job.project_id == row.project_id, Job.state.in_(UNFINISHED)
         )
     ):
         if file_id in _referenced_files(job):
@@ -223,8 +225,6 @@ def delete_file(file_id: PathId, user: CurrentUser, session: SessionDep) -> Resp
 
 
 def _referenced_files(job: Job) -> set[int]:
-    from worker.tasks.kinds import KINDS
-
     kind = KINDS.get(job.kind)
     return set(kind.file_ids(kind.validate(job.params))) if kind else set()
 
@@ -263,7 +263,8 @@ def export_bundle(
                 continue
             with source.open(member) as reader, out.open(member, "w") as writer:
                 shutil.copyfileobj(reader, writer, 1 << 20)
-        jobs = session.scalars(select(Job).where(Job.project_id == project.id, Job.state == "succeeded"))
+        succeeded = select(Job).where(Job.project_id == project.id, Job.state == JobState.SUCCEEDED)
+        jobs = session.scalars(succeeded)
         for job in jobs:
             for artifact in session.scalars(select(Artifact).where(Artifact.job_id == job.id)):
                 # Workers record only plain relative names; one that is not (recorded before they

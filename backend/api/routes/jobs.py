@@ -11,14 +11,15 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
-from sqlalchemy import select, update
+from sqlalchemy import select
 
-from backend import crud, names, quotas
+from backend import crud
 from backend.api.deps import (
     ApiError,
     CurrentUser,
     PageDep,
     PathId,
+    QueueDep,
     SessionDep,
     SettingsDep,
     StreamUser,
@@ -28,11 +29,12 @@ from backend.api.deps import (
     owned_project,
 )
 from backend.db import session_factory
-from backend.models import Artifact, File, Job, JobEvent, JobStep
+from backend.jobs import lifecycle
+from backend.jobs.kinds import KINDS, EngineUnavailable
+from backend.jobs.states import FINAL
+from backend.models import Artifact, Job, JobEvent
 from backend.schemas import ArtifactOut, JobCreate, JobEventOut, JobKindOut, JobOut
 from backend.storage import BlobStore
-from worker.engine.errors import InputError
-from worker.tasks.kinds import KINDS, EngineUnavailable
 
 router = APIRouter(tags=["jobs"])
 
@@ -41,7 +43,6 @@ router = APIRouter(tags=["jobs"])
 # pool, which under 50 pollers made a few requests wait seconds. Writes and engine imports stay in
 # the thread pool.
 
-FINAL = ("succeeded", "failed", "cancelled")
 POLL_S = 0.25
 KEEPALIVE_S = 15.0
 
@@ -70,88 +71,18 @@ def list_job_kinds(_user: CurrentUser) -> list[JobKindOut]:
     ),
 )
 def create_job(
-    project_id: PathId, body: JobCreate, user: CurrentUser, session: SessionDep, settings: SettingsDep
+    project_id: PathId,
+    body: JobCreate,
+    user: CurrentUser,
+    session: SessionDep,
+    settings: SettingsDep,
+    queue: QueueDep,
 ) -> JobOut:
-    from worker.tasks.jobs import add_event, enqueue_steps
-
     owned_project(session, user, project_id)
-    kind = KINDS.get(body.kind)
-    if kind is None:
-        raise ApiError(422, "validation_error", f"unknown job kind {body.kind!r}; one of {sorted(KINDS)}")
     try:
-        kind.load()
-    except EngineUnavailable as error:
-        raise ApiError(409, "engine_unavailable", str(error)) from error
-    try:
-        params = kind.validate(body.params)
-    except InputError as error:
-        raise ApiError(422, "validation_error", str(error)) from error
-    meta: dict[int, dict[str, Any]] = {}
-    for file_id, file_kind in kind.file_ids(params).items():
-        row = session.get(File, file_id)
-        if row is None or row.project_id != project_id:
-            raise ApiError(422, "validation_error", f"file {file_id} is not a file of project {project_id}")
-        if row.kind != file_kind:
-            raise ApiError(
-                422,
-                "validation_error",
-                f"file {file_id} is a {row.kind} file; {body.kind} needs a {file_kind} file there",
-            )
-        meta[file_id] = row.meta
-    source_job = kind.source_job(params)
-    if source_job is not None:
-        source = session.get(Job, source_job)
-        if source is None or source.project_id != project_id or source.state != "succeeded":
-            raise ApiError(
-                422,
-                "validation_error",
-                f"{kind.source_field} {source_job} is not a succeeded job of project {project_id}",
-            )
-        if source.kind not in kind.source_kinds:
-            raise ApiError(
-                422,
-                "validation_error",
-                f"{kind.source_field} {source_job} is a {source.kind} job; {kind.name} reads the results "
-                f"of {' or '.join(kind.source_kinds)} jobs",
-            )
-    try:
-        steps = kind.plan(params, meta)
-    except InputError as error:
-        raise ApiError(422, "validation_error", str(error)) from error
-    if len(steps) > settings.max_job_steps:
-        raise ApiError(
-            422,
-            "validation_error",
-            f"{kind.name}: {len(steps)} steps (poses) in one job; at most {settings.max_job_steps} allowed",
-        )
-    for key, _args in steps:  # a key names the step's folders on the workers
-        if not names.is_key(key):
-            raise ApiError(
-                422,
-                "validation_error",
-                f"{kind.name}: step name {key!r} must be {names.KEY_RULE}",
-            )
-    quotas.lock_user(session, user.id)  # held until the job's row is committed
-    try:
-        quotas.check_new_job(session, settings, user.id)
-    except quotas.QuotaExceeded as error:
-        session.rollback()
+        job = lifecycle.submit_job(session, settings, user.id, project_id, body.kind, body.params, queue)
+    except lifecycle.JobRefused as error:
         raise ApiError(error.status, error.code, error.detail) from error
-    job, step_ids = crud.create_job(session, project_id, kind.name, params.model_dump(mode="json"), steps)
-    try:
-        enqueue_steps(step_ids)
-    except Exception as error:  # Redis away: the job is recorded; the workers' recovery loop sends it later
-        add_event(
-            session,
-            job.id,
-            "log",
-            {
-                "level": "warning",
-                "message": f"queue unavailable ({error}); "
-                "the job will be sent when a worker's recovery loop runs",
-            },
-        )
-        session.commit()
     return JobOut.of(job)
 
 
@@ -176,34 +107,15 @@ async def read_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> Jo
     status_code=202,
     responses=errors((409, "conflict: the job already ended")),
 )
-def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep) -> JobOut:
-    from worker.celery_app import app
-    from worker.tasks.jobs import add_event, finish_if_cancelled, lock_job
-
+def cancel_job(job_id: PathId, user: CurrentUser, session: SessionDep, queue: QueueDep) -> JobOut:
     # an admin may stop anyone's job (one that is hogging the workers); others only their own
     if not (user.is_admin and session.get(Job, job_id) is not None):
         owned_job(session, user, job_id)
-    lock_job(session, job_id)
-    job = session.get(Job, job_id, populate_existing=True)
-    if job.state in FINAL:
-        raise ApiError(409, "conflict", f"job {job_id} already {job.state}")
-    job.cancel_requested = True
-    session.execute(update(Job).where(Job.id == job_id, Job.state.not_in(FINAL)).values(state="cancelling"))
-    session.refresh(job)
     who = f"admin {user.name}" if user.is_admin else user.name
-    add_event(session, job_id, "log", {"level": "info", "message": f"cancel requested by {who}"})
-    waiting = list(
-        session.scalars(select(JobStep.task_id).where(JobStep.job_id == job_id, JobStep.state == "queued"))
-    )
-    finish_if_cancelled(session, job)
-    session.commit()
-    # Running steps stop at their next progress callback (cooperative); queued ones are revoked so no
-    # worker picks them up, and a step that starts anyway sees `cancel_requested` when it claims.
-    if waiting:
-        try:
-            app.control.revoke([task_id for task_id in waiting if task_id])
-        except Exception:  # Redis away: claims still see `cancel_requested`, revoking only saves a start
-            pass
+    try:
+        job = lifecycle.cancel_job(session, job_id, who, queue)
+    except lifecycle.JobRefused as error:
+        raise ApiError(error.status, error.code, error.detail) from error
     return JobOut.of(job)
 
 

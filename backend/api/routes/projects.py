@@ -7,6 +7,7 @@ from sqlalchemy import func, select
 
 from backend import crud
 from backend.api.deps import ApiError, CurrentUser, PageDep, PathId, SessionDep, errors, owned_project
+from backend.jobs.states import UNFINISHED
 from backend.models import Job, Project
 from backend.schemas import ProjectCreate, ProjectOut, ProjectUpdate
 
@@ -54,7 +55,7 @@ def delete_project(project_id: PathId, user: CurrentUser, session: SessionDep) -
     project = owned_project(session, user, project_id)
     active = session.scalar(
         select(func.count()).where(
-            Job.project_id == project.id, Job.state.in_(("queued", "running", "cancelling"))
+            Job.project_id == project.id, Job.state.in_(UNFINISHED)
         )
     )
     if active:
