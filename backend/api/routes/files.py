@@ -15,11 +15,10 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, BackgroundTasks, Query, Request, Response
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from sqlalchemy import select
 
-from backend import crud, names, quotas, uploads
+from backend import crud, files, names, quotas, uploads
 from backend.api.deps import (
     ApiError,
     CurrentUser,
@@ -35,7 +34,7 @@ from backend.jobs.kinds import KINDS
 from backend.jobs.states import UNFINISHED, JobState
 from backend.models import Artifact, File, Job
 from backend.schemas import FileKind, FileOut
-from backend.storage import BlobStore, TooLarge, disk_full
+from backend.storage import BlobStore
 
 router = APIRouter(tags=["files"])
 
@@ -57,19 +56,6 @@ UPLOAD_BODY = {
         },
     }
 }
-
-
-def _reject(error: uploads.Rejected) -> ApiError:
-    return ApiError(error.status, error.code, error.detail)
-
-
-def _over_quota(error: quotas.QuotaExceeded) -> ApiError:
-    return ApiError(error.status, error.code, error.detail)
-
-
-def _storage_full() -> ApiError:
-    # 503: the server's fault and passing; the same upload succeeds once space is freed.
-    return ApiError(503, "storage_full", "the server's storage is full; try the upload again later")
 
 
 @router.post(
@@ -95,78 +81,20 @@ async def upload_file(
     name: Annotated[str, Query(min_length=1, max_length=256)],
 ) -> File:
     owned_project(session, user, project_id)
-    user_id = user.id
     try:
-        spec = uploads.check_request(kind, name, request.headers.get("content-type"))
-    except uploads.Rejected as error:
-        raise _reject(error) from error
-    limit = settings.max_upload_bytes
-    declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > limit:
-        raise ApiError(413, "too_large", f"upload of {declared} bytes exceeds the limit of {limit} bytes")
-    if declared is not None and declared == "0":
-        raise ApiError(411, "length_required", "the request body (the file's bytes) is empty")
-    # The quota is judged before the body is read (from its declared length, else by stopping the
-    # stream where the user's room ends), and again, under the user's lock, before it is committed.
-    room = quotas.upload_room(session, settings, user_id)
-    try:
-        if declared is not None and declared.isdigit():
-            quotas.check_upload(session, settings, user_id, int(declared))
-        elif room == 0:
-            quotas.check_upload(session, settings, user_id, 1)
-    except quotas.QuotaExceeded as error:
-        raise _over_quota(error) from error
-    session.rollback()  # no transaction held open while the body streams in
-    store = BlobStore(settings.blob_dir)
-    try:
-        staged = await store.stage_stream(request.stream(), min(limit, room))
-    except OSError as error:
-        if disk_full(error):
-            raise _storage_full() from error
-        raise
-    except TooLarge as error:
-        if room < limit:
-            raise ApiError(
-                413, "quota_exceeded", f"upload exceeds the {room} bytes left of your storage quota"
-            ) from error
-        raise ApiError(413, "too_large", f"upload exceeds the limit of {limit} bytes") from error
-    try:
-        if staged.size_bytes == 0:
-            raise uploads.Rejected(411, "length_required", "the request body (the file's bytes) is empty")
-        meta = await run_in_threadpool(spec.check, staged.path, name, uploads.Limits.of(settings))
-    except uploads.Rejected as error:
-        store.discard(staged)
-        raise _reject(error) from error
-    except BaseException:
-        store.discard(staged)
-        raise
-    quotas.lock_user(session, user_id)  # held until the file's row is committed
-    try:
-        quotas.check_upload(session, settings, user_id, staged.size_bytes)
-    except quotas.QuotaExceeded as error:
-        session.rollback()
-        store.discard(staged)
-        raise _over_quota(error) from error
-    try:
-        store.commit(staged)
-    except OSError as error:
-        store.discard(staged)
-        if disk_full(error):
-            raise _storage_full() from error
-        raise
-    crud.ensure_blob(session, staged.sha256, staged.size_bytes)
-    row = File(
-        project_id=project_id,
-        kind=kind,
-        name=name,
-        sha256=staged.sha256,
-        size_bytes=staged.size_bytes,
-        content_type=uploads.media_type(request.headers.get("content-type")),
-        meta=meta,
-    )
-    session.add(row)
-    session.commit()
-    return row
+        return await files.receive_upload(
+            session,
+            settings,
+            user.id,
+            project_id,
+            kind,
+            name,
+            request.headers.get("content-type"),
+            request.headers.get("content-length"),
+            request.stream(),
+        )
+    except (uploads.Rejected, quotas.QuotaExceeded) as error:
+        raise ApiError(error.status, error.code, error.detail) from error
 
 
 @router.get("/projects/{project_id}/files", operation_id="list_files", response_model=list[FileOut])
