@@ -15,7 +15,7 @@ from typing import Literal
 from pydantic import SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from worker.engine.errors import InputError
+from hardware_gateway.errors import ConfigError
 
 DEVELOPMENT_TOKEN = "facecloning-development-gateway-token"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -62,16 +62,16 @@ class GatewaySettings(BaseSettings):
         return [origin.strip() for origin in self.cors_origins.split(",") if origin.strip()]
 
     def effective_token(self) -> str:
-        """The bearer token requests must carry; raises InputError when it may not be defaulted."""
+        """The bearer token requests must carry; raises ConfigError when it may not be defaulted."""
         if self.token is not None and self.token.get_secret_value():
             return self.token.get_secret_value()
         if self.mode == "production":
-            raise InputError(
+            raise ConfigError(
                 "GATEWAY_TOKEN is not set; set it to the token shared with the backend "
                 "(or GATEWAY_MODE=development for a local demo)"
             )
         if not _is_loopback(self.host):
-            raise InputError(
+            raise ConfigError(
                 f"refusing the development token on non-loopback address {self.host}; set GATEWAY_TOKEN"
             )
         return DEVELOPMENT_TOKEN

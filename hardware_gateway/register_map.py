@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 from pymodbus.client import AsyncModbusTcpClient
 
-from worker.engine.errors import InputError
+from hardware_gateway.errors import ConfigError
 
 DEFAULT_REGISTER_MAP_PATH = Path(__file__).with_name("default_register_map.toml")
 
@@ -212,10 +212,10 @@ def contiguous_spans(blocks: list[tuple[int, int]]) -> list[tuple[int, int]]:
 
 def _require(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
     if key not in table:
-        raise InputError(f"register map: {where} is missing '{key}'")
+        raise ConfigError(f"register map: {where} is missing '{key}'")
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, kind):
-        raise InputError(f"register map: {where}.{key} must be {getattr(kind, '__name__', 'a number')}")
+        raise ConfigError(f"register map: {where}.{key} must be {getattr(kind, '__name__', 'a number')}")
     return value
 
 
@@ -224,14 +224,14 @@ def _number(table: dict[str, Any], key: str, where: str, default: float | None =
         return float(default)
     value = float(_require(table, key, (int, float), where))
     if not math.isfinite(value):
-        raise InputError(f"register map: {where}.{key} is not finite")
+        raise ConfigError(f"register map: {where}.{key} is not finite")
     return value
 
 
 def _address(table: dict[str, Any], key: str, where: str) -> int:
     value = _require(table, key, int, where)
     if not 0 <= value <= 65535:
-        raise InputError(f"register map: {where}.{key}={value} is outside 0..65535")
+        raise ConfigError(f"register map: {where}.{key}={value} is outside 0..65535")
     return value
 
 
@@ -241,22 +241,22 @@ def _parse_actuator(entry: dict[str, Any], defaults: dict[str, Any], index: int)
     where = f"actuator '{name}'"
     kind = entry.get("type", defaults.get("type", "float32"))
     if kind not in _DATATYPES:
-        raise InputError(f"register map: {where} has type '{kind}', expected float32 or int16")
+        raise ConfigError(f"register map: {where} has type '{kind}', expected float32 or int16")
     word_order = entry.get("word_order", defaults.get("word_order", "big"))
     if word_order not in ("big", "little"):
-        raise InputError(f"register map: {where} has word_order '{word_order}', expected big or little")
+        raise ConfigError(f"register map: {where} has word_order '{word_order}', expected big or little")
     scale = _number(entry, "scale", where, default=defaults.get("scale", 1.0))
     low, high = _number(entry, "min", where), _number(entry, "max", where)
     rest = _number(entry, "rest", where, default=0.0)
     rate = _number(entry, "max_rate_per_s", where)
     if not low < high:
-        raise InputError(f"register map: {where} has min {low} not below max {high}")
+        raise ConfigError(f"register map: {where} has min {low} not below max {high}")
     if not low <= rest <= high:
-        raise InputError(f"register map: {where} has rest {rest} outside [{low}, {high}]")
+        raise ConfigError(f"register map: {where} has rest {rest} outside [{low}, {high}]")
     if rate <= 0 or scale <= 0:
-        raise InputError(f"register map: {where} needs a positive max_rate_per_s and scale")
+        raise ConfigError(f"register map: {where} needs a positive max_rate_per_s and scale")
     if kind == "int16" and not (_INT16_RANGE[0] <= low / scale and high / scale <= _INT16_RANGE[1]):
-        raise InputError(f"register map: {where} limits do not fit int16 with scale {scale}")
+        raise ConfigError(f"register map: {where} limits do not fit int16 with scale {scale}")
     return Actuator(
         name=name,
         unit=_require(entry, "unit", str, where),
@@ -277,23 +277,23 @@ def _check_overlaps(blocks: list[tuple[int, int, str]], table: str) -> None:
     for address, count, owner in blocks:
         for register in range(address, address + count):
             if register in taken:
-                raise InputError(
+                raise ConfigError(
                     f"register map: {table} {register} is used by both {taken[register]} and {owner}"
                 )
             taken[register] = owner
 
 
 def parse_register_map(data: dict[str, Any], source: str = "<memory>") -> RegisterMap:
-    """Validate a register map given as the parsed TOML tables; raises InputError naming the problem."""
+    """Validate a register map given as the parsed TOML tables; raises ConfigError naming the problem."""
     actuators_raw = data.get("actuators")
     if not isinstance(actuators_raw, list) or not actuators_raw:
-        raise InputError("register map: needs at least one [[actuators]] entry")
+        raise ConfigError("register map: needs at least one [[actuators]] entry")
     defaults = data.get("defaults", {})
     actuators = tuple(_parse_actuator(entry, defaults, i) for i, entry in enumerate(actuators_raw))
     names = [a.name for a in actuators]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise InputError(f"register map: actuator names repeated: {', '.join(duplicates)}")
+        raise ConfigError(f"register map: actuator names repeated: {', '.join(duplicates)}")
     coils = data.get("coils", {})
     inputs = data.get("discrete_inputs", {})
     heartbeat = data.get("heartbeat", {})
@@ -313,10 +313,10 @@ def parse_register_map(data: dict[str, Any], source: str = "<memory>") -> Regist
         source=source,
     )
     if not 0 <= register_map.device_id <= 247:
-        raise InputError(f"register map: device_id {register_map.device_id} is outside 0..247")
+        raise ConfigError(f"register map: device_id {register_map.device_id} is outside 0..247")
     if not 0 < 2 * register_map.heartbeat_period_s <= register_map.watchdog_timeout_s:
         # Two beats per watchdog window, so one late beat never trips the head.
-        raise InputError(
+        raise ConfigError(
             "register map: heartbeat period_s must be positive and at most half watchdog_timeout_s"
         )
     _check_overlaps(
@@ -346,7 +346,7 @@ def load_register_map(path: str | Path | None = None) -> RegisterMap:
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as error:
-        raise InputError(f"register map {path} does not exist") from error
+        raise ConfigError(f"register map {path} does not exist") from error
     except tomllib.TOMLDecodeError as error:
-        raise InputError(f"register map {path} is not valid TOML: {error}") from error
+        raise ConfigError(f"register map {path} is not valid TOML: {error}") from error
     return parse_register_map(data, source=str(path))

@@ -1,8 +1,8 @@
 """The service's layers import one way (STYLE.md's shape): the backend owns the job model and its
 lifecycle and never imports the Celery glue (`worker.tasks`, `worker.celery_app`); the glue imports
-the backend; no service module imports itself back through another. Checked on the source's import
-statements (function-local ones too, so a deferred import cannot hide an upward edge), and once by
-importing the API in a fresh interpreter."""
+the backend; the gateway imports nothing of `worker`; no service module imports itself back through
+another. Checked on the source's import statements (function-local ones too, so a deferred import
+cannot hide an upward edge), and once by importing the API in a fresh interpreter."""
 
 from __future__ import annotations
 
@@ -70,6 +70,17 @@ def test_the_backend_never_imports_the_celery_glue() -> None:
         if is_under(target, GLUE)
     }
     assert not upward, f"backend modules importing the Celery glue: {sorted(upward)}"
+
+
+def test_the_gateway_imports_nothing_of_the_worker() -> None:
+    upward = {
+        (module, target)
+        for module, targets in graph().items()
+        if is_under(module, ("hardware_gateway",))
+        for target in targets
+        if is_under(target, ("worker",))
+    }
+    assert not upward, f"hardware_gateway modules importing worker: {sorted(upward)}"
 
 
 def test_no_service_module_imports_itself_back() -> None:

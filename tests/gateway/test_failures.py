@@ -9,10 +9,10 @@ import time
 import pytest
 
 from hardware_gateway.config import DEVELOPMENT_TOKEN, GatewaySettings
+from hardware_gateway.errors import ConfigError
 from hardware_gateway.register_map import DEFAULT_REGISTER_MAP_PATH, load_register_map
 from tests.gateway.conftest import CLI, REPO, GatewayProcess, HeadProcess, free_port, wait_until
 from worker.cli.main import main
-from worker.engine.errors import InputError
 
 
 def test_connection_dropped_mid_sequence_is_reported_stops_the_sequence_and_reconnects(tmp_path):
@@ -101,10 +101,10 @@ def test_gateway_killed_head_reaches_safe_state_within_the_watchdog_timeout(tmp_
 
 
 def test_a_missing_token_is_refused_outside_development_mode():
-    with pytest.raises(InputError, match="GATEWAY_TOKEN is not set"):
+    with pytest.raises(ConfigError, match="GATEWAY_TOKEN is not set"):
         GatewaySettings(_env_file=None, token=None).effective_token()
     assert GatewaySettings(mode="development", token=None).effective_token() == DEVELOPMENT_TOKEN
-    with pytest.raises(InputError, match="non-loopback"):
+    with pytest.raises(ConfigError, match="non-loopback"):
         GatewaySettings(mode="demo", token=None, host="0.0.0.0").effective_token()
     env = {k: v for k, v in os.environ.items() if not k.startswith("GATEWAY_")}
     result = subprocess.run(

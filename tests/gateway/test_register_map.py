@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hardware_gateway.errors import ConfigError
 from hardware_gateway.register_map import (
     DEFAULT_REGISTER_MAP_PATH,
     decode_block,
     encode_block,
     load_register_map,
 )
-from worker.engine.errors import InputError
 
 ENGINE_API = Path(__file__).resolve().parents[2] / "docs" / "engine-api.md"
 
@@ -95,10 +95,10 @@ def test_little_word_order_and_int16_scale(tmp_path):
     ],
 )
 def test_bad_maps_are_refused_with_a_reason(tmp_path, old, new, message):
-    with pytest.raises(InputError, match=message):
+    with pytest.raises(ConfigError, match=message):
         load_register_map(_edited_map(tmp_path, old, new))
 
 
 def test_missing_map_file_is_an_input_error(tmp_path):
-    with pytest.raises(InputError, match="does not exist"):
+    with pytest.raises(ConfigError, match="does not exist"):
         load_register_map(tmp_path / "nope.toml")

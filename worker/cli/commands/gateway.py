@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
 
     from hardware_gateway.app import create_app
     from hardware_gateway.config import DEVELOPMENT_TOKEN, GatewaySettings
+    from hardware_gateway.errors import ConfigError
 
     head_host, head_port = parse_host_port(args.head)
     overrides = {"head_host": head_host, "head_port": head_port}
@@ -58,8 +59,12 @@ def run(args: argparse.Namespace) -> int:
     # frame dumps would only repeat it.
     logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
-    app = create_app(settings)
-    if settings.effective_token() == DEVELOPMENT_TOKEN:  # development/demo mode without GATEWAY_TOKEN
+    try:
+        app = create_app(settings)
+        token = settings.effective_token()
+    except ConfigError as error:  # the gateway's bad settings, reported as any bad input is
+        raise InputError(str(error)) from error
+    if token == DEVELOPMENT_TOKEN:  # development/demo mode without GATEWAY_TOKEN
         print(
             f"facecloning gateway: {settings.mode} mode, token {DEVELOPMENT_TOKEN} (loopback only)",
             flush=True,

@@ -34,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
+    from hardware_gateway.errors import ConfigError
     from hardware_gateway.register_map import load_register_map
     from hardware_gateway.simulated_head import SimulatedHead
 
@@ -44,7 +45,10 @@ def run(args: argparse.Namespace) -> int:
     # pymodbus logs a client that goes away as an error with a frame dump; for a controller that is
     # normal life (the gateway restarting), and the watchdog is what reacts to it.
     logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
-    register_map = load_register_map(args.register_map)
+    try:
+        register_map = load_register_map(args.register_map)
+    except ConfigError as error:  # the gateway's bad register map, reported as any bad input is
+        raise InputError(str(error)) from error
     head = SimulatedHead(register_map, time_constant_s=args.time_constant_s)
     print(
         f"facecloning simulated-head: Modbus TCP {args.host}:{args.port}, "
