@@ -29,7 +29,6 @@ class Settings(BaseSettings):
     data_dir: Path = Path("var")
     database_url: str | None = Field(default=None, validation_alias="DATABASE_URL")
     redis_url: str = Field(default="redis://127.0.0.1:6379/0", validation_alias="REDIS_URL")
-    shared_data: Path = Field(default=REPO_ROOT.parent / "shared" / "data")
     host: str = "127.0.0.1"
     port: int = 8000
     max_upload_mb: float = 200.0
