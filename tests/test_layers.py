@@ -1,4 +1,4 @@
-"""The service's layers import one way (STYLE.md's shape): the backend owns the job model and its
+"""The service's layers import one way (docs/architecture.md): the backend owns the job model and its
 lifecycle and never imports the Celery glue (`worker.tasks`, `worker.celery_app`); the glue imports
 the backend; the gateway imports nothing of `worker`; no service module imports itself back through
 another. Checked on the source's import statements (function-local ones too, so a deferred import

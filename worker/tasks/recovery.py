@@ -23,7 +23,7 @@ from backend.core.config import Settings, get_settings
 from backend.db import session_scope
 from backend.jobs import lifecycle
 from backend.jobs.queue import CeleryQueue
-from backend.jobs.states import FINAL, StepState
+from backend.jobs.states import FINAL, JobState, StepState
 from backend.models import Job, JobStep
 from worker.celery_app import app
 from worker.tasks.jobs import worker_name
@@ -68,7 +68,7 @@ def sweep_job_folders(settings: Settings) -> list[Path]:
     with session_scope() as session:
         states = dict(session.execute(select(Job.id, Job.state).where(Job.id.in_(found))).all())
         # ended, or gone (its project deleted, which waits for its jobs to end)
-        ended = {job_id for job_id in found if states.get(job_id, "succeeded") in FINAL}
+        ended = {job_id for job_id in found if states.get(job_id, JobState.SUCCEEDED) in FINAL}
         busy = set(
             session.scalars(
                 select(JobStep.job_id).where(JobStep.job_id.in_(ended), JobStep.state == StepState.RUNNING)
