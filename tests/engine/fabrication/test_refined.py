@@ -14,6 +14,7 @@ import shutil
 
 import numpy as np
 import pytest
+import trimesh
 from fabrication_shells import cap_shell, write_shell_vtu
 from scipy.integrate import quad
 
@@ -96,6 +97,29 @@ def test_mold_of_a_refine_result(refine_dir, tmp_path):
     shutil.copyfile(refine_dir / "coarse_skin.vtu", source / "optimized_skin.vtu")
     again = make_mold(source, tmp_path / "again", refined=refine_dir)
     assert again["silicone_volume_ml"] == pytest.approx(summary["silicone_volume_ml"], rel=1e-12)
+
+
+def test_mold_of_a_refine_result_with_the_scan(refine_dir, tmp_path):
+    # The scan (here the coarse cap's own outer side at about twice its resolution) on the face side,
+    # the merged inner side inside: the core passes through the refined pole (37 mm), the cast holds the
+    # cast skin's volume, and that is the cap less what the region gave up, to the coarse inner facets.
+    # 86 segments: no sector plane of the mold (at 90° + k 72° about the axis) meets a rim vertex of
+    # this regular cap, whose slivers would read as open edges once a slicer merges vertices (96 does).
+    dense = cap_shell(rings=40, segments=86)
+    n = len(dense.vertices_mm) // 2
+    scan = tmp_path / "neutral.ply"
+    trimesh.Trimesh(dense.vertices_mm[:n], dense.faces[dense.labels == 0], process=False).export(scan)
+    out = tmp_path / "mold"
+    assert main(["mold", str(refine_dir), "--out", str(out), "--scan", str(scan)]) == 0
+    summary = json.loads((out / "mold.json").read_text())
+    assert summary["face_side"] == "scan, refined region merged"
+    assert summary["refined_region"]["vertices_moved"] > 0 and summary["scan_face"]["scan_vertices"] == n
+    core = trimesh.load(out / "core.stl", process=False)
+    assert trimesh.proximity.closest_point(core, [[0.0, 0.0, INNER_MM + THINNED_MM]])[1][0] < 0.05
+    assert summary["silicone_vs_skin_relative_error"] < 1e-3 and summary["cavity_check"]["ok"]
+    cap_mm3 = 2 * np.pi / 3 * (1 - np.cos(np.radians(60.0))) * (40.0**3 - INNER_MM**3)
+    # The coarse inner side's 7.5° segments: an inscribed 48-gon holds 0.3 % less than its circle.
+    assert summary["skin_volume_mm3"] == pytest.approx(cap_mm3 - _removed_mm3(), rel=0.005)
 
 
 def test_a_refined_region_elsewhere_is_refused(tmp_path):

@@ -1,4 +1,6 @@
-"""The face side of the cavity is the scan at the scan's resolution, not the coarser tet mesh's boundary."""
+"""The face side of the cavity is the scan at the scan's resolution, not the coarser tet mesh's boundary:
+beside an unoptimized tet mesh (the mesher's shell) and for an optimized skin (the scan given, the
+optimized inner side inside)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 from fabrication_shells import cap_shell, write_shell_vtu
+from scipy.integrate import quad
 
 from worker.engine.fabrication import MoldParameters, SkinSurface, make_mold
 
@@ -60,3 +63,59 @@ def test_a_dimple_in_the_scan_appears_in_the_cavity(tmp_path, face_from_scan):
         assert summary["all_parts_watertight"]
     else:
         assert summary["face_side"] == "skin surface" and (gap_mm > 0.8 * DIMPLE_MM).all()
+
+
+def _thinned_inner_mm(polar_rad: np.ndarray) -> np.ndarray:
+    """The optimized skin's inner radius: 35 mm outside 30° of the pole, rising smoothly to 37 mm."""
+    u = np.clip(np.asarray(polar_rad) / np.radians(30.0), 0.0, 1.0)
+    return 35.0 + 2.0 * (1 - u**2) ** 2
+
+
+def _optimized_coarse_cap() -> tuple[SkinSurface, int]:
+    """A coarse cap skin (4.2 mm rings, 15° segments, no dimple) whose inner side was thinned 2 mm at
+    the pole, as `facecloning optimize` moves only the inner side."""
+    coarse = cap_shell(rings=10, segments=24)
+    n = len(coarse.vertices_mm) // 2
+    vertices = coarse.vertices_mm.copy()
+    unit = vertices[n:] / np.linalg.norm(vertices[n:], axis=1)[:, None]
+    vertices[n:] = unit * _thinned_inner_mm(np.arccos(np.clip(unit[:, 2], -1, 1)))[:, None]
+    return SkinSurface(vertices, coarse.faces, coarse.labels), n
+
+
+def test_the_scan_is_cast_on_an_optimized_skin(tmp_path):
+    # An optimize result (optimized_skin.vtu: coarse, thinned inside) and the scan it was designed from,
+    # denser than its tets and with two 0.5 mm dimples they cannot carry.
+    skin, n = _optimized_coarse_cap()
+    result = tmp_path / "optimize"
+    result.mkdir()
+    write_shell_vtu(result / "optimized_skin.vtu", skin, n)
+    dimpled, bottom = _dimpled_cap()
+    m = len(dimpled.vertices_mm) // 2
+    scan = tmp_path / "neutral.ply"
+    trimesh.Trimesh(dimpled.vertices_mm[:m], dimpled.faces[dimpled.labels == 0], process=False).export(scan)
+    out = tmp_path / "mold"
+    summary = make_mold(result, out, scan=scan)
+    assert summary["face_side"] == "scan, optimized inner side"
+    assert summary["scan_face"]["scan_vertices"] == m
+    parts = {part["role"]: [] for part in summary["parts"]}
+    for part in summary["parts"]:
+        parts[part["role"]].append(trimesh.load(out / part["file"], process=False))
+    # The face side is the scan: the dimples are on the outer parts' surfaces.
+    gap_mm = np.min([trimesh.proximity.closest_point(part, bottom)[1] for part in parts["outer"]], axis=0)
+    assert (gap_mm < 1e-3).all()
+    # The inner side is the optimized one: the core's surface passes through the thinned pole (37 mm,
+    # where the unoptimized skin's inner side was at 35 mm) and through the unchanged flank.
+    [core] = parts["core"]
+    flank = 35.0 * np.array([np.sin(np.radians(45.0)), 0.0, np.cos(np.radians(45.0))])
+    probes = np.array([[0.0, 0.0, 37.0], flank])
+    assert (trimesh.proximity.closest_point(core, probes)[1] < 0.05).all()  # the coarse facets' sag
+    assert summary["scan_face"]["inner_side_max_distance_mm"] < 1e-9
+    # The silicone is what that cavity holds, and every check on it holds.
+    assert summary["silicone_vs_skin_relative_error"] < 1e-3 and summary["cavity_check"]["ok"]
+    assert summary["all_parts_watertight"] and summary["outer_parts_demoldable"]
+    removed_mm3 = quad(lambda t: 2 * np.pi * np.sin(t) * (_thinned_inner_mm(t) ** 3 - 35.0**3) / 3, 0.0,
+                       np.radians(30.0))[0]
+    cap_mm3 = 2 * np.pi / 3 * (1 - np.cos(np.radians(60.0))) * (40.0**3 - 35.0**3)
+    # The cap less the thinning, to the facets of the coarse inner side (an inscribed 24-gon holds 1.1 %
+    # less area than its circle: the faceted inner side lies inside the sphere, the skin is thicker).
+    assert summary["skin_volume_mm3"] == pytest.approx(cap_mm3 - removed_mm3, rel=0.015)

@@ -36,6 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="a `facecloning refine` result of this optimize result: its region is merged "
                              "into the skin (a refine folder given as the source holds the coarse skin "
                              "itself)")
+    parser.add_argument("--scan", type=Path, default=None, metavar="BUNDLE|SCAN",
+                        help="the bundle the skin was designed from (or its neutral face scan, a surface "
+                             "file): the scan is cast on the face side at its own resolution, the optimized "
+                             "(and refined) skin's inner side inside")
     parser.add_argument("--face-from-mesh", action="store_true",
                         help="cast the tet mesh's boundary even where the mesher's shell (the scan on the "
                              "face side) lies beside it")
@@ -58,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
         params.face_from_scan = False
     if args.pour_up is not None:
         params.pour_up = tuple(args.pour_up)
-    summary = make_mold(args.source, args.out, parts=args.parts, parameters=params, refined=args.refined)
+    summary = make_mold(args.source, args.out, parts=args.parts, parameters=params, refined=args.refined,
+                        scan=args.scan)
     for part in summary["parts"]:
         check = part["demolding"]
         print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, {part['pieces']} piece(s), "
@@ -67,6 +72,10 @@ def run(args: argparse.Namespace) -> int:
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
     print(f"face side: {summary['face_side']}" + (" (the mesher's shell: the scan at its resolution)"
                                                  if summary["face_side"] == "scan" else ""))
+    if summary["scan_face"] is not None:
+        face = summary["scan_face"]
+        print(f"  the scan of {face['source']} ({face['scan_vertices']} vertices) on the face side; the "
+              f"inner side within {face['inner_side_max_distance_mm']:.1e} mm of the skin's")
     if summary["refined_region"] is not None:
         region = summary["refined_region"]
         print(f"refined region ({region['source']}) merged: {region['vertices_moved']} inner vertices moved, "

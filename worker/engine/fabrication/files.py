@@ -1,7 +1,9 @@
 """The `facecloning mold` entry point: from a skin tet mesh (result folder, bundle, or file) to STL parts.
 
 `make_mold(source, out_dir, parts)` finds the skin's tetrahedral mesh, takes its boundary as the
-watertight skin (`skin.stl`; a refine result's region merged into it first, `refined.py`), builds the
+watertight skin (`skin.stl`; a refine result's region merged into it first, `refined.py`; with the
+scan given, the scan on the face side and that boundary's inner side inside, `scan_face.py`; beside an
+unoptimized mesh, the mesher's shell), builds the
 mold (`mold.py`), splits the core where the skin would tear peeling off it (`core_split.py`), checks
 every part (`demolding.py`) and writes one STL per part and `mold.json`: volumes, the silicone to mix
 (ml), each part's pull direction, demoldability and print bounding box, the pour (up, port, one vent
@@ -24,8 +26,10 @@ from typing import Any
 
 import numpy as np
 
+from worker.engine.bundle.format import open_bundle
 from worker.engine.errors import InputError
 from worker.engine.evaluate.render import Marker, Panel, render_panels
+from worker.engine.geometry import Surface, load_surface
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
@@ -34,6 +38,7 @@ from .demolding import check_parts
 from .mold import MoldParameters, build_mold
 from .peel import core_skin_faces, peel_table
 from .refined import merge_refined_region
+from .scan_face import scan_face_skin
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
 from .validate import cavity_check, channel_length_mm, channel_open
@@ -50,11 +55,15 @@ def make_mold(
     callback: ProgressCallback | None = None,
     parameters: MoldParameters | None = None,
     refined: str | Path | None = None,
+    scan: str | Path | None = None,
 ) -> dict[str, Any]:
     """Mold for the skin in `source`; writes skin.stl, one STL per part and mold.json; returns the summary.
 
     A `facecloning refine` result (`refined`: its folder or refined_skin.vtu) is merged into the skin
     first (refined.py); a refine folder given as `source` is merged into the coarse skin it holds.
+    `scan` (the bundle the skin was designed from, or the neutral face scan as a surface file) puts the
+    scan on the face side of the cavity at its own resolution, the skin's (optimized, refined) inner
+    side inside (scan_face.py); without it an optimize or refine result casts its tet boundary.
     """
     params = parameters or MoldParameters()
     params.parts = parts
@@ -95,23 +104,45 @@ def make_mold(
         shell = _scan_shell(mesh_path) if params.face_from_scan and refined_path is None else None
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
-    if refined_path is not None:
-        region = skin_surface_from_tets(*_read_tet_mesh(refined_path, refined_path.parent))
-        skin, figures = merge_refined_region(skin_surface_from_tets(points, tets, tags), region)
-        report(callback, "mold", message=f"refined region merged: {figures['vertices_moved']} inner vertices "
-                                         f"moved, up to {figures['max_offset_mm']:.2f} mm")
-        return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin.volume_mm3(), callback=callback,
-                              source=str(mesh_path), face_side="skin surface, refined region merged",
-                              tet_volume_mm3=skin_volume,
-                              refined={"source": refined_path.name, **figures})
-    if shell is not None:
+    with_scan = scan is not None and params.face_from_scan
+    if shell is not None and not with_scan:
         # The designed skin itself: the scan on the face side; the tets approximate it (their volume is
-        # reported beside the shell's).
+        # reported beside the shell's). Their boundary is not needed (nor must it be a manifold).
         return mold_from_skin(shell, out_dir, params, skin_volume_mm3=shell.volume_mm3(), callback=callback,
                               source=str(mesh_path), face_side="scan", tet_volume_mm3=skin_volume)
     skin = skin_surface_from_tets(points, tets, tags)
-    return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, callback=callback,
-                          source=str(mesh_path), tet_volume_mm3=skin_volume)
+    refined_figures = None
+    if refined_path is not None:
+        region = skin_surface_from_tets(*_read_tet_mesh(refined_path, refined_path.parent))
+        skin, figures = merge_refined_region(skin, region)
+        refined_figures = {"source": refined_path.name, **figures}
+        report(callback, "mold", message=f"refined region merged: {figures['vertices_moved']} inner vertices "
+                                         f"moved, up to {figures['max_offset_mm']:.2f} mm")
+    designed = "optim" in mesh_path.name.lower() or refined_path is not None
+    common = {"callback": callback, "source": str(mesh_path), "tet_volume_mm3": skin_volume,
+              "refined": refined_figures}
+    if with_scan:
+        # The scan on the face side, the designed skin's inner side inside (scan_face.py): the cast
+        # skin's own volume is the silicone's reference, the tets' beside it.
+        report(callback, "mold", message="the scan on the face side, the designed inner side inside")
+        cast, figures = scan_face_skin(_scan_surface(Path(scan)), skin)
+        side = "scan, refined region merged" if refined_path is not None else (
+            "scan, optimized inner side" if designed else "scan, tet mesh's inner side")
+        return mold_from_skin(cast, out_dir, params, skin_volume_mm3=cast.volume_mm3(), face_side=side,
+                              scan_face={"source": Path(scan).name, **figures}, **common)
+    if refined_path is not None:
+        return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin.volume_mm3(),
+                              face_side="skin surface, refined region merged", **common)
+    return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, **common)
+
+
+def _scan_surface(path: Path) -> Surface:
+    """The neutral face scan: a bundle's outer surface (a folder or zip with project.json) or a
+    surface file (OBJ, PLY, STL, OFF) read in its vertex order."""
+    if path.is_dir() or path.suffix.lower() == ".zip":
+        with open_bundle(path) as bundle:
+            return Surface(np.array(bundle.outer.vertices_mm, dtype=float), np.array(bundle.outer.faces))
+    return load_surface(path)
 
 
 def _scan_shell(mesh_path: Path) -> SkinSurface | None:
@@ -145,6 +176,7 @@ def mold_from_skin(
     face_side: str = "skin surface",
     tet_volume_mm3: float | None = None,
     refined: dict[str, Any] | None = None,
+    scan_face: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Build, check and write the mold of a closed labelled skin surface (see `make_mold`).
 
@@ -207,12 +239,15 @@ def mold_from_skin(
     pieces_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "core_piece")
     summary = {
         "source": source,
-        # "scan": the mesher's shell (the scan on the face side, at its resolution); "skin surface":
-        # the tet mesh's boundary or the surface given.
+        # "scan": the mesher's shell (the scan on the face side, at its resolution); "scan, optimized
+        # inner side" / "scan, refined region merged": the scan given with the designed inner side
+        # (scan_face.py); "skin surface": the tet mesh's boundary or the surface given.
         "face_side": face_side,
         "tet_mesh_volume_mm3": tet_volume_mm3,
         # The refine result merged into the skin (refined.py), its figures; None when there was none.
         "refined_region": refined,
+        # The scan cast on the face side of a designed skin (scan_face.py), its figures; None otherwise.
+        "scan_face": scan_face,
         "parts": part_rows,
         "n_outer_parts": params.parts,
         "block_volume_mm3": block_volume,
