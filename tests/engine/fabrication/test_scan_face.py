@@ -13,6 +13,9 @@ from fabrication_shells import cap_shell, write_shell_vtu
 from scipy.integrate import quad
 
 from worker.engine.fabrication import MoldParameters, SkinSurface, make_mold
+from worker.engine.fabrication.scan_face import scan_face_skin
+from worker.engine.fabrication.tolerances import SCAN_FACE_SNAP_MM
+from worker.engine.geometry import Surface
 
 DIMPLE_MM = 0.5
 
@@ -119,3 +122,23 @@ def test_the_scan_is_cast_on_an_optimized_skin(tmp_path):
     # The cap less the thinning, to the facets of the coarse inner side (an inscribed 24-gon holds 1.1 %
     # less area than its circle: the faceted inner side lies inside the sphere, the skin is thicker).
     assert summary["skin_volume_mm3"] == pytest.approx(cap_mm3 - removed_mm3, rel=0.015)
+
+
+def test_where_the_designed_inner_side_ends_the_skin_keeps_its_thickness():
+    # The designed skin covers the first 50° of the cap, the scan 60° (as a tet mesh's inner side ends
+    # at the openings, trimmed, where the scan goes on to the lid's edge). The scan vertices past its
+    # border keep the thickness of those around them (5 mm) instead of piling onto the border (the
+    # closest point there folds the inner side over: refused by the shell builder); only those within
+    # SCAN_FACE_SNAP_MM of it go onto it.
+    designed = cap_shell(rings=10, segments=24, polar_deg=50.0)
+    dense = cap_shell(rings=20, segments=48, polar_deg=60.0)
+    n = len(dense.vertices_mm) // 2
+    scan = Surface(dense.vertices_mm[:n], dense.faces[dense.labels == 0])
+    skin, figures = scan_face_skin(scan, designed)
+    assert figures["inner_vertices_filled"] > 0 and figures["shell_folded_triangles"] == 0
+    assert figures["inner_side_max_distance_mm"] < 1e-9
+    thickness = np.linalg.norm(skin.vertices_mm[:n] - skin.vertices_mm[n:2 * n], axis=1)
+    polar = np.degrees(np.arccos(np.clip(scan.vertices_mm[:, 2] / 40.0, -1, 1)))
+    # 5 mm to the coarse inner side's sag between its 15° segments, 35 (1 - cos 7.5°) = 0.30 mm.
+    past = polar > 50.0 + np.degrees(SCAN_FACE_SNAP_MM / 35.0) + 1.0
+    assert past.sum() >= 48 and np.abs(thickness[past] - 5.0).max() < 0.3

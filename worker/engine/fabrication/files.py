@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from worker.engine.bundle.format import open_bundle
+from worker.engine.bundle.meshing import inner_surface_vertices
 from worker.engine.errors import InputError
 from worker.engine.evaluate.render import Marker, Panel, render_panels
 from worker.engine.geometry import Surface, load_surface
@@ -125,7 +126,8 @@ def make_mold(
         # The scan on the face side, the designed skin's inner side inside (scan_face.py): the cast
         # skin's own volume is the silicone's reference, the tets' beside it.
         report(callback, "mold", message="the scan on the face side, the designed inner side inside")
-        cast, figures = scan_face_skin(_scan_surface(Path(scan)), skin)
+        face, head = _scan_surface(Path(scan))
+        cast, figures = scan_face_skin(face, skin, head)
         side = "scan, refined region merged" if refined_path is not None else (
             "scan, optimized inner side" if designed else "scan, tet mesh's inner side")
         return mold_from_skin(cast, out_dir, params, skin_volume_mm3=cast.volume_mm3(), face_side=side,
@@ -136,13 +138,16 @@ def make_mold(
     return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, **common)
 
 
-def _scan_surface(path: Path) -> Surface:
-    """The neutral face scan: a bundle's outer surface (a folder or zip with project.json) or a
-    surface file (OBJ, PLY, STL, OFF) read in its vertex order."""
+def _scan_surface(path: Path) -> tuple[Surface, np.ndarray | None]:
+    """The neutral face scan and the head under each of its vertices ((n, 3) mm, as the mesher took it;
+    None without one): a bundle's outer surface and inner side (a folder or zip with project.json), or a
+    surface file (OBJ, PLY, STL, OFF) read in its vertex order and no head."""
     if path.is_dir() or path.suffix.lower() == ".zip":
         with open_bundle(path) as bundle:
-            return Surface(np.array(bundle.outer.vertices_mm, dtype=float), np.array(bundle.outer.faces))
-    return load_surface(path)
+            scan = Surface(np.array(bundle.outer.vertices_mm, dtype=float), np.array(bundle.outer.faces))
+            has_head = bundle.thickness_mm is not None or bundle.inner_path is not None
+            return scan, inner_surface_vertices(bundle) if has_head else None
+    return load_surface(path), None
 
 
 def _scan_shell(mesh_path: Path) -> SkinSurface | None:
@@ -264,6 +269,9 @@ def mold_from_skin(
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
         "core_pieces_demoldable": pieces_ok,
+        # Every core piece has a registration pin (core_split.seat_pieces; peel.splits[].pinned_to).
+        "core_pieces_pinned": all(target is not None for split in splits if split["split"]
+                                  for target in split.get("pinned_to", {}).values()),
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
                      "it stretches (see `peel`); where it would stretch past the silicone's limit the core "
                      "is split (`peel.splits`) and the pieces (role core_piece) come out last, rigidly",

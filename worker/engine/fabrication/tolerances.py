@@ -70,7 +70,23 @@ CORE_SPLIT_AZIMUTHS = 8
 # this wide, so their area stays under SLIVER_AREA_MM2 for edges under 2.5 mm: not judged, not printable.
 CORE_SPLIT_SINK_MM = 1e-3
 CORE_SPLIT_MAX_PIECES = 12        # cuts tried per mold (each takes one failing region, or part of one)
+# A core piece's registration pin (core_split.seat_pieces), largest first; its length is twice the radius.
+# Pieces are small (the nose pockets' are 0.5 cm³ on the demo face); at 1.6 mm the pin's tip (tapered by
+# KEY_DRAFT_DEG) is still 2 mm across, the thinnest wall a part may have (MIN_WALL_MM).
+CORE_PIECE_KEY_RADII_MM = (3.0, 2.25, 1.6)
 # Merging a refined region into the whole skin (refined.py): a coarse inner vertex moves along its normal
 # onto the refined inner side when that is at most this far (the design changes thickness by a few mm;
 # farther is another part of the surface).
 REFINED_MAX_OFFSET_MM = 5.0
+# The scan on the face side of a designed skin (scan_face.py). A scan vertex's projection onto the designed
+# inner side counts when it lies no deeper than the head under it plus this: the design never thickens
+# the skin, and the tet mesh's inner side lies within the mesher's envelope of the head (its Hausdorff
+# figures: up to 3 mm).
+SCAN_FACE_ENVELOPE_MM = 5.0
+# A filled inner vertex this close to the designed inner side is put on it: past the border of that side
+# the smoothed normals tilt out of it (1 mm at the 60° border of the 5 mm test cap); farther ones lie
+# where it was trimmed at the openings, and piled onto its edge they fold the inner side over.
+SCAN_FACE_SNAP_MM = 2.0
+# Rounds of "fill in the move (or the thickness) where the projection failed, then give up the projected
+# vertices of every inner triangle that folded over".
+SCAN_FACE_FILL_ROUNDS = 8
