@@ -20,7 +20,8 @@ from worker.engine.fabrication import (
     build_mold,
     mold_from_skin,
 )
-from worker.engine.fabrication.core_split import split_core
+from worker.engine.fabrication.core_split import seat_pieces, split_core
+from worker.engine.fabrication.mold import Mold, MoldPart
 from worker.engine.fabrication.solids import to_arrays, to_manifold
 
 NECK_MM, KNOB_MM = 4.0, 7.0
@@ -133,6 +134,9 @@ def test_core_split_where_the_skin_would_tear(funnel_molds):
     assert piece["pieces"] == 1 and piece["watertight"] and piece["demolding"]["demoldable"]
     assert piece["removal_order"] == len(torn["parts"]) - 1  # after the core and the outer parts
     assert np.allclose(piece["pull_direction"], [0.0, 0.0, 1.0], atol=1e-9)  # out of the funnel's mouth
+    # The ring meets the core and the front part only along walls parallel to their pulls (the throat's
+    # column, the front part's hole): no pin that releases holds it there, and mold.json says so.
+    assert split["pinned_to"] == {"core_piece_1": None} and not torn["core_pieces_pinned"]
     # The core keeps no region the skin cannot peel over, and the mold still leaves exactly the cavity.
     assert torn["peel"]["skin_peels_off"] and torn["peel"]["core_split"] and torn["core_pieces_demoldable"]
     assert torn["cavity_check"]["ok"]
@@ -163,6 +167,39 @@ def test_core_pieces_slide_free(funnel_molds):
     # the test is not vacuous.
     assert not _slides_free(core + piece, [0.0, 0.0, -1.0], cavity, 30.0)
     assert not _slides_free(piece, [0.0, 0.0, -1.0], cavity, 30.0)
+
+
+def test_a_core_piece_seats_in_one_place():
+    # A piece resting on the core across a plane that faces the core's pull (the core pulls back, -z,
+    # first; the piece forwards, +z, last), the cavity beside them: before it is pinned the piece slides
+    # sideways over the core; pinned, it runs into the core whichever way it is moved sideways by twice
+    # the pin's clearance, while the core still comes off it along -z and it off the core along +z.
+    params = MoldParameters()
+    core = m3d.Manifold.cube([40.0, 40.0, 20.0]).translate([-20.0, -20.0, -20.0])
+    piece = m3d.Manifold.cube([12.0, 12.0, 10.0]).translate([-6.0, -6.0, 0.0])
+    cavity = m3d.Manifold.cube([4.0, 4.0, 4.0]).translate([14.0, 14.0, 0.0])
+    mold = Mold(parts=[MoldPart("core", core, np.array([0.0, 0.0, -1.0]), "core", 0),
+                       MoldPart("core_piece_1", piece, np.array([0.0, 0.0, 1.0]), "core_piece", 1)],
+                block=core + piece + cavity, cavity=cavity, voids=cavity, front=np.array([0.0, 0.0, 1.0]),
+                up=np.array([0.0, 1.0, 0.0]), pour_up=np.array([0.0, 1.0, 0.0]), port_mm=np.zeros(3),
+                vent_mm=np.zeros(3), keys=[], cavity_tags={})
+    shift = 2 * params.clearance_mm
+    sideways = ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0])
+
+    def blocked_sideways(solid, other):
+        return [(solid.translate([shift * x for x in d]) ^ other).volume() > 1e-3 for d in sideways]
+
+    assert not any(blocked_sideways(piece, core))  # the test is not vacuous
+    assert seat_pieces(mold, params) == {"core_piece_1": "core"}
+    core, piece = mold.parts[0].solid, mold.parts[1].solid
+    assert all(blocked_sideways(piece, core))
+    assert _slides_free(core, [0.0, 0.0, -1.0], piece, 20.0)
+    assert _slides_free(piece, [0.0, 0.0, 1.0], core, 20.0)
+    (key,) = mold.keys
+    assert key["parts"] == ["core", "core_piece_1"] and key["radius_mm"] == 3.0
+    assert np.allclose(key["center_mm"][2], 0.0) and np.allclose(key["axis"], [0.0, 0.0, -1.0])
+    # The pin's clearance is a void of the block, as the other keys' are.
+    assert mold.voids.volume() > cavity.volume()
 
 
 def test_core_not_split_where_the_skin_peels(funnel_molds):

@@ -19,8 +19,9 @@ its own, after the outer parts are off (it is then held by the skin alone):
    removed before it (the core, the outer parts, earlier pieces) has a ray that hits it.
 
 The peel is judged again on the core that is left: a curved region may need a second cut for the part a
-first one left. A region no direction frees stays on the core and is reported (`split: false`, with the
-reason): it needs a silicone that stretches further.
+first one left. Each piece then gets a registration pin (`seat_pieces`), so that it seats in one place
+when the mold is assembled. A region no direction frees stays on the core and is reported (`split:
+false`, with the reason): it needs a silicone that stretches further.
 """
 
 from __future__ import annotations
@@ -36,12 +37,15 @@ from .mold import (
     Mold,
     MoldParameters,
     MoldPart,
+    _mesh_of,
     _relieve_pinches,
     _sweep_cell,
     _unobstructed,
     _without_bowties,
     _without_slivers,
+    interface_samples,
     pinched_edges,
+    place_pin,
 )
 from .peel import core_skin_faces, judged_regions
 from .skin import SkinSurface, vertex_normals
@@ -99,7 +103,67 @@ def split_core(mold: Mold, skin: SkinSurface, params: MoldParameters) -> list[di
         for part, solid in zip(mold.parts, solids, strict=True):
             part.solid = solid
         mold.voids = mold.voids + reliefs
+        if params.keys:
+            pinned = seat_pieces(mold, params)
+            for record in records:
+                if record["split"]:
+                    record["pinned_to"] = {name: pinned[name] for name in record["pieces"]}
     return records
+
+
+def seat_pieces(mold: Mold, params: MoldParameters) -> dict[str, str | None]:
+    """One registration pin per core piece, so that it seats in one place: across its interface with
+    the core, else with the first outer part it touches whose interface faces that part's pull (the
+    pin's axis is that part's pull, it is fixed in the piece, removed after it, and the hole slides off
+    it: `mold.place_pin`). Pieces are small, so the pin is the largest of `CORE_PIECE_KEY_RADII_MM`
+    (length twice the radius) that fits wholly inside both.
+
+    Adds the pins to the parts, their clearances to `mold.voids` and their records to `mold.keys`;
+    returns each piece's name -> the part it is pinned to (None: no pin fits: where every interface with
+    the parts removed before it runs along their pulls, as round the funnel's ring of the peel test, a
+    pin that releases cannot stop it sliding along them; it sits in its seat and is held there by hand
+    or a clamp until the silicone sets).
+    """
+    keep_mesh = _mesh_of(mold.voids)
+    rng = np.random.default_rng(1)
+    pinned: dict[str, str | None] = {}
+    for j, piece in enumerate(mold.parts):
+        if piece.role != "core_piece":
+            continue
+        pinned[piece.name] = None
+        order = [i for i, part in enumerate(mold.parts) if part.role == "core"] + [
+            i for i, part in enumerate(mold.parts) if part.role == "outer"]
+        for i in order:
+            if not _touching(mold.parts[i].solid, piece.solid):
+                continue
+            direction = np.asarray(mold.parts[i].pull_direction, dtype=float)
+            placed = None
+            for radius in tolerances.CORE_PIECE_KEY_RADII_MM:
+                # Sampled on the piece's faces that face the part (the part lies on their +d side), not
+                # over the whole part's: the interface is a small share of the core's surface.
+                samples = interface_samples(piece.solid, -direction, keep_mesh, radius + params.clearance_mm,
+                                            rng)
+                if samples is not None and len(samples):
+                    placed = place_pin(mold.parts[i].solid, piece.solid, samples, direction, radius,
+                                       2.0 * radius, params.clearance_mm)
+                if placed is not None:
+                    break
+            if placed is None:
+                continue
+            mold.parts[i].solid, piece.solid, clearance, center = placed
+            mold.voids = mold.voids + clearance
+            mold.keys.append({"between": [i, j], "center_mm": center.tolist(), "axis": direction.tolist(),
+                              "radius_mm": radius, "length_mm": 2.0 * radius,
+                              "parts": [mold.parts[i].name, piece.name]})
+            pinned[piece.name] = mold.parts[i].name
+            break
+    return pinned
+
+
+def _touching(a: m3d.Manifold, b: m3d.Manifold) -> bool:
+    """Whether two solids cut from one block share surface (their bounding boxes grown by 0.1 mm meet
+    and they lie within 0.1 mm of each other)."""
+    return a.min_gap(b, 0.1) < 0.1
 
 
 def _regions_on_core(mold: Mold, skin: SkinSurface, params: MoldParameters

@@ -544,60 +544,88 @@ def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out
     where the interface is farthest from the cavity and the channels, among points whose pin and hole
     lie wholly inside the two parts.
     """
-    import trimesh
-
     keys: list[dict[str, Any]] = []
     clearances = m3d.Manifold()
     radius, length = params.key_radius_mm, params.key_length_mm
-    tip = max(radius - np.tan(np.radians(tolerances.KEY_DRAFT_DEG)) * length, 0.5 * radius)
-    keep_vertices, keep_faces = to_arrays(keep_out)
-    keep_mesh = trimesh.Trimesh(keep_vertices, keep_faces, process=False)
+    keep_mesh = _mesh_of(keep_out)
     rng = np.random.default_rng(0)
     for i in range(len(solids) - 1):
         direction = directions[i]
-        vertices_i, faces_i = to_arrays(solids[i])
-        tri = vertices_i[faces_i]
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        area = 0.5 * np.linalg.norm(cross, axis=1)
-        unit = cross / np.maximum(2 * area, 1e-300)[:, None]
-        # Faces of part i whose outward normal points against d: part i lies on the +d side there.
-        facing = (unit @ direction) < -np.cos(np.radians(60.0))
-        if not facing.any():
+        samples = interface_samples(solids[i], direction, keep_mesh, radius + params.clearance_mm, rng)
+        if samples is None:
             continue
-        weights = area * facing
-        picks = rng.choice(len(tri), size=400, p=weights / weights.sum())
-        u, v = rng.random((2, len(picks)))
-        flip = u + v > 1
-        u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-        samples = tri[picks, 0] + u[:, None] * (tri[picks, 1] - tri[picks, 0]) + v[:, None] * (
-            tri[picks, 2] - tri[picks, 0])
-        _, clearance_to_cavity, _ = trimesh.proximity.closest_point(keep_mesh, samples)
-        samples = samples[clearance_to_cavity > radius + params.clearance_mm + 1.0]
         for j in range(i + 1, len(solids)):
-            vertices_j, faces_j = to_arrays(solids[j])
-            with np.errstate(divide="ignore", invalid="ignore"):  # degenerate slivers in contains()
-                part_j = trimesh.Trimesh(vertices_j, faces_j, process=False)
-                inside_j = part_j.contains(samples - direction * 0.5)
-            if not inside_j.any():
+            placed = place_pin(solids[i], solids[j], samples, direction, radius, length, params.clearance_mm)
+            if placed is None:
                 continue
-            both = solids[i] + solids[j]
-            for center in samples[inside_j][:25]:
-                pin = frustum(center, direction, length, radius, tip)
-                hole = frustum(center, direction, length + 2 * params.clearance_mm,
-                               radius + params.clearance_mm, tip + params.clearance_mm)
-                if (hole - both).volume() > 1e-6 * hole.volume():
-                    continue
-                # The pin must straddle a face of the interface: lower half in part j, upper in part i,
-                # or part i would hold on under the pin's shoulder.
-                above, below = hole.split_by_plane(list(map(float, direction)), float(center @ direction))
-                if (below - solids[j]).volume() > 1e-6 * hole.volume() or (
-                        above - solids[i]).volume() > 1e-6 * hole.volume():
-                    continue
-                hole_in_i = hole ^ solids[i]
-                solids[i] = solids[i] - hole
-                solids[j] = solids[j] + pin
-                clearances = clearances + (hole_in_i - pin)
-                keys.append({"between": [i, j], "center_mm": center.tolist(), "axis": direction.tolist(),
-                             "radius_mm": radius, "length_mm": length})
-                break
+            solids[i], solids[j], clearance, center = placed
+            clearances = clearances + clearance
+            keys.append({"between": [i, j], "center_mm": center.tolist(), "axis": direction.tolist(),
+                         "radius_mm": radius, "length_mm": length})
     return solids, keys, clearances
+
+
+def _mesh_of(solid: m3d.Manifold) -> Any:
+    import trimesh
+
+    vertices, faces = to_arrays(solid)
+    return trimesh.Trimesh(vertices, faces, process=False)
+
+
+def interface_samples(solid: m3d.Manifold, direction: np.ndarray, keep_mesh: Any, reach_mm: float,
+                      rng: np.random.Generator) -> np.ndarray | None:
+    """(k, 3) mm: up to 400 points on the faces of `solid` whose outward normal points against
+    `direction` (the solid lies on its +d side there), farther than `reach_mm` + 1 mm from
+    `keep_mesh` (the cavity and channels); None when no face faces so."""
+    import trimesh
+
+    vertices, faces = to_arrays(solid)
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    unit = cross / np.maximum(2 * area, 1e-300)[:, None]
+    facing = (unit @ direction) < -np.cos(np.radians(60.0))
+    if not facing.any():
+        return None
+    weights = area * facing
+    picks = rng.choice(len(tri), size=400, p=weights / weights.sum())
+    u, v = rng.random((2, len(picks)))
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    samples = tri[picks, 0] + u[:, None] * (tri[picks, 1] - tri[picks, 0]) + v[:, None] * (
+        tri[picks, 2] - tri[picks, 0])
+    _, clearance_to_cavity, _ = trimesh.proximity.closest_point(keep_mesh, samples)
+    return samples[clearance_to_cavity > reach_mm + 1.0]
+
+
+def place_pin(solid_i: m3d.Manifold, solid_j: m3d.Manifold, samples: np.ndarray, direction: np.ndarray,
+              radius: float, length: float, clearance_mm: float
+              ) -> tuple[m3d.Manifold, m3d.Manifold, m3d.Manifold, np.ndarray] | None:
+    """A pin fixed in `solid_j` whose hole is in `solid_i` (removed first, along `direction`), at the
+    first of `samples` where both lie wholly inside the two parts and the pin straddles their interface:
+    (solid_i with the hole, solid_j with the pin, the clearance void, the pin's centre), or None."""
+    import trimesh
+
+    tip = max(radius - np.tan(np.radians(tolerances.KEY_DRAFT_DEG)) * length, 0.5 * radius)
+    vertices_j, faces_j = to_arrays(solid_j)
+    with np.errstate(divide="ignore", invalid="ignore"):  # degenerate slivers in contains()
+        part_j = trimesh.Trimesh(vertices_j, faces_j, process=False)
+        inside_j = part_j.contains(samples - direction * 0.5) if len(samples) else np.zeros(0, dtype=bool)
+    if not inside_j.any():
+        return None
+    both = solid_i + solid_j
+    for center in samples[inside_j][:25]:
+        pin = frustum(center, direction, length, radius, tip)
+        hole = frustum(center, direction, length + 2 * clearance_mm, radius + clearance_mm,
+                       tip + clearance_mm)
+        if (hole - both).volume() > 1e-6 * hole.volume():
+            continue
+        # The pin must straddle a face of the interface: lower half in part j, upper in part i,
+        # or part i would hold on under the pin's shoulder.
+        above, below = hole.split_by_plane(list(map(float, direction)), float(center @ direction))
+        if (below - solid_j).volume() > 1e-6 * hole.volume() or (
+                above - solid_i).volume() > 1e-6 * hole.volume():
+            continue
+        hole_in_i = hole ^ solid_i
+        return solid_i - hole, solid_j + pin, hole_in_i - pin, center
+    return None
