@@ -1,4 +1,4 @@
-"""Design optimization benchmarks and the validation matrix of issue 5.
+"""Design optimization benchmarks and the validation matrix (ground truths the optimizer must recover).
 
   python benchmarks/bench_design.py validate [--seeds 5] [--out DIR]
       thickness recovery (block, shell; adjoint, penalty) and actuation recovery (block), 5 seeds each:

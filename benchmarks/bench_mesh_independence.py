@@ -1,4 +1,4 @@
-"""Mesh independence of the demo's simulated expressions (issue 16): the same bundle meshed with several
+"""Mesh independence of the demo's simulated expressions: the same bundle meshed with several
 mesher seeds (each an equally valid mesh), every target simulated at its hand-set actuation, and the
 simulated faces compared per scan vertex over the vertices the expression moves by more than 1 mm.
 
@@ -7,7 +7,7 @@ simulated faces compared per scan vertex over the vertices the expression moves 
 
 Prints, per expression and pair of meshes, the mean / max distance (mm) and the scan vertex of the max;
 writes DIR/independence.json. Defaults are the test settings (~10k tets); the ~60k mesh is --edge 4.2
---epsilon 1e-3 --iterations 20. Goal (issue 16): mean <= 0.2 and max <= 2 mm at the test settings,
+--epsilon 1e-3 --iterations 20. Goal: mean <= 0.2 and max <= 2 mm at the test settings,
 mean <= 0.1 and max <= 1 mm at ~60k.
 """
 

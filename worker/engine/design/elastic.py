@@ -300,13 +300,6 @@ class ElasticModel:
         blocks = _run(_mixed_kernel, self._threads, *self._args(x, rest))
         return self._assemble(blocks)
 
-    def element_volumes_mm3(self, rest: np.ndarray) -> np.ndarray:
-        """Signed volumes of every element of a configuration (used to check rest-mesh validity)."""
-        p = self._pts(rest)
-        t = self.tets
-        a, b, c, d = (p[t[:, i]] for i in range(4))
-        return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
-
 
 def _run(kernel, threads, *args):
     with _Threads(threads):

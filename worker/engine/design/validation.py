@@ -30,7 +30,7 @@ from .thickness import build_thickness_field
 YOUNGS_MODULUS_PA = 78e3
 POISSON_RATIO = 0.47
 SHAPES = ("block", "shell", "bar")
-# What the validation must reach (issue 5, "Must show").
+# What the validation must reach to count the optimizer as recovering its ground truth.
 ALPHA_ERROR_REL = 1e-3
 MATCH_ERROR_MM = 0.01
 ACTUATION_ERROR = 1e-3  # in the parameters' own units (deg, mm)

@@ -92,7 +92,7 @@ def make_mold(
             source_dir = source if source.is_dir() else None
         mesh_path = _find_skin_mesh(source_dir) if source_dir is not None else source
         if mesh_path is None and source_dir is not None and _bundle_root(source_dir) is not None:
-            # A bundle holds the surfaces, not the tets: mesh its skin first (issue 4's mesher).
+            # A bundle holds the surfaces, not the tets: mesh its skin first, with its meshing settings.
             from worker.engine.bundle import mesh_bundle
 
             report(callback, "mold", message="meshing the bundle's skin")

@@ -182,12 +182,6 @@ class ElasticBody:
             return 0.0
         return -load_factor * float(self.gravity_load_n @ x.ravel())
 
-    def elastic_energy_nmm(self, x: np.ndarray) -> float:
-        """Elastic energy only (no gravity), N·mm; inf when any element has J ≤ 0."""
-        x = self._positions(x)
-        self._run(x, kernels.ENERGY)
-        return float(self._energies.sum())
-
     def energy_nmm(self, x: np.ndarray, load_factor: float = 1.0) -> float:
         """Total energy (elastic + load_factor × gravity potential), N·mm; inf if any J ≤ 0."""
         x = self._positions(x)

@@ -1,6 +1,6 @@
 """Sparse direct solver for the symmetric stiffness, with the symbolic analysis reused per pattern.
 
-Choice (measured by issue 2 on this kind of machine, 61k / 160k tets, factor+solve): PARDISO (MKL)
+Choice (measured on this kind of machine, 61k / 160k tets, factor+solve): PARDISO (MKL)
 0.30 s / 1.35 s, CHOLMOD 0.52 s / 1.95 s, SuperLU 7.9 s / 66 s. PARDISO is both the fastest and the
 most reliable to install (the `pypardiso` wheel ships the MKL runtime; CHOLMOD needs apt SuiteSparse,
 a threaded BLAS and an old scikit-sparse). We call MKL's `pardiso` directly through ctypes with

@@ -188,13 +188,6 @@ class QuadraticMap:
         summary["folds"] = folds
         return summary
 
-    def to_json(self) -> dict[str, Any]:
-        return {"actuators": [a.name for a in self.actuators],
-                "links": [{"name": link.name, "origin_mm": link.origin_mm.tolist(),
-                           "actuators": [self.actuators[i].name for i in link.actuators],
-                           "coefficients": link.coefficients.tolist()} for link in self.links],
-                "fit_report": self.fit_report}
-
 
 def screen_actuators(scaled: np.ndarray, pose: np.ndarray) -> list[int]:
     """Indices of the actuators that move a link (scaled values in [-1, 1]; pose (N, 6)).
