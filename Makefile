@@ -26,6 +26,7 @@ install: $(STAMP)
 ## make test: install everything (apt, venv, pinned pip packages, npm) and run the whole suite.
 test: install
 	bash scripts/ensure_services.sh
+	$(MAKE) lint
 	$(MAKE) test-python
 	$(MAKE) test-frontend
 
@@ -49,8 +50,10 @@ BENCH_STANDALONE := bench_fem bench_material_fit bench_skin_mesh bench_service b
 bench: install
 	for name in $(BENCH_STANDALONE); do $(BIN)/python benchmarks/$$name.py || exit 1; done
 
+## make lint: ruff on the Python, ESLint and Prettier on the browser app (`make test` runs it first).
 lint: install
 	$(BIN)/ruff check worker backend hardware_gateway tests benchmarks
+	@if [ -f frontend/package.json ]; then bash scripts/lint_frontend.sh; fi
 
 clean:
 	rm -rf $(VENV) var .pytest_cache

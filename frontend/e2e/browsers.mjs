@@ -11,15 +11,28 @@ import { fileURLToPath } from 'node:url';
 import { chromium, firefox } from 'playwright-core';
 
 const HERE = path.dirname(fileURLToPath(import.meta.url));
-const CHROMIUM_FLAGS = ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
-  '--disable-component-update', '--disable-sync'];
+const CHROMIUM_FLAGS = [
+  '--no-sandbox',
+  '--disable-gpu',
+  '--disable-quic',
+  '--no-first-run',
+  '--disable-background-networking',
+  '--disable-component-update',
+  '--disable-sync',
+];
 // Firefox phones home at start (remote settings, captive portal, updates): keep it on this machine.
 const FIREFOX_PREFS = {
-  'app.update.auto': false, 'app.update.enabled': false, 'browser.shell.checkDefaultBrowser': false,
-  'network.captive-portal-service.enabled': false, 'network.connectivity-service.enabled': false,
-  'services.settings.server': 'http://127.0.0.1:9/', 'browser.safebrowsing.malware.enabled': false,
-  'browser.safebrowsing.phishing.enabled': false, 'datareporting.policy.dataSubmissionEnabled': false,
-  'toolkit.telemetry.enabled': false, 'extensions.update.enabled': false,
+  'app.update.auto': false,
+  'app.update.enabled': false,
+  'browser.shell.checkDefaultBrowser': false,
+  'network.captive-portal-service.enabled': false,
+  'network.connectivity-service.enabled': false,
+  'services.settings.server': 'http://127.0.0.1:9/',
+  'browser.safebrowsing.malware.enabled': false,
+  'browser.safebrowsing.phishing.enabled': false,
+  'datareporting.policy.dataSubmissionEnabled': false,
+  'toolkit.telemetry.enabled': false,
+  'extensions.update.enabled': false,
 };
 
 export const BROWSERS = {
@@ -34,7 +47,9 @@ function startXvfb() {
       stdio: ['ignore', 'ignore', 'pipe', 'pipe'],
     });
     let stderr = '';
-    child.stderr.on('data', (d) => { stderr += d; });
+    child.stderr.on('data', (d) => {
+      stderr += d;
+    });
     child.on('error', reject);
     child.on('exit', (code) => reject(new Error(`Xvfb exited with ${code}: ${stderr.slice(-500)}`)));
     let number = '';
@@ -44,7 +59,11 @@ function startXvfb() {
         child.removeAllListeners('exit');
         resolve({
           display: `:${number.trim()}`,
-          stop: () => new Promise((done) => { child.once('exit', done); child.kill('SIGTERM'); }),
+          stop: () =>
+            new Promise((done) => {
+              child.once('exit', done);
+              child.kill('SIGTERM');
+            }),
         });
       }
     });
@@ -60,21 +79,36 @@ function startXvfb() {
 export async function launchBrowser(name, profile, viewport) {
   const spec = BROWSERS[name];
   if (!spec) throw new Error(`unknown browser ${name} (known: ${Object.keys(BROWSERS).join(', ')})`);
-  if (!fs.existsSync(spec.executable)) throw new Error(`${spec.executable} is missing (requirements/apt-frontend.txt; make install)`);
+  if (!fs.existsSync(spec.executable))
+    throw new Error(`${spec.executable} is missing (requirements/apt-frontend.txt; make install)`);
   if (name === 'chromium') {
     const context = await chromium.launchPersistentContext(profile, {
-      executablePath: spec.executable, headless: true, args: CHROMIUM_FLAGS, viewport, deviceScaleFactor: 1,
+      executablePath: spec.executable,
+      headless: true,
+      args: CHROMIUM_FLAGS,
+      viewport,
+      deviceScaleFactor: 1,
     });
     return { context, close: () => context.close() };
   }
   const xvfb = await startXvfb();
   try {
     const context = await firefox.launchPersistentContext(profile, {
-      channel: 'moz-firefox', executablePath: path.join(HERE, 'firefox-bidi-shim.mjs'), headless: false,
-      firefoxUserPrefs: FIREFOX_PREFS, viewport, deviceScaleFactor: 1,
+      channel: 'moz-firefox',
+      executablePath: path.join(HERE, 'firefox-bidi-shim.mjs'),
+      headless: false,
+      firefoxUserPrefs: FIREFOX_PREFS,
+      viewport,
+      deviceScaleFactor: 1,
       env: { ...process.env, DISPLAY: xvfb.display, FACECLONING_FIREFOX: spec.executable },
     });
-    return { context, close: async () => { await context.close(); await xvfb.stop(); } };
+    return {
+      context,
+      close: async () => {
+        await context.close();
+        await xvfb.stop();
+      },
+    };
   } catch (error) {
     await xvfb.stop();
     throw error;

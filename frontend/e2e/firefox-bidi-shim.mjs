@@ -32,14 +32,18 @@ readline.createInterface({ input: firefox.stderr }).on('line', (line) => {
   }
   const upstream = match[1];
   const server = new WebSocketServer({ host: '127.0.0.1', port: 0 });
-  server.on('listening', () => process.stderr.write(`WebDriver BiDi listening on ws://127.0.0.1:${server.address().port}\n`));
+  server.on('listening', () =>
+    process.stderr.write(`WebDriver BiDi listening on ws://127.0.0.1:${server.address().port}\n`),
+  );
   server.on('connection', (client, request) => relay(client, `${upstream}${request.url}`));
 });
 
 function relay(client, url) {
   const browser = new WebSocket(url, { perMessageDeflate: false, maxPayload: 256 * 1024 * 1024 });
   const pending = [];
-  browser.on('open', () => { for (const message of pending.splice(0)) browser.send(message); });
+  browser.on('open', () => {
+    for (const message of pending.splice(0)) browser.send(message);
+  });
   browser.on('message', (data) => client.send(data.toString()));
   browser.on('close', () => client.close());
   browser.on('error', () => client.close());
@@ -47,11 +51,16 @@ function relay(client, url) {
   client.on('message', (data) => {
     const text = data.toString();
     let message = null;
-    try { message = JSON.parse(text); } catch { /* not ours to judge: pass it on */ }
+    try {
+      message = JSON.parse(text);
+    } catch {
+      /* not ours to judge: pass it on */
+    }
     if (message && ANSWERED_HERE.has(message.method)) {
       client.send(JSON.stringify({ type: 'success', id: message.id, result: {} }));
       return;
     }
-    if (browser.readyState === WebSocket.OPEN) browser.send(text); else pending.push(text);
+    if (browser.readyState === WebSocket.OPEN) browser.send(text);
+    else pending.push(text);
   });
 }

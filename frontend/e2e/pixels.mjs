@@ -5,8 +5,18 @@ import assert from 'node:assert/strict';
 // and the signed scale (blue, white, red), so a wrong colour mapping in the app cannot also be wrong here.
 
 const SCALES = {
-  magnitude: [[0.0, [0, 0, 1]], [0.2, [0, 1, 1]], [0.5, [0, 1, 0]], [0.8, [1, 1, 0]], [1.0, [1, 0, 0]]],
-  signed: [[0.0, [0, 0, 1]], [0.5, [1, 1, 1]], [1.0, [1, 0, 0]]],
+  magnitude: [
+    [0.0, [0, 0, 1]],
+    [0.2, [0, 1, 1]],
+    [0.5, [0, 1, 0]],
+    [0.8, [1, 1, 0]],
+    [1.0, [1, 0, 0]],
+  ],
+  signed: [
+    [0.0, [0, 0, 1]],
+    [0.5, [1, 1, 1]],
+    [1.0, [1, 0, 0]],
+  ],
 };
 const LUT_COLOURS = 256;
 
@@ -44,7 +54,8 @@ export async function decodePng(page, png) {
     const image = ctx.getImageData(0, 0, bitmap.width, bitmap.height);
     let binary = '';
     const chunk = 0x8000;
-    for (let i = 0; i < image.data.length; i += chunk) binary += String.fromCharCode(...image.data.subarray(i, i + chunk));
+    for (let i = 0; i < image.data.length; i += chunk)
+      binary += String.fromCharCode(...image.data.subarray(i, i + chunk));
     return { width: bitmap.width, height: bitmap.height, data: btoa(binary) };
   }, png.toString('base64'));
   const pixels = Buffer.from(data, 'base64');
@@ -76,28 +87,39 @@ export async function checkErrorMap(page, min, max, { varied = true, scale = 'ma
   // Colour bar: red at the top (max), green (signed: white) in the middle, blue at the bottom (min).
   const barX = bar.x + bar.width / 2;
   const barTop = height - bar.y - bar.height;
-  const near = (got, want, what) => got.forEach((c, k) => assert.ok(Math.abs(c - want[k]) <= 40, `${what}: pixel ${got} is not ${want}`));
+  const near = (got, want, what) =>
+    got.forEach((c, k) => assert.ok(Math.abs(c - want[k]) <= 40, `${what}: pixel ${got} is not ${want}`));
   near(image.at(barX, barTop + 3), [255, 0, 0], 'colour bar top');
-  near(image.at(barX, barTop + bar.height / 2), scale === 'signed' ? [255, 255, 255] : [0, 255, 0], 'colour bar middle');
+  near(
+    image.at(barX, barTop + bar.height / 2),
+    scale === 'signed' ? [255, 255, 255] : [0, 255, 0],
+    'colour bar middle',
+  );
   near(image.at(barX, barTop + bar.height - 3), [0, 0, 255], 'colour bar bottom');
 
   // Mesh: at sample points on the surface, the pixel has the colour the scale gives the error
   // there (vertex colours interpolated in linear space, then shaded: compare colour directions).
   const samples = [];
   for (let i = 1; i < 20; i++) for (let j = 1; j < 20; j++) samples.push([(i * (bar.x - 20)) / 20, (j * height) / 20]);
-  const hits = await page.evaluate((points) => points.map(([x, y]) => {
-    const v = window.facecloning.viewer;
-    const hit = v.surfaceAt(x + 0.5, y + 0.5);
-    if (!hit) return null;
-    const values = v.slots[hit.slot].values;
-    return { x, y, corners: hit.face.map((k) => values[k]), weights: hit.barycentric };
-  }), samples);
+  const hits = await page.evaluate(
+    (points) =>
+      points.map(([x, y]) => {
+        const v = window.facecloning.viewer;
+        const hit = v.surfaceAt(x + 0.5, y + 0.5);
+        if (!hit) return null;
+        const values = v.slots[hit.slot].values;
+        return { x, y, corners: hit.face.map((k) => values[k]), weights: hit.barycentric };
+      }),
+    samples,
+  );
   const onMesh = hits.filter(Boolean);
   assert.ok(onMesh.length >= 40, `only ${onMesh.length} sample points fall on the mesh`);
   let matching = 0;
   const hues = new Set();
   for (const hit of onMesh) {
-    const expected = [0, 1, 2].map((k) => hit.corners.reduce((s, value, c) => s + hit.weights[c] * srgbToLinear(scaleSrgb(value, min, max, scale)[k]), 0));
+    const expected = [0, 1, 2].map((k) =>
+      hit.corners.reduce((s, value, c) => s + hit.weights[c] * srgbToLinear(scaleSrgb(value, min, max, scale)[k]), 0),
+    );
     const got = image.at(hit.x, hit.y).map((c) => srgbToLinear(c / 255));
     if (Math.max(...got) < 0.02) continue; // a pixel in deep shadow has no colour to compare
     const e = direction(expected);

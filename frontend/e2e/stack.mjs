@@ -44,14 +44,21 @@ async function waitFor(description, check, timeoutMs, processes) {
   let lastError = null;
   while (Date.now() < deadline) {
     for (const p of processes) {
-      if (p.exitCode !== null) throw new Error(`${p.label} exited with ${p.exitCode} while waiting for ${description}:\n${p.output().slice(-3000)}`);
+      if (p.exitCode !== null)
+        throw new Error(
+          `${p.label} exited with ${p.exitCode} while waiting for ${description}:\n${p.output().slice(-3000)}`,
+        );
     }
     try {
       if (await check()) return;
-    } catch (error) { lastError = error; }
+    } catch (error) {
+      lastError = error;
+    }
     await new Promise((r) => setTimeout(r, 250));
   }
-  throw new Error(`timed out after ${timeoutMs} ms waiting for ${description}${lastError ? `: ${lastError.message}` : ''}`);
+  throw new Error(
+    `timed out after ${timeoutMs} ms waiting for ${description}${lastError ? `: ${lastError.message}` : ''}`,
+  );
 }
 
 export class Stack {
@@ -73,18 +80,36 @@ export class Stack {
   /** Runs a facecloning CLI command to completion; returns its stdout. */
   cli(args, timeoutMs = 240000) {
     try {
-      return execFileSync(FACECLONING, args, { cwd: REPO, env: this.env, encoding: 'utf8', timeout: timeoutMs, stdio: ['ignore', 'pipe', 'pipe'] });
+      return execFileSync(FACECLONING, args, {
+        cwd: REPO,
+        env: this.env,
+        encoding: 'utf8',
+        timeout: timeoutMs,
+        stdio: ['ignore', 'pipe', 'pipe'],
+      });
     } catch (error) {
-      throw new Error(`facecloning ${args.join(' ')} failed (${error.status ?? error.signal}): ${String(error.stderr || error.message).slice(-2000)}`);
+      throw new Error(
+        `facecloning ${args.join(' ')} failed (${error.status ?? error.signal}): ${String(error.stderr || error.message).slice(-2000)}`,
+        { cause: error },
+      );
     }
   }
 
   /** Runs a Python script with the project's interpreter (engine code, e.g. e2e/pose_bundle.py); returns its stdout. */
   python(args, timeoutMs = 120000) {
     try {
-      return execFileSync(path.join(BIN, 'python'), args, { cwd: REPO, env: this.env, encoding: 'utf8', timeout: timeoutMs, stdio: ['ignore', 'pipe', 'pipe'] });
+      return execFileSync(path.join(BIN, 'python'), args, {
+        cwd: REPO,
+        env: this.env,
+        encoding: 'utf8',
+        timeout: timeoutMs,
+        stdio: ['ignore', 'pipe', 'pipe'],
+      });
     } catch (error) {
-      throw new Error(`python ${args.join(' ')} failed (${error.status ?? error.signal}): ${String(error.stderr || error.message).slice(-2000)}`);
+      throw new Error(
+        `python ${args.join(' ')} failed (${error.status ?? error.signal}): ${String(error.stderr || error.message).slice(-2000)}`,
+        { cause: error },
+      );
     }
   }
 
@@ -100,7 +125,12 @@ export class Stack {
   spawn(label, command, args, extraEnv = {}) {
     const logPath = path.join(this.dir, `${label}.log`);
     const log = fs.openSync(logPath, 'a');
-    const child = spawn(command, args, { cwd: REPO, env: { ...this.env, ...extraEnv }, stdio: ['ignore', log, log], detached: true });
+    const child = spawn(command, args, {
+      cwd: REPO,
+      env: { ...this.env, ...extraEnv },
+      stdio: ['ignore', log, log],
+      detached: true,
+    });
     child.label = label;
     child.output = () => fs.readFileSync(logPath, 'utf8');
     this.processes.push(child);
@@ -113,9 +143,30 @@ export class Stack {
     this.token = lines[lines.length - 1].trim();
     this.port = await freePort();
     this.url = `http://127.0.0.1:${this.port}`;
-    this.spawn('backend', path.join(BIN, 'python'), ['-m', 'uvicorn', 'backend.main:app', '--host', '127.0.0.1', '--port', String(this.port)]);
-    this.spawn('worker', path.join(BIN, 'celery'), ['-A', 'worker.celery_app', 'worker', '--loglevel=INFO', '--concurrency=1', '-n', `e2e-${process.pid}@%h`]);
-    await waitFor('the backend to answer /api/health', async () => (await fetch(`${this.url}/api/health`)).ok, 60000, this.processes);
+    this.spawn('backend', path.join(BIN, 'python'), [
+      '-m',
+      'uvicorn',
+      'backend.main:app',
+      '--host',
+      '127.0.0.1',
+      '--port',
+      String(this.port),
+    ]);
+    this.spawn('worker', path.join(BIN, 'celery'), [
+      '-A',
+      'worker.celery_app',
+      'worker',
+      '--loglevel=INFO',
+      '--concurrency=1',
+      '-n',
+      `e2e-${process.pid}@%h`,
+    ]);
+    await waitFor(
+      'the backend to answer /api/health',
+      async () => (await fetch(`${this.url}/api/health`)).ok,
+      60000,
+      this.processes,
+    );
     if (gateway && this.hasCommand('gateway') && this.hasCommand('simulated-head')) {
       ({ url: this.gatewayUrl, token: this.gatewayToken } = await this.startHead('gateway'));
     }
@@ -134,22 +185,33 @@ export class Stack {
     const map = registerMap ? ['--register-map', registerMap] : [];
     this.spawn(`${label}-simulated-head`, FACECLONING, ['simulated-head', '--port', String(headPort), ...map]);
     this.spawn(label, FACECLONING, ['gateway', '--head', `127.0.0.1:${headPort}`, '--port', String(port), ...map], {
-      GATEWAY_TOKEN: token, GATEWAY_CORS_ORIGINS: this.url,
+      GATEWAY_TOKEN: token,
+      GATEWAY_CORS_ORIGINS: this.url,
       // The test's own audit trail and e-stop latch: a latch it leaves must not reach the next run.
       GATEWAY_AUDIT_LOG: path.join(this.dir, `${label}-audit.jsonl`),
       GATEWAY_ESTOP_LATCH: path.join(this.dir, `${label}-estop.json`),
     });
-    await waitFor(`the ${label} to answer`, async () => {
-      const r = await fetch(`${url}/api/status`, { headers: { Authorization: `Bearer ${token}` } });
-      return r.status < 500;
-    }, 30000, this.processes);
+    await waitFor(
+      `the ${label} to answer`,
+      async () => {
+        const r = await fetch(`${url}/api/status`, { headers: { Authorization: `Bearer ${token}` } });
+        return r.status < 500;
+      },
+      30000,
+      this.processes,
+    );
     return { url, token };
   }
 
   /** Waits until the worker process has connected to Redis (its log says "ready"). */
   async workerReady(timeoutMs = 60000) {
     const worker = this.processes.find((p) => p.label === 'worker');
-    await waitFor('the Celery worker to be ready', async () => /ready\./.test(worker.output()), timeoutMs, this.processes);
+    await waitFor(
+      'the Celery worker to be ready',
+      async () => /ready\./.test(worker.output()),
+      timeoutMs,
+      this.processes,
+    );
   }
 
   logs() {
@@ -159,14 +221,23 @@ export class Stack {
   async stop() {
     for (const p of this.processes) {
       if (p.exitCode === null) {
-        try { process.kill(-p.pid, 'SIGTERM'); } catch { /* already gone */ }
+        try {
+          process.kill(-p.pid, 'SIGTERM');
+        } catch {
+          /* already gone */
+        }
       }
     }
     const deadline = Date.now() + 10000;
     for (const p of this.processes) {
-      while (p.exitCode === null && p.signalCode === null && Date.now() < deadline) await new Promise((r) => setTimeout(r, 100));
+      while (p.exitCode === null && p.signalCode === null && Date.now() < deadline)
+        await new Promise((r) => setTimeout(r, 100));
       if (p.exitCode === null && p.signalCode === null) {
-        try { process.kill(-p.pid, 'SIGKILL'); } catch { /* already gone */ }
+        try {
+          process.kill(-p.pid, 'SIGKILL');
+        } catch {
+          /* already gone */
+        }
       }
     }
     if (!process.env.FACECLONING_E2E_KEEP) fs.rmSync(this.dir, { recursive: true, force: true });

@@ -21,8 +21,12 @@ export class ApiError extends Error {
 }
 
 async function errorFrom(response) {
-  let body = {};
-  try { body = await response.json(); } catch { body = { detail: `${response.status} ${response.statusText}` }; }
+  let body;
+  try {
+    body = await response.json();
+  } catch {
+    body = { detail: `${response.status} ${response.statusText}` };
+  }
   if (typeof body.detail !== 'string') body = { ...body, detail: JSON.stringify(body.detail) };
   return new ApiError(response.status, body);
 }
@@ -54,10 +58,18 @@ export class ApiClient {
     return response.json();
   }
 
-  get(path) { return this.request('GET', path); }
-  post(path, body = {}) { return this.request('POST', path, body); }
-  patch(path, body) { return this.request('PATCH', path, body); }
-  delete(path) { return this.request('DELETE', path); }
+  get(path) {
+    return this.request('GET', path);
+  }
+  post(path, body = {}) {
+    return this.request('POST', path, body);
+  }
+  patch(path, body) {
+    return this.request('PATCH', path, body);
+  }
+  delete(path) {
+    return this.request('DELETE', path);
+  }
 
   /** Raw bytes of a download (file content, artifact). */
   async bytes(path) {
@@ -66,24 +78,60 @@ export class ApiClient {
     return response.arrayBuffer();
   }
 
-  me() { return this.get('/users/me'); }
-  listProjects() { return this.get('/projects?limit=200'); }
-  createProject(name) { return this.post('/projects', { name }); }
-  renameProject(id, name) { return this.patch(`/projects/${id}`, { name }); }
-  deleteProject(id) { return this.delete(`/projects/${id}`); }
-  readProject(id) { return this.get(`/projects/${id}`); }
-  listFiles(projectId) { return this.get(`/projects/${projectId}/files?limit=200`); }
-  deleteFile(id) { return this.delete(`/files/${id}`); }
-  fileContent(id) { return this.bytes(`/files/${id}/content`); }
-  listKinds() { return this.get('/kinds'); }
-  listJobs(projectId) { return this.get(`/projects/${projectId}/jobs?limit=200`); }
-  readJob(id) { return this.get(`/jobs/${id}`); }
-  createJob(projectId, kind, params) { return this.post(`/projects/${projectId}/jobs`, { kind, params }); }
-  cancelJob(id) { return this.post(`/jobs/${id}/cancel`); }
-  jobLog(id, after) { return this.get(`/jobs/${id}/log${after ? `?after=${after}` : ''}`); }
-  listArtifacts(jobId) { return this.get(`/jobs/${jobId}/artifacts?limit=200`); }
-  artifactContent(id) { return this.bytes(`/artifacts/${id}`); }
-  eventsUrl(jobId) { return `${this.base}/jobs/${jobId}/events`; }
+  me() {
+    return this.get('/users/me');
+  }
+  listProjects() {
+    return this.get('/projects?limit=200');
+  }
+  createProject(name) {
+    return this.post('/projects', { name });
+  }
+  renameProject(id, name) {
+    return this.patch(`/projects/${id}`, { name });
+  }
+  deleteProject(id) {
+    return this.delete(`/projects/${id}`);
+  }
+  readProject(id) {
+    return this.get(`/projects/${id}`);
+  }
+  listFiles(projectId) {
+    return this.get(`/projects/${projectId}/files?limit=200`);
+  }
+  deleteFile(id) {
+    return this.delete(`/files/${id}`);
+  }
+  fileContent(id) {
+    return this.bytes(`/files/${id}/content`);
+  }
+  listKinds() {
+    return this.get('/kinds');
+  }
+  listJobs(projectId) {
+    return this.get(`/projects/${projectId}/jobs?limit=200`);
+  }
+  readJob(id) {
+    return this.get(`/jobs/${id}`);
+  }
+  createJob(projectId, kind, params) {
+    return this.post(`/projects/${projectId}/jobs`, { kind, params });
+  }
+  cancelJob(id) {
+    return this.post(`/jobs/${id}/cancel`);
+  }
+  jobLog(id, after) {
+    return this.get(`/jobs/${id}/log${after ? `?after=${after}` : ''}`);
+  }
+  listArtifacts(jobId) {
+    return this.get(`/jobs/${jobId}/artifacts?limit=200`);
+  }
+  artifactContent(id) {
+    return this.bytes(`/artifacts/${id}`);
+  }
+  eventsUrl(jobId) {
+    return `${this.base}/jobs/${jobId}/events`;
+  }
 
   /**
    * Uploads a file as the raw request body.
@@ -101,12 +149,21 @@ export class ApiClient {
       xhr.open('POST', url);
       xhr.setRequestHeader('Authorization', `Bearer ${this.token}`);
       xhr.setRequestHeader('Content-Type', contentTypeFor(name));
-      xhr.upload.onprogress = (event) => { if (event.lengthComputable) onProgress(event.loaded / event.total); };
+      xhr.upload.onprogress = (event) => {
+        if (event.lengthComputable) onProgress(event.loaded / event.total);
+      };
       xhr.onerror = () => reject(new ApiError(0, { detail: 'network error during upload', code: 'network' }));
       xhr.onload = () => {
-        let body = {};
-        try { body = JSON.parse(xhr.responseText); } catch { body = { detail: xhr.statusText }; }
-        if (xhr.status >= 200 && xhr.status < 300) { onProgress(1); resolve(body); } else reject(new ApiError(xhr.status, body));
+        let body;
+        try {
+          body = JSON.parse(xhr.responseText);
+        } catch {
+          body = { detail: xhr.statusText };
+        }
+        if (xhr.status >= 200 && xhr.status < 300) {
+          onProgress(1);
+          resolve(body);
+        } else reject(new ApiError(xhr.status, body));
       };
       xhr.send(file);
     });
@@ -133,6 +190,9 @@ export function guessKind(name) {
 
 /** A file name the service accepts: letters, digits and ._- only, no leading dot, at most 128. */
 export function safeFileName(name) {
-  const cleaned = name.replace(/[^A-Za-z0-9._-]+/g, '_').replace(/^\.+/, '').replace(/\.\.+/g, '.');
+  const cleaned = name
+    .replace(/[^A-Za-z0-9._-]+/g, '_')
+    .replace(/^\.+/, '')
+    .replace(/\.\.+/g, '.');
   return cleaned.slice(-128) || 'upload';
 }

@@ -21,7 +21,9 @@ export class Bundle {
   constructor(zipBytes) {
     const entries = unzipSync(zipBytes instanceof Uint8Array ? zipBytes : new Uint8Array(zipBytes));
     // Bundles zipped from a directory may hold everything under one top folder.
-    const manifest = Object.keys(entries).filter((k) => k.endsWith('project.json')).sort((a, b) => a.length - b.length)[0];
+    const manifest = Object.keys(entries)
+      .filter((k) => k.endsWith('project.json'))
+      .sort((a, b) => a.length - b.length)[0];
     if (!manifest) throw new Error('bundle has no project.json');
     this.root = manifest.slice(0, -'project.json'.length);
     this.entries = entries;
@@ -29,7 +31,7 @@ export class Bundle {
   }
 
   has(path) {
-    return (this.root + path) in this.entries;
+    return this.root + path in this.entries;
   }
 
   /** Decoded mesh of a bundle member, named as project.json names it. */
@@ -54,8 +56,11 @@ export class Bundle {
   get actuators() {
     const list = (this.project.head && this.project.head.actuators) || [];
     return list.map((a) => ({
-      name: String(a.name), min: Number(a.min), max: Number(a.max),
-      rest: a.rest === undefined ? 0 : Number(a.rest), unit: a.unit ? String(a.unit) : '',
+      name: String(a.name),
+      min: Number(a.min),
+      max: Number(a.max),
+      rest: a.rest === undefined ? 0 : Number(a.rest),
+      unit: a.unit ? String(a.unit) : '',
     }));
   }
 }
@@ -68,7 +73,8 @@ export class Bundle {
  * @returns {Float32Array} (n,)
  */
 export function correspondenceDistance(a, b) {
-  if (a.length !== b.length) throw new Error(`surfaces are not in correspondence: ${a.length / 3} and ${b.length / 3} vertices`);
+  if (a.length !== b.length)
+    throw new Error(`surfaces are not in correspondence: ${a.length / 3} and ${b.length / 3} vertices`);
   const n = a.length / 3;
   const out = new Float32Array(n);
   for (let i = 0; i < n; i++) {

@@ -26,7 +26,11 @@ export const DEFAULT_SIGNED_LIMIT_MM = 4;
 export const SIGNED_COLORMAP = 'signed';
 
 /** Its stops, sRGB: blue, white, red (a "bwr" map; white is the zero line). */
-export const SIGNED_STOPS = Object.freeze([[0.0, 0x0000ff], [0.5, 0xffffff], [1.0, 0xff0000]]);
+export const SIGNED_STOPS = Object.freeze([
+  [0.0, 0x0000ff],
+  [0.5, 0xffffff],
+  [1.0, 0xff0000],
+]);
 if (!ColorMapKeywords[SIGNED_COLORMAP]) ColorMapKeywords[SIGNED_COLORMAP] = SIGNED_STOPS.map((stop) => [...stop]);
 
 /** How many colours the LUT holds; 256 makes the steps invisible on the bar and on the mesh. */

@@ -36,22 +36,38 @@ export class GatewayClient {
       });
       const text = await response.text();
       let json = null;
-      try { json = text ? JSON.parse(text) : null; } catch { json = { detail: text }; }
-      if (!response.ok) throw new GatewayError(response.status, (json && json.detail) || `gateway: HTTP ${response.status}`);
+      try {
+        json = text ? JSON.parse(text) : null;
+      } catch {
+        json = { detail: text };
+      }
+      if (!response.ok)
+        throw new GatewayError(response.status, (json && json.detail) || `gateway: HTTP ${response.status}`);
       return json;
     } catch (error) {
       if (error instanceof GatewayError) throw error;
-      throw new GatewayError(0, error.name === 'AbortError' ? 'gateway did not answer in time' : `gateway unreachable: ${error.message}`);
+      throw new GatewayError(
+        0,
+        error.name === 'AbortError' ? 'gateway did not answer in time' : `gateway unreachable: ${error.message}`,
+      );
     } finally {
       clearTimeout(timer);
     }
   }
 
-  status() { return this.call('GET', '/status'); }
+  status() {
+    return this.call('GET', '/status');
+  }
   /** @param {Record<string, number>} values */
-  sendPose(values) { return this.call('PUT', '/pose', { values }); }
-  estop() { return this.call('POST', '/estop', {}); }
-  reset() { return this.call('POST', '/reset', {}); }
+  sendPose(values) {
+    return this.call('PUT', '/pose', { values });
+  }
+  estop() {
+    return this.call('POST', '/estop', {});
+  }
+  reset() {
+    return this.call('POST', '/reset', {});
+  }
 }
 
 /**
@@ -65,5 +81,7 @@ export function actualPositions(status) {
   if (Array.isArray(candidate)) {
     return Object.fromEntries(candidate.filter((a) => a && a.name).map((a) => [a.name, Number(a.actual ?? a.value)]));
   }
-  return Object.fromEntries(Object.entries(candidate).map(([k, v]) => [k, Number(typeof v === 'object' && v ? v.actual ?? v.value : v)]));
+  return Object.fromEntries(
+    Object.entries(candidate).map(([k, v]) => [k, Number(typeof v === 'object' && v ? (v.actual ?? v.value) : v)]),
+  );
 }

@@ -54,10 +54,15 @@ const app = {
   },
 
   showUser() {
-    this.whoami.replaceChildren(...(this.user ? [
-      h('span', {}, `signed in as ${this.user.name}`), ' ',
-      h('button', { class: 'link', onclick: () => this.signOut() }, 'Sign out'),
-    ] : []));
+    this.whoami.replaceChildren(
+      ...(this.user
+        ? [
+            h('span', {}, `signed in as ${this.user.name}`),
+            ' ',
+            h('button', { class: 'link', onclick: () => this.signOut() }, 'Sign out'),
+          ]
+        : []),
+    );
   },
 
   /** The context of a project page (bundle cache, name), kept while the user stays in that project. */
@@ -72,11 +77,30 @@ const app = {
     const parts = [h('a', { href: '#/projects' }, 'Projects')];
     if (project) {
       parts.push(' › ', h('span', { class: 'crumb-project' }, project.name));
-      const tabs = [['files', 'Files'], ['jobs', 'Jobs'], ['viewer', 'Viewer'], ['actuation', 'Actuation']];
-      parts.push(h('span', { class: 'tabs', role: 'tablist' }, ...tabs.map(([key, label]) => h('a', {
-        href: `#/projects/${project.id}/${key}`, role: 'tab', class: key === section ? 'tab active' : 'tab',
-        'aria-selected': String(key === section),
-      }, label))));
+      const tabs = [
+        ['files', 'Files'],
+        ['jobs', 'Jobs'],
+        ['viewer', 'Viewer'],
+        ['actuation', 'Actuation'],
+      ];
+      parts.push(
+        h(
+          'span',
+          { class: 'tabs', role: 'tablist' },
+          ...tabs.map(([key, label]) =>
+            h(
+              'a',
+              {
+                href: `#/projects/${project.id}/${key}`,
+                role: 'tab',
+                class: key === section ? 'tab active' : 'tab',
+                'aria-selected': String(key === section),
+              },
+              label,
+            ),
+          ),
+        ),
+      );
     }
     this.crumbs.replaceChildren(...parts);
   },
@@ -84,21 +108,36 @@ const app = {
   async route() {
     const hash = location.hash || '#/projects';
     if (this.cleanup) {
-      try { this.cleanup(); } catch (error) { console.error(error); }
+      try {
+        this.cleanup();
+      } catch (error) {
+        console.error(error);
+      }
       this.cleanup = null;
     }
     const match = routes.map(([re, view, auth]) => [re.exec(hash), view, auth]).find(([m]) => m);
-    if (!match) { location.hash = '#/projects'; return; }
+    if (!match) {
+      location.hash = '#/projects';
+      return;
+    }
     const [m, view, needsAuth] = match;
-    if (needsAuth && !this.api) { location.hash = '#/signin'; return; }
+    if (needsAuth && !this.api) {
+      location.hash = '#/signin';
+      return;
+    }
     this.main.replaceChildren();
     this.main.dataset.view = view.name;
     try {
       const cleanup = await view.render(this, m.slice(1));
       this.cleanup = typeof cleanup === 'function' ? cleanup : null;
     } catch (error) {
-      if (error.status === 401) { this.signOut(); return; }
-      this.main.replaceChildren(h('p', { class: 'message error', role: 'alert' }, `Could not open this page: ${error.message}`));
+      if (error.status === 401) {
+        this.signOut();
+        return;
+      }
+      this.main.replaceChildren(
+        h('p', { class: 'message error', role: 'alert' }, `Could not open this page: ${error.message}`),
+      );
     }
     this.main.focus({ preventScroll: true });
   },

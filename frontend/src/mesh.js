@@ -19,8 +19,25 @@ import { PLYLoader } from 'three/addons/loaders/PLYLoader.js';
  */
 
 const PLY_STANDARD_VERTEX_PROPERTIES = new Set([
-  'x', 'y', 'z', 'nx', 'ny', 'nz', 's', 't', 'u', 'v', 'texture_u', 'texture_v',
-  'red', 'green', 'blue', 'alpha', 'diffuse_red', 'diffuse_green', 'diffuse_blue',
+  'x',
+  'y',
+  'z',
+  'nx',
+  'ny',
+  'nz',
+  's',
+  't',
+  'u',
+  'v',
+  'texture_u',
+  'texture_v',
+  'red',
+  'green',
+  'blue',
+  'alpha',
+  'diffuse_red',
+  'diffuse_green',
+  'diffuse_blue',
 ]);
 
 /** Reads the PLY header: format, element counts and the vertex element's property names. */
@@ -57,9 +74,8 @@ export function decodePly(data) {
   const loader = new PLYLoader();
   loader.setCustomPropertyNameMapping(Object.fromEntries(custom.map((p) => [p, [p]])));
   // PLYLoader wants an ArrayBuffer holding exactly the file.
-  const buffer = bytes.byteOffset === 0 && bytes.byteLength === bytes.buffer.byteLength
-    ? bytes.buffer
-    : bytes.slice().buffer;
+  const buffer =
+    bytes.byteOffset === 0 && bytes.byteLength === bytes.buffer.byteLength ? bytes.buffer : bytes.slice().buffer;
   const geometry = loader.parse(buffer);
   const position = geometry.getAttribute('position');
   if (!geometry.index || position.count !== header.vertexCount) {
@@ -108,8 +124,7 @@ export function decodeObj(text) {
 }
 
 function base64ToBytes(text) {
-  if (typeof atob === 'function') return Uint8Array.from(atob(text), (ch) => ch.charCodeAt(0));
-  return new Uint8Array(Buffer.from(text, 'base64'));
+  return Uint8Array.from(atob(text), (ch) => ch.charCodeAt(0)); // browsers and Node >= 16 have atob
 }
 
 /** A JSON array of numbers, or base64 of little-endian values of the given typed-array class. */
@@ -117,7 +132,8 @@ function toTyped(value, Kind, name) {
   if (Array.isArray(value)) return Kind.from(value.flat());
   if (typeof value === 'string') {
     const bytes = base64ToBytes(value);
-    if (bytes.byteLength % Kind.BYTES_PER_ELEMENT) throw new Error(`${name}: base64 length is not a whole number of values`);
+    if (bytes.byteLength % Kind.BYTES_PER_ELEMENT)
+      throw new Error(`${name}: base64 length is not a whole number of values`);
     return new Kind(bytes.buffer, bytes.byteOffset, bytes.byteLength / Kind.BYTES_PER_ELEMENT).slice();
   }
   throw new Error(`${name}: expected an array of numbers or a base64 string`);
@@ -156,7 +172,8 @@ export function decodeMesh(buffer) {
 /** Checks shapes and index bounds so a broken file fails here, with a reason, not in the GPU. */
 function validate(mesh) {
   const n = mesh.positions.length / 3;
-  if (!Number.isInteger(n) || n === 0) throw new Error(`mesh has ${mesh.positions.length} coordinates, not a positive multiple of 3`);
+  if (!Number.isInteger(n) || n === 0)
+    throw new Error(`mesh has ${mesh.positions.length} coordinates, not a positive multiple of 3`);
   if (mesh.indices.length % 3) throw new Error(`mesh has ${mesh.indices.length} face corners, not a multiple of 3`);
   for (let i = 0; i < mesh.indices.length; i++) {
     if (mesh.indices[i] >= n) throw new Error(`face corner ${i} refers to vertex ${mesh.indices[i]}, mesh has ${n}`);
@@ -195,13 +212,21 @@ export function vertexNormals(positions, indices, out = new Float32Array(positio
     const nx = cby * abz - cbz * aby;
     const ny = cbz * abx - cbx * abz;
     const nz = cbx * aby - cby * abx;
-    out[a] += nx; out[a + 1] += ny; out[a + 2] += nz;
-    out[b] += nx; out[b + 1] += ny; out[b + 2] += nz;
-    out[c] += nx; out[c + 1] += ny; out[c + 2] += nz;
+    out[a] += nx;
+    out[a + 1] += ny;
+    out[a + 2] += nz;
+    out[b] += nx;
+    out[b + 1] += ny;
+    out[b + 2] += nz;
+    out[c] += nx;
+    out[c + 1] += ny;
+    out[c + 2] += nz;
   }
   for (let i = 0; i < out.length; i += 3) {
     const scale = 1 / (Math.sqrt(out[i] * out[i] + out[i + 1] * out[i + 1] + out[i + 2] * out[i + 2]) || 1);
-    out[i] *= scale; out[i + 1] *= scale; out[i + 2] *= scale;
+    out[i] *= scale;
+    out[i + 1] *= scale;
+    out[i + 2] *= scale;
   }
   return out;
 }

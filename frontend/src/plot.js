@@ -24,7 +24,9 @@ export class ConvergencePlot {
     else this.points.push(point);
   }
 
-  clear() { this.points = []; }
+  clear() {
+    this.points = [];
+  }
 
   draw() {
     const canvas = this.canvas;
@@ -65,11 +67,18 @@ export class ConvergencePlot {
       for (let e = lo; e <= hi; e++) {
         const y = Y(10 ** e);
         ctx.strokeStyle = COLORS.grid;
-        ctx.beginPath(); ctx.moveTo(pad.left, y); ctx.lineTo(pad.left + w, y); ctx.stroke();
+        ctx.beginPath();
+        ctx.moveTo(pad.left, y);
+        ctx.lineTo(pad.left + w, y);
+        ctx.stroke();
         ctx.fillStyle = COLORS.objective;
         ctx.fillText(`1e${e}`, pad.left - 6, y + 4);
       }
-      line(ctx, objectives.map((p) => [X(p.iteration), Y(p.objective)]), COLORS.objective);
+      line(
+        ctx,
+        objectives.map((p) => [X(p.iteration), Y(p.objective)]),
+        COLORS.objective,
+      );
     }
     const errors = this.points.filter((p) => p.error !== null);
     if (errors.length) {
@@ -77,8 +86,13 @@ export class ConvergencePlot {
       const Y = (v) => pad.top + hgt - (v / top) * hgt;
       ctx.textAlign = 'left';
       ctx.fillStyle = COLORS.error;
-      for (let i = 0; i <= 4; i++) ctx.fillText(`${((top * i) / 4).toFixed(2)} mm`, pad.left + w + 6, Y((top * i) / 4) + 4);
-      line(ctx, errors.map((p) => [X(p.iteration), Y(p.error)]), COLORS.error);
+      for (let i = 0; i <= 4; i++)
+        ctx.fillText(`${((top * i) / 4).toFixed(2)} mm`, pad.left + w + 6, Y((top * i) / 4) + 4);
+      line(
+        ctx,
+        errors.map((p) => [X(p.iteration), Y(p.error)]),
+        COLORS.error,
+      );
     }
     ctx.textAlign = 'left';
     ctx.fillStyle = COLORS.objective;

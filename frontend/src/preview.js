@@ -13,8 +13,12 @@
 import { unzipSync } from 'fflate';
 
 const DTYPES = {
-  '<f4': [Float32Array, 4], '<f8': [Float64Array, 8], '<i4': [Int32Array, 4], '<i8': [BigInt64Array, 8],
-  '|u1': [Uint8Array, 1], '<u1': [Uint8Array, 1],
+  '<f4': [Float32Array, 4],
+  '<f8': [Float64Array, 8],
+  '<i4': [Int32Array, 4],
+  '<i8': [BigInt64Array, 8],
+  '|u1': [Uint8Array, 1],
+  '<u1': [Uint8Array, 1],
 };
 
 /**
@@ -22,7 +26,8 @@ const DTYPES = {
  * @param {Uint8Array} bytes
  */
 export function readNpy(bytes) {
-  if (bytes[0] !== 0x93 || String.fromCharCode(...bytes.subarray(1, 6)) !== 'NUMPY') throw new Error('not a .npy array');
+  if (bytes[0] !== 0x93 || String.fromCharCode(...bytes.subarray(1, 6)) !== 'NUMPY')
+    throw new Error('not a .npy array');
   const view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
   const major = bytes[6];
   const headerLength = major === 1 ? view.getUint16(8, true) : view.getUint32(8, true);
@@ -30,7 +35,11 @@ export function readNpy(bytes) {
   const header = new TextDecoder().decode(bytes.subarray(start, start + headerLength));
   const descr = /'descr':\s*'([^']+)'/.exec(header)[1];
   if (/'fortran_order':\s*True/.test(header)) throw new Error('Fortran-ordered arrays are not read');
-  const shape = /'shape':\s*\(([^)]*)\)/.exec(header)[1].split(',').filter((s) => s.trim()).map(Number);
+  const shape = /'shape':\s*\(([^)]*)\)/
+    .exec(header)[1]
+    .split(',')
+    .filter((s) => s.trim())
+    .map(Number);
   const count = shape.reduce((a, b) => a * b, 1);
   const offset = bytes.byteOffset + start + headerLength;
   const unicode = /^<U(\d+)$/.exec(descr);
@@ -83,9 +92,13 @@ export class PreviewModel {
     this.u = new Float64Array(this.low.length);
   }
 
-  static fromNpz(buffer) { return new PreviewModel(readNpz(buffer)); }
+  static fromNpz(buffer) {
+    return new PreviewModel(readNpz(buffer));
+  }
 
-  get vertexCount() { return this.size / 3; }
+  get vertexCount() {
+    return this.size / 3;
+  }
 
   /**
    * The predicted outer surface for one actuation, written into `out`.
@@ -104,7 +117,10 @@ export class PreviewModel {
     }
     for (let s = 0; s < this.nCenters; s++) {
       let r2 = 0;
-      for (let j = 0; j < n; j++) { const d = u[j] - this.centers[s * n + j]; r2 += d * d; }
+      for (let j = 0; j < n; j++) {
+        const d = u[j] - this.centers[s * n + j];
+        r2 += d * d;
+      }
       const phi = r2 * Math.sqrt(r2);
       for (let m = 0; m < modes; m++) c[m] += phi * this.rbfWeights[s * modes + m];
     }
@@ -147,6 +163,8 @@ export class PreviewModel {
  */
 export function expectedError(report, reach) {
   const held = report.held_out_error;
-  const region = held.by_reach.find((b, i) => reach >= b.reach[0] && (reach <= b.reach[1] || i === held.by_reach.length - 1));
+  const region = held.by_reach.find(
+    (b, i) => reach >= b.reach[0] && (reach <= b.reach[1] || i === held.by_reach.length - 1),
+  );
   return region && reach >= held.by_reach[0].reach[0] ? region : held;
 }

@@ -19,7 +19,9 @@ export class ProjectContext {
     this.bundleCache = null;
   }
 
-  get name() { return this.project ? this.project.name : `project ${this.id}`; }
+  get name() {
+    return this.project ? this.project.name : `project ${this.id}`;
+  }
 
   async load() {
     [this.project, this.files] = await Promise.all([this.api.readProject(this.id), this.api.listFiles(this.id)]);

@@ -89,8 +89,14 @@ export const FINAL_STATES = new Set(['succeeded', 'failed', 'cancelled', 'succes
  */
 export function openProgressStream(url, options) {
   const {
-    token, onEvent, isFinal = defaultIsFinal, onError = () => {}, onState = () => {},
-    retryMs = 1000, maxRetries = 20, fetchImpl = globalThis.fetch.bind(globalThis),
+    token,
+    onEvent,
+    isFinal = defaultIsFinal,
+    onError = () => {},
+    onState = () => {},
+    retryMs = 1000,
+    maxRetries = 20,
+    fetchImpl = globalThis.fetch.bind(globalThis),
   } = options;
   const controller = new AbortController();
   let closed = false;
@@ -123,7 +129,11 @@ export function openProgressStream(url, options) {
       for (const event of parser.push(decoder.decode(value, { stream: true }))) {
         lastEventId = event.id;
         const withJson = { ...event };
-        try { withJson.json = JSON.parse(event.data); } catch { /* plain text event */ }
+        try {
+          withJson.json = JSON.parse(event.data);
+        } catch {
+          /* plain text event */
+        }
         onEvent(withJson);
         if (isFinal(withJson)) {
           closed = true;
@@ -146,7 +156,10 @@ export function openProgressStream(url, options) {
         failures += 1;
         onError(error);
         // 4xx other than 408/429 will not get better by retrying (unknown job, bad token).
-        if ((error.status >= 400 && error.status < 500 && error.status !== 408 && error.status !== 429) || failures >= maxRetries) {
+        if (
+          (error.status >= 400 && error.status < 500 && error.status !== 408 && error.status !== 429) ||
+          failures >= maxRetries
+        ) {
           closed = true;
           break;
         }

@@ -7,7 +7,13 @@
  * sRGB colour space. Tick labels are HTML beside the bar: crisp at any size and readable by tests.
  */
 import {
-  CanvasTexture, Mesh, MeshBasicMaterial, OrthographicCamera, PlaneGeometry, Scene, SRGBColorSpace,
+  CanvasTexture,
+  Mesh,
+  MeshBasicMaterial,
+  OrthographicCamera,
+  PlaneGeometry,
+  Scene,
+  SRGBColorSpace,
 } from 'three';
 import { tickDecimals, tickLabel, ticks } from '../colors.js';
 
@@ -78,7 +84,12 @@ export class ColorBar {
   /** Where the bar is drawn, in CSS pixels from the canvas' bottom-left (WebGL viewport convention). */
   rect(width, height) {
     const barHeight = Math.round(height * 0.6);
-    return { x: width - BAR_MARGIN_PX, y: Math.round((height - barHeight) / 2), width: BAR_WIDTH_PX, height: barHeight };
+    return {
+      x: width - BAR_MARGIN_PX,
+      y: Math.round((height - barHeight) / 2),
+      width: BAR_WIDTH_PX,
+      height: barHeight,
+    };
   }
 
   /** Renders the bar over whatever is in the canvas and places the labels beside it. */

@@ -10,8 +10,21 @@
  * canvas carries `data-rendered="true"` so tests know the picture is complete.
  */
 import {
-  AmbientLight, BufferAttribute, Color, DirectionalLight, Mesh, MeshBasicMaterial, MeshLambertMaterial,
-  PerspectiveCamera, Raycaster, Scene, Sphere, Spherical, Vector2, Vector3, WebGLRenderer,
+  AmbientLight,
+  BufferAttribute,
+  Color,
+  DirectionalLight,
+  Mesh,
+  MeshBasicMaterial,
+  MeshLambertMaterial,
+  PerspectiveCamera,
+  Raycaster,
+  Scene,
+  Sphere,
+  Spherical,
+  Vector2,
+  Vector3,
+  WebGLRenderer,
 } from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { DEFAULT_ERROR_RANGE_MM, SIGNED_COLORMAP, fieldToVertexColors, makeLut } from '../colors.js';
@@ -82,7 +95,10 @@ export class Viewer {
     this.canvas.addEventListener('pointermove', (event) => {
       if (hoverPending || event.buttons) return;
       hoverPending = true;
-      requestAnimationFrame(() => { hoverPending = false; this.onHover(this.pickAtEvent(event)); });
+      requestAnimationFrame(() => {
+        hoverPending = false;
+        this.onHover(this.pickAtEvent(event));
+      });
     });
     this.resizeObserver = new ResizeObserver(() => this.resize());
     this.resizeObserver.observe(container);
@@ -101,9 +117,15 @@ export class Viewer {
     const n = data.positions.length / 3;
     geometry.setAttribute('color', new BufferAttribute(new Float32Array(3 * n), 3));
     const mesh = new Mesh(geometry, this.makeMaterial());
-    const wire = new Mesh(geometry, new MeshBasicMaterial({
-      color: new Color().setRGB(...WIREFRAME_SRGB), wireframe: true, transparent: true, opacity: 0.35,
-    }));
+    const wire = new Mesh(
+      geometry,
+      new MeshBasicMaterial({
+        color: new Color().setRGB(...WIREFRAME_SRGB),
+        wireframe: true,
+        transparent: true,
+        opacity: 0.35,
+      }),
+    );
     wire.visible = false;
     this.scene.add(mesh, wire);
     this.slots[slot] = { mesh, wire, data, values: null, label };
@@ -121,7 +143,8 @@ export class Viewer {
     const s = this.slots[slot];
     if (!s) throw new Error(`no surface in slot ${slot}`);
     const attribute = s.mesh.geometry.getAttribute('position');
-    if (positions.length !== attribute.array.length) throw new Error(`${positions.length / 3} vertices for ${attribute.count}`);
+    if (positions.length !== attribute.array.length)
+      throw new Error(`${positions.length / 3} vertices for ${attribute.count}`);
     attribute.array.set(positions);
     attribute.needsUpdate = true;
     const normals = s.mesh.geometry.getAttribute('normal');
@@ -268,9 +291,13 @@ export class Viewer {
       this.controls.update();
     };
     const keys = {
-      ArrowLeft: () => rotate(-step, 0), ArrowRight: () => rotate(step, 0),
-      ArrowUp: () => rotate(0, -step), ArrowDown: () => rotate(0, step),
-      '+': () => zoom(0.9), '=': () => zoom(0.9), '-': () => zoom(1.1),
+      ArrowLeft: () => rotate(-step, 0),
+      ArrowRight: () => rotate(step, 0),
+      ArrowUp: () => rotate(0, -step),
+      ArrowDown: () => rotate(0, step),
+      '+': () => zoom(0.9),
+      '=': () => zoom(0.9),
+      '-': () => zoom(1.1),
       0: () => {
         if (!this.home) return;
         this.camera.position.copy(this.home.position);
@@ -291,7 +318,10 @@ export class Viewer {
     const width = Math.max(1, this.size.width - (this.colorBar.visible ? COLORBAR_STRIP_PX : 0));
     if (this.layout === 'side-by-side') {
       const half = Math.floor(width / 2);
-      return [{ slot: 0, x: 0, y: 0, width: half, height }, { slot: 1, x: half, y: 0, width: width - half, height }];
+      return [
+        { slot: 0, x: 0, y: 0, width: half, height },
+        { slot: 1, x: half, y: 0, width: width - half, height },
+      ];
     }
     return [{ slot: 0, x: 0, y: 0, width, height }];
   }
@@ -359,7 +389,9 @@ export class Viewer {
   /** The viewport (and its slot) under a CSS pixel measured from the canvas' top-left. */
   viewportAt(x, y) {
     const fromBottom = this.size.height - y;
-    return this.viewports().find((v) => x >= v.x && x < v.x + v.width && fromBottom >= v.y && fromBottom < v.y + v.height);
+    return this.viewports().find(
+      (v) => x >= v.x && x < v.x + v.width && fromBottom >= v.y && fromBottom < v.y + v.height,
+    );
   }
 
   pickAtEvent(event) {
@@ -379,7 +411,10 @@ export class Viewer {
     const slot = v.slot;
     const s = this.slots[slot];
     if (!s) return null;
-    const ndc = new Vector2(((x - v.x) / v.width) * 2 - 1, -(((y - (this.size.height - v.y - v.height)) / v.height) * 2 - 1));
+    const ndc = new Vector2(
+      ((x - v.x) / v.width) * 2 - 1,
+      -(((y - (this.size.height - v.y - v.height)) / v.height) * 2 - 1),
+    );
     this.raycaster.setFromCamera(ndc, this.camera);
     const [hit] = this.raycaster.intersectObject(s.mesh, false);
     if (!hit) return null;
@@ -394,8 +429,14 @@ export class Viewer {
     const nearest = corners[weights.indexOf(Math.max(...weights))];
     const value = s.values ? weights.reduce((sum, w, k) => sum + w * s.values[corners[k]], 0) : null;
     return {
-      slot, vertex: nearest, face: corners, barycentric: weights, point: hit.point.toArray(),
-      value, vertexValue: s.values ? s.values[nearest] : null, label: s.label,
+      slot,
+      vertex: nearest,
+      face: corners,
+      barycentric: weights,
+      point: hit.point.toArray(),
+      value,
+      vertexValue: s.values ? s.values[nearest] : null,
+      label: s.label,
     };
   }
 
@@ -429,8 +470,11 @@ function hitTriangleBarycentric(a, b, c, p, target) {
   const v0 = b.clone().sub(a);
   const v1 = c.clone().sub(a);
   const v2 = p.clone().sub(a);
-  const d00 = v0.dot(v0); const d01 = v0.dot(v1); const d11 = v1.dot(v1);
-  const d20 = v2.dot(v0); const d21 = v2.dot(v1);
+  const d00 = v0.dot(v0);
+  const d01 = v0.dot(v1);
+  const d11 = v1.dot(v1);
+  const d20 = v2.dot(v0);
+  const d21 = v2.dot(v1);
   const denom = d00 * d11 - d01 * d01;
   const wb = (d11 * d20 - d01 * d21) / denom;
   const wc = (d00 * d21 - d01 * d20) / denom;

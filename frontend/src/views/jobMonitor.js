@@ -35,21 +35,32 @@ export async function render(app, [projectId, jobId]) {
   const bar = h('progress', { max: 1, value: 0, 'aria-label': 'Job progress', dataset: { testid: 'job-progress' } });
   const barText = h('span', { dataset: { testid: 'job-progress-text' } }, '');
   const updates = h('span', { class: 'muted', dataset: { testid: 'job-updates', count: '0', live: '0' } }, '');
-  const canvas = h('canvas', { class: 'plot', 'aria-label': 'Convergence plot: objective and matching error per iteration', role: 'img' });
+  const canvas = h('canvas', {
+    class: 'plot',
+    'aria-label': 'Convergence plot: objective and matching error per iteration',
+    role: 'img',
+  });
   const plot = new ConvergencePlot(canvas);
   const log = h('ol', { class: 'log', dataset: { testid: 'job-log' }, 'aria-live': 'polite' });
   const message = messageBox('job-monitor-message');
   const artifacts = h('ul', { class: 'artifacts', dataset: { testid: 'artifacts' } });
-  const cancel = h('button', {
-    class: 'danger', dataset: { testid: 'cancel-job' },
-    onclick: async () => {
-      try {
-        job = await app.api.cancelJob(job.id);
-        showJob();
-        message.show('Cancel requested; running steps stop within seconds.', 'info');
-      } catch (error) { message.show(describeError(error), 'error'); }
+  const cancel = h(
+    'button',
+    {
+      class: 'danger',
+      dataset: { testid: 'cancel-job' },
+      onclick: async () => {
+        try {
+          job = await app.api.cancelJob(job.id);
+          showJob();
+          message.show('Cancel requested; running steps stop within seconds.', 'info');
+        } catch (error) {
+          message.show(describeError(error), 'error');
+        }
+      },
     },
-  }, 'Cancel job');
+    'Cancel job',
+  );
   const connection = h('span', { class: 'muted', dataset: { testid: 'stream-state' } }, '');
   let updateCount = 0;
   let plotStep = null;
@@ -95,29 +106,73 @@ export async function render(app, [projectId, jobId]) {
       updateCount += 1;
       updates.dataset.count = String(updateCount);
       updates.textContent = `${updateCount} progress updates`;
-      showProgress({ ...d, step: event.step ?? d.step }, d.steps_done ?? job.steps_done, d.steps_total ?? job.steps_total);
+      showProgress(
+        { ...d, step: event.step ?? d.step },
+        d.steps_done ?? job.steps_done,
+        d.steps_total ?? job.steps_total,
+      );
       // One curve: the step that reported last (a fan-out job runs several at once).
       const step = event.step ?? '';
-      if (plotStep !== step) { plotStep = step; plot.clear(); }
+      if (plotStep !== step) {
+        plotStep = step;
+        plot.clear();
+      }
       plot.add(d.iteration ?? updateCount, d.objective, d.match_error_mean_mm);
       plot.draw();
     } else if (event.kind === 'log') {
       const d = event.data || {};
-      log.append(h('li', { class: `log-${d.level || 'info'}` }, h('time', {}, formatTime(event.at)), ' ', event.step ? `[${event.step}] ` : '', d.message || JSON.stringify(d)));
+      log.append(
+        h(
+          'li',
+          { class: `log-${d.level || 'info'}` },
+          h('time', {}, formatTime(event.at)),
+          ' ',
+          event.step ? `[${event.step}] ` : '',
+          d.message || JSON.stringify(d),
+        ),
+      );
       log.scrollTop = log.scrollHeight;
     } else if (event.kind === 'state') {
       const d = event.data || {};
-      if (d.state) { job.state = d.state; showJob(); }
+      if (d.state) {
+        job.state = d.state;
+        showJob();
+      }
       log.append(h('li', { class: 'log-state' }, h('time', {}, formatTime(event.at)), ` state → ${d.state}`));
     }
   }
 
   async function showArtifacts() {
     const list = await app.api.listArtifacts(job.id);
-    artifacts.replaceChildren(...(list.length ? list.map((a) => h('li', {},
-      h('button', { class: 'link', onclick: () => download(a) }, a.name), h('span', { class: 'muted' }, ` ${formatBytes(a.size_bytes)}`), ' ',
-      MESH_EXTENSIONS.test(a.name) ? h('a', { href: `#/projects/${ctx.id}/viewer?artifact=${a.id}&job=${job.id}`, dataset: { testid: 'open-in-viewer' } }, 'Open in viewer') : null,
-    )) : [h('li', { class: 'empty' }, FINAL.has(job.state) ? 'This job left no results.' : 'Results appear when the job ends.')]));
+    artifacts.replaceChildren(
+      ...(list.length
+        ? list.map((a) =>
+            h(
+              'li',
+              {},
+              h('button', { class: 'link', onclick: () => download(a) }, a.name),
+              h('span', { class: 'muted' }, ` ${formatBytes(a.size_bytes)}`),
+              ' ',
+              MESH_EXTENSIONS.test(a.name)
+                ? h(
+                    'a',
+                    {
+                      href: `#/projects/${ctx.id}/viewer?artifact=${a.id}&job=${job.id}`,
+                      dataset: { testid: 'open-in-viewer' },
+                    },
+                    'Open in viewer',
+                  )
+                : null,
+            ),
+          )
+        : [
+            h(
+              'li',
+              { class: 'empty' },
+              FINAL.has(job.state) ? 'This job left no results.' : 'Results appear when the job ends.',
+            ),
+          ]),
+    );
   }
 
   async function download(artifact) {
@@ -132,12 +187,36 @@ export async function render(app, [projectId, jobId]) {
 
   const params = h('pre', { class: 'params' }, JSON.stringify(job.params, null, 2));
   app.main.append(
-    h('section', { class: 'card' },
+    h(
+      'section',
+      { class: 'card' },
       h('h1', {}, `Job #${job.id}: ${job.kind}`),
       h('div', { class: 'row' }, bar, barText, updates, connection, cancel),
-      h('dl', { class: 'facts' }, stateDt, stateDd, stageDt, stageDd, stepDt, stepDd, iterDt, iterDd, objDt, objDd, errDt, errDd, optDt, optDd, etaDt, etaDd, msgDt, msgDd),
+      h(
+        'dl',
+        { class: 'facts' },
+        stateDt,
+        stateDd,
+        stageDt,
+        stageDd,
+        stepDt,
+        stepDd,
+        iterDt,
+        iterDd,
+        objDt,
+        objDd,
+        errDt,
+        errDd,
+        optDt,
+        optDd,
+        etaDt,
+        etaDd,
+        msgDt,
+        msgDd,
+      ),
       message,
-      h('details', {}, h('summary', {}, 'Parameters'), params)),
+      h('details', {}, h('summary', {}, 'Parameters'), params),
+    ),
     h('section', { class: 'card' }, h('h2', {}, 'Convergence'), canvas),
     h('section', { class: 'card' }, h('h2', {}, 'Log'), log),
     h('section', { class: 'card' }, h('h2', {}, 'Results'), artifacts),
@@ -160,14 +239,23 @@ export async function render(app, [projectId, jobId]) {
         if (e.json.kind === 'progress') updates.dataset.live = String(Number(updates.dataset.live) + 1);
         addEvent(e.json);
       },
-      onState: (s) => { connection.textContent = s === 'open' ? 'live' : s; connection.dataset.state = s; },
-      onError: (error) => { connection.textContent = `reconnecting (${error.message})`; },
+      onState: (s) => {
+        connection.textContent = s === 'open' ? 'live' : s;
+        connection.dataset.state = s;
+      },
+      onError: (error) => {
+        connection.textContent = `reconnecting (${error.message})`;
+      },
     });
-    stream.done.then(async () => {
-      job = await app.api.readJob(job.id);
-      showJob();
-      await showArtifacts();
-    }).catch(() => {});
+    stream.done
+      .then(async () => {
+        job = await app.api.readJob(job.id);
+        showJob();
+        await showArtifacts();
+      })
+      .catch(() => {});
   }
-  return () => { if (stream) stream.close(); };
+  return () => {
+    if (stream) stream.close();
+  };
 }

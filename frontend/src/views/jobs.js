@@ -38,7 +38,7 @@ function refineRegion(bundle) {
   try {
     return { box_mm: upperQuarterBox(bundle.mesh(bundle.neutralPath).positions) };
   } catch {
-    return { box_mm: null };  // no readable neutral surface: the user gives the region
+    return { box_mm: null }; // no readable neutral surface: the user gives the region
   }
 }
 
@@ -51,12 +51,17 @@ export function defaultParams(kind, ctx, bundle, jobs = []) {
   switch (kind) {
     case 'simulate-pose': {
       const pose = firstTarget
-        ? { name: firstTarget.name, target: firstTarget.name, ...(firstTarget.actuation ? { actuation: firstTarget.actuation } : {}) }
+        ? {
+            name: firstTarget.name,
+            target: firstTarget.name,
+            ...(firstTarget.actuation ? { actuation: firstTarget.actuation } : {}),
+          }
         : { name: 'rest', actuation: bundle ? bundle.actuators.map((a) => a.rest) : [] };
       if (firstTarget && !firstTarget.actuation && bundle) pose.actuation = bundle.actuators.map((a) => a.rest);
       return { bundle: bundleId, poses: [pose] };
     }
-    case 'fit-actuation': return { bundle: bundleId, targets: firstTarget ? [firstTarget.name] : [] };
+    case 'fit-actuation':
+      return { bundle: bundleId, targets: firstTarget ? [firstTarget.name] : [] };
     case 'optimize': {
       // After "Actuation" (fit-actuation) comes "Thickness": at the fitted actuations, from their equilibria.
       const fit = latestSucceeded(jobs, 'fit-actuation');
@@ -71,10 +76,11 @@ export function defaultParams(kind, ctx, bundle, jobs = []) {
         bundle: bundleId,
         source_job: optimized ? optimized.id : null,
         region: bundle ? refineRegion(bundle) : { box_mm: null },
-        target_edge_mm: edge > 0 ? Math.round(edge * 5) / 10 : 2,  // half the whole skin's edge
+        target_edge_mm: edge > 0 ? Math.round(edge * 5) / 10 : 2, // half the whole skin's edge
       };
     }
-    case 'mesh': return { bundle: bundleId };
+    case 'mesh':
+      return { bundle: bundleId };
     case 'preview': {
       // The instant preview of the newest optimized skin (its thickness), else of the bundle's skin.
       const optimized = latestSucceeded(jobs, 'optimize');
@@ -84,10 +90,14 @@ export function defaultParams(kind, ctx, bundle, jobs = []) {
       const optimized = latestSucceeded(jobs, 'optimize');
       return optimized ? { source_job: optimized.id, parts: 6 } : { bundle: bundleId, parts: 6 };
     }
-    case 'errors': return { a: scans[0] ? scans[0].id : null, b: scans[1] ? scans[1].id : null, align: false };
-    case 'fit-material': return { samples: ctx.filesOf('material').map((f) => f.id), test: 'auto' };
-    case 'simulate': return { problem: (ctx.filesOf('problem')[0] || {}).id ?? null };
-    default: return {};
+    case 'errors':
+      return { a: scans[0] ? scans[0].id : null, b: scans[1] ? scans[1].id : null, align: false };
+    case 'fit-material':
+      return { samples: ctx.filesOf('material').map((f) => f.id), test: 'auto' };
+    case 'simulate':
+      return { problem: (ctx.filesOf('problem')[0] || {}).id ?? null };
+    default:
+      return {};
   }
 }
 
@@ -95,59 +105,129 @@ export async function render(app, [projectId]) {
   const ctx = await app.projectContext(Number(projectId));
   app.frame(ctx, 'jobs');
   const [kinds, bundle, initialJobs] = await Promise.all([
-    app.api.listKinds(), ctx.bundle().catch(() => null), app.api.listJobs(ctx.id)]);
-  const kindSelect = h('select', { id: 'job-kind', name: 'kind' }, ...kinds.map((k) => h('option', {
-    value: k.kind, disabled: !k.available, title: k.detail || k.engine,
-  }, k.available ? k.kind : `${k.kind} (not installed)`)));
-  const params = h('textarea', { id: 'job-params', name: 'params', rows: 8, cols: 60, spellcheck: false, 'aria-describedby': 'job-message' });
+    app.api.listKinds(),
+    ctx.bundle().catch(() => null),
+    app.api.listJobs(ctx.id),
+  ]);
+  const kindSelect = h(
+    'select',
+    { id: 'job-kind', name: 'kind' },
+    ...kinds.map((k) =>
+      h(
+        'option',
+        {
+          value: k.kind,
+          disabled: !k.available,
+          title: k.detail || k.engine,
+        },
+        k.available ? k.kind : `${k.kind} (not installed)`,
+      ),
+    ),
+  );
+  const params = h('textarea', {
+    id: 'job-params',
+    name: 'params',
+    rows: 8,
+    cols: 60,
+    spellcheck: false,
+    'aria-describedby': 'job-message',
+  });
   const message = messageBox('job-message');
   message.id = 'job-message';
   const history = h('tbody', { dataset: { testid: 'job-history' } });
 
-  const preferred = ['simulate-pose', 'fit-actuation', 'optimize', 'mesh'].find((k) => kinds.some((x) => x.kind === k && x.available));
+  const preferred = ['simulate-pose', 'fit-actuation', 'optimize', 'mesh'].find((k) =>
+    kinds.some((x) => x.kind === k && x.available),
+  );
   if (preferred) kindSelect.value = preferred;
   let latestJobs = initialJobs;
-  const fill = () => { params.value = JSON.stringify(defaultParams(kindSelect.value, ctx, bundle, latestJobs), null, 2); };
+  const fill = () => {
+    params.value = JSON.stringify(defaultParams(kindSelect.value, ctx, bundle, latestJobs), null, 2);
+  };
   kindSelect.addEventListener('change', fill);
   fill();
 
-  const form = h('form', {
-    class: 'card',
-    onsubmit: async (event) => {
-      event.preventDefault();
-      let parsed;
-      try { parsed = JSON.parse(params.value); } catch (error) {
-        message.show(`Parameters are not valid JSON: ${error.message}`, 'error');
-        params.focus();
-        return;
-      }
-      try {
-        const job = await app.api.createJob(ctx.id, kindSelect.value, parsed);
-        location.hash = `#/projects/${ctx.id}/jobs/${job.id}`;
-      } catch (error) {
-        message.show(describeError(error), 'error');
-      }
+  const form = h(
+    'form',
+    {
+      class: 'card',
+      onsubmit: async (event) => {
+        event.preventDefault();
+        let parsed;
+        try {
+          parsed = JSON.parse(params.value);
+        } catch (error) {
+          message.show(`Parameters are not valid JSON: ${error.message}`, 'error');
+          params.focus();
+          return;
+        }
+        try {
+          const job = await app.api.createJob(ctx.id, kindSelect.value, parsed);
+          location.hash = `#/projects/${ctx.id}/jobs/${job.id}`;
+        } catch (error) {
+          message.show(describeError(error), 'error');
+        }
+      },
     },
-  }, h('h1', {}, 'Start a job'),
-  h('div', { class: 'row' }, h('label', { for: 'job-kind' }, 'Kind'), kindSelect),
-  h('label', { for: 'job-params' }, 'Parameters (JSON)'), params, message,
-  h('button', { type: 'submit', class: 'primary' }, 'Start job'));
+    h('h1', {}, 'Start a job'),
+    h('div', { class: 'row' }, h('label', { for: 'job-kind' }, 'Kind'), kindSelect),
+    h('label', { for: 'job-params' }, 'Parameters (JSON)'),
+    params,
+    message,
+    h('button', { type: 'submit', class: 'primary' }, 'Start job'),
+  );
 
   async function refresh() {
     const jobs = await app.api.listJobs(ctx.id);
     latestJobs = jobs;
-    history.replaceChildren(...(jobs.length ? jobs.map((job) => h('tr', { dataset: { jobId: String(job.id), state: job.state } },
-      h('td', {}, h('a', { href: `#/projects/${ctx.id}/jobs/${job.id}` }, `#${job.id}`)),
-      h('td', {}, job.kind), h('td', {}, h('span', { class: `state ${job.state}` }, job.state)),
-      h('td', {}, `${job.steps_done}/${job.steps_total}`),
-      h('td', {}, formatTime(job.created_at)),
-      h('td', {}, job.started_at && job.finished_at ? formatDuration((new Date(job.finished_at) - new Date(job.started_at)) / 1000) : '–'),
-      h('td', { class: 'muted' }, job.error || ''))) : [h('tr', {}, h('td', { colSpan: 7, class: 'empty' }, 'No runs yet.'))]));
+    history.replaceChildren(
+      ...(jobs.length
+        ? jobs.map((job) =>
+            h(
+              'tr',
+              { dataset: { jobId: String(job.id), state: job.state } },
+              h('td', {}, h('a', { href: `#/projects/${ctx.id}/jobs/${job.id}` }, `#${job.id}`)),
+              h('td', {}, job.kind),
+              h('td', {}, h('span', { class: `state ${job.state}` }, job.state)),
+              h('td', {}, `${job.steps_done}/${job.steps_total}`),
+              h('td', {}, formatTime(job.created_at)),
+              h(
+                'td',
+                {},
+                job.started_at && job.finished_at
+                  ? formatDuration((new Date(job.finished_at) - new Date(job.started_at)) / 1000)
+                  : '–',
+              ),
+              h('td', { class: 'muted' }, job.error || ''),
+            ),
+          )
+        : [h('tr', {}, h('td', { colSpan: 7, class: 'empty' }, 'No runs yet.'))]),
+    );
     return jobs;
   }
 
-  app.main.append(form, h('section', { class: 'card' }, h('h2', {}, 'History'),
-    h('table', {}, h('thead', {}, h('tr', {}, ...['job', 'kind', 'state', 'steps', 'created', 'took', 'error'].map((t) => h('th', { scope: 'col' }, t)))), history)));
+  app.main.append(
+    form,
+    h(
+      'section',
+      { class: 'card' },
+      h('h2', {}, 'History'),
+      h(
+        'table',
+        {},
+        h(
+          'thead',
+          {},
+          h(
+            'tr',
+            {},
+            ...['job', 'kind', 'state', 'steps', 'created', 'took', 'error'].map((t) => h('th', { scope: 'col' }, t)),
+          ),
+        ),
+        history,
+      ),
+    ),
+  );
   const jobs = await refresh();
   // Keep the history live while something runs.
   let timer = null;

@@ -16,8 +16,10 @@ const FRAME_TIMES_KEPT = 1000;
 /** The latest succeeded preview job of a project (optionally of one bundle file), or null. */
 async function latestPreviewJob(api, projectId, bundleFileId) {
   const jobs = await api.listJobs(projectId);
-  const done = jobs.filter((j) => j.kind === 'preview' && j.state === 'succeeded'
-    && (bundleFileId == null || j.params.bundle === bundleFileId));
+  const done = jobs.filter(
+    (j) =>
+      j.kind === 'preview' && j.state === 'succeeded' && (bundleFileId == null || j.params.bundle === bundleFileId),
+  );
   done.sort((a, b) => b.id - a.id);
   return done[0] || null;
 }
@@ -51,7 +53,10 @@ export class LivePreview {
     const artifacts = await api.listArtifacts(job.id);
     const find = (name) => artifacts.find((a) => a.name === name);
     if (!find('preview.npz') || !find('preview.json')) return null;
-    const [npz, json] = await Promise.all([api.artifactContent(find('preview.npz').id), api.artifactContent(find('preview.json').id)]);
+    const [npz, json] = await Promise.all([
+      api.artifactContent(find('preview.npz').id),
+      api.artifactContent(find('preview.json').id),
+    ]);
     const report = JSON.parse(new TextDecoder().decode(json));
     return new LivePreview(PreviewModel.fromNpz(npz), report, job.id);
   }
@@ -90,7 +95,9 @@ export class LivePreview {
   describe(actuation) {
     const reach = this.model.reach(actuation);
     const row = expectedError(this.report, reach);
-    const where = row.reach ? `poses reaching ${formatNumber(row.reach[0])}–${formatNumber(row.reach[1])} of their ranges` : 'all held-out poses';
+    const where = row.reach
+      ? `poses reaching ${formatNumber(row.reach[0])}–${formatNumber(row.reach[1])} of their ranges`
+      : 'all held-out poses';
     const poses = row.poses ?? this.report.held_out_error.poses;
     return {
       text: `instant preview (job #${this.jobId}): expected error mean ${formatNumber(row.mean_mm)} mm, p95 ${formatNumber(row.p95_mm)} mm, max ${formatNumber(row.max_mm)} mm (${where}; ${poses} held-out FEM pose${poses === 1 ? '' : 's'})`,
@@ -110,8 +117,11 @@ export class LivePreview {
   difference(positions) {
     const out = new Float32Array(this.model.vertexCount);
     for (let i = 0; i < out.length; i++) {
-      out[i] = Math.hypot(positions[3 * i] - this.positions[3 * i], positions[3 * i + 1] - this.positions[3 * i + 1],
-        positions[3 * i + 2] - this.positions[3 * i + 2]);
+      out[i] = Math.hypot(
+        positions[3 * i] - this.positions[3 * i],
+        positions[3 * i + 1] - this.positions[3 * i + 1],
+        positions[3 * i + 2] - this.positions[3 * i + 2],
+      );
     }
     return out;
   }

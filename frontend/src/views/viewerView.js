@@ -26,24 +26,44 @@ export async function render(app, [projectId, query]) {
   app.frame(ctx, 'viewer');
   const params = new URLSearchParams(query || '');
   const message = messageBox('viewer-message');
-  const bundle = await ctx.bundle().catch((error) => { message.show(`Bundle not readable: ${error.message}`, 'error'); return null; });
+  const bundle = await ctx.bundle().catch((error) => {
+    message.show(`Bundle not readable: ${error.message}`, 'error');
+    return null;
+  });
 
   // Every surface the project can show, by key; meshes are decoded on first use and kept.
   /** @type {Map<string, {label: string, pose: string|null, load: () => Promise<any>}>} */
   const sources = new Map();
   const cache = new Map();
   if (bundle && bundle.neutralPath && bundle.has(bundle.neutralPath)) {
-    sources.set('bundle:neutral', { label: `neutral (${bundle.neutralPath})`, pose: null, load: async () => bundle.mesh(bundle.neutralPath) });
+    sources.set('bundle:neutral', {
+      label: `neutral (${bundle.neutralPath})`,
+      pose: null,
+      load: async () => bundle.mesh(bundle.neutralPath),
+    });
   }
   const innerPath = bundle && bundle.project.skin && bundle.project.skin.inner;
   if (innerPath && bundle.has(innerPath)) {
-    sources.set('bundle:inner', { label: `inner surface / head (${innerPath})`, pose: null, load: async () => bundle.mesh(innerPath) });
+    sources.set('bundle:inner', {
+      label: `inner surface / head (${innerPath})`,
+      pose: null,
+      load: async () => bundle.mesh(innerPath),
+    });
   }
   for (const t of bundle ? bundle.targets : []) {
-    if (bundle.has(t.mesh)) sources.set(`target:${t.name}`, { label: `target: ${t.name}`, pose: t.name, load: async () => bundle.mesh(t.mesh) });
+    if (bundle.has(t.mesh))
+      sources.set(`target:${t.name}`, {
+        label: `target: ${t.name}`,
+        pose: t.name,
+        load: async () => bundle.mesh(t.mesh),
+      });
   }
   for (const f of ctx.filesOf('scan')) {
-    sources.set(`scan:${f.id}`, { label: `scan #${f.id}: ${f.name}`, pose: null, load: async () => decodeMesh(await app.api.fileContent(f.id)) });
+    sources.set(`scan:${f.id}`, {
+      label: `scan #${f.id}: ${f.name}`,
+      pose: null,
+      load: async () => decodeMesh(await app.api.fileContent(f.id)),
+    });
   }
   const poseNames = bundle ? bundle.targets.map((t) => t.name) : [];
   const jobs = await app.api.listJobs(ctx.id).catch(() => []);
@@ -52,7 +72,8 @@ export async function render(app, [projectId, query]) {
     for (const a of artifacts.filter((x) => MESH_EXTENSIONS.test(x.name))) {
       const pose = poseOf(a.name, job, poseNames);
       sources.set(`artifact:${a.id}`, {
-        label: `job #${job.id} ${job.kind}: ${a.name}`, pose,
+        label: `job #${job.id} ${job.kind}: ${a.name}`,
+        pose,
         load: async () => decodeMesh(await app.api.artifactContent(a.id)),
       });
     }
@@ -71,17 +92,42 @@ export async function render(app, [projectId, query]) {
   const leftSelect = h('select', { id: 'left-surface' }, ...options(false));
   const rightSelect = h('select', { id: 'right-surface' }, ...options(true));
   const referenceSelect = h('select', { id: 'reference-surface' }, ...options(true));
-  const poseSelect = h('select', { id: 'pose' }, h('option', { value: '' }, '—'), ...poseNames.map((p) => h('option', { value: p }, p)));
+  const poseSelect = h(
+    'select',
+    { id: 'pose' },
+    h('option', { value: '' }, '—'),
+    ...poseNames.map((p) => h('option', { value: p }, p)),
+  );
   const fieldSelect = h('select', { id: 'field' });
-  const scaleSelect = h('select', { id: 'scale-mode', 'aria-describedby': 'scale-hint' },
+  const scaleSelect = h(
+    'select',
+    { id: 'scale-mode', 'aria-describedby': 'scale-hint' },
     h('option', { value: 'magnitude' }, 'size |error| (paper)'),
-    h('option', { value: 'signed' }, 'signed: − inside, + outside'));
+    h('option', { value: 'signed' }, 'signed: − inside, + outside'),
+  );
   const scaleHint = h('p', { id: 'scale-hint', class: 'hint' }, '');
-  const minInput = h('input', { id: 'range-min', type: 'number', step: 0.1, value: DEFAULT_ERROR_RANGE_MM.min, size: 5 });
-  const maxInput = h('input', { id: 'range-max', type: 'number', step: 0.1, value: DEFAULT_ERROR_RANGE_MM.max, size: 5 });
+  const minInput = h('input', {
+    id: 'range-min',
+    type: 'number',
+    step: 0.1,
+    value: DEFAULT_ERROR_RANGE_MM.min,
+    size: 5,
+  });
+  const maxInput = h('input', {
+    id: 'range-max',
+    type: 'number',
+    step: 0.1,
+    value: DEFAULT_ERROR_RANGE_MM.max,
+    size: 5,
+  });
   const rangeMessage = messageBox('range-message');
-  const layoutSelect = h('select', { id: 'layout' },
-    h('option', { value: 'single' }, 'single'), h('option', { value: 'side-by-side' }, 'side by side (linked cameras)'), h('option', { value: 'overlay' }, 'overlay (right as wireframe)'));
+  const layoutSelect = h(
+    'select',
+    { id: 'layout' },
+    h('option', { value: 'single' }, 'single'),
+    h('option', { value: 'side-by-side' }, 'side by side (linked cameras)'),
+    h('option', { value: 'overlay' }, 'overlay (right as wireframe)'),
+  );
   const litBox = h('input', { id: 'lit', type: 'checkbox', checked: true });
   const stats = h('p', { class: 'muted', dataset: { testid: 'field-stats' } });
   const picked = h('dl', { class: 'facts compact', dataset: { testid: 'picked' } });
@@ -90,22 +136,43 @@ export async function render(app, [projectId, query]) {
   stage.append(hover);
 
   const label = (forId, text, control) => h('div', { class: 'control' }, h('label', { for: forId }, text), control);
-  app.main.append(h('div', { class: 'viewer-page' },
-    h('aside', { class: 'card viewer-controls', 'aria-label': 'Viewer controls' },
-      h('h1', {}, 'Viewer'),
-      label('pose', 'Expression (pose)', poseSelect),
-      label('left-surface', 'Left / main surface', leftSelect),
-      label('right-surface', 'Right surface', rightSelect),
-      label('reference-surface', 'Reference (error against)', referenceSelect),
-      label('field', 'Colour by', fieldSelect),
-      h('fieldset', {}, h('legend', {}, 'Scale'), label('scale-mode', 'Error shown as', scaleSelect),
-        h('div', { class: 'range-row' }, label('range-min', 'from', minInput), label('range-max', 'to', maxInput)), scaleHint, rangeMessage),
-      label('layout', 'Layout', layoutSelect),
-      h('div', { class: 'control' }, litBox, h('label', { for: 'lit' }, ' shaded')),
-      stats, message,
-      h('h2', {}, 'Picked vertex'), picked,
-      h('p', { class: 'hint' }, 'Click a vertex to pick it. Focus the view (Tab) and use the arrow keys to rotate, + / − to zoom, 0 to reset.')),
-    stage));
+  app.main.append(
+    h(
+      'div',
+      { class: 'viewer-page' },
+      h(
+        'aside',
+        { class: 'card viewer-controls', 'aria-label': 'Viewer controls' },
+        h('h1', {}, 'Viewer'),
+        label('pose', 'Expression (pose)', poseSelect),
+        label('left-surface', 'Left / main surface', leftSelect),
+        label('right-surface', 'Right surface', rightSelect),
+        label('reference-surface', 'Reference (error against)', referenceSelect),
+        label('field', 'Colour by', fieldSelect),
+        h(
+          'fieldset',
+          {},
+          h('legend', {}, 'Scale'),
+          label('scale-mode', 'Error shown as', scaleSelect),
+          h('div', { class: 'range-row' }, label('range-min', 'from', minInput), label('range-max', 'to', maxInput)),
+          scaleHint,
+          rangeMessage,
+        ),
+        label('layout', 'Layout', layoutSelect),
+        h('div', { class: 'control' }, litBox, h('label', { for: 'lit' }, ' shaded')),
+        stats,
+        message,
+        h('h2', {}, 'Picked vertex'),
+        picked,
+        h(
+          'p',
+          { class: 'hint' },
+          'Click a vertex to pick it. Focus the view (Tab) and use the arrow keys to rotate, + / − to zoom, 0 to reset.',
+        ),
+      ),
+      stage,
+    ),
+  );
 
   const viewer = new Viewer(stage);
   app.viewer = viewer;
@@ -119,32 +186,52 @@ export async function render(app, [projectId, query]) {
     const values = raw[hit.slot];
     return values ? hit.face.reduce((sum, k, c) => sum + hit.barycentric[c] * values[k], 0) : null;
   };
-  const side = (value) => (value > 0 ? 'outside the reference' : value < 0 ? 'inside the reference' : 'on the reference');
+  const side = (value) =>
+    value > 0 ? 'outside the reference' : value < 0 ? 'inside the reference' : 'on the reference';
 
   viewer.onHover = (hit) => {
-    if (!hit) { hover.hidden = true; return; }
+    if (!hit) {
+      hover.hidden = true;
+      return;
+    }
     hover.hidden = false;
     const value = rawAt(hit);
     hover.dataset.vertex = String(hit.vertex);
     hover.dataset.value = value === null ? '' : String(value);
     if (value === null) hover.textContent = `vertex ${hit.vertex}`;
-    else if (rawSigned) hover.textContent = `vertex ${hit.vertex}: ${signedNumber(value)} ${viewer.fieldUnit} (${side(value)})`;
+    else if (rawSigned)
+      hover.textContent = `vertex ${hit.vertex}: ${signedNumber(value)} ${viewer.fieldUnit} (${side(value)})`;
     else hover.textContent = `vertex ${hit.vertex}: ${formatNumber(value)} ${viewer.fieldUnit}`;
   };
   viewer.onPick = (hit) => showPicked(hit);
 
   async function showPicked(hit) {
-    if (!hit) { picked.replaceChildren(h('dd', {}, 'nothing under the pointer')); return; }
-    const rows = [['surface', hit.label], ['vertex', String(hit.vertex)]];
+    if (!hit) {
+      picked.replaceChildren(h('dd', {}, 'nothing under the pointer'));
+      return;
+    }
+    const rows = [
+      ['surface', hit.label],
+      ['vertex', String(hit.vertex)],
+    ];
     const left = await mesh(leftSelect.value);
     const reference = await mesh(referenceSelect.value);
     const p = (m) => (m ? [0, 1, 2].map((k) => m.positions[3 * hit.vertex + k].toFixed(2)).join(', ') : null);
     if (left) rows.push(['position (mm)', p(left)]);
     if (reference && reference.positions.length === left.positions.length) rows.push(['reference (mm)', p(reference)]);
-    if (hit.vertexValue !== null) rows.push([fieldSelect.selectedOptions[0]?.textContent || 'value', `${formatNumber(hit.vertexValue)} ${viewer.fieldUnit}`]);
-    if (rawSigned && raw[hit.slot]) rows.push(['signed error (mm)', `${signedNumber(raw[hit.slot][hit.vertex])} (${side(raw[hit.slot][hit.vertex])})`]);
+    if (hit.vertexValue !== null)
+      rows.push([
+        fieldSelect.selectedOptions[0]?.textContent || 'value',
+        `${formatNumber(hit.vertexValue)} ${viewer.fieldUnit}`,
+      ]);
+    if (rawSigned && raw[hit.slot])
+      rows.push([
+        'signed error (mm)',
+        `${signedNumber(raw[hit.slot][hit.vertex])} (${side(raw[hit.slot][hit.vertex])})`,
+      ]);
     const current = fields[hit.slot];
-    if (current) for (const [name, values] of Object.entries(current)) rows.push([name, formatNumber(values[hit.vertex])]);
+    if (current)
+      for (const [name, values] of Object.entries(current)) rows.push([name, formatNumber(values[hit.vertex])]);
     picked.replaceChildren(...rows.flatMap(([k, v]) => [h('dt', {}, k), h('dd', { dataset: { key: k } }, v)]));
   }
 
@@ -152,15 +239,25 @@ export async function render(app, [projectId, query]) {
   function fillFields(left, reference, inner) {
     const previous = fieldSelect.value;
     const choices = [['', 'nothing (plain surface)']];
-    if (reference && left && reference.positions.length === left.positions.length) choices.push([ERROR_FIELD, 'error against the reference']);
+    if (reference && left && reference.positions.length === left.positions.length)
+      choices.push([ERROR_FIELD, 'error against the reference']);
     // Only the rest shape has the bundle's thickness: a deformed surface has moved off its inner side.
-    if (inner && left && leftSelect.value === 'bundle:neutral' && inner.positions.length === left.positions.length) choices.push([THICKNESS_FIELD, 'skin thickness to the inner surface (mm)']);
+    if (inner && left && leftSelect.value === 'bundle:neutral' && inner.positions.length === left.positions.length)
+      choices.push([THICKNESS_FIELD, 'skin thickness to the inner surface (mm)']);
     for (const name of Object.keys(left ? left.fields : {})) {
-      choices.push([name, name.includes('thickness') ? `${name} (thickness map)` : isErrorField(name) ? `${name} (signed error)` : name]);
+      choices.push([
+        name,
+        name.includes('thickness') ? `${name} (thickness map)` : isErrorField(name) ? `${name} (signed error)` : name,
+      ]);
     }
     fieldSelect.replaceChildren(...choices.map(([v, t]) => h('option', { value: v }, t)));
     const keys = choices.map(([v]) => v);
-    fieldSelect.value = keys.includes(previous) && previous ? previous : keys.includes(ERROR_FIELD) ? ERROR_FIELD : keys[keys.length > 1 ? 1 : 0];
+    fieldSelect.value =
+      keys.includes(previous) && previous
+        ? previous
+        : keys.includes(ERROR_FIELD)
+          ? ERROR_FIELD
+          : keys[keys.length > 1 ? 1 : 0];
   }
 
   /** A field's own values on a surface: signed for errors (+ outside the reference), null when absent. */
@@ -168,9 +265,14 @@ export async function render(app, [projectId, query]) {
     if (!m || !field) return null;
     // The bundle's inner surface shares the outer one's vertices (offset along the normals), so the
     // distance vertex by vertex is the skin's thickness there.
-    if (field === THICKNESS_FIELD) return inner && inner.positions.length === m.positions.length ? correspondenceDistance(m.positions, inner.positions) : null;
+    if (field === THICKNESS_FIELD)
+      return inner && inner.positions.length === m.positions.length
+        ? correspondenceDistance(m.positions, inner.positions)
+        : null;
     if (field === ERROR_FIELD) {
-      return reference && reference.positions.length === m.positions.length ? signedCorrespondenceDistance(m.positions, reference.positions, m.indices) : null;
+      return reference && reference.positions.length === m.positions.length
+        ? signedCorrespondenceDistance(m.positions, reference.positions, m.indices)
+        : null;
     }
     return m.fields[field] || null;
   }
@@ -187,15 +289,24 @@ export async function render(app, [projectId, query]) {
     message.show('');
     try {
       const [left, right, reference, inner] = await Promise.all([
-        mesh(leftSelect.value), mesh(rightSelect.value), mesh(referenceSelect.value), mesh(sources.has('bundle:inner') ? 'bundle:inner' : null)]);
-      if (!left) { message.show('This project has no surface to show yet: upload a bundle or a scan.', 'info'); return; }
+        mesh(leftSelect.value),
+        mesh(rightSelect.value),
+        mesh(referenceSelect.value),
+        mesh(sources.has('bundle:inner') ? 'bundle:inner' : null),
+      ]);
+      if (!left) {
+        message.show('This project has no surface to show yet: upload a bundle or a scan.', 'info');
+        return;
+      }
       fillFields(left, reference, inner);
       const field = fieldSelect.value;
       viewer.setSurface(0, left, sources.get(leftSelect.value).label);
-      if (right) viewer.setSurface(1, right, sources.get(rightSelect.value).label); else viewer.clearSlot(1);
+      if (right) viewer.setSurface(1, right, sources.get(rightSelect.value).label);
+      else viewer.clearSlot(1);
       const leftRaw = rawFor(left, reference, field, inner);
       // The reference itself stays plain: its error against itself says nothing.
-      const rightRaw = right && rightSelect.value !== referenceSelect.value ? rawFor(right, reference, field, inner) : null;
+      const rightRaw =
+        right && rightSelect.value !== referenceSelect.value ? rawFor(right, reference, field, inner) : null;
       fields = [left.fields, right ? right.fields : null];
       raw = [leftRaw, rightRaw];
       const errorField = isErrorField(field);
@@ -207,7 +318,15 @@ export async function render(app, [projectId, query]) {
       const leftValues = colourValues(leftRaw, field);
       const rightValues = colourValues(rightRaw, field);
       const unit = 'mm';
-      const title = errorField ? (signed ? 'signed error (mm)' : 'error (mm)') : field === THICKNESS_FIELD ? 'thickness (mm)' : field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
+      const title = errorField
+        ? signed
+          ? 'signed error (mm)'
+          : 'error (mm)'
+        : field === THICKNESS_FIELD
+          ? 'thickness (mm)'
+          : field
+            ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)`
+            : '';
       const note = signed ? '+ outside the reference\n− inside' : '';
       const scaleKey = `${field}|${signed}`;
       if (scaleKey !== lastScale && leftValues) {
@@ -233,14 +352,32 @@ export async function render(app, [projectId, query]) {
       // Statistics are of the error's size (the paper's mean/max), whichever scale colours it.
       const summary = leftRaw ? fieldStats(errorField ? Float32Array.from(leftRaw, Math.abs) : leftRaw) : null;
       const signedSummary = rawSigned ? fieldStats(leftRaw) : null;
-      stats.textContent = summary ? `mean ${formatNumber(summary.mean)} mm, 95th percentile ${formatNumber(summary.p95)} mm, max ${formatNumber(summary.max)} mm over ${summary.count} vertices` : '';
-      if (signedSummary) stats.textContent += `; signed from ${signedNumber(signedSummary.min)} to ${signedNumber(signedSummary.max)} mm`;
-      Object.assign(stats.dataset, summary
-        ? { mean: String(summary.mean), min: String(summary.min), max: String(summary.max), count: String(summary.count) }
-        : { mean: '', min: '', max: '', count: '0' });
-      Object.assign(stats.dataset, signedSummary
-        ? { signedMin: String(signedSummary.min), signedMax: String(signedSummary.max) } : { signedMin: '', signedMax: '' });
-      if (firstShow) { viewer.frame(); firstShow = false; }
+      stats.textContent = summary
+        ? `mean ${formatNumber(summary.mean)} mm, 95th percentile ${formatNumber(summary.p95)} mm, max ${formatNumber(summary.max)} mm over ${summary.count} vertices`
+        : '';
+      if (signedSummary)
+        stats.textContent += `; signed from ${signedNumber(signedSummary.min)} to ${signedNumber(signedSummary.max)} mm`;
+      Object.assign(
+        stats.dataset,
+        summary
+          ? {
+              mean: String(summary.mean),
+              min: String(summary.min),
+              max: String(summary.max),
+              count: String(summary.count),
+            }
+          : { mean: '', min: '', max: '', count: '0' },
+      );
+      Object.assign(
+        stats.dataset,
+        signedSummary
+          ? { signedMin: String(signedSummary.min), signedMax: String(signedSummary.max) }
+          : { signedMin: '', signedMax: '' },
+      );
+      if (firstShow) {
+        viewer.frame();
+        firstShow = false;
+      }
     } catch (error) {
       message.show(describeError(error), 'error');
     }
@@ -266,7 +403,10 @@ export async function render(app, [projectId, query]) {
     const min = Number(minInput.value);
     const max = Number(maxInput.value);
     if (!Number.isFinite(min) || !Number.isFinite(max) || !(max > min)) {
-      rangeMessage.show(signed ? 'The signed scale needs a limit above 0 mm.' : 'The scale needs "from" below "to".', 'error');
+      rangeMessage.show(
+        signed ? 'The signed scale needs a limit above 0 mm.' : 'The scale needs "from" below "to".',
+        'error',
+      );
       return;
     }
     rangeMessage.show('');
@@ -291,7 +431,10 @@ export async function render(app, [projectId, query]) {
   if (params.get('artifact') && sources.has(`artifact:${params.get('artifact')}`)) {
     const key = `artifact:${params.get('artifact')}`;
     const pose = sources.get(key).pose;
-    if (pose) { poseSelect.value = pose; choosePose(pose); }
+    if (pose) {
+      poseSelect.value = pose;
+      choosePose(pose);
+    }
     leftSelect.value = key;
   } else if (params.get('file') && sources.has(`scan:${params.get('file')}`)) {
     leftSelect.value = `scan:${params.get('file')}`;
@@ -302,12 +445,19 @@ export async function render(app, [projectId, query]) {
     choosePose(poseNames[0]);
   }
 
-  poseSelect.addEventListener('change', () => { choosePose(poseSelect.value); show(); });
-  for (const select of [leftSelect, rightSelect, referenceSelect, fieldSelect, layoutSelect, scaleSelect]) select.addEventListener('change', () => show());
+  poseSelect.addEventListener('change', () => {
+    choosePose(poseSelect.value);
+    show();
+  });
+  for (const select of [leftSelect, rightSelect, referenceSelect, fieldSelect, layoutSelect, scaleSelect])
+    select.addEventListener('change', () => show());
   for (const input of [minInput, maxInput]) input.addEventListener('input', () => applyRange());
   litBox.addEventListener('change', () => viewer.setLit(litBox.checked));
   await show();
-  return () => { viewer.dispose(); if (app.viewer === viewer) app.viewer = null; };
+  return () => {
+    viewer.dispose();
+    if (app.viewer === viewer) app.viewer = null;
+  };
 }
 
 /** The pose a result belongs to: its folder (`smile/surface.ply`), a pose name in it, or the job's only pose. */
@@ -334,7 +484,9 @@ function signedNumber(value) {
 
 /** Mean, 95th percentile and max of a field's finite values. */
 function fieldStats(values) {
-  const finite = Array.from(values).filter(Number.isFinite).sort((a, b) => a - b);
+  const finite = Array.from(values)
+    .filter(Number.isFinite)
+    .sort((a, b) => a - b);
   if (!finite.length) return null;
   const mean = finite.reduce((a, b) => a + b, 0) / finite.length;
   const p95 = finite[Math.min(finite.length - 1, Math.floor(0.95 * finite.length))];

@@ -7,9 +7,15 @@ import { actualPositions } from '../../src/gateway.js';
 
 const OBJ = 'v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n';
 const PROJECT = {
-  format: 1, units: 'mm',
+  format: 1,
+  units: 'mm',
   skin: { outer: 'neutral.obj', thickness_mm: 8 },
-  head: { actuators: [{ name: 'jaw_open', unit: 'deg', min: 0, max: 25, rest: 0 }, { name: 'upper_lip_raise', min: -4, max: 6, rest: 1 }] },
+  head: {
+    actuators: [
+      { name: 'jaw_open', unit: 'deg', min: 0, max: 25, rest: 0 },
+      { name: 'upper_lip_raise', min: -4, max: 6, rest: 1 },
+    ],
+  },
   targets: [{ name: 'smile', mesh: 'expressions/smile.obj' }, { name: 'broken' }],
 };
 
@@ -75,7 +81,9 @@ describe('signed correspondence distance', () => {
     expect(signed[1]).toBeCloseTo(-1.5, 6);
     expect(signed[2]).toBe(0);
     expect(signed[3]).toBeCloseTo(0.5, 6); // |(−0.3, 0, 0.4)| = 0.5, A above B
-    expect(Array.from(correspondenceDistance(a, b)).map((x) => Number(x.toFixed(6)))).toEqual(signed.map((x) => Number(Math.abs(x).toFixed(6))));
+    expect(Array.from(correspondenceDistance(a, b)).map((x) => Number(x.toFixed(6)))).toEqual(
+      signed.map((x) => Number(Math.abs(x).toFixed(6))),
+    );
   });
 
   it('flips with the winding of A (the faces say which side is out)', () => {

@@ -1,8 +1,16 @@
 // Colour mapping on the paper's error scale, pinned to the rainbow stops and the sRGB transfer function.
 import { describe, expect, it } from 'vitest';
 import {
-  DEFAULT_ERROR_RANGE_MM, DEFAULT_SIGNED_LIMIT_MM, fieldToVertexColors, hueDegrees, makeLut, makeSignedLut, srgbFor,
-  tickDecimals, tickLabel, ticks,
+  DEFAULT_ERROR_RANGE_MM,
+  DEFAULT_SIGNED_LIMIT_MM,
+  fieldToVertexColors,
+  hueDegrees,
+  makeLut,
+  makeSignedLut,
+  srgbFor,
+  tickDecimals,
+  tickLabel,
+  ticks,
 } from '../../src/colors.js';
 
 // IEC 61966-2-1 sRGB decoding, written out here so the test does not trust three's conversion.
@@ -96,7 +104,13 @@ describe('hue and ticks', () => {
     expect(ticks(0, 2.5, 3).map((t) => tickLabel(t))).toEqual(['0 mm', '1.25 mm', '2.5 mm']);
     // Steps of 1 mm or more get one decimal at most, 0.25 mm steps two.
     expect([tickDecimals(1), tickDecimals(3.375), tickDecimals(0.25), tickDecimals(0.001)]).toEqual([1, 1, 2, 2]);
-    expect(ticks(4, 17.5).map((t) => tickLabel(t, 'mm', tickDecimals(3.375)))).toEqual(['4 mm', '7.4 mm', '10.8 mm', '14.1 mm', '17.5 mm']);
+    expect(ticks(4, 17.5).map((t) => tickLabel(t, 'mm', tickDecimals(3.375)))).toEqual([
+      '4 mm',
+      '7.4 mm',
+      '10.8 mm',
+      '14.1 mm',
+      '17.5 mm',
+    ]);
   });
 });
 
@@ -151,8 +165,11 @@ describe('signed error scale', () => {
   });
 
   it('labels its ticks +4, +2, 0, -2, -4 mm', () => {
-    expect(ticks(-4, 4).reverse().map((t) => tickLabel(t, 'mm', tickDecimals(2), { signed: true })))
-      .toEqual(['+4 mm', '+2 mm', '0 mm', '-2 mm', '-4 mm']);
+    expect(
+      ticks(-4, 4)
+        .reverse()
+        .map((t) => tickLabel(t, 'mm', tickDecimals(2), { signed: true })),
+    ).toEqual(['+4 mm', '+2 mm', '0 mm', '-2 mm', '-4 mm']);
     expect(tickLabel(-0.0001, 'mm', 2, { signed: true })).toBe('0 mm');
   });
 

@@ -4,36 +4,69 @@ import { BufferAttribute, BufferGeometry } from 'three';
 import { decodeMesh, decodeMeshJson, decodeObj, decodePly, toGeometry, vertexNormals } from '../../src/mesh.js';
 
 // A square split into two triangles, vertices deliberately not in any sorted order.
-const VERTICES = [[10, 0, 5], [0, 0, 0], [10, 10, 2.5], [0, 10, -1]];
-const FACES = [[1, 0, 2], [1, 2, 3]];
+const VERTICES = [
+  [10, 0, 5],
+  [0, 0, 0],
+  [10, 10, 2.5],
+  [0, 10, -1],
+];
+const FACES = [
+  [1, 0, 2],
+  [1, 2, 3],
+];
 const ERROR_MM = [0.25, 0, 4, 1.5];
 
 function asciiPly() {
   return [
-    'ply', 'format ascii 1.0', 'comment made by hand', `element vertex ${VERTICES.length}`,
-    'property float x', 'property float y', 'property float z', 'property float error_mm',
-    `element face ${FACES.length}`, 'property list uchar int vertex_indices', 'end_header',
+    'ply',
+    'format ascii 1.0',
+    'comment made by hand',
+    `element vertex ${VERTICES.length}`,
+    'property float x',
+    'property float y',
+    'property float z',
+    'property float error_mm',
+    `element face ${FACES.length}`,
+    'property list uchar int vertex_indices',
+    'end_header',
     ...VERTICES.map((v, i) => `${v.join(' ')} ${ERROR_MM[i]}`),
-    ...FACES.map((f) => `3 ${f.join(' ')}`), '',
+    ...FACES.map((f) => `3 ${f.join(' ')}`),
+    '',
   ].join('\n');
 }
 
 function binaryPly(littleEndian) {
   const header = [
-    'ply', `format binary_${littleEndian ? 'little' : 'big'}_endian 1.0`, `element vertex ${VERTICES.length}`,
-    'property double x', 'property double y', 'property double z', 'property float thickness_mm',
-    `element face ${FACES.length}`, 'property list uchar uint vertex_indices', 'end_header', '',
+    'ply',
+    `format binary_${littleEndian ? 'little' : 'big'}_endian 1.0`,
+    `element vertex ${VERTICES.length}`,
+    'property double x',
+    'property double y',
+    'property double z',
+    'property float thickness_mm',
+    `element face ${FACES.length}`,
+    'property list uchar uint vertex_indices',
+    'end_header',
+    '',
   ].join('\n');
   const head = new TextEncoder().encode(header);
   const body = new DataView(new ArrayBuffer(VERTICES.length * 28 + FACES.length * 13));
   let o = 0;
   VERTICES.forEach((v, i) => {
-    for (const c of v) { body.setFloat64(o, c, littleEndian); o += 8; }
-    body.setFloat32(o, 3 + i, littleEndian); o += 4;
+    for (const c of v) {
+      body.setFloat64(o, c, littleEndian);
+      o += 8;
+    }
+    body.setFloat32(o, 3 + i, littleEndian);
+    o += 4;
   });
   for (const f of FACES) {
-    body.setUint8(o, 3); o += 1;
-    for (const k of f) { body.setUint32(o, k, littleEndian); o += 4; }
+    body.setUint8(o, 3);
+    o += 1;
+    for (const k of f) {
+      body.setUint32(o, k, littleEndian);
+      o += 4;
+    }
   }
   const out = new Uint8Array(head.length + body.byteLength);
   out.set(head, 0);
@@ -77,7 +110,12 @@ describe('PLY', () => {
 describe('OBJ', () => {
   it('keeps v order and fans polygons, with slash and negative indices', () => {
     const text = [
-      '# square as one quad', 'v 10 0 5', 'v 0 0 0', 'vt 0 0', 'v 10 10 2.5', 'v 0 10 -1',
+      '# square as one quad',
+      'v 10 0 5',
+      'v 0 0 0',
+      'vt 0 0',
+      'v 10 10 2.5',
+      'v 0 10 -1',
       'f 2/1 1/1 3/1 -1/1',
     ].join('\n');
     const mesh = decodeObj(text);
@@ -105,8 +143,9 @@ describe('typed-array JSON', () => {
   });
 
   it('refuses a field whose length is not the vertex count', () => {
-    expect(() => decodeMeshJson({ positions_mm: VERTICES, faces: FACES, fields: { error_mm: [1, 2] } }))
-      .toThrow(/error_mm has 2 values for 4 vertices/);
+    expect(() => decodeMeshJson({ positions_mm: VERTICES, faces: FACES, fields: { error_mm: [1, 2] } })).toThrow(
+      /error_mm has 2 values for 4 vertices/,
+    );
   });
 });
 
@@ -128,7 +167,8 @@ describe('vertex normals', () => {
     const nx = 12;
     const ny = 9;
     const positions = [];
-    for (let j = 0; j < ny; j++) for (let i = 0; i < nx; i++) positions.push(3 * i, 2.5 * j, Math.sin(i) * Math.cos(0.7 * j) * 4);
+    for (let j = 0; j < ny; j++)
+      for (let i = 0; i < nx; i++) positions.push(3 * i, 2.5 * j, Math.sin(i) * Math.cos(0.7 * j) * 4);
     const indices = [];
     for (let j = 0; j + 1 < ny; j++) {
       for (let i = 0; i + 1 < nx; i++) {

@@ -29,7 +29,7 @@ describe('preview model', () => {
     });
   });
 
-  it('predicts the same with a mode count that is not a multiple of four (the kernel\'s last modes)', () => {
+  it("predicts the same with a mode count that is not a multiple of four (the kernel's last modes)", () => {
     // Mode 0 split into two halves, the second one last: the same surface, through five modes.
     const modes = arrays.basis.shape[0];
     const size = arrays.basis.shape[1];
@@ -46,8 +46,12 @@ describe('preview model', () => {
       }
       return { shape: [rows, modes + 1], data: out };
     };
-    const model = new PreviewModel({ ...arrays, basis: { shape: [modes + 1, size], data: basis },
-      rbf_weights: split(arrays.rbf_weights), poly_weights: split(arrays.poly_weights) });
+    const model = new PreviewModel({
+      ...arrays,
+      basis: { shape: [modes + 1, size], data: basis },
+      rbf_weights: split(arrays.rbf_weights),
+      poly_weights: split(arrays.poly_weights),
+    });
     expected.poses.forEach((pose, i) => {
       const out = model.predict(pose);
       const worst = Math.max(...Array.from(out, (v, j) => Math.abs(v - expected.predicted_mm[i][j])));
@@ -59,8 +63,15 @@ describe('preview model', () => {
     const model = new PreviewModel(arrays);
     expect(model.reach([0, 0, 0])).toBe(0);
     expect(model.reach([-3, 12.5, 0])).toBeCloseTo(0.5);
-    const report = { held_out_error: { mean_mm: 9, by_reach: [
-      { reach: [0.2, 0.5], mean_mm: 1 }, { reach: [0.5, 0.9], mean_mm: 2 }] } };
+    const report = {
+      held_out_error: {
+        mean_mm: 9,
+        by_reach: [
+          { reach: [0.2, 0.5], mean_mm: 1 },
+          { reach: [0.5, 0.9], mean_mm: 2 },
+        ],
+      },
+    };
     expect(expectedError(report, 0.3).mean_mm).toBe(1);
     expect(expectedError(report, 0.95).mean_mm).toBe(2);
     expect(expectedError(report, 0.1).mean_mm).toBe(9);

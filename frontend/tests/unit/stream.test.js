@@ -45,7 +45,9 @@ describe('openProgressStream against a loopback server', () => {
 
   function listen(handler) {
     server = http.createServer(handler);
-    return new Promise((resolve) => server.listen(0, '127.0.0.1', () => resolve(`http://127.0.0.1:${server.address().port}/jobs/1/stream`)));
+    return new Promise((resolve) =>
+      server.listen(0, '127.0.0.1', () => resolve(`http://127.0.0.1:${server.address().port}/jobs/1/stream`)),
+    );
   }
 
   it('sends the token, reconnects with Last-Event-ID after a drop and stops at the final state', async () => {
@@ -67,12 +69,21 @@ describe('openProgressStream against a loopback server', () => {
     const seen = [];
     const states = [];
     const stream = openProgressStream(url, {
-      token: 'secret', onEvent: (e) => seen.push([e.id, e.json.iteration, e.json.state]),
+      token: 'secret',
+      onEvent: (e) => seen.push([e.id, e.json.iteration, e.json.state]),
       onState: (s) => states.push(s),
     });
     await stream.done;
-    expect(seen).toEqual([['1', 1, 'running'], ['2', 2, 'running'], ['3', 3, 'running'], ['4', 3, 'succeeded']]);
-    expect(requests).toEqual([{ auth: 'Bearer secret', lastId: undefined }, { auth: 'Bearer secret', lastId: '2' }]);
+    expect(seen).toEqual([
+      ['1', 1, 'running'],
+      ['2', 2, 'running'],
+      ['3', 3, 'running'],
+      ['4', 3, 'succeeded'],
+    ]);
+    expect(requests).toEqual([
+      { auth: 'Bearer secret', lastId: undefined },
+      { auth: 'Bearer secret', lastId: '2' },
+    ]);
     expect(states.at(-1)).toBe('closed');
   });
 
@@ -84,7 +95,11 @@ describe('openProgressStream against a loopback server', () => {
       res.end('{"detail":"bad token","code":"unauthorized"}');
     });
     const errors = [];
-    const stream = openProgressStream(url, { token: 'wrong', onEvent: () => {}, onError: (e) => errors.push(e.status) });
+    const stream = openProgressStream(url, {
+      token: 'wrong',
+      onEvent: () => {},
+      onError: (e) => errors.push(e.status),
+    });
     await stream.done;
     expect(errors).toEqual([401]);
     expect(count).toBe(1);
@@ -98,7 +113,13 @@ describe('openProgressStream against a loopback server', () => {
     const seen = [];
     let stream;
     await new Promise((resolve) => {
-      stream = openProgressStream(url, { onEvent: (e) => { seen.push(e.json.state); stream.close(); resolve(); } });
+      stream = openProgressStream(url, {
+        onEvent: (e) => {
+          seen.push(e.json.state);
+          stream.close();
+          resolve();
+        },
+      });
     });
     await stream.done;
     expect(seen).toEqual(['running']);
