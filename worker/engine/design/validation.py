@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.fem.material import NeoHookean
 from worker.engine.progress import ProgressCallback
 
 from . import shapes
@@ -39,9 +40,9 @@ WHATS = ("thickness", "actuation", "both")
 
 
 def moduli_mpa(youngs_modulus_pa: float = YOUNGS_MODULUS_PA, poisson_ratio: float = POISSON_RATIO):
-    """(shear, bulk) modulus in MPa from E (Pa) and nu (paper eq. 2)."""
-    e = youngs_modulus_pa * 1e-6
-    return e / (2 * (1 + poisson_ratio)), e / (3 * (1 - 2 * poisson_ratio))
+    """(shear, bulk) modulus in MPa from E (Pa) and nu (paper eq. 2), the FEM's own law."""
+    material = NeoHookean(youngs_modulus_pa, poisson_ratio)
+    return material.shear_modulus_mpa, material.bulk_modulus_mpa
 
 
 # Actuations of the end link b (rotation vector rad, translation mm) for the targets.

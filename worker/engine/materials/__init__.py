@@ -7,11 +7,16 @@ Several samples at different plasticizer fractions form a material table from wh
 for a required stiffness is chosen. See docs/materials.md.
 """
 
+from worker.engine.fem.material import (
+    bulk_to_shear_ratio,
+    shear_bulk_from_youngs_poisson,
+    youngs_poisson_from_shear_bulk,
+)
+
 from .entry import build_problem, fit_material_files, fit_material_table, interpolate_fraction
 from .experiments import Sweep, SweepFailed, VirtualExperiment
 from .fitting import FitResult, Problem, fit
 from .measurements import Curve, DisplacementField, read_curves, read_displacement_fields
-from .moduli import bulk_to_shear_ratio, shear_bulk_from_youngs_poisson, youngs_poisson_from_shear_bulk
 from .specimens import (
     DEFAULT_COMPRESSION_SPECIMEN,
     DEFAULT_TENSION_SPECIMEN,

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import brentq
 
-from .moduli import shear_bulk_from_youngs_poisson
+from worker.engine.fem.material import shear_bulk_from_youngs_poisson
 
 
 def _lateral_stretch(stretch: float, mu: float, kappa: float) -> float:

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.fem.material import check_poisson_ratio
 from worker.engine.progress import ProgressCallback, report
 
 from .experiments import VirtualExperiment
 from .fitting import FitResult, Problem, curve_observation, field_observation, fit
 from .measurements import is_field_file, read_curves, read_displacement_fields
-from .moduli import check_poisson_ratio
 from .plot import plot_fit, plot_table
 from .specimens import (
     DEFAULT_COMPRESSION_SPECIMEN,

@@ -27,12 +27,12 @@ import numpy as np
 from scipy.optimize import dual_annealing, minimize_scalar
 
 from worker.engine.errors import InputError
+from worker.engine.fem.material import shear_bulk_from_youngs_poisson, shear_bulk_stderr_pa
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
 from .experiments import VirtualExperiment
 from .measurements import Curve, DisplacementField
-from .moduli import shear_bulk_from_youngs_poisson
 from .specimens import locate_points
 
 
@@ -94,12 +94,9 @@ class FitResult:
     def as_dict(self) -> dict:
         e, nu = self.youngs_modulus_pa, self.poisson_ratio
         mu, kappa = self.shear_modulus_pa, self.bulk_modulus_pa
-        # Delta method: mu = E / (2(1+nu)), kappa = E / (3(1-2nu)); nu's error only when it was fitted.
-        s_nu = self.poisson_ratio_stderr if self.poisson_ratio_identified else 0.0
-        mu_se = math.hypot(self.youngs_modulus_stderr_pa / (2 * (1 + nu)), mu / (1 + nu) * (s_nu or 0.0))
-        kappa_se = math.hypot(
-            self.youngs_modulus_stderr_pa / (3 * (1 - 2 * nu)), 2 * kappa / (1 - 2 * nu) * (s_nu or 0.0)
-        )
+        # nu's error counts only when nu was fitted.
+        s_nu = (self.poisson_ratio_stderr or 0.0) if self.poisson_ratio_identified else 0.0
+        mu_se, kappa_se = shear_bulk_stderr_pa(e, nu, self.youngs_modulus_stderr_pa, s_nu)
         return {
             "youngs_modulus_pa": e,
             "poisson_ratio": nu,
