@@ -249,78 +249,63 @@ def solve_static(
     their targets. solver: reuse a `SparseSPDSolver` (and its symbolic analysis) across calls with
     the same body and constraint layout. definiteness_fix: "project" or "shift" (module docstring).
     """
-    started = time.perf_counter()
-    tol = tolerances or DEFAULT_NEWTON
     if isinstance(load_steps, bool) or not isinstance(load_steps, int | np.integer) or load_steps < 1:
         raise InputError(f"load_steps must be a positive integer, got {load_steps!r}")
     if definiteness_fix not in DEFINITENESS_FIXES:
         raise ValueError(f"definiteness_fix must be one of {DEFINITENESS_FIXES}")
-    rest = body.rest_points_mm
-    fixed = _constraint_layout(body, constraints)
-    free = ~fixed
-    x_prev = (rest if x0 is None else np.asarray(x0, dtype=np.float64).reshape(rest.shape)).ravel().copy()
-    if not np.all(np.isfinite(x_prev)):
-        raise InputError("x0 contains NaN or infinite values")
-    solver = solver or SparseSPDSolver()
-    reduced = _ReducedSystem(body, free)
-    moduli = body.material.shear_modulus_mpa + body.material.bulk_modulus_mpa
-    edge_mm = mean_edge_length_mm(rest, body.mesh.tets)
-    floor = (
-        tol.absolute_residual_factor
-        * moduli
-        * edge_mm**2
-        * np.sqrt(max(reduced.n, 1))
-    )
+    return _LoadPath(body, constraints, x0, callback, tolerances or DEFAULT_NEWTON,
+                     solver or SparseSPDSolver(), definiteness_fix).run(load_steps)
 
-    def targets(t: float) -> np.ndarray:
-        full = x_prev.copy()  # only the fixed entries are used
-        for constraint in constraints:
-            axes = constraint.constrained_axes
-            values = constraint.targets_at(t, rest)
-            block = full.reshape(-1, 3)[constraint.nodes]
-            block[:, axes] = values[:, axes]
-            full.reshape(-1, 3)[constraint.nodes] = block
-        return full[fixed]
 
-    stats: dict[str, Any] = {"factorizations": 0, "fixes": 0, "last_fixed": False, "factored": None}
-    history: list[dict[str, Any]] = []
+class _Stiffness:
+    """The factorization of the free-free block of the stiffness at hand, with the definiteness fix
+    when Cholesky fails, and the solves with it."""
 
-    def solve(b: np.ndarray) -> np.ndarray:
-        return solver.solve(b) if reduced.n else np.zeros_like(b)
+    def __init__(self, body: ElasticBody, free: np.ndarray, solver: SparseSPDSolver,
+                 definiteness_fix: str) -> None:
+        self.body, self.free, self.solver, self.definiteness_fix = body, free, solver, definiteness_fix
+        self.reduced = _ReducedSystem(body, free)
+        self.factorizations = self.fixes = 0
+        self.last_fixed = False
+        self.factored: sp.csr_matrix | None = None
 
-    def refined_solve(K: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self.solver.solve(b) if self.reduced.n else np.zeros_like(b)
+
+    def refined_solve(self, K: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
         """Solve K_ff y = rhs, rhs (n_free,) or (n_free, k), with the factorization at hand (possibly
         of an earlier iterate's stiffness) plus a few refinement sweeps against K itself: each sweep
         costs one solve and one product and shrinks the error by about ‖K_old⁻¹(K − K_old)‖ (≈1e-2
         here). Several right-hand sides go through the factor together: a triangular solve is bound
         by reading the factor, so two columns cost little more than one."""
-        y = solve(rhs)
-        if stats["last_fixed"] or K is stats["factored"]:
+        y = self.solve(rhs)
+        if self.last_fixed or K is self.factored:
             # a projected/shifted factor is no preconditioner for an indefinite K; and a factor of K
             # itself needs no refinement
             return y
         full = np.zeros((K.shape[0],) + rhs.shape[1:])
         for _ in range(PREDICTOR_REFINEMENT_SWEEPS):
-            full[free] = y
-            y = y + solve(rhs - (K @ full)[free])
+            full[self.free] = y
+            y = y + self.solve(rhs - (K @ full)[self.free])
         return y
 
-    def factor(K: sp.csr_matrix, x: np.ndarray, t: float) -> None:
+    def factor(self, K: sp.csr_matrix, x: np.ndarray) -> None:
         """Factor the free block of K, applying the definiteness fix if Cholesky fails."""
+        reduced, solver = self.reduced, self.solver
         if reduced.n == 0:
             return
-        stats["factorizations"] += 1
-        stats["last_fixed"] = False
-        stats["factored"] = K
+        self.factorizations += 1
+        self.last_fixed = False
+        self.factored = K
         try:
             solver.factor(reduced.upper(K), upper=True)
             return
         except NotPositiveDefinite:
-            stats["fixes"] += 1
-            stats["last_fixed"] = True
-        if definiteness_fix == "project":
-            K = body.hessian(x.reshape(-1, 3), project_psd=True)
-            stats["factorizations"] += 1
+            self.fixes += 1
+            self.last_fixed = True
+        if self.definiteness_fix == "project":
+            K = self.body.hessian(x.reshape(-1, 3), project_psd=True)
+            self.factorizations += 1
             try:
                 solver.factor(reduced.upper(K), upper=True)
                 return
@@ -329,7 +314,7 @@ def solve_static(
         scale = float(np.mean(np.abs(K.data[reduced.take][reduced.diagonal])))
         shift = 1e-6 * scale
         while True:
-            stats["factorizations"] += 1
+            self.factorizations += 1
             try:
                 solver.factor(reduced.upper(K, shift), upper=True)
                 return
@@ -338,165 +323,230 @@ def solve_static(
                 if shift > 1e6 * scale:
                     raise
 
-    # the tangent at the starting state, for the first predictor
-    x = x_prev.copy()
-    energy, g, K = body.energy_gradient_hessian(x.reshape(-1, 3), load_factor=0.0)
-    if not np.isfinite(energy):
-        raise InputError("the starting positions invert at least one element")
-    factor(K, x, 0.0)
 
-    t_prev, pending = 0.0, [i / load_steps for i in range(1, load_steps + 1)]
-    earlier: tuple[np.ndarray, float, np.ndarray] | None = None  # equilibrium before x_prev, dx/dt
-    total_iterations, cuts, steps_done = 0, 0, 0
-    converged, message = True, "converged"
-    residual = float(np.linalg.norm(g[free]))
-    load_ext = body.gravity_load_n
-    while pending:
-        t = pending[0]
+class _LoadPath:
+    """Incremental loading from the start to load fraction 1: at each step a predictor from the last
+    equilibrium, then Newton with line search; a failed step is halved from the last equilibrium.
+
+    Between steps it keeps the last equilibrium (`x_prev` at `t_prev`), the gradient `g` there and the
+    last factored tangent `K`, which the next predictor works with."""
+
+    def __init__(self, body: ElasticBody, constraints: list[Dirichlet], x0: np.ndarray | None,
+                 callback: ProgressCallback | None, tol: NewtonTolerances, solver: SparseSPDSolver,
+                 definiteness_fix: str) -> None:
+        self.started = time.perf_counter()
+        self.body, self.constraints, self.callback, self.tol = body, constraints, callback, tol
+        self.rest = body.rest_points_mm
+        self.fixed = _constraint_layout(body, constraints)
+        self.free = ~self.fixed
+        self.x_prev = (self.rest if x0 is None else np.asarray(x0, dtype=np.float64).reshape(
+            self.rest.shape)).ravel().copy()
+        if not np.all(np.isfinite(self.x_prev)):
+            raise InputError("x0 contains NaN or infinite values")
+        self.stiffness = _Stiffness(body, self.free, solver, definiteness_fix)
+        moduli = body.material.shear_modulus_mpa + body.material.bulk_modulus_mpa
+        self.edge_mm = mean_edge_length_mm(self.rest, body.mesh.tets)
+        # the residual below which an equilibrium is reached whatever the step's first residual
+        self.floor = tol.absolute_residual_factor * moduli * self.edge_mm**2 * np.sqrt(
+            max(self.stiffness.reduced.n, 1))
+        self.t_prev = 0.0
+        self.earlier: tuple[np.ndarray, float, np.ndarray] | None = None  # equilibrium before x_prev, dx/dt
+        self.history: list[dict[str, Any]] = []
+        self.total_iterations = 0
+
+    def targets(self, t: float) -> np.ndarray:
+        """The prescribed values of the fixed dofs at load fraction t."""
+        full = self.x_prev.copy()  # only the fixed entries are used
+        for constraint in self.constraints:
+            axes = constraint.constrained_axes
+            values = constraint.targets_at(t, self.rest)
+            block = full.reshape(-1, 3)[constraint.nodes]
+            block[:, axes] = values[:, axes]
+            full.reshape(-1, 3)[constraint.nodes] = block
+        return full[self.fixed]
+
+    def run(self, load_steps: int) -> StaticResult:
+        body, tol, free, fixed = self.body, self.tol, self.free, self.fixed
+        # the tangent at the starting state, for the first predictor
+        energy, self.g, self.K = body.energy_gradient_hessian(self.x_prev.reshape(-1, 3), load_factor=0.0)
+        if not np.isfinite(energy):
+            raise InputError("the starting positions invert at least one element")
+        self.stiffness.factor(self.K, self.x_prev)
+        pending = [i / load_steps for i in range(1, load_steps + 1)]
+        cuts, steps_done = 0, 0
+        converged, message = True, "converged"
+        x = self.x_prev
+        while pending:
+            t = pending[0]
+            x, step_ok, first_residual, residual, iterations_here = self._step(t, len(pending) > 1)
+            if step_ok:
+                pending.pop(0)
+                steps_done += 1
+                continue
+            # ---- the step failed: go back to the last equilibrium and halve the increment
+            halfway = 0.5 * (self.t_prev + t)
+            if cuts >= tol.max_step_cuts * load_steps or halfway - self.t_prev <= MIN_LOAD_INCREMENT:
+                converged, message = False, f"load step to t={t:.4g} failed after {cuts} step cuts"
+                if x is None or not np.isfinite(body.energy_nmm(x.reshape(-1, 3), load_factor=t)):
+                    x = self.x_prev
+                break
+            cuts += 1
+            log.info("load step to t=%.6g failed (first residual %.3g N, last %.3g N after %d iterations, "
+                     "reactions %.3g N); halving the increment", t, first_residual, residual, iterations_here,
+                     float(np.linalg.norm(self.g[fixed])))
+            pending.insert(0, halfway)
+            _, self.g, self.K = body.energy_gradient_hessian(self.x_prev.reshape(-1, 3),
+                                                             load_factor=self.t_prev)
+            self.stiffness.factor(self.K, self.x_prev)
+
+        final_t = 1.0 if converged else self.t_prev
+        x_final = (self.x_prev if converged else x).reshape(-1, 3).copy()
+        g_final = body.gradient_n(x_final, load_factor=final_t)
+        reactions = np.zeros((len(self.constraints), 3))
+        g_nodes = g_final.reshape(-1, 3)
+        for index, constraint in enumerate(self.constraints):
+            reactions[index] = np.where(constraint.constrained_axes, g_nodes[constraint.nodes].sum(axis=0),
+                                        0.0)
+        return StaticResult(
+            x_mm=x_final,
+            converged=converged,
+            newton_iterations=self.total_iterations,
+            load_steps=steps_done,
+            residual_norm_n=float(np.linalg.norm(g_final[free])),
+            energy_j=body.energy_nmm(x_final, load_factor=final_t) * J_PER_NMM,
+            reaction_forces_n=reactions,
+            linear_solver=self.stiffness.solver.name,
+            history=self.history,
+            wall_seconds=time.perf_counter() - self.started,
+            message=message,
+            factorizations=self.stiffness.factorizations,
+            definiteness_fixes=self.stiffness.fixes,
+            step_cuts=cuts,
+        )
+
+    def _step(self, t: float, more_to_come: bool):
+        """One load step from the last equilibrium to t: (x, reached, first residual, last residual,
+        Newton iterations). When reached, the equilibrium becomes the last one."""
+        free, fixed, K, x_prev, t_prev = self.free, self.fixed, self.K, self.x_prev, self.t_prev
+        load_ext = self.body.gravity_load_n
         # ---- predictor: linearized step from the previous equilibrium (K, g at x_prev)
         increment = np.zeros_like(x_prev)
-        increment[fixed] = targets(t) - x_prev[fixed]
-        rhs = -(g + K @ increment)[free] + (t - t_prev) * load_ext[free]
+        increment[fixed] = self.targets(t) - x_prev[fixed]
+        rhs = -(self.g + K @ increment)[free] + (t - t_prev) * load_ext[free]
         first_residual = float(np.linalg.norm(rhs))
         # path tangent dx/dt at x_prev: K_ff v_f = f_ext_f − K_fc v_c, v_c = d(targets)/dt
         velocity = np.zeros_like(x_prev)
-        if earlier is not None or len(pending) > 1:
-            velocity[fixed] = (targets(t_prev + TANGENT_DT) - targets(t_prev - TANGENT_DT)) / (2 * TANGENT_DT)
+        refined_solve = self.stiffness.refined_solve
+        if self.earlier is not None or more_to_come:
+            velocity[fixed] = (self.targets(t_prev + TANGENT_DT) - self.targets(t_prev - TANGENT_DT)) / (
+                2 * TANGENT_DT)
             both = refined_solve(K, np.column_stack([rhs, load_ext[free] - (K @ velocity)[free]]))
             correction, velocity[free] = both[:, 0], both[:, 1]
         else:
             correction = refined_solve(K, rhs)
         quadratic = None
-        if earlier is None and len(pending) > 1:
+        if self.earlier is None and more_to_come:
             # no earlier equilibrium for the cubic predictor (the first step): a second-order Taylor
             # step along the path instead, x_prev + Δt v + Δt²/2 a, from d²g/dt² = K a + D²g[v, v]
             # = 0 with D²g[v, v] by a central second difference of the forces (two gradient
             # evaluations and one solve with the factor at hand, against an extra Newton iteration)
             quadratic = _second_order_start(
-                body, free, fixed, x_prev, t_prev, t, g, K, velocity, targets, refined_solve, edge_mm
+                self.body, free, fixed, x_prev, t_prev, t, self.g, K, velocity, self.targets, refined_solve,
+                self.edge_mm,
             )
-        step_ok = False
         x = _predict(
-            body, free, t, x_prev, t_prev, velocity, earlier, increment, correction, tol.max_halvings,
-            quadratic,
+            self.body, free, t, x_prev, t_prev, velocity, self.earlier, increment, correction,
+            self.tol.max_halvings, quadratic,
         )
-        iterations_here = 0
-        if x is not None:
-            # ---- Newton at load fraction t
-            chord_ok, previous_residual = False, np.inf
-            for _ in range(tol.max_iterations_per_step + 1):
-                energy, g = body.energy_gradient(x.reshape(-1, 3), load_factor=t)
-                residual = float(np.linalg.norm(g[free]))
-                if chord_ok and residual > previous_residual / tol.chord_min_reduction:
-                    chord_ok = False  # the old factorization no longer contracts fast enough
-                history.append(
-                    {
-                        "load_fraction": t,
-                        "iteration": iterations_here,
-                        "residual_norm_n": residual,
-                        "step_first_residual_n": first_residual,
-                        "energy_j": energy * J_PER_NMM,
-                    }
-                )
-                report(
-                    callback,
-                    "simulate",
-                    iteration=total_iterations,
-                    objective=energy * J_PER_NMM,
-                    residual_norm_n=residual,
-                    message=f"load fraction {t:.4g}",
-                )
-                if residual <= max(tol.relative_residual * first_residual, floor):
-                    step_ok = True
-                    # the next predictor works with the last factored tangent (taken one or two
-                    # iterations before this equilibrium, within ~1e-4 of the step's residual):
-                    # its solves are then exact, where the tangent at the equilibrium itself would
-                    # cost an assembly and a refinement sweep per step for no fewer iterations
-                    break
-                if iterations_here == tol.max_iterations_per_step:
-                    break
-                window = tol.stagnation_window
-                if iterations_here >= window and history[-1 - window]["residual_norm_n"] < (
-                    tol.stagnation_factor * residual
-                ):
-                    break
-                # near the solution a chord step with the factorization at hand is nearly as good
-                # as a Newton step and costs no assembly of K nor factorization
-                chord = chord_ok and residual <= tol.chord_below * first_residual
-                if not chord:
-                    K = body.hessian(x.reshape(-1, 3))
-                    factor(K, x, t)
-                    chord_ok = tol.chord_below > 0
-                previous_residual = residual
-                d = solve(-g[free])
-                slope = float(g[free] @ d)
-                if slope >= 0:  # not a descent direction (cannot happen for an SPD solve)
-                    d, slope = -g[free], -(residual**2)
-                alpha, accepted = 1.0, False
-                for _ in range(tol.max_halvings):
-                    trial = x.copy()
-                    trial[free] += alpha * d
-                    trial_energy = body.energy_nmm(trial.reshape(-1, 3), load_factor=t)
-                    if np.isfinite(trial_energy):
-                        if trial_energy <= energy + tol.armijo * alpha * slope:
-                            accepted = True
-                        elif abs(trial_energy - energy) <= tol.energy_roundoff_relative * max(
-                            abs(energy), abs(trial_energy)
-                        ):
-                            # energy is flat to round-off here: judge the step by the residual
-                            accepted = np.linalg.norm(body.gradient_n(trial, load_factor=t)[free]) < residual
-                    if accepted:
-                        break
-                    alpha *= 0.5
-                history[-1]["step_length"] = alpha if accepted else 0.0
-                history[-1]["chord"] = chord
-                iterations_here += 1
-                total_iterations += 1
-                if not accepted:
-                    break
-                x = trial
-        if step_ok:
-            earlier = (x_prev, t_prev, velocity)
-            x_prev, t_prev = x, t
-            pending.pop(0)
-            steps_done += 1
-            continue
-        # ---- the step failed: go back to the last equilibrium and halve the increment
-        halfway = 0.5 * (t_prev + t)
-        if cuts >= tol.max_step_cuts * load_steps or halfway - t_prev <= MIN_LOAD_INCREMENT:
-            converged, message = False, f"load step to t={t:.4g} failed after {cuts} step cuts"
-            if x is None or not np.isfinite(body.energy_nmm(x.reshape(-1, 3), load_factor=t)):
-                x = x_prev
-            break
-        cuts += 1
-        log.info("load step to t=%.6g failed (first residual %.3g N, last %.3g N after %d iterations, "
-                 "reactions %.3g N); halving the increment", t, first_residual, residual, iterations_here,
-                 float(np.linalg.norm(g[fixed])))
-        pending.insert(0, halfway)
-        energy, g, K = body.energy_gradient_hessian(x_prev.reshape(-1, 3), load_factor=t_prev)
-        factor(K, x_prev, t_prev)
+        if x is None:
+            return x, False, first_residual, float(np.linalg.norm(self.g[free])), 0
+        x, reached, residual, iterations = self._newton(x, t, first_residual)
+        if reached:
+            self.earlier = (x_prev, t_prev, velocity)
+            self.x_prev, self.t_prev = x, t
+        return x, reached, first_residual, residual, iterations
 
-    final_t = 1.0 if converged else t_prev
-    x_final = (x_prev if converged else x).reshape(-1, 3).copy()
-    g_final = body.gradient_n(x_final, load_factor=final_t)
-    energy_final = body.energy_nmm(x_final, load_factor=final_t)
-    reactions = np.zeros((len(constraints), 3))
-    g_nodes = g_final.reshape(-1, 3)
-    for index, constraint in enumerate(constraints):
-        reactions[index] = np.where(constraint.constrained_axes, g_nodes[constraint.nodes].sum(axis=0), 0.0)
-    return StaticResult(
-        x_mm=x_final,
-        converged=converged,
-        newton_iterations=total_iterations,
-        load_steps=steps_done,
-        residual_norm_n=float(np.linalg.norm(g_final[free])),
-        energy_j=energy_final * J_PER_NMM,
-        reaction_forces_n=reactions,
-        linear_solver=solver.name,
-        history=history,
-        wall_seconds=time.perf_counter() - started,
-        message=message,
-        factorizations=stats["factorizations"],
-        definiteness_fixes=stats["fixes"],
-        step_cuts=cuts,
-    )
+    def _newton(self, x: np.ndarray, t: float, first_residual: float):
+        """Newton with line search at load fraction t from the predictor x: (x, reached, residual,
+        iterations). Keeps `g` (at the returned x) and the last factored `K`."""
+        body, tol, free = self.body, self.tol, self.free
+        chord_ok, previous_residual = False, np.inf
+        iterations_here = 0
+        residual = np.inf
+        for _ in range(tol.max_iterations_per_step + 1):
+            energy, self.g = body.energy_gradient(x.reshape(-1, 3), load_factor=t)
+            g = self.g
+            residual = float(np.linalg.norm(g[free]))
+            if chord_ok and residual > previous_residual / tol.chord_min_reduction:
+                chord_ok = False  # the old factorization no longer contracts fast enough
+            self.history.append(
+                {
+                    "load_fraction": t,
+                    "iteration": iterations_here,
+                    "residual_norm_n": residual,
+                    "step_first_residual_n": first_residual,
+                    "energy_j": energy * J_PER_NMM,
+                }
+            )
+            report(
+                self.callback,
+                "simulate",
+                iteration=self.total_iterations,
+                objective=energy * J_PER_NMM,
+                residual_norm_n=residual,
+                message=f"load fraction {t:.4g}",
+            )
+            if residual <= max(tol.relative_residual * first_residual, self.floor):
+                # the next predictor works with the last factored tangent (taken one or two
+                # iterations before this equilibrium, within ~1e-4 of the step's residual):
+                # its solves are then exact, where the tangent at the equilibrium itself would
+                # cost an assembly and a refinement sweep per step for no fewer iterations
+                return x, True, residual, iterations_here
+            if iterations_here == tol.max_iterations_per_step:
+                break
+            window = tol.stagnation_window
+            if iterations_here >= window and self.history[-1 - window]["residual_norm_n"] < (
+                tol.stagnation_factor * residual
+            ):
+                break
+            # near the solution a chord step with the factorization at hand is nearly as good
+            # as a Newton step and costs no assembly of K nor factorization
+            chord = chord_ok and residual <= tol.chord_below * first_residual
+            if not chord:
+                self.K = body.hessian(x.reshape(-1, 3))
+                self.stiffness.factor(self.K, x)
+                chord_ok = tol.chord_below > 0
+            previous_residual = residual
+            d = self.stiffness.solve(-g[free])
+            slope = float(g[free] @ d)
+            if slope >= 0:  # not a descent direction (cannot happen for an SPD solve)
+                d, slope = -g[free], -(residual**2)
+            alpha, trial = self._line_search(x, d, energy, slope, residual, t)
+            self.history[-1]["step_length"] = alpha
+            self.history[-1]["chord"] = chord
+            iterations_here += 1
+            self.total_iterations += 1
+            if trial is None:
+                break
+            x = trial
+        return x, False, residual, iterations_here
+
+    def _line_search(self, x: np.ndarray, d: np.ndarray, energy: float, slope: float, residual: float,
+                     t: float) -> tuple[float, np.ndarray | None]:
+        """Backtracking on the energy (Armijo) along d: (step length, trial), (0, None) if none found."""
+        body, tol, free = self.body, self.tol, self.free
+        alpha = 1.0
+        for _ in range(tol.max_halvings):
+            trial = x.copy()
+            trial[free] += alpha * d
+            trial_energy = body.energy_nmm(trial.reshape(-1, 3), load_factor=t)
+            if np.isfinite(trial_energy):
+                if trial_energy <= energy + tol.armijo * alpha * slope:
+                    return alpha, trial
+                flat = tol.energy_roundoff_relative * max(abs(energy), abs(trial_energy))
+                if abs(trial_energy - energy) <= flat:
+                    # energy is flat to round-off here: judge the step by the residual
+                    if np.linalg.norm(body.gradient_n(trial, load_factor=t)[free]) < residual:
+                        return alpha, trial
+            alpha *= 0.5
+        return 0.0, None
