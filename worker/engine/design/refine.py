@@ -24,18 +24,31 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from worker.engine.bundle.format import open_bundle
+from worker.engine.bundle.meshing import project_onto_head
 from worker.engine.errors import InputError
+from worker.engine.geometry import Surface, build_shell, embed_points, read_skin_vtu, tetrahedralize_shell
+from worker.engine.geometry.surface import vertex_normals
+from worker.engine.head import build_pose_model
+from worker.engine.head.links import scan_vertex_under
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
+from .adjoint import optimize_adjoint
+from .bundle import TAPER_RADIUS_MM, _matching, _outer_triangles, _select, _solve, _start_actuation
 from .elastic import ElasticModel
+from .equilibrium import solve_equilibrium
 from .problem import DesignProblem, FixedRig, Pose
+from .record import ConvergenceRecord
+from .results import read_result_actuation
 from .thickness import build_thickness_field
+from .validation import moduli_mpa
 
 REFINE_SAMPLES = 60          # thickness samples of the local field
 MATCH_POINTS_MAX = 1500      # region scan vertices in E_match (evenly subsampled; errors use all)
@@ -73,19 +86,6 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
     """Refine the thickness of `region` on a local mesh at `target_edge_mm` (module docstring) with
     `samples` thickness samples; writes DIR/result.json, refined_skin.vtu (the optimized local rest
     skin), coarse_skin.vtu (the coarse optimized skin, copied) and the convergence record."""
-    from worker.engine.bundle.format import open_bundle
-    from worker.engine.bundle.meshing import project_onto_head
-    from worker.engine.geometry import Surface, build_shell, embed_points, read_skin_vtu, tetrahedralize_shell
-    from worker.engine.geometry.surface import vertex_normals
-    from worker.engine.head import build_pose_model
-    from worker.engine.head.links import scan_vertex_under
-
-    from .adjoint import optimize_adjoint
-    from .bundle import TAPER_RADIUS_MM, _matching, _outer_triangles, _select, _solve, _start_actuation
-    from .record import ConvergenceRecord
-    from .results import read_result_actuation
-    from .validation import moduli_mpa
-
     start = time.perf_counter()
     if not target_edge_mm > 0:
         raise InputError(f"target edge must be positive, got {target_edge_mm}")
@@ -112,57 +112,28 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
                     for t in targets}
 
         report(callback, "mesh", message="local shell and mesh")
-        scan = bundle.outer
-        ids = region_vertices(region, scan.vertices_mm)
-        inside = np.zeros(scan.n_vertices, dtype=bool)
-        inside[ids] = True
-        faces = scan.faces[inside[scan.faces].all(axis=1)]
-        if not len(faces):
-            raise InputError("refine region holds no whole triangle of the scan")
-        used = np.unique(faces)
-        local_of = np.full(scan.n_vertices, -1)
-        local_of[used] = np.arange(len(used))
-        patch = Surface(scan.vertices_mm[used], local_of[faces])
-        coarse_faces = coarse_mesh.boundary_faces()
-        head_faces = coarse_faces[coarse_mesh.inner[coarse_faces].all(axis=1)]
-        inner = project_onto_head(patch, coarse_mesh.points_mm, head_faces)
-        shell = build_shell(patch, inner)
-        fine_mesh = tetrahedralize_shell(shell, target_edge_mm, callback=callback)
+        local = _LocalSkin.build(bundle.outer, region, coarse_mesh, target_edge_mm, callback)
+        fine_mesh, used = local.mesh, local.used
         fine_model = ElasticModel(fine_mesh.tets, fine_mesh.n_nodes, mu, kappa)
+        walls, link_groups = _held_nodes(bundle, local)
+        held = np.concatenate([walls] + [m for _, m in link_groups])
 
         # Where the fine nodes sit in the coarse skin: their starting states and the walls' targets.
         to_coarse = embed_points(coarse_mesh.points_mm, coarse_mesh.tets, fine_mesh.points_mm).S
-        walls = np.flatnonzero(fine_mesh.rim)
-        inner_nodes = np.flatnonzero(fine_mesh.inner & ~fine_mesh.rim)
-        under = used[scan_vertex_under(fine_mesh.points_mm[inner_nodes], patch.vertices_mm, inner)]
-        transforms = {t.name: coarse.head_map.transforms(actuation[t.name]) for t in targets}
-        # A node goes to the first link whose scan vertices it lies under, as in the bundle's own
-        # selection; wall nodes keep the coarse state.
-        link_groups, taken = [], np.zeros(fine_mesh.n_nodes, dtype=bool)
-        taken[walls] = True
-        for link in bundle.links:
-            region_ids = link.region.get("scan_vertices")
-            if region_ids is None:
-                continue
-            members = inner_nodes[np.isin(under, np.asarray(region_ids)) & ~taken[inner_nodes]]
-            if members.size:
-                taken[members] = True
-                link_groups.append((link, members))
-        held = np.concatenate([walls] + [m for _, m in link_groups])
-
         matching_ids = used[np.unique(np.linspace(0, len(used) - 1, min(MATCH_POINTS_MAX, len(used)))
                                       .astype(np.int64))]
+        scan = bundle.outer
         scan_normals = vertex_normals(scan.vertices_mm, scan.faces)[used]
         fine_embedding = embed_points(fine_mesh.points_mm, fine_mesh.tets, scan.vertices_mm[used],
                                       point_normals=scan_normals)
-        rows = local_of[matching_ids]
-        s = _matching(fine_embedding.S, rows)
+        s = _matching(fine_embedding.S, local.local_of[matching_ids])
         pose_list = []
         for t in targets:
             x_start = np.asarray(to_coarse @ coarse_x[t.name])
+            transforms = coarse.head_map.transforms(actuation[t.name])
             positions = [x_start[walls]]
             for link, members in link_groups:
-                m = transforms[t.name][link.name] if link.kind == "moving" else np.eye(4)
+                m = transforms[link.name] if link.kind == "moving" else np.eye(4)
                 positions.append(fine_mesh.points_mm[members] @ m[:3, :3].T + m[:3, 3])
             rig = FixedRig(held, np.concatenate(positions))
             x_start[held] = rig.positions(np.zeros(0))
@@ -180,19 +151,14 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
         result = optimize_adjoint(problem, workers=workers, callback=callback, max_iterations=max_iterations,
                                   stage="refine")
 
-        def region_error(points_mm, target):
-            e = np.linalg.norm(points_mm - target.surface.vertices_mm[used], axis=1)
-            return {"mean": float(e.mean()), "max": float(e.max())}
-
-        rest0 = fine_mesh.points_mm
         rows_out = []
         for i, t in enumerate(targets):
-            before = _equilibrium_or_start(fine_model, rest0, pose_list[i])
+            before = _equilibrium_or_start(fine_model, fine_mesh.points_mm, pose_list[i])
             rows_out.append({
                 "name": t.name,
-                "error_mm_coarse": region_error(coarse.embedding.apply(coarse_x[t.name])[used], t),
-                "error_mm_before": region_error(fine_embedding.apply(before), t),
-                "error_mm_after": region_error(fine_embedding.apply(result.poses_x_mm[i]), t),
+                "error_mm_coarse": _region_error(coarse.embedding.apply(coarse_x[t.name])[used], t, used),
+                "error_mm_before": _region_error(fine_embedding.apply(before), t, used),
+                "error_mm_after": _region_error(fine_embedding.apply(result.poses_x_mm[i]), t, used),
             })
         alpha = problem.alpha(result.x)
         rest = field.rest(alpha)
@@ -210,17 +176,72 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
             "iterations": int(result.nit), "converged": bool(result.success), "message": result.message,
             "wall_seconds": time.perf_counter() - start,
             "thickness": {"alpha": [float(a) for a in alpha], "min_thickness_mm": float(thickness.min()),
-                          "max_change_mm": float(np.linalg.norm(rest - rest0, axis=1).max())},
+                          "max_change_mm": float(np.linalg.norm(rest - fine_mesh.points_mm, axis=1).max())},
             "poses": rows_out,
         }
         (out / "result.json").write_text(json.dumps(summary, indent=1))
         return summary
 
 
+@dataclass
+class _LocalSkin:
+    """The region's own skin: its scan patch (`used` scan vertex ids, `local_of` scan id -> patch id or
+    -1), the patch projected onto the coarse skin's head side (`inner`), and its tet mesh."""
+
+    used: np.ndarray
+    local_of: np.ndarray
+    patch: Surface
+    inner: np.ndarray
+    mesh: Any
+
+    @classmethod
+    def build(cls, scan: Surface, region: dict[str, Any], coarse_mesh, target_edge_mm: float,
+              callback: ProgressCallback | None) -> _LocalSkin:
+        ids = region_vertices(region, scan.vertices_mm)
+        inside = np.zeros(scan.n_vertices, dtype=bool)
+        inside[ids] = True
+        faces = scan.faces[inside[scan.faces].all(axis=1)]
+        if not len(faces):
+            raise InputError("refine region holds no whole triangle of the scan")
+        used = np.unique(faces)
+        local_of = np.full(scan.n_vertices, -1)
+        local_of[used] = np.arange(len(used))
+        patch = Surface(scan.vertices_mm[used], local_of[faces])
+        coarse_faces = coarse_mesh.boundary_faces()
+        head_faces = coarse_faces[coarse_mesh.inner[coarse_faces].all(axis=1)]
+        inner = project_onto_head(patch, coarse_mesh.points_mm, head_faces)
+        mesh = tetrahedralize_shell(build_shell(patch, inner), target_edge_mm, callback=callback)
+        return cls(used, local_of, patch, inner, mesh)
+
+
+def _held_nodes(bundle, local: _LocalSkin) -> tuple[np.ndarray, list[tuple[Any, np.ndarray]]]:
+    """The local mesh's wall nodes (which keep the coarse state) and, per link, the inner nodes it
+    holds: a node goes to the first link whose scan vertices it lies under, as in the bundle's own
+    selection."""
+    mesh = local.mesh
+    walls = np.flatnonzero(mesh.rim)
+    inner_nodes = np.flatnonzero(mesh.inner & ~mesh.rim)
+    under = local.used[scan_vertex_under(mesh.points_mm[inner_nodes], local.patch.vertices_mm, local.inner)]
+    link_groups, taken = [], np.zeros(mesh.n_nodes, dtype=bool)
+    taken[walls] = True
+    for link in bundle.links:
+        region_ids = link.region.get("scan_vertices")
+        if region_ids is None:
+            continue
+        members = inner_nodes[np.isin(under, np.asarray(region_ids)) & ~taken[inner_nodes]]
+        if members.size:
+            taken[members] = True
+            link_groups.append((link, members))
+    return walls, link_groups
+
+
+def _region_error(points_mm: np.ndarray, target, used: np.ndarray) -> dict[str, float]:
+    e = np.linalg.norm(points_mm - target.surface.vertices_mm[used], axis=1)
+    return {"mean": float(e.mean()), "max": float(e.max())}
+
+
 def _equilibrium_or_start(model, rest_mm, pose) -> np.ndarray:
     """The local skin's equilibrium at its starting thickness (warm from the coarse state)."""
-    from .equilibrium import solve_equilibrium
-
     eq = solve_equilibrium(model, rest_mm, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0)),
                            x0_mm=pose.x0_mm)
     return eq.x_mm
