@@ -449,6 +449,15 @@ def test_refine_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: 
     assert row["error_mm_after"]["mean"] <= row["error_mm_before"]["mean"] + 1e-9
     no_server_paths(stack, job)
 
+    # The mold of the refined skin: the refine job's region merged into the coarse optimized skin it
+    # holds, cast whole (a refine result molds on its own).
+    mold = succeeded(user, project, "mold", {"source_job": job["id"], "parts": 6})
+    merged = mold["summary"]["refined_region"]
+    assert merged is not None and merged["source"] == "refined_skin.vtu" and merged["vertices_moved"] > 0
+    assert mold["summary"]["source"] == "coarse_skin.vtu"
+    assert mold["summary"]["silicone_ok"] and mold["summary"]["all_parts_watertight"]
+    no_server_paths(stack, mold)
+
     refused(user, project, "refine", {**params, "region": {}}, "exactly one of 'scan_vertices' or 'box_mm'")
     refused(user, project, "refine", {**params, "region": {"scan_vertices": [1, 2]}}, "region.scan_vertices")
     refused(user, project, "refine", {**params, "target_edge_mm": 0}, "target_edge_mm")
