@@ -23,13 +23,18 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from worker.engine.bundle.format import open_bundle
 from worker.engine.errors import InputError, NotConverged
+from worker.engine.geometry import save_surface
+from worker.engine.head import build_pose_model, check_actuation, pose_to_matrix, rest_actuation
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
 from .elastic import ElasticModel
+from .penalty import check_penalty_size
 from .problem import DesignProblem, Pose, Rig, point_errors_mm
 from .record import ConvergenceRecord
+from .selection import select_poses as choose_poses
 from .thickness import build_thickness_field, check_min_thickness, thin_spots
 from .validation import moduli_mpa
 
@@ -54,8 +59,6 @@ class HeadRig(Rig):
         self.upper = np.array([a.max for a in self.head_map.actuators], dtype=np.float64)
 
     def positions(self, p: np.ndarray) -> np.ndarray:
-        from worker.engine.head import pose_to_matrix
-
         poses = self.head_map.poses_batch(np.asarray(p, dtype=np.float64)[None, :])[0]
         matrices = {fit.name: pose_to_matrix(pose, fit.origin_mm)
                     for fit, pose in zip(self.head_map.links, poses, strict=True)}
@@ -118,9 +121,6 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
 
     Every target is reported: with what "actuation" those of `poses`, otherwise all of them, so the
     expressions left out of the thickness set show what the new skin does to them."""
-    from worker.engine.bundle.format import open_bundle
-    from worker.engine.head import build_pose_model, rest_actuation
-
     if method not in METHODS:
         raise InputError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     if what not in WHATS:
@@ -138,172 +138,207 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             raise InputError(f"cannot select {select_poses} poses from {len(chosen)} candidate targets")
         # "both": p_act for every target (so left-out expressions are reported too), thickness on `poses`.
         all_targets = chosen if what == "actuation" else _select(bundle, None)
-        report(callback, "setup", message="pose model")
-        pm = build_pose_model(bundle, callback=callback)
-        mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
-        model = ElasticModel(pm.mesh.tets, pm.mesh.n_nodes, mu, kappa)
-        rig = HeadRig(pm)
-        if method == "penalty" and what != "actuation":
-            from .penalty import check_penalty_size
-
-            check_penalty_size(pm.mesh.n_nodes - len(rig.fixed_nodes), select_poses or len(chosen))
-        n_scan = pm.embedding.S.shape[0]
-        rows = np.unique(np.linspace(0, n_scan - 1, min(MATCH_POINTS_MAX, n_scan)).astype(np.int64))
-        s = _matching(pm.embedding.S, rows)
-        rest_p = rest_actuation(bundle.actuators)
-
-        def make_pose(target, actuation):
-            # Started from the equilibrium found for this target on the current rest shape, if any.
-            p0 = np.clip(np.asarray(actuation if actuation is not None else rest_p, dtype=np.float64),
-                         rig.lower, rig.upper)
-            return Pose(target.name, rig, p0, s, target.surface.vertices_mm[rows],
-                        x0_mm=equilibria.get(target.name))
-
-        design = bundle.design or {}
-        n_samples = int(design.get("thickness_samples", DEFAULT_SAMPLES))
-        min_thickness = float(design.get("min_thickness_mm", 0.0))
-        field = None
-        if what != "actuation":
-            field = build_thickness_field(pm.mesh.points_mm, _outer_triangles(pm.mesh), rig.fixed_nodes,
-                                          np.flatnonzero(pm.mesh.inner), n_samples,
-                                          smoothing_iterations=10, taper_radius_mm=TAPER_RADIUS_MM,
-                                          held_link_nodes=held_link_nodes(pm, design))
-            check_min_thickness(field, min_thickness)
-        signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
-        records, iterations, converged = {}, 0, True
-        stages: dict[str, Any] = {}  # how each stage ended: iterations, converged, the optimizer's message
-        actuation = {t.name: (t.actuation if t.actuation is not None else rest_p) for t in all_targets}
-        actuation.update(_start_actuation(start_actuation or {}, bundle, {t.name for t in all_targets}))
-        start_states = {name: np.asarray(x, dtype=np.float64) for name, x in (start_states or {}).items()
-                        if np.shape(x) == (pm.mesh.n_nodes, 3)}
-
-        equilibria: dict[str, np.ndarray] = {}  # target -> equilibrium at the current rest and p_act
-
-        def fit_actuation(field_alpha, stage):
-            # Each expression has its own p_act and, with the thickness fixed, its own objective term:
-            # fitting them one by one (in parallel processes) gives the same optimum as one coupled
-            # problem, without every pose backtracking whenever one pose's step is too long.
-            nonlocal iterations, converged
-            rest_now = field.rest(field_alpha) if field is not None else pm.mesh.points_mm
-            # those left out of the thickness set start from a forward simulation
-            equilibria.update(_solve_all(spread, model, rest_now, pm, [
-                (t.name, actuation[t.name], None) for t in all_targets if t.name not in equilibria]))
-            jobs = [(make_pose(t, actuation[t.name]), rest_now, method, checkpoint_dir, max_iterations, stage,
-                     dict(signature, stage=stage, pose=t.name)) for t in all_targets]
-            histories, counts, outcomes = [], [], {}
-            for i, (p_fit, history, nit, success, x_fit, message) in enumerate(
-                    _fit_each(model, jobs, workers, callback, stage)):
-                name = all_targets[i].name
-                actuation[name], equilibria[name] = p_fit, x_fit
-                histories.append(history)
-                counts.append(nit)
-                outcomes[name] = {"iterations": nit, "converged": bool(success), "message": message}
-                converged = converged and success
-            iterations += max(counts)  # the fits run side by side: the stage takes its longest
-            records[stage] = _combined_history(histories)
-            stages[stage] = {"iterations": max(counts),
-                             "converged": all(o["converged"] for o in outcomes.values()), "poses": outcomes}
-
-        alpha = np.ones(field.n_samples) if field is not None else None
-        rest0 = pm.mesh.points_mm
-        before, before_surfaces = {}, {}
-        starts = _solve_all(spread, model, rest0, pm, [
-            (t.name, actuation[t.name], start_states.get(t.name)) for t in all_targets])
-        for t in all_targets:
-            x0 = starts[t.name]
-            equilibria[t.name] = x0
-            before[t.name] = _errors(pm, x0, t)
-            before_surfaces[t.name] = pm.embedding.apply(x0)
+        run = _DesignRun(bundle, bundle_path, method, what, all_targets, select_poses or len(chosen),
+                         workers, callback, checkpoint_dir, max_iterations, spread)
+        run.start(start_actuation, start_states)
+        alpha = np.ones(run.field.n_samples) if run.field is not None else None
         if what in ("actuation", "both"):
-            fit_actuation(alpha, "actuation")
+            run.fit_actuation(alpha, "actuation")
         thickness_set, selection = chosen, None
         if what in ("thickness", "both") and select_poses is not None:
-            from .selection import select_poses as choose
-
-            candidates = DesignProblem(model=model, poses=[make_pose(t, actuation[t.name]) for t in chosen],
-                                       field=field, optimize_thickness=True, optimize_actuation=False,
-                                       min_thickness_mm=min_thickness)
-            picked = choose(candidates, select_poses, workers, callback)
-            thickness_set = [chosen[i] for i in picked.selected]
-            selection = {"candidates": [t.name for t in chosen],
-                         "selected": [t.name for t in thickness_set],
-                         "log_det_gain": [round(g, 4) for g in picked.gains],
-                         "information": {t.name: float(v) for t, v in zip(chosen, picked.information,
-                                                                             strict=True)}}
+            thickness_set, selection = run.select_thickness_set(chosen, select_poses)
         if what in ("thickness", "both"):
-            plist = [make_pose(t, actuation[t.name]) for t in thickness_set]
-            prob = DesignProblem(model=model, poses=plist, field=field, optimize_thickness=True,
-                                 optimize_actuation=False, min_thickness_mm=min_thickness,
-                                 meta={"signature": dict(signature, stage="thickness")})
-            res = _run(prob, method, workers, callback, checkpoint_dir, max_iterations, "thickness", spread)
-            alpha = prob.alpha(res.x)
-            equilibria.clear()  # the rest shape changed
-            equilibria.update({t.name: x for t, x in zip(thickness_set, res.poses_x_mm, strict=True)})
-            records["thickness"] = res.history
-            stages["thickness"] = {"iterations": res.nit, "converged": bool(res.success),
-                                   "message": res.message}
-            iterations += res.nit
-            converged = converged and res.success
+            alpha = run.optimize_thickness(thickness_set)
             if what == "both":
-                fit_actuation(alpha, "actuation_refit")
-        rest = field.rest(alpha) if field is not None else rest0
-        pose_rows = []
-        thickness_names = {c.name for c in thickness_set} if what != "actuation" else set()
-        (out / "poses").mkdir(exist_ok=True)
-        (out / "states").mkdir(exist_ok=True)
-        from worker.engine.geometry import save_surface
+                run.fit_actuation(alpha, "actuation_refit")
+        return run.write(out, alpha, thickness_set if what != "actuation" else [], selection, start)
 
-        equilibria.update(_solve_all(spread, model, rest, pm, [
-            (t.name, actuation[t.name], None) for t in all_targets if t.name not in equilibria]))
-        after_surfaces = {t.name: pm.embedding.apply(equilibria[t.name]) for t in all_targets}
-        all_maps = _write_error_maps_all(spread, out / "errors", pm.scan_faces, [
-            (t.name, t.surface.vertices_mm, before_surfaces[t.name], after_surfaces[t.name])
-            for t in all_targets])
-        for t in all_targets:
-            x = equilibria[t.name]
-            save_surface(out / "poses" / f"{t.name}.ply", after_surfaces[t.name], pm.scan_faces)
-            np.save(out / "states" / f"{t.name}.npy", np.asarray(x, dtype=np.float64))
-            pose_rows.append({"name": t.name, "error_maps": all_maps[t.name],
-                              "actuation": dict(zip([a.name for a in bundle.actuators],
-                                                    map(float, actuation[t.name]), strict=True)),
-                              "in_thickness_set": t.name in thickness_names,
-                              "state": f"states/{t.name}.npy",
-                              "error_mm_before": before[t.name], "error_mm_after": _errors(pm, x, t)})
+
+class _DesignRun:
+    """One `optimize_bundle` run: the skin's pose model and elastic model, the matching points, the
+    thickness field, each target's actuation and its equilibrium at the current rest shape, and what
+    each stage recorded (convergence rows, iterations, how it ended)."""
+
+    def __init__(self, bundle, bundle_path, method: str, what: str, all_targets: list[Any],
+                 thickness_poses: int, workers: int, callback: ProgressCallback | None, checkpoint_dir,
+                 max_iterations: int, spread) -> None:
+        self.bundle, self.method, self.what, self.all_targets = bundle, method, what, all_targets
+        self.workers, self.callback, self.checkpoint_dir = workers, callback, checkpoint_dir
+        self.max_iterations, self.spread = max_iterations, spread
+        report(callback, "setup", message="pose model")
+        pm = self.pm = build_pose_model(bundle, callback=callback)
+        mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
+        self.model = ElasticModel(pm.mesh.tets, pm.mesh.n_nodes, mu, kappa)
+        self.rig = HeadRig(pm)
+        if method == "penalty" and what != "actuation":
+            check_penalty_size(pm.mesh.n_nodes - len(self.rig.fixed_nodes), thickness_poses)
+        n_scan = pm.embedding.S.shape[0]
+        self.rows = np.unique(np.linspace(0, n_scan - 1, min(MATCH_POINTS_MAX, n_scan)).astype(np.int64))
+        self.s = _matching(pm.embedding.S, self.rows)
+        self.rest_p = rest_actuation(bundle.actuators)
+        self.design = bundle.design or {}
+        self.min_thickness = float(self.design.get("min_thickness_mm", 0.0))
+        self.field = None
+        if what != "actuation":
+            n_samples = int(self.design.get("thickness_samples", DEFAULT_SAMPLES))
+            self.field = build_thickness_field(pm.mesh.points_mm, _outer_triangles(pm.mesh),
+                                               self.rig.fixed_nodes, np.flatnonzero(pm.mesh.inner), n_samples,
+                                               smoothing_iterations=10, taper_radius_mm=TAPER_RADIUS_MM,
+                                               held_link_nodes=held_link_nodes(pm, self.design))
+            check_min_thickness(self.field, self.min_thickness)
+        self.signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
+        self.records: dict[str, Any] = {}
+        self.iterations, self.converged = 0, True
+        self.stages: dict[str, Any] = {}  # how each stage ended: iterations, converged, its message
+        self.equilibria: dict[str, np.ndarray] = {}  # target -> equilibrium at the current rest and p_act
+        self.rest0 = pm.mesh.points_mm
+
+    def start(self, start_actuation: dict[str, Any] | None,
+              start_states: dict[str, np.ndarray] | None) -> None:
+        """Every target's starting actuation and its equilibrium on the unwarped skin (the "before")."""
+        pm, targets = self.pm, self.all_targets
+        self.actuation = {t.name: (t.actuation if t.actuation is not None else self.rest_p) for t in targets}
+        self.actuation.update(_start_actuation(start_actuation or {}, self.bundle, {t.name for t in targets}))
+        states = {name: np.asarray(x, dtype=np.float64) for name, x in (start_states or {}).items()
+                  if np.shape(x) == (pm.mesh.n_nodes, 3)}
+        starts = _solve_all(self.spread, self.model, self.rest0, pm, [
+            (t.name, self.actuation[t.name], states.get(t.name)) for t in targets])
+        self.before, self.before_surfaces = {}, {}
+        for t in targets:
+            x0 = starts[t.name]
+            self.equilibria[t.name] = x0
+            self.before[t.name] = _errors(pm, x0, t)
+            self.before_surfaces[t.name] = pm.embedding.apply(x0)
+
+    def make_pose(self, target) -> Pose:
+        # Started from the equilibrium found for this target on the current rest shape, if any.
+        actuation = self.actuation[target.name]
+        p0 = np.clip(np.asarray(actuation if actuation is not None else self.rest_p, dtype=np.float64),
+                     self.rig.lower, self.rig.upper)
+        return Pose(target.name, self.rig, p0, self.s, target.surface.vertices_mm[self.rows],
+                    x0_mm=self.equilibria.get(target.name))
+
+    def fit_actuation(self, field_alpha, stage: str) -> None:
+        # Each expression has its own p_act and, with the thickness fixed, its own objective term:
+        # fitting them one by one (in parallel processes) gives the same optimum as one coupled
+        # problem, without every pose backtracking whenever one pose's step is too long.
+        rest_now = self.field.rest(field_alpha) if self.field is not None else self.pm.mesh.points_mm
+        # those left out of the thickness set start from a forward simulation
+        missing = [t for t in self.all_targets if t.name not in self.equilibria]
+        self.equilibria.update(_solve_all(self.spread, self.model, rest_now, self.pm, [
+            (t.name, self.actuation[t.name], None) for t in missing]))
+        jobs = [(self.make_pose(t), rest_now, self.method, self.checkpoint_dir, self.max_iterations, stage,
+                 dict(self.signature, stage=stage, pose=t.name)) for t in self.all_targets]
+        histories, counts, outcomes = [], [], {}
+        for i, (p_fit, history, nit, success, x_fit, message) in enumerate(
+                _fit_each(self.model, jobs, self.workers, self.callback, stage)):
+            name = self.all_targets[i].name
+            self.actuation[name], self.equilibria[name] = p_fit, x_fit
+            histories.append(history)
+            counts.append(nit)
+            outcomes[name] = {"iterations": nit, "converged": bool(success), "message": message}
+            self.converged = self.converged and success
+        self.iterations += max(counts)  # the fits run side by side: the stage takes its longest
+        self.records[stage] = _combined_history(histories)
+        self.stages[stage] = {"iterations": max(counts),
+                              "converged": all(o["converged"] for o in outcomes.values()), "poses": outcomes}
+
+    def select_thickness_set(self, chosen: list[Any], k: int) -> tuple[list[Any], dict[str, Any]]:
+        """The k most informative of `chosen` at their current actuations (selection.py)."""
+        candidates = DesignProblem(model=self.model, poses=[self.make_pose(t) for t in chosen],
+                                   field=self.field, optimize_thickness=True, optimize_actuation=False,
+                                   min_thickness_mm=self.min_thickness)
+        picked = choose_poses(candidates, k, self.workers, self.callback)
+        thickness_set = [chosen[i] for i in picked.selected]
+        return thickness_set, {"candidates": [t.name for t in chosen],
+                               "selected": [t.name for t in thickness_set],
+                               "log_det_gain": [round(g, 4) for g in picked.gains],
+                               "information": {t.name: float(v) for t, v in zip(chosen, picked.information,
+                                                                                strict=True)}}
+
+    def optimize_thickness(self, thickness_set: list[Any]) -> np.ndarray:
+        """The thickness over `thickness_set` at their current actuations; returns the samples' alpha."""
+        plist = [self.make_pose(t) for t in thickness_set]
+        prob = DesignProblem(model=self.model, poses=plist, field=self.field, optimize_thickness=True,
+                             optimize_actuation=False, min_thickness_mm=self.min_thickness,
+                             meta={"signature": dict(self.signature, stage="thickness")})
+        res = _run(prob, self.method, self.workers, self.callback, self.checkpoint_dir, self.max_iterations,
+                   "thickness", self.spread)
+        self.equilibria.clear()  # the rest shape changed
+        self.equilibria.update({t.name: x for t, x in zip(thickness_set, res.poses_x_mm, strict=True)})
+        self.records["thickness"] = res.history
+        self.stages["thickness"] = {"iterations": res.nit, "converged": bool(res.success),
+                                    "message": res.message}
+        self.iterations += res.nit
+        self.converged = self.converged and res.success
+        return prob.alpha(res.x)
+
+    def write(self, out: Path, alpha, thickness_set: list[Any], selection, start: float) -> dict[str, Any]:
+        """Every target's final equilibrium, surface, error maps and row; the skin, the thickness
+        figures and map, the convergence records and result.json. Returns the summary."""
+        pm, field = self.pm, self.field
+        rest = field.rest(alpha) if field is not None else self.rest0
+        pose_rows = self._write_poses(out, rest, {t.name for t in thickness_set})
         summary: dict[str, Any] = {
-            "method": method, "what": what, "iterations": iterations,
-            "wall_seconds": time.perf_counter() - start, "converged": bool(converged),
-            "n_nodes": pm.mesh.n_nodes, "n_tets": pm.mesh.n_tets, "workers": workers, "poses": pose_rows,
-            "pose_selection": selection, "stages": stages,
+            "method": self.method, "what": self.what, "iterations": self.iterations,
+            "wall_seconds": time.perf_counter() - start, "converged": bool(self.converged),
+            "n_nodes": pm.mesh.n_nodes, "n_tets": pm.mesh.n_tets, "workers": self.workers, "poses": pose_rows,
+            "pose_selection": selection, "stages": self.stages,
+            "thickness": self._thickness_summary(alpha, rest) if field is not None else None,
         }
-        if field is not None:
-            # Inner nodes on the rim edge also carry the outer tag (zero gap): not skin thickness.
-            thickness = field.thickness_mm(alpha)[~pm.mesh.outer[field.inner_nodes]]
-            change = np.linalg.norm(rest - rest0, axis=1)
-            # The skin's thinnest spots (beside the trimmed openings and the nose core) are where the
-            # mesh put them: alpha <= 1 never thickens, so compare with the unoptimized skin's.
-            unoptimized = field.thickness_mm(np.ones_like(alpha))[~pm.mesh.outer[field.inner_nodes]]
-            warp = field.warp(alpha)
-            inner = field.inner_nodes[~pm.mesh.outer[field.inner_nodes]]
-            summary["thickness"] = {"alpha": [float(a) for a in alpha],
-                                    "min_thickness_mm": float(thickness.min()),
-                                    "min_thickness_mm_unoptimized": float(unoptimized.min()),
-                                    "max_change_mm": float(change.max()),
-                                    # w <= 1 at every node: never thicker than the gap to the head
-                                    "warp_max": float(warp[inner].max()),
-                                    "warp_min": float(warp[inner].min()),
-                                    "below_minimum": _below_minimum(field, alpha, min_thickness),
-                                    "head_thinner_than_minimum": thin_spots(field, min_thickness),
-                                    "held_links": held_link_names(pm, design),
-                                    "samples_uv": field.samples_uv.tolist()}
-        else:
-            summary["thickness"] = None
         _write_skin(out, pm.mesh, rest, field, alpha)
         if field is not None:
-            summary["thickness"]["map"] = _write_thickness_map(out, pm.mesh, rest0, rest)
-        for stage, rows_ in records.items():
+            summary["thickness"]["map"] = _write_thickness_map(out, pm.mesh, self.rest0, rest)
+        for stage, rows_ in self.records.items():
             ConvergenceRecord(rows_).save(out, f"convergence_{stage}")
         (out / "result.json").write_text(json.dumps(summary, indent=1))
         return summary
+
+    def _write_poses(self, out: Path, rest: np.ndarray, thickness_names: set[str]) -> list[dict[str, Any]]:
+        pm, targets = self.pm, self.all_targets
+        (out / "poses").mkdir(exist_ok=True)
+        (out / "states").mkdir(exist_ok=True)
+        self.equilibria.update(_solve_all(self.spread, self.model, rest, pm, [
+            (t.name, self.actuation[t.name], None) for t in targets if t.name not in self.equilibria]))
+        after_surfaces = {t.name: pm.embedding.apply(self.equilibria[t.name]) for t in targets}
+        all_maps = _write_error_maps_all(self.spread, out / "errors", pm.scan_faces, [
+            (t.name, t.surface.vertices_mm, self.before_surfaces[t.name], after_surfaces[t.name])
+            for t in targets])
+        rows = []
+        for t in targets:
+            x = self.equilibria[t.name]
+            save_surface(out / "poses" / f"{t.name}.ply", after_surfaces[t.name], pm.scan_faces)
+            np.save(out / "states" / f"{t.name}.npy", np.asarray(x, dtype=np.float64))
+            rows.append({"name": t.name, "error_maps": all_maps[t.name],
+                         "actuation": dict(zip([a.name for a in self.bundle.actuators],
+                                               map(float, self.actuation[t.name]), strict=True)),
+                         "in_thickness_set": t.name in thickness_names,
+                         "state": f"states/{t.name}.npy",
+                         "error_mm_before": self.before[t.name], "error_mm_after": _errors(pm, x, t)})
+        return rows
+
+    def _thickness_summary(self, alpha: np.ndarray, rest: np.ndarray) -> dict[str, Any]:
+        pm, field = self.pm, self.field
+        # Inner nodes on the rim edge also carry the outer tag (zero gap): not skin thickness.
+        skin_nodes = ~pm.mesh.outer[field.inner_nodes]
+        thickness = field.thickness_mm(alpha)[skin_nodes]
+        change = np.linalg.norm(rest - self.rest0, axis=1)
+        # The skin's thinnest spots (beside the trimmed openings and the nose core) are where the
+        # mesh put them: alpha <= 1 never thickens, so compare with the unoptimized skin's.
+        unoptimized = field.thickness_mm(np.ones_like(alpha))[skin_nodes]
+        warp = field.warp(alpha)
+        inner = field.inner_nodes[skin_nodes]
+        return {"alpha": [float(a) for a in alpha],
+                "min_thickness_mm": float(thickness.min()),
+                "min_thickness_mm_unoptimized": float(unoptimized.min()),
+                "max_change_mm": float(change.max()),
+                # w <= 1 at every node: never thicker than the gap to the head
+                "warp_max": float(warp[inner].max()),
+                "warp_min": float(warp[inner].min()),
+                "below_minimum": _below_minimum(field, alpha, self.min_thickness),
+                "head_thinner_than_minimum": thin_spots(field, self.min_thickness),
+                "held_links": held_link_names(pm, self.design),
+                "samples_uv": field.samples_uv.tolist()}
 
 
 def held_link_names(pm: Any, design: dict) -> list[str]:
@@ -342,8 +377,6 @@ def _below_minimum(field, alpha: np.ndarray, min_thickness_mm: float) -> dict:
 def _start_actuation(given: dict[str, Any], bundle, wanted: set[str]) -> dict[str, np.ndarray]:
     """Validated start values for the targets in `wanted` (others are ignored: a result may cover
     more targets than this run); a name the bundle lacks is an InputError."""
-    from worker.engine.head import check_actuation
-
     names = [a.name for a in bundle.actuators]
     known = {t.name for t in bundle.targets}
     out = {}
