@@ -47,7 +47,10 @@ def test_a_cavity_with_two_high_points_gets_two_vents():
     assert np.allclose(points[:, 1], 25.0, atol=0.05)
     assert all(vent["prominence_mm"] >= 4.9 for vent in mold.vents)
     assert all(vent["opening_mm2"] > 1.0 for vent in mold.vents)  # a hole, not a point of contact
-    assert mold.port_mm[1] == skin.vertices_mm[:, 1].min() and mold.port_opening_mm2 > 5.0
+    # On the bottom edge, moved from the lowest vertex nearest the middle (x = ±1 mm) onto the plane
+    # between the two lower sectors (x = 0): 1 mm beside it the port's wall would leave a sliver.
+    assert mold.port_mm[1] == pytest.approx(skin.vertices_mm[:, 1].min(), abs=1e-9)
+    assert abs(mold.port_mm[0]) < 1e-6 and mold.port_opening_mm2 > 5.0
     # The vents cut the parts without breaking them: closed, one piece, outer parts still pull free.
     checks = check_parts(mold.parts, mold.cavity, mold.cavity_tags, 1.0)
     for part, check in zip(mold.parts, checks, strict=True):
@@ -96,3 +99,26 @@ def test_ripples_below_the_tolerance_get_no_vent():
     peaks = high_points(vertices, np.asarray(sphere.faces), np.array([0.0, 1.0, 0.0]))
     assert len(peaks) == 1 and peaks[0].point_mm[1] == vertices[:, 1].max()
     assert len(high_points(vertices, np.asarray(sphere.faces), np.array([0.0, 1.0, 0.0]), 0.0)) > 1
+
+
+def test_port_beside_a_parting_plane_moves_onto_it():
+    # The plane between the two lower sectors of six parts runs straight down from the front axis
+    # (normal +x in the mold's frame). A ball's lowest point 2.5 mm beside it would leave a 0.5 mm strip
+    # of one part between the port's wall (radius 3 mm) and the plane: the port moves onto the plane,
+    # to the ball's floor there; 6 mm away, or on the plane already, it stays.
+    from worker.engine.fabrication.mold import _parting_planes
+    from worker.engine.fabrication.vents import _lowest_point, _port_on_parting_plane
+
+    planes = _parting_planes(6)
+    assert any(np.allclose(normal, [1, 0, 0]) and np.allclose(outward, [0, -1, 0])
+               for normal, outward in planes)
+    up = np.array([0.0, 1.0, 0.0])
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=20.0)
+    for x, expected in ((2.5, 0.0), (6.0, 6.0), (0.0, 0.0)):
+        vertices = np.asarray(ball.vertices) + [x, -50.0, 0.0]
+        lowest = _lowest_point(vertices, up)
+        port = _port_on_parting_plane(lowest, up, 3.0, 2.0, planes, vertices, np.asarray(ball.faces))
+        assert port[0] == pytest.approx(expected, abs=1e-6 if expected == 0.0 else 0.5)
+        # On the ball's surface: 20 mm from its centre, up to the facets.
+        assert np.linalg.norm(port - [x, -50.0, 0.0]) == pytest.approx(20.0, abs=0.02)
+        assert port @ up - lowest @ up < 0.2

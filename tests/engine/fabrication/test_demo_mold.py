@@ -58,6 +58,10 @@ def test_demo_skin_mold(demo_mesh_of_seed, tmp_path):
             assert part["demolding"]["demoldable"], part["name"]
             assert part["demolding"]["undercut_faces"] == 0 and part["demolding"]["rays_blocked"] == 0
             assert part["pieces"] == 1, part["name"]  # one printable solid, not loose bits
+        # Walls against 2 mm, every part (the figures say where they are thinner: docs/fabrication.md).
+        assert part["walls"]["required_mm"] == 2.0 and part["walls"]["faces_probed"] > 0
+        assert part["walls"]["ok"] == (part["walls"]["thin_faces"] == 0)
+    assert summary["all_walls_ok"] == all(part["walls"]["ok"] for part in summary["parts"])
     # Silicone against the skin's volume summed over its tets (read here, not taken from mold.json).
     points, tets, _ = _read_tet_mesh(demo_mesh / "skin.vtu", demo_mesh)
     skin_ml = float(np.abs(tet_volumes_mm3(points, tets)).sum()) / 1000

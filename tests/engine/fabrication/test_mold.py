@@ -29,6 +29,14 @@ def test_cap_mold_from_tet_mesh(cap_skin, tmp_path):
         assert (out / part["file"]).stat().st_size > 0
         if part["role"] == "outer":
             assert part["demolding"]["demoldable"], part["name"]
+        walls = part["walls"]  # every part's walls against the 2 mm minimum
+        assert walls["required_mm"] == 2.0 and walls["faces_probed"] > 0
+        assert walls["ok"] == (walls["thin_faces"] == 0 and walls["thin_area_mm2"] == 0.0)
+        if not walls["ok"]:
+            assert walls["min_wall_mm"] < 2.0 and len(walls["thinnest_at_mm"]) == 3
+    assert summary["all_walls_ok"] == all(part["walls"]["ok"] for part in summary["parts"])
+    # The cap's front part is a thick lid over the pole: no wall near 2 mm.
+    assert summary["parts"][1]["walls"]["ok"] and summary["parts"][1]["walls"]["min_wall_mm"] > 4.0
 
 
 def test_check_catches_a_part_pulled_the_wrong_way(cap_skin):

@@ -32,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--elongation-at-break", type=float, default=None,
                         help="the silicone's elongation at break, engineering strain (default 3.0 = 300 %%): "
                              "the core's peel table is judged against it")
+    parser.add_argument("--min-wall-mm", type=float, default=None,
+                        help="the thinnest wall a part may have (default 2): every part is checked")
     parser.add_argument("--refined", type=Path, default=None, metavar="REFINE_DIR",
                         help="a `facecloning refine` result of this optimize result: its region is merged "
                              "into the skin (a refine folder given as the source holds the coarse skin "
@@ -58,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
         params.draft_tolerance_deg = args.draft_deg
     if args.elongation_at_break is not None:
         params.elongation_at_break = args.elongation_at_break
+    if args.min_wall_mm is not None:
+        params.min_wall_mm = args.min_wall_mm
     if args.face_from_mesh:
         params.face_from_scan = False
     if args.pour_up is not None:
@@ -69,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{part['name']:>14}: {part['volume_mm3'] / 1000:8.1f} cm3, {part['pieces']} piece(s), "
               f"pull {_fmt(part['pull_direction'])}, "
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
-              f"blocked rays {check['rays_blocked']}/{check['rays_cast']})")
+              f"blocked rays {check['rays_blocked']}/{check['rays_cast']}), "
+              + _walls(part["walls"]))
+    print(f"walls: every part at least {params.min_wall_mm:g} mm thick: {summary['all_walls_ok']}")
     print(f"face side: {summary['face_side']}" + (" (the mesher's shell: the scan at its resolution)"
                                                  if summary["face_side"] == "scan" else ""))
     if summary["scan_face"] is not None:
@@ -102,6 +108,16 @@ def run(args: argparse.Namespace) -> int:
     ok = (summary["all_parts_watertight"] and summary["reassembly_ok"] and summary["silicone_ok"]
           and cavity["ok"] and summary["air_channels_open"])
     return 0 if ok else 1
+
+
+def _walls(walls: dict) -> str:
+    if walls["min_wall_mm"] is None:
+        return f"no wall under {walls['measured_to_mm']:g} mm"
+    text = f"thinnest wall {walls['min_wall_mm']:.2f} mm"
+    if not walls["ok"]:
+        text += (f" ({walls['thin_area_mm2']:.1f} mm2 under {walls['required_mm']:g} mm, thinnest at "
+                 f"{_fmt(walls['thinnest_at_mm'])})")
+    return text
 
 
 _PEEL_ROWS = 10  # the regions of highest strain printed; mold.json lists them all

@@ -43,6 +43,7 @@ from .scan_face import scan_face_skin
 from .skin import SkinSurface, check_watertight, skin_surface_from_tets, tet_volumes_mm3, write_stl
 from .solids import to_arrays
 from .validate import cavity_check, channel_length_mm, channel_open
+from .walls import wall_figures
 
 MESH_SUFFIXES = (".vtu", ".vtk", ".msh", ".mesh", ".xdmf", ".med", ".inp")
 # What `facecloning refine` writes: the optimized local skin and a copy of the coarse one it refines.
@@ -206,7 +207,8 @@ def mold_from_skin(
     peel["core_split"] = any(split["split"] for split in splits)
     peel["splits"] = splits
     part_rows = []
-    for part in mold.parts:
+    report(callback, "mold", message=f"checking every wall against {params.min_wall_mm:g} mm")
+    for index, part in enumerate(mold.parts):
         vertices, faces = to_arrays(part.solid)
         file_name = f"{part.name}.stl"
         write_stl(out / file_name, vertices, faces)
@@ -221,6 +223,7 @@ def mold_from_skin(
             "pieces": len(part.solid.decompose()),
             "bounding_box_mm": _bounding_box(vertices),
             "demolding": part.check,
+            "walls": wall_figures(part.solid, params.min_wall_mm, seed=index),
             "file": file_name,
         })
     block_volume = float(mold.block.volume())
@@ -267,6 +270,8 @@ def mold_from_skin(
         "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
         "cavity_check": cavity,
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
+        # No wall of any part under parameters.min_wall_mm (walls.py); each part's figures in its `walls`.
+        "all_walls_ok": all(row["walls"]["ok"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
         "core_pieces_demoldable": pieces_ok,
         # Every core piece has a registration pin (core_split.seat_pieces; peel.splits[].pinned_to).
@@ -279,6 +284,9 @@ def mold_from_skin(
         "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
         "injection_port_opening_mm2": float(mold.port_opening_mm2),
+        # Above the cavity's lowest point where the port was moved onto a parting plane (vents.py).
+        "injection_port_above_lowest_mm": float(mold.port_mm @ mold.pour_up
+                                                - (skin.vertices_mm @ mold.pour_up).min()),
         "injection_port_channel": port_channel,
         "vent_mm": [float(x) for x in mold.vent_mm],
         "vents": vents,

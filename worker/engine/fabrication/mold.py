@@ -55,6 +55,7 @@ class MoldParameters:
     key_radius_mm: float = tolerances.KEY_RADIUS_MM
     key_length_mm: float = tolerances.KEY_LENGTH_MM
     keys: bool = True
+    min_wall_mm: float = tolerances.MIN_WALL_MM  # every part's walls are checked against it (walls.py)
     # The silicone's elongation at break (engineering strain; 3.0 = 300 %): peel.py checks the core's
     # undercuts against it. Examples from the shared tensile tests are in docs/fabrication.md.
     elongation_at_break: float = tolerances.ELONGATION_AT_BREAK
@@ -72,7 +73,7 @@ class MoldParameters:
         if not 1 <= self.parts <= 16:
             raise InputError(f"parts: {self.parts} outer parts requested, need 1 to 16")
         for name in ("wall_mm", "port_diameter_mm", "vent_diameter_mm", "key_radius_mm", "key_length_mm",
-                     "elongation_at_break"):
+                     "elongation_at_break", "min_wall_mm"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name} must be positive, got {getattr(self, name)}")
         if self.clearance_mm < 0 or not 0 <= self.draft_tolerance_deg < 45:
@@ -257,7 +258,7 @@ def _build_local(skin: SkinSurface, params: MoldParameters, pour_up: np.ndarray)
 
     air = air_channels(skin.vertices_mm, skin.faces, skin.labels, pour_up, block, cavity, run_id(cavity),
                        reach, params.port_diameter_mm / 2, params.vent_diameter_mm / 2,
-                       params.vent_min_prominence_mm)
+                       params.vent_min_prominence_mm, _parting_planes(params.parts), params.min_wall_mm)
     channels = air.solid
     solids = [_without_slivers(solid - channels) for solid in solids]
     repairs = {"stray_pieces_to_core": 0, "pinch_reliefs": 0}
@@ -515,6 +516,16 @@ def _sector_prism(k: int, parts: int, length: float, z0: float) -> m3d.Manifold:
     far = 4 * length
     outline = [(0.0, 0.0)] + [(far * np.cos(a), far * np.sin(a)) for a in arc]
     return m3d.Manifold.extrude(m3d.CrossSection([outline]), length).translate([0.0, 0.0, z0])
+
+
+def _parting_planes(parts: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The half-planes between neighbouring sectors (`_sector_prism`), through the front axis: (unit
+    normal, unit direction away from the axis) each; none with one sector or none."""
+    if parts <= 2:
+        return []
+    width = 2 * np.pi / (parts - 1)
+    angles = np.pi / 2 - width / 2 + width * np.arange(parts - 1)
+    return [(np.array([-np.sin(a), np.cos(a), 0.0]), np.array([np.cos(a), np.sin(a), 0.0])) for a in angles]
 
 
 def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray,

@@ -90,3 +90,18 @@ SCAN_FACE_SNAP_MM = 2.0
 # Rounds of "fill in the move (or the thickness) where the projection failed, then give up the projected
 # vertices of every inner triangle that folded over".
 SCAN_FACE_FILL_ROUNDS = 8
+# Walls (walls.py): no part may be thinner than this anywhere (a printed resin or FDM wall under 2 mm
+# breaks when the mold is clamped and pulled apart).
+MIN_WALL_MM = 2.0
+# A ray into the part leaving through a face turned this far or more from head-on against the probed one
+# crosses a corner, not a wall: right-angled edges are corners, wedges sharper than 45° are walls.
+WALL_OPPOSITE_DEG = 45.0
+MAX_WALL_PROBES = 20000           # faces probed per part (at random, seeded) when it has more
+# Walls are read up to this many times the minimum (walls.py: rays are segments of that length).
+WALL_REACH_FACTOR = 5.0
+# A port whose axis is this close to a parting plane is on it (vents.py); farther, and nearer than its
+# radius plus the minimum wall, it moves onto it.
+CHANNEL_ON_PLANE_MM = 0.05
+# ... unless the cavity's floor on the plane is higher than the lowest point by more than this: the port
+# then opens at most this far above the bottom (the dip below fills first as the silicone runs down).
+PORT_MAX_RISE_MM = 1.0

@@ -202,14 +202,48 @@ def _lowest_point(vertices: np.ndarray, up: np.ndarray) -> np.ndarray:
     return vertices[lowest[np.argmin(np.linalg.norm(vertices[lowest] - middle, axis=1))]].copy()
 
 
+def _port_on_parting_plane(point: np.ndarray, up: np.ndarray, radius_mm: float, min_wall_mm: float,
+                           planes: list[tuple[np.ndarray, np.ndarray]], vertices: np.ndarray,
+                           faces: np.ndarray) -> np.ndarray:
+    """The port's point moved onto a parting plane its channel would run beside.
+
+    A channel along a plane between two parts, its wall less than `min_wall_mm` from the plane, leaves
+    a strip of one part that thin between them (0.5 mm under a demo skin's chin, where the port sat
+    3.4 mm beside the plane below the face); with its axis on the plane each part holds half of it.
+    `planes`: (unit normal, unit direction in the plane away from the front axis) of each half-plane
+    through the axis. The point moves across the plane onto the cavity's floor there: the first skin
+    point met going up from below. Within `CHANNEL_ON_PLANE_MM` of the plane it stays, and it stays
+    where the floor on the plane is more than `PORT_MAX_RISE_MM` higher (a rolled prism cap's zigzag
+    rim: 7.8 mm higher there, and the sector beside it no longer pulled free).
+    """
+    for normal, outward in planes:
+        offset = float(normal @ point)
+        beside = tolerances.CHANNEL_ON_PLANE_MM < abs(offset) < radius_mm + min_wall_mm
+        if abs(normal @ up) > 1e-6 or outward @ point <= 0 or not beside:
+            continue  # a channel across the plane, the other half of its line, or on it or clear of it
+        moved = point - offset * normal
+        mesh = trimesh.Trimesh(vertices, faces, process=False)
+        below = moved - (float(np.ptp(vertices @ up)) + 1.0) * up  # under the whole cavity
+        locations, _, _ = mesh.ray.intersects_location([below], [up], multiple_hits=True)
+        if len(locations):
+            floor = np.asarray(locations)[np.argmin((np.asarray(locations) - below) @ up)]
+            if (floor - point) @ up <= tolerances.PORT_MAX_RISE_MM:
+                return floor.copy()
+    return point
+
+
 def air_channels(vertices_mm: np.ndarray, faces: np.ndarray, labels: np.ndarray, up: np.ndarray,
                  block: m3d.Manifold, cavity: m3d.Manifold, cavity_run_id: int, reach_mm: float,
                  port_radius_mm: float, vent_radius_mm: float,
-                 min_prominence_mm: float = tolerances.VENT_MIN_PROMINENCE_MM) -> AirChannels:
-    """Port (from the lowest point straight down) and one vent per high point (see `high_points`)."""
+                 min_prominence_mm: float = tolerances.VENT_MIN_PROMINENCE_MM,
+                 parting_planes: list[tuple[np.ndarray, np.ndarray]] | None = None,
+                 min_wall_mm: float = tolerances.MIN_WALL_MM) -> AirChannels:
+    """Port (from the lowest point straight down; onto a parting plane within `min_wall_mm` of its
+    wall, see `_port_on_parting_plane`) and one vent per high point (see `high_points`)."""
     vertices = np.asarray(vertices_mm, dtype=float)
     up = np.asarray(up, dtype=float)
-    port_point = _lowest_point(vertices, up)
+    port_point = _port_on_parting_plane(_lowest_point(vertices, up), up, port_radius_mm, min_wall_mm,
+                                        parting_planes or [], vertices, np.asarray(faces))
     port = channel(port_point, -up, port_radius_mm, reach_mm, block)
     solids = [port]
     vents = []
