@@ -62,8 +62,12 @@ def evaluate_pose(problem: DesignProblem, i: int, z: np.ndarray, x0: np.ndarray 
     fixed = pose.rig.fixed_nodes
     eq = solve_equilibrium(model, rest, fixed, pose.rig.positions(p), x0)
     r = pose.residual(eq.x_mm)
-    out = {"x": eq.x_mm, "r": r, "residual_norm_n": eq.residual_norm_n,
-           "converged": eq.converged and eq.factor is not None}
+    out = {
+        "x": eq.x_mm,
+        "r": r,
+        "residual_norm_n": eq.residual_norm_n,
+        "converged": eq.converged and eq.factor is not None,
+    }
     if mode == "value" or not out["converged"]:
         return out
     free = free_dofs(model.n_nodes, fixed)
@@ -83,13 +87,13 @@ def evaluate_pose(problem: DesignProblem, i: int, z: np.ndarray, x0: np.ndarray 
         lam = eq.factor.solve(s_f.T @ r)
         grad = -(dg.T @ lam)
         if jd is not None:
-            grad[problem.n_alpha:] += jd.T @ (s_d.T @ r)
+            grad[problem.n_alpha :] += jd.T @ (s_d.T @ r)
         out["grad"] = grad
     else:
         dx = -eq.factor.solve(dg.toarray())
         jac = np.asarray(s_f @ dx)
         if jd is not None:
-            jac[:, problem.n_alpha:] += s_d @ jd
+            jac[:, problem.n_alpha :] += s_d @ jd
         out["jacobian"] = jac
     return out
 
@@ -137,8 +141,11 @@ class PoseEvaluator:
         self.spread = spread if len(problem.poses) > 1 else None
         if self.spread is None and workers > 1 and len(problem.poses) > 1:
             self.pool = ProcessPoolExecutor(
-                max_workers=min(workers, len(problem.poses)), mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker, initargs=(problem,))
+                max_workers=min(workers, len(problem.poses)),
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(problem,),
+            )
 
     def __call__(self, z, xs, mode):
         xs = xs if xs is not None else [pose.x0_mm for pose in self.problem.poses]
@@ -208,9 +215,17 @@ def optimize_adjoint(
     start = time.perf_counter()
     lo, hi = problem.bounds()
     z = np.clip(problem.initial(), lo, hi)
-    checkpoint = Checkpoint(checkpoint_dir, {"method": "adjoint", "solver": solver, "n": problem.n_params,
-                                             "z0": z.tolist(), "poses": [p.name for p in problem.poses],
-                                             "meta": problem.meta.get("signature")})
+    checkpoint = Checkpoint(
+        checkpoint_dir,
+        {
+            "method": "adjoint",
+            "solver": solver,
+            "n": problem.n_params,
+            "z0": z.tolist(),
+            "poses": [p.name for p in problem.poses],
+            "meta": problem.meta.get("signature"),
+        },
+    )
     state = checkpoint.load()
     record = ConvergenceRecord(state["rows"] if state else None)
     xs = [pose.x0_mm for pose in problem.poses]
@@ -220,10 +235,37 @@ def optimize_adjoint(
     evaluator = PoseEvaluator(problem, workers, spread)
     try:
         if solver == "lbfgsb":
-            return _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,
-                           start, stage, iteration)
-        return _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint,
-                             start, stage, iteration, state)
+            return _lbfgsb(
+                problem,
+                evaluator,
+                z,
+                xs,
+                lo,
+                hi,
+                max_iterations,
+                callback,
+                record,
+                checkpoint,
+                start,
+                stage,
+                iteration,
+            )
+        return _gauss_newton(
+            problem,
+            evaluator,
+            z,
+            xs,
+            lo,
+            hi,
+            max_iterations,
+            callback,
+            record,
+            checkpoint,
+            start,
+            stage,
+            iteration,
+            state,
+        )
     finally:
         evaluator.close()
 
@@ -254,8 +296,14 @@ def snap_to_bounds(z: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.where(at_lo, lo, np.where(at_hi, hi, z))
 
 
-def box_qp_step(g: np.ndarray, h: np.ndarray, damping: float, lo: np.ndarray, hi: np.ndarray,
-                scale: np.ndarray | None = None) -> np.ndarray:
+def box_qp_step(
+    g: np.ndarray,
+    h: np.ndarray,
+    damping: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    scale: np.ndarray | None = None,
+) -> np.ndarray:
     """argmin_s g.s + 1/2 s (H + damping D) s subject to lo <= s <= hi, D = diag(scale) (by default
     diag(H): Marquardt's scaling, so the damping is dimensionless and a large one turns the step
     toward the scaled gradient - a trust region of shrinking radius).
@@ -283,8 +331,9 @@ def box_qp_step(g: np.ndarray, h: np.ndarray, damping: float, lo: np.ndarray, hi
     else:
         raise np.linalg.LinAlgError("Gauss-Newton model not positive definite")
     rhs = -sl.solve_triangular(chol, g_u, lower=True)
-    res = so.lsq_linear(chol.T, rhs, bounds=(lo_u, hi_u), method="bvls", tol=1e-14,
-                        max_iter=50 * len(g) + 100)
+    res = so.lsq_linear(
+        chol.T, rhs, bounds=(lo_u, hi_u), method="bvls", tol=1e-14, max_iter=50 * len(g) + 100
+    )
     u = np.clip(res.x, lo_u, hi_u)
 
     def damped(v):
@@ -304,8 +353,14 @@ class LocalModel:
     active at z would promise thinning that the next node's penalty takes back, and every such
     step would be rejected."""
 
-    def __init__(self, problem: DesignProblem, z: np.ndarray, g: np.ndarray, h: np.ndarray,
-                 scale: np.ndarray | None = None):
+    def __init__(
+        self,
+        problem: DesignProblem,
+        z: np.ndarray,
+        g: np.ndarray,
+        h: np.ndarray,
+        scale: np.ndarray | None = None,
+    ):
         self.g, self.h = g, h
         self.scale = np.diag(h).copy() if scale is None else scale
         self.hinge = problem.thickness_hinge()
@@ -363,8 +418,9 @@ def folding_parameters(problem: DesignProblem, z: np.ndarray, step: np.ndarray) 
         return None
     tets = problem.model.tets
     unwarped = tet_volumes_mm3(problem.rest1, tets)
-    folded = np.flatnonzero(tet_volumes_mm3(problem.rest(z + step), tets)
-                            <= tol.REST_FOLD_VOLUME_REL * np.abs(unwarped))
+    folded = np.flatnonzero(
+        tet_volumes_mm3(problem.rest(z + step), tets) <= tol.REST_FOLD_VOLUME_REL * np.abs(unwarped)
+    )
     if not len(folded):
         return None
     x = problem.rest(z)
@@ -387,8 +443,22 @@ def folding_parameters(problem: DesignProblem, z: np.ndarray, step: np.ndarray) 
     return order[: int(np.searchsorted(share, tol.REST_FOLD_SHARE)) + 1]
 
 
-def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start,
-                  stage, iteration, state=None):
+def _gauss_newton(
+    problem,
+    evaluator,
+    z,
+    xs,
+    lo,
+    hi,
+    max_iterations,
+    callback,
+    record,
+    checkpoint,
+    start,
+    stage,
+    iteration,
+    state=None,
+):
     """Projected Levenberg-Marquardt on the Gauss-Newton model: each trial minimizes the damped model
     within the bounds (box_qp_step); the damping follows the ratio of actual to predicted decrease
     (Nielsen's rule), so a step the model overrates is retried shorter and turned toward the gradient
@@ -398,115 +468,206 @@ def _gauss_newton(problem, evaluator, z, xs, lo, hi, max_iterations, callback, r
     evals = evaluator(z, xs, "jacobian")
     if not all(e["converged"] for e in evals):
         return _failed(problem, z, evals, record, start, "equilibrium failed at the initial parameters")
-    f, g, h = assemble_objective(problem, z, evals, "jacobian")
-    opt = optimality(z, g, lo, hi)
-    opt0 = float(record.rows[0].get("optimality", opt)) if record.rows else opt
-    if not record.rows:
-        record.add(iteration, f, _errors(evals), max(e["residual_norm_n"] for e in evals), 0.0,
-                   optimality=opt)
-    # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates (kept in the checkpoint, so a
-    # resumed run goes on as the interrupted one would have)
-    secant = np.zeros_like(h)
-    damping, growth, radius = tol.LM_DAMPING_START, 2.0, np.full(len(z), np.inf)
-    if state is not None and np.shape(state.get("secant")) == h.shape:
-        secant, damping = np.asarray(state["secant"]), float(state["damping"])
-        if np.shape(state.get("radius")) == radius.shape:
-            radius = np.asarray(state["radius"], dtype=np.float64)
+    lm = _LevenbergMarquardt(problem, evaluator, z, evals, lo, hi, record, iteration, state)
     message, success = "maximum iterations reached", False
-    trials = folds = 0
-    while iteration < max_iterations:
-        if _match(evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(evals))):
-            message, success = "matching energy at floor", True
+    while lm.iteration < max_iterations:
+        stop = lm.stop_reason(max_iterations)
+        if stop is not None:
+            message, success = stop
             break
-        if damping > tol.LM_DAMPING_MAX or trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations:
+        step, predicted = lm.model_step()
+        # Converged: the projected gradient has fallen to OPTIMALITY_REL of the start's, and the model
+        # promises no more than OPTIMIZER_DECREASE_REL of the objective (a fit that can still reach
+        # a zero residual goes on: its objective falls with its gradient).
+        if lm.opt <= max(tol.OPTIMALITY_REL * lm.opt0, tol.OPTIMIZER_GRADIENT_TOL) and (
+            predicted <= tol.OPTIMIZER_DECREASE_REL * lm.f
+        ):
+            message = (
+                f"first-order optimal (optimality {lm.opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)"
+            )
+            success = True
+            break
+        lm.trials += 1
+        if predicted <= 0.0 or not np.any(step):
+            lm.damp()
+            continue
+        if lm.try_step(step, predicted):
+            lm.report_iteration(checkpoint, callback, stage, max_iterations)
+    evals = lm.evals
+    return DesignResult(
+        lm.z,
+        lm.f,
+        lm.iteration,
+        success,
+        message,
+        [e["x"] for e in evals],
+        record.rows,
+        time.perf_counter() - start,
+        max(e["residual_norm_n"] for e in evals),
+        "adjoint",
+    )
+
+
+class _LevenbergMarquardt:
+    """The state of `_gauss_newton` between trials: the iterate z with its evaluations, objective f,
+    gradient g and Gauss-Newton Hessian h; the secant estimate of the residuals' own curvature; the
+    damping (and its growth), the per-parameter step radius; trial and fold counts."""
+
+    def __init__(self, problem, evaluator, z, evals, lo, hi, record, iteration, state) -> None:
+        self.problem, self.evaluator, self.lo, self.hi, self.record = problem, evaluator, lo, hi, record
+        self.z, self.evals, self.iteration = z, evals, iteration
+        self.f, self.g, self.h = assemble_objective(problem, z, evals, "jacobian")
+        self.opt = optimality(z, self.g, lo, hi)
+        self.opt0 = float(record.rows[0].get("optimality", self.opt)) if record.rows else self.opt
+        if not record.rows:
+            record.add(
+                iteration,
+                self.f,
+                _errors(evals),
+                max(e["residual_norm_n"] for e in evals),
+                0.0,
+                optimality=self.opt,
+            )
+        # the residuals' own curvature, sum_i r_i d2 r_i, by secant updates (kept in the checkpoint, so a
+        # resumed run goes on as the interrupted one would have)
+        self.secant = np.zeros_like(self.h)
+        self.damping, self.growth, self.radius = tol.LM_DAMPING_START, 2.0, np.full(len(z), np.inf)
+        if state is not None and np.shape(state.get("secant")) == self.h.shape:
+            self.secant, self.damping = np.asarray(state["secant"]), float(state["damping"])
+            if np.shape(state.get("radius")) == self.radius.shape:
+                self.radius = np.asarray(state["radius"], dtype=np.float64)
+        self.trials = self.folds = 0
+
+    def stop_reason(self, max_iterations: int) -> tuple[str, bool] | None:
+        """(message, success) when the run must end before another trial, else None."""
+        if _match(self.evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(self.evals))):
+            return "matching energy at floor", True
+        if (
+            self.damping > tol.LM_DAMPING_MAX
+            or self.trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations
+        ):
             # Even a tiny step along the scaled gradient did not decrease the objective: the
             # objective's rounding floor (its decrease is below what the equilibria resolve), or
             # the rest shape's folds, which the model does not know, stop every step that descends.
-            where = (f"{folds} of {trials} trial steps folded the rest shape" if folds
-                     else "at the equilibria's precision")
-            message = (f"no decrease possible, {where} "
-                       f"(optimality {opt:.3g}, {opt / max(opt0, 1e-300):.2g} of the start's)")
-            success = False
-            break
+            where = (
+                f"{self.folds} of {self.trials} trial steps folded the rest shape"
+                if self.folds
+                else "at the equilibria's precision"
+            )
+            return (
+                f"no decrease possible, {where} "
+                f"(optimality {self.opt:.3g}, {self.opt / max(self.opt0, 1e-300):.2g} of the start's)"
+            ), False
+        return None
+
+    def model_step(self) -> tuple[np.ndarray, float]:
+        """The damped model's step within the box, and the decrease the model predicts for it."""
         # The box the step may take: the bounds, and a radius in each parameter, shrunk for the
         # parameters whose step folded the rest shape (or for all, where an equilibrium was lost).
         # Marquardt's damping barely shortens the step in a parameter of little curvature, which then
         # jumps to its bound - on the face a full thinning that inverts tets.
-        lo_s, hi_s = np.maximum(lo - z, -radius), np.minimum(hi - z, radius)
+        z = self.z
+        lo_s, hi_s = np.maximum(self.lo - z, -self.radius), np.minimum(self.hi - z, self.radius)
         model, step = None, None
-        if secant is not None and tol.GN_RESIDUAL_CURVATURE:
+        if self.secant is not None and tol.GN_RESIDUAL_CURVATURE:
             try:
-                model = LocalModel(problem, z, g, h + secant, scale=np.diag(h).copy())
-                step = model.step(damping, lo_s, hi_s)
+                model = LocalModel(
+                    self.problem, z, self.g, self.h + self.secant, scale=np.diag(self.h).copy()
+                )
+                step = model.step(self.damping, lo_s, hi_s)
             except np.linalg.LinAlgError:  # the secant term made the model indefinite: plain GN
                 model = None
         if model is None:
-            model = LocalModel(problem, z, g, h)
-            step = model.step(damping, lo_s, hi_s)
-        predicted = model.decrease(step)
-        # Converged: the projected gradient has fallen to OPTIMALITY_REL of the start's, and the model
-        # promises no more than OPTIMIZER_DECREASE_REL of the objective (a fit that can still reach
-        # a zero residual goes on: its objective falls with its gradient).
-        if opt <= max(tol.OPTIMALITY_REL * opt0, tol.OPTIMIZER_GRADIENT_TOL) and (
-                predicted <= tol.OPTIMIZER_DECREASE_REL * f):
-            message = f"first-order optimal (optimality {opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)"
-            success = True
-            break
-        trials += 1
-        if predicted <= 0.0 or not np.any(step):
-            damping, growth = damping * growth, growth * 2
-            continue
+            model = LocalModel(self.problem, z, self.g, self.h)
+            step = model.step(self.damping, lo_s, hi_s)
+        return step, model.decrease(step)
+
+    def damp(self) -> None:
+        self.damping, self.growth = self.damping * self.growth, self.growth * 2
+
+    def try_step(self, step: np.ndarray, predicted: float) -> bool:
+        """Evaluate z + step; accept it (True) when the actual decrease is a fair share of the
+        predicted one, else shorten or damp the next trial (False)."""
+        problem, z, lo, hi = self.problem, self.z, self.lo, self.hi
         trial = snap_to_bounds(np.clip(z + step, lo, hi), lo, hi)
         # A step that folds the rest shape has no equilibria to evaluate: hold back the parameters
         # that fold it (a quarter of their step), and only those. Held back all together, as one
         # radius did, the face's 200 samples crept on at the step one fold allowed (1e-5).
         folding = folding_parameters(problem, z, trial - z)
         if folding is not None:
-            radius[folding] = np.maximum(np.abs(trial - z)[folding] / 4, 1e-12)
-            folds += 1
-            continue
-        trial_evals = evaluator(trial, [e["x"] for e in evals], "jacobian")
+            self.radius[folding] = np.maximum(np.abs(trial - z)[folding] / 4, 1e-12)
+            self.folds += 1
+            return False
+        trial_evals = self.evaluator(trial, [e["x"] for e in self.evals], "jacobian")
         ratio = -np.inf
         if all(e["converged"] for e in trial_evals):
             f_t, g_t, h_t = assemble_objective(problem, trial, trial_evals, "jacobian")
-            ratio = (f - f_t) / predicted
+            ratio = (self.f - f_t) / predicted
         if ratio <= tol.LM_ACCEPT_RATIO:
             if np.isfinite(ratio):  # the model overrated the step: damp it (Nielsen)
-                damping, growth = damping * growth, growth * 2
+                self.damp()
             else:
                 # an equilibrium lost on a valid rest shape says the step was too long, not that the
                 # model's curvature is wrong: shorten it in every parameter before damping it
-                radius = np.minimum(radius, max(float(np.abs(step).max()) / 4, 1e-12))
-            continue
+                self.radius = np.minimum(self.radius, max(float(np.abs(step).max()) / 4, 1e-12))
+            return False
         dz = np.abs(trial - z)
-        secant = _residual_curvature_update(problem, secant, trial - z, g_t - g, evals, trial_evals)
-        z, evals, f, g, h = trial, trial_evals, f_t, g_t, h_t
-        damping = max(damping * max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3), tol.LM_DAMPING_MIN)
-        growth = 2.0
+        self.secant = _residual_curvature_update(
+            problem, self.secant, trial - z, g_t - self.g, self.evals, trial_evals
+        )
+        self.z, self.evals, self.f, self.g, self.h = trial, trial_evals, f_t, g_t, h_t
+        self.damping = max(self.damping * max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3), tol.LM_DAMPING_MIN)
+        self.growth = 2.0
         # A parameter whose accepted step used half its radius or more gets twice the room; the
         # model's accuracy is the damping's business, so any accepted step counts. (Growing only
         # after a very good step at the radius, in one radius for all, kept it at the fold's size.)
-        near = dz >= 0.5 * radius
-        radius[near] = 2 * radius[near]
-        radius[radius >= (hi - lo)] = np.inf
-        dz = float(dz.max())
-        opt = optimality(z, g, lo, hi)
-        iteration += 1
-        errs = _errors(evals)
-        row = record.add(iteration, f, errs, max(e["residual_norm_n"] for e in evals), dz, optimality=opt,
-                         damping=damping, radius=float(radius.min()))
-        checkpoint.save(record.rows, z=z, xs=np.stack([e["x"] for e in evals]), iteration=iteration,
-                        secant=secant, damping=damping, radius=radius)
-        report(callback, stage, iteration=iteration, total=max_iterations, objective=f,
-               residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
-               match_error_max_mm=row["match_error_max_mm"], optimality=opt,
-               extra={"optimality_rel": opt / max(opt0, 1e-300), "damping": damping})
-    return DesignResult(z, f, iteration, success, message, [e["x"] for e in evals], record.rows,
-                        time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
+        near = dz >= 0.5 * self.radius
+        self.radius[near] = 2 * self.radius[near]
+        self.radius[self.radius >= (hi - lo)] = np.inf
+        self.step_size = float(dz.max())
+        self.opt = optimality(self.z, self.g, lo, hi)
+        self.iteration += 1
+        return True
+
+    def report_iteration(self, checkpoint, callback, stage: str, max_iterations: int) -> None:
+        """The accepted iterate into the convergence record, the checkpoint and the progress."""
+        evals, opt = self.evals, self.opt
+        row = self.record.add(
+            self.iteration,
+            self.f,
+            _errors(evals),
+            max(e["residual_norm_n"] for e in evals),
+            self.step_size,
+            optimality=opt,
+            damping=self.damping,
+            radius=float(self.radius.min()),
+        )
+        checkpoint.save(
+            self.record.rows,
+            z=self.z,
+            xs=np.stack([e["x"] for e in evals]),
+            iteration=self.iteration,
+            secant=self.secant,
+            damping=self.damping,
+            radius=self.radius,
+        )
+        report(
+            callback,
+            stage,
+            iteration=self.iteration,
+            total=max_iterations,
+            objective=self.f,
+            residual_norm_n=row["residual_norm_n"],
+            match_error_mean_mm=row["match_error_mean_mm"],
+            match_error_max_mm=row["match_error_max_mm"],
+            optimality=opt,
+            extra={"optimality_rel": opt / max(self.opt0, 1e-300), "damping": self.damping},
+        )
 
 
-def _jacobian_times_residual(problem: DesignProblem, jacobians: list[dict],
-                             residuals: list[dict]) -> np.ndarray:
+def _jacobian_times_residual(
+    problem: DesignProblem, jacobians: list[dict], residuals: list[dict]
+) -> np.ndarray:
     """sum_i J_i^T r_i with each pose's Jacobian from one evaluation and its residual from another."""
     out = np.zeros(problem.n_params)
     for i, (ej, er) in enumerate(zip(jacobians, residuals, strict=True)):
@@ -540,12 +701,23 @@ def secant_update(secant: np.ndarray, s: np.ndarray, y: np.ndarray, y_sharp: np.
 
 
 def _failed(problem, z, evals, record, start, message):
-    return DesignResult(z, np.inf, 0, False, message, [e["x"] for e in evals], record.rows,
-                        time.perf_counter() - start, max(e["residual_norm_n"] for e in evals), "adjoint")
+    return DesignResult(
+        z,
+        np.inf,
+        0,
+        False,
+        message,
+        [e["x"] for e in evals],
+        record.rows,
+        time.perf_counter() - start,
+        max(e["residual_norm_n"] for e in evals),
+        "adjoint",
+    )
 
 
-def _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start, stage,
-            iteration):
+def _lbfgsb(
+    problem, evaluator, z, xs, lo, hi, max_iterations, callback, record, checkpoint, start, stage, iteration
+):
     cache = {"xs": xs, "evals": None, "z": None}
 
     def fun(zz):
@@ -564,19 +736,46 @@ def _lbfgsb(problem, evaluator, z, xs, lo, hi, max_iterations, callback, record,
         counter["it"] += 1
         evals = cache["evals"]
         zz = intermediate.x
-        row = record.add(counter["it"], intermediate.fun, _errors(evals),
-                         max(e["residual_norm_n"] for e in evals), float(np.max(np.abs(zz - counter["z"]))),
-                         optimality=optimality(zz, cache["g"], lo, hi))
+        row = record.add(
+            counter["it"],
+            intermediate.fun,
+            _errors(evals),
+            max(e["residual_norm_n"] for e in evals),
+            float(np.max(np.abs(zz - counter["z"]))),
+            optimality=optimality(zz, cache["g"], lo, hi),
+        )
         counter["z"] = zz.copy()
         checkpoint.save(record.rows, z=zz, xs=np.stack(cache["xs"]), iteration=counter["it"])
-        report(callback, stage, iteration=counter["it"], total=max_iterations, objective=intermediate.fun,
-               residual_norm_n=row["residual_norm_n"], match_error_mean_mm=row["match_error_mean_mm"],
-               match_error_max_mm=row["match_error_max_mm"])
+        report(
+            callback,
+            stage,
+            iteration=counter["it"],
+            total=max_iterations,
+            objective=intermediate.fun,
+            residual_norm_n=row["residual_norm_n"],
+            match_error_mean_mm=row["match_error_mean_mm"],
+            match_error_max_mm=row["match_error_max_mm"],
+        )
 
-    res = so.minimize(fun, z, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
-                      callback=step, options={"maxiter": max_iterations, "ftol": 1e-30, "gtol": 1e-16,
-                                              "maxcor": 30})
+    res = so.minimize(
+        fun,
+        z,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=list(zip(lo, hi, strict=True)),
+        callback=step,
+        options={"maxiter": max_iterations, "ftol": 1e-30, "gtol": 1e-16, "maxcor": 30},
+    )
     evals = evaluator(res.x, cache["xs"], "value")
-    return DesignResult(res.x, float(res.fun), counter["it"], bool(res.success) or _match(evals) < 1e-12,
-                        str(res.message), [e["x"] for e in evals], record.rows, time.perf_counter() - start,
-                        max(e["residual_norm_n"] for e in evals), "adjoint")
+    return DesignResult(
+        res.x,
+        float(res.fun),
+        counter["it"],
+        bool(res.success) or _match(evals) < 1e-12,
+        str(res.message),
+        [e["x"] for e in evals],
+        record.rows,
+        time.perf_counter() - start,
+        max(e["residual_norm_n"] for e in evals),
+        "adjoint",
+    )

@@ -50,15 +50,17 @@ from .results import read_result_actuation
 from .thickness import build_thickness_field
 from .validation import moduli_mpa
 
-REFINE_SAMPLES = 60          # thickness samples of the local field
-MATCH_POINTS_MAX = 1500      # region scan vertices in E_match (evenly subsampled; errors use all)
+REFINE_SAMPLES = 60  # thickness samples of the local field
+MATCH_POINTS_MAX = 1500  # region scan vertices in E_match (evenly subsampled; errors use all)
 
 
 def region_vertices(region: dict[str, Any], scan_vertices_mm: np.ndarray) -> np.ndarray:
     """Sorted outer-scan vertex ids of a region spec; InputError naming what is wrong."""
     if not isinstance(region, dict) or len(region) != 1 or not set(region) <= {"scan_vertices", "box_mm"}:
-        raise InputError('refine region: give exactly one of {"scan_vertices": [...]} or {"box_mm": '
-                         "[[x0, y0, z0], [x1, y1, z1]]}")
+        raise InputError(
+            'refine region: give exactly one of {"scan_vertices": [...]} or {"box_mm": '
+            "[[x0, y0, z0], [x1, y1, z1]]}"
+        )
     if "scan_vertices" in region:
         try:
             ids = np.unique(np.asarray(region["scan_vertices"], dtype=np.int64))
@@ -79,10 +81,18 @@ def region_vertices(region: dict[str, Any], scan_vertices_mm: np.ndarray) -> np.
     return ids
 
 
-def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], target_edge_mm: float,
-                  poses: list[str] | None = None, workers: int = 1,
-                  max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS, samples: int = REFINE_SAMPLES,
-                  callback: ProgressCallback | None = None) -> dict[str, Any]:
+def refine_region(
+    bundle_path,
+    coarse_dir,
+    out_dir,
+    region: dict[str, Any],
+    target_edge_mm: float,
+    poses: list[str] | None = None,
+    workers: int = 1,
+    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
+    samples: int = REFINE_SAMPLES,
+    callback: ProgressCallback | None = None,
+) -> dict[str, Any]:
     """Refine the thickness of `region` on a local mesh at `target_edge_mm` (module docstring) with
     `samples` thickness samples; writes DIR/result.json, refined_skin.vtu (the optimized local rest
     skin), coarse_skin.vtu (the coarse optimized skin, copied) and the convergence record."""
@@ -90,11 +100,7 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
     if not target_edge_mm > 0:
         raise InputError(f"target edge must be positive, got {target_edge_mm}")
     coarse_dir, out = Path(coarse_dir), Path(out_dir)
-    if not (coarse_dir / "result.json").is_file():
-        raise InputError(f"{coarse_dir}: no readable optimize result.json (not an optimize result folder)")
-    fitted = read_result_actuation(str(coarse_dir / "result.json"), where="--from")
-    if not (coarse_dir / "optimized_skin.vtu").is_file():
-        raise InputError(f"{coarse_dir}: optimized_skin.vtu is missing (not an optimize result folder)")
+    fitted = _coarse_actuation(coarse_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
         targets = _select(bundle, poses)
@@ -108,8 +114,9 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
         coarse = build_pose_model(bundle, mesh=coarse_mesh)
         mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
         coarse_model = ElasticModel(coarse_mesh.tets, coarse_mesh.n_nodes, mu, kappa)
-        coarse_x = {t.name: _solve(coarse_model, coarse_mesh.points_mm, coarse, actuation[t.name])
-                    for t in targets}
+        coarse_x = {
+            t.name: _solve(coarse_model, coarse_mesh.points_mm, coarse, actuation[t.name]) for t in targets
+        }
 
         report(callback, "mesh", message="local shell and mesh")
         local = _LocalSkin.build(bundle.outer, region, coarse_mesh, target_edge_mm, callback)
@@ -120,67 +127,122 @@ def refine_region(bundle_path, coarse_dir, out_dir, region: dict[str, Any], targ
 
         # Where the fine nodes sit in the coarse skin: their starting states and the walls' targets.
         to_coarse = embed_points(coarse_mesh.points_mm, coarse_mesh.tets, fine_mesh.points_mm).S
-        matching_ids = used[np.unique(np.linspace(0, len(used) - 1, min(MATCH_POINTS_MAX, len(used)))
-                                      .astype(np.int64))]
+        matching_ids = used[
+            np.unique(np.linspace(0, len(used) - 1, min(MATCH_POINTS_MAX, len(used))).astype(np.int64))
+        ]
         scan = bundle.outer
         scan_normals = vertex_normals(scan.vertices_mm, scan.faces)[used]
-        fine_embedding = embed_points(fine_mesh.points_mm, fine_mesh.tets, scan.vertices_mm[used],
-                                      point_normals=scan_normals)
+        fine_embedding = embed_points(
+            fine_mesh.points_mm, fine_mesh.tets, scan.vertices_mm[used], point_normals=scan_normals
+        )
         s = _matching(fine_embedding.S, local.local_of[matching_ids])
-        pose_list = []
-        for t in targets:
-            x_start = np.asarray(to_coarse @ coarse_x[t.name])
-            transforms = coarse.head_map.transforms(actuation[t.name])
-            positions = [x_start[walls]]
-            for link, members in link_groups:
-                m = transforms[link.name] if link.kind == "moving" else np.eye(4)
-                positions.append(fine_mesh.points_mm[members] @ m[:3, :3].T + m[:3, 3])
-            rig = FixedRig(held, np.concatenate(positions))
-            x_start[held] = rig.positions(np.zeros(0))
-            pose_list.append(Pose(t.name, rig, np.zeros(0), s, t.surface.vertices_mm[matching_ids],
-                                  x0_mm=x_start))
+        pose_list = [
+            _held_pose(
+                t,
+                np.asarray(to_coarse @ coarse_x[t.name]),
+                coarse.head_map.transforms(actuation[t.name]),
+                fine_mesh.points_mm,
+                walls,
+                link_groups,
+                s,
+                matching_ids,
+            )
+            for t in targets
+        ]
 
-        field = build_thickness_field(fine_mesh.points_mm, _outer_triangles(fine_mesh), held,
-                                      np.flatnonzero(fine_mesh.inner), samples,
-                                      smoothing_iterations=10, taper_radius_mm=TAPER_RADIUS_MM)
-        design = bundle.design or {}
-        problem = DesignProblem(model=fine_model, poses=pose_list, field=field, optimize_thickness=True,
-                                optimize_actuation=False,
-                                min_thickness_mm=float(design.get("min_thickness_mm", 0.0)))
+        problem = _thickness_problem(fine_mesh, fine_model, pose_list, held, samples, bundle.design or {})
+        field = problem.field
         report(callback, "refine", message=f"{fine_mesh.n_tets} local tets, {len(targets)} expressions")
-        result = optimize_adjoint(problem, workers=workers, callback=callback, max_iterations=max_iterations,
-                                  stage="refine")
+        result = optimize_adjoint(
+            problem, workers=workers, callback=callback, max_iterations=max_iterations, stage="refine"
+        )
 
-        rows_out = []
-        for i, t in enumerate(targets):
-            before = _equilibrium_or_start(fine_model, fine_mesh.points_mm, pose_list[i])
-            rows_out.append({
-                "name": t.name,
-                "error_mm_coarse": _region_error(coarse.embedding.apply(coarse_x[t.name])[used], t, used),
-                "error_mm_before": _region_error(fine_embedding.apply(before), t, used),
-                "error_mm_after": _region_error(fine_embedding.apply(result.poses_x_mm[i]), t, used),
-            })
+        rows_out = _pose_rows(
+            targets,
+            coarse,
+            coarse_x,
+            fine_model,
+            fine_mesh.points_mm,
+            fine_embedding,
+            pose_list,
+            result,
+            used,
+        )
         alpha = problem.alpha(result.x)
-        rest = field.rest(alpha)
-        _write_local_skin(out / "refined_skin.vtu", fine_mesh, rest)
+        _write_local_skin(out / "refined_skin.vtu", fine_mesh, field.rest(alpha))
         # The whole skin the region belongs to, beside it: a refine result then molds on its own (the
         # region merged back into it, worker/engine/fabrication/refined.py).
         shutil.copyfile(coarse_dir / "optimized_skin.vtu", out / "coarse_skin.vtu")
         ConvergenceRecord(result.history).save(out, "convergence_refine")
-        thickness = field.thickness_mm(alpha)
         summary = {
-            "method": "adjoint", "region_scan_vertices": int(len(used)),
+            "method": "adjoint",
+            "region_scan_vertices": int(len(used)),
             "target_edge_mm": float(target_edge_mm),
-            "n_tets": int(fine_mesh.n_tets), "n_nodes": int(fine_mesh.n_nodes),
-            "coarse_tets": int(coarse_mesh.n_tets), "held_nodes": int(len(held)),
-            "iterations": int(result.nit), "converged": bool(result.success), "message": result.message,
+            "n_tets": int(fine_mesh.n_tets),
+            "n_nodes": int(fine_mesh.n_nodes),
+            "coarse_tets": int(coarse_mesh.n_tets),
+            "held_nodes": int(len(held)),
+            "iterations": int(result.nit),
+            "converged": bool(result.success),
+            "message": result.message,
             "wall_seconds": time.perf_counter() - start,
-            "thickness": {"alpha": [float(a) for a in alpha], "min_thickness_mm": float(thickness.min()),
-                          "max_change_mm": float(np.linalg.norm(rest - fine_mesh.points_mm, axis=1).max())},
+            "thickness": _thickness_figures(field, alpha, fine_mesh.points_mm),
             "poses": rows_out,
         }
         (out / "result.json").write_text(json.dumps(summary, indent=1))
         return summary
+
+
+def _thickness_problem(
+    mesh, model, poses: list[Pose], held: np.ndarray, samples: int, design: dict[str, Any]
+) -> DesignProblem:
+    """The local skin's thickness problem: `samples` MLS samples over its inner side, held at the
+    walls and links, the bundle's minimum thickness."""
+    field = build_thickness_field(
+        mesh.points_mm,
+        _outer_triangles(mesh),
+        held,
+        np.flatnonzero(mesh.inner),
+        samples,
+        smoothing_iterations=10,
+        taper_radius_mm=TAPER_RADIUS_MM,
+    )
+    return DesignProblem(
+        model=model,
+        poses=poses,
+        field=field,
+        optimize_thickness=True,
+        optimize_actuation=False,
+        min_thickness_mm=float(design.get("min_thickness_mm", 0.0)),
+    )
+
+
+def _coarse_actuation(coarse_dir: Path) -> dict[str, Any]:
+    """The fitted actuation of an optimize result folder, which must hold its optimized skin."""
+    if not (coarse_dir / "result.json").is_file():
+        raise InputError(f"{coarse_dir}: no readable optimize result.json (not an optimize result folder)")
+    fitted = read_result_actuation(str(coarse_dir / "result.json"), where="--from")
+    if not (coarse_dir / "optimized_skin.vtu").is_file():
+        raise InputError(f"{coarse_dir}: optimized_skin.vtu is missing (not an optimize result folder)")
+    return fitted
+
+
+def _pose_rows(
+    targets, coarse, coarse_x, fine_model, rest_mm, fine_embedding, pose_list, result, used
+) -> list[dict[str, Any]]:
+    """Per expression, the region's error on the coarse skin, on the local one before and after."""
+    rows = []
+    for i, t in enumerate(targets):
+        before = _equilibrium_or_start(fine_model, rest_mm, pose_list[i])
+        rows.append(
+            {
+                "name": t.name,
+                "error_mm_coarse": _region_error(coarse.embedding.apply(coarse_x[t.name])[used], t, used),
+                "error_mm_before": _region_error(fine_embedding.apply(before), t, used),
+                "error_mm_after": _region_error(fine_embedding.apply(result.poses_x_mm[i]), t, used),
+            }
+        )
+    return rows
 
 
 @dataclass
@@ -195,8 +257,14 @@ class _LocalSkin:
     mesh: Any
 
     @classmethod
-    def build(cls, scan: Surface, region: dict[str, Any], coarse_mesh, target_edge_mm: float,
-              callback: ProgressCallback | None) -> _LocalSkin:
+    def build(
+        cls,
+        scan: Surface,
+        region: dict[str, Any],
+        coarse_mesh,
+        target_edge_mm: float,
+        callback: ProgressCallback | None,
+    ) -> _LocalSkin:
         ids = region_vertices(region, scan.vertices_mm)
         inside = np.zeros(scan.n_vertices, dtype=bool)
         inside[ids] = True
@@ -235,6 +303,37 @@ def _held_nodes(bundle, local: _LocalSkin) -> tuple[np.ndarray, list[tuple[Any, 
     return walls, link_groups
 
 
+def _held_pose(
+    target,
+    x_start: np.ndarray,
+    transforms: dict[str, np.ndarray],
+    points_mm: np.ndarray,
+    walls: np.ndarray,
+    link_groups,
+    s,
+    matching_ids: np.ndarray,
+) -> Pose:
+    """The local skin's pose of one expression: the walls at the coarse state, each link's nodes moved
+    by its transform, every other node starting where the coarse skin has it."""
+    positions = [x_start[walls]]
+    for link, members in link_groups:
+        m = transforms[link.name] if link.kind == "moving" else np.eye(4)
+        positions.append(points_mm[members] @ m[:3, :3].T + m[:3, 3])
+    held = np.concatenate([walls] + [m for _, m in link_groups])
+    rig = FixedRig(held, np.concatenate(positions))
+    x_start[held] = rig.positions(np.zeros(0))
+    return Pose(target.name, rig, np.zeros(0), s, target.surface.vertices_mm[matching_ids], x0_mm=x_start)
+
+
+def _thickness_figures(field, alpha: np.ndarray, rest0_mm: np.ndarray) -> dict[str, Any]:
+    rest = field.rest(alpha)
+    return {
+        "alpha": [float(a) for a in alpha],
+        "min_thickness_mm": float(field.thickness_mm(alpha).min()),
+        "max_change_mm": float(np.linalg.norm(rest - rest0_mm, axis=1).max()),
+    }
+
+
 def _region_error(points_mm: np.ndarray, target, used: np.ndarray) -> dict[str, float]:
     e = np.linalg.norm(points_mm - target.surface.vertices_mm[used], axis=1)
     return {"mean": float(e.mean()), "max": float(e.max())}
@@ -242,18 +341,27 @@ def _region_error(points_mm: np.ndarray, target, used: np.ndarray) -> dict[str, 
 
 def _equilibrium_or_start(model, rest_mm, pose) -> np.ndarray:
     """The local skin's equilibrium at its starting thickness (warm from the coarse state)."""
-    eq = solve_equilibrium(model, rest_mm, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0)),
-                           x0_mm=pose.x0_mm)
+    eq = solve_equilibrium(
+        model, rest_mm, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0)), x0_mm=pose.x0_mm
+    )
     return eq.x_mm
 
 
 def _write_local_skin(path: Path, mesh, rest_mm: np.ndarray) -> None:
     import meshio
 
-    meshio.write(path, meshio.Mesh(rest_mm, [("tetra", mesh.tets)],
-                                   point_data={"outer": mesh.outer.astype(np.uint8),
-                                               "inner": mesh.inner.astype(np.uint8),
-                                               "rim": mesh.rim.astype(np.uint8)}))
+    meshio.write(
+        path,
+        meshio.Mesh(
+            rest_mm,
+            [("tetra", mesh.tets)],
+            point_data={
+                "outer": mesh.outer.astype(np.uint8),
+                "inner": mesh.inner.astype(np.uint8),
+                "rim": mesh.rim.astype(np.uint8),
+            },
+        ),
+    )
 
 
 __all__ = ["refine_region", "region_vertices"]
