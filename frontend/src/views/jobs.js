@@ -101,14 +101,7 @@ export function defaultParams(kind, ctx, bundle, jobs = []) {
   }
 }
 
-export async function render(app, [projectId]) {
-  const ctx = await app.projectContext(Number(projectId));
-  app.frame(ctx, 'jobs');
-  const [kinds, bundle, initialJobs] = await Promise.all([
-    app.api.listKinds(),
-    ctx.bundle().catch(() => null),
-    app.api.listJobs(ctx.id),
-  ]);
+function kindSelector(kinds) {
   const kindSelect = h(
     'select',
     { id: 'job-kind', name: 'kind' },
@@ -124,7 +117,15 @@ export async function render(app, [projectId]) {
       ),
     ),
   );
-  const params = h('textarea', {
+  const preferred = ['simulate-pose', 'fit-actuation', 'optimize', 'mesh'].find((k) =>
+    kinds.some((x) => x.kind === k && x.available),
+  );
+  if (preferred) kindSelect.value = preferred;
+  return kindSelect;
+}
+
+function paramsField() {
+  return h('textarea', {
     id: 'job-params',
     name: 'params',
     rows: 8,
@@ -132,22 +133,11 @@ export async function render(app, [projectId]) {
     spellcheck: false,
     'aria-describedby': 'job-message',
   });
-  const message = messageBox('job-message');
-  message.id = 'job-message';
-  const history = h('tbody', { dataset: { testid: 'job-history' } });
+}
 
-  const preferred = ['simulate-pose', 'fit-actuation', 'optimize', 'mesh'].find((k) =>
-    kinds.some((x) => x.kind === k && x.available),
-  );
-  if (preferred) kindSelect.value = preferred;
-  let latestJobs = initialJobs;
-  const fill = () => {
-    params.value = JSON.stringify(defaultParams(kindSelect.value, ctx, bundle, latestJobs), null, 2);
-  };
-  kindSelect.addEventListener('change', fill);
-  fill();
-
-  const form = h(
+/** The "Start a job" form: parses the parameters, creates the job and opens its monitor. */
+function startForm(app, ctx, kindSelect, params, message) {
+  return h(
     'form',
     {
       class: 'card',
@@ -176,58 +166,86 @@ export async function render(app, [projectId]) {
     message,
     h('button', { type: 'submit', class: 'primary' }, 'Start job'),
   );
+}
+
+/** One row of the history table. */
+function historyRow(ctx, job) {
+  return h(
+    'tr',
+    { dataset: { jobId: String(job.id), state: job.state } },
+    h('td', {}, h('a', { href: `#/projects/${ctx.id}/jobs/${job.id}` }, `#${job.id}`)),
+    h('td', {}, job.kind),
+    h('td', {}, h('span', { class: `state ${job.state}` }, job.state)),
+    h('td', {}, `${job.steps_done}/${job.steps_total}`),
+    h('td', {}, formatTime(job.created_at)),
+    h(
+      'td',
+      {},
+      job.started_at && job.finished_at
+        ? formatDuration((new Date(job.finished_at) - new Date(job.started_at)) / 1000)
+        : '–',
+    ),
+    h('td', { class: 'muted' }, job.error || ''),
+  );
+}
+
+function historyRows(ctx, jobs) {
+  return jobs.length
+    ? jobs.map((job) => historyRow(ctx, job))
+    : [h('tr', {}, h('td', { colSpan: 7, class: 'empty' }, 'No runs yet.'))];
+}
+
+function historySection(history) {
+  return h(
+    'section',
+    { class: 'card' },
+    h('h2', {}, 'History'),
+    h(
+      'table',
+      {},
+      h(
+        'thead',
+        {},
+        h(
+          'tr',
+          {},
+          ...['job', 'kind', 'state', 'steps', 'created', 'took', 'error'].map((t) => h('th', { scope: 'col' }, t)),
+        ),
+      ),
+      history,
+    ),
+  );
+}
+
+export async function render(app, [projectId]) {
+  const ctx = await app.projectContext(Number(projectId));
+  app.frame(ctx, 'jobs');
+  const [kinds, bundle, initialJobs] = await Promise.all([
+    app.api.listKinds(),
+    ctx.bundle().catch(() => null),
+    app.api.listJobs(ctx.id),
+  ]);
+  const kindSelect = kindSelector(kinds);
+  const params = paramsField();
+  const message = messageBox('job-message');
+  message.id = 'job-message';
+  const history = h('tbody', { dataset: { testid: 'job-history' } });
+
+  let latestJobs = initialJobs;
+  const fill = () => {
+    params.value = JSON.stringify(defaultParams(kindSelect.value, ctx, bundle, latestJobs), null, 2);
+  };
+  kindSelect.addEventListener('change', fill);
+  fill();
 
   async function refresh() {
     const jobs = await app.api.listJobs(ctx.id);
     latestJobs = jobs;
-    history.replaceChildren(
-      ...(jobs.length
-        ? jobs.map((job) =>
-            h(
-              'tr',
-              { dataset: { jobId: String(job.id), state: job.state } },
-              h('td', {}, h('a', { href: `#/projects/${ctx.id}/jobs/${job.id}` }, `#${job.id}`)),
-              h('td', {}, job.kind),
-              h('td', {}, h('span', { class: `state ${job.state}` }, job.state)),
-              h('td', {}, `${job.steps_done}/${job.steps_total}`),
-              h('td', {}, formatTime(job.created_at)),
-              h(
-                'td',
-                {},
-                job.started_at && job.finished_at
-                  ? formatDuration((new Date(job.finished_at) - new Date(job.started_at)) / 1000)
-                  : '–',
-              ),
-              h('td', { class: 'muted' }, job.error || ''),
-            ),
-          )
-        : [h('tr', {}, h('td', { colSpan: 7, class: 'empty' }, 'No runs yet.'))]),
-    );
+    history.replaceChildren(...historyRows(ctx, jobs));
     return jobs;
   }
 
-  app.main.append(
-    form,
-    h(
-      'section',
-      { class: 'card' },
-      h('h2', {}, 'History'),
-      h(
-        'table',
-        {},
-        h(
-          'thead',
-          {},
-          h(
-            'tr',
-            {},
-            ...['job', 'kind', 'state', 'steps', 'created', 'took', 'error'].map((t) => h('th', { scope: 'col' }, t)),
-          ),
-        ),
-        history,
-      ),
-    ),
-  );
+  app.main.append(startForm(app, ctx, kindSelect, params, message), historySection(history));
   const jobs = await refresh();
   // Keep the history live while something runs.
   let timer = null;
