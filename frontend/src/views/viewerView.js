@@ -21,20 +21,13 @@ const MESH_EXTENSIONS = /\.(ply|obj)$/i;
 const ERROR_FIELD = '__error__';
 const THICKNESS_FIELD = '__thickness__';
 
-export async function render(app, [projectId, query]) {
-  const ctx = await app.projectContext(Number(projectId));
-  app.frame(ctx, 'viewer');
-  const params = new URLSearchParams(query || '');
-  const message = messageBox('viewer-message');
-  const bundle = await ctx.bundle().catch((error) => {
-    message.show(`Bundle not readable: ${error.message}`, 'error');
-    return null;
-  });
-
-  // Every surface the project can show, by key; meshes are decoded on first use and kept.
-  /** @type {Map<string, {label: string, pose: string|null, load: () => Promise<any>}>} */
+/**
+ * Every surface the project can show, by key (bundle's neutral and inner surface, targets, scans, the
+ * meshes of the latest 20 succeeded jobs); `load` decodes one.
+ * @returns {Promise<Map<string, {label: string, pose: string|null, load: () => Promise<any>}>>}
+ */
+async function collectSources(app, ctx, bundle, poseNames) {
   const sources = new Map();
-  const cache = new Map();
   if (bundle && bundle.neutralPath && bundle.has(bundle.neutralPath)) {
     sources.set('bundle:neutral', {
       label: `neutral (${bundle.neutralPath})`,
@@ -65,7 +58,6 @@ export async function render(app, [projectId, query]) {
       load: async () => decodeMesh(await app.api.fileContent(f.id)),
     });
   }
-  const poseNames = bundle ? bundle.targets.map((t) => t.name) : [];
   const jobs = await app.api.listJobs(ctx.id).catch(() => []);
   for (const job of jobs.filter((j) => j.state === 'succeeded').slice(0, 20)) {
     const artifacts = await app.api.listArtifacts(job.id).catch(() => []);
@@ -78,134 +70,171 @@ export async function render(app, [projectId, query]) {
       });
     }
   }
+  return sources;
+}
 
-  async function mesh(key) {
-    if (!key || !sources.has(key)) return null;
-    if (!cache.has(key)) cache.set(key, await sources.get(key).load());
-    return cache.get(key);
+const side = (value) => (value > 0 ? 'outside the reference' : value < 0 ? 'inside the reference' : 'on the reference');
+
+/** The colour bar's title for a field. */
+function fieldTitle(field, errorField, signed) {
+  if (errorField) return signed ? 'signed error (mm)' : 'error (mm)';
+  if (field === THICKNESS_FIELD) return 'thickness (mm)';
+  return field ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)` : '';
+}
+
+/** The viewer page's controls, its viewer, and what the shown surfaces carry. */
+class ViewerPage {
+  constructor(app, sources, poseNames, message) {
+    this.app = app;
+    this.sources = sources;
+    this.cache = new Map();
+    this.poseNames = poseNames;
+    this.message = message;
+    this.viewer = null;
+    this.fields = [null, null];
+    // The field's own values per slot (signed for errors), beside the ones that colour it.
+    this.raw = [null, null];
+    this.rawSigned = false;
+    this.firstShow = true;
+    this.lastScale = `${ERROR_FIELD}|false`;
+    this.makeControls();
   }
 
-  const options = (withNone) => [
-    ...(withNone ? [h('option', { value: '' }, '— none —')] : []),
-    ...[...sources].map(([key, s]) => h('option', { value: key }, s.label)),
-  ];
-  const leftSelect = h('select', { id: 'left-surface' }, ...options(false));
-  const rightSelect = h('select', { id: 'right-surface' }, ...options(true));
-  const referenceSelect = h('select', { id: 'reference-surface' }, ...options(true));
-  const poseSelect = h(
-    'select',
-    { id: 'pose' },
-    h('option', { value: '' }, '—'),
-    ...poseNames.map((p) => h('option', { value: p }, p)),
-  );
-  const fieldSelect = h('select', { id: 'field' });
-  const scaleSelect = h(
-    'select',
-    { id: 'scale-mode', 'aria-describedby': 'scale-hint' },
-    h('option', { value: 'magnitude' }, 'size |error| (paper)'),
-    h('option', { value: 'signed' }, 'signed: − inside, + outside'),
-  );
-  const scaleHint = h('p', { id: 'scale-hint', class: 'hint' }, '');
-  const minInput = h('input', {
-    id: 'range-min',
-    type: 'number',
-    step: 0.1,
-    value: DEFAULT_ERROR_RANGE_MM.min,
-    size: 5,
-  });
-  const maxInput = h('input', {
-    id: 'range-max',
-    type: 'number',
-    step: 0.1,
-    value: DEFAULT_ERROR_RANGE_MM.max,
-    size: 5,
-  });
-  const rangeMessage = messageBox('range-message');
-  const layoutSelect = h(
-    'select',
-    { id: 'layout' },
-    h('option', { value: 'single' }, 'single'),
-    h('option', { value: 'side-by-side' }, 'side by side (linked cameras)'),
-    h('option', { value: 'overlay' }, 'overlay (right as wireframe)'),
-  );
-  const litBox = h('input', { id: 'lit', type: 'checkbox', checked: true });
-  const stats = h('p', { class: 'muted', dataset: { testid: 'field-stats' } });
-  const picked = h('dl', { class: 'facts compact', dataset: { testid: 'picked' } });
-  const hover = h('div', { class: 'hover-tip', hidden: true });
-  const stage = h('div', { class: 'viewer-stage', dataset: { testid: 'viewer' } });
-  stage.append(hover);
+  /** A surface by key, decoded on first use and kept. */
+  async mesh(key) {
+    if (!key || !this.sources.has(key)) return null;
+    if (!this.cache.has(key)) this.cache.set(key, await this.sources.get(key).load());
+    return this.cache.get(key);
+  }
 
-  const label = (forId, text, control) => h('div', { class: 'control' }, h('label', { for: forId }, text), control);
-  app.main.append(
-    h(
+  makeControls() {
+    const options = (withNone) => [
+      ...(withNone ? [h('option', { value: '' }, '— none —')] : []),
+      ...[...this.sources].map(([key, s]) => h('option', { value: key }, s.label)),
+    ];
+    this.leftSelect = h('select', { id: 'left-surface' }, ...options(false));
+    this.rightSelect = h('select', { id: 'right-surface' }, ...options(true));
+    this.referenceSelect = h('select', { id: 'reference-surface' }, ...options(true));
+    this.poseSelect = h(
+      'select',
+      { id: 'pose' },
+      h('option', { value: '' }, '—'),
+      ...this.poseNames.map((p) => h('option', { value: p }, p)),
+    );
+    this.fieldSelect = h('select', { id: 'field' });
+    this.scaleSelect = h(
+      'select',
+      { id: 'scale-mode', 'aria-describedby': 'scale-hint' },
+      h('option', { value: 'magnitude' }, 'size |error| (paper)'),
+      h('option', { value: 'signed' }, 'signed: − inside, + outside'),
+    );
+    this.scaleHint = h('p', { id: 'scale-hint', class: 'hint' }, '');
+    this.minInput = h('input', {
+      id: 'range-min',
+      type: 'number',
+      step: 0.1,
+      value: DEFAULT_ERROR_RANGE_MM.min,
+      size: 5,
+    });
+    this.maxInput = h('input', {
+      id: 'range-max',
+      type: 'number',
+      step: 0.1,
+      value: DEFAULT_ERROR_RANGE_MM.max,
+      size: 5,
+    });
+    this.rangeMessage = messageBox('range-message');
+    this.layoutSelect = h(
+      'select',
+      { id: 'layout' },
+      h('option', { value: 'single' }, 'single'),
+      h('option', { value: 'side-by-side' }, 'side by side (linked cameras)'),
+      h('option', { value: 'overlay' }, 'overlay (right as wireframe)'),
+    );
+    this.litBox = h('input', { id: 'lit', type: 'checkbox', checked: true });
+    this.stats = h('p', { class: 'muted', dataset: { testid: 'field-stats' } });
+    this.picked = h('dl', { class: 'facts compact', dataset: { testid: 'picked' } });
+    this.hover = h('div', { class: 'hover-tip', hidden: true });
+    this.stage = h('div', { class: 'viewer-stage', dataset: { testid: 'viewer' } });
+    this.stage.append(this.hover);
+  }
+
+  element() {
+    const label = (forId, text, control) => h('div', { class: 'control' }, h('label', { for: forId }, text), control);
+    return h(
       'div',
       { class: 'viewer-page' },
       h(
         'aside',
         { class: 'card viewer-controls', 'aria-label': 'Viewer controls' },
         h('h1', {}, 'Viewer'),
-        label('pose', 'Expression (pose)', poseSelect),
-        label('left-surface', 'Left / main surface', leftSelect),
-        label('right-surface', 'Right surface', rightSelect),
-        label('reference-surface', 'Reference (error against)', referenceSelect),
-        label('field', 'Colour by', fieldSelect),
+        label('pose', 'Expression (pose)', this.poseSelect),
+        label('left-surface', 'Left / main surface', this.leftSelect),
+        label('right-surface', 'Right surface', this.rightSelect),
+        label('reference-surface', 'Reference (error against)', this.referenceSelect),
+        label('field', 'Colour by', this.fieldSelect),
         h(
           'fieldset',
           {},
           h('legend', {}, 'Scale'),
-          label('scale-mode', 'Error shown as', scaleSelect),
-          h('div', { class: 'range-row' }, label('range-min', 'from', minInput), label('range-max', 'to', maxInput)),
-          scaleHint,
-          rangeMessage,
+          label('scale-mode', 'Error shown as', this.scaleSelect),
+          h(
+            'div',
+            { class: 'range-row' },
+            label('range-min', 'from', this.minInput),
+            label('range-max', 'to', this.maxInput),
+          ),
+          this.scaleHint,
+          this.rangeMessage,
         ),
-        label('layout', 'Layout', layoutSelect),
-        h('div', { class: 'control' }, litBox, h('label', { for: 'lit' }, ' shaded')),
-        stats,
-        message,
+        label('layout', 'Layout', this.layoutSelect),
+        h('div', { class: 'control' }, this.litBox, h('label', { for: 'lit' }, ' shaded')),
+        this.stats,
+        this.message,
         h('h2', {}, 'Picked vertex'),
-        picked,
+        this.picked,
         h(
           'p',
           { class: 'hint' },
           'Click a vertex to pick it. Focus the view (Tab) and use the arrow keys to rotate, + / − to zoom, 0 to reset.',
         ),
       ),
-      stage,
-    ),
-  );
+      this.stage,
+    );
+  }
 
-  const viewer = new Viewer(stage);
-  app.viewer = viewer;
-  let fields = [null, null];
-  // The field's own values per slot (signed for errors), beside the ones that colour it.
-  let raw = [null, null];
-  let rawSigned = false;
+  /** The viewer in the stage (once the page is in the document), with hover and pick. */
+  attachViewer() {
+    this.viewer = new Viewer(this.stage);
+    this.app.viewer = this.viewer;
+    this.viewer.onHover = (hit) => this.showHover(hit);
+    this.viewer.onPick = (hit) => this.showPicked(hit);
+  }
 
   /** The raw field value under a hit, interpolated as the colours are; null without a field. */
-  const rawAt = (hit) => {
-    const values = raw[hit.slot];
+  rawAt(hit) {
+    const values = this.raw[hit.slot];
     return values ? hit.face.reduce((sum, k, c) => sum + hit.barycentric[c] * values[k], 0) : null;
-  };
-  const side = (value) =>
-    value > 0 ? 'outside the reference' : value < 0 ? 'inside the reference' : 'on the reference';
+  }
 
-  viewer.onHover = (hit) => {
+  showHover(hit) {
+    const { hover, viewer } = this;
     if (!hit) {
       hover.hidden = true;
       return;
     }
     hover.hidden = false;
-    const value = rawAt(hit);
+    const value = this.rawAt(hit);
     hover.dataset.vertex = String(hit.vertex);
     hover.dataset.value = value === null ? '' : String(value);
     if (value === null) hover.textContent = `vertex ${hit.vertex}`;
-    else if (rawSigned)
+    else if (this.rawSigned)
       hover.textContent = `vertex ${hit.vertex}: ${signedNumber(value)} ${viewer.fieldUnit} (${side(value)})`;
     else hover.textContent = `vertex ${hit.vertex}: ${formatNumber(value)} ${viewer.fieldUnit}`;
-  };
-  viewer.onPick = (hit) => showPicked(hit);
+  }
 
-  async function showPicked(hit) {
+  async showPicked(hit) {
+    const { picked, raw } = this;
     if (!hit) {
       picked.replaceChildren(h('dd', {}, 'nothing under the pointer'));
       return;
@@ -214,35 +243,36 @@ export async function render(app, [projectId, query]) {
       ['surface', hit.label],
       ['vertex', String(hit.vertex)],
     ];
-    const left = await mesh(leftSelect.value);
-    const reference = await mesh(referenceSelect.value);
+    const left = await this.mesh(this.leftSelect.value);
+    const reference = await this.mesh(this.referenceSelect.value);
     const p = (m) => (m ? [0, 1, 2].map((k) => m.positions[3 * hit.vertex + k].toFixed(2)).join(', ') : null);
     if (left) rows.push(['position (mm)', p(left)]);
     if (reference && reference.positions.length === left.positions.length) rows.push(['reference (mm)', p(reference)]);
     if (hit.vertexValue !== null)
       rows.push([
-        fieldSelect.selectedOptions[0]?.textContent || 'value',
-        `${formatNumber(hit.vertexValue)} ${viewer.fieldUnit}`,
+        this.fieldSelect.selectedOptions[0]?.textContent || 'value',
+        `${formatNumber(hit.vertexValue)} ${this.viewer.fieldUnit}`,
       ]);
-    if (rawSigned && raw[hit.slot])
+    if (this.rawSigned && raw[hit.slot])
       rows.push([
         'signed error (mm)',
         `${signedNumber(raw[hit.slot][hit.vertex])} (${side(raw[hit.slot][hit.vertex])})`,
       ]);
-    const current = fields[hit.slot];
+    const current = this.fields[hit.slot];
     if (current)
       for (const [name, values] of Object.entries(current)) rows.push([name, formatNumber(values[hit.vertex])]);
     picked.replaceChildren(...rows.flatMap(([k, v]) => [h('dt', {}, k), h('dd', { dataset: { key: k } }, v)]));
   }
 
   /** Field choices: the error against the reference (when in correspondence) and the left surface's own fields. */
-  function fillFields(left, reference, inner) {
+  fillFields(left, reference, inner) {
+    const { fieldSelect } = this;
     const previous = fieldSelect.value;
     const choices = [['', 'nothing (plain surface)']];
     if (reference && left && reference.positions.length === left.positions.length)
       choices.push([ERROR_FIELD, 'error against the reference']);
     // Only the rest shape has the bundle's thickness: a deformed surface has moved off its inner side.
-    if (inner && left && leftSelect.value === 'bundle:neutral' && inner.positions.length === left.positions.length)
+    if (inner && left && this.leftSelect.value === 'bundle:neutral' && inner.positions.length === left.positions.length)
       choices.push([THICKNESS_FIELD, 'skin thickness to the inner surface (mm)']);
     for (const name of Object.keys(left ? left.fields : {})) {
       choices.push([
@@ -260,46 +290,29 @@ export async function render(app, [projectId, query]) {
           : keys[keys.length > 1 ? 1 : 0];
   }
 
-  /** A field's own values on a surface: signed for errors (+ outside the reference), null when absent. */
-  function rawFor(m, reference, field, inner) {
-    if (!m || !field) return null;
-    // The bundle's inner surface shares the outer one's vertices (offset along the normals), so the
-    // distance vertex by vertex is the skin's thickness there.
-    if (field === THICKNESS_FIELD)
-      return inner && inner.positions.length === m.positions.length
-        ? correspondenceDistance(m.positions, inner.positions)
-        : null;
-    if (field === ERROR_FIELD) {
-      return reference && reference.positions.length === m.positions.length
-        ? signedCorrespondenceDistance(m.positions, reference.positions, m.indices)
-        : null;
-    }
-    return m.fields[field] || null;
-  }
-
   /** What colours the surface: an error's size on the paper's scale, or the signed value. */
-  function colourValues(values, field) {
-    if (!values || !isErrorField(field) || scaleSelect.value === 'signed') return values;
+  colourValues(values, field) {
+    if (!values || !isErrorField(field) || this.scaleSelect.value === 'signed') return values;
     return Float32Array.from(values, Math.abs);
   }
 
-  let firstShow = true;
-  let lastScale = `${ERROR_FIELD}|false`;
-  async function show() {
+  /** Shows the chosen surfaces coloured by the chosen field, with the scale and statistics that go with it. */
+  async show() {
+    const { message, viewer, leftSelect, rightSelect, referenceSelect, sources } = this;
     message.show('');
     try {
       const [left, right, reference, inner] = await Promise.all([
-        mesh(leftSelect.value),
-        mesh(rightSelect.value),
-        mesh(referenceSelect.value),
-        mesh(sources.has('bundle:inner') ? 'bundle:inner' : null),
+        this.mesh(leftSelect.value),
+        this.mesh(rightSelect.value),
+        this.mesh(referenceSelect.value),
+        this.mesh(sources.has('bundle:inner') ? 'bundle:inner' : null),
       ]);
       if (!left) {
         message.show('This project has no surface to show yet: upload a bundle or a scan.', 'info');
         return;
       }
-      fillFields(left, reference, inner);
-      const field = fieldSelect.value;
+      this.fillFields(left, reference, inner);
+      const field = this.fieldSelect.value;
       viewer.setSurface(0, left, sources.get(leftSelect.value).label);
       if (right) viewer.setSurface(1, right, sources.get(rightSelect.value).label);
       else viewer.clearSlot(1);
@@ -307,117 +320,127 @@ export async function render(app, [projectId, query]) {
       // The reference itself stays plain: its error against itself says nothing.
       const rightRaw =
         right && rightSelect.value !== referenceSelect.value ? rawFor(right, reference, field, inner) : null;
-      fields = [left.fields, right ? right.fields : null];
-      raw = [leftRaw, rightRaw];
-      const errorField = isErrorField(field);
-      rawSigned = errorField && Boolean(leftRaw);
-      // Only errors have a side; other fields (thickness) are shown as they are.
-      scaleSelect.disabled = !errorField;
-      if (!errorField) scaleSelect.value = 'magnitude';
-      const signed = errorField && scaleSelect.value === 'signed';
-      const leftValues = colourValues(leftRaw, field);
-      const rightValues = colourValues(rightRaw, field);
-      const unit = 'mm';
-      const title = errorField
-        ? signed
-          ? 'signed error (mm)'
-          : 'error (mm)'
-        : field === THICKNESS_FIELD
-          ? 'thickness (mm)'
-          : field
-            ? `${field.replace(/_mm$/, '').replace(/_/g, ' ')} (mm)`
-            : '';
-      const note = signed ? '+ outside the reference\n− inside' : '';
-      const scaleKey = `${field}|${signed}`;
-      if (scaleKey !== lastScale && leftValues) {
-        // Errors use the paper's scale (or its signed twin); other fields (thickness spans far more
-        // than 4 mm) their own range.
-        if (signed) setSignedInputs(DEFAULT_SIGNED_LIMIT_MM);
-        else if (errorField) {
-          minInput.value = String(DEFAULT_ERROR_RANGE_MM.min);
-          maxInput.value = String(DEFAULT_ERROR_RANGE_MM.max);
-        } else {
-          const { min, max } = fieldStats(leftValues) || { min: 0, max: 1 };
-          setRangeInputs(min, max);
-        }
-      }
-      lastScale = scaleKey;
-      minInput.disabled = signed;
-      scaleHint.textContent = signed ? 'Symmetric about 0 mm: "to" sets both ends; white is on the reference.' : '';
-      applyRange();
-      viewer.setField(0, leftValues, { title, unit, note });
-      if (right) viewer.setField(1, rightValues, { title, unit, note });
-      viewer.setLayout(right ? layoutSelect.value : 'single');
-      layoutSelect.disabled = !right;
-      // Statistics are of the error's size (the paper's mean/max), whichever scale colours it.
-      const summary = leftRaw ? fieldStats(errorField ? Float32Array.from(leftRaw, Math.abs) : leftRaw) : null;
-      const signedSummary = rawSigned ? fieldStats(leftRaw) : null;
-      stats.textContent = summary
-        ? `mean ${formatNumber(summary.mean)} mm, 95th percentile ${formatNumber(summary.p95)} mm, max ${formatNumber(summary.max)} mm over ${summary.count} vertices`
-        : '';
-      if (signedSummary)
-        stats.textContent += `; signed from ${signedNumber(signedSummary.min)} to ${signedNumber(signedSummary.max)} mm`;
-      Object.assign(
-        stats.dataset,
-        summary
-          ? {
-              mean: String(summary.mean),
-              min: String(summary.min),
-              max: String(summary.max),
-              count: String(summary.count),
-            }
-          : { mean: '', min: '', max: '', count: '0' },
-      );
-      Object.assign(
-        stats.dataset,
-        signedSummary
-          ? { signedMin: String(signedSummary.min), signedMax: String(signedSummary.max) }
-          : { signedMin: '', signedMax: '' },
-      );
-      if (firstShow) {
+      this.fields = [left.fields, right ? right.fields : null];
+      this.raw = [leftRaw, rightRaw];
+      this.showFields(field, leftRaw, rightRaw, Boolean(right));
+      this.showStats(leftRaw, isErrorField(field));
+      if (this.firstShow) {
         viewer.frame();
-        firstShow = false;
+        this.firstShow = false;
       }
     } catch (error) {
       message.show(describeError(error), 'error');
     }
   }
 
+  /** Colours both slots by `field` on the scale that suits it, and sets the layout. */
+  showFields(field, leftRaw, rightRaw, hasRight) {
+    const { viewer, scaleSelect, layoutSelect } = this;
+    const errorField = isErrorField(field);
+    this.rawSigned = errorField && Boolean(leftRaw);
+    // Only errors have a side; other fields (thickness) are shown as they are.
+    scaleSelect.disabled = !errorField;
+    if (!errorField) scaleSelect.value = 'magnitude';
+    const signed = errorField && scaleSelect.value === 'signed';
+    const leftValues = this.colourValues(leftRaw, field);
+    const rightValues = this.colourValues(rightRaw, field);
+    const unit = 'mm';
+    const title = fieldTitle(field, errorField, signed);
+    const note = signed ? '+ outside the reference\n− inside' : '';
+    this.resetScale(`${field}|${signed}`, leftValues, errorField, signed);
+    this.minInput.disabled = signed;
+    this.scaleHint.textContent = signed ? 'Symmetric about 0 mm: "to" sets both ends; white is on the reference.' : '';
+    this.applyRange();
+    viewer.setField(0, leftValues, { title, unit, note });
+    if (hasRight) viewer.setField(1, rightValues, { title, unit, note });
+    viewer.setLayout(hasRight ? layoutSelect.value : 'single');
+    layoutSelect.disabled = !hasRight;
+  }
+
+  /**
+   * When the field or the scale's kind changes: errors use the paper's scale (or its signed twin);
+   * other fields (thickness spans far more than 4 mm) their own range.
+   */
+  resetScale(scaleKey, leftValues, errorField, signed) {
+    if (scaleKey !== this.lastScale && leftValues) {
+      if (signed) this.setSignedInputs(DEFAULT_SIGNED_LIMIT_MM);
+      else if (errorField) {
+        this.minInput.value = String(DEFAULT_ERROR_RANGE_MM.min);
+        this.maxInput.value = String(DEFAULT_ERROR_RANGE_MM.max);
+      } else {
+        const { min, max } = fieldStats(leftValues) || { min: 0, max: 1 };
+        this.setRangeInputs(min, max);
+      }
+    }
+    this.lastScale = scaleKey;
+  }
+
+  /** Statistics are of the error's size (the paper's mean/max), whichever scale colours it. */
+  showStats(leftRaw, errorField) {
+    const { stats } = this;
+    const summary = leftRaw ? fieldStats(errorField ? Float32Array.from(leftRaw, Math.abs) : leftRaw) : null;
+    const signedSummary = this.rawSigned ? fieldStats(leftRaw) : null;
+    stats.textContent = summary
+      ? `mean ${formatNumber(summary.mean)} mm, 95th percentile ${formatNumber(summary.p95)} mm, max ${formatNumber(summary.max)} mm over ${summary.count} vertices`
+      : '';
+    if (signedSummary)
+      stats.textContent += `; signed from ${signedNumber(signedSummary.min)} to ${signedNumber(signedSummary.max)} mm`;
+    Object.assign(
+      stats.dataset,
+      summary
+        ? {
+            mean: String(summary.mean),
+            min: String(summary.min),
+            max: String(summary.max),
+            count: String(summary.count),
+          }
+        : { mean: '', min: '', max: '', count: '0' },
+    );
+    Object.assign(
+      stats.dataset,
+      signedSummary
+        ? { signedMin: String(signedSummary.min), signedMax: String(signedSummary.max) }
+        : { signedMin: '', signedMax: '' },
+    );
+  }
+
   /** A range around a field's values, rounded out to 0.1 mm (and never empty). */
-  function setRangeInputs(min, max) {
+  setRangeInputs(min, max) {
     const low = Math.floor(min * 10) / 10;
     const high = Math.ceil(max * 10) / 10;
-    minInput.value = String(low);
-    maxInput.value = String(high > low ? high : low + 1);
+    this.minInput.value = String(low);
+    this.maxInput.value = String(high > low ? high : low + 1);
   }
 
   /** The signed scale's inputs: "to" is the limit, "from" follows it (read-only). */
-  function setSignedInputs(limit) {
-    maxInput.value = String(limit);
-    minInput.value = String(-limit);
+  setSignedInputs(limit) {
+    this.maxInput.value = String(limit);
+    this.minInput.value = String(-limit);
   }
 
-  function applyRange() {
+  applyRange() {
+    const { minInput, maxInput, scaleSelect } = this;
     const signed = scaleSelect.value === 'signed' && !scaleSelect.disabled;
     if (signed) minInput.value = String(-Number(maxInput.value));
     const min = Number(minInput.value);
     const max = Number(maxInput.value);
     if (!Number.isFinite(min) || !Number.isFinite(max) || !(max > min)) {
-      rangeMessage.show(
+      this.rangeMessage.show(
         signed ? 'The signed scale needs a limit above 0 mm.' : 'The scale needs "from" below "to".',
         'error',
       );
       return;
     }
-    rangeMessage.show('');
-    viewer.setRange(min, max, { signed });
+    this.rangeMessage.show('');
+    this.viewer.setRange(min, max, { signed });
   }
 
-  function choosePose(pose) {
+  choosePose(pose) {
     if (!pose) return;
+    const { sources, leftSelect, rightSelect } = this;
     const target = `target:${pose}`;
     const simulated = [...sources].filter(([k, s]) => k.startsWith('artifact:') && s.pose === pose).map(([k]) => k);
-    referenceSelect.value = sources.has(target) ? target : '';
+    this.referenceSelect.value = sources.has(target) ? target : '';
     if (simulated.length) {
       leftSelect.value = simulated[0];
       rightSelect.value = simulated[1] || (sources.has(target) ? target : '');
@@ -427,37 +450,85 @@ export async function render(app, [projectId, query]) {
     }
   }
 
-  // The page's starting state from its address: an artifact, a file, or the first expression.
-  if (params.get('artifact') && sources.has(`artifact:${params.get('artifact')}`)) {
-    const key = `artifact:${params.get('artifact')}`;
-    const pose = sources.get(key).pose;
-    if (pose) {
-      poseSelect.value = pose;
-      choosePose(pose);
+  /** The page's starting state from its address: an artifact, a file, or the first expression. */
+  startFrom(params) {
+    const { sources, poseSelect, poseNames } = this;
+    if (params.get('artifact') && sources.has(`artifact:${params.get('artifact')}`)) {
+      const key = `artifact:${params.get('artifact')}`;
+      const pose = sources.get(key).pose;
+      if (pose) {
+        poseSelect.value = pose;
+        this.choosePose(pose);
+      }
+      this.leftSelect.value = key;
+    } else if (params.get('file') && sources.has(`scan:${params.get('file')}`)) {
+      this.leftSelect.value = `scan:${params.get('file')}`;
+      this.rightSelect.value = '';
+      this.referenceSelect.value = '';
+    } else if (poseNames.length) {
+      poseSelect.value = poseNames[0];
+      this.choosePose(poseNames[0]);
     }
-    leftSelect.value = key;
-  } else if (params.get('file') && sources.has(`scan:${params.get('file')}`)) {
-    leftSelect.value = `scan:${params.get('file')}`;
-    rightSelect.value = '';
-    referenceSelect.value = '';
-  } else if (poseNames.length) {
-    poseSelect.value = poseNames[0];
-    choosePose(poseNames[0]);
   }
 
-  poseSelect.addEventListener('change', () => {
-    choosePose(poseSelect.value);
-    show();
+  wireControls() {
+    const { poseSelect, litBox } = this;
+    poseSelect.addEventListener('change', () => {
+      this.choosePose(poseSelect.value);
+      this.show();
+    });
+    const selects = [
+      this.leftSelect,
+      this.rightSelect,
+      this.referenceSelect,
+      this.fieldSelect,
+      this.layoutSelect,
+      this.scaleSelect,
+    ];
+    for (const select of selects) select.addEventListener('change', () => this.show());
+    for (const input of [this.minInput, this.maxInput]) input.addEventListener('input', () => this.applyRange());
+    litBox.addEventListener('change', () => this.viewer.setLit(litBox.checked));
+  }
+}
+
+export async function render(app, [projectId, query]) {
+  const ctx = await app.projectContext(Number(projectId));
+  app.frame(ctx, 'viewer');
+  const params = new URLSearchParams(query || '');
+  const message = messageBox('viewer-message');
+  const bundle = await ctx.bundle().catch((error) => {
+    message.show(`Bundle not readable: ${error.message}`, 'error');
+    return null;
   });
-  for (const select of [leftSelect, rightSelect, referenceSelect, fieldSelect, layoutSelect, scaleSelect])
-    select.addEventListener('change', () => show());
-  for (const input of [minInput, maxInput]) input.addEventListener('input', () => applyRange());
-  litBox.addEventListener('change', () => viewer.setLit(litBox.checked));
-  await show();
+  const poseNames = bundle ? bundle.targets.map((t) => t.name) : [];
+  const sources = await collectSources(app, ctx, bundle, poseNames);
+  const page = new ViewerPage(app, sources, poseNames, message);
+  app.main.append(page.element());
+  page.attachViewer();
+  page.startFrom(params);
+  page.wireControls();
+  await page.show();
   return () => {
-    viewer.dispose();
-    if (app.viewer === viewer) app.viewer = null;
+    page.viewer.dispose();
+    if (app.viewer === page.viewer) app.viewer = null;
   };
+}
+
+/** A field's own values on a surface: signed for errors (+ outside the reference), null when absent. */
+function rawFor(m, reference, field, inner) {
+  if (!m || !field) return null;
+  // The bundle's inner surface shares the outer one's vertices (offset along the normals), so the
+  // distance vertex by vertex is the skin's thickness there.
+  if (field === THICKNESS_FIELD)
+    return inner && inner.positions.length === m.positions.length
+      ? correspondenceDistance(m.positions, inner.positions)
+      : null;
+  if (field === ERROR_FIELD) {
+    return reference && reference.positions.length === m.positions.length
+      ? signedCorrespondenceDistance(m.positions, reference.positions, m.indices)
+      : null;
+  }
+  return m.fields[field] || null;
 }
 
 /** The pose a result belongs to: its folder (`smile/surface.ply`), a pose name in it, or the job's only pose. */
