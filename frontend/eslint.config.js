@@ -14,6 +14,13 @@ export default [
     languageOptions: { globals: { ...globals.node, ...globals.browser } },
   },
   {
+    files: ['src/**/*.js', 'tests/**/*.{js,mjs}', 'e2e/**/*.{js,mjs}'],
+    rules: {
+      // One purpose per function: a long one is split into named parts (a view's form, rows, wiring).
+      'max-lines-per-function': ['error', { max: 120, skipBlankLines: false, skipComments: false }],
+    },
+  },
+  {
     rules: {
       // Unused arguments name what a callback receives; an unused variable is dead code.
       'no-unused-vars': ['error', { args: 'none', caughtErrors: 'none' }],
