@@ -37,7 +37,7 @@ def test_bundle_import_and_export(stack: Stack, user: httpx.Client) -> None:
     assert response.status_code == 201, response.text
     meta = response.json()["meta"]
     targets = [t["name"] for t in json.loads((folder / "project.json").read_text())["targets"]]
-    assert meta["summary"]["format"] == 1 and len(meta["summary"]["actuators"]) == 13
+    assert meta["summary"]["format"] == 1 and len(meta["summary"]["actuators"]) == 18
     exported = user.get(f"/api/projects/{project['id']}/bundle")
     assert exported.status_code == 200 and exported.headers["content-type"] == "application/zip"
     with (

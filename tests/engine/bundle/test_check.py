@@ -36,7 +36,7 @@ def _check_fails(bundle: Path, capsys, *fragments: str) -> str:
 def test_demo_bundle_is_valid_and_summarized(demo_bundle, capsys):
     assert main(["bundle", "check", str(demo_bundle)]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("bundle check: OK — 6706 outer vertices, 13 actuators, 14 links, 240 calibration")
+    assert out.startswith("bundle check: OK — 6706 outer vertices, 18 actuators, 24 links, 240 calibration")
     summary = check_bundle(demo_bundle)
     assert summary["skin"]["thickness_min_mm"] >= 4.0 - 1e-6
     assert summary["skin"]["thickness_max_mm"] <= 20.0
@@ -95,7 +95,7 @@ def test_link_that_selects_no_node(demo_bundle, tmp_path, capsys):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     _edit(bundle, lambda p: p["head"]["links"].append(
         {"name": "ghost", "kind": "static", "region": {"inner_nodes": [10 ** 7]}}))
-    _check_fails(bundle, capsys, "head.links[14] (ghost): region selects no inner-surface node")
+    _check_fails(bundle, capsys, "head.links[24] (ghost): region selects no inner-surface node")
 
 
 def test_link_whose_region_is_taken_by_earlier_links(demo_bundle, tmp_path, capsys):
@@ -113,7 +113,7 @@ def test_target_actuation_out_of_range_and_wrong_length(demo_bundle, tmp_path, c
     _edit(bundle, lambda p: p["targets"][0]["actuation"].__setitem__(6, 40.0))
     _check_fails(bundle, capsys, "targets[0].actuation", "jaw_open = 40 is outside its range [0, 25]")
     _edit(bundle, lambda p: p["targets"][0].__setitem__("actuation", [0.0] * 12))
-    _check_fails(bundle, capsys, "targets[0].actuation", "12 values given, the head has 13 actuators")
+    _check_fails(bundle, capsys, "targets[0].actuation", "12 values given, the head has 18 actuators")
 
 
 def test_calibration_missing_column(demo_bundle, tmp_path, capsys):

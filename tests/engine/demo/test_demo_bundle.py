@@ -12,26 +12,29 @@ import trimesh
 
 from worker.cli.main import main
 from worker.engine.bundle import bundle_shell, check_bundle, load_bundle
+from worker.engine.demo import mechanism
 from worker.engine.geometry import INNER, read_skin_vtu
 from worker.engine.head.simulate import build_pose_model, target_error_mm
 
 
-def _documented_actuators(repo_root) -> list[tuple[str, str, float, float, float]]:
-    text = (repo_root / "docs" / "engine-api.md").read_text()
-    section = text.split("The demo head's 13 actuators")[1]
+def _documented_actuators(repo_root, heading: str) -> list[tuple[str, str, float, float, float]]:
+    """The table under `heading` in docs/engine-api.md: (name, unit, min, max, rest) rows."""
+    section = (repo_root / "docs" / "engine-api.md").read_text().split(heading)[1].split("\n## ")[0]
     rows = re.findall(r"^\| ([a-z_]+) \| (mm|deg) \| (-?\d+) \| (-?\d+) \| (-?\d+) \|", section, re.M)
     return [(name, unit, float(lo), float(hi), float(rest)) for name, unit, lo, hi, rest in rows]
 
 
-def test_actuators_have_exactly_the_documented_names_and_order(demo_bundle, repo_root):
-    documented = _documented_actuators(repo_root)
-    assert len(documented) == 13
+def test_actuators_are_the_documented_ones(demo_bundle, repo_root):
     project = json.loads((demo_bundle / "project.json").read_text())
-    actuators = project["head"]["actuators"]
-    assert [a["name"] for a in actuators] == [d[0] for d in documented]
-    for actuator, (_, unit, low, high, rest) in zip(actuators, documented, strict=True):
-        assert actuator["unit"] == unit and actuator["rest"] == rest
-        assert actuator["min"] <= low and actuator["max"] >= high  # refined ranges contain the documented
+    actuators = [(a["name"], a["unit"], a["min"], a["max"], a["rest"]) for a in project["head"]["actuators"]]
+    assert actuators == _documented_actuators(repo_root, "## The demo bundle's head: 18 actuators")
+    # The first 13 are the gateway's contract: the same names, units, rest and order; ranges that
+    # contain the contract's.
+    contract = _documented_actuators(repo_root, "## The demo head's 13 actuators")
+    assert len(contract) == 13
+    for actuator, (name, unit, low, high, rest) in zip(actuators, contract, strict=False):
+        assert actuator[:2] == (name, unit) and actuator[4] == rest
+        assert actuator[2] <= low and actuator[3] >= high
 
 
 def test_licence_ships_with_the_bundle(demo_bundle, ict_face_dir):
@@ -70,16 +73,51 @@ def test_skull_is_believable(demo_bundle, ict_face_dir):
     assert silicone_mm.min() >= 3.0 and silicone_mm.max() <= 25.0
 
 
-def test_links_are_the_head_of_the_issue(demo_bundle):
+def test_links_are_small_pads_on_a_jaw_that_turns_and_slides(demo_bundle, meshed_bundle):
     project = json.loads((demo_bundle / "project.json").read_text())
-    kinds = {link["name"]: link["kind"] for link in project["head"]["links"]}
-    assert {n for n, k in kinds.items() if k == "static"} == {"rim", "forehead", "nose_bridge"}
-    assert {n for n, k in kinds.items() if k == "moving"} == {
-        "mouth_corner_left", "mouth_corner_right", "upper_lip", "lower_lip", "jaw", "brow_inner_left",
-        "brow_inner_right", "brow_outer_left", "brow_outer_right", "cheek_left", "cheek_right"}
+    links = {link["name"]: link for link in project["head"]["links"]}
+    assert {n for n, link in links.items() if link["kind"] == "static"} == {"nose", "rim"}
+    sides = ("mouth_corner", "brow_inner", "brow_outer", "cheek", "eyelid", "cheek_puff", "cheek_smile",
+             "cheek_lower", "jaw_side")
+    assert {n for n, link in links.items() if link["kind"] == "moving"} == {
+        "upper_lip", "lower_lip", "jaw", "jaw_under"} | {f"{s}_{side}" for s in sides for side in ("left", "right")}
+    bundle = load_bundle(demo_bundle)
+    for name, link in links.items():
+        if link["kind"] == "moving":
+            # A pad: scan vertices within its radius along the skin, so within it in space too.
+            pad = bundle.outer.vertices_mm[link["region"]["scan_vertices"]]
+            assert np.linalg.norm(pad - pad.mean(axis=0), axis=1).max() <= mechanism.PAD_RADIUS_MM + 1.0, name
+    assert set(links["jaw"]["actuators"]) == {"jaw_open"}
+    assert set(links["lower_lip"]["actuators"]) == {"jaw_open", "lower_lip_lower"}
     summary = check_bundle(demo_bundle)
     # Held-out calibration samples are reproduced within the 0.1 mm tracking noise (per axis).
     assert summary["calibration"]["validation"]["translation_component_rms_mm"] < 0.125
+    # On the test mesh every pad holds several nodes but the lower lip's (the shell trims the head
+    # surface back along the mouth slit): measured 3-7, the lower lip 2.
+    nodes = {name: link["nodes"] for name, link in check_bundle(meshed_bundle)["links"].items()}
+    assert nodes["lower_lip"] >= 2 and all(n >= 3 for name, n in nodes.items() if name != "lower_lip"), nodes
+
+
+def test_the_jaw_turns_about_its_hinge_and_slides_forward(demo_bundle, ict_face_dir):
+    from worker.engine.demo.build import build_demo_head
+    from worker.engine.geometry import load_surface
+
+    head, _ = build_demo_head(ict_face_dir, load_surface(ict_face_dir / "neutral.obj"))
+    slide = head.jaw_slide_per_deg_mm * 20.0
+    assert slide[2] > 2.0 and slide[1] < 0.0  # 20 degrees open: the hinge 2+ mm forward, and down
+    matrix = head.jaw_matrix(20.0)
+    hinge = mechanism.JAW_HINGE_MM
+    np.testing.assert_allclose(matrix[:3, :3] @ hinge + matrix[:3, 3] - hinge, slide, atol=1e-9)
+    # jaw_open asks for about 21 degrees (the chin drops ~40 mm), the others for less.
+    angles = dict(zip(head.motion.names, head.jaw_angle_deg, strict=True))
+    assert 18.0 < angles["jaw_open"] < 25.0 and angles["smile"] < 1.0 and angles["brow_raise"] < 1.0
+
+
+def test_the_hand_set_blink_closes_both_eyelids(demo_bundle):
+    project = json.loads((demo_bundle / "project.json").read_text())
+    names = [a["name"] for a in project["head"]["actuators"]]
+    blink = next(t for t in project["targets"] if t["name"] == "eye_blink")["actuation"]
+    assert blink[names.index("eyelid_left_close")] > 3.0 and blink[names.index("eyelid_right_close")] > 3.0
 
 
 def test_demo_mesh_quality(demo_mesh):
@@ -114,6 +152,6 @@ def test_hand_set_expressions_move_toward_their_targets(meshed_bundle, name):
 
 def test_demo_build_cli(tmp_path, ict_face_dir, capsys):
     assert main(["demo", "build", "--out", str(tmp_path / "b"), "--data", str(ict_face_dir)]) == 0
-    assert "15 targets, 14 links" in capsys.readouterr().out
+    assert "15 targets, 24 links" in capsys.readouterr().out
     assert main(["demo", "build", "--out", str(tmp_path / "c"), "--data", str(tmp_path)]) == 2
     assert "face data not found" in capsys.readouterr().err

@@ -137,9 +137,9 @@ def test_actuation_file_formats(tmp_path):
 
 
 @pytest.mark.parametrize("arguments, message", [
-    (["--actuation", "0,0,0"], "3 values given, the head has 13 actuators"),
-    (["--actuation", "0,0,0,0,0,0,30,0,0,0,0,0,0"], "jaw_open = 30 is outside its range [0, 25]"),
-    (["--actuation", "0,0,0,0,0,0,x,0,0,0,0,0,0"], "not a list of numbers"),
+    (["--actuation", "0,0,0"], "3 values given, the head has 18 actuators"),
+    (["--actuation", "0,0,0,0,0,0,30" + ",0" * 11], "jaw_open = 30 is outside its range [0, 25]"),
+    (["--actuation", "0,0,0,0,0,0,x" + ",0" * 11], "not a list of numbers"),
     (["--target", "yawn"], "no target named 'yawn'"),
 ])
 def test_bad_actuation_exits_2_with_one_line(meshed_bundle, tmp_path, capsys, arguments, message):

@@ -157,6 +157,18 @@ def _file(root: Path, name: Any, where: str) -> Path:
     return path
 
 
+def _check_design_poses(design: dict[str, Any], target_names: list[str]) -> None:
+    """`design.poses`, when present: the design set, a non-empty list of target names."""
+    poses = design.get("poses")
+    if poses is None:
+        return
+    if not isinstance(poses, list) or not poses or not all(isinstance(p, str) for p in poses):
+        raise InputError(f"{PROJECT_FILE}: design.poses: expected a non-empty list of target names")
+    unknown = [p for p in poses if p not in target_names]
+    if unknown:
+        raise InputError(f"{PROJECT_FILE}: design.poses: no target named {', '.join(map(repr, unknown))}")
+
+
 def load_bundle(root: str | Path) -> Bundle:
     """Read and validate the bundle in folder `root`. Raises InputError naming file and field."""
     root = Path(root)
@@ -204,6 +216,7 @@ def load_bundle(root: str | Path) -> Bundle:
     design = data.get("design", {})
     if not isinstance(design, dict):
         raise InputError(f"{PROJECT_FILE}: design: expected an object")
+    _check_design_poses(design, [t.name for t in targets])
     bundle = Bundle(root, data, outer, skin_kind, inner_path, thickness, mesh_path, target_edge, material,
                     actuators, links, actuations, poses, targets, design)
     return bundle

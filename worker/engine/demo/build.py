@@ -21,19 +21,59 @@ from scipy.spatial import cKDTree
 
 from worker.engine.bundle.format import write_calibration
 from worker.engine.geometry import boundary_loops, load_surface, offset_inward, save_surface
+from worker.engine.head.pads import FaceMotion, geodesic_distances
+from worker.engine.head.tolerances import MIN_PAD_VERTICES
 
 from . import mechanism
-from .data import ict_face_dir
+from .data import RECIPES, ict_face_dir
 
 CALIBRATION_SAMPLES = 240
 DEMO_TARGET_EDGE_MM = 4.2  # ~60k tets on the demo face (benchmarks/bench_skin_mesh.py)
 
 
-def _region_vertices(vertices: np.ndarray, anchor: tuple[float, float, float], radius: float) -> np.ndarray:
-    """Scan vertices within radius of the scan vertex nearest to the anchor."""
-    tree = cKDTree(vertices)
-    _, centre = tree.query(anchor)
-    return np.array(sorted(tree.query_ball_point(vertices[centre], radius)), dtype=np.int64)
+def face_motion(source: Path, outer: Any) -> FaceMotion:
+    """The face's motion: the 15 expressions (HAND-SET order of data.RECIPES) minus the neutral."""
+    displacements = np.array([load_surface(source / f"{stem}.obj").vertices_mm - outer.vertices_mm
+                              for stem in RECIPES])
+    return FaceMotion(outer.vertices_mm, outer.faces, displacements, [expression_name(s) for s in RECIPES])
+
+
+def expression_name(stem: str) -> str:
+    """`expr_01_smile` -> `smile`."""
+    return stem.split("_", 2)[2]
+
+
+def pad_vertices(motion: FaceMotion) -> dict[str, np.ndarray]:
+    """Scan vertices (p,) of each anchor pad: within PAD_RADIUS_MM along the skin of the vertex nearest
+    its anchor (at least MIN_PAD_VERTICES where the scan is coarse)."""
+    designs = mechanism.PADS + mechanism.STATIC_PADS
+    seeds = np.array([int(np.argmin(np.linalg.norm(motion.neutral_mm - np.asarray(design.anchor_mm), axis=1)))
+                      for design in designs])
+    distances = geodesic_distances(motion, seeds, mechanism.PAD_RADIUS_MM)
+    pads = {}
+    for design, row in zip(designs, distances, strict=True):
+        vertices = np.flatnonzero(row <= mechanism.PAD_RADIUS_MM)
+        pads[design.name] = vertices if vertices.size >= MIN_PAD_VERTICES else np.argsort(row)[:MIN_PAD_VERTICES]
+    return pads
+
+
+def still_rim(motion: FaceMotion) -> np.ndarray:
+    """The rim band's vertices that no expression moves by RIM_STILL_MM (the rest of the band is free)."""
+    vertices = motion.neutral_mm
+    loop = boundary_loops(motion.faces)[0]
+    distance_to_rim, _ = cKDTree(vertices[loop]).query(vertices)
+    still = np.max(np.linalg.norm(motion.displacements_mm, axis=2), axis=0) < mechanism.RIM_STILL_MM
+    return np.flatnonzero((distance_to_rim <= mechanism.RIM_BAND_MM) & still)
+
+
+def build_demo_head(source: Path, outer: Any) -> tuple[mechanism.DemoHead, dict[str, np.ndarray]]:
+    """The demo head fitted to the face in `source` and the scan vertices of every link (moving first,
+    then the static rim)."""
+    motion = face_motion(source, outer)
+    regions = pad_vertices(motion)
+    head = mechanism.DemoHead(motion, regions)
+    regions["rim"] = still_rim(motion)
+    return head, regions
 
 
 def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -> dict[str, Any]:
@@ -43,52 +83,42 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
     out = Path(out_dir)
     (out / "expressions").mkdir(parents=True, exist_ok=True)
     outer = load_surface(source / "neutral.obj")
-    vertices = outer.vertices_mm
-    depth = mechanism.skull_depth_mm(vertices)
+    depth = mechanism.skull_depth_mm(outer.vertices_mm)
     inner = offset_inward(outer, depth)
     shutil.copyfile(source / "neutral.obj", out / "neutral.obj")
     save_surface(out / "head.obj", inner, outer.faces)
     shutil.copyfile(source / "LICENSE.txt", out / "LICENSE.txt")
 
+    head, regions = build_demo_head(source, outer)
+    moving = [design.name for design in mechanism.PADS]
     links: list[dict[str, Any]] = []
-    origins: dict[str, np.ndarray] = {}
-    tree = cKDTree(vertices)
-    loop = boundary_loops(outer.faces)[0]
-    distance_to_rim, _ = cKDTree(vertices[loop]).query(vertices)
-    band = distance_to_rim <= mechanism.RIM_BAND_MM
-    for design in mechanism.MOVING_LINKS:
-        region = _region_vertices(vertices, design.anchor_mm, design.radius_mm)
-        include_rim = False
-        if design.name == "jaw":
-            under_chin = np.flatnonzero(band & (vertices[:, 1] <= mechanism.RIM_FREE_BELOW_Y_MM))
-            region = np.union1d(region, under_chin)
-            include_rim = True
-        _, centre = tree.query(design.anchor_mm)
-        origins[design.name] = inner[centre]
-        links.append({"name": design.name, "kind": "moving", "origin_mm": inner[centre].round(4).tolist(),
-                      "actuators": list(design.actuators),
-                      "region": {"scan_vertices": region.tolist(), "include_rim": include_rim}})
-    rim = np.flatnonzero(band & (vertices[:, 1] > mechanism.RIM_FREE_BELOW_Y_MM))
+    for name in moving:
+        actuators = list(head.twists.get(name, {}))
+        if name in head.jaw_links:
+            actuators.append(mechanism.JAW_ACTUATOR)
+        links.append({"name": name, "kind": "moving", "origin_mm": head.origins[name].round(4).tolist(),
+                      "actuators": actuators,
+                      "region": {"scan_vertices": regions[name].tolist()}})
+    for design in mechanism.STATIC_PADS:
+        links.append({"name": design.name, "kind": "static",
+                      "region": {"scan_vertices": regions[design.name].tolist()}})
     links.append({"name": "rim", "kind": "static",
-                  "region": {"scan_vertices": rim.tolist(), "include_rim": True}})
-    for design in mechanism.STATIC_LINKS:
-        region = _region_vertices(vertices, design.anchor_mm, design.radius_mm)
-        links.append({"name": design.name, "kind": "static", "region": {"scan_vertices": region.tolist()}})
+                  "region": {"scan_vertices": regions["rim"].tolist(), "include_rim": True}})
 
-    actuations, poses = mechanism.calibration_samples(origins, CALIBRATION_SAMPLES)
-    moving_names = [d.name for d in mechanism.MOVING_LINKS]
-    write_calibration(out / "calibration.csv", mechanism.ACTUATORS, moving_names, actuations, poses)
+    actuations, poses = head.calibration_samples(moving, CALIBRATION_SAMPLES)
+    write_calibration(out / "calibration.csv", mechanism.ACTUATORS, moving, actuations, poses)
 
+    proposed = head.expression_actuation()
     targets = []
-    for stem, actuation in mechanism.HAND_SET.items():
+    for stem, actuation in zip(RECIPES, proposed, strict=True):
         shutil.copyfile(source / f"{stem}.obj", out / "expressions" / f"{stem}.obj")
-        targets.append({"name": stem.split("_", 2)[2], "mesh": f"expressions/{stem}.obj",
-                        "actuation": actuation})
+        targets.append({"name": expression_name(stem), "mesh": f"expressions/{stem}.obj",
+                        "actuation": [round(float(v), 3) for v in actuation]})
 
     project = {
         "format": 1,
         "units": "mm",
-        "name": "demo: ICT-FaceKit face on a 13-actuator head",
+        "name": f"demo: ICT-FaceKit face on a {len(mechanism.ACTUATORS)}-actuator head",
         "licence": "LICENSE.txt (face data: ICT-FaceKit, MIT)",
         "skin": {"outer": "neutral.obj", "inner": "head.obj", "target_edge_mm": DEMO_TARGET_EDGE_MM},
         "material": {"youngs_modulus_pa": 78000.0, "poisson_ratio": 0.47, "density_kg_m3": 1070.0},
@@ -97,7 +127,8 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
                  "links": links, "calibration": "calibration.csv"},
         "targets": targets,
         "design": {"thickness_samples": 200, "min_thickness_mm": 3.0,
-                   "frozen_regions": [link["name"] for link in links]},
+                   "frozen_regions": [link["name"] for link in links],
+                   "poses": [t["name"] for t in targets if t["name"] not in mechanism.LEFT_OUT_OF_DESIGN_SET]},
     }
     (out / "project.json").write_text(json.dumps(project, indent=1))
     return {"bundle": str(out), "vertices": outer.n_vertices,

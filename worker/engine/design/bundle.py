@@ -79,6 +79,7 @@ def _outer_triangles(mesh: Any) -> np.ndarray:
 
 
 def _select(bundle: Any, poses: list[str] | None) -> list[Any]:
+    """The targets named by poses (None: all of them)."""
     if not bundle.targets:
         raise InputError("the bundle has no targets to optimize for")
     names = [t.name for t in bundle.targets] if poses is None else list(poses)
@@ -106,6 +107,7 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
     """Optimize actuation and/or thickness for a bundle; write result.json, the optimized rest skin
     (optimized_skin.vtu), its inner surface (inner_surface.stl), per-target deformed outer surfaces
     (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir.
+    poses: the targets to design for; None: the bundle's design set (`design.poses`), else all.
     select_poses: optimize the thickness on this many automatically chosen poses of `poses`.
     start_actuation: target name -> actuator values (a list in head order, or a dict by actuator
     name, as an earlier result's poses[].actuation) to use instead of the bundle's, e.g. actuations
@@ -133,7 +135,8 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
-        chosen = _select(bundle, poses)
+        # Without named poses, the bundle's design set (`design.poses`; every target when absent).
+        chosen = _select(bundle, poses if poses is not None else (bundle.design or {}).get("poses"))
         if select_poses is not None and not 1 <= select_poses <= len(chosen):
             raise InputError(f"cannot select {select_poses} poses from {len(chosen)} candidate targets")
         # "both": p_act for every target (so left-out expressions are reported too), thickness on `poses`.
