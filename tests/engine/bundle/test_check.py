@@ -116,6 +116,14 @@ def test_target_actuation_out_of_range_and_wrong_length(demo_bundle, tmp_path, c
     _check_fails(bundle, capsys, "targets[0].actuation", "12 values given, the head has 18 actuators")
 
 
+def test_design_set_names_only_targets(demo_bundle, tmp_path, capsys):
+    bundle = copy_bundle(tmp_path / "b", demo_bundle)
+    _edit(bundle, lambda p: p["design"].__setitem__("poses", ["smile", "yawn"]))
+    _check_fails(bundle, capsys, "design.poses", "no target named 'yawn'")
+    _edit(bundle, lambda p: p["design"].__setitem__("poses", []))
+    _check_fails(bundle, capsys, "design.poses", "expected a non-empty list of target names")
+
+
 def test_calibration_missing_column(demo_bundle, tmp_path, capsys):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     rows = list(csv.reader((bundle / "calibration.csv").open()))

@@ -80,13 +80,15 @@ def test_links_are_small_pads_on_a_jaw_that_turns_and_slides(demo_bundle, meshed
     sides = ("mouth_corner", "brow_inner", "brow_outer", "cheek", "eyelid", "cheek_puff", "cheek_smile",
              "cheek_lower", "jaw_side")
     assert {n for n, link in links.items() if link["kind"] == "moving"} == {
-        "upper_lip", "lower_lip", "jaw", "jaw_under"} | {f"{s}_{side}" for s in sides for side in ("left", "right")}
-    bundle = load_bundle(demo_bundle)
-    for name, link in links.items():
-        if link["kind"] == "moving":
-            # A pad: scan vertices within its radius along the skin, so within it in space too.
-            pad = bundle.outer.vertices_mm[link["region"]["scan_vertices"]]
-            assert np.linalg.norm(pad - pad.mean(axis=0), axis=1).max() <= mechanism.PAD_RADIUS_MM + 1.0, name
+        "upper_lip", "lower_lip", "jaw", "jaw_under"} | {f"{s}_{side}" for s in sides
+                                                         for side in ("left", "right")}
+    vertices = load_bundle(demo_bundle).outer.vertices_mm
+    for design in mechanism.PADS + mechanism.STATIC_PADS:
+        # A pad: the scan vertices within its radius along the skin (edge paths) of the vertex nearest
+        # its anchor, so within that radius of it in space too.
+        seed = vertices[np.argmin(np.linalg.norm(vertices - np.asarray(design.anchor_mm), axis=1))]
+        pad = vertices[links[design.name]["region"]["scan_vertices"]]
+        assert np.linalg.norm(pad - seed, axis=1).max() <= mechanism.PAD_RADIUS_MM, design.name
     assert set(links["jaw"]["actuators"]) == {"jaw_open"}
     assert set(links["lower_lip"]["actuators"]) == {"jaw_open", "lower_lip_lower"}
     summary = check_bundle(demo_bundle)

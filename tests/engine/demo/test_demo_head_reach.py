@@ -6,11 +6,15 @@ actuation fit must end well below the neutral face's (how far the expression mov
 that lacks the motion an expression needs (the previous demo head had no cheek puffer: its fitted
 cheek_puff ended at 1.01x the neutral face's mean and p95) fails it.
 
-Measured on the seed-0 test mesh (10,402 tets), 10 fit iterations, ratios fitted / neutral: p95 at
-most 0.75 (brow_lower; the others 0.25-0.59), mean at most 0.92 (brow_lower; the others 0.32-0.83),
-the design set's average mean ratio 0.64. The bounds leave about 0.1 for another mesh of the same
-settings (issue 16 measured mean errors 0.1-0.5 mm apart between seeds away from the lips) and for
-the 4 fit iterations run here (the hand-set actuation alone meets them: p95 ratios at most 0.73).
+Measured on the seed-0 test mesh (10,402 tets; scan vertices embedded by side), 10 fit iterations
+(`benchmarks/bench_demo_head.py`, the command in docs/benchmarks.md), ratios fitted / neutral: p95 at
+most 0.76 (brow_lower; the others 0.25-0.61), mean at most 0.93 (brow_lower; the others 0.34-0.79),
+the design set's average mean ratio 0.64; the hand-set actuation alone: p95 ratios at most 0.73, mean
+at most 0.97 (brow_lower), average 0.65. The p95 and average bounds leave about 0.1 for another mesh
+of the same settings (simulated faces 0.1-0.5 mm apart in mean between mesher seeds: docs/benchmarks.md,
+"Mesh independence") and for the 4 fit iterations run here. The per-expression mean bound is the
+neutral face itself (a head that reaches an expression ends below it): brow_lower, which moves the face
+0.76 mm on average, is within 0.03-0.07 of it.
 """
 
 from __future__ import annotations

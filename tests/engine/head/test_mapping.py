@@ -94,24 +94,31 @@ def test_actuation_checks_name_the_problem():
     assert parse_actuation("0, 1, 2, 3, 4", ACTUATORS).tolist() == [0, 1, 2, 3, 4]
 
 
-def test_demo_mechanism_is_reproduced_within_tracking_noise():
+def test_demo_mechanism_is_reproduced_within_tracking_noise(ict_face_dir):
     from worker.engine.demo import mechanism
+    from worker.engine.demo.build import build_demo_head
+    from worker.engine.geometry import load_surface
 
-    origins = {link.name: np.array(link.anchor_mm) - [0.0, 0.0, 10.0] for link in mechanism.MOVING_LINKS}
-    names = [link.name for link in mechanism.MOVING_LINKS]
-    u, noisy = mechanism.calibration_samples(origins, 240, seed=3)
-    head_map = QuadraticMap.fit(mechanism.ACTUATORS, names, np.array([origins[n] for n in names]), u, noisy)
+    head, _ = build_demo_head(ict_face_dir, load_surface(ict_face_dir / "neutral.obj"))
+    names = [design.name for design in mechanism.PADS]
+    origins = np.array([head.origins[n] for n in names])
+    u, noisy = head.calibration_samples(names, 240, seed=3)
+    head_map = QuadraticMap.fit(mechanism.ACTUATORS, names, origins, u, noisy)
     held_out = head_map.fit_report["validation"]
     # Per-axis RMS of held-out residuals: the 0.1 mm noise itself, plus a little fit variance.
     assert 0.085 < held_out["translation_component_rms_mm"] < 0.125
     # Against the noiseless mechanism at fresh actuations the map is better than one noisy sample.
-    fresh, _ = mechanism.calibration_samples(origins, 300, seed=11)
-    exact = np.array([[mechanism.link_pose(n, row, origins[n]) for n in names] for row in fresh])
+    fresh, _ = head.calibration_samples(names, 300, seed=11)
+    exact = np.array([[head.link_pose(n, row) for n in names] for row in fresh])
     error = head_map.poses_batch(fresh)[:, :, :3] - exact[:, :, :3]
     assert np.sqrt(np.mean(error ** 2)) < mechanism.TRACKING_NOISE_MM
-    for link in mechanism.MOVING_LINKS:
-        assert head_map.fit_report["links"][link.name]["actuators"] == sorted(
-            link.actuators, key=[a.name for a in mechanism.ACTUATORS].index)
+    # Each link is found to depend on exactly the actuators that drive it (the jaw's for those it carries).
+    order = [a.name for a in mechanism.ACTUATORS].index
+    for name in names:
+        drives = set(head.twists.get(name, {}))
+        if name in head.jaw_links:
+            drives.add(mechanism.JAW_ACTUATOR)
+        assert head_map.fit_report["links"][name]["actuators"] == sorted(drives, key=order), name
 
 
 def test_screw_motion_of_a_twist_is_the_exact_rotation_about_its_axis():

@@ -18,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--method", default="adjoint", choices=["adjoint", "penalty"])
     parser.add_argument("--what", default="both", choices=["actuation", "thickness", "both"])
     parser.add_argument("--poses", default=None,
-                        help="comma-separated target names (the thickness set; default: the bundle's design set, design.poses, else all targets)")
+                        help="comma-separated target names (the thickness set; default: the bundle's "
+                             "design set, design.poses, else all targets)")
     parser.add_argument("--select-poses", type=int, default=None, metavar="K",
                         help="optimize the thickness on the K most informative of the --poses targets")
     parser.add_argument("--actuation-from", default=None, metavar="RESULT_JSON",

@@ -1,4 +1,4 @@
-"""The demo project: the ICT-FaceKit face on a believable 13-actuator animatronic head (`build_demo_bundle`,
+"""The demo project: the ICT-FaceKit face on a believable 18-actuator animatronic head (`build_demo_bundle`,
 the `facecloning demo build` entry point), and the data setting / downloader for the face."""
 
 from .build import build_demo_bundle

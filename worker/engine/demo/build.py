@@ -3,10 +3,13 @@
 Writes a complete format-1 bundle: the neutral face, the synthetic skull (head.obj, the face offset
 4–20 mm inward along smoothed normals, see `mechanism.skull_depth_mm`; one point per face vertex, and
 the shell builder leaves its triangles out near the eye and mouth openings and under a nose core where
-they would cross the face, see `geometry.shell`), the 13-actuator head with its links
-and 240 calibration samples generated from the mechanism with 0.1 mm tracking noise, the 15 expressions
-as targets with hand-set actuations, the material (the paper's cured GI-245: E = 78 kPa, ν = 0.47), and
-the ICT-FaceKit MIT licence text, which must travel with anything derived from the face.
+they would cross the face, see `geometry.shell`), the 18-actuator head of `mechanism` (22 moving anchor
+pads, a static nose pad and the still rim) and 240 calibration samples generated from the mechanism with
+0.1 mm tracking noise, the 15 expressions as targets with the head's actuation for each (the pads' rigid
+fits to the expression, `DemoHead.expression_actuation`: set without the FEM, as a designer would by
+hand), the design set (`design.poses`: the expressions such a head can make), the material (the
+paper's cured GI-245: E = 78 kPa, ν = 0.47), and the ICT-FaceKit MIT licence text, which must travel
+with anything derived from the face.
 """
 
 from __future__ import annotations
@@ -53,7 +56,9 @@ def pad_vertices(motion: FaceMotion) -> dict[str, np.ndarray]:
     pads = {}
     for design, row in zip(designs, distances, strict=True):
         vertices = np.flatnonzero(row <= mechanism.PAD_RADIUS_MM)
-        pads[design.name] = vertices if vertices.size >= MIN_PAD_VERTICES else np.argsort(row)[:MIN_PAD_VERTICES]
+        if vertices.size < MIN_PAD_VERTICES:
+            vertices = np.argsort(row)[:MIN_PAD_VERTICES]
+        pads[design.name] = vertices
     return pads
 
 
@@ -128,7 +133,8 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
         "targets": targets,
         "design": {"thickness_samples": 200, "min_thickness_mm": 3.0,
                    "frozen_regions": [link["name"] for link in links],
-                   "poses": [t["name"] for t in targets if t["name"] not in mechanism.LEFT_OUT_OF_DESIGN_SET]},
+                   "poses": [t["name"] for t in targets
+                             if t["name"] not in mechanism.LEFT_OUT_OF_DESIGN_SET]},
     }
     (out / "project.json").write_text(json.dumps(project, indent=1))
     return {"bundle": str(out), "vertices": outer.n_vertices,

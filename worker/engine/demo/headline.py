@@ -33,13 +33,14 @@ def headline_rows(bundle_path: str | Path, result_dir: str | Path) -> list[dict[
     bundle = load_bundle(bundle_path)
     result_dir = Path(result_dir)
     result = json.loads((result_dir / "result.json").read_text())
-    vertex_area = vertex_areas_mm2(bundle.outer.vertices_mm, bundle.outer.faces)
     design_set = (bundle.design or {}).get("poses") or [t.name for t in bundle.targets]
     fits = (result.get("stages", {}).get("actuation") or {}).get("poses", {})
     rows = []
     for pose in result["poses"]:
         name = pose["name"]
         target = bundle.target(name)
+        # Weighted by the target's vertex areas, as the error maps are (design.bundle.write_pose_error_maps).
+        vertex_area = vertex_areas_mm2(target.surface.vertices_mm, bundle.outer.faces)
         neutral = error_statistics(np.linalg.norm(target.surface.vertices_mm - bundle.outer.vertices_mm,
                                                   axis=1), vertex_area)
         maps = json.loads((result_dir / "errors" / f"{name}.json").read_text())

@@ -1,4 +1,4 @@
-"""The demo animatronic head: its skull depth under the skin, its anchor pads and the mechanism that moves them.
+"""The demo animatronic head: its skull depth under the skin, its anchor pads and the mechanism moving them.
 
 A believable head for the ICT neutral face (mm; +x subject's left, +y up, +z out of the face): the skull
 lies 4–20 mm under the skin — thin over the forehead (5), nose bridge (4) and nose (6), around the eyes
@@ -211,7 +211,8 @@ class DemoHead:
             self.origins[name], self._pad_twists[name] = origin, twists
         self.twists: dict[str, dict[str, np.ndarray]] = {}
         for design in PADS:
-            self.twists[design.name] = {drive.actuator: self._direction(design, drive) for drive in design.drives}
+            self.twists[design.name] = {drive.actuator: self._direction(design, drive)
+                                        for drive in design.drives}
         values = self.expression_actuation()
         for design in PADS:
             if design.follows:

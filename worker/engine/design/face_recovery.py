@@ -252,6 +252,8 @@ class FaceRecovery:
         for name, surface in targets.items():
             save_surface(bundle_dir / "simulated_targets" / f"{name}.ply", surface, faces)
             project["targets"].append(dict(given[name], mesh=f"simulated_targets/{name}.ply"))
+        # B's design set is these targets: the reference's may name expressions B no longer has.
+        project.setdefault("design", {})["poses"] = list(targets)
         (bundle_dir / "project.json").write_text(json.dumps(project, indent=1))
 
     def _summary(self, reference, targets, remeshed, optimized, excess, meshes) -> dict[str, Any]:
