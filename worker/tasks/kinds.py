@@ -311,6 +311,8 @@ class BundleFacts:
         self.checked = bool(summary)
         self.actuators: list[str] = list(summary.get("actuators") or [])
         self.targets: dict[str, dict[str, Any]] = {t["name"]: t for t in summary.get("targets") or []}
+        # The design set (`design.poses`): what optimize designs for when no poses are named.
+        self.design_set: list[str] = list((summary.get("design") or {}).get("poses") or self.targets)
 
     def require_target(self, name: str, where: str, dense: bool = False) -> None:
         if not self.checked:
@@ -378,7 +380,7 @@ def _plan_optimize(params: Params, meta: dict[int, dict[str, Any]]) -> list[tupl
     if params.select_poses is not None:
         if params.what == "actuation":
             raise InputError("optimize params.select_poses: pose selection needs what 'thickness' or 'both'")
-        candidates = len(params.poses) if params.poses else (len(facts.targets) if facts.checked else None)
+        candidates = len(params.poses) if params.poses else (len(facts.design_set) if facts.checked else None)
         if candidates is not None and params.select_poses > candidates:
             raise InputError(
                 f"optimize params.select_poses: cannot select {params.select_poses} poses "
