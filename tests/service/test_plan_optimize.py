@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from backend.jobs.kinds import OptimizeParams, _plan_optimize
 from worker.engine.errors import InputError
-from worker.tasks.kinds import OptimizeParams, _plan_optimize
 
 
 def test_optimize_selection_counts_the_bundles_design_set() -> None:
