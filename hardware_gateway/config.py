@@ -46,7 +46,8 @@ class GatewaySettings(BaseSettings):
     audit_log: Path | None = REPO_ROOT / "var" / "gateway" / "audit.jsonl"
     # The e-stop latch on disk (hardware_gateway/latch.py): a restarted gateway starts latched.
     estop_latch: Path | None = REPO_ROOT / "var" / "gateway" / "estop.json"
-    # Bounds on one request (hardware_gateway/limits.py): 4 MB holds 36,000 frames of 13 actuators.
+    # Bounds on one request (hardware_gateway/limits.py): 4 MB holds about 26,000 frames of the demo
+    # head's 18 actuators.
     max_body_bytes: int = 4_000_000
     max_sequence_frames: int = 36_000
     max_sequence_duration_s: float = 600.0

@@ -5,7 +5,7 @@ actual position (input registers) live on the Modbus wire, how a value is encode
 two registers with a word order, or int16 with a scale), its unit and limits, its slew limit, and the
 addresses of the enable / e-stop / fault-reset coils, the e-stop discrete input, the heartbeat holding
 register and the status and fault input registers. Maps are TOML files (see
-`default_register_map.toml`, the demo head's 13 actuators); limits are data, never code. Encoding
+`default_register_map.toml`, the demo head's 18 actuators); limits are data, never code. Encoding
 goes through pymodbus' own `convert_to_registers` / `convert_from_registers`, so what we write is what
 any Modbus tool (e.g. `mbpoll -0 -B -t 4:float`) reads.
 """

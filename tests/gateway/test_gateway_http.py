@@ -56,7 +56,7 @@ def test_mbpoll_reads_exactly_the_floats_the_gateway_wrote(rig, gateway, registe
     }
     assert gateway.http.put("/api/pose", json={"values": pose}).status_code == 200
     status = settle(gateway)
-    words = mbpoll(head.port, FLOAT_HOLDING, 0, count=13)
+    words = mbpoll(head.port, FLOAT_HOLDING, 0, count=len(register_map.actuators))
     by_address = {a.address: a.name for a in register_map.actuators}
     assert {by_address[address]: float(text) for address, text in words.items()} == status["commanded"]
     for name, value in pose.items():

@@ -21,19 +21,24 @@ ENGINE_API = Path(__file__).resolve().parents[2] / "docs" / "engine-api.md"
 
 
 def contract_actuators() -> list[tuple[str, str, float, float, float]]:
-    """The 13-actuator table of docs/engine-api.md: (name, unit, min, max, rest), in order."""
-    section = ENGINE_API.read_text().split("## The demo head's 13 actuators")[1]
+    """The 18-actuator table of docs/engine-api.md: (name, unit, min, max, rest), in order."""
+    section = ENGINE_API.read_text().split("## The demo head's 18 actuators")[1]
     rows = re.findall(
         r"^\| (\w+) \| (\w+) \| (-?[\d.]+) \| (-?[\d.]+) \| (-?[\d.]+) \|$", section, re.MULTILINE
     )
     return [(n, u, float(lo), float(hi), float(r)) for n, u, lo, hi, r in rows]
 
 
-def test_default_map_is_the_contract_table():
+def test_default_map_is_the_contract_table_and_the_demo_head():
     table = contract_actuators()
-    assert len(table) == 13
+    assert len(table) == 18
     register_map = load_register_map()
     assert [(a.name, a.unit, a.min, a.max, a.rest) for a in register_map.actuators] == table
+    # The demo bundle's head (what `facecloning demo build` writes) is the head this map drives: a pose
+    # of the demo bundle sent through the gateway is never refused for a name or range it lacks.
+    from worker.engine.demo.mechanism import ACTUATORS
+
+    assert [(a.name, a.unit, a.min, a.max, a.rest) for a in ACTUATORS] == table
 
 
 def test_float32_big_endian_words_are_ieee754():

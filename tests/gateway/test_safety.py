@@ -32,7 +32,7 @@ def test_bad_values_are_refused(values, code):
 
 def test_out_of_range_values_are_clamped_to_the_map_limits():
     pose = validate_pose(MAP, {"jaw_open": 100, "mouth_corner_left_raise": -50.5, "cheek_left_raise": 3.0})
-    assert pose.values == {"jaw_open": 25.0, "mouth_corner_left_raise": -6.0, "cheek_left_raise": 3.0}
+    assert pose.values == {"jaw_open": 25.0, "mouth_corner_left_raise": -14.0, "cheek_left_raise": 3.0}
     assert sorted(pose.clamped) == ["jaw_open", "mouth_corner_left_raise"]
 
 
