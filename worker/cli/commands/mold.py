@@ -75,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
               f"demoldable {check['demoldable']} (undercut {check['undercut_area_mm2']:.3f} mm2, "
               f"blocked rays {check['rays_blocked']}/{check['rays_cast']}), "
               + _walls(part["walls"]))
-    print(f"walls: every part at least {params.min_wall_mm:g} mm thick: {summary['all_walls_ok']}")
+    print(f"walls: every part at least {params.min_wall_mm:g} mm thick: {summary['all_walls_ok']}; "
+          f"thin only where the skin's own gap is narrower: {summary['walls_thin_only_at_skin_gaps']} "
+          f"({summary['walls_thin_where_skin_gap_mm2']:.1f} mm2 there)")
     print(f"face side: {summary['face_side']}" + (" (the mesher's shell: the scan at its resolution)"
                                                  if summary["face_side"] == "scan" else ""))
     if summary["scan_face"] is not None:
@@ -115,7 +117,8 @@ def _walls(walls: dict) -> str:
         return f"no wall under {walls['measured_to_mm']:g} mm"
     text = f"thinnest wall {walls['min_wall_mm']:.2f} mm"
     if not walls["ok"]:
-        text += (f" ({walls['thin_area_mm2']:.1f} mm2 under {walls['required_mm']:g} mm, thinnest at "
+        text += (f" ({walls['thin_area_mm2']:.1f} mm2 under {walls['required_mm']:g} mm, "
+                 f"{walls.get('thin_where_skin_gap_mm2', 0.0):.1f} of it at skin gaps, thinnest at "
                  f"{_fmt(walls['thinnest_at_mm'])})")
     return text
 

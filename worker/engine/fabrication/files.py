@@ -208,6 +208,7 @@ def mold_from_skin(
     peel["splits"] = splits
     part_rows = []
     report(callback, "mold", message=f"checking every wall against {params.min_wall_mm:g} mm")
+    skin_arrays = to_arrays(mold.cavity)  # in the parts' frame: where the skin's own gap makes walls thin
     for index, part in enumerate(mold.parts):
         vertices, faces = to_arrays(part.solid)
         file_name = f"{part.name}.stl"
@@ -223,7 +224,7 @@ def mold_from_skin(
             "pieces": len(part.solid.decompose()),
             "bounding_box_mm": _bounding_box(vertices),
             "demolding": part.check,
-            "walls": wall_figures(part.solid, params.min_wall_mm, seed=index),
+            "walls": wall_figures(part.solid, params.min_wall_mm, seed=index, skin=skin_arrays),
             "file": file_name,
         })
     block_volume = float(mold.block.volume())
@@ -272,6 +273,9 @@ def mold_from_skin(
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         # No wall of any part under parameters.min_wall_mm (walls.py); each part's figures in its `walls`.
         "all_walls_ok": all(row["walls"]["ok"] for row in part_rows),
+        # Every wall under the minimum lies where the skin's own gap is narrower than it.
+        "walls_thin_only_at_skin_gaps": all(row["walls"]["ok_but_skin_gaps"] for row in part_rows),
+        "walls_thin_where_skin_gap_mm2": sum(row["walls"]["thin_where_skin_gap_mm2"] for row in part_rows),
         "outer_parts_demoldable": outer_ok,
         "core_pieces_demoldable": pieces_ok,
         # Every core piece has a registration pin (core_split.seat_pieces; peel.splits[].pinned_to).

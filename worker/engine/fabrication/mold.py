@@ -6,10 +6,11 @@ points up:
 
 1. Front region. Every outer or rim triangle that faces +z (by at least the draft) and sees the front
    unobstructed is swept along +z out of the block (one fan per vertex, near-vertical faces peeled off
-   its outline); outside that patch's outline the front region starts at a shelf plane at the skin's
-   back, except in the column under rim faces that see the back. Everything else that is in the block
-   and not skin is the core, pulled back along -z: it holds the inner surface, the eye and mouth
-   openings and the shelf on which the outer parts sit.
+   its outline), and so is the room over each hole of that patch down to the skin (`_hole_columns`:
+   else a fin of core runs from the hole to the block's face); outside that patch's outline the front
+   region starts at a shelf plane at the skin's back, except in the column under rim faces that see
+   the back. Everything else that is in the block and not skin is the core, pulled back along -z: it
+   holds the inner surface, the eye and mouth openings and the shelf on which the outer parts sit.
 2. Outer parts. The front region is cut by a cylinder around the front axis and by planes through it:
    inside the cylinder one part pulls along +z; around it N-1 sectors each pull along their bisector
    tilted from z by `side_tilt_deg`. The cylinder is just wide enough that every cavity face outside it
@@ -233,7 +234,13 @@ def _build_local(skin: SkinSurface, params: MoldParameters, pour_up: np.ndarray)
     # skin from behind: that column is the core's, swept back from the rim faces that see the back.
     backing = (skin.labels == RIM) & (normals @ z <= -minimum)
     backing = _without_bowties(skin.faces, backing & _unobstructed(skin, normals, backing, -z), areas)
-    ahead = front_region + shelf
+    # Where the patch has holes (the closed mouth, eye slits, pockets beside the nose: skin the front
+    # cannot see whole), the column over the hole would be the core's, a fin a fraction of a mm wide
+    # running through the front part to the block's face, and the front part thin beside it. The
+    # column belongs to the front part down to the skin's upper envelope (it still pulls along +z); the
+    # core keeps what lies under the skin or below the hole's border there.
+    columns = _hole_columns(skin, visible, outline, reach)
+    ahead = front_region + shelf + columns
     if backing.any():
         # Carved from the union: carved from the shelf alone, the carve's walls (where they lie on
         # the shelf's) leave a sheet of no thickness between the shelf and the front sweep.
@@ -450,6 +457,13 @@ def _without_slivers(solid: m3d.Manifold) -> m3d.Manifold:
 
 def _largest_loop(faces: np.ndarray, vertices_mm: np.ndarray) -> np.ndarray:
     """Vertex indices of the patch's border loop enclosing the largest area seen along z."""
+    loops = _border_loops(faces, vertices_mm)
+    areas = [abs(_signed_area(vertices_mm[loop, :2])) for loop in loops]
+    return loops[int(np.argmax(areas))]
+
+
+def _border_loops(faces: np.ndarray, vertices_mm: np.ndarray) -> list[np.ndarray]:
+    """Vertex indices of each of the patch's border loops."""
     directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     undirected = np.sort(directed, axis=1)
     _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
@@ -467,8 +481,43 @@ def _largest_loop(faces: np.ndarray, vertices_mm: np.ndarray) -> np.ndarray:
             loop.append(vertex)
             vertex = following[vertex]
         loops.append(np.array(loop))
-    areas = [abs(_signed_area(vertices_mm[loop, :2])) for loop in loops]
-    return loops[int(np.argmax(areas))]
+    return loops
+
+
+def _hole_columns(skin: SkinSurface, visible: np.ndarray, outline: np.ndarray,
+                  reach: float) -> m3d.Manifold:
+    """The room above the skin (every point whose ray along +z meets no skin) over each hole of the
+    swept patch, above the upper hull of the hole's own border. The hole's outline is grown by
+    OUTLINE_INSET_MM so that the column's walls lie inside the front sweep rather than on its walls
+    (coincident walls leave flaps of no thickness)."""
+    vertices = skin.vertices_mm
+    tri = vertices[skin.faces]
+    low_xy, high_xy = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
+    outline_set = set(outline.tolist())
+    columns = []
+    for loop in _border_loops(skin.faces[visible], vertices):
+        if set(loop.tolist()) == outline_set:
+            continue
+        loop = loop if _signed_area(vertices[loop, :2]) > 0 else loop[::-1]
+        contour = vertices[loop, :2]
+        section = m3d.CrossSection([contour]).offset(tolerances.OUTLINE_INSET_MM, m3d.JoinType.Miter)
+        if section.area() <= 0:
+            continue
+        (x0, y0), (x1, y1) = section.bounds()[:2], section.bounds()[2:]
+        under = np.flatnonzero((high_xy[:, 0] >= x0) & (low_xy[:, 0] <= x1) & (high_xy[:, 1] >= y0)
+                               & (low_xy[:, 1] <= y1))
+        floor = float(tri[under, :, 2].min()) - 1.0
+        column = m3d.Manifold.extrude(section, reach).translate([0.0, 0.0, floor])
+        shadow = prism_union(vertices, skin.faces[under], np.array([0.0, 0.0, -1.0]), reach)
+        # Above the upper hull of the hole's border, not down through the skin: where the hole is an
+        # opening of it (a mouth open behind the lips) nothing lies under it, and the column would run
+        # on through the core to the block's back as a plate as thin as the opening; a bound at the
+        # border's lowest vertex still left a blade along the upper lip's underside. Below the hull
+        # the core fills the opening.
+        ring = vertices[loop]
+        below_border = m3d.Manifold.hull_points(np.vstack([ring, ring - [0.0, 0.0, reach]]).tolist())
+        columns.append(column - below_border - shadow)
+    return m3d.Manifold.batch_boolean(columns, m3d.OpType.Add) if columns else m3d.Manifold()
 
 
 def _shelf_sweep(outline_xy: np.ndarray, z: float, low: np.ndarray, high: np.ndarray,

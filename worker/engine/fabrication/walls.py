@@ -23,10 +23,17 @@ from . import tolerances
 from .solids import to_arrays
 
 
-def wall_figures(solid: m3d.Manifold, min_wall_mm: float, seed: int = 0) -> dict[str, Any]:
+def wall_figures(solid: m3d.Manifold, min_wall_mm: float, seed: int = 0,
+                 skin: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """The part's wall figures: the thinnest wall found (mm, None when every wall is thicker than
     `measured_to_mm`) and where, the area of the faces whose wall is under `min_wall_mm` (mm², estimated
-    from the probes), the faces probed, and `ok` (no such face)."""
+    from the probes), the faces probed, and `ok` (no such face).
+
+    With `skin` (the cavity's vertices and faces, in the part's frame) the thin area is also split by
+    cause: `thin_where_skin_gap_mm2` where the skin itself passes on both sides of the face closer
+    than `min_wall_mm` (between closed lips, in an eyelid slit: no partition of the mold can make a
+    wall there thicker than the skin's gap), `thin_elsewhere_mm2` the rest, and `ok_but_skin_gaps`
+    (no thin face elsewhere). `ok` still counts every thin face."""
     vertices, faces = to_arrays(solid)
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -42,6 +49,13 @@ def wall_figures(solid: m3d.Manifold, min_wall_mm: float, seed: int = 0) -> dict
     scale = area[area > tolerances.SLIVER_AREA_MM2].sum() / max(area[probed].sum(), 1e-300)
     measured = np.isfinite(thickness)
     thinnest = int(np.argmin(np.where(measured, thickness, np.inf))) if measured.any() else None
+    gap_figures: dict[str, Any] = {}
+    if skin is not None:
+        rows = probed[thin]
+        gap = skin_gap_mm(skin[0], skin[1], tri[rows].mean(axis=1), normal[rows], min_wall_mm) < min_wall_mm
+        gap_figures = {"thin_where_skin_gap_mm2": float(area[rows[gap]].sum() * scale),
+                       "thin_elsewhere_mm2": float(area[rows[~gap]].sum() * scale),
+                       "ok_but_skin_gaps": not bool((~gap).any())}
     return {
         "min_wall_mm": float(thickness[thinnest]) if thinnest is not None else None,
         "thinnest_at_mm": tri[probed[thinnest]].mean(axis=0).tolist() if thinnest is not None else None,
@@ -51,6 +65,7 @@ def wall_figures(solid: m3d.Manifold, min_wall_mm: float, seed: int = 0) -> dict
         "required_mm": float(min_wall_mm),
         "measured_to_mm": float(reach),
         "ok": not bool(thin.any()),
+        **gap_figures,
     }
 
 
@@ -80,6 +95,44 @@ def wall_thickness_mm(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarra
         np.radians(tolerances.WALL_OPPOSITE_DEG))
     result[facing] = first[facing] + tolerances.RAY_OFFSET_MM
     return result
+
+
+
+def skin_gap_mm(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                reach_mm: float) -> np.ndarray:
+    """(k,) mm: the skin's gap through each point, the distance between the first skin faces a line
+    through it meets on either side: across its unit normal for a point on the skin (which counts its
+    own face, at 0); for a point off it (an interface between parts, a core insert's top) the least
+    of that line and two lines across it, so an insert in a slot narrower than the minimum counts
+    whichever way it is measured; inf where a line meets no skin on one side within `reach_mm`."""
+    if not len(points):
+        return np.zeros(0)
+    across = _line_gap(vertices, faces, points, normals, reach_mm)
+    gap = across[0] + across[1]
+    off = np.flatnonzero(np.minimum(across[0], across[1]) > tolerances.RAY_OFFSET_MM)
+    if len(off):
+        helper = np.where(np.abs(normals[off, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        first = np.cross(normals[off], helper)
+        first /= np.linalg.norm(first, axis=1)[:, None]
+        for tangent in (first, np.cross(normals[off], first)):
+            sides = _line_gap(vertices, faces, points[off], tangent, reach_mm)
+            gap[off] = np.minimum(gap[off], sides[0] + sides[1])
+    return gap
+
+
+def _line_gap(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, directions: np.ndarray,
+              reach_mm: float) -> list[np.ndarray]:
+    """Distance from each point to the first skin face along +direction and along -direction."""
+    offset = tolerances.RAY_OFFSET_MM
+    nearest = []
+    for sign in (1.0, -1.0):
+        direction = sign * directions
+        ray, _, along = _segment_hits(vertices, faces, points - offset * direction, direction,
+                                      reach_mm + offset)
+        first = np.full(len(points), np.inf)
+        np.minimum.at(first, ray, along - offset)
+        nearest.append(np.maximum(first, 0.0))
+    return nearest
 
 
 def _segment_hits(vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, directions: np.ndarray,
