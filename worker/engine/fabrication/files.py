@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from worker.engine.bundle import mesh_bundle
 from worker.engine.bundle.format import open_bundle
 from worker.engine.bundle.meshing import inner_surface_vertices
 from worker.engine.errors import InputError
@@ -70,40 +71,8 @@ def make_mold(
     params = parameters or MoldParameters()
     params.parts = parts
     params.validate()
-    source = Path(source)
-    if not source.exists():
-        raise InputError(f"mold source {source}: no such file or folder")
-    refined_path = _refined_mesh(Path(refined)) if refined is not None else None
-    if refined_path is None and source.is_dir() and (source / REFINED_MESH).is_file():
-        # A refine result holds the coarse skin its region belongs to: it molds on its own.
-        refined_path = source / REFINED_MESH
-        if not (source / COARSE_MESH).is_file():
-            raise InputError(f"{source.name}: a refine result without {COARSE_MESH}; give the optimize "
-                             f"result folder as the source and this folder with --refined")
-        source = source / COARSE_MESH
-    with tempfile.TemporaryDirectory() as scratch:
-        if source.is_file() and source.suffix.lower() == ".zip":
-            try:
-                with zipfile.ZipFile(source) as archive:
-                    archive.extractall(scratch)
-            except zipfile.BadZipFile:
-                raise InputError(f"mold source {source.name}: not a readable zip bundle") from None
-            source_dir: Path | None = Path(scratch)
-        else:
-            source_dir = source if source.is_dir() else None
-        mesh_path = _find_skin_mesh(source_dir) if source_dir is not None else source
-        if mesh_path is None and source_dir is not None and _bundle_root(source_dir) is not None:
-            # A bundle holds the surfaces, not the tets: mesh its skin first, with its meshing settings.
-            from worker.engine.bundle import mesh_bundle
-
-            report(callback, "mold", message="meshing the bundle's skin")
-            mesh_bundle(_bundle_root(source_dir), Path(scratch) / "mesh")
-            mesh_path = Path(scratch) / "mesh" / "skin.vtu"
-        if mesh_path is None:
-            raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
-                             "project.json to mesh one from")
-        points, tets, tags = _read_tet_mesh(mesh_path, source_dir)
-        shell = _scan_shell(mesh_path) if params.face_from_scan and refined_path is None else None
+    source, refined_path = _mold_source(Path(source), refined)
+    mesh_path, (points, tets, tags), shell = _read_skin(source, params, refined_path, callback)
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
     with_scan = scan is not None and params.face_from_scan
@@ -137,6 +106,47 @@ def make_mold(
         return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin.volume_mm3(),
                               face_side="skin surface, refined region merged", **common)
     return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, **common)
+
+
+def _mold_source(source: Path, refined: str | Path | None) -> tuple[Path, Path | None]:
+    """The skin to cast and the refined region to merge into it: a refine folder given as the source
+    holds the coarse skin its region belongs to, and molds on its own."""
+    if not source.exists():
+        raise InputError(f"mold source {source}: no such file or folder")
+    refined_path = _refined_mesh(Path(refined)) if refined is not None else None
+    if refined_path is None and source.is_dir() and (source / REFINED_MESH).is_file():
+        refined_path = source / REFINED_MESH
+        if not (source / COARSE_MESH).is_file():
+            raise InputError(f"{source.name}: a refine result without {COARSE_MESH}; give the optimize "
+                             f"result folder as the source and this folder with --refined")
+        source = source / COARSE_MESH
+    return source, refined_path
+
+
+def _read_skin(source: Path, params: MoldParameters, refined_path: Path | None, callback):
+    """(mesh path, (points, tets, tags), the mesher's shell or None) of a mesh file, a result or bundle
+    folder, or a zip bundle; a bundle without a mesh is meshed first, with its meshing settings."""
+    with tempfile.TemporaryDirectory() as scratch:
+        if source.is_file() and source.suffix.lower() == ".zip":
+            try:
+                with zipfile.ZipFile(source) as archive:
+                    archive.extractall(scratch)
+            except zipfile.BadZipFile:
+                raise InputError(f"mold source {source.name}: not a readable zip bundle") from None
+            source_dir: Path | None = Path(scratch)
+        else:
+            source_dir = source if source.is_dir() else None
+        mesh_path = _find_skin_mesh(source_dir) if source_dir is not None else source
+        if mesh_path is None and source_dir is not None and _bundle_root(source_dir) is not None:
+            report(callback, "mold", message="meshing the bundle's skin")
+            mesh_bundle(_bundle_root(source_dir), Path(scratch) / "mesh")
+            mesh_path = Path(scratch) / "mesh" / "skin.vtu"
+        if mesh_path is None:
+            raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
+                             "project.json to mesh one from")
+        arrays = _read_tet_mesh(mesh_path, source_dir)
+        shell = _scan_shell(mesh_path) if params.face_from_scan and refined_path is None else None
+    return mesh_path, arrays, shell
 
 
 def _scan_surface(path: Path) -> tuple[Surface, np.ndarray | None]:
@@ -198,54 +208,9 @@ def mold_from_skin(
     splits = split_core(mold, skin, params)
     report(callback, "mold", message="checking demolding")
     check_parts(mold.parts, mold.cavity, mold.cavity_tags, params.draft_tolerance_deg)
-    core = mold.parts[0]
-    # The table of the core as it is cast: a region cut off with a piece is no longer on it.
-    peel = peel_table(skin.vertices_mm, skin.faces,
-                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces),
-                                      skin.face_normals()[1]),
-                      core.pull_direction, params.elongation_at_break, params.draft_tolerance_deg)
-    peel["core_split"] = any(split["split"] for split in splits)
-    peel["splits"] = splits
-    part_rows = []
     report(callback, "mold", message=f"checking every wall against {params.min_wall_mm:g} mm")
-    skin_arrays = to_arrays(mold.cavity)  # in the parts' frame: where the skin's own gap makes walls thin
-    for index, part in enumerate(mold.parts):
-        vertices, faces = to_arrays(part.solid)
-        file_name = f"{part.name}.stl"
-        write_stl(out / file_name, vertices, faces)
-        part_rows.append({
-            "name": part.name,
-            "role": part.role,
-            "removal_order": part.order,
-            "pull_direction": [float(x) for x in part.pull_direction],
-            "volume_mm3": float(part.solid.volume()),
-            "watertight": _is_watertight(vertices, faces),
-            "manifold_status": part.solid.status().name,
-            "pieces": len(part.solid.decompose()),
-            "bounding_box_mm": _bounding_box(vertices),
-            "demolding": part.check,
-            "walls": wall_figures(part.solid, params.min_wall_mm, seed=index, skin=skin_arrays),
-            "file": file_name,
-        })
-    block_volume = float(mold.block.volume())
-    parts_volume = sum(row["volume_mm3"] for row in part_rows)
-    voids_volume = float(mold.voids.volume())
-    cavity_volume = float(mold.cavity.volume())
+    part_rows = _write_parts(mold, out, params)
     reference = skin_volume_mm3 if skin_volume_mm3 is not None else skin.volume_mm3()
-    # The silicone the mold takes is what the parts leave of the block, less the channels and key gaps.
-    channels_and_gaps = voids_volume - cavity_volume
-    silicone_mm3 = block_volume - parts_volume - channels_and_gaps
-    reassembly_error = abs(parts_volume + voids_volume - block_volume) / block_volume
-    silicone_error = abs(silicone_mm3 - reference) / reference
-    cavity = cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity, reference)
-    solids = [part.solid for part in mold.parts]
-    port_channel = channel_open(solids, mold.block, mold.port_mm, -mold.pour_up, None)
-    vents = [{**_json_vent(vent), "channel": channel_open(solids, mold.block, np.asarray(vent["point_mm"]),
-                                                          np.asarray(vent["direction"]),
-                                                          vent["into_cavity_after_mm"])}
-             for vent in mold.vents]
-    outer_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer")
-    pieces_ok = all(row["demolding"]["demoldable"] for row in part_rows if row["role"] == "core_piece")
     summary = {
         "source": source,
         # "scan": the mesher's shell (the scan on the face side, at its resolution); "scan, optimized
@@ -259,32 +224,112 @@ def mold_from_skin(
         "scan_face": scan_face,
         "parts": part_rows,
         "n_outer_parts": params.parts,
-        "block_volume_mm3": block_volume,
-        "parts_volume_mm3": parts_volume,
-        "cavity_volume_mm3": cavity_volume,
-        "channels_and_key_gaps_volume_mm3": channels_and_gaps,
-        "reassembly_relative_error": reassembly_error,
-        "reassembly_ok": reassembly_error <= tolerances.VOLUME_RELATIVE_TOLERANCE,
-        "skin_volume_mm3": reference,
-        "silicone_volume_ml": silicone_mm3 / 1000.0,
-        "silicone_vs_skin_relative_error": silicone_error,
-        "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
-        "cavity_check": cavity,
+        **_volume_figures(mold, part_rows, reference),
         "all_parts_watertight": all(row["watertight"] for row in part_rows),
         # No wall of any part under parameters.min_wall_mm (walls.py); each part's figures in its `walls`.
         "all_walls_ok": all(row["walls"]["ok"] for row in part_rows),
         # Every wall under the minimum lies where the skin's own gap is narrower than it.
         "walls_thin_only_at_skin_gaps": all(row["walls"]["ok_but_skin_gaps"] for row in part_rows),
         "walls_thin_where_skin_gap_mm2": sum(row["walls"]["thin_where_skin_gap_mm2"] for row in part_rows),
-        "outer_parts_demoldable": outer_ok,
-        "core_pieces_demoldable": pieces_ok,
+        "outer_parts_demoldable": all(row["demolding"]["demoldable"] for row in part_rows
+                                      if row["role"] == "outer"),
+        "core_pieces_demoldable": all(row["demolding"]["demoldable"] for row in part_rows
+                                      if row["role"] == "core_piece"),
         # Every core piece has a registration pin (core_split.seat_pieces; peel.splits[].pinned_to).
         "core_pieces_pinned": all(target is not None for split in splits if split["split"]
                                   for target in split.get("pinned_to", {}).values()),
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
                      "it stretches (see `peel`); where it would stretch past the silicone's limit the core "
                      "is split (`peel.splits`) and the pieces (role core_piece) come out last, rigidly",
-        "peel": peel,
+        "peel": _core_peel(mold, skin, params, splits),
+        **_air_figures(mold, skin),
+        "front_axis": [float(x) for x in mold.front],
+        "up": [float(x) for x in mold.up],
+        "keys": mold.keys,
+        "repairs": mold.repairs,
+        "parameters": {k: v for k, v in vars(params).items()},
+        "skin_file": "skin.stl",
+    }
+    if render:
+        render_exploded(out / "mold.png", mold)
+        summary["picture"] = "mold.png"
+    (out / "mold.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _write_parts(mold: Any, out: Path, params: MoldParameters) -> list[dict[str, Any]]:
+    """Each part's STL, and its row: volume, pull, pieces, demolding check, walls."""
+    rows = []
+    skin_arrays = to_arrays(mold.cavity)  # in the parts' frame: where the skin's own gap makes walls thin
+    for index, part in enumerate(mold.parts):
+        vertices, faces = to_arrays(part.solid)
+        file_name = f"{part.name}.stl"
+        write_stl(out / file_name, vertices, faces)
+        rows.append({
+            "name": part.name,
+            "role": part.role,
+            "removal_order": part.order,
+            "pull_direction": [float(x) for x in part.pull_direction],
+            "volume_mm3": float(part.solid.volume()),
+            "watertight": _is_watertight(vertices, faces),
+            "manifold_status": part.solid.status().name,
+            "pieces": len(part.solid.decompose()),
+            "bounding_box_mm": _bounding_box(vertices),
+            "demolding": part.check,
+            "walls": wall_figures(part.solid, params.min_wall_mm, seed=index, skin=skin_arrays),
+            "file": file_name,
+        })
+    return rows
+
+
+def _core_peel(mold: Any, skin: SkinSurface, params: MoldParameters, splits: list[dict[str, Any]]) -> dict:
+    """The peel table of the core as it is cast: a region cut off with a piece is no longer on it."""
+    core = mold.parts[0]
+    peel = peel_table(skin.vertices_mm, skin.faces,
+                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces),
+                                      skin.face_normals()[1]),
+                      core.pull_direction, params.elongation_at_break, params.draft_tolerance_deg)
+    peel["core_split"] = any(split["split"] for split in splits)
+    peel["splits"] = splits
+    return peel
+
+
+def _volume_figures(mold: Any, part_rows: list[dict[str, Any]], reference_mm3: float) -> dict[str, Any]:
+    """The block, parts, cavity and silicone volumes, their checks, and the boolean cavity check."""
+    block_volume = float(mold.block.volume())
+    parts_volume = sum(row["volume_mm3"] for row in part_rows)
+    voids_volume = float(mold.voids.volume())
+    cavity_volume = float(mold.cavity.volume())
+    # The silicone the mold takes is what the parts leave of the block, less the channels and key gaps.
+    channels_and_gaps = voids_volume - cavity_volume
+    silicone_mm3 = block_volume - parts_volume - channels_and_gaps
+    reassembly_error = abs(parts_volume + voids_volume - block_volume) / block_volume
+    silicone_error = abs(silicone_mm3 - reference_mm3) / reference_mm3
+    return {
+        "block_volume_mm3": block_volume,
+        "parts_volume_mm3": parts_volume,
+        "cavity_volume_mm3": cavity_volume,
+        "channels_and_key_gaps_volume_mm3": channels_and_gaps,
+        "reassembly_relative_error": reassembly_error,
+        "reassembly_ok": reassembly_error <= tolerances.VOLUME_RELATIVE_TOLERANCE,
+        "skin_volume_mm3": reference_mm3,
+        "silicone_volume_ml": silicone_mm3 / 1000.0,
+        "silicone_vs_skin_relative_error": silicone_error,
+        "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
+        "cavity_check": cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity,
+                                     reference_mm3),
+    }
+
+
+def _air_figures(mold: Any, skin: SkinSurface) -> dict[str, Any]:
+    """The pour, the injection port and the vents, each channel checked open on the finished parts."""
+    solids = [part.solid for part in mold.parts]
+    port_channel = channel_open(solids, mold.block, mold.port_mm, -mold.pour_up, None)
+    vents = [{**_json_vent(vent), "channel": channel_open(solids, mold.block, np.asarray(vent["point_mm"]),
+                                                          np.asarray(vent["direction"]),
+                                                          vent["into_cavity_after_mm"])}
+             for vent in mold.vents]
+    return {
         "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
         "injection_port_opening_mm2": float(mold.port_opening_mm2),
@@ -298,18 +343,7 @@ def mold_from_skin(
         # a vent that ends in the cavity above, to there): validate.channel_open on the finished parts.
         "air_channels_open": bool(port_channel["open"] and mold.port_opening_mm2 > 0 and all(
             vent["channel"]["open"] and vent["opening_mm2"] > 0 for vent in vents)),
-        "front_axis": [float(x) for x in mold.front],
-        "up": [float(x) for x in mold.up],
-        "keys": mold.keys,
-        "repairs": mold.repairs,
-        "parameters": {k: v for k, v in vars(params).items()},
-        "skin_file": "skin.stl",
     }
-    if render:
-        render_exploded(out / "mold.png", mold)
-        summary["picture"] = "mold.png"
-    (out / "mold.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
 
 
 def render_exploded(path: Path, mold: Any) -> Path:
