@@ -13,7 +13,7 @@ import time
 
 from backend.core.config import Settings
 
-STAMP_NAME = ".gc-done"       # its mtime: when the last collection finished
+STAMP_NAME = ".gc-done"  # its mtime: when the last collection finished
 LOCK_NAME = ".gc-lock"
 STALE_LOCK_S = 3600.0
 

@@ -99,8 +99,9 @@ class RedactTokens(logging.Filter):
 
     def filter(self, record: logging.LogRecord) -> bool:
         if isinstance(record.args, tuple):
-            record.args = tuple(self.PATTERN.sub(r"\1***", arg) if isinstance(arg, str) else arg
-                                for arg in record.args)
+            record.args = tuple(
+                self.PATTERN.sub(r"\1***", arg) if isinstance(arg, str) else arg for arg in record.args
+            )
         if isinstance(record.msg, str):
             record.msg = self.PATTERN.sub(r"\1***", record.msg)
         return True

@@ -26,8 +26,9 @@ from worker.engine.design import optimize_bundle
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("bundle")
     parser.add_argument("--mesh", default=None, help="skin.vtu to use as the bundle's skin.mesh")
     parser.add_argument("--poses", default=None, help="comma-separated targets (default: all of them)")
@@ -49,14 +50,23 @@ def main() -> None:
         poses = [p.strip() for p in args.poses.split(",") if p.strip()]
     else:
         poses = [t["name"] for t in json.loads((bundle / "project.json").read_text())["targets"]]
-    summary = optimize_bundle(bundle, out / "fit", what="actuation", poses=poses, workers=args.workers,
-                              max_iterations=args.max_iterations)
+    summary = optimize_bundle(
+        bundle,
+        out / "fit",
+        what="actuation",
+        poses=poses,
+        workers=args.workers,
+        max_iterations=args.max_iterations,
+    )
     rows = headline_rows(bundle, out / "fit")
     wall_s = time.perf_counter() - started
-    (out / "headline.json").write_text(json.dumps({"rows": rows, "n_tets": summary["n_tets"],
-                                                   "wall_s": wall_s}, indent=1))
-    print(f"{summary['n_tets']} tets, {len(rows)} expressions, {wall_s:.0f} s (mean / p95 / max mm, "
-          "area-weighted)")
+    (out / "headline.json").write_text(
+        json.dumps({"rows": rows, "n_tets": summary["n_tets"], "wall_s": wall_s}, indent=1)
+    )
+    print(
+        f"{summary['n_tets']} tets, {len(rows)} expressions, {wall_s:.0f} s (mean / p95 / max mm, "
+        "area-weighted)"
+    )
     print(headline_table(rows))
 
 

@@ -36,25 +36,36 @@ def _validate(args) -> None:
             out = Path(args.out) / f"{what}_{shape}_{method}_{seed}"
             t0 = time.perf_counter()
             s = validate_thickness_recovery(out, shape=shape, seed=seed, method=method, what=what)
-            row = {"what": what, "shape": shape, "method": method, "seed": seed,
-                   "alpha_error_max_rel": s["alpha_error_max_rel"],
-                   "match_error_mm_max": s["match_error_mm_max"],
-                   "actuation_error_max": s.get("actuation_error_max"), "iterations": s["iterations"],
-                   "converged": s["converged"], "wall_s": time.perf_counter() - t0}
+            row = {
+                "what": what,
+                "shape": shape,
+                "method": method,
+                "seed": seed,
+                "alpha_error_max_rel": s["alpha_error_max_rel"],
+                "match_error_mm_max": s["match_error_mm_max"],
+                "actuation_error_max": s.get("actuation_error_max"),
+                "iterations": s["iterations"],
+                "converged": s["converged"],
+                "wall_s": time.perf_counter() - t0,
+            }
             rows.append(row)
             print(json.dumps(row), flush=True)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "validation.json").write_text(json.dumps(rows, indent=1))
-    print("| what | shape | method | seeds converged | max α err (rel) | max match err (mm) | max p err "
-          "| mean wall (s) |")
+    print(
+        "| what | shape | method | seeds converged | max α err (rel) | max match err (mm) | max p err "
+        "| mean wall (s) |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for shape, method, what in cases:
         sel = [r for r in rows if (r["shape"], r["method"], r["what"]) == (shape, method, what)]
         perr = max((r["actuation_error_max"] or 0.0) for r in sel)
-        print(f"| {what} | {shape} | {method} | {sum(r['converged'] for r in sel)}/{len(sel)} | "
-              f"{max(r['alpha_error_max_rel'] for r in sel):.1e} | "
-              f"{max(r['match_error_mm_max'] for r in sel):.1e} | "
-              f"{perr:.1e} | {sum(r['wall_s'] for r in sel) / len(sel):.1f} |")
+        print(
+            f"| {what} | {shape} | {method} | {sum(r['converged'] for r in sel)}/{len(sel)} | "
+            f"{max(r['alpha_error_max_rel'] for r in sel):.1e} | "
+            f"{max(r['match_error_mm_max'] for r in sel):.1e} | "
+            f"{perr:.1e} | {sum(r['wall_s'] for r in sel) / len(sel):.1f} |"
+        )
 
 
 def _one(args) -> None:
@@ -67,24 +78,51 @@ def _one(args) -> None:
     start = read_result_actuation(args.actuation_from) if args.actuation_from else None
     states = read_result_states(args.actuation_from) if args.actuation_from else None
     t0 = time.perf_counter()
-    s = optimize_bundle(args.bundle, args.out, method=args.method, what=args.what, poses=poses,
-                        workers=args.workers, start_actuation=start, start_states=states,
-                        max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS)
+    s = optimize_bundle(
+        args.bundle,
+        args.out,
+        method=args.method,
+        what=args.what,
+        poses=poses,
+        workers=args.workers,
+        start_actuation=start,
+        start_states=states,
+        max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS,
+    )
     usage = resource.getrusage(resource.RUSAGE_SELF)
     peak_mb = usage.ru_maxrss / 1024
     child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     # The optimizer's own time (its convergence record's clock), without set-up and the forward
     # simulations of the before/after report.
     rows = json.loads((Path(args.out) / f"convergence_{args.what}.json").read_text())
-    print(json.dumps({"method": args.method, "what": args.what, "workers": args.workers,
-                      "wall_s": time.perf_counter() - t0, "optimizer_s": rows[-1]["time_s"],
-                      # CPU time of this process: on a shared machine, the figure that load does not inflate
-                      "cpu_s": usage.ru_utime + usage.ru_stime,
-                      "peak_rss_mb": peak_mb,
-                      "peak_rss_worker_mb": child_mb,
-                      "n_tets": s["n_tets"], "iterations": s["iterations"], "converged": s["converged"],
-                      "poses": [(p["name"], p["in_thickness_set"], round(p["error_mm_before"]["mean"], 3),
-                                 round(p["error_mm_after"]["mean"], 3)) for p in s["poses"]]}), flush=True)
+    print(
+        json.dumps(
+            {
+                "method": args.method,
+                "what": args.what,
+                "workers": args.workers,
+                "wall_s": time.perf_counter() - t0,
+                "optimizer_s": rows[-1]["time_s"],
+                # CPU time of this process: on a shared machine, the figure that load does not inflate
+                "cpu_s": usage.ru_utime + usage.ru_stime,
+                "peak_rss_mb": peak_mb,
+                "peak_rss_worker_mb": child_mb,
+                "n_tets": s["n_tets"],
+                "iterations": s["iterations"],
+                "converged": s["converged"],
+                "poses": [
+                    (
+                        p["name"],
+                        p["in_thickness_set"],
+                        round(p["error_mm_before"]["mean"], 3),
+                        round(p["error_mm_after"]["mean"], 3),
+                    )
+                    for p in s["poses"]
+                ],
+            }
+        ),
+        flush=True,
+    )
 
 
 def _demo(args) -> None:
@@ -98,8 +136,20 @@ def _demo(args) -> None:
                 if what == "actuation" and workers == 2:
                     continue  # one expression: nothing to farm out either
                 out = Path(args.out) / f"{what}_{method}_{workers}"
-                cmd = [sys.executable, __file__, "one", args.bundle, "--what", what, "--method", method,
-                       "--workers", str(workers), "--out", str(out)]
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "one",
+                    args.bundle,
+                    "--what",
+                    what,
+                    "--method",
+                    method,
+                    "--workers",
+                    str(workers),
+                    "--out",
+                    str(out),
+                ]
                 if poses[what]:
                     cmd += ["--poses", poses[what]]
                 if args.actuation_from and what == "thickness":
@@ -116,8 +166,11 @@ def _demo(args) -> None:
         if reference is None or (method, workers) == ("adjoint", 1):
             continue
         label = "penalty / adjoint" if method == "penalty" else "adjoint, 1 / 2 workers"
-        ratio = (row["wall_s"] / reference["wall_s"] if method == "penalty"
-                 else reference["optimizer_s"] / row["optimizer_s"])
+        ratio = (
+            row["wall_s"] / reference["wall_s"]
+            if method == "penalty"
+            else reference["optimizer_s"] / row["optimizer_s"]
+        )
         what_ratio = "wall" if method == "penalty" else "optimizer time"
         print(f"{what}: {label}: {ratio:.2f}x ({what_ratio})", flush=True)
 
@@ -132,8 +185,9 @@ def main() -> None:
     d.add_argument("bundle")
     d.add_argument("--fit-pose", default="smile", help="the expression of the one actuation fit")
     d.add_argument("--thickness-poses", default=None, help="the thickness set (default: every target)")
-    d.add_argument("--actuation-from", default=None,
-                   help="result.json whose actuations the thickness runs use")
+    d.add_argument(
+        "--actuation-from", default=None, help="result.json whose actuations the thickness runs use"
+    )
     d.add_argument("--max-iterations", type=int, default=None)
     d.add_argument("--stages", default="actuation,thickness")
     d.add_argument("--out", default="bench-design-demo")

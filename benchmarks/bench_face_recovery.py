@@ -57,37 +57,58 @@ def main() -> None:
         started = time.perf_counter()
 
         def progress(p, started=started):  # where a long run is, on stderr
-            print(f"{time.perf_counter() - started:8.1f} s  {p.stage} {p.iteration}/{p.total or '-'}  "
-                  f"{p.message}", file=sys.stderr, flush=True)
+            print(
+                f"{time.perf_counter() - started:8.1f} s  {p.stage} {p.iteration}/{p.total or '-'}  "
+                f"{p.message}",
+                file=sys.stderr,
+                flush=True,
+            )
 
-        s = validate_face_recovery(Path(args.out) / str(seed), seed=seed, target_edge_mm=args.edge,
-                                   epsilon_rel=args.epsilon, num_opt_iter=args.mesh_iterations,
-                                   expressions=expressions, max_iterations=args.iterations,
-                                   workers=args.workers, callback=progress)
-        row = {"seed": seed, "n_tets": s["n_tets"], "wall_s": round(time.perf_counter() - started, 1),
-               # ru_maxrss is in KiB on Linux; the optimizer's worker processes are counted apart
-               "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
-               "peak_rss_children_gb": round(
-                   resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20, 2),
-               "iterations": s["optimizer"]["iterations"], "message": s["optimizer"]["message"],
-               "excess_removed": s["thickness"]["excess_removed"],
-               "thickness_abs_difference_mm": [s["thickness"]["start_abs_difference_mm"],
-                                               s["thickness"]["optimized_abs_difference_mm"]],
-               "warp_max_inner": s["thickness"]["warp_max_inner"],
-               "expressions": {r["name"]: _figures(r) for r in s["expressions"]},
-               "overall": _figures(s["overall"])}
+        s = validate_face_recovery(
+            Path(args.out) / str(seed),
+            seed=seed,
+            target_edge_mm=args.edge,
+            epsilon_rel=args.epsilon,
+            num_opt_iter=args.mesh_iterations,
+            expressions=expressions,
+            max_iterations=args.iterations,
+            workers=args.workers,
+            callback=progress,
+        )
+        row = {
+            "seed": seed,
+            "n_tets": s["n_tets"],
+            "wall_s": round(time.perf_counter() - started, 1),
+            # ru_maxrss is in KiB on Linux; the optimizer's worker processes are counted apart
+            "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
+            "peak_rss_children_gb": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20, 2),
+            "iterations": s["optimizer"]["iterations"],
+            "message": s["optimizer"]["message"],
+            "excess_removed": s["thickness"]["excess_removed"],
+            "thickness_abs_difference_mm": [
+                s["thickness"]["start_abs_difference_mm"],
+                s["thickness"]["optimized_abs_difference_mm"],
+            ],
+            "warp_max_inner": s["thickness"]["warp_max_inner"],
+            "expressions": {r["name"]: _figures(r) for r in s["expressions"]},
+            "overall": _figures(s["overall"]),
+        }
         rows.append(row)
         print(json.dumps(row), flush=True)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "face_recovery.json").write_text(json.dumps(rows, indent=1))
-    print("| seed | tets (A, A', B) | start mm | optimized mm | floor mm | gap closed | excess removed "
-          "| iterations | stop | wall s |")
+    print(
+        "| seed | tets (A, A', B) | start mm | optimized mm | floor mm | gap closed | excess removed "
+        "| iterations | stop | wall s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         o = r["overall"]
-        print(f"| {r['seed']} | {', '.join(str(n) for n in r['n_tets'].values())} | {o['start']:.3f} "
-              f"| {o['optimized']:.3f} | {o['floor']:.3f} | {_percent(o['gap_closed'])} "
-              f"| {_percent(r['excess_removed'])} | {r['iterations']} | {r['message']} | {r['wall_s']:.0f} |")
+        print(
+            f"| {r['seed']} | {', '.join(str(n) for n in r['n_tets'].values())} | {o['start']:.3f} "
+            f"| {o['optimized']:.3f} | {o['floor']:.3f} | {_percent(o['gap_closed'])} "
+            f"| {_percent(r['excess_removed'])} | {r['iterations']} | {r['message']} | {r['wall_s']:.0f} |"
+        )
 
 
 def _rerun(out: Path, args) -> None:
@@ -99,8 +120,14 @@ def _rerun(out: Path, args) -> None:
 
     earlier = json.loads((out / "result.json").read_text())
     names = [r["name"] for r in earlier["expressions"]]
-    run = FaceRecovery(out / f"rerun_{args.label}", seed=earlier["seed"], expressions=names,
-                       max_iterations=args.iterations, workers=args.workers, **earlier["mesher"])
+    run = FaceRecovery(
+        out / f"rerun_{args.label}",
+        seed=earlier["seed"],
+        expressions=names,
+        max_iterations=args.iterations,
+        workers=args.workers,
+        **earlier["mesher"],
+    )
     meshes = (out / "reference_mesh", out / "reference_remesh", out / "perturbed_mesh")
     targets = {n: _surface_vertices(meshes[2] / "simulated_targets" / f"{n}.ply") for n in names}
     cached = {n: out / f"remeshed_{n}.npy" for n in names}
@@ -113,31 +140,60 @@ def _rerun(out: Path, args) -> None:
     run.out.mkdir(parents=True, exist_ok=True)
 
     def progress(p):
-        print(f"{time.perf_counter() - started:8.1f} s  {p.stage} {p.iteration}/{p.total or '-'}  "
-              f"{p.message} f={p.objective} opt={p.optimality}", file=sys.stderr, flush=True)
+        print(
+            f"{time.perf_counter() - started:8.1f} s  {p.stage} {p.iteration}/{p.total or '-'}  "
+            f"{p.message} f={p.objective} opt={p.optimality}",
+            file=sys.stderr,
+            flush=True,
+        )
 
-    optimized = optimize_bundle(meshes[2], run.out / "optimize", what="thickness", poses=names,
-                                workers=args.workers, max_iterations=args.iterations, callback=progress)
-    s = run._summary(out / "reference", targets, remeshed, optimized, np.load(out / "perturbation.npy"),
-                     meshes)
+    optimized = optimize_bundle(
+        meshes[2],
+        run.out / "optimize",
+        what="thickness",
+        poses=names,
+        workers=args.workers,
+        max_iterations=args.iterations,
+        callback=progress,
+    )
+    s = run._summary(
+        out / "reference", targets, remeshed, optimized, np.load(out / "perturbation.npy"), meshes
+    )
     s["wall_seconds"] = time.perf_counter() - started
     (run.out / "result.json").write_text(json.dumps(s, indent=1))
     rows = json.loads((run.out / "optimize" / "convergence_thickness.json").read_text())
     o = s["overall"]
-    print(json.dumps({"label": args.label, "seed": s["seed"], "start": o["start_mm"]["mean"],
-                      "optimized": o["optimized_mm"]["mean"], "floor": o["floor_mm"]["mean"],
-                      "gap_closed": o["gap_closed"], "excess_removed": s["thickness"]["excess_removed"],
-                      "objective": [rows[0]["objective"], rows[-1]["objective"]],
-                      "optimality_rel": rows[-1]["optimality"] / rows[0]["optimality"],
-                      "iterations": s["optimizer"]["iterations"], "message": s["optimizer"]["message"],
-                      "optimizer_s": rows[-1]["time_s"], "wall_s": round(s["wall_seconds"], 1),
-                      "warp_max_inner": s["thickness"]["warp_max_inner"],
-                      "expressions": {r["name"]: _figures(r) for r in s["expressions"]}}), flush=True)
+    print(
+        json.dumps(
+            {
+                "label": args.label,
+                "seed": s["seed"],
+                "start": o["start_mm"]["mean"],
+                "optimized": o["optimized_mm"]["mean"],
+                "floor": o["floor_mm"]["mean"],
+                "gap_closed": o["gap_closed"],
+                "excess_removed": s["thickness"]["excess_removed"],
+                "objective": [rows[0]["objective"], rows[-1]["objective"]],
+                "optimality_rel": rows[-1]["optimality"] / rows[0]["optimality"],
+                "iterations": s["optimizer"]["iterations"],
+                "message": s["optimizer"]["message"],
+                "optimizer_s": rows[-1]["time_s"],
+                "wall_s": round(s["wall_seconds"], 1),
+                "warp_max_inner": s["thickness"]["warp_max_inner"],
+                "expressions": {r["name"]: _figures(r) for r in s["expressions"]},
+            }
+        ),
+        flush=True,
+    )
 
 
 def _figures(row) -> dict:
-    return {"start": row["start_mm"]["mean"], "optimized": row["optimized_mm"]["mean"],
-            "floor": row["floor_mm"]["mean"], "gap_closed": row["gap_closed"]}
+    return {
+        "start": row["start_mm"]["mean"],
+        "optimized": row["optimized_mm"]["mean"],
+        "floor": row["floor_mm"]["mean"],
+        "gap_closed": row["gap_closed"],
+    }
 
 
 def _percent(share) -> str:

@@ -50,8 +50,9 @@ def _simulate_targets(bundle_dir: Path) -> tuple[dict[str, np.ndarray], np.ndarr
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--edge", type=float, default=7.5)
     parser.add_argument("--epsilon", type=float, default=5e-3)
@@ -70,8 +71,14 @@ def main() -> None:
     for seed in seeds:
         mesh_dir = out / f"mesh-seed{seed}"
         if not (mesh_dir / "summary.json").is_file():
-            mesh_bundle(bundle, mesh_dir, target_edge_mm=args.edge, epsilon_rel=args.epsilon,
-                        num_opt_iter=args.iterations, seed=seed)
+            mesh_bundle(
+                bundle,
+                mesh_dir,
+                target_edge_mm=args.edge,
+                epsilon_rel=args.epsilon,
+                num_opt_iter=args.iterations,
+                seed=seed,
+            )
         meshed = _meshed_bundle(bundle, mesh_dir, out / f"b{seed}")
         faces[seed], neutral, tets[seed] = _simulate_targets(meshed)
     print("tets:", tets)
@@ -82,13 +89,20 @@ def main() -> None:
         for a, b in itertools.combinations(seeds, 2):
             d = np.linalg.norm(faces[a][name] - faces[b][name], axis=1)
             worst = int(np.flatnonzero(moving)[np.argmax(d[moving])]) if moving.any() else -1
-            rows[f"{a}-{b}"] = {"mean_mm": float(d[moving].mean()) if moving.any() else 0.0,
-                                "max_mm": float(d[moving].max()) if moving.any() else 0.0,
-                                "worst_vertex": worst, "worst_at_mm": neutral[worst].round(1).tolist()}
+            rows[f"{a}-{b}"] = {
+                "mean_mm": float(d[moving].mean()) if moving.any() else 0.0,
+                "max_mm": float(d[moving].max()) if moving.any() else 0.0,
+                "worst_vertex": worst,
+                "worst_at_mm": neutral[worst].round(1).tolist(),
+            }
         report["expressions"][name] = {"moving_vertices": int(moving.sum()), "pairs": rows}
-        print(f"{name:16s} {int(moving.sum()):5d} moving  " + "  ".join(
-            f"{k}: {v['mean_mm']:.3f}/{v['max_mm']:.2f} (v{v['worst_vertex']})" for k, v in rows.items()),
-              flush=True)
+        print(
+            f"{name:16s} {int(moving.sum()):5d} moving  "
+            + "  ".join(
+                f"{k}: {v['mean_mm']:.3f}/{v['max_mm']:.2f} (v{v['worst_vertex']})" for k, v in rows.items()
+            ),
+            flush=True,
+        )
     (out / "independence.json").write_text(json.dumps(report, indent=1))
 
 

@@ -24,18 +24,22 @@ from pathlib import Path
 
 
 def _row(label: str, stats: dict) -> str:
-    return (f"| {label} | {stats.get('poses', '')} | {stats['mean_mm']:.3f} | {stats['p95_mm']:.3f} "
-            f"| {stats['max_mm']:.3f} |")
+    return (
+        f"| {label} | {stats.get('poses', '')} | {stats['mean_mm']:.3f} | {stats['p95_mm']:.3f} "
+        f"| {stats['max_mm']:.3f} |"
+    )
 
 
 def print_tables(summary: dict) -> None:
     held = summary["held_out_error"]
-    print(f"model {summary['model']['map']} on {summary['basis']['modes']} modes, "
-          f"{summary['bytes'] / 1e6:.2f} MB, {summary['vertices']} vertices; training poses "
-          f"{summary['samples']['solved']}/{summary['samples']['training']}, held-out "
-          f"{summary['held_out']['solved']}/{summary['held_out']['requested']}; wall "
-          f"{summary['wall_seconds']['total']:.0f} s (solves {summary['wall_seconds']['solves']:.0f} s, "
-          f"load {os.getloadavg()[0]:.1f})")
+    print(
+        f"model {summary['model']['map']} on {summary['basis']['modes']} modes, "
+        f"{summary['bytes'] / 1e6:.2f} MB, {summary['vertices']} vertices; training poses "
+        f"{summary['samples']['solved']}/{summary['samples']['training']}, held-out "
+        f"{summary['held_out']['solved']}/{summary['held_out']['requested']}; wall "
+        f"{summary['wall_seconds']['total']:.0f} s (solves {summary['wall_seconds']['solves']:.0f} s, "
+        f"load {os.getloadavg()[0]:.1f})"
+    )
     print("| held-out poses | poses | mean (mm) | p95 (mm) | max (mm) |\n|---|---|---|---|---|")
     print(_row("all", held))
     for b in held["by_reach"]:
@@ -47,8 +51,10 @@ def print_tables(summary: dict) -> None:
     print("|---|---|---|---|---|---|")
     for c in summary["candidates"]:
         h = c["held_out"]
-        print(f"| {c['map']} | {c['numbers']} | {c['loo_vertex_rms_mm']:.3f} | {h['mean_mm']:.3f} | "
-              f"{h['p95_mm']:.3f} | {h['max_mm']:.3f} |")
+        print(
+            f"| {c['map']} | {c['numbers']} | {c['loo_vertex_rms_mm']:.3f} | {h['mean_mm']:.3f} | "
+            f"{h['p95_mm']:.3f} | {h['max_mm']:.3f} |"
+        )
 
 
 def nice_ceil(x: float) -> float:
@@ -63,8 +69,9 @@ def render_worst(out: Path, summary: dict) -> dict:
     from worker.engine.evaluate import error_map_files
 
     vmax_mm = nice_ceil(summary["held_out_error"]["worst_pose"]["max_mm"])
-    return error_map_files(str(out / "worst_preview.ply"), str(out / "worst_fem.ply"), str(out / "worst"),
-                           vmax_mm=vmax_mm)
+    return error_map_files(
+        str(out / "worst_preview.ply"), str(out / "worst_fem.ply"), str(out / "worst"), vmax_mm=vmax_mm
+    )
 
 
 def main() -> None:
@@ -84,16 +91,24 @@ def main() -> None:
         summary = json.loads((out / "preview.json").read_text())
     else:
         out = Path(args.out)
-        summary = build_preview(args.bundle, out, samples=args.samples, held_out=args.held_out,
-                                seed=args.seed, workers=args.workers)
+        summary = build_preview(
+            args.bundle,
+            out,
+            samples=args.samples,
+            held_out=args.held_out,
+            seed=args.seed,
+            workers=args.workers,
+        )
         # the pool's processes have ended, so their CPU time is in RUSAGE_CHILDREN
         used = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
         cpu_s = sum(u.ru_utime + u.ru_stime for u in used)
         print(f"CPU time of the build, all processes: {cpu_s:.0f} s ({cpu_s / 2:.0f} s on 2 idle cores)")
     print_tables(summary)
     worst = render_worst(out, summary)
-    print(f"worst held-out pose {summary['held_out_error']['worst_pose']['actuation']}: "
-          f"{worst.get('png', 'errors.png')} in {out / 'worst'}")
+    print(
+        f"worst held-out pose {summary['held_out_error']['worst_pose']['actuation']}: "
+        f"{worst.get('png', 'errors.png')} in {out / 'worst'}"
+    )
 
 
 if __name__ == "__main__":

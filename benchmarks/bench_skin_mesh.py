@@ -28,14 +28,24 @@ def main() -> None:
         started = time.perf_counter()
         summary = mesh_bundle(out / "bundle", out / f"edge_{edge:g}", target_edge_mm=edge)
         q, e = summary["mesh"], summary["embedding"]
-        print(json.dumps({"edge_mm": edge, "tets": q["tets"], "nodes": q["nodes"],
-                          "min_dihedral_deg": round(q["min_dihedral_deg"], 2),
-                          "inverted": q["inverted_tets"], "degenerate": q["degenerate_tets"],
-                          "hausdorff_mm": round(q["hausdorff_mm"], 2),
-                          "mean_scan_to_mesh_mm": round(q["mean_scan_to_mesh_mm"], 3),
-                          "embedded_outside_max_mm": round(e["embedded_outside_max_mm"], 2),
-                          "tetwild_s": round(q["tetwild_wall_s"], 1),
-                          "total_s": round(time.perf_counter() - started, 1)}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "edge_mm": edge,
+                    "tets": q["tets"],
+                    "nodes": q["nodes"],
+                    "min_dihedral_deg": round(q["min_dihedral_deg"], 2),
+                    "inverted": q["inverted_tets"],
+                    "degenerate": q["degenerate_tets"],
+                    "hausdorff_mm": round(q["hausdorff_mm"], 2),
+                    "mean_scan_to_mesh_mm": round(q["mean_scan_to_mesh_mm"], 3),
+                    "embedded_outside_max_mm": round(e["embedded_outside_max_mm"], 2),
+                    "tetwild_s": round(q["tetwild_wall_s"], 1),
+                    "total_s": round(time.perf_counter() - started, 1),
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -31,28 +31,51 @@ def record(project_id: int, bundle_file_id: int, preview_dir: Path) -> int:
     settings = get_settings()
     summary = json.loads((preview_dir / "preview.json").read_text())
     kind = KINDS["preview"]
-    params = kind.validate({"bundle": bundle_file_id, "samples": summary["samples"]["design"],
-                            "held_out": summary["held_out"]["requested"], "seed": summary["seed"]})
+    params = kind.validate(
+        {
+            "bundle": bundle_file_id,
+            "samples": summary["samples"]["design"],
+            "held_out": summary["held_out"]["requested"],
+            "seed": summary["seed"],
+        }
+    )
     store = BlobStore(settings.blob_dir)
     stored = [(path.name, *store.put_file(path)) for path in sorted(preview_dir.iterdir()) if path.is_file()]
     with session_scope(settings) as session:
         bundle = session.get(File, bundle_file_id)
         if bundle is None or bundle.project_id != project_id or bundle.kind != "bundle":
             raise SystemExit(f"file {bundle_file_id} is not a bundle of project {project_id}")
-        (key, args), = kind.plan(params, {bundle_file_id: bundle.meta})
+        ((key, args),) = kind.plan(params, {bundle_file_id: bundle.meta})
         finished = now()
-        job = Job(project_id=project_id, kind=kind.name, params=params.model_dump(mode="json"),
-                  state="succeeded", steps_total=1, steps_done=1, stage="done", eta_s=0.0,
-                  summary=summary, finished_at=finished,
-                  message=f"recorded from the CLI build in {preview_dir}")
+        job = Job(
+            project_id=project_id,
+            kind=kind.name,
+            params=params.model_dump(mode="json"),
+            state="succeeded",
+            steps_total=1,
+            steps_done=1,
+            stage="done",
+            eta_s=0.0,
+            summary=summary,
+            finished_at=finished,
+            message=f"recorded from the CLI build in {preview_dir}",
+        )
         session.add(job)
         session.flush()
-        session.add(JobStep(job_id=job.id, key=key, args=args, state="done", summary=summary,
-                            finished_at=finished))
+        session.add(
+            JobStep(job_id=job.id, key=key, args=args, state="done", summary=summary, finished_at=finished)
+        )
         for name, sha256, size in stored:
             ensure_blob(session, sha256, size)
-            session.add(Artifact(job_id=job.id, name=name, sha256=sha256, size_bytes=size,
-                                 content_type=mimetypes.guess_type(name)[0] or "application/octet-stream"))
+            session.add(
+                Artifact(
+                    job_id=job.id,
+                    name=name,
+                    sha256=sha256,
+                    size_bytes=size,
+                    content_type=mimetypes.guess_type(name)[0] or "application/octet-stream",
+                )
+            )
         session.add(JobEvent(job_id=job.id, kind="state", data={"state": "succeeded"}, at=finished))
         session.flush()
         return job.id

@@ -77,8 +77,9 @@ def create_app(settings: GatewaySettings, register_map: RegisterMap | None = Non
     app = FastAPI(title="facecloning hardware gateway", version="0.1.0", lifespan=_lifespan)
     app.state.settings = settings
     app.state.token = settings.effective_token()
-    app.state.register_map = register_map if register_map is not None else load_register_map(
-        settings.register_map)
+    app.state.register_map = (
+        register_map if register_map is not None else load_register_map(settings.register_map)
+    )
     app.state.users = UserDirectory(settings.users_url, settings.user_cache_s)
     # Outermost: a body over the limit is refused before anything reads or parses it.
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
@@ -110,10 +111,12 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
         reconnect_max_s=settings.reconnect_max_s,
     )
     head = HeadClient(register_map, settings.head_host, settings.head_port, settings.request_timeout_s)
-    limits = SequenceLimits(settings.max_sequence_frames, settings.max_sequence_duration_s,
-                            settings.max_sequence_start_ahead_s)
-    controller = GatewayController(register_map, head, AuditLog(settings.audit_log), timing, limits,
-                                   PersistedLatch(settings.estop_latch))
+    limits = SequenceLimits(
+        settings.max_sequence_frames, settings.max_sequence_duration_s, settings.max_sequence_start_ahead_s
+    )
+    controller = GatewayController(
+        register_map, head, AuditLog(settings.audit_log), timing, limits, PersistedLatch(settings.estop_latch)
+    )
     await controller.start()
     app.state.controller = controller
     try:
@@ -124,6 +127,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
 
 
 # --- errors: one model, {"detail", "code"} -------------------------------------------------------------
+
 
 async def _unauthorized(_request: Request, _error_: Unauthorized) -> JSONResponse:
     return _error(401, "unauthorized", "missing or wrong bearer token", {"WWW-Authenticate": "Bearer"})

@@ -90,8 +90,13 @@ class GatewayController:
     """Relays poses to one head controller; every public coroutine is one audited command."""
 
     def __init__(
-        self, register_map: rm.RegisterMap, head: HeadClient, audit: AuditLog, timing: ControllerTiming,
-        limits: SequenceLimits | None = None, latch: PersistedLatch | None = None,
+        self,
+        register_map: rm.RegisterMap,
+        head: HeadClient,
+        audit: AuditLog,
+        timing: ControllerTiming,
+        limits: SequenceLimits | None = None,
+        latch: PersistedLatch | None = None,
     ) -> None:
         self.map, self.head, self.audit, self.timing = register_map, head, audit, timing
         self.limits = limits or SequenceLimits()
@@ -352,18 +357,25 @@ class GatewayController:
                 raise CommandRejected("duplicate_actuator", "an actuator is named twice in 'actuators'")
             # Counted before any frame is validated: the count alone decides a hopeless request.
             if isinstance(frames, list) and len(frames) > self.limits.max_frames:
-                raise CommandRejected("too_many_frames", f"{len(frames)} frames, more than the "
-                                      f"{self.limits.max_frames} one sequence may hold")
+                raise CommandRejected(
+                    "too_many_frames",
+                    f"{len(frames)} frames, more than the {self.limits.max_frames} one sequence may hold",
+                )
             poses = validate_frames(self.map, names, frames)
             times = self._frame_times(len(poses), rate_hz, times_s)
             if times and times[-1] > self.limits.max_duration_s:
-                raise CommandRejected("too_long", f"the sequence lasts {times[-1]:g} s, longer than "
-                                      f"{self.limits.max_duration_s:g} s")
+                raise CommandRejected(
+                    "too_long",
+                    f"the sequence lasts {times[-1]:g} s, longer than {self.limits.max_duration_s:g} s",
+                )
             start_s = time.monotonic() + ((start_at_s - time.time()) if start_at_s is not None else 0.0)
             check_fresh(start_at_s, time.time(), self.timing.stale_after_s)
             if start_at_s is not None and start_at_s - time.time() > self.limits.max_start_ahead_s:
-                raise CommandRejected("too_far_ahead", f"start_at_s lies {start_at_s - time.time():.0f} s "
-                                      f"ahead, more than {self.limits.max_start_ahead_s:g} s")
+                raise CommandRejected(
+                    "too_far_ahead",
+                    f"start_at_s lies {start_at_s - time.time():.0f} s "
+                    f"ahead, more than {self.limits.max_start_ahead_s:g} s",
+                )
             self._refuse_unless_ready()
             if self.sequence is not None and self.sequence.state in ("scheduled", "playing"):
                 raise CommandRejected(

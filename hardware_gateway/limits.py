@@ -17,9 +17,9 @@ from typing import Any
 class SequenceLimits:
     """The largest sequence the gateway schedules."""
 
-    max_frames: int = 36_000          # 10 min at 60 frames a second
-    max_duration_s: float = 600.0     # from frame 0 to the last
-    max_start_ahead_s: float = 10.0   # a start further ahead than this is a mistake or a stale plan
+    max_frames: int = 36_000  # 10 min at 60 frames a second
+    max_duration_s: float = 600.0  # from frame 0 to the last
+    max_start_ahead_s: float = 10.0  # a start further ahead than this is a mistake or a stale plan
 
 
 class BodySizeLimit:
@@ -54,9 +54,16 @@ class BodySizeLimit:
 
     async def _refuse(self, send: Any) -> None:
         body = json.dumps({"detail": f"request body over {self.max_bytes} bytes", "code": "too_large"})
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"),
-                                (b"content-length", str(len(body)).encode())]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body.encode()})
 
 

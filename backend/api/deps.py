@@ -101,8 +101,10 @@ def _user_for(session: Session, settings: Settings, token: str | None) -> User:
         raise unauthorized("invalid or revoked token")
     expires_at = token_expiry(row.created_at, settings)
     if expires_at is not None and expires_at <= utcnow():
-        raise unauthorized(f"token expired on {expires_at:%Y-%m-%d}; sign in with a newer one "
-                           "(POST /api/users/me/tokens, or `facecloning admin create-user`)")
+        raise unauthorized(
+            f"token expired on {expires_at:%Y-%m-%d}; sign in with a newer one "
+            "(POST /api/users/me/tokens, or `facecloning admin create-user`)"
+        )
     return row.User
 
 

@@ -57,8 +57,11 @@ def test_missing_secrets_are_refused(secret: str) -> None:
 
 def test_every_redis_url_carries_the_password(compose: dict) -> None:
     # Whoever reaches Redis can queue work for the workers: every client logs in.
-    urls = {name: service["environment"]["REDIS_URL"] for name, service in compose["services"].items()
-            if "REDIS_URL" in service.get("environment", {})}
+    urls = {
+        name: service["environment"]["REDIS_URL"]
+        for name, service in compose["services"].items()
+        if "REDIS_URL" in service.get("environment", {})
+    }
     assert {"backend", "worker"} <= set(urls)
     for name, url in urls.items():
         assert urlsplit(url).password == ENV["REDIS_PASSWORD"], (name, url)
@@ -77,8 +80,9 @@ def test_compose_redis_requires_its_password(compose: dict, tmp_path) -> None:
         "--appendonly yes", f"--appendonly yes --port {port} --bind 127.0.0.1 --save '' --dir {tmp_path}"
     )
     assert ENV["REDIS_PASSWORD"] not in script  # not on the command line that `ps` shows
-    process = subprocess.Popen([shell, flag, script], env={**ENV}, cwd=tmp_path,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        [shell, flag, script], env={**ENV}, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         anonymous = redis.Redis(port=port, socket_timeout=2)
         wait_for(lambda: _refused(anonymous), 10, "redis-server")
@@ -155,10 +159,19 @@ def test_gateway_listens_beyond_its_container(compose: dict, tmp_path) -> None:
     port = free_port()
     args[args.index("--head") + 1] = f"127.0.0.1:{free_port()}"  # no head: the HTTP side binds anyway
     args[args.index("--port") + 1] = str(port)
-    env = {**ENV, "GATEWAY_TOKEN": "gw", "GATEWAY_AUDIT_LOG": str(tmp_path / "audit.log"),
-           "GATEWAY_ESTOP_LATCH": str(tmp_path / "estop.json")}
-    process = subprocess.Popen([str(BIN / "facecloning"), *args], cwd=REPO, env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env = {
+        **ENV,
+        "GATEWAY_TOKEN": "gw",
+        "GATEWAY_AUDIT_LOG": str(tmp_path / "audit.log"),
+        "GATEWAY_ESTOP_LATCH": str(tmp_path / "estop.json"),
+    }
+    process = subprocess.Popen(
+        [str(BIN / "facecloning"), *args],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         hosts = wait_until(lambda: _listening_hosts(port), 30, "the gateway's HTTP port", interval_s=0.05)
     finally:
@@ -173,8 +186,11 @@ def test_only_the_gateway_reaches_the_simulated_head(compose: dict) -> None:
     services = compose["services"]
     head_networks = set(services["head"].get("networks", {"default": None}))
     assert "default" not in head_networks, "the simulated head is on the default network"
-    sharing = {name for name, service in services.items() if name != "head"
-               and head_networks & set(service.get("networks", {"default": None}))}
+    sharing = {
+        name
+        for name, service in services.items()
+        if name != "head" and head_networks & set(service.get("networks", {"default": None}))
+    }
     assert sharing == {"gateway"}, sharing
 
 
@@ -182,8 +198,10 @@ def test_gateway_audit_log_is_on_a_volume(compose: dict) -> None:
     gateway = compose["services"]["gateway"]
     log = gateway["environment"]["GATEWAY_AUDIT_LOG"]
     # `docker-compose config` writes a mount as "source:target[:mode]" or as a mapping.
-    mounts = [volume["target"] if isinstance(volume, dict) else volume.split(":")[1]
-              for volume in gateway.get("volumes", [])]
+    mounts = [
+        volume["target"] if isinstance(volume, dict) else volume.split(":")[1]
+        for volume in gateway.get("volumes", [])
+    ]
     assert any(log.startswith(target.rstrip("/") + "/") for target in mounts), (log, mounts)
 
 

@@ -532,8 +532,13 @@ def test_preview_job(stack: Stack, user: httpx.Client, project: int, bundle_dir:
 
     refused(user, project, "preview", {"bundle": bundle, "samples": 2}, "samples")
     refused(user, project, "preview", {"bundle": bundle, "held_out": 0}, "held_out")
-    refused(user, project, "preview", {"bundle": bundle, "source_job": job["id"]},
-            f"source_job {job['id']} is a preview job; preview reads the results of optimize jobs")
+    refused(
+        user,
+        project,
+        "preview",
+        {"bundle": bundle, "source_job": job["id"]},
+        f"source_job {job['id']} is a preview job; preview reads the results of optimize jobs",
+    )
 
 
 def test_preview_of_an_optimized_skin(

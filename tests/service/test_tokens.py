@@ -22,8 +22,9 @@ def _age_token(stack: Stack, token_id: int, days: float) -> None:
 
     settings = Settings(database_url=stack.env["DATABASE_URL"], data_dir=stack.data_dir)
     with session_factory(settings)() as session:
-        session.execute(update(ApiToken).where(ApiToken.id == token_id)
-                        .values(created_at=utcnow() - timedelta(days=days)))
+        session.execute(
+            update(ApiToken).where(ApiToken.id == token_id).values(created_at=utcnow() - timedelta(days=days))
+        )
         session.commit()
 
 
@@ -88,9 +89,15 @@ def test_an_admin_disables_a_user_from_the_api_and_the_cli(stack: Stack) -> None
 def test_a_query_string_token_is_kept_out_of_the_access_log() -> None:
     from backend.main import RedactTokens
 
-    record = logging.LogRecord("uvicorn.access", logging.INFO, __file__, 0, '%s - "%s %s HTTP/%s" %d',
-                               ("127.0.0.1:5", "GET", "/api/jobs/1/events?access_token=fc_secret&x=1",
-                                "1.1", 200), None)
+    record = logging.LogRecord(
+        "uvicorn.access",
+        logging.INFO,
+        __file__,
+        0,
+        '%s - "%s %s HTTP/%s" %d',
+        ("127.0.0.1:5", "GET", "/api/jobs/1/events?access_token=fc_secret&x=1", "1.1", 200),
+        None,
+    )
     assert RedactTokens().filter(record)
     assert "fc_secret" not in record.getMessage() and "access_token=***" in record.getMessage()
     assert "x=1" in record.getMessage()

@@ -272,4 +272,3 @@ def run_step(self: Any, step_id: int) -> None:
         )
     finally:
         run.end()
-

@@ -70,7 +70,8 @@ def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
 
 def _run_mesh(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
     extra = {
-        key: ctx.params[key] for key in ("target_edge_mm", "epsilon_rel", "seed")
+        key: ctx.params[key]
+        for key in ("target_edge_mm", "epsilon_rel", "seed")
         if ctx.params.get(key) is not None
     }
     if "max_tets" in inspect.signature(function).parameters:

@@ -141,9 +141,7 @@ def download_file(
 def delete_file(file_id: PathId, user: CurrentUser, session: SessionDep) -> Response:
     row = owned_file(session, user, file_id)
     for job in session.scalars(
-        select(Job).where(
-            Job.project_id == row.project_id, Job.state.in_(UNFINISHED)
-        )
+        select(Job).where(Job.project_id == row.project_id, Job.state.in_(UNFINISHED))
     ):
         if file_id in _referenced_files(job):
             raise ApiError(409, "conflict", f"file {file_id} is an input of unfinished job {job.id}")

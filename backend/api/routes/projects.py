@@ -54,9 +54,7 @@ def update_project(
 def delete_project(project_id: PathId, user: CurrentUser, session: SessionDep) -> Response:
     project = owned_project(session, user, project_id)
     active = session.scalar(
-        select(func.count()).where(
-            Job.project_id == project.id, Job.state.in_(UNFINISHED)
-        )
+        select(func.count()).where(Job.project_id == project.id, Job.state.in_(UNFINISHED))
     )
     if active:
         raise ApiError(

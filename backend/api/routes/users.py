@@ -55,8 +55,15 @@ def create_token(user: CurrentUser, session: SessionDep, settings: SettingsDep) 
 @router.get("/me/tokens", operation_id="list_tokens", response_model=list[TokenInfo])
 def list_tokens(user: CurrentUser, session: SessionDep, settings: SettingsDep) -> list[TokenInfo]:
     rows = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id))
-    return [TokenInfo(id=row.id, created_at=row.created_at, expires_at=token_expiry(row.created_at, settings),
-                      revoked=row.revoked) for row in rows]
+    return [
+        TokenInfo(
+            id=row.id,
+            created_at=row.created_at,
+            expires_at=token_expiry(row.created_at, settings),
+            revoked=row.revoked,
+        )
+        for row in rows
+    ]
 
 
 @router.delete("/me/tokens/{token_id}", operation_id="revoke_token", status_code=204)

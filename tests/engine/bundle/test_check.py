@@ -54,8 +54,9 @@ def test_zipped_bundle_checks_the_same(demo_bundle, tmp_path):
 def test_missing_file(demo_bundle, tmp_path, capsys):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     (bundle / "expressions" / "expr_01_smile.obj").unlink()
-    _check_fails(bundle, capsys, "project.json: targets[0].mesh", "expressions/expr_01_smile.obj",
-                 "not found")
+    _check_fails(
+        bundle, capsys, "project.json: targets[0].mesh", "expressions/expr_01_smile.obj", "not found"
+    )
 
 
 def test_missing_field(demo_bundle, tmp_path, capsys):
@@ -68,8 +69,10 @@ def test_target_vertex_count_mismatch(demo_bundle, tmp_path, capsys):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     lines = (bundle / "expressions" / "expr_02_jaw_open.obj").read_text().splitlines()
     lines.insert(next(i for i, line in enumerate(lines) if line.startswith("v ")), "v 0 0 0")
-    faces_shifted = [line if not line.startswith("f ") else
-                     "f " + " ".join(str(int(v) + 1) for v in line.split()[1:]) for line in lines]
+    faces_shifted = [
+        line if not line.startswith("f ") else "f " + " ".join(str(int(v) + 1) for v in line.split()[1:])
+        for line in lines
+    ]
     (bundle / "expressions" / "expr_02_jaw_open.obj").write_text("\n".join(faces_shifted) + "\n")
     _check_fails(bundle, capsys, "expr_02_jaw_open.obj (targets[1].mesh)", "6707 vertices", "6706")
 
@@ -93,8 +96,12 @@ def test_self_intersecting_outer_surface(demo_bundle, ict_face_dir, tmp_path, ca
 
 def test_link_that_selects_no_node(demo_bundle, tmp_path, capsys):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
-    _edit(bundle, lambda p: p["head"]["links"].append(
-        {"name": "ghost", "kind": "static", "region": {"inner_nodes": [10 ** 7]}}))
+    _edit(
+        bundle,
+        lambda p: p["head"]["links"].append(
+            {"name": "ghost", "kind": "static", "region": {"inner_nodes": [10**7]}}
+        ),
+    )
     _check_fails(bundle, capsys, "head.links[24] (ghost): region selects no inner-surface node")
 
 
@@ -102,9 +109,16 @@ def test_link_whose_region_is_taken_by_earlier_links(demo_bundle, tmp_path, caps
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     project = json.loads((bundle / "project.json").read_text())
     jaw = next(link for link in project["head"]["links"] if link["name"] == "jaw")
-    _edit(bundle, lambda p: p["head"]["links"].append(
-        {"name": "chin_again", "kind": "static",
-         "region": {"scan_vertices": jaw["region"]["scan_vertices"]}}))
+    _edit(
+        bundle,
+        lambda p: p["head"]["links"].append(
+            {
+                "name": "chin_again",
+                "kind": "static",
+                "region": {"scan_vertices": jaw["region"]["scan_vertices"]},
+            }
+        ),
+    )
     _check_fails(bundle, capsys, "(chin_again): region selects no inner-surface node")
 
 
@@ -129,14 +143,17 @@ def test_calibration_missing_column(demo_bundle, tmp_path, capsys):
     rows = list(csv.reader((bundle / "calibration.csv").open()))
     drop = rows[0].index("jaw_rz")
     with (bundle / "calibration.csv").open("w", newline="") as handle:
-        csv.writer(handle).writerows([row[:drop] + row[drop + 1:] for row in rows])
+        csv.writer(handle).writerows([row[:drop] + row[drop + 1 :] for row in rows])
     _check_fails(bundle, capsys, "calibration.csv (head.calibration): missing column(s) jaw_rz")
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("format", 2, "format: expected 1"),
-    ("units", "cm", "units: expected \"mm\""),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("format", 2, "format: expected 1"),
+        ("units", "cm", 'units: expected "mm"'),
+    ],
+)
 def test_format_and_units(demo_bundle, tmp_path, capsys, field, value, message):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     _edit(bundle, lambda p: p.__setitem__(field, value))
@@ -164,12 +181,15 @@ def test_written_calibration_reads_back(tmp_path):
     assert np.allclose(read_poses, poses, atol=5e-6)
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--seed", "-1"], "seed must be"),
-    (["--epsilon", "0"], "epsilon_rel must lie"),
-    (["--optimization-iterations", "-5"], "num_opt_iter must lie"),
-    (["--edge", "-3"], "target_edge_mm must be positive"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--seed", "-1"], "seed must be"),
+        (["--epsilon", "0"], "epsilon_rel must lie"),
+        (["--optimization-iterations", "-5"], "num_opt_iter must lie"),
+        (["--edge", "-3"], "target_edge_mm must be positive"),
+    ],
+)
 def test_bad_mesher_settings_exit_2_and_write_nothing(demo_bundle, tmp_path, capsys, flags, message):
     out = tmp_path / "mesh"
     assert main(["mesh", str(demo_bundle), "--out", str(out), *flags]) == 2

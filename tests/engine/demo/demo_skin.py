@@ -63,8 +63,13 @@ def demo_mesh_dir() -> Path:
     cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "facecloning-tests"
     cached = cache / f"demo-mesh-{_mesh_key()}"
     if not (cached / "summary.json").is_file():
-        mesh_bundle(demo_bundle_dir(), _work() / "mesh", target_edge_mm=TEST_EDGE_MM,
-                    epsilon_rel=TEST_EPSILON_REL, num_opt_iter=TEST_OPT_ITERATIONS)
+        mesh_bundle(
+            demo_bundle_dir(),
+            _work() / "mesh",
+            target_edge_mm=TEST_EDGE_MM,
+            epsilon_rel=TEST_EPSILON_REL,
+            num_opt_iter=TEST_OPT_ITERATIONS,
+        )
         cache.mkdir(parents=True, exist_ok=True)
         shutil.copytree(_work() / "mesh", cached, dirs_exist_ok=True)
         return _work() / "mesh"
@@ -80,8 +85,14 @@ def demo_mesh_dir_of_seed(seed: int) -> Path:
     from worker.engine.bundle import mesh_bundle
 
     out = _work() / f"mesh-seed{seed}"
-    mesh_bundle(demo_bundle_dir(), out, target_edge_mm=TEST_EDGE_MM, epsilon_rel=TEST_EPSILON_REL,
-                num_opt_iter=TEST_OPT_ITERATIONS, seed=seed)
+    mesh_bundle(
+        demo_bundle_dir(),
+        out,
+        target_edge_mm=TEST_EDGE_MM,
+        epsilon_rel=TEST_EPSILON_REL,
+        num_opt_iter=TEST_OPT_ITERATIONS,
+        seed=seed,
+    )
     return out
 
 

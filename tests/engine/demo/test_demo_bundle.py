@@ -77,11 +77,23 @@ def test_links_are_small_pads_on_a_jaw_that_turns_and_slides(demo_bundle, meshed
     project = json.loads((demo_bundle / "project.json").read_text())
     links = {link["name"]: link for link in project["head"]["links"]}
     assert {n for n, link in links.items() if link["kind"] == "static"} == {"nose", "rim"}
-    sides = ("mouth_corner", "brow_inner", "brow_outer", "cheek", "eyelid", "cheek_puff", "cheek_smile",
-             "cheek_lower", "jaw_side")
+    sides = (
+        "mouth_corner",
+        "brow_inner",
+        "brow_outer",
+        "cheek",
+        "eyelid",
+        "cheek_puff",
+        "cheek_smile",
+        "cheek_lower",
+        "jaw_side",
+    )
     assert {n for n, link in links.items() if link["kind"] == "moving"} == {
-        "upper_lip", "lower_lip", "jaw", "jaw_under"} | {f"{s}_{side}" for s in sides
-                                                         for side in ("left", "right")}
+        "upper_lip",
+        "lower_lip",
+        "jaw",
+        "jaw_under",
+    } | {f"{s}_{side}" for s in sides for side in ("left", "right")}
     vertices = load_bundle(demo_bundle).outer.vertices_mm
     for design in mechanism.PADS + mechanism.STATIC_PADS:
         # A pad: the scan vertices within its radius along the skin (edge paths) of the vertex nearest

@@ -26,8 +26,8 @@ import pytest
 from worker.engine.demo.headline import headline_rows
 from worker.engine.design import optimize_bundle
 
-P95_RATIO_MAX = 0.85      # fitted p95 / neutral p95, every design-set expression
-MEAN_RATIO_MAX = 1.0      # fitted mean / neutral mean, every design-set expression
+P95_RATIO_MAX = 0.85  # fitted p95 / neutral p95, every design-set expression
+MEAN_RATIO_MAX = 1.0  # fitted mean / neutral mean, every design-set expression
 MEAN_RATIO_AVERAGE_MAX = 0.75  # ... averaged over the design set
 FIT_ITERATIONS = 4
 

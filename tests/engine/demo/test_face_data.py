@@ -22,8 +22,9 @@ def test_rebuild_matches_the_shared_files(ict_face_dir, tmp_path):
     # FaceKit's neutral holds more vertices than the face area (eyes, teeth...): add a few.
     extra = np.zeros((5, 3))
     # Three expressions cover plain sums, a fractional weight and the lip-part offset.
-    recipes = {stem: RECIPES[stem] for stem in ("expr_01_smile", "expr_03_mouth_open_half",
-                                                 "expr_15_surprise")}
+    recipes = {
+        stem: RECIPES[stem] for stem in ("expr_01_smile", "expr_03_mouth_open_half", "expr_15_surprise")
+    }
     needed = {name for recipe in recipes.values() for name in recipe} | {"jawOpen"}
     source = {"generic_neutral_mesh.obj": _obj(np.vstack([neutral_cm, extra]), faces)}
     for name in needed:

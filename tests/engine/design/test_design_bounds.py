@@ -23,17 +23,32 @@ def _thicker_targets(seed: int):
     puts silicone inside the head."""
     problem, _, _ = build_recovery_problem("shell", seed)
     body = shapes.shell()
-    truth = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
-                                  body.inner_nodes, 20, seed=seed + 7, taper_radius_mm=5.5)
+    truth = build_thickness_field(
+        body.points_mm,
+        body.outer_triangles,
+        np.r_[body.link_a, body.link_b],
+        body.inner_nodes,
+        20,
+        seed=seed + 7,
+        taper_radius_mm=5.5,
+    )
     alpha_true = np.where(np.arange(20) % 2 == 0, 1.5, 0.5)
     rest_true = truth.rest(alpha_true)
     poses = []
     for pose in problem.poses:
-        eq = solve_equilibrium(problem.model, rest_true, pose.rig.fixed_nodes,
-                               pose.rig.positions(np.zeros(0)))
+        eq = solve_equilibrium(
+            problem.model, rest_true, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0))
+        )
         assert eq.converged
-        poses.append(Pose(pose.name, pose.rig, pose.actuation, pose.matching,
-                          (pose.matching @ eq.x_mm.ravel()).reshape(-1, 3)))
+        poses.append(
+            Pose(
+                pose.name,
+                pose.rig,
+                pose.actuation,
+                pose.matching,
+                (pose.matching @ eq.x_mm.ravel()).reshape(-1, 3),
+            )
+        )
     return DesignProblem(problem.model, poses, problem.field, gamma_undef=1e-9)
 
 
@@ -50,8 +65,11 @@ def test_no_node_ends_thicker_than_its_gap(method):
     # and so no node of the optimized rest shape lies beyond the head's surface (the inner side)
     rest = problem.rest(result.x)
     # (the offset h n points from the outer surface into the skin, toward the head)
-    depth = np.einsum("ij,ij->i", rest - field.rest1_mm, field.offset_mm /
-                      np.maximum(np.linalg.norm(field.offset_mm, axis=1), 1e-12)[:, None])
+    depth = np.einsum(
+        "ij,ij->i",
+        rest - field.rest1_mm,
+        field.offset_mm / np.maximum(np.linalg.norm(field.offset_mm, axis=1), 1e-12)[:, None],
+    )
     assert depth.max() <= 1e-9
 
 
@@ -67,11 +85,13 @@ def _wedge():
 def test_a_minimum_the_head_cannot_give_is_reported_not_penalized():
     body, points = _wedge()
     links = np.r_[body.link_a, body.link_b]
-    field = build_thickness_field(points, body.outer_triangles, links, body.inner_nodes, 6,
-                                  taper_radius_mm=5.5)
+    field = build_thickness_field(
+        points, body.outer_triangles, links, body.inner_nodes, 6, taper_radius_mm=5.5
+    )
     model = ElasticModel(body.tets, len(points), 0.03, 0.4)
-    pose = Pose("rest", FixedRig(links, points[links]), np.zeros(0),
-                np.zeros((0, 3 * len(points))), np.zeros((0, 3)))
+    pose = Pose(
+        "rest", FixedRig(links, points[links]), np.zeros(0), np.zeros((0, 3 * len(points))), np.zeros((0, 3))
+    )
     problem = DesignProblem(model, [pose], field, min_thickness_mm=7.0)
     value, grad, _ = problem.regularization(np.ones(6))
     # The unwarped skin is as thick as the head allows everywhere: nothing to push against.

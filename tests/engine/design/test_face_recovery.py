@@ -32,9 +32,16 @@ EXPRESSIONS = ["smile", "brow_raise"]
 def recovery(demo_bundle, tmp_path_factory):
     """One run, shared by the tests below: (its out_dir, the summary it returned)."""
     out = tmp_path_factory.mktemp("face-recovery")
-    summary = validate_face_recovery(out, bundle_path=demo_bundle, seed=0, target_edge_mm=TEST_EDGE_MM,
-                                     epsilon_rel=TEST_EPSILON_REL, num_opt_iter=TEST_OPT_ITERATIONS,
-                                     expressions=EXPRESSIONS, max_iterations=10)
+    summary = validate_face_recovery(
+        out,
+        bundle_path=demo_bundle,
+        seed=0,
+        target_edge_mm=TEST_EDGE_MM,
+        epsilon_rel=TEST_EPSILON_REL,
+        num_opt_iter=TEST_OPT_ITERATIONS,
+        expressions=EXPRESSIONS,
+        max_iterations=10,
+    )
     return out, summary
 
 
@@ -54,7 +61,8 @@ def test_face_recovery_on_the_demo(recovery):
     assert overall["start_mm"]["mean"] > overall["floor_mm"]["mean"]
     assert overall["optimized_mm"]["mean"] <= overall["start_mm"]["mean"]
     closed = (overall["start_mm"]["mean"] - overall["optimized_mm"]["mean"]) / (
-        overall["start_mm"]["mean"] - overall["floor_mm"]["mean"])
+        overall["start_mm"]["mean"] - overall["floor_mm"]["mean"]
+    )
     assert overall["gap_closed"] == pytest.approx(closed)
     assert 1 <= result["optimizer"]["iterations"] <= 10 and result["optimizer"]["message"]
     thickness = result["thickness"]
@@ -87,18 +95,33 @@ def test_perturbation_is_zero_at_the_held_vertices_and_reaches_its_maximum():
         perturbation_field(points, np.arange(len(points)), seed=0)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--workers", "0"], "--workers"),
-    (["--edge", "-1"], "target_edge_mm"),
-    (["--seed", "-1"], "seed"),
-    (["--expressions", ","], "--expressions"),
-    (["--max-iterations", "0"], "--max-iterations"),
-    (["--bundle", "no/such/bundle"], "bundle not found"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--workers", "0"], "--workers"),
+        (["--edge", "-1"], "target_edge_mm"),
+        (["--seed", "-1"], "seed"),
+        (["--expressions", ","], "--expressions"),
+        (["--max-iterations", "0"], "--max-iterations"),
+        (["--bundle", "no/such/bundle"], "bundle not found"),
+    ],
+)
 def test_bad_input_is_one_line_exit_2(args, message, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "worker.cli.main", "validate", "face-recovery",
-                           "--out", str(tmp_path / "out"), *args], capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "worker.cli.main",
+            "validate",
+            "face-recovery",
+            "--out",
+            str(tmp_path / "out"),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
@@ -107,7 +130,8 @@ def test_bad_settings_are_refused(demo_bundle, tmp_path):
     with pytest.raises(InputError, match="no target named 'yawn'"):
         validate_face_recovery(tmp_path, bundle_path=demo_bundle, expressions=["smile", "yawn"])
     with pytest.raises(InputError, match="cannot select 3 poses from 2"):
-        validate_face_recovery(tmp_path, bundle_path=demo_bundle, expressions=["smile", "frown"],
-                               select_poses=3)
+        validate_face_recovery(
+            tmp_path, bundle_path=demo_bundle, expressions=["smile", "frown"], select_poses=3
+        )
     with pytest.raises(InputError, match="unknown method"):
         validate_face_recovery(tmp_path, bundle_path=demo_bundle, method="newton")

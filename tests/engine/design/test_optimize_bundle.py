@@ -82,8 +82,15 @@ def test_thickness_from_fitted_actuation_reports_every_expression(meshed_bundle,
     start = read_result_actuation(str(tmp_path / "fit" / "result.json"))
     states = read_result_states(str(tmp_path / "fit" / "result.json"))
     assert sorted(states) == sorted(POSES) and all(x.shape == (fit["n_nodes"], 3) for x in states.values())
-    thick = optimize_bundle(meshed_bundle, tmp_path / "thk", what="thickness", poses=POSES[:1],
-                            max_iterations=1, start_actuation=start, start_states=states)
+    thick = optimize_bundle(
+        meshed_bundle,
+        tmp_path / "thk",
+        what="thickness",
+        poses=POSES[:1],
+        max_iterations=1,
+        start_actuation=start,
+        start_states=states,
+    )
     rows = {p["name"]: p for p in thick["poses"]}
     project = json.loads((meshed_bundle / "project.json").read_text())
     assert sorted(rows) == sorted(t["name"] for t in project["targets"])
@@ -107,16 +114,20 @@ def test_bad_start_actuation(meshed_bundle, tmp_path, capsys):
     with pytest.raises(InputError, match="start actuation of smile: missing .*; unknown tail"):
         optimize_bundle(meshed_bundle, tmp_path, what="thickness", start_actuation={"smile": {"tail": 1}})
     (tmp_path / "bad.json").write_text('{"poses": 3}')
-    for path, message in ((tmp_path / "none.json", "does not exist"),
-                          (tmp_path / "bad.json", "is not an optimize result")):
-        code = main(["optimize", str(meshed_bundle), "--out", str(tmp_path / "o"),
-                     "--actuation-from", str(path)])
+    for path, message in (
+        (tmp_path / "none.json", "does not exist"),
+        (tmp_path / "bad.json", "is not an optimize result"),
+    ):
+        code = main(
+            ["optimize", str(meshed_bundle), "--out", str(tmp_path / "o"), "--actuation-from", str(path)]
+        )
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and message in err[0]
 
 
-def test_a_penalty_run_too_large_is_refused_before_any_simulation(meshed_bundle, tmp_path, monkeypatch,
-                                                                   capsys):
+def test_a_penalty_run_too_large_is_refused_before_any_simulation(
+    meshed_bundle, tmp_path, monkeypatch, capsys
+):
     # The 10k test mesh's four expressions couple ~30,000 state unknowns; with the limit set below
     # that, the run must end with one line naming the limit, before a single forward simulation (at
     # 60k and the real limit, those came first and ran 10 minutes to 9 GB).
@@ -129,8 +140,20 @@ def test_a_penalty_run_too_large_is_refused_before_any_simulation(meshed_bundle,
 
     monkeypatch.setattr(tol, "PENALTY_MAX_STATE_UNKNOWNS", 20_000)
     monkeypatch.setattr(design_bundle, "_solve_all", no_simulation)
-    code = main(["optimize", str(meshed_bundle), "--out", str(tmp_path / "o"), "--what", "thickness",
-                 "--method", "penalty", "--poses", "jaw_open,smile,brow_raise,cheek_puff"])
+    code = main(
+        [
+            "optimize",
+            str(meshed_bundle),
+            "--out",
+            str(tmp_path / "o"),
+            "--what",
+            "thickness",
+            "--method",
+            "penalty",
+            "--poses",
+            "jaw_open,smile,brow_raise,cheek_puff",
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "state unknowns" in err[0] and "adjoint" in err[0]
     # the adjoint method is not refused (it is stopped here by the stand-in, after the check)

@@ -29,14 +29,18 @@ def test_adjoint_gradient_matches_finite_differences(both):
     rng = np.random.default_rng(0)
     z = problem.initial()
     z[: problem.n_alpha] = rng.uniform(0.75, 0.95, problem.n_alpha)
-    z[problem.n_alpha:] += rng.uniform(-2, 2, problem.n_params - problem.n_alpha)
+    z[problem.n_alpha :] += rng.uniform(-2, 2, problem.n_params - problem.n_alpha)
     evals = [evaluate_pose(problem, i, z, None, "gradient") for i in range(len(problem.poses))]
     _, grad, _ = assemble_objective(problem, z, evals, "gradient")
     xs = [e["x"] for e in evals]  # warm starts: the perturbed equilibria are nearby
     h = 1e-5
     picked = [0, 3, 5] + rng.choice(np.arange(problem.n_alpha, len(z)), 4, replace=False).tolist()
-    fd = np.array([(_reduced(problem, z + h * e, xs) - _reduced(problem, z - h * e, xs)) / (2 * h)
-                   for e in np.eye(len(z))[picked]])
+    fd = np.array(
+        [
+            (_reduced(problem, z + h * e, xs) - _reduced(problem, z - h * e, xs)) / (2 * h)
+            for e in np.eye(len(z))[picked]
+        ]
+    )
     assert np.abs(grad).max() > 1e-4
     assert np.allclose(grad[picked], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
     # The Gauss-Newton Jacobian of pose 0's residual, column by column.
@@ -78,8 +82,10 @@ def test_thickness_recovery_on_block(method):
     result = (optimize_adjoint if method == "adjoint" else optimize_penalty)(problem)
     assert result.success
     assert np.max(np.abs(problem.alpha(result.x) - alpha_true) / alpha_true) <= 1e-3
-    errors = [np.linalg.norm(p.residual(x).reshape(-1, 3), axis=1).max()
-              for p, x in zip(problem.poses, result.poses_x_mm, strict=True)]
+    errors = [
+        np.linalg.norm(p.residual(x).reshape(-1, 3), axis=1).max()
+        for p, x in zip(problem.poses, result.poses_x_mm, strict=True)
+    ]
     assert max(errors) <= 0.01
     # The fit was not trivial: the unwarped start was off by more than the tolerances.
     assert np.max(np.abs(1 - alpha_true) / alpha_true) > 0.05
@@ -139,13 +145,21 @@ def _unreachable_shell_problem(seed=2, noise_mm=4.0):
     problem, _, _ = build_recovery_problem("shell", seed)
     body = shapes.shell()
     rng = np.random.default_rng(seed)
-    truth = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
-                                  body.inner_nodes, 20, seed=seed + 7, taper_radius_mm=5.5)
+    truth = build_thickness_field(
+        body.points_mm,
+        body.outer_triangles,
+        np.r_[body.link_a, body.link_b],
+        body.inner_nodes,
+        20,
+        seed=seed + 7,
+        taper_radius_mm=5.5,
+    )
     rest_true = truth.rest(rng.uniform(0.3, 1.0, 20))
     poses = []
     for pose in problem.poses:
-        eq = solve_equilibrium(problem.model, rest_true, pose.rig.fixed_nodes,
-                               pose.rig.positions(np.zeros(0)))
+        eq = solve_equilibrium(
+            problem.model, rest_true, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0))
+        )
         targets = (pose.matching @ eq.x_mm.ravel()).reshape(-1, 3)
         targets = targets + noise_mm * np.sin(targets / 7.0 + rng.uniform(0, 6, 3))
         poses.append(Pose(pose.name, pose.rig, pose.actuation, pose.matching, targets))
@@ -205,8 +219,13 @@ def test_local_model_step_minimizes_the_model_with_its_hinges_exactly():
     h = h_rest + 2 * gamma * a[act].T @ a[act]
     model = LocalModel(Hinged(), np.zeros(n), g, h)
     step = model.step(1e-14, lo, hi)
-    best = so.minimize(exact, np.zeros(n), method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
-                       options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10_000})
+    best = so.minimize(
+        exact,
+        np.zeros(n),
+        method="L-BFGS-B",
+        bounds=list(zip(lo, hi, strict=True)),
+        options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10_000},
+    )
     assert exact(step) <= best.fun + 1e-9 * abs(best.fun)
     assert model.decrease(step) == pytest.approx(exact(np.zeros(n)) - exact(step), rel=1e-12)
     # A model that knows only the hinges active at z steps into penalties it did not see.
@@ -288,8 +307,9 @@ class _FoldingProblem:
         x = np.zeros((4, 3))
         if tet_volumes_mm3(self.rest(z), self.tets)[0] <= 1e-3 / 6:  # the FEM refuses such a rest
             return [{"x": x, "r": np.zeros(6), "residual_norm_n": np.inf, "converged": False}]
-        return [{"x": x, "r": z - self.target, "jacobian": np.eye(6), "residual_norm_n": 0.0,
-                 "converged": True}]
+        return [
+            {"x": x, "r": z - self.target, "jacobian": np.eye(6), "residual_norm_n": 0.0, "converged": True}
+        ]
 
 
 def test_a_fold_under_one_parameter_does_not_hold_back_the_others():
@@ -302,8 +322,21 @@ def test_a_fold_under_one_parameter_does_not_hold_back_the_others():
 
     problem = _FoldingProblem()
     lo, hi = np.full(6, 0.2), np.ones(6)
-    result = _gauss_newton(problem, problem.evaluate, np.ones(6), [None], lo, hi, 30, None,
-                           ConvergenceRecord(), Checkpoint(None, {}), 0.0, "thickness", 0)
+    result = _gauss_newton(
+        problem,
+        problem.evaluate,
+        np.ones(6),
+        [None],
+        lo,
+        hi,
+        30,
+        None,
+        ConvergenceRecord(),
+        Checkpoint(None, {}),
+        0.0,
+        "thickness",
+        0,
+    )
     assert np.abs(result.x[1:] - 0.25).max() < 1e-6
     assert 0.9 < result.x[0] < 0.9 + 1e-3  # at the fold, not through it
     objective = [row["objective"] for row in result.history]

@@ -26,8 +26,16 @@ def coarse(meshed_bundle, tmp_path_factory):
 
 @pytest.mark.slow
 def test_refined_forehead_starts_at_the_coarse_skin_and_does_not_get_worse(meshed_bundle, coarse, tmp_path):
-    summary = refine_region(meshed_bundle, coarse, tmp_path, FOREHEAD, target_edge_mm=6.0,
-                            poses=["brow_raise"], max_iterations=3, samples=8)
+    summary = refine_region(
+        meshed_bundle,
+        coarse,
+        tmp_path,
+        FOREHEAD,
+        target_edge_mm=6.0,
+        poses=["brow_raise"],
+        max_iterations=3,
+        samples=8,
+    )
     assert summary["n_tets"] > 0 and summary["held_nodes"] > 0
     row = summary["poses"][0]
     # The local mesh at the coarse thickness reproduces the coarse deformation over the region
@@ -52,10 +60,12 @@ def test_region_specs_are_checked():
     vertices = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [5.0, 5.0, 5.0]])
     assert region_vertices({"box_mm": [[-1, -1, -1], [2, 2, 2]]}, vertices).tolist() == [0, 1, 2]
     assert region_vertices({"scan_vertices": [2, 0, 1, 1]}, vertices).tolist() == [0, 1, 2]
-    for spec, message in (({"sphere": 3}, "exactly one of"),
-                          ({"box_mm": [[0, 0, 0], [0, 1, 1]]}, "x0 < x1"),
-                          ({"scan_vertices": [0, 9]}, "must lie in 0..3"),
-                          ({"box_mm": [[4, 4, 4], [6, 6, 6]]}, "selects 1 scan vertices")):
+    for spec, message in (
+        ({"sphere": 3}, "exactly one of"),
+        ({"box_mm": [[0, 0, 0], [0, 1, 1]]}, "x0 < x1"),
+        ({"scan_vertices": [0, 9]}, "must lie in 0..3"),
+        ({"box_mm": [[4, 4, 4], [6, 6, 6]]}, "selects 1 scan vertices"),
+    ):
         with pytest.raises(InputError, match=message):
             region_vertices(spec, vertices)
 

@@ -77,8 +77,9 @@ def sequence():
     twin = by_name["twist"]
     poses.append(Pose("twist_again", twin.rig, twin.actuation, twin.matching, twin.targets_mm.copy()))
     order = [5, 0, 6, 1, 4, 2, 3]  # faint and repeated frames interleaved with the informative ones
-    candidates = DesignProblem(problem.model, [poses[i] for i in order], problem.field,
-                               gamma_undef=problem.gamma_undef)
+    candidates = DesignProblem(
+        problem.model, [poses[i] for i in order], problem.field, gamma_undef=problem.gamma_undef
+    )
     return candidates, alpha_true
 
 
@@ -88,8 +89,12 @@ def test_selection_on_a_known_thickness_leaves_out_the_faint_frames_and_recovers
     names = selection.names(candidates)
     assert not {"faint_bend", "faint_shear"} & set(names)
     assert not {"twist", "twist_again"} <= set(names)
-    chosen = DesignProblem(candidates.model, [candidates.poses[i] for i in selection.selected],
-                           candidates.field, gamma_undef=candidates.gamma_undef)
+    chosen = DesignProblem(
+        candidates.model,
+        [candidates.poses[i] for i in selection.selected],
+        candidates.field,
+        gamma_undef=candidates.gamma_undef,
+    )
     result = optimize_adjoint(chosen)
     alpha = chosen.alpha(result.x)
     assert result.success

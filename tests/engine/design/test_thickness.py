@@ -41,8 +41,9 @@ def test_warp_tapers_smoothly_into_a_link():
     body = shapes.block(cells=(48, 4, 2))
     radius_mm = 6.0
     links = np.r_[body.link_a, body.link_b]
-    field = build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
-                                  taper_radius_mm=radius_mm)
+    field = build_thickness_field(
+        body.points_mm, body.outer_triangles, links, body.inner_nodes, 6, taper_radius_mm=radius_mm
+    )
     w = field.warp(np.full(6, 0.2))
     assert np.allclose(w[links], 1.0) and np.allclose(w[body.outer_nodes], 1.0)
     x = body.points_mm[:, 0]
@@ -56,8 +57,15 @@ def test_warp_tapers_smoothly_into_a_link():
     assert slope.max() <= 1.5 * 0.8 / radius_mm + 1e-9
     # Around a link that is not held (design.frozen_regions leaves it out) the warp still reaches 1 on
     # it, but over one node spacing (1.25 mm) instead of the taper radius.
-    field = build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
-                                  taper_radius_mm=radius_mm, held_link_nodes=body.link_a)
+    field = build_thickness_field(
+        body.points_mm,
+        body.outer_triangles,
+        links,
+        body.inner_nodes,
+        6,
+        taper_radius_mm=radius_mm,
+        held_link_nodes=body.link_a,
+    )
     w = field.warp(np.full(6, 0.2))
     assert np.allclose(w[body.link_b], 1.0)
     near_b = (x > 60 - radius_mm) & (x < 60 - 1.2) & ~field.frozen
@@ -68,8 +76,14 @@ def test_warp_tapers_smoothly_into_a_link():
 
 def test_field_geometry_on_block():
     body = shapes.block()
-    field = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
-                                  body.inner_nodes, 6, taper_radius_mm=5.5)
+    field = build_thickness_field(
+        body.points_mm,
+        body.outer_triangles,
+        np.r_[body.link_a, body.link_b],
+        body.inner_nodes,
+        6,
+        taper_radius_mm=5.5,
+    )
     assert np.allclose(field.rest(np.ones(6)), body.points_mm)
     alpha = np.full(6, 0.5)
     warped = field.rest(alpha)
@@ -105,10 +119,12 @@ def test_bad_settings_are_refused():
     with pytest.raises(InputError, match="more MLS samples"):
         build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 10_000)
     with pytest.raises(InputError, match="no free region"):
-        build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
-                              taper_radius_mm=100.0)
-    field = build_thickness_field(body.points_mm, body.outer_triangles, links, body.inner_nodes, 6,
-                                  taper_radius_mm=5.5)
+        build_thickness_field(
+            body.points_mm, body.outer_triangles, links, body.inner_nodes, 6, taper_radius_mm=100.0
+        )
+    field = build_thickness_field(
+        body.points_mm, body.outer_triangles, links, body.inner_nodes, 6, taper_radius_mm=5.5
+    )
     model = ElasticModel(body.tets, len(body.points_mm), 0.03, 0.4)
     s = embedding_matrix(body.points_mm[body.outer_nodes], body.points_mm, body.tets)
     pose = Pose("p", FixedRig(links, body.points_mm[links]), np.zeros(0), s, body.points_mm[body.outer_nodes])

@@ -113,8 +113,9 @@ def test_thickness_comparison_picture_and_figures(tmp_path):
     outer = trimesh.creation.icosphere(subdivisions=4, radius=40.0)
     thin = trimesh.creation.icosphere(subdivisions=3, radius=36.0)
     thick = trimesh.creation.icosphere(subdivisions=3, radius=33.0)
-    summary = render_thickness_comparison(tmp_path / "thickness.png",
-                                          [("unoptimized", thin, outer), ("optimized", thick, outer)])
+    summary = render_thickness_comparison(
+        tmp_path / "thickness.png", [("unoptimized", thin, outer), ("optimized", thick, outer)]
+    )
     assert abs(summary["unoptimized"]["mean_mm"] - 4.0) < 0.05
     assert abs(summary["optimized"]["mean_mm"] - 7.0) < 0.05
     assert (tmp_path / "thickness.png").stat().st_size > 10_000

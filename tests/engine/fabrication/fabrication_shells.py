@@ -53,8 +53,9 @@ def close_offset(outer_vertices: np.ndarray, faces: np.ndarray, inner_vertices: 
     wall = np.concatenate(walls)
     all_faces = np.concatenate([faces, faces[:, ::-1] + n, wall])
     labels = np.concatenate([np.full(len(faces), OUTER), np.full(len(faces), INNER), np.full(len(wall), RIM)])
-    return SkinSurface(np.vstack([outer_vertices, inner_vertices]), all_faces.astype(np.int64),
-                       labels.astype(np.int8))
+    return SkinSurface(
+        np.vstack([outer_vertices, inner_vertices]), all_faces.astype(np.int64), labels.astype(np.int8)
+    )
 
 
 def face_shell(thickness_mm: float = 4.0, smoothing: int = 30) -> SkinSurface:
@@ -72,8 +73,13 @@ def face_shell(thickness_mm: float = 4.0, smoothing: int = 30) -> SkinSurface:
     return close_offset(vertices, faces, vertices - thickness_mm * normals)
 
 
-def cap_shell(outer_radius_mm: float = 40.0, inner_radius_mm: float = 35.0, rings: int = 20,
-              segments: int = 48, polar_deg: float = 60.0) -> SkinSurface:
+def cap_shell(
+    outer_radius_mm: float = 40.0,
+    inner_radius_mm: float = 35.0,
+    rings: int = 20,
+    segments: int = 48,
+    polar_deg: float = 60.0,
+) -> SkinSurface:
     """Spherical cap shell about +z: outer and inner cap (same polar angle) joined by a rim."""
     theta = np.radians(np.linspace(0.0, polar_deg, rings + 1)[1:])
     phi = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)

@@ -81,8 +81,7 @@ def test_a_vent_closed_by_a_part_is_reported():
     solids = [part.solid for part in mold.parts]
     assert channel_open(solids, mold.block, point, direction, None)["open"]
     # A plug 5 mm up the vent: the check finds it.
-    plug = m3d.Manifold.sphere(2.0, 24).translate(
-        list(map(float, point + 5.0 * direction)))
+    plug = m3d.Manifold.sphere(2.0, 24).translate(list(map(float, point + 5.0 * direction)))
     closed = channel_open([*solids, plug], mold.block, point, direction, None)
     assert not closed["open"]
     assert np.linalg.norm(np.asarray(closed["blocked_at_mm"]) - point) == pytest.approx(5.0 - 2.0, abs=0.3)
@@ -110,8 +109,9 @@ def test_port_beside_a_parting_plane_moves_onto_it():
     from worker.engine.fabrication.vents import _lowest_point, _port_on_parting_plane
 
     planes = _parting_planes(6)
-    assert any(np.allclose(normal, [1, 0, 0]) and np.allclose(outward, [0, -1, 0])
-               for normal, outward in planes)
+    assert any(
+        np.allclose(normal, [1, 0, 0]) and np.allclose(outward, [0, -1, 0]) for normal, outward in planes
+    )
     up = np.array([0.0, 1.0, 0.0])
     ball = trimesh.creation.icosphere(subdivisions=5, radius=20.0)
     for x, expected in ((2.5, 0.0), (6.0, 6.0), (0.0, 0.0)):

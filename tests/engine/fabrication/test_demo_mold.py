@@ -120,7 +120,8 @@ def test_a_part_touching_itself_along_an_edge_is_opened():
     # perturbation, but whose STL has an edge of four triangles. The relief opens it and costs only a
     # thin void along the edge.
     solid = m3d.Manifold.cube([10.0, 10.0, 10.0]) + m3d.Manifold.cube([10.0, 10.0, 10.0]).translate(
-        [10.0, 10.0, 0.0])
+        [10.0, 10.0, 0.0]
+    )
     assert len(pinched_edges(solid)) > 0
     repairs = {"pinch_reliefs": 0}
     (opened,), reliefs = _relieve_pinches([solid], repairs)
@@ -131,8 +132,12 @@ def test_a_part_touching_itself_along_an_edge_is_opened():
 
 def test_stray_pieces_of_an_outer_part_join_the_core():
     core = m3d.Manifold.cube([10.0, 10.0, 10.0])
-    outer = m3d.Manifold.compose([m3d.Manifold.cube([30.0, 30.0, 5.0]).translate([0.0, 0.0, 20.0]),
-                                  m3d.Manifold.cube([2.0, 2.0, 2.0]).translate([50.0, 0.0, 0.0])])
+    outer = m3d.Manifold.compose(
+        [
+            m3d.Manifold.cube([30.0, 30.0, 5.0]).translate([0.0, 0.0, 20.0]),
+            m3d.Manifold.cube([2.0, 2.0, 2.0]).translate([50.0, 0.0, 0.0]),
+        ]
+    )
     repairs = {"stray_pieces_to_core": 0}
     new_core, new_outer = _outer_parts_in_one_piece([core, outer], repairs)
     assert len(new_outer.decompose()) == 1 and new_outer.volume() == pytest.approx(4500.0)

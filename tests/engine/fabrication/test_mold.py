@@ -115,8 +115,11 @@ def test_prism_cap_parts_are_manifold_in_any_roll(roll_deg):
     mesh = prism_skin(outer, faces, outer * (RADIUS_MM - THICKNESS_MM) / RADIUS_MM)
     angle = np.radians(roll_deg)
     roll = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
-    skin = skin_surface_from_tets(mesh.points_mm @ roll.T, mesh.tets,
-                                  {"outer": np.flatnonzero(mesh.outer), "inner": np.flatnonzero(mesh.inner)})
+    skin = skin_surface_from_tets(
+        mesh.points_mm @ roll.T,
+        mesh.tets,
+        {"outer": np.flatnonzero(mesh.outer), "inner": np.flatnonzero(mesh.inner)},
+    )
     mold = build_mold(skin)
     checks = check_parts(mold.parts, mold.cavity, mold.cavity_tags, 1.0)
     for part, check in zip(mold.parts, checks, strict=True):

@@ -20,8 +20,16 @@ def _slotted_cap() -> SkinSurface:
     cap = cap_shell(rings=40, segments=96)
     lean = np.tan(np.radians(5.0))
     top, floor = 41.0, 37.5
-    section = m3d.CrossSection([[(-0.3 - (40 - floor) * lean, floor), (0.3 + (40 - floor) * lean, floor),
-                                 (0.3 - (top - 40) * lean, top), (-0.3 + (top - 40) * lean, top)]])
+    section = m3d.CrossSection(
+        [
+            [
+                (-0.3 - (40 - floor) * lean, floor),
+                (0.3 + (40 - floor) * lean, floor),
+                (0.3 - (top - 40) * lean, top),
+                (-0.3 + (top - 40) * lean, top),
+            ]
+        ]
+    )
     slot = m3d.Manifold.extrude(section, 20.0).rotate([90.0, 0.0, 0.0]).translate([0.0, 10.0, 0.0])
     vertices, faces = to_arrays(to_manifold(cap.vertices_mm, cap.faces) - slot)
     centers = vertices[faces].mean(axis=1)

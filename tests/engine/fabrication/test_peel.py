@@ -34,12 +34,14 @@ def knob_skin() -> SkinSurface:
     the ball's equator: an annulus 3 mm wide across the pull, strain 7/4 - 1 = 0.75."""
     slab = m3d.Manifold.cube([60.0, 60.0, 20.0]).translate([-30.0, -30.0, 0.0])
     pocket = m3d.Manifold.cylinder(10.0, NECK_MM, NECK_MM, 96).translate([0.0, 0.0, -1.0]) + (
-        m3d.Manifold.sphere(KNOB_MM, 96).translate([0.0, 0.0, 9.0]))
+        m3d.Manifold.sphere(KNOB_MM, 96).translate([0.0, 0.0, 9.0])
+    )
     vertices, faces = to_arrays(slab - pocket)
     tri = vertices[faces]
     front = (tri[:, :, 2] > 20.0 - 1e-9).all(axis=1)
     side = (np.abs(np.abs(tri[:, :, 0]) - 30.0) < 1e-9).all(axis=1) | (
-        np.abs(np.abs(tri[:, :, 1]) - 30.0) < 1e-9).all(axis=1)
+        np.abs(np.abs(tri[:, :, 1]) - 30.0) < 1e-9
+    ).all(axis=1)
     labels = np.where(front, OUTER, np.where(side, RIM, INNER)).astype(np.int8)
     return SkinSurface(vertices, faces, labels)
 
@@ -93,12 +95,14 @@ def _funnel_skin() -> SkinSurface:
     throat = m3d.Manifold.cylinder(11.0, THROAT_MM, THROAT_MM, 64).translate([0.0, 0.0, -1.0])
     widening = (FUNNEL_TOP_MM - FUNNEL_BOTTOM_MM) / 10.0  # per mm of height
     funnel = m3d.Manifold.cylinder(12.0, FUNNEL_BOTTOM_MM, FUNNEL_BOTTOM_MM + 12.0 * widening, 64).translate(
-        [0.0, 0.0, 10.0])
+        [0.0, 0.0, 10.0]
+    )
     vertices, faces = to_arrays(slab - throat - funnel)
     tri = vertices[faces]
     front = (tri[:, :, 2] > 20.0 - 1e-9).all(axis=1)
     side = (np.abs(np.abs(tri[:, :, 0]) - 30.0) < 1e-9).all(axis=1) | (
-        np.abs(np.abs(tri[:, :, 1]) - 30.0) < 1e-9).all(axis=1)
+        np.abs(np.abs(tri[:, :, 1]) - 30.0) < 1e-9
+    ).all(axis=1)
     labels = np.where(front, OUTER, np.where(side, RIM, INNER)).astype(np.int8)
     return SkinSurface(vertices, faces, labels)
 
@@ -107,8 +111,10 @@ def _slides_free(solid: m3d.Manifold, direction, obstacle: m3d.Manifold, distanc
     """Whether the solid, moved along `direction` in 0.25 mm steps over `distance_mm`, never enters the
     obstacle (more than the Booleans' rounding): the demolding judged by moving it, not by rays."""
     steps = np.arange(0.25, distance_mm + 0.25, 0.25)
-    return all((solid.translate(list(map(float, t * np.asarray(direction)))) ^ obstacle).volume() < 1e-6
-               for t in steps)
+    return all(
+        (solid.translate(list(map(float, t * np.asarray(direction)))) ^ obstacle).volume() < 1e-6
+        for t in steps
+    )
 
 
 @pytest.fixture(scope="module")
@@ -178,11 +184,22 @@ def test_a_core_piece_seats_in_one_place():
     core = m3d.Manifold.cube([40.0, 40.0, 20.0]).translate([-20.0, -20.0, -20.0])
     piece = m3d.Manifold.cube([12.0, 12.0, 10.0]).translate([-6.0, -6.0, 0.0])
     cavity = m3d.Manifold.cube([4.0, 4.0, 4.0]).translate([14.0, 14.0, 0.0])
-    mold = Mold(parts=[MoldPart("core", core, np.array([0.0, 0.0, -1.0]), "core", 0),
-                       MoldPart("core_piece_1", piece, np.array([0.0, 0.0, 1.0]), "core_piece", 1)],
-                block=core + piece + cavity, cavity=cavity, voids=cavity, front=np.array([0.0, 0.0, 1.0]),
-                up=np.array([0.0, 1.0, 0.0]), pour_up=np.array([0.0, 1.0, 0.0]), port_mm=np.zeros(3),
-                vent_mm=np.zeros(3), keys=[], cavity_tags={})
+    mold = Mold(
+        parts=[
+            MoldPart("core", core, np.array([0.0, 0.0, -1.0]), "core", 0),
+            MoldPart("core_piece_1", piece, np.array([0.0, 0.0, 1.0]), "core_piece", 1),
+        ],
+        block=core + piece + cavity,
+        cavity=cavity,
+        voids=cavity,
+        front=np.array([0.0, 0.0, 1.0]),
+        up=np.array([0.0, 1.0, 0.0]),
+        pour_up=np.array([0.0, 1.0, 0.0]),
+        port_mm=np.zeros(3),
+        vent_mm=np.zeros(3),
+        keys=[],
+        cavity_tags={},
+    )
     shift = 2 * params.clearance_mm
     sideways = ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0])
 
@@ -208,4 +225,3 @@ def test_core_not_split_where_the_skin_peels(funnel_molds):
     assert [part["role"] for part in peeled["parts"]] == ["core"] + ["outer"] * 6
     (region,) = peeled["peel"]["regions"]
     assert region["peels"] and region["strain"] == pytest.approx(FUNNEL_TOP_MM / THROAT_MM - 1, rel=1e-3)
-

@@ -56,8 +56,11 @@ def refine_dir(tmp_path_factory):
 
 def _removed_mm3() -> float:
     """The volume the region gives up: between radius 35 mm and the refined inner side, over 30 degrees."""
-    return quad(lambda t: 2 * np.pi * np.sin(t) * (_inner_radius_mm(t) ** 3 - INNER_MM**3) / 3, 0.0,
-                np.radians(REGION_DEG))[0]
+    return quad(
+        lambda t: 2 * np.pi * np.sin(t) * (_inner_radius_mm(t) ** 3 - INNER_MM**3) / 3,
+        0.0,
+        np.radians(REGION_DEG),
+    )[0]
 
 
 def test_refined_region_is_merged_into_the_whole_skin():

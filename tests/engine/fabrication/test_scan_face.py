@@ -55,8 +55,11 @@ def test_a_dimple_in_the_scan_appears_in_the_cavity(tmp_path, face_from_scan):
     make_mold(folder, out, parameters=MoldParameters(face_from_scan=face_from_scan))
     summary = json.loads((out / "mold.json").read_text())
     # The outer parts' surfaces against the dimples' deepest points: they carry the dimples (as bumps).
-    outer = [trimesh.load(out / part["file"], process=False) for part in summary["parts"]
-             if part["role"] == "outer"]
+    outer = [
+        trimesh.load(out / part["file"], process=False)
+        for part in summary["parts"]
+        if part["role"] == "outer"
+    ]
     gaps = [trimesh.proximity.closest_point(part, bottom)[1] for part in outer]
     gap_mm = np.min(gaps, axis=0)
     if face_from_scan:
@@ -116,8 +119,9 @@ def test_the_scan_is_cast_on_an_optimized_skin(tmp_path):
     # The silicone is what that cavity holds, and every check on it holds.
     assert summary["silicone_vs_skin_relative_error"] < 1e-3 and summary["cavity_check"]["ok"]
     assert summary["all_parts_watertight"] and summary["outer_parts_demoldable"]
-    removed_mm3 = quad(lambda t: 2 * np.pi * np.sin(t) * (_thinned_inner_mm(t) ** 3 - 35.0**3) / 3, 0.0,
-                       np.radians(30.0))[0]
+    removed_mm3 = quad(
+        lambda t: 2 * np.pi * np.sin(t) * (_thinned_inner_mm(t) ** 3 - 35.0**3) / 3, 0.0, np.radians(30.0)
+    )[0]
     cap_mm3 = 2 * np.pi / 3 * (1 - np.cos(np.radians(60.0))) * (40.0**3 - 35.0**3)
     # The cap less the thinning, to the facets of the coarse inner side (an inscribed 24-gon holds 1.1 %
     # less area than its circle: the faceted inner side lies inside the sphere, the skin is thicker).
@@ -137,7 +141,7 @@ def test_where_the_designed_inner_side_ends_the_skin_keeps_its_thickness():
     skin, figures = scan_face_skin(scan, designed)
     assert figures["inner_vertices_filled"] > 0 and figures["shell_folded_triangles"] == 0
     assert figures["inner_side_max_distance_mm"] < 1e-9
-    thickness = np.linalg.norm(skin.vertices_mm[:n] - skin.vertices_mm[n:2 * n], axis=1)
+    thickness = np.linalg.norm(skin.vertices_mm[:n] - skin.vertices_mm[n : 2 * n], axis=1)
     polar = np.degrees(np.arccos(np.clip(scan.vertices_mm[:, 2] / 40.0, -1, 1)))
     # 5 mm to the coarse inner side's sag between its 15° segments, 35 (1 - cos 7.5°) = 0.30 mm.
     past = polar > 50.0 + np.degrees(SCAN_FACE_SNAP_MM / 35.0) + 1.0

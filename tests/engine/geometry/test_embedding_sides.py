@@ -31,7 +31,7 @@ def test_a_vertex_swallowed_by_the_other_lip_follows_its_own():
     assert by_side.rest_error_mm.max() < 1e-9
     # Opening the mouth: the upper slab lifts by 10 mm, the vertex stays with the lower lip.
     lifted = points.copy()
-    lifted[len(points) // 2:, 2] += 10.0
+    lifted[len(points) // 2 :, 2] += 10.0
     assert abs(by_side.apply(lifted)[0, 2] - 0.6) < 1e-9
     assert by_containment.apply(lifted)[0, 2] > 10.0
 

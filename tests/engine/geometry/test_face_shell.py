@@ -33,8 +33,11 @@ def test_face_shell_is_watertight_oriented_and_encloses_volume(face_shell):
     as_set = {tuple(e) for e in directed.tolist()}
     assert len(as_set) == len(directed)  # no edge twice in one direction: consistently oriented, manifold
     assert all((b, a) in as_set for a, b in as_set)  # every edge shared by exactly two faces
-    assert not np.any((shell.faces[:, 0] == shell.faces[:, 1]) | (shell.faces[:, 1] == shell.faces[:, 2])
-                      | (shell.faces[:, 0] == shell.faces[:, 2]))
+    assert not np.any(
+        (shell.faces[:, 0] == shell.faces[:, 1])
+        | (shell.faces[:, 1] == shell.faces[:, 2])
+        | (shell.faces[:, 0] == shell.faces[:, 2])
+    )
     # Positive and of the right size: between the face's area times the skull's least and greatest
     # depth (4–20 mm).
     tri = outer.vertices_mm[outer.faces]

@@ -64,7 +64,7 @@ def test_shell_is_closed_and_encloses_the_cap_volume(cap_shell):
     cones = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
     expected = cones * (1.0 - ((R_MM - T_MM) / R_MM) ** 3)
     assert shell.enclosed_volume_mm3() == pytest.approx(expected, rel=1e-9)
-    smooth = 2 * np.pi / 3 * (1 - np.cos(np.radians(CAP_DEG))) * (R_MM ** 3 - (R_MM - T_MM) ** 3)
+    smooth = 2 * np.pi / 3 * (1 - np.cos(np.radians(CAP_DEG))) * (R_MM**3 - (R_MM - T_MM) ** 3)
     assert shell.enclosed_volume_mm3() == pytest.approx(smooth, rel=0.03)
 
 
@@ -114,16 +114,30 @@ def test_meshing_is_reproducible_and_the_seed_picks_the_mesh(cap_shell, cap_mesh
     other = tetrahedralize_shell(shell, target_edge_mm=6.0, epsilon_rel=2e-3, seed=1)
     assert other.info["deterministic"] and other.info["seed"] == 1
     assert other.points_mm.shape != cap_mesh.points_mm.shape or not np.array_equal(
-        other.points_mm, cap_mesh.points_mm)
+        other.points_mm, cap_mesh.points_mm
+    )
 
 
 def test_debris_joined_only_at_an_edge_or_point_is_dropped():
     from worker.engine.geometry.tetmesh import without_debris
 
     # Two big tets sharing a face, a tiny one touching them along an edge, another at a point only.
-    points = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10], [10, 10, 10],
-                       [0.1, 0.1, 0.1], [0.1, 0.2, 0.1], [0.2, 0.3, 0.1],
-                       [-0.1, -0.1, -0.1], [-0.2, 0.0, 0.0], [0.0, -0.2, 0.0]], dtype=float)
+    points = np.array(
+        [
+            [0, 0, 0],
+            [10, 0, 0],
+            [0, 10, 0],
+            [0, 0, 10],
+            [10, 10, 10],
+            [0.1, 0.1, 0.1],
+            [0.1, 0.2, 0.1],
+            [0.2, 0.3, 0.1],
+            [-0.1, -0.1, -0.1],
+            [-0.2, 0.0, 0.0],
+            [0.0, -0.2, 0.0],
+        ],
+        dtype=float,
+    )
     body = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
     edge_touching = np.array([[0, 1, 5, 6]])
     point_touching = np.array([[0, 8, 9, 10]])
@@ -141,7 +155,6 @@ def test_dihedral_angles_of_known_tets():
     tets = np.array([[0, 1, 2, 3]])
     assert min_dihedral_angles_deg(regular, tets)[0] == pytest.approx(np.degrees(np.arccos(1 / 3)))
     assert min_dihedral_angles_deg(corner, tets)[0] == pytest.approx(np.degrees(np.arccos(1 / np.sqrt(3))))
-
 
 
 def _running(pid: int) -> bool:

@@ -57,9 +57,20 @@ def test_exact_source_neutral_self_intersects_at_the_mouth_corners(ict_face_dir)
 
 
 def test_two_crossing_triangles_are_found_and_touching_ones_are_not():
-    vertices = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0],            # triangle in z = 0
-                         [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, 1.5, 0.0],  # crosses it
-                         [5, 5, 0], [6, 5, 0], [5, 6, 0]], dtype=float)  # far away
+    vertices = np.array(
+        [
+            [0, 0, 0],
+            [2, 0, 0],
+            [0, 2, 0],  # triangle in z = 0
+            [0.5, 0.5, -1],
+            [0.5, 0.5, 1],
+            [1.5, 1.5, 0.0],  # crosses it
+            [5, 5, 0],
+            [6, 5, 0],
+            [5, 6, 0],
+        ],
+        dtype=float,
+    )  # far away
     faces = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
     assert self_intersecting_pairs(vertices, faces).tolist() == [[0, 1]]
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=30.0)

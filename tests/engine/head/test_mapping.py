@@ -41,8 +41,7 @@ def _truth(u: np.ndarray) -> np.ndarray:
 def test_noiseless_quadratic_map_is_recovered_exactly_with_its_actuators():
     u = _samples(80)
     head_map = QuadraticMap.fit(ACTUATORS, ["lip", "brow"], np.zeros((2, 3)), u, _truth(u))
-    assert head_map.fit_report["links"] == {"lip": {"actuators": ["a0", "a3"]},
-                                            "brow": {"actuators": ["a2"]}}
+    assert head_map.fit_report["links"] == {"lip": {"actuators": ["a0", "a3"]}, "brow": {"actuators": ["a2"]}}
     fresh = _samples(20, seed=7)
     assert np.allclose(head_map.poses_batch(fresh), _truth(fresh), atol=1e-10)
     assert head_map.fit_report["validation"]["translation_max_mm"] < 1e-9
@@ -50,12 +49,14 @@ def test_noiseless_quadratic_map_is_recovered_exactly_with_its_actuators():
 
 def test_declared_actuators_override_screening():
     u = _samples(80)
-    head_map = QuadraticMap.fit(ACTUATORS, ["lip", "brow"], np.zeros((2, 3)), u, _truth(u),
-                                declared={"brow": ["a2", "a4"]})
+    head_map = QuadraticMap.fit(
+        ACTUATORS, ["lip", "brow"], np.zeros((2, 3)), u, _truth(u), declared={"brow": ["a2", "a4"]}
+    )
     assert head_map.fit_report["links"]["brow"]["actuators"] == ["a2", "a4"]
     with pytest.raises(InputError, match="unknown actuator"):
-        QuadraticMap.fit(ACTUATORS, ["lip", "brow"], np.zeros((2, 3)), u, _truth(u),
-                         declared={"brow": ["nope"]})
+        QuadraticMap.fit(
+            ACTUATORS, ["lip", "brow"], np.zeros((2, 3)), u, _truth(u), declared={"brow": ["nope"]}
+        )
 
 
 def test_too_few_samples_is_an_input_error():
@@ -111,7 +112,7 @@ def test_demo_mechanism_is_reproduced_within_tracking_noise(ict_face_dir):
     fresh, _ = head.calibration_samples(names, 300, seed=11)
     exact = np.array([[head.link_pose(n, row) for n in names] for row in fresh])
     error = head_map.poses_batch(fresh)[:, :, :3] - exact[:, :, :3]
-    assert np.sqrt(np.mean(error ** 2)) < mechanism.TRACKING_NOISE_MM
+    assert np.sqrt(np.mean(error**2)) < mechanism.TRACKING_NOISE_MM
     # Each link is found to depend on exactly the actuators that drive it (the jaw's for those it carries).
     order = [a.name for a in mechanism.ACTUATORS].index
     for name in names:

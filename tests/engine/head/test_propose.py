@@ -31,7 +31,7 @@ def _cap() -> tuple[np.ndarray, np.ndarray]:
     """A 121 x 121 mm spherical cap at 2 mm spacing: vertices (3721, 3) mm, faces (7200, 3), normals +z."""
     grid = np.linspace(-60.0, 60.0, 61)
     x, y = np.meshgrid(grid, grid, indexing="xy")
-    z = np.sqrt(SPHERE_RADIUS_MM ** 2 - x ** 2 - y ** 2)
+    z = np.sqrt(SPHERE_RADIUS_MM**2 - x**2 - y**2)
     vertices = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
     faces = []
     for row in range(60):
@@ -42,7 +42,7 @@ def _cap() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _on_cap(x: float, y: float) -> np.ndarray:
-    return np.array([x, y, np.sqrt(SPHERE_RADIUS_MM ** 2 - x ** 2 - y ** 2)])
+    return np.array([x, y, np.sqrt(SPHERE_RADIUS_MM**2 - x**2 - y**2)])
 
 
 def _rotation_about(axis: np.ndarray, point_mm: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -95,8 +95,14 @@ COUPLED = {
     "corner_right": (CORNER_RIGHT, lambda u: _slide([-0.8, 0.3, -0.5], u), 1),
     "brow": (_on_cap(-30.0, 30.0), _brow, 2),
 }
-COUPLED_EXPRESSIONS = {"open": (15.0, 0.0, 0.0), "smile": (0.0, 8.0, 0.0), "lift": (0.0, 0.0, 6.0),
-                       "talk": (8.0, -4.0, 0.0), "sneer": (0.0, 5.0, -4.0), "all": (10.0, 6.0, 5.0)}
+COUPLED_EXPRESSIONS = {
+    "open": (15.0, 0.0, 0.0),
+    "smile": (0.0, 8.0, 0.0),
+    "lift": (0.0, 0.0, 6.0),
+    "talk": (8.0, -4.0, 0.0),
+    "sneer": (0.0, 5.0, -4.0),
+    "all": (10.0, 6.0, 5.0),
+}
 
 
 def _known_velocity(known: dict, name: str) -> np.ndarray:
@@ -198,8 +204,9 @@ def test_one_actuator_driving_two_anchors_is_found_as_one(tmp_path):
         assert distance_mm < 5.0 and angle_deg < 10.0, (name, distance_mm, angle_deg)
     left, right = (_nearest_link(summary, centre) for centre in (CORNER_LEFT, CORNER_RIGHT))
     assert left["name"] != right["name"]
-    assert [m["actuator"] for m in left["motions"]] == [m["actuator"] for m in right["motions"]], \
+    assert [m["actuator"] for m in left["motions"]] == [m["actuator"] for m in right["motions"]], (
         "both corners hang on the one smile actuator"
+    )
     assert len(left["motions"]) == 1
 
 
@@ -229,12 +236,28 @@ def test_a_proposed_bundle_is_input_too_even_with_the_output_inside_it(proposal)
 
 
 def test_bad_input_is_one_line_and_exit_2(known_face, tmp_path, capsys):
-    assert main(["head", "propose", str(known_face), "--expressions", "open,nope", "--actuators", "4",
-                 "--out", str(tmp_path / "a")]) == 2
+    assert (
+        main(
+            [
+                "head",
+                "propose",
+                str(known_face),
+                "--expressions",
+                "open,nope",
+                "--actuators",
+                "4",
+                "--out",
+                str(tmp_path / "a"),
+            ]
+        )
+        == 2
+    )
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "nope" in error, error
-    assert main(["head", "propose", str(tmp_path / "missing"), "--actuators", "4",
-                 "--out", str(tmp_path / "b")]) == 2
+    assert (
+        main(["head", "propose", str(tmp_path / "missing"), "--actuators", "4", "--out", str(tmp_path / "b")])
+        == 2
+    )
     assert main(["head", "propose", str(known_face), "--actuators", "0", "--out", str(tmp_path / "c")]) == 2
     assert main(["head", "propose", str(known_face), "--pad-radius", "9", "--out", str(tmp_path / "d")]) == 2
     assert main(["head", "propose", str(known_face), "--out", str(known_face)]) == 2
@@ -252,10 +275,17 @@ def test_on_the_demo_bundle_it_proposes_a_believable_head(demo_bundle, tmp_path)
     assert min(reach["per_expression"].values()) > 0.4
     values = {a["name"]: a["expression_values"] for a in summary["actuators"]}
     # (origin mm, travel mm of the origin in each expression) per anchor motion
-    moves = [(np.array(link["origin_mm"]),
-              {name: np.array(m["anchor_motion_per_unit_mm"]) * value
-               for name, value in values[m["actuator"]].items()})
-             for link in summary["links"] for m in link["motions"]]
+    moves = [
+        (
+            np.array(link["origin_mm"]),
+            {
+                name: np.array(m["anchor_motion_per_unit_mm"]) * value
+                for name, value in values[m["actuator"]].items()
+            },
+        )
+        for link in summary["links"]
+        for m in link["motions"]
+    ]
     chin = [t["jaw_open"] for origin, t in moves if origin[1] < -55.0 and abs(origin[0]) < 20.0]
     assert chin and all(t[1] < -5.0 and t[2] < 0.0 for t in chin if np.linalg.norm(t) > 5.0)
     assert max(t["brow_raise"][1] for origin, t in moves if origin[1] > 50.0) > 3.0

@@ -70,11 +70,18 @@ def test_release_crushed_elements_frees_the_minority_link_in_each_shared_tet():
     from worker.engine.errors import InputError
     from worker.engine.head.links import release_crushed_elements
 
-    links = [SimpleNamespace(name="jaw", kind="moving"), SimpleNamespace(name="rim", kind="static"),
-             SimpleNamespace(name="skull", kind="static")]
-    tets = np.array([[0, 1, 2, 3],    # jaw 0, 1, 2 + rim 3: node 3 is released
-                     [4, 5, 6, 7],    # rim 4, 5 + skull 6, 7: both static, nothing to release
-                     [0, 8, 9, 10]])  # one free node (10): the tet can deform, nothing to release
+    links = [
+        SimpleNamespace(name="jaw", kind="moving"),
+        SimpleNamespace(name="rim", kind="static"),
+        SimpleNamespace(name="skull", kind="static"),
+    ]
+    tets = np.array(
+        [
+            [0, 1, 2, 3],  # jaw 0, 1, 2 + rim 3: node 3 is released
+            [4, 5, 6, 7],  # rim 4, 5 + skull 6, 7: both static, nothing to release
+            [0, 8, 9, 10],
+        ]
+    )  # one free node (10): the tet can deform, nothing to release
     nodes = {"jaw": np.array([0, 1, 2, 8]), "rim": np.array([3, 4, 5, 9]), "skull": np.array([6, 7])}
     kept, released = release_crushed_elements(links, nodes, tets)
     assert released == 1
@@ -136,12 +143,15 @@ def test_actuation_file_formats(tmp_path):
         read_actuation_file(str(tmp_path / "d.json"), names)
 
 
-@pytest.mark.parametrize("arguments, message", [
-    (["--actuation", "0,0,0"], "3 values given, the head has 18 actuators"),
-    (["--actuation", "0,0,0,0,0,0,30" + ",0" * 11], "jaw_open = 30 is outside its range [0, 25]"),
-    (["--actuation", "0,0,0,0,0,0,x" + ",0" * 11], "not a list of numbers"),
-    (["--target", "yawn"], "no target named 'yawn'"),
-])
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--actuation", "0,0,0"], "3 values given, the head has 18 actuators"),
+        (["--actuation", "0,0,0,0,0,0,30" + ",0" * 11], "jaw_open = 30 is outside its range [0, 25]"),
+        (["--actuation", "0,0,0,0,0,0,x" + ",0" * 11], "not a list of numbers"),
+        (["--target", "yawn"], "no target named 'yawn'"),
+    ],
+)
 def test_bad_actuation_exits_2_with_one_line(meshed_bundle, tmp_path, capsys, arguments, message):
     code = main(["simulate-pose", str(meshed_bundle), *arguments, "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err

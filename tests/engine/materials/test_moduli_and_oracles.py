@@ -26,10 +26,12 @@ def test_conversions_round_trip_and_match_paper_eq2(e, nu):
 def test_moduli_standard_errors_follow_the_relations_derivatives():
     # The delta method against central differences of the relation itself.
     e, nu, s_e, s_nu, h = 2e5, 0.45, 3e3, 0.01, 1e-6
-    d_de = (np.subtract(shear_bulk_from_youngs_poisson(e * (1 + h), nu),
-                        shear_bulk_from_youngs_poisson(e * (1 - h), nu)) / (2 * e * h))
-    d_dnu = (np.subtract(shear_bulk_from_youngs_poisson(e, nu + h), shear_bulk_from_youngs_poisson(e, nu - h))
-             / (2 * h))
+    d_de = np.subtract(
+        shear_bulk_from_youngs_poisson(e * (1 + h), nu), shear_bulk_from_youngs_poisson(e * (1 - h), nu)
+    ) / (2 * e * h)
+    d_dnu = np.subtract(
+        shear_bulk_from_youngs_poisson(e, nu + h), shear_bulk_from_youngs_poisson(e, nu - h)
+    ) / (2 * h)
     expected = np.hypot(d_de * s_e, d_dnu * s_nu)
     assert shear_bulk_stderr_pa(e, nu, s_e, s_nu) == pytest.approx(expected, rel=1e-6)
     assert shear_bulk_stderr_pa(e, nu, s_e) == pytest.approx(d_de * s_e, rel=1e-6)

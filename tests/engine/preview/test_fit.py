@@ -91,6 +91,6 @@ def test_rbf_leave_one_out_matches_refitting_without_each_point():
     for i in range(len(u)):
         keep = np.arange(len(u)) != i
         refit = fit_rbf(u[keep], y[keep], tail_degree=1, smoothings=np.array([0.0]))
-        errors.append(y[i] - refit(u[i:i + 1])[0])
+        errors.append(y[i] - refit(u[i : i + 1])[0])
     brute = float(np.sqrt(np.mean(np.sum(np.array(errors) ** 2, axis=1))))
     assert abs(fitted.loo_rms - brute) < 1e-6 * max(1.0, brute)

@@ -20,12 +20,27 @@ def _run(argv, capsys):
 
 def test_build_then_eval_writes_the_predicted_surface(bundle, tmp_path, capsys):
     out = tmp_path / "preview"
-    code, printed, _ = _run(["preview", "build", str(bundle), "--samples", "4", "--held-out", "2",
-                             "--seed", "1", "--out", str(out)], capsys)
+    code, printed, _ = _run(
+        [
+            "preview",
+            "build",
+            str(bundle),
+            "--samples",
+            "4",
+            "--held-out",
+            "2",
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
     assert code == 0 and "held-out error over 2 FEM poses" in printed
     assert json.loads((out / "preview.json").read_text())["held_out"]["solved"] == 2
-    code, printed, _ = _run(["preview", "eval", str(out), "--actuation", "2.5", "--out",
-                             str(tmp_path / "pose.ply")], capsys)
+    code, printed, _ = _run(
+        ["preview", "eval", str(out), "--actuation", "2.5", "--out", str(tmp_path / "pose.ply")], capsys
+    )
     assert code == 0, printed
     surface = load_surface(tmp_path / "pose.ply")
     expected = load_preview(out).predict_outer_mm(np.array([2.5]))

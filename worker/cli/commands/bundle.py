@@ -29,10 +29,12 @@ def run_check(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).write_text(text)
     validation = summary["calibration"]["validation"]
-    print(f"bundle check: OK — {summary['outer']['vertices']} outer vertices, {len(summary['actuators'])} "
-          f"actuators, {len(summary['links'])} links, {summary['calibration']['samples']} calibration "
-          f"samples (leave-out RMS {validation['translation_component_rms_mm']:.3f} mm per axis), "
-          f"{len(summary['targets'])} targets")
+    print(
+        f"bundle check: OK — {summary['outer']['vertices']} outer vertices, {len(summary['actuators'])} "
+        f"actuators, {len(summary['links'])} links, {summary['calibration']['samples']} calibration "
+        f"samples (leave-out RMS {validation['translation_component_rms_mm']:.3f} mm per axis), "
+        f"{len(summary['targets'])} targets"
+    )
     if not args.out:
         print(text)
     return 0

@@ -20,8 +20,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--out", required=True, help="output folder")
     run.add_argument("--data", help="face data folder (default: the shared data setting)")
     run.add_argument("--edge", type=float, default=None, help="tet edge in mm (default: the bundle's)")
-    run.add_argument("--epsilon", type=float, default=None,
-                     help="fTetWild envelope relative to the bounding-box diagonal (default 1e-3)")
+    run.add_argument(
+        "--epsilon",
+        type=float,
+        default=None,
+        help="fTetWild envelope relative to the bounding-box diagonal (default 1e-3)",
+    )
     run.add_argument("--no-render", action="store_true", help="skip the PNG renders")
     run.set_defaults(run=run_run)
     download = actions.add_parser("download", help="download ICT-FaceKit and rebuild the face files")
@@ -33,18 +37,28 @@ def run_build(args: argparse.Namespace) -> int:
     from worker.engine.demo import build_demo_bundle
 
     summary = build_demo_bundle(args.out, args.data)
-    print(f"demo build: bundle in {args.out} ({summary['targets']} targets, {len(summary['links'])} links, "
-          f"skull {summary['skull_depth_min_mm']:.1f}–{summary['skull_depth_max_mm']:.1f} mm deep)")
+    print(
+        f"demo build: bundle in {args.out} ({summary['targets']} targets, {len(summary['links'])} links, "
+        f"skull {summary['skull_depth_min_mm']:.1f}–{summary['skull_depth_max_mm']:.1f} mm deep)"
+    )
     return 0
 
 
 def run_run(args: argparse.Namespace) -> int:
     from worker.engine.demo.run import run_demo
 
-    summary = run_demo(args.out, args.data, target_edge_mm=args.edge, render=not args.no_render,
-                       echo=lambda line: print(line, flush=True), epsilon_rel=args.epsilon)
-    print(f"demo run: {len(summary['expressions'])} expressions, mean error "
-          f"{summary['mean_error_mm']:.2f} mm, {summary['wall_s']:.0f} s; results in {args.out}")
+    summary = run_demo(
+        args.out,
+        args.data,
+        target_edge_mm=args.edge,
+        render=not args.no_render,
+        echo=lambda line: print(line, flush=True),
+        epsilon_rel=args.epsilon,
+    )
+    print(
+        f"demo run: {len(summary['expressions'])} expressions, mean error "
+        f"{summary['mean_error_mm']:.2f} mm, {summary['wall_s']:.0f} s; results in {args.out}"
+    )
     return 0 if summary["all_converged"] else 1
 
 

@@ -14,18 +14,23 @@ from pathlib import Path
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "errors", help="error map between two surfaces (simulation, target, scan)",
+        "errors",
+        help="error map between two surfaces (simulation, target, scan)",
         description="Per-vertex distances from surface A to surface B (in correspondence when they share "
-                    "triangles, else signed closest point), statistics, PLY and PNG.",
+        "triangles, else signed closest point), statistics, PLY and PNG.",
     )
     parser.add_argument("surface_a", type=Path, help="reference surface (the map is drawn on it)")
     parser.add_argument("surface_b", type=Path, help="compared surface (e.g. a scan)")
-    parser.add_argument("--align", action="store_true",
-                        help="align B rigidly onto A first (Kabsch on correspondence, else robust ICP)")
+    parser.add_argument(
+        "--align",
+        action="store_true",
+        help="align B rigidly onto A first (Kabsch on correspondence, else robust ICP)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--scale-max-mm", type=float, default=4.0, help="red end of the colour scale")
-    parser.add_argument("--regions", type=Path,
-                        help="JSON {region name: [vertex indices of A]} for per-region statistics")
+    parser.add_argument(
+        "--regions", type=Path, help="JSON {region name: [vertex indices of A]} for per-region statistics"
+    )
     parser.set_defaults(run=run)
 
 
@@ -41,9 +46,12 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--regions {args.regions}: cannot read a JSON object ({error})") from None
         if not isinstance(regions, dict):
             raise InputError(f"--regions {args.regions}: expected a JSON object of index lists")
-    summary = error_map_files(args.surface_a, args.surface_b, args.out, align=args.align,
-                              regions=regions, vmax_mm=args.scale_max_mm)
-    print(f"mean {summary['mean_mm']:.3f} mm, rms {summary['rms_mm']:.3f} mm, "
-          f"p95 {summary['p95_mm']:.3f} mm, "
-          f"max {summary['max_mm']:.3f} mm ({summary['mode']}); wrote {args.out}/errors.json, .ply, .png")
+    summary = error_map_files(
+        args.surface_a, args.surface_b, args.out, align=args.align, regions=regions, vmax_mm=args.scale_max_mm
+    )
+    print(
+        f"mean {summary['mean_mm']:.3f} mm, rms {summary['rms_mm']:.3f} mm, "
+        f"p95 {summary['p95_mm']:.3f} mm, "
+        f"max {summary['max_mm']:.3f} mm ({summary['mode']}); wrote {args.out}/errors.json, .ply, .png"
+    )
     return 0

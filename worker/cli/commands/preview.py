@@ -38,13 +38,22 @@ def run_build(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
-    summary = build_preview(args.bundle, args.out, samples=args.samples, held_out=args.held_out,
-                            seed=args.seed, source_dir=args.source, workers=args.workers)
+    summary = build_preview(
+        args.bundle,
+        args.out,
+        samples=args.samples,
+        held_out=args.held_out,
+        seed=args.seed,
+        source_dir=args.source,
+        workers=args.workers,
+    )
     held = summary["held_out_error"]
-    print(f"preview build: {summary['model']['map']} on {summary['basis']['modes']} modes, "
-          f"{summary['bytes'] / 1e6:.2f} MB; held-out error over {held['poses']} FEM poses: mean "
-          f"{held['mean_mm']:.3f} mm, p95 {held['p95_mm']:.3f} mm, max {held['max_mm']:.3f} mm "
-          f"({summary['wall_seconds']['total']:.0f} s); results in {args.out}")
+    print(
+        f"preview build: {summary['model']['map']} on {summary['basis']['modes']} modes, "
+        f"{summary['bytes'] / 1e6:.2f} MB; held-out error over {held['poses']} FEM poses: mean "
+        f"{held['mean_mm']:.3f} mm, p95 {held['p95_mm']:.3f} mm, max {held['max_mm']:.3f} mm "
+        f"({summary['wall_seconds']['total']:.0f} s); results in {args.out}"
+    )
     return 0
 
 
@@ -54,6 +63,8 @@ def run_eval(args: argparse.Namespace) -> int:
 
     values = parse_actuation(args.actuation, load_preview(args.preview).actuators)
     summary = evaluate_preview(args.preview, values, args.out)
-    print(f"preview eval: {summary['vertices']} vertices, largest displacement "
-          f"{summary['displacement_max_mm']:.2f} mm; surface in {args.out}")
+    print(
+        f"preview eval: {summary['vertices']} vertices, largest displacement "
+        f"{summary['displacement_max_mm']:.2f} mm; surface in {args.out}"
+    )
     return 0

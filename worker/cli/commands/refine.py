@@ -15,8 +15,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("refine", help="refine the thickness of one region on a finer local mesh")
     parser.add_argument("bundle", help="bundle folder or .zip")
     parser.add_argument("--from", dest="coarse", required=True, help="a `facecloning optimize` output folder")
-    parser.add_argument("--region", required=True,
-                        help='JSON or @FILE: {"scan_vertices": [...]} or {"box_mm": [[x0,y0,z0],[x1,y1,z1]]}')
+    parser.add_argument(
+        "--region",
+        required=True,
+        help='JSON or @FILE: {"scan_vertices": [...]} or {"box_mm": [[x0,y0,z0],[x1,y1,z1]]}',
+    )
     parser.add_argument("--edge", type=float, required=True, help="local target tet edge in mm")
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--poses", default=None, help="comma-separated target names (default: all)")
@@ -50,13 +53,26 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1 or args.samples < 1:
         raise InputError("--workers and --samples must be at least 1")
     poses = [p.strip() for p in args.poses.split(",") if p.strip()] if args.poses else None
-    summary = refine_region(args.bundle, args.coarse, args.out, read_region(args.region), args.edge,
-                            poses=poses, workers=args.workers, samples=args.samples,
-                            max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS)
-    brief = {"converged": summary["converged"], "iterations": summary["iterations"],
-             "n_tets": summary["n_tets"], "wall_seconds": round(summary["wall_seconds"], 2),
-             "region_error_mm_mean": {p["name"]: {k: round(p[f"error_mm_{k}"]["mean"], 3)
-                                                  for k in ("coarse", "before", "after")}
-                                      for p in summary["poses"]}}
+    summary = refine_region(
+        args.bundle,
+        args.coarse,
+        args.out,
+        read_region(args.region),
+        args.edge,
+        poses=poses,
+        workers=args.workers,
+        samples=args.samples,
+        max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS,
+    )
+    brief = {
+        "converged": summary["converged"],
+        "iterations": summary["iterations"],
+        "n_tets": summary["n_tets"],
+        "wall_seconds": round(summary["wall_seconds"], 2),
+        "region_error_mm_mean": {
+            p["name"]: {k: round(p[f"error_mm_{k}"]["mean"], 3) for k in ("coarse", "before", "after")}
+            for p in summary["poses"]
+        },
+    }
     print(json.dumps(brief))
     return 0 if summary["converged"] else 1

@@ -15,10 +15,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("bundle", help="bundle folder or .zip")
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--actuation", help="comma-separated values, one per actuator, in bundle order")
-    source.add_argument("--actuation-file",
-                        help="file with the values (JSON list, JSON {name: value}, or text)")
-    parser.add_argument("--target", help="target name: report the error to it (and use its hand-set "
-                                         "actuation when none is given)")
+    source.add_argument(
+        "--actuation-file", help="file with the values (JSON list, JSON {name: value}, or text)"
+    )
+    parser.add_argument(
+        "--target",
+        help="target name: report the error to it (and use its hand-set actuation when none is given)",
+    )
     parser.add_argument("--out", required=True, help="output folder")
     parser.set_defaults(run=run)
 
@@ -42,9 +45,17 @@ def read_actuation_file(path: str, names: list[str]) -> list[float]:
         missing = [n for n in names if n not in data]
         unknown = [k for k in data if k not in names]
         if missing or unknown:
-            raise InputError(f"{file.name}: " + "; ".join(
-                part for part in (f"missing {', '.join(missing)}" if missing else "",
-                                  f"unknown {', '.join(unknown)}" if unknown else "") if part))
+            raise InputError(
+                f"{file.name}: "
+                + "; ".join(
+                    part
+                    for part in (
+                        f"missing {', '.join(missing)}" if missing else "",
+                        f"unknown {', '.join(unknown)}" if unknown else "",
+                    )
+                    if part
+                )
+            )
         data = [data[n] for n in names]
     try:
         return [float(v) for v in data]
@@ -69,11 +80,15 @@ def run(args: argparse.Namespace) -> int:
     summary = simulate_pose(args.bundle, args.out, actuation=actuation, target=args.target)
     solver = summary["solver"]
     state = "converged" if solver["converged"] else "did NOT converge"
-    line = (f"simulate-pose: {state} in {solver['newton_iterations']} Newton iterations "
-            f"({summary['mesh']['tets']} tets, {solver['wall_seconds']:.1f} s)")
+    line = (
+        f"simulate-pose: {state} in {solver['newton_iterations']} Newton iterations "
+        f"({summary['mesh']['tets']} tets, {solver['wall_seconds']:.1f} s)"
+    )
     if "target" in summary:
         t = summary["target"]
-        line += (f"; error to {t['name']}: mean {t['error_mean_mm']:.2f} mm, max {t['error_max_mm']:.2f} mm "
-                 f"(neutral: mean {t['rest_error_mean_mm']:.2f}, max {t['rest_error_max_mm']:.2f})")
+        line += (
+            f"; error to {t['name']}: mean {t['error_mean_mm']:.2f} mm, max {t['error_max_mm']:.2f} mm "
+            f"(neutral: mean {t['rest_error_mean_mm']:.2f}, max {t['rest_error_max_mm']:.2f})"
+        )
     print(line + f"; results in {args.out}")
     return 0 if solver["converged"] else 1

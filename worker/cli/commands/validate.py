@@ -32,19 +32,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     face = sub.add_parser("face-recovery", help="recover a perturbed head's skin thickness on the face")
     face.add_argument("--out", required=True, help="output directory")
-    face.add_argument("--bundle", default=None,
-                      help="reference bundle folder or .zip (default: the demo bundle, built now)")
-    face.add_argument("--seed", type=int, default=0,
-                      help="the perturbation's seed; the three meshes use mesher seeds 3N, 3N+1, 3N+2")
+    face.add_argument(
+        "--bundle", default=None, help="reference bundle folder or .zip (default: the demo bundle, built now)"
+    )
+    face.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the perturbation's seed; the three meshes use mesher seeds 3N, 3N+1, 3N+2",
+    )
     face.add_argument("--edge", type=float, default=7.5, help="target tet edge in mm (7.5: ~10k tets)")
     face.add_argument("--epsilon", type=float, default=5e-3, help="fTetWild's envelope (relative)")
-    face.add_argument("--optimization-iterations", type=int, default=10,
-                      help="fTetWild's mesh-improvement iterations")
-    face.add_argument("--expressions", default=None,
-                      help="comma-separated targets to optimize the thickness over "
-                           "(default: jaw_open,smile,brow_raise,cheek_puff)")
-    face.add_argument("--select-poses", type=int, default=None, metavar="K",
-                      help="optimize on the K most informative of --expressions")
+    face.add_argument(
+        "--optimization-iterations", type=int, default=10, help="fTetWild's mesh-improvement iterations"
+    )
+    face.add_argument(
+        "--expressions",
+        default=None,
+        help="comma-separated targets to optimize the thickness over "
+        "(default: jaw_open,smile,brow_raise,cheek_puff)",
+    )
+    face.add_argument(
+        "--select-poses",
+        type=int,
+        default=None,
+        metavar="K",
+        help="optimize on the K most informative of --expressions",
+    )
     face.add_argument("--max-iterations", type=int, default=None, help="thickness optimizer iterations")
     face.add_argument("--method", default="adjoint", choices=["adjoint", "penalty"])
     face.add_argument("--workers", type=int, default=1)
@@ -57,8 +71,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
-    summary = validate_thickness_recovery(args.out, shape=args.shape, seed=args.seed, method=args.method,
-                                          what=args.what, workers=args.workers)
+    summary = validate_thickness_recovery(
+        args.out, shape=args.shape, seed=args.seed, method=args.method, what=args.what, workers=args.workers
+    )
     keys = ("alpha_error_max_rel", "match_error_mm_max", "converged", "iterations", "wall_seconds")
     print(json.dumps({k: summary[k] for k in keys}))
     return 0 if summary["converged"] else 1
@@ -78,18 +93,32 @@ def run_face(args: argparse.Namespace) -> int:
         expressions = [e.strip() for e in args.expressions.split(",") if e.strip()]
         if not expressions:
             raise InputError("--expressions names no target")
-    summary = validate_face_recovery(args.out, bundle_path=args.bundle, seed=args.seed,
-                                     target_edge_mm=args.edge,
-                                     epsilon_rel=args.epsilon, num_opt_iter=args.optimization_iterations,
-                                     expressions=expressions, select_poses=args.select_poses,
-                                     max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS,
-                                     method=args.method, workers=args.workers)
+    summary = validate_face_recovery(
+        args.out,
+        bundle_path=args.bundle,
+        seed=args.seed,
+        target_edge_mm=args.edge,
+        epsilon_rel=args.epsilon,
+        num_opt_iter=args.optimization_iterations,
+        expressions=expressions,
+        select_poses=args.select_poses,
+        max_iterations=args.max_iterations or tol.OPTIMIZER_MAX_ITERATIONS,
+        method=args.method,
+        workers=args.workers,
+    )
     overall = summary["overall"]
-    print(json.dumps({"start_mm": round(overall["start_mm"]["mean"], 3),
-                      "optimized_mm": round(overall["optimized_mm"]["mean"], 3),
-                      "floor_mm": round(overall["floor_mm"]["mean"], 3), "gap_closed": overall["gap_closed"],
-                      "excess_removed": summary["thickness"]["excess_removed"],
-                      "iterations": summary["optimizer"]["iterations"],
-                      "message": summary["optimizer"]["message"],
-                      "wall_seconds": round(summary["wall_seconds"], 1)}))
+    print(
+        json.dumps(
+            {
+                "start_mm": round(overall["start_mm"]["mean"], 3),
+                "optimized_mm": round(overall["optimized_mm"]["mean"], 3),
+                "floor_mm": round(overall["floor_mm"]["mean"], 3),
+                "gap_closed": overall["gap_closed"],
+                "excess_removed": summary["thickness"]["excess_removed"],
+                "iterations": summary["optimizer"]["iterations"],
+                "message": summary["optimizer"]["message"],
+                "wall_seconds": round(summary["wall_seconds"], 1),
+            }
+        )
+    )
     return 0

@@ -15,7 +15,17 @@ from .format import (
 from .meshing import bundle_shell, inner_surface_vertices, mesh_bundle, skin_mesh_for
 
 __all__ = [
-    "check_bundle", "FORMAT_VERSION", "Bundle", "LinkSpec", "TargetSpec", "load_bundle", "open_bundle",
-    "read_calibration", "write_calibration", "bundle_shell", "inner_surface_vertices", "mesh_bundle",
+    "check_bundle",
+    "FORMAT_VERSION",
+    "Bundle",
+    "LinkSpec",
+    "TargetSpec",
+    "load_bundle",
+    "open_bundle",
+    "read_calibration",
+    "write_calibration",
+    "bundle_shell",
+    "inner_surface_vertices",
+    "mesh_bundle",
     "skin_mesh_for",
 ]

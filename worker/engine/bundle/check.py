@@ -52,35 +52,51 @@ def check_bundle(path: str | Path) -> dict[str, Any]:
             head = inner_surface_vertices(bundle) if has_head else None
             scan_vertex = scan_vertex_under(points, bundle.outer.vertices_mm, head)
             reference = None if head is None else np.concatenate([bundle.outer.vertices_mm, head])
-        nodes = select_link_nodes(bundle.links, inner_ids, rim_ids, points, scan_vertex,
-                                  nearest_reference_mm=reference)
+        nodes = select_link_nodes(
+            bundle.links, inner_ids, rim_ids, points, scan_vertex, nearest_reference_mm=reference
+        )
         moving = bundle.moving_links
         head_map = QuadraticMap.fit(
-            bundle.actuators, [link.name for link in moving], np.array([link.origin_mm for link in moving]),
-            bundle.calibration_actuations, bundle.calibration_poses,
-            declared={link.name: link.actuators for link in moving if link.actuators})
+            bundle.actuators,
+            [link.name for link in moving],
+            np.array([link.origin_mm for link in moving]),
+            bundle.calibration_actuations,
+            bundle.calibration_poses,
+            declared={link.name: link.actuators for link in moving if link.actuators},
+        )
         summary: dict[str, Any] = {
             "format": bundle.data["format"],
-            "outer": {"file": bundle.data["skin"]["outer"], "vertices": n,
-                      "triangles": int(len(bundle.outer.faces))},
+            "outer": {
+                "file": bundle.data["skin"]["outer"],
+                "vertices": n,
+                "triangles": int(len(bundle.outer.faces)),
+            },
             "skin": {"kind": bundle.skin_kind, "target_edge_mm": bundle.target_edge_mm},
             "material": bundle.material,
             "actuators": [a.name for a in bundle.actuators],
-            "links": {link.name: {"kind": link.kind, "nodes": int(nodes[link.name].size)}
-                      for link in bundle.links},
-            "calibration": {"samples": int(len(bundle.calibration_actuations)),
-                            "fit_residual": _short(head_map.fit_report["fit_residual"]),
-                            "validation": _short(head_map.fit_report["validation"]),
-                            "link_actuators": {k: v["actuators"]
-                                               for k, v in head_map.fit_report["links"].items()}},
-            "targets": [{"name": t.name, "dense": t.dense, "actuation": t.actuation is not None}
-                        for t in bundle.targets],
+            "links": {
+                link.name: {"kind": link.kind, "nodes": int(nodes[link.name].size)} for link in bundle.links
+            },
+            "calibration": {
+                "samples": int(len(bundle.calibration_actuations)),
+                "fit_residual": _short(head_map.fit_report["fit_residual"]),
+                "validation": _short(head_map.fit_report["validation"]),
+                "link_actuators": {k: v["actuators"] for k, v in head_map.fit_report["links"].items()},
+            },
+            "targets": [
+                {"name": t.name, "dense": t.dense, "actuation": t.actuation is not None}
+                for t in bundle.targets
+            ],
             "design": bundle.design,
         }
         if thickness is not None:
-            summary["skin"].update({"thickness_min_mm": float(thickness.min()),
-                                    "thickness_max_mm": float(thickness.max()),
-                                    "thickness_mean_mm": float(thickness.mean())})
+            summary["skin"].update(
+                {
+                    "thickness_min_mm": float(thickness.min()),
+                    "thickness_max_mm": float(thickness.max()),
+                    "thickness_mean_mm": float(thickness.mean()),
+                }
+            )
     return summary
 
 

@@ -90,8 +90,10 @@ class Bundle:
         for target in self.targets:
             if target.name == name:
                 return target
-        raise InputError(f"{PROJECT_FILE}: targets: no target named '{name}' "
-                         f"(have: {', '.join(t.name for t in self.targets) or 'none'})")
+        raise InputError(
+            f"{PROJECT_FILE}: targets: no target named '{name}' "
+            f"(have: {', '.join(t.name for t in self.targets) or 'none'})"
+        )
 
 
 @contextlib.contextmanager
@@ -133,16 +135,24 @@ def _field(data: dict[str, Any], key: str, where: str, kinds: type | tuple[type,
 
 def _kind_name(kinds: type | tuple[type, ...]) -> str:
     kinds = kinds if isinstance(kinds, tuple) else (kinds,)
-    names = {int: "a number", float: "a number", str: "a string", list: "a list", dict: "an object",
-             bool: "true/false"}
+    names = {
+        int: "a number",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "an object",
+        bool: "true/false",
+    }
     return " or ".join(dict.fromkeys(names.get(k, k.__name__) for k in kinds))
 
 
 def _number(data: dict[str, Any], key: str, where: str, positive: bool = False) -> float:
     value = float(_field(data, key, where, (int, float)))
     if not np.isfinite(value) or (positive and value <= 0):
-        raise InputError(f"{PROJECT_FILE}: {where}{key}: must be a {'positive ' if positive else ''}"
-                         f"finite number, got {value}")
+        raise InputError(
+            f"{PROJECT_FILE}: {where}{key}: must be a {'positive ' if positive else ''}"
+            f"finite number, got {value}"
+        )
     return value
 
 
@@ -184,7 +194,7 @@ def load_bundle(root: str | Path) -> Bundle:
     if data.get("format") != FORMAT_VERSION:
         raise InputError(f"{PROJECT_FILE}: format: expected {FORMAT_VERSION}, got {data.get('format')!r}")
     if data.get("units") != "mm":
-        raise InputError(f"{PROJECT_FILE}: units: expected \"mm\", got {data.get('units')!r}")
+        raise InputError(f'{PROJECT_FILE}: units: expected "mm", got {data.get("units")!r}')
 
     skin = _field(data, "skin", "", dict)
     outer_path = _file(root, skin.get("outer"), "skin.outer")
@@ -210,15 +220,31 @@ def load_bundle(root: str | Path) -> Bundle:
     actuators = _actuators(_field(head, "actuators", "head.", list))
     links = _links(root, _field(head, "links", "head.", list), outer, actuators)
     calibration_path = _file(root, head.get("calibration"), "head.calibration")
-    actuations, poses = read_calibration(calibration_path, actuators, [lk.name for lk in links
-                                                                       if lk.kind == "moving"])
+    actuations, poses = read_calibration(
+        calibration_path, actuators, [lk.name for lk in links if lk.kind == "moving"]
+    )
     targets = _targets(root, data.get("targets", []), outer, actuators)
     design = data.get("design", {})
     if not isinstance(design, dict):
         raise InputError(f"{PROJECT_FILE}: design: expected an object")
     _check_design_poses(design, [t.name for t in targets])
-    bundle = Bundle(root, data, outer, skin_kind, inner_path, thickness, mesh_path, target_edge, material,
-                    actuators, links, actuations, poses, targets, design)
+    bundle = Bundle(
+        root,
+        data,
+        outer,
+        skin_kind,
+        inner_path,
+        thickness,
+        mesh_path,
+        target_edge,
+        material,
+        actuators,
+        links,
+        actuations,
+        poses,
+        targets,
+        design,
+    )
     return bundle
 
 
@@ -235,8 +261,9 @@ def _thickness(root: Path, spec: Any, outer: Surface) -> np.ndarray:
         except ValueError as error:
             raise InputError(f"{path.name} (skin.thickness_mm): not a column of numbers ({error})") from error
         if values.size != n:
-            raise InputError(f"{path.name} (skin.thickness_mm): {values.size} values, the outer surface has "
-                             f"{n} vertices")
+            raise InputError(
+                f"{path.name} (skin.thickness_mm): {values.size} values, the outer surface has {n} vertices"
+            )
     elif isinstance(spec, dict):
         from worker.engine.geometry.surface import smooth_vertex_field
         from worker.engine.geometry.tolerances import THICKNESS_SMOOTHING_ITERATIONS
@@ -278,13 +305,17 @@ def _material(root: Path, spec: Any) -> dict[str, float]:
         where = f"material ({path.name})."
     if not isinstance(spec, dict):
         raise InputError(f"{PROJECT_FILE}: material: expected an object or a fit file name")
-    material = {"youngs_modulus_pa": _number(spec, "youngs_modulus_pa", where, positive=True),
-                "poisson_ratio": _number(spec, "poisson_ratio", where)}
+    material = {
+        "youngs_modulus_pa": _number(spec, "youngs_modulus_pa", where, positive=True),
+        "poisson_ratio": _number(spec, "poisson_ratio", where),
+    }
     if not 0.0 <= material["poisson_ratio"] < 0.5:
-        raise InputError(f"{PROJECT_FILE}: {where}poisson_ratio: must be in [0, 0.5), got "
-                         f"{material['poisson_ratio']}")
-    material["density_kg_m3"] = (_number(spec, "density_kg_m3", where, positive=True)
-                                 if "density_kg_m3" in spec else 1070.0)
+        raise InputError(
+            f"{PROJECT_FILE}: {where}poisson_ratio: must be in [0, 0.5), got {material['poisson_ratio']}"
+        )
+    material["density_kg_m3"] = (
+        _number(spec, "density_kg_m3", where, positive=True) if "density_kg_m3" in spec else 1070.0
+    )
     return material
 
 
@@ -320,7 +351,7 @@ def _links(root: Path, items: list[Any], outer: Surface, actuators: list[Actuato
         name = _field(item, "name", where, str)
         kind = _field(item, "kind", where, str)
         if kind not in ("moving", "static"):
-            raise InputError(f"{PROJECT_FILE}: {where}kind: expected \"moving\" or \"static\", got {kind!r}")
+            raise InputError(f'{PROJECT_FILE}: {where}kind: expected "moving" or "static", got {kind!r}')
         region = _region(root, _field(item, "region", where, dict), outer, where + "region")
         origin = None
         if kind == "moving":
@@ -360,8 +391,9 @@ def calibration_columns(actuators: list[Actuator], moving_links: list[str]) -> l
     return [a.name for a in actuators] + [f"{link}_{c}" for link in moving_links for c in POSE_COORDS]
 
 
-def write_calibration(path: Path, actuators: list[Actuator], moving_links: list[str], actuations: np.ndarray,
-                      poses: np.ndarray) -> None:
+def write_calibration(
+    path: Path, actuators: list[Actuator], moving_links: list[str], actuations: np.ndarray, poses: np.ndarray
+) -> None:
     """Write a calibration CSV that `read_calibration` reads back: actuations (N, a), poses (N, L, 6) in
     moving_links order (translations to 1e-5 mm, rotations to 1e-5 rad)."""
     with Path(path).open("w", newline="") as handle:
@@ -371,8 +403,9 @@ def write_calibration(path: Path, actuators: list[Actuator], moving_links: list[
             writer.writerow([f"{v:.4f}" for v in row] + [f"{v:.5f}" for v in np.ravel(pose)])
 
 
-def read_calibration(path: Path, actuators: list[Actuator],
-                     moving_links: list[str]) -> tuple[np.ndarray, np.ndarray]:
+def read_calibration(
+    path: Path, actuators: list[Actuator], moving_links: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
     """Rows of a calibration CSV → actuations (N, a) and poses (N, L, 6). Every actuator column and each
     moving link's `<link>_tx.._rz` column must be present; values must be numbers within range."""
     with path.open(newline="") as handle:
@@ -386,16 +419,19 @@ def read_calibration(path: Path, actuators: list[Actuator],
     needed = calibration_columns(actuators, moving_links)
     missing = [c for c in needed if c not in header]
     if missing:
-        raise InputError(f"{path.name} (head.calibration): missing column(s) {', '.join(missing[:6])}"
-                         f"{' ...' if len(missing) > 6 else ''}")
+        raise InputError(
+            f"{path.name} (head.calibration): missing column(s) {', '.join(missing[:6])}"
+            f"{' ...' if len(missing) > 6 else ''}"
+        )
     columns = [header.index(c) for c in needed]
     values = np.zeros((len(rows), len(needed)))
     for line, row in enumerate(rows, start=2):
         try:
             values[line - 2] = [float(row[c]) for c in columns]
         except (ValueError, IndexError) as error:
-            raise InputError(f"{path.name} (head.calibration): line {line}: not a full row of numbers") \
-                from error
+            raise InputError(
+                f"{path.name} (head.calibration): line {line}: not a full row of numbers"
+            ) from error
     if not np.all(np.isfinite(values)):
         raise InputError(f"{path.name} (head.calibration): non-finite values")
     a = len(actuators)
@@ -417,9 +453,11 @@ def _targets(root: Path, items: Any, outer: Surface, actuators: list[Actuator]) 
         surface = load_surface(path)
         dense = bool(item.get("dense", True))
         if dense and surface.n_vertices != outer.n_vertices:
-            raise InputError(f"{path.name} ({where}mesh): {surface.n_vertices} vertices, the outer has "
-                             f"{outer.n_vertices}; set \"dense\": false for a free scan matched by closest "
-                             "point")
+            raise InputError(
+                f"{path.name} ({where}mesh): {surface.n_vertices} vertices, the outer has "
+                f'{outer.n_vertices}; set "dense": false for a free scan matched by closest '
+                "point"
+            )
         actuation = None
         if item.get("actuation") is not None:
             if not isinstance(item["actuation"], list):

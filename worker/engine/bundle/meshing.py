@@ -80,9 +80,15 @@ def bundle_shell(bundle: Bundle) -> Shell:
     return build_shell(bundle.outer, inner_surface_vertices(bundle))
 
 
-def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
-                  callback: ProgressCallback | None = None, epsilon_rel: float | None = None,
-                  num_opt_iter: int | None = None, shell: Shell | None = None, seed: int = 0) -> SkinMesh:
+def skin_mesh_for(
+    bundle: Bundle,
+    target_edge_mm: float | None = None,
+    callback: ProgressCallback | None = None,
+    epsilon_rel: float | None = None,
+    num_opt_iter: int | None = None,
+    shell: Shell | None = None,
+    seed: int = 0,
+) -> SkinMesh:
     """The bundle's tet mesh: read from `skin.mesh`, or meshed now at target_edge_mm (default: the
     bundle's `skin.target_edge_mm`) with fTetWild's envelope epsilon_rel (default: geometry's), from
     `shell` when the caller already built the bundle's shell. The same inputs and `seed` give the same
@@ -97,14 +103,18 @@ def skin_mesh_for(bundle: Bundle, target_edge_mm: float | None = None,
     if num_opt_iter is not None:
         options["num_opt_iter"] = num_opt_iter
     mesh = tetrahedralize_shell(shell, target_edge_mm or bundle.target_edge_mm, callback=callback, **options)
-    mesh.info.update({"shell_crossing_pairs": shell.crossing_pairs,
-                      "shell_folded_triangles": shell.folded_triangles,
-                      "shell_triangles": int(len(shell.faces)),
-                      "shell_trimmed_inner_triangles": shell.trimmed_inner_triangles,
-                      "shell_cores": shell.cores,
-                      "thickness_min_mm": float(shell.thickness_mm().min()),
-                      "thickness_max_mm": float(shell.thickness_mm().max()),
-                      "thickness_mean_mm": float(shell.thickness_mm().mean())})
+    mesh.info.update(
+        {
+            "shell_crossing_pairs": shell.crossing_pairs,
+            "shell_folded_triangles": shell.folded_triangles,
+            "shell_triangles": int(len(shell.faces)),
+            "shell_trimmed_inner_triangles": shell.trimmed_inner_triangles,
+            "shell_cores": shell.cores,
+            "thickness_min_mm": float(shell.thickness_mm().min()),
+            "thickness_max_mm": float(shell.thickness_mm().max()),
+            "thickness_mean_mm": float(shell.thickness_mm().mean()),
+        }
+    )
     return mesh
 
 
@@ -112,10 +122,16 @@ def save_embedding(path: Path, S: sp.csr_matrix) -> None:
     sp.save_npz(path, S.tocsr())
 
 
-def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: ProgressCallback | None = None,
-                target_edge_mm: float | None = None, epsilon_rel: float | None = None,
-                num_opt_iter: int | None = None, seed: int = 0,
-                max_tets: int | None = None) -> dict[str, Any]:
+def mesh_bundle(
+    bundle_path: str | Path,
+    out_dir: str | Path,
+    callback: ProgressCallback | None = None,
+    target_edge_mm: float | None = None,
+    epsilon_rel: float | None = None,
+    num_opt_iter: int | None = None,
+    seed: int = 0,
+    max_tets: int | None = None,
+) -> dict[str, Any]:
     """Mesh a bundle's skin (fTetWild seeded by `seed`: reproducible) and write skin.vtu, embedding.npz,
     shell.ply (with shell_labels.npy: outer / inner / rim per face) and summary.json under out_dir.
     With `max_tets`, a target edge that must give more tets is refused before fTetWild runs, and a
@@ -138,20 +154,30 @@ def mesh_bundle(bundle_path: str | Path, out_dir: str | Path, callback: Progress
             # Outer / inner / rim per shell face: the mold casts the shell itself, whose outer side is
             # the scan at its own resolution (the tet mesh's boundary lies up to a few mm off it).
             np.save(out / "shell_labels.npy", np.asarray(shell.labels, dtype=np.int8))
-        mesh = skin_mesh_for(bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell,
-                             seed=seed)
+        mesh = skin_mesh_for(
+            bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell, seed=seed
+        )
         if max_tets is not None and len(mesh.tets) > max_tets:
-            raise InputError(f"the skin mesh has {len(mesh.tets)} tetrahedra; at most {max_tets} allowed "
-                             "(a larger target_edge_mm gives fewer)")
+            raise InputError(
+                f"the skin mesh has {len(mesh.tets)} tetrahedra; at most {max_tets} allowed "
+                "(a larger target_edge_mm gives fewer)"
+            )
         report(callback, "quality", message="mesh quality and embedding")
         quality = quality_report(mesh, bundle.outer.vertices_mm, bundle.outer.faces)
         embedding = embed_surface(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm, bundle.outer.faces)
         write_skin_vtu(out / "skin.vtu", mesh)
         save_embedding(out / "embedding.npz", embedding.S)
-        summary = {"bundle": str(bundle_path), "mesh": quality, "embedding": embedding.summary(),
-                   "files": {"mesh": "skin.vtu", "embedding": "embedding.npz",
-                             "shell": None if shell is None else "shell.ply",
-                             "shell_labels": None if shell is None else "shell_labels.npy"},
-                   "wall_s": time.perf_counter() - started}
+        summary = {
+            "bundle": str(bundle_path),
+            "mesh": quality,
+            "embedding": embedding.summary(),
+            "files": {
+                "mesh": "skin.vtu",
+                "embedding": "embedding.npz",
+                "shell": None if shell is None else "shell.ply",
+                "shell_labels": None if shell is None else "shell_labels.npy",
+            },
+            "wall_s": time.perf_counter() - started,
+        }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -36,8 +36,9 @@ DEMO_TARGET_EDGE_MM = 4.2  # ~60k tets on the demo face (benchmarks/bench_skin_m
 
 def face_motion(source: Path, outer: Any) -> FaceMotion:
     """The face's motion: the 15 expressions (HAND-SET order of data.RECIPES) minus the neutral."""
-    displacements = np.array([load_surface(source / f"{stem}.obj").vertices_mm - outer.vertices_mm
-                              for stem in RECIPES])
+    displacements = np.array(
+        [load_surface(source / f"{stem}.obj").vertices_mm - outer.vertices_mm for stem in RECIPES]
+    )
     return FaceMotion(outer.vertices_mm, outer.faces, displacements, [expression_name(s) for s in RECIPES])
 
 
@@ -50,8 +51,12 @@ def pad_vertices(motion: FaceMotion) -> dict[str, np.ndarray]:
     """Scan vertices (p,) of each anchor pad: within PAD_RADIUS_MM along the skin of the vertex nearest
     its anchor (at least MIN_PAD_VERTICES where the scan is coarse)."""
     designs = mechanism.PADS + mechanism.STATIC_PADS
-    seeds = np.array([int(np.argmin(np.linalg.norm(motion.neutral_mm - np.asarray(design.anchor_mm), axis=1)))
-                      for design in designs])
+    seeds = np.array(
+        [
+            int(np.argmin(np.linalg.norm(motion.neutral_mm - np.asarray(design.anchor_mm), axis=1)))
+            for design in designs
+        ]
+    )
     distances = geodesic_distances(motion, seeds, mechanism.PAD_RADIUS_MM)
     pads = {}
     for design, row in zip(designs, distances, strict=True):
@@ -101,14 +106,30 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
         actuators = list(head.twists.get(name, {}))
         if name in head.jaw_links:
             actuators.append(mechanism.JAW_ACTUATOR)
-        links.append({"name": name, "kind": "moving", "origin_mm": head.origins[name].round(4).tolist(),
-                      "actuators": actuators,
-                      "region": {"scan_vertices": regions[name].tolist()}})
+        links.append(
+            {
+                "name": name,
+                "kind": "moving",
+                "origin_mm": head.origins[name].round(4).tolist(),
+                "actuators": actuators,
+                "region": {"scan_vertices": regions[name].tolist()},
+            }
+        )
     for design in mechanism.STATIC_PADS:
-        links.append({"name": design.name, "kind": "static",
-                      "region": {"scan_vertices": regions[design.name].tolist()}})
-    links.append({"name": "rim", "kind": "static",
-                  "region": {"scan_vertices": regions["rim"].tolist(), "include_rim": True}})
+        links.append(
+            {
+                "name": design.name,
+                "kind": "static",
+                "region": {"scan_vertices": regions[design.name].tolist()},
+            }
+        )
+    links.append(
+        {
+            "name": "rim",
+            "kind": "static",
+            "region": {"scan_vertices": regions["rim"].tolist(), "include_rim": True},
+        }
+    )
 
     actuations, poses = head.calibration_samples(moving, CALIBRATION_SAMPLES)
     write_calibration(out / "calibration.csv", mechanism.ACTUATORS, moving, actuations, poses)
@@ -117,8 +138,13 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
     targets = []
     for stem, actuation in zip(RECIPES, proposed, strict=True):
         shutil.copyfile(source / f"{stem}.obj", out / "expressions" / f"{stem}.obj")
-        targets.append({"name": expression_name(stem), "mesh": f"expressions/{stem}.obj",
-                        "actuation": [round(float(v), 3) for v in actuation]})
+        targets.append(
+            {
+                "name": expression_name(stem),
+                "mesh": f"expressions/{stem}.obj",
+                "actuation": [round(float(v), 3) for v in actuation],
+            }
+        )
 
     project = {
         "format": 1,
@@ -127,17 +153,29 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
         "licence": "LICENSE.txt (face data: ICT-FaceKit, MIT)",
         "skin": {"outer": "neutral.obj", "inner": "head.obj", "target_edge_mm": DEMO_TARGET_EDGE_MM},
         "material": {"youngs_modulus_pa": 78000.0, "poisson_ratio": 0.47, "density_kg_m3": 1070.0},
-        "head": {"actuators": [{"name": a.name, "unit": a.unit, "min": a.min, "max": a.max, "rest": a.rest}
-                               for a in mechanism.ACTUATORS],
-                 "links": links, "calibration": "calibration.csv"},
+        "head": {
+            "actuators": [
+                {"name": a.name, "unit": a.unit, "min": a.min, "max": a.max, "rest": a.rest}
+                for a in mechanism.ACTUATORS
+            ],
+            "links": links,
+            "calibration": "calibration.csv",
+        },
         "targets": targets,
-        "design": {"thickness_samples": 200, "min_thickness_mm": 3.0,
-                   "frozen_regions": [link["name"] for link in links],
-                   "poses": [t["name"] for t in targets
-                             if t["name"] not in mechanism.LEFT_OUT_OF_DESIGN_SET]},
+        "design": {
+            "thickness_samples": 200,
+            "min_thickness_mm": 3.0,
+            "frozen_regions": [link["name"] for link in links],
+            "poses": [t["name"] for t in targets if t["name"] not in mechanism.LEFT_OUT_OF_DESIGN_SET],
+        },
     }
     (out / "project.json").write_text(json.dumps(project, indent=1))
-    return {"bundle": str(out), "vertices": outer.n_vertices,
-            "skull_depth_min_mm": float(depth.min()), "skull_depth_max_mm": float(depth.max()),
-            "links": {link["name"]: len(link["region"]["scan_vertices"]) for link in links},
-            "calibration_samples": int(len(actuations)), "targets": len(targets)}
+    return {
+        "bundle": str(out),
+        "vertices": outer.n_vertices,
+        "skull_depth_min_mm": float(depth.min()),
+        "skull_depth_max_mm": float(depth.max()),
+        "links": {link["name"]: len(link["region"]["scan_vertices"]) for link in links},
+        "calibration_samples": int(len(actuations)),
+        "targets": len(targets),
+    }

@@ -40,8 +40,15 @@ RECIPES: dict[str, dict[str, float]] = {
     "expr_12_smile_left": {"mouthSmile_L": 1},
     "expr_13_lip_stretch": {"mouthStretch_L": 1, "mouthStretch_R": 1},
     "expr_14_mouth_left": {"mouthLeft": 1},
-    "expr_15_surprise": {"jawOpen": 0.35, "browInnerUp_L": 1, "browInnerUp_R": 1, "browOuterUp_L": 1,
-                         "browOuterUp_R": 1, "eyeWide_L": 1, "eyeWide_R": 1},
+    "expr_15_surprise": {
+        "jawOpen": 0.35,
+        "browInnerUp_L": 1,
+        "browInnerUp_R": 1,
+        "browOuterUp_L": 1,
+        "browOuterUp_R": 1,
+        "eyeWide_L": 1,
+        "eyeWide_R": 1,
+    },
 }
 
 
@@ -57,8 +64,10 @@ def ict_face_dir(data_dir: str | Path | None = None) -> Path:
     """Folder holding neutral.obj and the expressions; raises InputError with the way out if absent."""
     folder = Path(data_dir) if data_dir is not None else shared_data_dir() / "ict-face"
     if not (folder / "neutral.obj").is_file():
-        raise InputError(f"face data not found in {folder} (set FACECLONING_SHARED_DATA, or run "
-                         "`facecloning demo download --out DIR` and pass --data DIR)")
+        raise InputError(
+            f"face data not found in {folder} (set FACECLONING_SHARED_DATA, or run "
+            "`facecloning demo download --out DIR` and pass --data DIR)"
+        )
     return folder
 
 
@@ -98,9 +107,13 @@ def _write_obj(path: Path, vertices: np.ndarray, triangles: np.ndarray, header: 
     path.write_text("\n".join(lines) + "\n")
 
 
-def rebuild_from_facekit(source: dict[str, str], out_dir: Path, license_text: str,
-                         n_polygons: int = N_POLYGONS,
-                         recipes: dict[str, dict[str, float]] | None = None) -> list[str]:
+def rebuild_from_facekit(
+    source: dict[str, str],
+    out_dir: Path,
+    license_text: str,
+    n_polygons: int = N_POLYGONS,
+    recipes: dict[str, dict[str, float]] | None = None,
+) -> list[str]:
     """Write neutral.obj, the 15 expressions and LICENSE.txt from ICT-FaceKit FaceXModel OBJ texts
     (`source`: file name -> text, holding generic_neutral_mesh.obj and the morph targets). The face is
     the first N_VERTICES vertices and the first n_polygons polygons."""
@@ -121,8 +134,9 @@ def rebuild_from_facekit(source: dict[str, str], out_dir: Path, license_text: st
     _write_obj(out_dir / "neutral.obj", base, triangles, f"ICT-FaceKit {ICT_COMMIT} neutral (mm)")
     for stem, recipe in (RECIPES if recipes is None else recipes).items():
         shape = base + sum(weight * delta(name) for name, weight in recipe.items())
-        _write_obj(out_dir / f"{stem}.obj", shape, triangles,
-                   f"ICT-FaceKit {ICT_COMMIT} {json.dumps(recipe)}")
+        _write_obj(
+            out_dir / f"{stem}.obj", shape, triangles, f"ICT-FaceKit {ICT_COMMIT} {json.dumps(recipe)}"
+        )
         written.append(f"{stem}.obj")
     (out_dir / "LICENSE.txt").write_text(license_text)
     written.append("LICENSE.txt")
@@ -143,6 +157,8 @@ def download_ict_face(out_dir: str | Path, url: str = ICT_ARCHIVE_URL) -> list[s
             source[Path(member).name] = archive.read(member).decode()
         if len(parts) == 2 and parts[1].upper().startswith("LICENSE"):
             license_text = archive.read(member).decode()
-    header = (f"Derived from ICT-FaceKit (github.com/ICT-VGL/ICT-FaceKit), commit {ICT_COMMIT}, folder "
-              "FaceXModel/. Copyright (c) 2020 USC Institute for Creative Technologies.\n\n")
+    header = (
+        f"Derived from ICT-FaceKit (github.com/ICT-VGL/ICT-FaceKit), commit {ICT_COMMIT}, folder "
+        "FaceXModel/. Copyright (c) 2020 USC Institute for Creative Technologies.\n\n"
+    )
     return rebuild_from_facekit(source, Path(out_dir), header + license_text)

@@ -41,13 +41,22 @@ def headline_rows(bundle_path: str | Path, result_dir: str | Path) -> list[dict[
         target = bundle.target(name)
         # Weighted by the target's vertex areas, as the error maps are (design.bundle.write_pose_error_maps).
         vertex_area = vertex_areas_mm2(target.surface.vertices_mm, bundle.outer.faces)
-        neutral = error_statistics(np.linalg.norm(target.surface.vertices_mm - bundle.outer.vertices_mm,
-                                                  axis=1), vertex_area)
+        neutral = error_statistics(
+            np.linalg.norm(target.surface.vertices_mm - bundle.outer.vertices_mm, axis=1), vertex_area
+        )
         maps = json.loads((result_dir / "errors" / f"{name}.json").read_text())
         fit = fits.get(name, {})
-        rows.append({"name": name, "in_design_set": name in design_set, "neutral": _summary(neutral),
-                     "hand_set": _summary(maps["before"]), "fitted": _summary(maps["after"]),
-                     "iterations": fit.get("iterations"), "converged": fit.get("converged")})
+        rows.append(
+            {
+                "name": name,
+                "in_design_set": name in design_set,
+                "neutral": _summary(neutral),
+                "hand_set": _summary(maps["before"]),
+                "fitted": _summary(maps["after"]),
+                "iterations": fit.get("iterations"),
+                "converged": fit.get("converged"),
+            }
+        )
     return rows
 
 
@@ -60,8 +69,13 @@ def headline_table(rows: list[dict[str, Any]]) -> str:
     lines = ["| expression | neutral face | hand-set | fitted | fit iterations |", "|---|---|---|---|---|"]
     for row in rows:
         name = row["name"] if row["in_design_set"] else f"{row['name']} (not in the design set)"
-        iterations = "" if row["iterations"] is None else (
-            f"{row['iterations']}" + ("" if row["converged"] else " (cap)"))
-        lines.append(f"| {name} | {cell(row['neutral'])} | {cell(row['hand_set'])} | {cell(row['fitted'])} "
-                     f"| {iterations} |")
+        iterations = (
+            ""
+            if row["iterations"] is None
+            else (f"{row['iterations']}" + ("" if row["converged"] else " (cap)"))
+        )
+        lines.append(
+            f"| {name} | {cell(row['neutral'])} | {cell(row['hand_set'])} | {cell(row['fitted'])} "
+            f"| {iterations} |"
+        )
     return "\n".join(lines)

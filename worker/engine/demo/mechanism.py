@@ -97,7 +97,7 @@ def skull_depth_mm(vertices_mm: np.ndarray) -> np.ndarray:
     weights, depths = [], []
     for _, anchor, sigma, depth in THICKNESS_ANCHORS:
         d2 = np.sum((xy - np.asarray(anchor)) ** 2, axis=1)
-        weights.append(np.exp(-d2 / (2.0 * sigma ** 2)))
+        weights.append(np.exp(-d2 / (2.0 * sigma**2)))
         depths.append(depth)
     w = np.array(weights)
     # The base depth fills in where no anchor has weight (jaw sides, temples).
@@ -135,12 +135,24 @@ UP, DOWN, OUT = (0.0, 1.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, 1.0)
 # (rounded, mirrored where the face is symmetric), the brows split inner/outer where brow_raise moves
 # the brow most (x = 25-35 and 50 mm) and the puffers at the bulge of cheek_puff away from the corners.
 PADS = [
-    PadDesign("mouth_corner_left", (23.1, -32.6, 104.6), drives=(
-        Drive("mouth_corner_left_pull", 0, (1.0, 0.0, 0.0)), Drive("mouth_corner_left_raise", 1, UP))),
-    PadDesign("mouth_corner_right", (-23.1, -32.6, 104.6), drives=(
-        Drive("mouth_corner_right_pull", 0, (-1.0, 0.0, 0.0)), Drive("mouth_corner_right_raise", 1, UP))),
-    PadDesign("upper_lip", (0.0, -24.5, 117.3), drives=(
-        Drive("upper_lip_raise", 1, UP), Drive("upper_lip_sideways", 0, (1.0, 0.0, 0.0)))),
+    PadDesign(
+        "mouth_corner_left",
+        (23.1, -32.6, 104.6),
+        drives=(Drive("mouth_corner_left_pull", 0, (1.0, 0.0, 0.0)), Drive("mouth_corner_left_raise", 1, UP)),
+    ),
+    PadDesign(
+        "mouth_corner_right",
+        (-23.1, -32.6, 104.6),
+        drives=(
+            Drive("mouth_corner_right_pull", 0, (-1.0, 0.0, 0.0)),
+            Drive("mouth_corner_right_raise", 1, UP),
+        ),
+    ),
+    PadDesign(
+        "upper_lip",
+        (0.0, -24.5, 117.3),
+        drives=(Drive("upper_lip_raise", 1, UP), Drive("upper_lip_sideways", 0, (1.0, 0.0, 0.0))),
+    ),
     PadDesign("lower_lip", (0.0, -42.0, 108.0), on_jaw=True, drives=(Drive("lower_lip_lower", 0, DOWN),)),
     PadDesign("jaw", (0.0, -62.0, 109.0), on_jaw=True),
     PadDesign("brow_inner_left", (30.0, 60.0, 102.0), drives=(Drive("brow_inner_left_raise", 0, UP),)),
@@ -149,26 +161,42 @@ PADS = [
     PadDesign("brow_outer_right", (-52.0, 60.0, 85.0), drives=(Drive("brow_outer_right_raise", 0, UP),)),
     PadDesign("cheek_left", (30.0, -1.0, 100.0), drives=(Drive("cheek_left_raise", 0, UP),)),
     PadDesign("cheek_right", (-30.0, -1.0, 100.0), drives=(Drive("cheek_right_raise", 0, UP),)),
-    PadDesign("eyelid_left", (39.3, 40.8, 94.2), drives=(
-        Drive("eyelid_left_close", 0, DOWN, ("eye_blink",)),)),
-    PadDesign("eyelid_right", (-39.3, 40.8, 94.2), drives=(
-        Drive("eyelid_right_close", 0, DOWN, ("eye_blink",)),)),
-    PadDesign("cheek_puff_left", (42.0, -31.0, 92.0), drives=(
-        Drive("cheek_left_puff", 0, OUT, ("cheek_puff",)),)),
-    PadDesign("cheek_puff_right", (-42.0, -31.0, 92.0), drives=(
-        Drive("cheek_right_puff", 0, OUT, ("cheek_puff",)),)),
+    PadDesign(
+        "eyelid_left", (39.3, 40.8, 94.2), drives=(Drive("eyelid_left_close", 0, DOWN, ("eye_blink",)),)
+    ),
+    PadDesign(
+        "eyelid_right", (-39.3, 40.8, 94.2), drives=(Drive("eyelid_right_close", 0, DOWN, ("eye_blink",)),)
+    ),
+    PadDesign(
+        "cheek_puff_left", (42.0, -31.0, 92.0), drives=(Drive("cheek_left_puff", 0, OUT, ("cheek_puff",)),)
+    ),
+    PadDesign(
+        "cheek_puff_right", (-42.0, -31.0, 92.0), drives=(Drive("cheek_right_puff", 0, OUT, ("cheek_puff",)),)
+    ),
     # Followers: pads a linkage moves with actuators above (one motor driving several pads, as
     # `head propose` couples them): the cheek a smile lifts, the lower cheek and the jaw's sides and
     # underside, which the open jaw stretches rather than carries rigidly. (Forehead followers of the
     # brows were tried: brow_raise unchanged, 6 other expressions 0.05-0.14 mm worse on the test mesh.)
-    PadDesign("cheek_smile_left", (53.0, -15.0, 82.0), follows=(
-        "mouth_corner_left_pull", "mouth_corner_left_raise", "cheek_left_raise")),
-    PadDesign("cheek_smile_right", (-53.0, -15.0, 82.0), follows=(
-        "mouth_corner_right_pull", "mouth_corner_right_raise", "cheek_right_raise")),
-    PadDesign("cheek_lower_left", (46.0, -48.0, 80.0), follows=(
-        "mouth_corner_left_pull", "mouth_corner_left_raise", "jaw_open")),
-    PadDesign("cheek_lower_right", (-46.0, -48.0, 80.0), follows=(
-        "mouth_corner_right_pull", "mouth_corner_right_raise", "jaw_open")),
+    PadDesign(
+        "cheek_smile_left",
+        (53.0, -15.0, 82.0),
+        follows=("mouth_corner_left_pull", "mouth_corner_left_raise", "cheek_left_raise"),
+    ),
+    PadDesign(
+        "cheek_smile_right",
+        (-53.0, -15.0, 82.0),
+        follows=("mouth_corner_right_pull", "mouth_corner_right_raise", "cheek_right_raise"),
+    ),
+    PadDesign(
+        "cheek_lower_left",
+        (46.0, -48.0, 80.0),
+        follows=("mouth_corner_left_pull", "mouth_corner_left_raise", "jaw_open"),
+    ),
+    PadDesign(
+        "cheek_lower_right",
+        (-46.0, -48.0, 80.0),
+        follows=("mouth_corner_right_pull", "mouth_corner_right_raise", "jaw_open"),
+    ),
     PadDesign("jaw_side_left", (34.0, -64.0, 85.5), follows=("jaw_open", "mouth_corner_left_pull")),
     PadDesign("jaw_side_right", (-34.0, -64.0, 85.5), follows=("jaw_open", "mouth_corner_right_pull")),
     PadDesign("jaw_under", (0.0, -83.0, 80.7), follows=("jaw_open",)),
@@ -206,13 +234,15 @@ class DemoHead:
         expressions = motion.neutral_mm[None] + motion.displacements_mm
         self._fit_jaw()
         for name, vertices in self.pads.items():
-            origin, twists, _ = weighted_kabsch(motion.neutral_mm[vertices], expressions[:, vertices],
-                                                self.area[vertices])
+            origin, twists, _ = weighted_kabsch(
+                motion.neutral_mm[vertices], expressions[:, vertices], self.area[vertices]
+            )
             self.origins[name], self._pad_twists[name] = origin, twists
         self.twists: dict[str, dict[str, np.ndarray]] = {}
         for design in PADS:
-            self.twists[design.name] = {drive.actuator: self._direction(design, drive)
-                                        for drive in design.drives}
+            self.twists[design.name] = {
+                drive.actuator: self._direction(design, drive) for drive in design.drives
+            }
         values = self.expression_actuation()
         for design in PADS:
             if design.follows:
@@ -233,17 +263,26 @@ class DemoHead:
         self._jaw_vertices = np.concatenate([self.pads[name] for name in JAW_REFERENCE_PADS])
         self._jaw_points = self.motion.neutral_mm[self._jaw_vertices]
         # Each reference pad counts by its own area share, so the large lower lip does not outweigh the chin.
-        self._jaw_weights = np.sqrt(np.concatenate([self.area[self.pads[n]] / self.area[self.pads[n]].sum()
-                                                    for n in JAW_REFERENCE_PADS]))
+        self._jaw_weights = np.sqrt(
+            np.concatenate(
+                [self.area[self.pads[n]] / self.area[self.pads[n]].sum() for n in JAW_REFERENCE_PADS]
+            )
+        )
         k = self.motion.names.index(JAW_EXPRESSION)
         direction = np.asarray(JAW_SLIDE_DIRECTION) / np.linalg.norm(JAW_SLIDE_DIRECTION)
         fit = least_squares(lambda x: self._jaw_residual(x[0], k, direction * x[1] / x[0]), [10.0, 1.0])
         self.jaw_slide_per_deg_mm = direction * fit.x[1] / fit.x[0]
         jaw = ACTUATORS[INDEX[JAW_ACTUATOR]]
-        self.jaw_angle_deg = np.array([
-            least_squares(lambda x, e=e: self._jaw_residual(x[0], e, self.jaw_slide_per_deg_mm),
-                          [fit.x[0] if e == k else 1.0], bounds=([jaw.min], [jaw.max])).x[0]
-            for e in range(len(self.motion.names))])
+        self.jaw_angle_deg = np.array(
+            [
+                least_squares(
+                    lambda x, e=e: self._jaw_residual(x[0], e, self.jaw_slide_per_deg_mm),
+                    [fit.x[0] if e == k else 1.0],
+                    bounds=([jaw.min], [jaw.max]),
+                ).x[0]
+                for e in range(len(self.motion.names))
+            ]
+        )
 
     def _jaw_matrix(self, angle_deg: float, slide_per_deg_mm: np.ndarray) -> np.ndarray:
         matrix = np.eye(4)
@@ -327,8 +366,9 @@ class DemoHead:
     def jaw_links(self) -> list[str]:
         return [d.name for d in PADS if d.on_jaw]
 
-    def calibration_samples(self, links: list[str], count: int, seed: int = 0
-                            ) -> tuple[np.ndarray, np.ndarray]:
+    def calibration_samples(
+        self, links: list[str], count: int, seed: int = 0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """`count` tracked samples: actuations (N, 18) — the rest pose, each actuator alone at its limits,
         then uniform random combinations — and noisy poses (N, L, 6) of `links`."""
         rng = np.random.default_rng(seed)

@@ -14,8 +14,9 @@ import numpy as np
 VIEWS = {"front": (0, 1, 2), "side": (2, 1, 0)}  # (screen x axis, screen y axis, depth axis)
 
 
-def _draw(ax, vertices: np.ndarray, faces: np.ndarray, view: str, field: np.ndarray | None = None,
-          vmax: float = 4.0) -> None:
+def _draw(
+    ax, vertices: np.ndarray, faces: np.ndarray, view: str, field: np.ndarray | None = None, vmax: float = 4.0
+) -> None:
     import matplotlib.cm as cm
     from matplotlib.collections import PolyCollection
 
@@ -43,8 +44,14 @@ def _draw(ax, vertices: np.ndarray, faces: np.ndarray, view: str, field: np.ndar
     ax.axis("off")
 
 
-def render_comparison(path: str | Path, faces: np.ndarray, target_mm: np.ndarray, simulated_mm: np.ndarray,
-                      title: str, error_max_mm: float = 4.0) -> None:
+def render_comparison(
+    path: str | Path,
+    faces: np.ndarray,
+    target_mm: np.ndarray,
+    simulated_mm: np.ndarray,
+    title: str,
+    error_max_mm: float = 4.0,
+) -> None:
     """One PNG: target and simulated (front and side) and the error map (blue 0 mm → red error_max_mm)."""
     import matplotlib
 
@@ -69,8 +76,9 @@ def render_comparison(path: str | Path, faces: np.ndarray, target_mm: np.ndarray
     plt.close(fig)
 
 
-def render_sheet(path: str | Path, faces: np.ndarray, shapes: list[tuple[str, np.ndarray]],
-                 columns: int = 5) -> None:
+def render_sheet(
+    path: str | Path, faces: np.ndarray, shapes: list[tuple[str, np.ndarray]], columns: int = 5
+) -> None:
     """A contact sheet of shaded front views, one per (title, vertices)."""
     import matplotlib
 

@@ -18,7 +18,21 @@ from .thickness import ThicknessField, build_thickness_field, mls_weights, place
 from .validation import validate_thickness_recovery
 
 __all__ = [
-    "DesignResult", "optimize_adjoint", "optimize_penalty", "ElasticModel", "DesignProblem", "FixedRig",
-    "Pose", "TransformRig", "embedding_matrix", "ThicknessField", "build_thickness_field", "mls_weights",
-    "place_samples", "validate_thickness_recovery", "optimize_bundle", "PoseSelection", "select_poses",
+    "DesignResult",
+    "optimize_adjoint",
+    "optimize_penalty",
+    "ElasticModel",
+    "DesignProblem",
+    "FixedRig",
+    "Pose",
+    "TransformRig",
+    "embedding_matrix",
+    "ThicknessField",
+    "build_thickness_field",
+    "mls_weights",
+    "place_samples",
+    "validate_thickness_recovery",
+    "optimize_bundle",
+    "PoseSelection",
+    "select_poses",
 ]

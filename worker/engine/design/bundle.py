@@ -40,8 +40,8 @@ from .validation import moduli_mpa
 
 WHATS = ("actuation", "thickness", "both")
 METHODS = ("adjoint", "penalty")
-MATCH_POINTS_MAX = 1500      # scan vertices used in E_match (evenly subsampled); errors use all
-TAPER_RADIUS_MM = 5.0        # the thickness blends into a held link's over this distance
+MATCH_POINTS_MAX = 1500  # scan vertices used in E_match (evenly subsampled); errors use all
+TAPER_RADIUS_MM = 5.0  # the thickness blends into a held link's over this distance
 DEFAULT_SAMPLES = 60
 
 
@@ -60,13 +60,17 @@ class HeadRig(Rig):
 
     def positions(self, p: np.ndarray) -> np.ndarray:
         poses = self.head_map.poses_batch(np.asarray(p, dtype=np.float64)[None, :])[0]
-        matrices = {fit.name: pose_to_matrix(pose, fit.origin_mm)
-                    for fit, pose in zip(self.head_map.links, poses, strict=True)}
+        matrices = {
+            fit.name: pose_to_matrix(pose, fit.origin_mm)
+            for fit, pose in zip(self.head_map.links, poses, strict=True)
+        }
         out, start = self._rest.copy(), 0
         for link, group in zip(self.links, self.groups, strict=True):
             if link.kind == "moving":
                 m = matrices[link.name]
-                out[start:start + len(group)] = self._rest[start:start + len(group)] @ m[:3, :3].T + m[:3, 3]
+                out[start : start + len(group)] = (
+                    self._rest[start : start + len(group)] @ m[:3, :3].T + m[:3, 3]
+                )
             start += len(group)
         return out
 
@@ -89,8 +93,10 @@ def _select(bundle: Any, poses: list[str] | None) -> list[Any]:
     chosen = [bundle.target(name) for name in names]
     for target in chosen:
         if not target.dense:
-            raise InputError(f"target '{target.name}' has no vertex correspondence with the outer scan "
-                             "and no matching rule is configured")
+            raise InputError(
+                f"target '{target.name}' has no vertex correspondence with the outer scan "
+                "and no matching rule is configured"
+            )
     return chosen
 
 
@@ -99,14 +105,21 @@ def _errors(pose_model, x_mm, target) -> dict[str, float]:
     return {"mean": float(e.mean()), "max": float(e.max())}
 
 
-def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "both",
-                    poses: list[str] | None = None, workers: int = 1,
-                    callback: ProgressCallback | None = None, checkpoint_dir=None,
-                    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
-                    select_poses: int | None = None,
-                    start_actuation: dict[str, Any] | None = None,
-                    start_states: dict[str, np.ndarray] | None = None,
-                    spread=None) -> dict[str, Any]:
+def optimize_bundle(
+    bundle_path,
+    out_dir,
+    method: str = "adjoint",
+    what: str = "both",
+    poses: list[str] | None = None,
+    workers: int = 1,
+    callback: ProgressCallback | None = None,
+    checkpoint_dir=None,
+    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
+    select_poses: int | None = None,
+    start_actuation: dict[str, Any] | None = None,
+    start_states: dict[str, np.ndarray] | None = None,
+    spread=None,
+) -> dict[str, Any]:
     """Optimize actuation and/or thickness for a bundle; write result.json, the optimized rest skin
     (optimized_skin.vtu), its inner surface (inner_surface.stl), per-target deformed outer surfaces
     (poses/NAME.ply, scan topology) and convergence records (convergence_*.json/png) under out_dir.
@@ -141,8 +154,19 @@ def optimize_bundle(bundle_path, out_dir, method: str = "adjoint", what: str = "
             raise InputError(f"cannot select {select_poses} poses from {len(chosen)} candidate targets")
         # "both": p_act for every target (so left-out expressions are reported too), thickness on `poses`.
         all_targets = chosen if what == "actuation" else _select(bundle, None)
-        run = _DesignRun(bundle, bundle_path, method, what, all_targets, select_poses or len(chosen),
-                         workers, callback, checkpoint_dir, max_iterations, spread)
+        run = _DesignRun(
+            bundle,
+            bundle_path,
+            method,
+            what,
+            all_targets,
+            select_poses or len(chosen),
+            workers,
+            callback,
+            checkpoint_dir,
+            max_iterations,
+            spread,
+        )
         run.start(start_actuation, start_states)
         alpha = np.ones(run.field.n_samples) if run.field is not None else None
         if what in ("actuation", "both"):
@@ -162,9 +186,20 @@ class _DesignRun:
     thickness field, each target's actuation and its equilibrium at the current rest shape, and what
     each stage recorded (convergence rows, iterations, how it ended)."""
 
-    def __init__(self, bundle, bundle_path, method: str, what: str, all_targets: list[Any],
-                 thickness_poses: int, workers: int, callback: ProgressCallback | None, checkpoint_dir,
-                 max_iterations: int, spread) -> None:
+    def __init__(
+        self,
+        bundle,
+        bundle_path,
+        method: str,
+        what: str,
+        all_targets: list[Any],
+        thickness_poses: int,
+        workers: int,
+        callback: ProgressCallback | None,
+        checkpoint_dir,
+        max_iterations: int,
+        spread,
+    ) -> None:
         self.bundle, self.method, self.what, self.all_targets = bundle, method, what, all_targets
         self.workers, self.callback, self.checkpoint_dir = workers, callback, checkpoint_dir
         self.max_iterations, self.spread = max_iterations, spread
@@ -184,10 +219,16 @@ class _DesignRun:
         self.field = None
         if what != "actuation":
             n_samples = int(self.design.get("thickness_samples", DEFAULT_SAMPLES))
-            self.field = build_thickness_field(pm.mesh.points_mm, _outer_triangles(pm.mesh),
-                                               self.rig.fixed_nodes, np.flatnonzero(pm.mesh.inner), n_samples,
-                                               smoothing_iterations=10, taper_radius_mm=TAPER_RADIUS_MM,
-                                               held_link_nodes=held_link_nodes(pm, self.design))
+            self.field = build_thickness_field(
+                pm.mesh.points_mm,
+                _outer_triangles(pm.mesh),
+                self.rig.fixed_nodes,
+                np.flatnonzero(pm.mesh.inner),
+                n_samples,
+                smoothing_iterations=10,
+                taper_radius_mm=TAPER_RADIUS_MM,
+                held_link_nodes=held_link_nodes(pm, self.design),
+            )
             check_min_thickness(self.field, self.min_thickness)
         self.signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
         self.records: dict[str, Any] = {}
@@ -196,16 +237,25 @@ class _DesignRun:
         self.equilibria: dict[str, np.ndarray] = {}  # target -> equilibrium at the current rest and p_act
         self.rest0 = pm.mesh.points_mm
 
-    def start(self, start_actuation: dict[str, Any] | None,
-              start_states: dict[str, np.ndarray] | None) -> None:
+    def start(
+        self, start_actuation: dict[str, Any] | None, start_states: dict[str, np.ndarray] | None
+    ) -> None:
         """Every target's starting actuation and its equilibrium on the unwarped skin (the "before")."""
         pm, targets = self.pm, self.all_targets
         self.actuation = {t.name: (t.actuation if t.actuation is not None else self.rest_p) for t in targets}
         self.actuation.update(_start_actuation(start_actuation or {}, self.bundle, {t.name for t in targets}))
-        states = {name: np.asarray(x, dtype=np.float64) for name, x in (start_states or {}).items()
-                  if np.shape(x) == (pm.mesh.n_nodes, 3)}
-        starts = _solve_all(self.spread, self.model, self.rest0, pm, [
-            (t.name, self.actuation[t.name], states.get(t.name)) for t in targets])
+        states = {
+            name: np.asarray(x, dtype=np.float64)
+            for name, x in (start_states or {}).items()
+            if np.shape(x) == (pm.mesh.n_nodes, 3)
+        }
+        starts = _solve_all(
+            self.spread,
+            self.model,
+            self.rest0,
+            pm,
+            [(t.name, self.actuation[t.name], states.get(t.name)) for t in targets],
+        )
         self.before, self.before_surfaces = {}, {}
         for t in targets:
             x0 = starts[t.name]
@@ -216,10 +266,19 @@ class _DesignRun:
     def make_pose(self, target) -> Pose:
         # Started from the equilibrium found for this target on the current rest shape, if any.
         actuation = self.actuation[target.name]
-        p0 = np.clip(np.asarray(actuation if actuation is not None else self.rest_p, dtype=np.float64),
-                     self.rig.lower, self.rig.upper)
-        return Pose(target.name, self.rig, p0, self.s, target.surface.vertices_mm[self.rows],
-                    x0_mm=self.equilibria.get(target.name))
+        p0 = np.clip(
+            np.asarray(actuation if actuation is not None else self.rest_p, dtype=np.float64),
+            self.rig.lower,
+            self.rig.upper,
+        )
+        return Pose(
+            target.name,
+            self.rig,
+            p0,
+            self.s,
+            target.surface.vertices_mm[self.rows],
+            x0_mm=self.equilibria.get(target.name),
+        )
 
     def fit_actuation(self, field_alpha, stage: str) -> None:
         # Each expression has its own p_act and, with the thickness fixed, its own objective term:
@@ -228,13 +287,31 @@ class _DesignRun:
         rest_now = self.field.rest(field_alpha) if self.field is not None else self.pm.mesh.points_mm
         # those left out of the thickness set start from a forward simulation
         missing = [t for t in self.all_targets if t.name not in self.equilibria]
-        self.equilibria.update(_solve_all(self.spread, self.model, rest_now, self.pm, [
-            (t.name, self.actuation[t.name], None) for t in missing]))
-        jobs = [(self.make_pose(t), rest_now, self.method, self.checkpoint_dir, self.max_iterations, stage,
-                 dict(self.signature, stage=stage, pose=t.name)) for t in self.all_targets]
+        self.equilibria.update(
+            _solve_all(
+                self.spread,
+                self.model,
+                rest_now,
+                self.pm,
+                [(t.name, self.actuation[t.name], None) for t in missing],
+            )
+        )
+        jobs = [
+            (
+                self.make_pose(t),
+                rest_now,
+                self.method,
+                self.checkpoint_dir,
+                self.max_iterations,
+                stage,
+                dict(self.signature, stage=stage, pose=t.name),
+            )
+            for t in self.all_targets
+        ]
         histories, counts, outcomes = [], [], {}
         for i, (p_fit, history, nit, success, x_fit, message) in enumerate(
-                _fit_each(self.model, jobs, self.workers, self.callback, stage)):
+            _fit_each(self.model, jobs, self.workers, self.callback, stage)
+        ):
             name = self.all_targets[i].name
             self.actuation[name], self.equilibria[name] = p_fit, x_fit
             histories.append(history)
@@ -243,35 +320,61 @@ class _DesignRun:
             self.converged = self.converged and success
         self.iterations += max(counts)  # the fits run side by side: the stage takes its longest
         self.records[stage] = _combined_history(histories)
-        self.stages[stage] = {"iterations": max(counts),
-                              "converged": all(o["converged"] for o in outcomes.values()), "poses": outcomes}
+        self.stages[stage] = {
+            "iterations": max(counts),
+            "converged": all(o["converged"] for o in outcomes.values()),
+            "poses": outcomes,
+        }
 
     def select_thickness_set(self, chosen: list[Any], k: int) -> tuple[list[Any], dict[str, Any]]:
         """The k most informative of `chosen` at their current actuations (selection.py)."""
-        candidates = DesignProblem(model=self.model, poses=[self.make_pose(t) for t in chosen],
-                                   field=self.field, optimize_thickness=True, optimize_actuation=False,
-                                   min_thickness_mm=self.min_thickness)
+        candidates = DesignProblem(
+            model=self.model,
+            poses=[self.make_pose(t) for t in chosen],
+            field=self.field,
+            optimize_thickness=True,
+            optimize_actuation=False,
+            min_thickness_mm=self.min_thickness,
+        )
         picked = choose_poses(candidates, k, self.workers, self.callback)
         thickness_set = [chosen[i] for i in picked.selected]
-        return thickness_set, {"candidates": [t.name for t in chosen],
-                               "selected": [t.name for t in thickness_set],
-                               "log_det_gain": [round(g, 4) for g in picked.gains],
-                               "information": {t.name: float(v) for t, v in zip(chosen, picked.information,
-                                                                                strict=True)}}
+        return thickness_set, {
+            "candidates": [t.name for t in chosen],
+            "selected": [t.name for t in thickness_set],
+            "log_det_gain": [round(g, 4) for g in picked.gains],
+            "information": {t.name: float(v) for t, v in zip(chosen, picked.information, strict=True)},
+        }
 
     def optimize_thickness(self, thickness_set: list[Any]) -> np.ndarray:
         """The thickness over `thickness_set` at their current actuations; returns the samples' alpha."""
         plist = [self.make_pose(t) for t in thickness_set]
-        prob = DesignProblem(model=self.model, poses=plist, field=self.field, optimize_thickness=True,
-                             optimize_actuation=False, min_thickness_mm=self.min_thickness,
-                             meta={"signature": dict(self.signature, stage="thickness")})
-        res = _run(prob, self.method, self.workers, self.callback, self.checkpoint_dir, self.max_iterations,
-                   "thickness", self.spread)
+        prob = DesignProblem(
+            model=self.model,
+            poses=plist,
+            field=self.field,
+            optimize_thickness=True,
+            optimize_actuation=False,
+            min_thickness_mm=self.min_thickness,
+            meta={"signature": dict(self.signature, stage="thickness")},
+        )
+        res = _run(
+            prob,
+            self.method,
+            self.workers,
+            self.callback,
+            self.checkpoint_dir,
+            self.max_iterations,
+            "thickness",
+            self.spread,
+        )
         self.equilibria.clear()  # the rest shape changed
         self.equilibria.update({t.name: x for t, x in zip(thickness_set, res.poses_x_mm, strict=True)})
         self.records["thickness"] = res.history
-        self.stages["thickness"] = {"iterations": res.nit, "converged": bool(res.success),
-                                    "message": res.message}
+        self.stages["thickness"] = {
+            "iterations": res.nit,
+            "converged": bool(res.success),
+            "message": res.message,
+        }
         self.iterations += res.nit
         self.converged = self.converged and res.success
         return prob.alpha(res.x)
@@ -283,10 +386,17 @@ class _DesignRun:
         rest = field.rest(alpha) if field is not None else self.rest0
         pose_rows = self._write_poses(out, rest, {t.name for t in thickness_set})
         summary: dict[str, Any] = {
-            "method": self.method, "what": self.what, "iterations": self.iterations,
-            "wall_seconds": time.perf_counter() - start, "converged": bool(self.converged),
-            "n_nodes": pm.mesh.n_nodes, "n_tets": pm.mesh.n_tets, "workers": self.workers, "poses": pose_rows,
-            "pose_selection": selection, "stages": self.stages,
+            "method": self.method,
+            "what": self.what,
+            "iterations": self.iterations,
+            "wall_seconds": time.perf_counter() - start,
+            "converged": bool(self.converged),
+            "n_nodes": pm.mesh.n_nodes,
+            "n_tets": pm.mesh.n_tets,
+            "workers": self.workers,
+            "poses": pose_rows,
+            "pose_selection": selection,
+            "stages": self.stages,
             "thickness": self._thickness_summary(alpha, rest) if field is not None else None,
         }
         _write_skin(out, pm.mesh, rest, field, alpha)
@@ -301,23 +411,47 @@ class _DesignRun:
         pm, targets = self.pm, self.all_targets
         (out / "poses").mkdir(exist_ok=True)
         (out / "states").mkdir(exist_ok=True)
-        self.equilibria.update(_solve_all(self.spread, self.model, rest, pm, [
-            (t.name, self.actuation[t.name], None) for t in targets if t.name not in self.equilibria]))
+        self.equilibria.update(
+            _solve_all(
+                self.spread,
+                self.model,
+                rest,
+                pm,
+                [(t.name, self.actuation[t.name], None) for t in targets if t.name not in self.equilibria],
+            )
+        )
         after_surfaces = {t.name: pm.embedding.apply(self.equilibria[t.name]) for t in targets}
-        all_maps = _write_error_maps_all(self.spread, out / "errors", pm.scan_faces, [
-            (t.name, t.surface.vertices_mm, self.before_surfaces[t.name], after_surfaces[t.name])
-            for t in targets])
+        all_maps = _write_error_maps_all(
+            self.spread,
+            out / "errors",
+            pm.scan_faces,
+            [
+                (t.name, t.surface.vertices_mm, self.before_surfaces[t.name], after_surfaces[t.name])
+                for t in targets
+            ],
+        )
         rows = []
         for t in targets:
             x = self.equilibria[t.name]
             save_surface(out / "poses" / f"{t.name}.ply", after_surfaces[t.name], pm.scan_faces)
             np.save(out / "states" / f"{t.name}.npy", np.asarray(x, dtype=np.float64))
-            rows.append({"name": t.name, "error_maps": all_maps[t.name],
-                         "actuation": dict(zip([a.name for a in self.bundle.actuators],
-                                               map(float, self.actuation[t.name]), strict=True)),
-                         "in_thickness_set": t.name in thickness_names,
-                         "state": f"states/{t.name}.npy",
-                         "error_mm_before": self.before[t.name], "error_mm_after": _errors(pm, x, t)})
+            rows.append(
+                {
+                    "name": t.name,
+                    "error_maps": all_maps[t.name],
+                    "actuation": dict(
+                        zip(
+                            [a.name for a in self.bundle.actuators],
+                            map(float, self.actuation[t.name]),
+                            strict=True,
+                        )
+                    ),
+                    "in_thickness_set": t.name in thickness_names,
+                    "state": f"states/{t.name}.npy",
+                    "error_mm_before": self.before[t.name],
+                    "error_mm_after": _errors(pm, x, t),
+                }
+            )
         return rows
 
     def _thickness_summary(self, alpha: np.ndarray, rest: np.ndarray) -> dict[str, Any]:
@@ -331,17 +465,19 @@ class _DesignRun:
         unoptimized = field.thickness_mm(np.ones_like(alpha))[skin_nodes]
         warp = field.warp(alpha)
         inner = field.inner_nodes[skin_nodes]
-        return {"alpha": [float(a) for a in alpha],
-                "min_thickness_mm": float(thickness.min()),
-                "min_thickness_mm_unoptimized": float(unoptimized.min()),
-                "max_change_mm": float(change.max()),
-                # w <= 1 at every node: never thicker than the gap to the head
-                "warp_max": float(warp[inner].max()),
-                "warp_min": float(warp[inner].min()),
-                "below_minimum": _below_minimum(field, alpha, self.min_thickness),
-                "head_thinner_than_minimum": thin_spots(field, self.min_thickness),
-                "held_links": held_link_names(pm, self.design),
-                "samples_uv": field.samples_uv.tolist()}
+        return {
+            "alpha": [float(a) for a in alpha],
+            "min_thickness_mm": float(thickness.min()),
+            "min_thickness_mm_unoptimized": float(unoptimized.min()),
+            "max_change_mm": float(change.max()),
+            # w <= 1 at every node: never thicker than the gap to the head
+            "warp_max": float(warp[inner].max()),
+            "warp_min": float(warp[inner].min()),
+            "below_minimum": _below_minimum(field, alpha, self.min_thickness),
+            "head_thinner_than_minimum": thin_spots(field, self.min_thickness),
+            "held_links": held_link_names(pm, self.design),
+            "samples_uv": field.samples_uv.tolist(),
+        }
 
 
 def held_link_names(pm: Any, design: dict) -> list[str]:
@@ -355,8 +491,10 @@ def held_link_names(pm: Any, design: dict) -> list[str]:
         raise InputError("design.frozen_regions: expected a list of link names")
     unknown = sorted(set(held) - set(names))
     if unknown:
-        raise InputError(f"design.frozen_regions: the head has no link {', '.join(map(repr, unknown))} "
-                         f"(links: {', '.join(names)})")
+        raise InputError(
+            f"design.frozen_regions: the head has no link {', '.join(map(repr, unknown))} "
+            f"(links: {', '.join(names)})"
+        )
     return [n for n in names if n in held]
 
 
@@ -373,8 +511,10 @@ def _below_minimum(field, alpha: np.ndarray, min_thickness_mm: float) -> dict:
     gap, thickness = field.gap_mm, field.thickness_mm(alpha)
     free = ~field.frozen[field.inner_nodes] & (gap >= min_thickness_mm)
     miss = np.maximum(min_thickness_mm - thickness, 0.0)[free]
-    return {"inner_nodes": int((miss > 1e-6).sum()),
-            "max_shortfall_mm": float(miss.max()) if len(miss) else 0.0}
+    return {
+        "inner_nodes": int((miss > 1e-6).sum()),
+        "max_shortfall_mm": float(miss.max()) if len(miss) else 0.0,
+    }
 
 
 def _start_actuation(given: dict[str, Any], bundle, wanted: set[str]) -> dict[str, np.ndarray]:
@@ -390,16 +530,24 @@ def _start_actuation(given: dict[str, Any], bundle, wanted: set[str]) -> dict[st
             missing = [n for n in names if n not in values]
             unknown = sorted(set(values) - set(names))
             if missing or unknown:
-                raise InputError(f"start actuation of {target}: missing {', '.join(missing) or 'none'}; "
-                                 f"unknown {', '.join(unknown) or 'none'}")
+                raise InputError(
+                    f"start actuation of {target}: missing {', '.join(missing) or 'none'}; "
+                    f"unknown {', '.join(unknown) or 'none'}"
+                )
             values = [values[n] for n in names]
         if target in wanted:
             out[target] = check_actuation(values, bundle.actuators, where=f"start actuation of {target}")
     return out
 
 
-def write_pose_error_maps(out_dir: Path, name: str, faces: np.ndarray, target_mm: np.ndarray,
-                          before_mm: np.ndarray, after_mm: np.ndarray) -> dict[str, Any]:
+def write_pose_error_maps(
+    out_dir: Path,
+    name: str,
+    faces: np.ndarray,
+    target_mm: np.ndarray,
+    before_mm: np.ndarray,
+    after_mm: np.ndarray,
+) -> dict[str, Any]:
     """The paper's Fig. 9 for one expression: per-vertex error of the simulated face against its
     target before (unoptimized: rest skin, given actuation) and after the optimization, in scan
     topology. Writes NAME_before.ply / NAME_after.ply (colours on the 0-4 mm scale, signed
@@ -424,8 +572,9 @@ def write_pose_error_maps(out_dir: Path, name: str, faces: np.ndarray, target_mm
     for label, vertices in (("before", before_mm), ("after", after_mm)):
         field = correspondence_distances(trimesh.Trimesh(vertices, faces, process=False), target_mm)
         stats = error_statistics(field.unsigned_mm, area)
-        write_scalar_ply(out_dir / f"{name}_{label}.ply", vertices, faces, field.signed_mm,
-                         error_colors(field.unsigned_mm))
+        write_scalar_ply(
+            out_dir / f"{name}_{label}.ply", vertices, faces, field.signed_mm, error_colors(field.unsigned_mm)
+        )
         summary[label] = stats
         summary["files"][f"ply_{label}"] = f"{name}_{label}.ply"
         title = "unoptimized" if label == "before" else "optimized"
@@ -468,13 +617,16 @@ def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -
 
     faces = mesh.boundary_faces()
     inner, outer = faces[mesh.inner[faces].all(1)], faces[mesh.outer[faces].all(1)]
+
     def surface(points, triangles):
         mesh_ = trimesh.Trimesh(points, triangles, process=False)
         mesh_.remove_unreferenced_vertices()
         return mesh_
 
-    skins = [(title, surface(points, inner), surface(points, outer))
-             for title, points in (("unoptimized", rest0), ("optimized", rest))]
+    skins = [
+        (title, surface(points, inner), surface(points, outer))
+        for title, points in (("unoptimized", rest0), ("optimized", rest))
+    ]
     summaries = render_thickness_comparison(out / "thickness.png", skins)
     return {"png": "thickness.png", "skins": summaries}
 
@@ -513,16 +665,23 @@ def _solve(model, rest, pose_model, p, x0_mm=None):
         result, _ = pose_model.solve(p, load_steps=8, body=body)
     if not result.converged:
         values = np.round(np.asarray(p, dtype=np.float64), 3).tolist()
-        raise NotConverged(f"the forward simulation of actuation {values} found no equilibrium from rest "
-                           f"({result.message})")
+        raise NotConverged(
+            f"the forward simulation of actuation {values} found no equilibrium from rest ({result.message})"
+        )
     return result.x_mm
 
 
 def _fit_one(model, pose, rest_mm, method, checkpoint_dir, max_iterations, stage, signature, callback=None):
     """p_act of one expression on a fixed skin:
     (p_act, history, iterations, success, equilibrium, the optimizer's message)."""
-    prob = DesignProblem(model=model, poses=[pose], field=None, optimize_thickness=False,
-                         optimize_actuation=True, meta={"rest_mm": rest_mm, "signature": signature})
+    prob = DesignProblem(
+        model=model,
+        poses=[pose],
+        field=None,
+        optimize_thickness=False,
+        optimize_actuation=True,
+        meta={"rest_mm": rest_mm, "signature": signature},
+    )
     res = _run(prob, method, 1, callback, checkpoint_dir, max_iterations, stage)
     return prob.actuation(res.x, 0), res.history, res.nit, res.success, res.poses_x_mm[0], res.message
 
@@ -558,14 +717,23 @@ def _fit_each(model, jobs, workers, callback, stage):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_init_fit_worker,
-                             initargs=(model,), mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)),
+        initializer=_init_fit_worker,
+        initargs=(model,),
+        mp_context=multiprocessing.get_context("spawn"),
+    ) as pool:
         futures = {pool.submit(_fit_in_worker, job): i for i, job in enumerate(jobs)}
         try:
             for done, future in enumerate(as_completed(futures), start=1):
                 results[futures[future]] = future.result()
-                report(callback, stage, iteration=done, total=len(jobs),
-                       message=f"{jobs[futures[future]][0].name} fitted")
+                report(
+                    callback,
+                    stage,
+                    iteration=done,
+                    total=len(jobs),
+                    message=f"{jobs[futures[future]][0].name} fitted",
+                )
         except BaseException:
             pool.shutdown(cancel_futures=True)
             raise
@@ -578,12 +746,17 @@ def _combined_history(histories: list[list[dict]]) -> list[dict]:
     rows = []
     for k in range(max((len(h) for h in histories), default=0)):
         now = [h[min(k, len(h) - 1)] for h in histories if h]
-        rows.append({"iteration": k, "objective": sum(r["objective"] for r in now),
-                     "match_error_mean_mm": float(np.mean([r["match_error_mean_mm"] for r in now])),
-                     "match_error_max_mm": max(r["match_error_max_mm"] for r in now),
-                     "residual_norm_n": max(r["residual_norm_n"] for r in now),
-                     "step": max((h[k]["step"] for h in histories if k < len(h)), default=0.0),
-                     "time_s": max(r["time_s"] for r in now)})
+        rows.append(
+            {
+                "iteration": k,
+                "objective": sum(r["objective"] for r in now),
+                "match_error_mean_mm": float(np.mean([r["match_error_mean_mm"] for r in now])),
+                "match_error_max_mm": max(r["match_error_max_mm"] for r in now),
+                "residual_norm_n": max(r["residual_norm_n"] for r in now),
+                "step": max((h[k]["step"] for h in histories if k < len(h)), default=0.0),
+                "time_s": max(r["time_s"] for r in now),
+            }
+        )
     return rows
 
 
@@ -591,25 +764,37 @@ def _run(problem, method, workers, callback, checkpoint_dir, max_iterations, sta
     if method == "adjoint":
         from .adjoint import optimize_adjoint
 
-        return optimize_adjoint(problem, workers=workers, callback=callback, checkpoint_dir=checkpoint_dir,
-                                max_iterations=max_iterations, stage=stage, spread=spread)
+        return optimize_adjoint(
+            problem,
+            workers=workers,
+            callback=callback,
+            checkpoint_dir=checkpoint_dir,
+            max_iterations=max_iterations,
+            stage=stage,
+            spread=spread,
+        )
     from .penalty import optimize_penalty
 
-    return optimize_penalty(problem, callback=callback, checkpoint_dir=checkpoint_dir,
-                            max_iterations=max_iterations, stage=stage)
+    return optimize_penalty(
+        problem, callback=callback, checkpoint_dir=checkpoint_dir, max_iterations=max_iterations, stage=stage
+    )
 
 
 def _write_skin(out: Path, mesh, rest, field, alpha) -> None:
     import meshio
     import trimesh
 
-    point_data = {"outer": mesh.outer.astype(np.uint8), "inner": mesh.inner.astype(np.uint8),
-                  "rim": mesh.rim.astype(np.uint8)}
+    point_data = {
+        "outer": mesh.outer.astype(np.uint8),
+        "inner": mesh.inner.astype(np.uint8),
+        "rim": mesh.rim.astype(np.uint8),
+    }
     if field is not None:
         point_data["warp"] = field.warp(alpha)
         point_data["frozen"] = field.frozen.astype(np.uint8)
-    meshio.write(str(out / "optimized_skin.vtu"), meshio.Mesh(rest, [("tetra", mesh.tets)],
-                                                             point_data=point_data))
+    meshio.write(
+        str(out / "optimized_skin.vtu"), meshio.Mesh(rest, [("tetra", mesh.tets)], point_data=point_data)
+    )
     faces = mesh.boundary_faces()
     inner = faces[mesh.inner[faces].all(1)]
     trimesh.Trimesh(rest, inner, process=False).export(str(out / "inner_surface.stl"))

@@ -47,7 +47,9 @@ class Factor:
             except NotPositiveDefinite:
                 pass
         self._lu = spla.splu(
-            sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+            sp.csc_matrix(matrix),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
             options={"SymmetricMode": True},
         )
 
@@ -139,8 +141,9 @@ def solve_equilibrium(
     except InputError:
         return Equilibrium(rest.copy(), None, model.hessian(rest, rest), False, 0, float("inf"))
     constraints = [Dirichlet.positions(np.asarray(fixed_nodes), fixed_positions_mm)]
-    tight = NewtonTolerances(relative_residual=tol.EQUILIBRIUM_RESIDUAL_REL,
-                             max_iterations_per_step=tol.EQUILIBRIUM_MAX_NEWTON)
+    tight = NewtonTolerances(
+        relative_residual=tol.EQUILIBRIUM_RESIDUAL_REL, max_iterations_per_step=tol.EQUILIBRIUM_MAX_NEWTON
+    )
     result, total = None, 0
     if x0_mm is not None:
         start = np.asarray(x0_mm, dtype=np.float64).reshape(-1, 3)

@@ -54,8 +54,9 @@ PERTURBED_EXCESS_MM = 1.0  # scan vertices where B is this much thicker than A c
 LOAD_STEPS = 8  # as optimize_bundle's own forward simulations
 
 
-def perturbation_field(outer_mm: np.ndarray, held_vertices: np.ndarray, seed: int,
-                       max_excess: float = MAX_EXCESS) -> np.ndarray:
+def perturbation_field(
+    outer_mm: np.ndarray, held_vertices: np.ndarray, seed: int, max_excess: float = MAX_EXCESS
+) -> np.ndarray:
     """The relative excess depth g (q,) >= 0 per scan vertex, max(g) = max_excess: a seeded sum of
     Gaussian bumps times a smoothstep taper from zero at the held vertices (links, openings).
 
@@ -66,8 +67,10 @@ def perturbation_field(outer_mm: np.ndarray, held_vertices: np.ndarray, seed: in
     taper = ramp * ramp * (3.0 - 2.0 * ramp)
     free = np.flatnonzero(taper > 0.5)
     if len(free) < BUMPS:
-        raise InputError("the head has no room for a perturbation: every scan vertex lies within "
-                         f"{TAPER_END_MM:g} mm of a link or an opening")
+        raise InputError(
+            "the head has no room for a perturbation: every scan vertex lies within "
+            f"{TAPER_END_MM:g} mm of a link or an opening"
+        )
     centres = outer_mm[rng.choice(free, BUMPS, replace=False)]
     heights = rng.uniform(0.3, 1.0, BUMPS)
     d2 = ((outer_mm[:, None, :] - centres[None, :, :]) ** 2).sum(-1)
@@ -85,14 +88,18 @@ def skin_thickness_mm(vtu_path: Path, scan_mm: np.ndarray) -> np.ndarray:
     data `inner`): the thickness under the face, on any mesh of it."""
     mesh = meshio.read(str(vtu_path))
     inner = np.asarray(mesh.point_data["inner"], dtype=bool)
-    _, distance, _ = trimesh.proximity.closest_point(_inner_faces(mesh.points, mesh.cells_dict["tetra"],
-                                                                  inner), scan_mm)
+    _, distance, _ = trimesh.proximity.closest_point(
+        _inner_faces(mesh.points, mesh.cells_dict["tetra"], inner), scan_mm
+    )
     return distance
 
 
 def _stats(errors_mm: np.ndarray) -> dict[str, float]:
-    return {"mean": float(errors_mm.mean()), "p95": float(np.percentile(errors_mm, 95)),
-            "max": float(errors_mm.max())}
+    return {
+        "mean": float(errors_mm.mean()),
+        "p95": float(np.percentile(errors_mm, 95)),
+        "max": float(errors_mm.max()),
+    }
 
 
 def _closed(start: float, optimized: float, floor: float) -> float | None:
@@ -107,11 +114,22 @@ def _surface_vertices(path: Path) -> np.ndarray:
 class FaceRecovery:
     """One run: the steps in the order `run` takes them, each writing under out_dir."""
 
-    def __init__(self, out_dir, bundle_path=None, seed: int = 0, target_edge_mm: float = 7.5,
-                 epsilon_rel: float = 5e-3, num_opt_iter: int | None = 10,
-                 expressions: list[str] | None = None, select_poses: int | None = None,
-                 max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS, method: str = "adjoint",
-                 workers: int = 1, callback: ProgressCallback | None = None, spread=None):
+    def __init__(
+        self,
+        out_dir,
+        bundle_path=None,
+        seed: int = 0,
+        target_edge_mm: float = 7.5,
+        epsilon_rel: float = 5e-3,
+        num_opt_iter: int | None = 10,
+        expressions: list[str] | None = None,
+        select_poses: int | None = None,
+        max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
+        method: str = "adjoint",
+        workers: int = 1,
+        callback: ProgressCallback | None = None,
+        spread=None,
+    ):
         if seed < 0:
             raise InputError(f"seed must not be negative, got {seed}")
         check_mesher_settings(target_edge_mm, epsilon_rel, num_opt_iter, 3 * seed + 2)
@@ -122,8 +140,11 @@ class FaceRecovery:
         self.out = Path(out_dir)
         self.bundle_path = bundle_path
         self.seed = seed
-        self.mesher = {"target_edge_mm": target_edge_mm, "epsilon_rel": epsilon_rel,
-                       "num_opt_iter": num_opt_iter}
+        self.mesher = {
+            "target_edge_mm": target_edge_mm,
+            "epsilon_rel": epsilon_rel,
+            "num_opt_iter": num_opt_iter,
+        }
         self.expressions = list(expressions or DEFAULT_EXPRESSIONS)
         if not self.expressions or len(set(self.expressions)) != len(self.expressions):
             raise InputError("expressions: give distinct target names")
@@ -151,10 +172,18 @@ class FaceRecovery:
         remeshed = self._simulate(mesh_a2, "remeshed")
         self._write_targets(targets)
         report(self.callback, "optimize", message=f"thickness of B over {len(self.expressions)} expressions")
-        optimized = optimize_bundle(mesh_b, self.out / "optimize", method=self.method, what="thickness",
-                                    poses=self.expressions, workers=self.workers, callback=self.callback,
-                                    max_iterations=self.max_iterations, select_poses=self.select_poses,
-                                    spread=self.spread)
+        optimized = optimize_bundle(
+            mesh_b,
+            self.out / "optimize",
+            method=self.method,
+            what="thickness",
+            poses=self.expressions,
+            workers=self.workers,
+            callback=self.callback,
+            max_iterations=self.max_iterations,
+            select_poses=self.select_poses,
+            spread=self.spread,
+        )
         summary = self._summary(reference, targets, remeshed, optimized, excess, (mesh_a, mesh_a2, mesh_b))
         summary["wall_seconds"] = time.perf_counter() - started
         (self.out / "result.json").write_text(json.dumps(summary, indent=1))
@@ -177,18 +206,23 @@ class FaceRecovery:
                 (target / "project.json").write_text(json.dumps(project, indent=1))
         with open_bundle(target) as bundle:
             if bundle.skin_kind != "inner":
-                raise InputError("face-recovery needs a bundle whose skin is given by skin.inner (the head "
-                                 f"surface), not by skin.{bundle.skin_kind}")
+                raise InputError(
+                    "face-recovery needs a bundle whose skin is given by skin.inner (the head "
+                    f"surface), not by skin.{bundle.skin_kind}"
+                )
             head = load_surface(bundle.inner_path)
             if len(head.vertices_mm) != len(bundle.outer.vertices_mm):
-                raise InputError("face-recovery needs skin.inner with one point per outer vertex "
-                                 f"({len(head.vertices_mm)} given, the outer has "
-                                 f"{len(bundle.outer.vertices_mm)})")
+                raise InputError(
+                    "face-recovery needs skin.inner with one point per outer vertex "
+                    f"({len(head.vertices_mm)} given, the outer has "
+                    f"{len(bundle.outer.vertices_mm)})"
+                )
             names = {t.name: t for t in bundle.targets}
             for name in self.expressions:
                 if name not in names:
-                    raise InputError(f"expressions: no target named {name!r} in the bundle "
-                                     f"(has: {', '.join(names)})")
+                    raise InputError(
+                        f"expressions: no target named {name!r} in the bundle (has: {', '.join(names)})"
+                    )
                 if names[name].actuation is None:
                     raise InputError(f"expressions: target {name!r} has no hand-set actuation")
         return target
@@ -201,8 +235,11 @@ class FaceRecovery:
         with open_bundle(reference) as bundle:
             outer = bundle.outer.vertices_mm
             head = load_surface(bundle.inner_path)
-            held = [np.asarray(link.region["scan_vertices"], dtype=np.int64) for link in bundle.links
-                    if "scan_vertices" in link.region]
+            held = [
+                np.asarray(link.region["scan_vertices"], dtype=np.int64)
+                for link in bundle.links
+                if "scan_vertices" in link.region
+            ]
             held += [np.asarray(loop, dtype=np.int64) for loop in boundary_loops(bundle.outer.faces)]
             excess = perturbation_field(outer, np.unique(np.concatenate(held)), self.seed)
             deeper = outer + (head.vertices_mm - outer) * (1.0 + excess)[:, None]
@@ -217,9 +254,14 @@ class FaceRecovery:
         target = self.out / name
         shutil.rmtree(target, ignore_errors=True)
         shutil.copytree(bundle_dir, target)
-        mesh_bundle(bundle_dir, target / "mesh", target_edge_mm=self.mesher["target_edge_mm"],
-                    epsilon_rel=self.mesher["epsilon_rel"], num_opt_iter=self.mesher["num_opt_iter"],
-                    seed=seed)
+        mesh_bundle(
+            bundle_dir,
+            target / "mesh",
+            target_edge_mm=self.mesher["target_edge_mm"],
+            epsilon_rel=self.mesher["epsilon_rel"],
+            num_opt_iter=self.mesher["num_opt_iter"],
+            seed=seed,
+        )
         project = json.loads((target / "project.json").read_text())
         project["skin"]["mesh"] = "mesh/skin.vtu"
         (target / "project.json").write_text(json.dumps(project, indent=1))
@@ -231,13 +273,19 @@ class FaceRecovery:
         with open_bundle(bundle_dir) as bundle:
             pose_model = build_pose_model(bundle)
             for i, name in enumerate(self.expressions):
-                report(self.callback, "simulate", iteration=i, total=len(self.expressions),
-                       message=f"{label}: {name}")
+                report(
+                    self.callback,
+                    "simulate",
+                    iteration=i,
+                    total=len(self.expressions),
+                    message=f"{label}: {name}",
+                )
                 actuation = np.asarray(bundle.target(name).actuation)
                 result, surface = pose_model.solve(actuation, load_steps=LOAD_STEPS)
                 if not result.converged:
-                    raise NotConverged(f"{label}: the simulation of {name} found no equilibrium "
-                                       f"({result.message})")
+                    raise NotConverged(
+                        f"{label}: the simulation of {name} found no equilibrium ({result.message})"
+                    )
                 surfaces[name] = surface
         return surfaces
 
@@ -264,31 +312,57 @@ class FaceRecovery:
         for name, target in targets.items():
             moving = np.linalg.norm(target - neutral, axis=1) > MOVING_MM
             # optimize_bundle's own surfaces: the unoptimized one of its error maps, the optimized one
-            start = np.linalg.norm(_surface_vertices(opt_dir / "errors" / f"{name}_before.ply") - target,
-                                   axis=1)
+            start = np.linalg.norm(
+                _surface_vertices(opt_dir / "errors" / f"{name}_before.ply") - target, axis=1
+            )
             after = np.linalg.norm(_surface_vertices(opt_dir / "poses" / f"{name}.ply") - target, axis=1)
             floor = np.linalg.norm(remeshed[name] - target, axis=1)
             s, o, f = _stats(start[moving]), _stats(after[moving]), _stats(floor[moving])
-            rows.append({"name": name, "moving_vertices": int(moving.sum()), "start_mm": s, "optimized_mm": o,
-                         "floor_mm": f, "gap_closed": _closed(s["mean"], o["mean"], f["mean"])})
+            rows.append(
+                {
+                    "name": name,
+                    "moving_vertices": int(moving.sum()),
+                    "start_mm": s,
+                    "optimized_mm": o,
+                    "floor_mm": f,
+                    "gap_closed": _closed(s["mean"], o["mean"], f["mean"]),
+                }
+            )
             all_start.append(start[moving])
             all_opt.append(after[moving])
             all_floor.append(floor[moving])
         s, o, f = (_stats(np.concatenate(e)) for e in (all_start, all_opt, all_floor))
         stage = optimized["stages"]["thickness"]
         return {
-            "seed": self.seed, "mesher_seeds": {"reference": 3 * self.seed, "remesh": 3 * self.seed + 1,
-                                                "perturbed": 3 * self.seed + 2},
-            "mesher": self.mesher, "method": self.method, "max_iterations": self.max_iterations,
-            "workers": self.workers, "moving_threshold_mm": MOVING_MM,
-            "n_tets": {label: int(json.loads((m / "mesh" / "summary.json").read_text())["mesh"]["tets"])
-                       for label, m in zip(("reference", "remesh", "perturbed"), meshes, strict=True)},
+            "seed": self.seed,
+            "mesher_seeds": {
+                "reference": 3 * self.seed,
+                "remesh": 3 * self.seed + 1,
+                "perturbed": 3 * self.seed + 2,
+            },
+            "mesher": self.mesher,
+            "method": self.method,
+            "max_iterations": self.max_iterations,
+            "workers": self.workers,
+            "moving_threshold_mm": MOVING_MM,
+            "n_tets": {
+                label: int(json.loads((m / "mesh" / "summary.json").read_text())["mesh"]["tets"])
+                for label, m in zip(("reference", "remesh", "perturbed"), meshes, strict=True)
+            },
             "expressions": rows,
             "thickness_set": [p["name"] for p in optimized["poses"] if p["in_thickness_set"]],
-            "overall": {"start_mm": s, "optimized_mm": o, "floor_mm": f,
-                        "gap_closed": _closed(s["mean"], o["mean"], f["mean"])},
-            "optimizer": {"iterations": int(stage["iterations"]), "converged": bool(stage["converged"]),
-                          "message": stage["message"], "wall_seconds": optimized["wall_seconds"]},
+            "overall": {
+                "start_mm": s,
+                "optimized_mm": o,
+                "floor_mm": f,
+                "gap_closed": _closed(s["mean"], o["mean"], f["mean"]),
+            },
+            "optimizer": {
+                "iterations": int(stage["iterations"]),
+                "converged": bool(stage["converged"]),
+                "message": stage["message"],
+                "wall_seconds": optimized["wall_seconds"],
+            },
             "thickness": self._thickness(neutral, excess, meshes),
         }
 
@@ -302,14 +376,17 @@ class FaceRecovery:
         result = skin_thickness_mm(optimized_vtu, neutral)
         perturbed = start - reference > PERTURBED_EXCESS_MM
         skin = meshio.read(str(optimized_vtu))
-        inner_free = np.asarray(skin.point_data["inner"], dtype=bool) & ~np.asarray(skin.point_data["outer"],
-                                                                                       dtype=bool)
+        inner_free = np.asarray(skin.point_data["inner"], dtype=bool) & ~np.asarray(
+            skin.point_data["outer"], dtype=bool
+        )
         warp = np.asarray(skin.point_data["warp"])[inner_free]
         if not perturbed.any():
-            raise RuntimeError("the perturbed head is nowhere thicker than the reference by "
-                               f"{PERTURBED_EXCESS_MM:g} mm")
+            raise RuntimeError(
+                f"the perturbed head is nowhere thicker than the reference by {PERTURBED_EXCESS_MM:g} mm"
+            )
         return {
-            "perturbed_vertices": int(perturbed.sum()), "excess_relative_max": float(excess.max()),
+            "perturbed_vertices": int(perturbed.sum()),
+            "excess_relative_max": float(excess.max()),
             "reference_mm_mean": float(reference[perturbed].mean()),
             "start_mm_mean": float(start[perturbed].mean()),
             "optimized_mm_mean": float(result[perturbed].mean()),
@@ -317,18 +394,41 @@ class FaceRecovery:
             "optimized_abs_difference_mm": float(np.abs(result - reference)[perturbed].mean()),
             # of the thickness B has beyond A's, the share the optimization took away
             "excess_removed": float((start - result)[perturbed].sum() / (start - reference)[perturbed].sum()),
-            "warp_max_inner": float(warp.max()), "inner_nodes_inside_head": int((warp > 1.0 + 1e-9).sum()),
+            "warp_max_inner": float(warp.max()),
+            "inner_nodes_inside_head": int((warp > 1.0 + 1e-9).sum()),
         }
 
 
-def validate_face_recovery(out_dir, bundle_path=None, seed: int = 0, target_edge_mm: float = 7.5,
-                           epsilon_rel: float = 5e-3, num_opt_iter: int | None = 10,
-                           expressions: list[str] | None = None, select_poses: int | None = None,
-                           max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS, method: str = "adjoint",
-                           workers: int = 1, callback: ProgressCallback | None = None,
-                           spread=None) -> dict[str, Any]:
+def validate_face_recovery(
+    out_dir,
+    bundle_path=None,
+    seed: int = 0,
+    target_edge_mm: float = 7.5,
+    epsilon_rel: float = 5e-3,
+    num_opt_iter: int | None = 10,
+    expressions: list[str] | None = None,
+    select_poses: int | None = None,
+    max_iterations: int = tol.OPTIMIZER_MAX_ITERATIONS,
+    method: str = "adjoint",
+    workers: int = 1,
+    callback: ProgressCallback | None = None,
+    spread=None,
+) -> dict[str, Any]:
     """Recover a perturbed head's skin thickness on the face (see the module docstring); writes
     result.json and every intermediate bundle, mesh and optimization under out_dir; returns result.json's
     content. bundle_path: the reference bundle (None: the demo bundle, built from the shared data)."""
-    return FaceRecovery(out_dir, bundle_path, seed, target_edge_mm, epsilon_rel, num_opt_iter, expressions,
-                        select_poses, max_iterations, method, workers, callback, spread).run()
+    return FaceRecovery(
+        out_dir,
+        bundle_path,
+        seed,
+        target_edge_mm,
+        epsilon_rel,
+        num_opt_iter,
+        expressions,
+        select_poses,
+        max_iterations,
+        method,
+        workers,
+        callback,
+        spread,
+    ).run()

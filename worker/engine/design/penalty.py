@@ -37,7 +37,8 @@ def check_penalty_size(free_nodes: int, n_poses: int) -> None:
         raise InputError(
             f"the penalty method would couple {n_poses} poses' {unknowns:,} state unknowns in one Newton "
             f"system (at most {tol.PENALTY_MAX_STATE_UNKNOWNS:,}: above that it needs over 8 GB and 10 "
-            f"minutes); use the adjoint method or fewer poses")
+            f"minutes); use the adjoint method or fewer poses"
+        )
 
 
 class PenaltyObjective:
@@ -59,8 +60,8 @@ class PenaltyObjective:
         self.gamma = float(gamma)
 
     def split(self, y: np.ndarray):
-        z = y[self.offsets[-1]:]
-        return [y[self.offsets[i]:self.offsets[i + 1]] for i in range(len(self.free))], z
+        z = y[self.offsets[-1] :]
+        return [y[self.offsets[i] : self.offsets[i + 1]] for i in range(len(self.free))], z
 
     def positions(self, y: np.ndarray) -> list[np.ndarray]:
         """Full deformed positions (n, 3) of every pose."""
@@ -86,7 +87,7 @@ class PenaltyObjective:
         a = self.problem.n_alpha
         y = y.copy()
         start = int(self.offsets[-1])
-        y[start:start + a] = np.clip(y[start:start + a], lo[:a], hi[:a])
+        y[start : start + a] = np.clip(y[start : start + a], lo[:a], hi[:a])
         return y
 
     def _actuation_range(self, z):
@@ -135,7 +136,7 @@ class PenaltyObjective:
         _, gact, dact = self._actuation_range(z)
         grad = np.zeros(self.n)
         n_x = int(self.offsets[-1])
-        grad[n_x:n_x + problem.n_alpha] += greg
+        grad[n_x : n_x + problem.n_alpha] += greg
         grad[n_x:] += gact
         hzz = np.zeros((self.n_z, self.n_z))
         hzz[: problem.n_alpha, : problem.n_alpha] += hreg
@@ -157,11 +158,11 @@ class PenaltyObjective:
                 gz[:, : problem.n_alpha] = mixed_d.toarray()
             if nz_local > problem.n_alpha:
                 jd = pose.rig.jacobian(problem.actuation(z, i))
-                gz[:, problem.n_alpha:] = k_full[free][:, fixed] @ jd
-                rz[:, problem.n_alpha:] = s_d @ jd
+                gz[:, problem.n_alpha :] = k_full[free][:, fixed] @ jd
+                rz[:, problem.n_alpha :] = s_d @ jd
             idx = _scatter(problem, i, np.zeros(nz_local))
             gam = self.gamma
-            grad[self.offsets[i]:self.offsets[i + 1]] = gam * (kff.T @ g) + s_f.T @ r
+            grad[self.offsets[i] : self.offsets[i + 1]] = gam * (kff.T @ g) + s_f.T @ r
             grad[n_x + idx] += gam * (gz.T @ g) + rz.T @ r
             diag_blocks.append((gam * (kff.T @ kff) + s_f.T @ s_f).tocsr())
             cz = np.zeros((len(free), self.n_z))
@@ -193,9 +194,16 @@ def optimize_penalty(
     start = time.perf_counter()
     obj = PenaltyObjective(problem, gamma)
     z = problem.initial()
-    checkpoint = Checkpoint(checkpoint_dir, {"method": "penalty", "n": obj.n, "z0": z.tolist(),
-                                             "poses": [p.name for p in problem.poses],
-                                             "meta": problem.meta.get("signature")})
+    checkpoint = Checkpoint(
+        checkpoint_dir,
+        {
+            "method": "penalty",
+            "n": obj.n,
+            "z0": z.tolist(),
+            "poses": [p.name for p in problem.poses],
+            "meta": problem.meta.get("signature"),
+        },
+    )
     state = checkpoint.load()
     record = ConvergenceRecord(state["rows"] if state else None)
     iteration = 0
@@ -205,8 +213,13 @@ def optimize_penalty(
         rest = problem.rest(z)
         xs = []
         for i, pose in enumerate(problem.poses):
-            eq = solve_equilibrium(problem.model, rest, pose.rig.fixed_nodes,
-                                   pose.rig.positions(problem.actuation(z, i)), x0_mm=pose.x0_mm)
+            eq = solve_equilibrium(
+                problem.model,
+                rest,
+                pose.rig.fixed_nodes,
+                pose.rig.positions(problem.actuation(z, i)),
+                x0_mm=pose.x0_mm,
+            )
             xs.append(eq.x_mm)
         y = obj.pack(xs, z)
     f, rs, force = obj.value(y)
@@ -245,7 +258,7 @@ def optimize_penalty(
         if not accepted:
             message, success = "no descent step found", f <= 1e-12
             break
-        dz = float(np.max(np.abs((trial - y)[obj.offsets[-1]:]))) if obj.n_z else 0.0
+        dz = float(np.max(np.abs((trial - y)[obj.offsets[-1] :]))) if obj.n_z else 0.0
         dy = float(np.max(np.abs(trial - y)))
         y, f, rs, force = trial, f_t, rs_t, force_t
         shift = shift / 10 if shift > tol.PENALTY_DAMPING_START else 0.0
@@ -253,9 +266,16 @@ def optimize_penalty(
         errs = np.concatenate([point_errors_mm(r) for r in rs])
         row = record.add(iteration, f, errs, force, dz)
         checkpoint.save(record.rows, y=y, iteration=iteration)
-        report(callback, stage, iteration=iteration, total=max_iterations, objective=f,
-               residual_norm_n=force, match_error_mean_mm=row["match_error_mean_mm"],
-               match_error_max_mm=row["match_error_max_mm"])
+        report(
+            callback,
+            stage,
+            iteration=iteration,
+            total=max_iterations,
+            objective=f,
+            residual_norm_n=force,
+            match_error_mean_mm=row["match_error_mean_mm"],
+            match_error_max_mm=row["match_error_max_mm"],
+        )
         if dy <= tol.OPTIMIZER_STEP_TOL * (1 + np.max(np.abs(y))):
             message, success = "step below tolerance", True
             break
@@ -263,10 +283,21 @@ def optimize_penalty(
     rest = problem.rest(z)
     finals, residual = [], 0.0
     for i, (pose, x) in enumerate(zip(problem.poses, obj.positions(y), strict=True)):
-        eq = solve_equilibrium(problem.model, rest, pose.rig.fixed_nodes,
-                               pose.rig.positions(problem.actuation(z, i)), x0_mm=x)
+        eq = solve_equilibrium(
+            problem.model, rest, pose.rig.fixed_nodes, pose.rig.positions(problem.actuation(z, i)), x0_mm=x
+        )
         finals.append(eq.x_mm)
         residual = max(residual, eq.residual_norm_n)
         success = success and eq.converged
-    return DesignResult(z, f, iteration, success, message, finals, record.rows, time.perf_counter() - start,
-                        residual, "penalty")
+    return DesignResult(
+        z,
+        f,
+        iteration,
+        success,
+        message,
+        finals,
+        record.rows,
+        time.perf_counter() - start,
+        residual,
+        "penalty",
+    )

@@ -74,8 +74,14 @@ class TransformRig(Rig):
     rest_mm (n, 3) rest positions of the whole mesh; groups: list of node-id arrays.
     """
 
-    def __init__(self, rest_mm: np.ndarray, groups: list[np.ndarray],
-                 transforms: Callable[[np.ndarray], list[np.ndarray]], lower, upper):
+    def __init__(
+        self,
+        rest_mm: np.ndarray,
+        groups: list[np.ndarray],
+        transforms: Callable[[np.ndarray], list[np.ndarray]],
+        lower,
+        upper,
+    ):
         self.groups = [np.asarray(g, dtype=np.int64) for g in groups]
         self.fixed_nodes = np.concatenate(self.groups)
         self._rest = np.asarray(rest_mm, dtype=np.float64)[self.fixed_nodes]
@@ -86,8 +92,8 @@ class TransformRig(Rig):
     def positions(self, p: np.ndarray) -> np.ndarray:
         out, start = np.empty_like(self._rest), 0
         for group, m in zip(self.groups, self._transforms(np.asarray(p, dtype=np.float64)), strict=True):
-            pts = self._rest[start:start + len(group)]
-            out[start:start + len(group)] = pts @ m[:3, :3].T + m[:3, 3]
+            pts = self._rest[start : start + len(group)]
+            out[start : start + len(group)] = pts @ m[:3, :3].T + m[:3, 3]
             start += len(group)
         return out
 

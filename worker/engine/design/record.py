@@ -22,9 +22,17 @@ class ConvergenceRecord:
         self.rows: list[dict] = list(rows or [])
         self._start = time.perf_counter() - (self.rows[-1]["time_s"] if self.rows else 0.0)
 
-    def add(self, iteration: int, objective: float, errors_mm: np.ndarray, residual_norm_n: float,
-            step: float, optimality: float | None = None, damping: float | None = None,
-            radius: float | None = None) -> dict:
+    def add(
+        self,
+        iteration: int,
+        objective: float,
+        errors_mm: np.ndarray,
+        residual_norm_n: float,
+        step: float,
+        optimality: float | None = None,
+        damping: float | None = None,
+        radius: float | None = None,
+    ) -> dict:
         """One iteration's row; optimality is the optimizer's first-order measure (the projected
         gradient's infinity norm), damping its Levenberg-Marquardt damping and radius its smallest
         step radius (absent while no parameter has one), where it has them."""
@@ -70,8 +78,9 @@ class ConvergenceRecord:
         axes[2].set_title("residual force norm (N)")
         if with_optimality:
             rows = [r for r in self.rows if "optimality" in r]
-            axes[3].semilogy([r["iteration"] for r in rows], [max(r["optimality"], 1e-30) for r in rows],
-                             "o-")
+            axes[3].semilogy(
+                [r["iteration"] for r in rows], [max(r["optimality"], 1e-30) for r in rows], "o-"
+            )
             axes[3].set_title("optimality (projected gradient)")
         for ax in axes:
             ax.set_xlabel("iteration")

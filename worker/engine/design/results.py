@@ -21,10 +21,10 @@ def read_result_actuation(path: str, where: str = "--actuation-from") -> dict:
         raise InputError(f"{where}: {path} is not a readable JSON file ({error})") from None
     poses = data.get("poses") if isinstance(data, dict) else None
     if not isinstance(poses, list) or not all(
-            isinstance(p, dict) and isinstance(p.get("name"), str) and isinstance(p.get("actuation"), dict)
-            for p in poses):
-        raise InputError(f"{where}: {path} is not an optimize result "
-                         "(no poses[] with name and actuation)")
+        isinstance(p, dict) and isinstance(p.get("name"), str) and isinstance(p.get("actuation"), dict)
+        for p in poses
+    ):
+        raise InputError(f"{where}: {path} is not an optimize result (no poses[] with name and actuation)")
     return {p["name"]: p["actuation"] for p in poses}
 
 

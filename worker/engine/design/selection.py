@@ -91,8 +91,9 @@ def greedy_d_optimal(jacobians: list[np.ndarray], k: int) -> PoseSelection:
     return PoseSelection(selected, gains, information, current_log_det)
 
 
-def select_poses(problem: DesignProblem, k: int, workers: int = 1,
-                 callback: ProgressCallback | None = None) -> PoseSelection:
+def select_poses(
+    problem: DesignProblem, k: int, workers: int = 1, callback: ProgressCallback | None = None
+) -> PoseSelection:
     """The k most informative of `problem.poses` for its thickness parameters (module docstring)."""
     if not 1 <= k <= len(problem.poses):
         raise InputError(f"cannot select {k} poses from {len(problem.poses)} candidates")

@@ -44,9 +44,12 @@ class LocalSpread:
             return [function(shared, *item) for item in items]
         if self._pool is None or self._shared_id != id(shared):
             self.close()
-            self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                             mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_init_local_worker, initargs=(shared,))
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_local_worker,
+                initargs=(shared,),
+            )
             self._shared_id = id(shared)
         return list(self._pool.map(_call_local, [(function, item) for item in items]))
 

@@ -36,8 +36,9 @@ from worker.engine.errors import InputError
 from . import tolerances as tol
 
 
-def smooth_surface(points: np.ndarray, triangles: np.ndarray, iterations: int,
-                   weight: float = 0.5) -> np.ndarray:
+def smooth_surface(
+    points: np.ndarray, triangles: np.ndarray, iterations: int, weight: float = 0.5
+) -> np.ndarray:
     """Umbrella (Laplacian) low-pass filter of a triangle surface's vertices; boundary vertices kept."""
     p = np.array(points, dtype=np.float64)
     if iterations <= 0:
@@ -91,9 +92,7 @@ def link_taper(points_mm: np.ndarray, link_nodes: np.ndarray, radius_mm: float) 
     return t
 
 
-def place_samples(
-    candidates_uv: np.ndarray, density: np.ndarray, count: int, seed: int = 0
-) -> np.ndarray:
+def place_samples(candidates_uv: np.ndarray, density: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
     """Pick `count` sample positions among candidate uv points, spaced by a user density map.
 
     Greedy farthest-point selection in the metric scaled by density^(1/2) (denser where the map is
@@ -191,8 +190,9 @@ def build_thickness_field(
     held = link_nodes if held_link_nodes is None else np.asarray(held_link_nodes, dtype=np.int64)
     if n_samples > n:
         raise InputError(f"more MLS samples ({n_samples}) than mesh nodes ({n})")
-    outer_pts = smooth_surface(points[outer_nodes], np.searchsorted(outer_nodes, outer_triangles),
-                               smoothing_iterations)
+    outer_pts = smooth_surface(
+        points[outer_nodes], np.searchsorted(outer_nodes, outer_triangles), smoothing_iterations
+    )
     tris = np.searchsorted(outer_nodes, outer_triangles)
     surface = trimesh.Trimesh(outer_pts, tris, process=False)
     uv_outer, _, _ = planar_uv(outer_pts)
@@ -226,8 +226,18 @@ def build_thickness_field(
     phi[np.abs(phi) < 1e-14] = 0.0
     jac = (phi[:, None, :] * offset[:, :, None]).reshape(3 * n, n_samples)
     jac[np.abs(jac) < 1e-14] = 0.0
-    return ThicknessField(points.copy(), sp.csr_matrix(jac), phi, offset, frozen, samples, node_uv, width,
-                          np.asarray(inner_nodes, dtype=np.int64), taper)
+    return ThicknessField(
+        points.copy(),
+        sp.csr_matrix(jac),
+        phi,
+        offset,
+        frozen,
+        samples,
+        node_uv,
+        width,
+        np.asarray(inner_nodes, dtype=np.int64),
+        taper,
+    )
 
 
 def check_min_thickness(field: ThicknessField, min_thickness_mm: float) -> None:
@@ -239,8 +249,10 @@ def check_min_thickness(field: ThicknessField, min_thickness_mm: float) -> None:
     gap = np.linalg.norm(field.offset_mm[field.inner_nodes], axis=1)
     free_inner = ~field.frozen[field.inner_nodes]
     if free_inner.any() and min_thickness_mm > gap[free_inner].max():
-        raise InputError(f"minimum thickness {min_thickness_mm:g} mm is above the available gap "
-                         f"(at most {gap[free_inner].max():.3g} mm)")
+        raise InputError(
+            f"minimum thickness {min_thickness_mm:g} mm is above the available gap "
+            f"(at most {gap[free_inner].max():.3g} mm)"
+        )
 
 
 def thin_spots(field: ThicknessField, min_thickness_mm: float) -> dict:
@@ -248,5 +260,9 @@ def thin_spots(field: ThicknessField, min_thickness_mm: float) -> dict:
     so no design can meet the minimum there): count of inner nodes, their share and the thinnest gap."""
     gap = field.gap_mm
     thin = gap < min_thickness_mm
-    return {"inner_nodes": int(thin.sum()), "share": float(thin.mean()) if len(gap) else 0.0,
-            "gap_min_mm": float(gap.min()) if len(gap) else 0.0, "min_thickness_mm": float(min_thickness_mm)}
+    return {
+        "inner_nodes": int(thin.sum()),
+        "share": float(thin.mean()) if len(gap) else 0.0,
+        "gap_min_mm": float(gap.min()) if len(gap) else 0.0,
+        "min_thickness_mm": float(min_thickness_mm),
+    }

@@ -84,8 +84,13 @@ def _synthetic_head(pivot: np.ndarray, p: np.ndarray) -> list[np.ndarray]:
     return [np.eye(4), rigid(rotvec, translation, pivot)]
 
 
-def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int | None = None,
-                           n_points: int = 60, what: str = "thickness"):
+def build_recovery_problem(
+    shape: str = "block",
+    seed: int = 0,
+    n_samples: int | None = None,
+    n_points: int = 60,
+    what: str = "thickness",
+):
     """The validation problem and its hidden ground truth (alpha_true, p_true per pose).
 
     what: "thickness" (targets from four fixed end-link motions), "actuation" (the synthetic head's
@@ -99,8 +104,15 @@ def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int |
     model = ElasticModel(body.tets, len(body.points_mm), mu, kappa)
     if n_samples is None:
         n_samples = {"block": 6, "shell": 6, "bar": 5}[shape]
-    field = build_thickness_field(body.points_mm, body.outer_triangles, np.r_[body.link_a, body.link_b],
-                                  body.inner_nodes, n_samples, seed=seed, taper_radius_mm=5.5)
+    field = build_thickness_field(
+        body.points_mm,
+        body.outer_triangles,
+        np.r_[body.link_a, body.link_b],
+        body.inner_nodes,
+        n_samples,
+        seed=seed,
+        taper_radius_mm=5.5,
+    )
     alpha_true = rng.uniform(0.6, 0.95, n_samples) if what != "actuation" else np.ones(n_samples)
     rest_true = field.rest(alpha_true)
     points = _surface_points(body, n_points, rng)
@@ -127,9 +139,15 @@ def build_recovery_problem(shape: str = "block", seed: int = 0, n_samples: int |
                 raise RuntimeError("ground-truth forward simulation did not converge")
             targets = (s @ eq.x_mm.ravel()).reshape(-1, 3)
             poses.append(Pose(name, FixedRig(fixed, pos), np.zeros(0), s, targets))
-    problem = DesignProblem(model, poses, field, optimize_thickness=what != "actuation",
-                            optimize_actuation=actuation, gamma_undef=1e-9,
-                            meta={"signature": {"shape": shape, "seed": seed, "what": what}})
+    problem = DesignProblem(
+        model,
+        poses,
+        field,
+        optimize_thickness=what != "actuation",
+        optimize_actuation=actuation,
+        gamma_undef=1e-9,
+        meta={"signature": {"shape": shape, "seed": seed, "what": what}},
+    )
     return problem, alpha_true, truths
 
 
@@ -146,9 +164,15 @@ def run_recovery(problem: DesignProblem, method: str, workers: int = 1, callback
     raise InputError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
 
 
-def validate_thickness_recovery(out_dir, shape: str = "block", seed: int = 0, method: str = "adjoint",
-                                callback: ProgressCallback | None = None, what: str = "thickness",
-                                workers: int = 1) -> dict:
+def validate_thickness_recovery(
+    out_dir,
+    shape: str = "block",
+    seed: int = 0,
+    method: str = "adjoint",
+    callback: ProgressCallback | None = None,
+    what: str = "thickness",
+    workers: int = 1,
+) -> dict:
     """Recover a random MLS thickness (what="thickness"), hidden p_act ("actuation") or both from
     simulated targets.
 
@@ -164,34 +188,55 @@ def validate_thickness_recovery(out_dir, shape: str = "block", seed: int = 0, me
     t0 = time.perf_counter()
     problem, alpha_true, p_true = build_recovery_problem(shape, seed, what=what)
     actuation = what != "thickness"
-    errors_before = np.concatenate([
-        point_errors_mm(p.residual(solve_equilibrium(problem.model, problem.rest1, p.rig.fixed_nodes,
-                                                     p.rig.positions(p.actuation)).x_mm))
-        for p in problem.poses])
+    errors_before = np.concatenate(
+        [
+            point_errors_mm(
+                p.residual(
+                    solve_equilibrium(
+                        problem.model, problem.rest1, p.rig.fixed_nodes, p.rig.positions(p.actuation)
+                    ).x_mm
+                )
+            )
+            for p in problem.poses
+        ]
+    )
     result = run_recovery(problem, method, workers=workers, callback=callback)
     alpha = problem.alpha(result.x)
-    errors = np.concatenate([point_errors_mm(p.residual(x)) for p, x in zip(problem.poses, result.poses_x_mm,
-                                                                             strict=True)])
+    errors = np.concatenate(
+        [point_errors_mm(p.residual(x)) for p, x in zip(problem.poses, result.poses_x_mm, strict=True)]
+    )
     summary = {
-        "shape": shape, "seed": seed, "method": method, "what": what,
-        "n_samples": int(problem.field.n_samples), "n_poses": len(problem.poses),
-        "n_nodes": problem.model.n_nodes, "n_tets": int(len(problem.model.tets)),
-        "alpha_true": alpha_true.tolist(), "alpha": alpha.tolist(),
+        "shape": shape,
+        "seed": seed,
+        "method": method,
+        "what": what,
+        "n_samples": int(problem.field.n_samples),
+        "n_poses": len(problem.poses),
+        "n_nodes": problem.model.n_nodes,
+        "n_tets": int(len(problem.model.tets)),
+        "alpha_true": alpha_true.tolist(),
+        "alpha": alpha.tolist(),
         "alpha_error_max_rel": float(np.max(np.abs(alpha - alpha_true) / alpha_true)),
         "match_error_mm_before": {"mean": float(errors_before.mean()), "max": float(errors_before.max())},
-        "match_error_mm_max": float(errors.max()), "match_error_mm_mean": float(errors.mean()),
+        "match_error_mm_max": float(errors.max()),
+        "match_error_mm_mean": float(errors.mean()),
         "residual_norm_n": float(result.residual_norm_n),
-        "iterations": int(result.nit), "message": result.message,
+        "iterations": int(result.nit),
+        "message": result.message,
         "wall_seconds": time.perf_counter() - t0,
     }
     if actuation:
         got = [problem.actuation(result.x, i) for i in range(len(problem.poses))]
         summary["actuation_true"] = [p.tolist() for p in p_true]
         summary["actuation"] = [p.tolist() for p in got]
-        summary["actuation_error_max"] = float(max(np.max(np.abs(a - b))
-                                                   for a, b in zip(got, p_true, strict=True)))
-    ok = result.success and summary["alpha_error_max_rel"] <= ALPHA_ERROR_REL and (
-        summary["match_error_mm_max"] <= MATCH_ERROR_MM)
+        summary["actuation_error_max"] = float(
+            max(np.max(np.abs(a - b)) for a, b in zip(got, p_true, strict=True))
+        )
+    ok = (
+        result.success
+        and summary["alpha_error_max_rel"] <= ALPHA_ERROR_REL
+        and (summary["match_error_mm_max"] <= MATCH_ERROR_MM)
+    )
     if actuation:
         ok = ok and summary["actuation_error_max"] <= ACTUATION_ERROR
     summary["converged"] = bool(ok)

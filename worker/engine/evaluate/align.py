@@ -165,24 +165,32 @@ def icp(
         rotation_step, translation_step = np.linalg.norm(step[:3]), np.linalg.norm(step[3:])
         if exact:
             exact_done += 1
-            if (rotation_step < tolerances.ICP_STEP_ROTATION_RAD
-                    and translation_step < tolerances.ICP_STEP_TRANSLATION_MM):
+            if (
+                rotation_step < tolerances.ICP_STEP_ROTATION_RAD
+                and translation_step < tolerances.ICP_STEP_TRANSLATION_MM
+            ):
                 converged = True
                 break
             if exact_done >= exact_iterations:
                 # Out of exact steps: still converged if the last one was within ten times the limits.
-                converged = bool(rotation_step < 10 * tolerances.ICP_STEP_ROTATION_RAD
-                                 and translation_step < 10 * tolerances.ICP_STEP_TRANSLATION_MM)
+                converged = bool(
+                    rotation_step < 10 * tolerances.ICP_STEP_ROTATION_RAD
+                    and translation_step < 10 * tolerances.ICP_STEP_TRANSLATION_MM
+                )
                 break
         elif exact_iterations > 0 and (
-            (rotation_step < 100 * tolerances.ICP_STEP_ROTATION_RAD
-             and translation_step < 100 * tolerances.ICP_STEP_TRANSLATION_MM)
+            (
+                rotation_step < 100 * tolerances.ICP_STEP_ROTATION_RAD
+                and translation_step < 100 * tolerances.ICP_STEP_TRANSLATION_MM
+            )
             or iteration >= max_iterations - exact_iterations
         ):
             # Vertex pairing has done what it can; exact closest points remove its bias.
             exact = True
-        elif exact_iterations == 0 and (rotation_step < tolerances.ICP_STEP_ROTATION_RAD
-                                        and translation_step < tolerances.ICP_STEP_TRANSLATION_MM):
+        elif exact_iterations == 0 and (
+            rotation_step < tolerances.ICP_STEP_ROTATION_RAD
+            and translation_step < tolerances.ICP_STEP_TRANSLATION_MM
+        ):
             converged = True
             break
     inlier_fraction = float((weights > 0).mean()) if len(weights) else 0.0
@@ -245,8 +253,14 @@ def rigid_align(
         candidates, label = pca_initial_guesses(points, np.asarray(target.vertices)), "pca"
     best: Alignment | None = None
     for guess in candidates:
-        probe = icp(points, target, guess, max_iterations=tolerances.ICP_PCA_PROBE_ITERATIONS,
-                    exact_iterations=0, _target=reference)
+        probe = icp(
+            points,
+            target,
+            guess,
+            max_iterations=tolerances.ICP_PCA_PROBE_ITERATIONS,
+            exact_iterations=0,
+            _target=reference,
+        )
         # Prefer hypotheses that explain many points well: residual over inlier fraction.
         score = probe.rms_mm / max(probe.inlier_fraction, 1e-9)
         if best is None or score < best.rms_mm / max(best.inlier_fraction, 1e-9):

@@ -49,8 +49,9 @@ def correspondence_distances(a: trimesh.Trimesh, b_vertices_mm: np.ndarray) -> D
     return DistanceField(signed_mm=length * side, closest_points_mm=b_vertices, mode="correspondence")
 
 
-def closest_point_distances(points_mm: np.ndarray, b: trimesh.Trimesh,
-                            normals: np.ndarray | None = None) -> DistanceField:
+def closest_point_distances(
+    points_mm: np.ndarray, b: trimesh.Trimesh, normals: np.ndarray | None = None
+) -> DistanceField:
     """Signed distance from each point to surface B along B's normal at the closest point.
 
     With the points' own normals (n, 3), a closest point whose surface faces another way (more than

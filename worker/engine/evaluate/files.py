@@ -78,10 +78,20 @@ def error_map_files(
             f"no overlap {where}: B covers {100 * overlap_fraction:.0f} % of A's area "
             f"(need {100 * tolerances.MIN_OVERLAP_AREA_FRACTION:.0f} %)"
         )
-    index_regions = {name: _region_indices(name, index, len(a.vertices))
-                     for name, index in (regions or {}).items()}
-    summary = write_error_map(out_dir, a, b_moved, field, index_regions, vmin_mm, vmax_mm,
-                              title_a=Path(surface_a).name, title_b=Path(surface_b).name)
+    index_regions = {
+        name: _region_indices(name, index, len(a.vertices)) for name, index in (regions or {}).items()
+    }
+    summary = write_error_map(
+        out_dir,
+        a,
+        b_moved,
+        field,
+        index_regions,
+        vmin_mm,
+        vmax_mm,
+        title_a=Path(surface_a).name,
+        title_b=Path(surface_b).name,
+    )
     summary.update(
         aligned=bool(align),
         transform=matrix.tolist(),

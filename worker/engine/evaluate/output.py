@@ -49,8 +49,15 @@ def write_scalar_ply(
     faces = np.asarray(faces, dtype=np.int32)
     vertex_record = np.empty(
         len(vertices),
-        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
-               (scalar_name, "<f4")],
+        dtype=[
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+            (scalar_name, "<f4"),
+        ],
     )
     vertex_record["x"], vertex_record["y"], vertex_record["z"] = vertices.T
     vertex_record["red"], vertex_record["green"], vertex_record["blue"] = np.asarray(colors, dtype=np.uint8).T

@@ -81,16 +81,26 @@ def draw_panel(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, 
         rgb = error_colors(mean, vmin, vmax, colormap) / 255.0
     rgb = np.clip(rgb * shade[:, None], 0.0, 1.0)
     order = np.argsort(corners[:, :, 2].mean(axis=1))
-    collection = PolyCollection(corners[order, :, :2], facecolors=rgb[order], edgecolors="none",
-                                antialiased=False)
+    collection = PolyCollection(
+        corners[order, :, :2], facecolors=rgb[order], edgecolors="none", antialiased=False
+    )
     axis.add_collection(collection)
     for marker in panel.markers:
         points = np.asarray(marker.points_mm, dtype=float).reshape(-1, 3) @ basis.T
         if marker.segments_mm is not None:
             for segment in np.asarray(marker.segments_mm, dtype=float).reshape(-1, 2, 3) @ basis.T:
                 axis.plot(segment[:, 0], segment[:, 1], color=marker.color, linewidth=1.5, zorder=2)
-        axis.scatter(points[:, 0], points[:, 1], s=36, c=marker.color, marker=marker.symbol,
-                     edgecolors="black", linewidths=0.6, zorder=3, label=marker.label)
+        axis.scatter(
+            points[:, 0],
+            points[:, 1],
+            s=36,
+            c=marker.color,
+            marker=marker.symbol,
+            edgecolors="black",
+            linewidths=0.6,
+            zorder=3,
+            label=marker.label,
+        )
     if panel.markers:
         # Below the picture: inside it, a corner of the legend hid the port at the chin.
         axis.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), fontsize=7, framealpha=0.8, ncol=2)

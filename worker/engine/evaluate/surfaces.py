@@ -42,8 +42,9 @@ def check_surface(mesh: trimesh.Trimesh, label: str) -> None:
         raise InputError(f"{label}: triangles index vertices that do not exist")
     repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
     if repeated.any():
-        raise InputError(f"{label}: {int(repeated.sum())} triangles repeat a vertex "
-                         f"(first: #{int(np.argmax(repeated))})")
+        raise InputError(
+            f"{label}: {int(repeated.sum())} triangles repeat a vertex (first: #{int(np.argmax(repeated))})"
+        )
     overused = non_manifold_edges(faces)
     if len(overused):
         a, b = overused[0]

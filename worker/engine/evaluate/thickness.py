@@ -50,6 +50,7 @@ def render_thickness_comparison(
     fields = [(title, inner, thickness_mm(inner, outer)) for title, inner, outer in skins]
     top = vmax_mm if vmax_mm is not None else max(float(t.max()) for _, _, t in fields)
     panels = [Panel(inner.vertices, inner.faces, title, values) for title, inner, values in fields]
-    render_panels(path, panels, view_direction=view_direction, vmin_mm=0.0, vmax_mm=top,
-                  colorbar_label="thickness (mm)")
+    render_panels(
+        path, panels, view_direction=view_direction, vmin_mm=0.0, vmax_mm=top, colorbar_label="thickness (mm)"
+    )
     return {title: thickness_summary(inner, values) for title, inner, values in fields}

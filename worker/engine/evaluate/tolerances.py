@@ -27,13 +27,13 @@ MIN_OVERLAP_AREA_FRACTION = 0.2
 
 # ICP (point-to-plane, robust weights).
 ICP_MAX_ITERATIONS = 100
-ICP_STEP_ROTATION_RAD = 1e-7       # converged when a step rotates less than this ...
-ICP_STEP_TRANSLATION_MM = 1e-5     # ... and translates less than this
-ICP_TRIM_FRACTION = 0.1            # drop this fraction of worst residuals each iteration (outliers)
-ICP_HUBER_SCALE = 1.5              # Huber threshold = this x robust sigma (MAD) of the residuals
-ICP_MAX_SAMPLE_POINTS = 20000      # source points used per iteration (all of them below this)
-ICP_PCA_PROBE_ITERATIONS = 15      # iterations spent on each PCA sign hypothesis before choosing
-ICP_MIN_INLIER_FRACTION = 0.2      # fewer inliers than this after alignment: "no overlap"
+ICP_STEP_ROTATION_RAD = 1e-7  # converged when a step rotates less than this ...
+ICP_STEP_TRANSLATION_MM = 1e-5  # ... and translates less than this
+ICP_TRIM_FRACTION = 0.1  # drop this fraction of worst residuals each iteration (outliers)
+ICP_HUBER_SCALE = 1.5  # Huber threshold = this x robust sigma (MAD) of the residuals
+ICP_MAX_SAMPLE_POINTS = 20000  # source points used per iteration (all of them below this)
+ICP_PCA_PROBE_ITERATIONS = 15  # iterations spent on each PCA sign hypothesis before choosing
+ICP_MIN_INLIER_FRACTION = 0.2  # fewer inliers than this after alignment: "no overlap"
 
 # A surface must not have degenerate triangles larger than this many (area below 1e-12 mm^2 is
 # numerically zero and breaks normals).

@@ -12,6 +12,19 @@ from .mold import Mold, MoldParameters, MoldPart, build_mold
 from .skin import INNER, OUTER, RIM, SkinSurface, check_watertight, skin_surface_from_tets, write_stl
 
 __all__ = [
-    "INNER", "OUTER", "RIM", "Mold", "MoldParameters", "MoldPart", "SkinSurface", "build_mold", "check_parts",
-    "check_watertight", "make_mold", "mold_from_skin", "skin_surface_from_tets", "split_core", "write_stl",
+    "INNER",
+    "OUTER",
+    "RIM",
+    "Mold",
+    "MoldParameters",
+    "MoldPart",
+    "SkinSurface",
+    "build_mold",
+    "check_parts",
+    "check_watertight",
+    "make_mold",
+    "mold_from_skin",
+    "skin_surface_from_tets",
+    "split_core",
+    "write_stl",
 ]

@@ -67,8 +67,11 @@ def split_core(mold: Mold, skin: SkinSurface, params: MoldParameters) -> list[di
     core_clean = None  # whether the core read back closed before the first cut
     given_up: list[np.ndarray] = []  # regions (face rows) no direction frees any of
     for _ in range(tolerances.CORE_SPLIT_MAX_PIECES):
-        failing = [(region, rows) for region, rows in _regions_on_core(mold, skin, params)
-                   if not region["peels"] and not any(np.array_equal(rows, seen) for seen in given_up)]
+        failing = [
+            (region, rows)
+            for region, rows in _regions_on_core(mold, skin, params)
+            if not region["peels"] and not any(np.array_equal(rows, seen) for seen in given_up)
+        ]
         if not failing:
             break
         region, rows = failing[0]
@@ -83,22 +86,39 @@ def split_core(mold: Mold, skin: SkinSurface, params: MoldParameters) -> list[di
         names = []
         for piece in pieces:
             name = f"core_piece_{sum(part.role == 'core_piece' for part in mold.parts) + 1}"
-            mold.parts.append(MoldPart(name=name, solid=piece, pull_direction=direction, role="core_piece",
-                                       order=len(mold.parts)))
+            mold.parts.append(
+                MoldPart(
+                    name=name, solid=piece, pull_direction=direction, role="core_piece", order=len(mold.parts)
+                )
+            )
             names.append(name)
-        records.append({**_record(region, allowed), "split": True, "pieces": names,
-                        "pull_direction": direction.tolist(), "share_of_region": share})
+        records.append(
+            {
+                **_record(region, allowed),
+                "split": True,
+                "pieces": names,
+                "pull_direction": direction.tolist(),
+                "share_of_region": share,
+            }
+        )
     for region, _ in _regions_on_core(mold, skin, params):
         if not region["peels"]:
-            records.append({**_record(region, allowed), "split": False, "pieces": [],
-                            "reason": "no straight pull frees a piece of the core there that leaves every "
-                                      "other part free (a pocket the skin closes round it)"})
+            records.append(
+                {
+                    **_record(region, allowed),
+                    "split": False,
+                    "pieces": [],
+                    "reason": "no straight pull frees a piece of the core there that leaves every "
+                    "other part free (a pocket the skin closes round it)",
+                }
+            )
     if any(record["split"] for record in records):
         # The pieces' edges, and the core's where it was clean before the cuts: pinches left on it when
         # the mold was built (a skin that crosses itself) were relieved as far as they can be, and
         # relieving them again cuts it up (291 pieces on a test face that crosses itself).
-        judged = [k for k, part in enumerate(mold.parts)
-                  if part.role == "core_piece" or (k == 0 and core_clean)]
+        judged = [
+            k for k, part in enumerate(mold.parts) if part.role == "core_piece" or (k == 0 and core_clean)
+        ]
         solids, reliefs = _relieve_pinches([part.solid for part in mold.parts], mold.repairs, judged)
         for part, solid in zip(mold.parts, solids, strict=True):
             part.solid = solid
@@ -132,7 +152,8 @@ def seat_pieces(mold: Mold, params: MoldParameters) -> dict[str, str | None]:
             continue
         pinned[piece.name] = None
         order = [i for i, part in enumerate(mold.parts) if part.role == "core"] + [
-            i for i, part in enumerate(mold.parts) if part.role == "outer"]
+            i for i, part in enumerate(mold.parts) if part.role == "outer"
+        ]
         for i in order:
             if not _touching(mold.parts[i].solid, piece.solid):
                 continue
@@ -141,20 +162,35 @@ def seat_pieces(mold: Mold, params: MoldParameters) -> dict[str, str | None]:
             for radius in tolerances.CORE_PIECE_KEY_RADII_MM:
                 # Sampled on the piece's faces that face the part (the part lies on their +d side), not
                 # over the whole part's: the interface is a small share of the core's surface.
-                samples = interface_samples(piece.solid, -direction, keep_mesh, radius + params.clearance_mm,
-                                            rng)
+                samples = interface_samples(
+                    piece.solid, -direction, keep_mesh, radius + params.clearance_mm, rng
+                )
                 if samples is not None and len(samples):
-                    placed = place_pin(mold.parts[i].solid, piece.solid, samples, direction, radius,
-                                       2.0 * radius, params.clearance_mm)
+                    placed = place_pin(
+                        mold.parts[i].solid,
+                        piece.solid,
+                        samples,
+                        direction,
+                        radius,
+                        2.0 * radius,
+                        params.clearance_mm,
+                    )
                 if placed is not None:
                     break
             if placed is None:
                 continue
             mold.parts[i].solid, piece.solid, clearance, center = placed
             mold.voids = mold.voids + clearance
-            mold.keys.append({"between": [i, j], "center_mm": center.tolist(), "axis": direction.tolist(),
-                              "radius_mm": radius, "length_mm": 2.0 * radius,
-                              "parts": [mold.parts[i].name, piece.name]})
+            mold.keys.append(
+                {
+                    "between": [i, j],
+                    "center_mm": center.tolist(),
+                    "axis": direction.tolist(),
+                    "radius_mm": radius,
+                    "length_mm": 2.0 * radius,
+                    "parts": [mold.parts[i].name, piece.name],
+                }
+            )
             pinned[piece.name] = mold.parts[i].name
             break
     return pinned
@@ -166,18 +202,29 @@ def _touching(a: m3d.Manifold, b: m3d.Manifold) -> bool:
     return a.min_gap(b, 0.1) < 0.1
 
 
-def _regions_on_core(mold: Mold, skin: SkinSurface, params: MoldParameters
-                     ) -> list[tuple[dict[str, Any], np.ndarray]]:
+def _regions_on_core(
+    mold: Mold, skin: SkinSurface, params: MoldParameters
+) -> list[tuple[dict[str, Any], np.ndarray]]:
     core = mold.parts[0]
     on_core = core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces), skin.face_normals()[1])
-    return judged_regions(skin.vertices_mm, skin.faces, on_core, core.pull_direction,
-                          params.elongation_at_break, params.draft_tolerance_deg)[0]
+    return judged_regions(
+        skin.vertices_mm,
+        skin.faces,
+        on_core,
+        core.pull_direction,
+        params.elongation_at_break,
+        params.draft_tolerance_deg,
+    )[0]
 
 
 def _record(region: dict[str, Any], allowed: float) -> dict[str, Any]:
-    return {"region": {key: region[key] for key in ("centroid_mm", "area_mm2", "depth_mm", "closed_lip",
-                                                    "faces")},
-            "strain": region["strain"], "allowed_strain": allowed}
+    return {
+        "region": {
+            key: region[key] for key in ("centroid_mm", "area_mm2", "depth_mm", "closed_lip", "faces")
+        },
+        "strain": region["strain"],
+        "allowed_strain": allowed,
+    }
 
 
 def _directions(mean_normal: np.ndarray) -> list[np.ndarray]:
@@ -189,14 +236,21 @@ def _directions(mean_normal: np.ndarray) -> list[np.ndarray]:
     directions = [mean_normal]
     for tilt in np.radians(tolerances.CORE_SPLIT_TILTS_DEG):
         for azimuth in np.linspace(0.0, 2 * np.pi, tolerances.CORE_SPLIT_AZIMUTHS, endpoint=False):
-            directions.append(np.cos(tilt) * mean_normal + np.sin(tilt) * (np.cos(azimuth) * a
-                                                                           + np.sin(azimuth) * b))
+            directions.append(
+                np.cos(tilt) * mean_normal + np.sin(tilt) * (np.cos(azimuth) * a + np.sin(azimuth) * b)
+            )
     return directions
 
 
-def _free_piece(mold: Mold, skin: SkinSurface, rows: np.ndarray, normals: np.ndarray, areas: np.ndarray,
-                reach: float, params: MoldParameters
-                ) -> tuple[np.ndarray, list[m3d.Manifold], m3d.Manifold, float] | None:
+def _free_piece(
+    mold: Mold,
+    skin: SkinSurface,
+    rows: np.ndarray,
+    normals: np.ndarray,
+    areas: np.ndarray,
+    reach: float,
+    params: MoldParameters,
+) -> tuple[np.ndarray, list[m3d.Manifold], m3d.Manifold, float] | None:
     """(direction, pieces, the core less them, the share of the region's area they take) for the
     direction whose piece takes the most of the region and comes out, or None.
 
@@ -223,9 +277,12 @@ def _free_piece(mold: Mold, skin: SkinSurface, rows: np.ndarray, normals: np.nda
     sunk = skin.vertices_mm - tolerances.CORE_SPLIT_SINK_MM * vertex_normals(skin.vertices_mm, skin.faces)
     for share, direction, patch in options:
         cell, _ = _sweep_cell(sunk, skin.faces[patch], direction, reach)
-        pieces = [piece for piece in (core ^ cell).decompose()
-                  if piece.volume() > tolerances.SLIVER_VOLUME_MM3
-                  and _holds_faces(piece, mold.cavity_tags["cavity"], patch)]
+        pieces = [
+            piece
+            for piece in (core ^ cell).decompose()
+            if piece.volume() > tolerances.SLIVER_VOLUME_MM3
+            and _holds_faces(piece, mold.cavity_tags["cavity"], patch)
+        ]
         if not pieces:
             continue
         rest = _without_slivers(core - m3d.Manifold.compose(pieces))
@@ -242,20 +299,24 @@ def _holds_faces(piece: m3d.Manifold, cavity_id: int, in_region: np.ndarray) -> 
     run_index = np.asarray(mesh.run_index).astype(np.int64) // 3
     face_id = np.asarray(mesh.face_id).astype(np.int64)
     for run, original in enumerate(np.asarray(mesh.run_original_id)):
-        if original == cavity_id and in_region[face_id[run_index[run]:run_index[run + 1]]].any():
+        if original == cavity_id and in_region[face_id[run_index[run] : run_index[run + 1]]].any():
             return True
     return False
 
 
-def _removable(mold: Mold, pieces: list[m3d.Manifold], rest: m3d.Manifold, direction: np.ndarray,
-               params: MoldParameters) -> bool:
+def _removable(
+    mold: Mold, pieces: list[m3d.Manifold], rest: m3d.Manifold, direction: np.ndarray, params: MoldParameters
+) -> bool:
     """The pieces pass the outer parts' demolding test, removed last, and block no part removed before."""
     for k, piece in enumerate(pieces):
         part = MoldPart(name="candidate", solid=piece, pull_direction=direction, role="core_piece", order=0)
-        later = [MoldPart(name="later", solid=other, pull_direction=direction, role="core_piece", order=0)
-                 for other in pieces[k + 1:]]
+        later = [
+            MoldPart(name="later", solid=other, pull_direction=direction, role="core_piece", order=0)
+            for other in pieces[k + 1 :]
+        ]
         if not check_parts([part, *later], mold.cavity, mold.cavity_tags, params.draft_tolerance_deg)[0][
-                "demoldable"]:
+            "demoldable"
+        ]:
             return False
     together = m3d.Manifold.compose(pieces)
     # The core's body (its largest piece) is pulled back with the piece still in place: a ray of it that
@@ -263,12 +324,14 @@ def _removable(mold: Mold, pieces: list[m3d.Manifold], rest: m3d.Manifold, direc
     # Its loose inserts in front of the skin (pockets the front sweep does not reach) are lifted out by
     # hand with the pieces cut from them, not pulled back through the skin, and are not judged.
     body = max(rest.decompose(), key=lambda solid: solid.volume())
-    core = MoldPart(name="core", solid=body, pull_direction=mold.parts[0].pull_direction, role="core",
-                    order=0)
+    core = MoldPart(
+        name="core", solid=body, pull_direction=mold.parts[0].pull_direction, role="core", order=0
+    )
     # Seeded as `check_parts` seeds each part's sample of rays: the same rays.
     return rays_blocked_by(core, together, mold.cavity_tags, already=mold.cavity, seed=0) == 0 and all(
         rays_blocked_by(part, together, mold.cavity_tags, seed=k) == 0
-        for k, part in enumerate(mold.parts[1:], start=1))
+        for k, part in enumerate(mold.parts[1:], start=1)
+    )
 
 
 __all__ = ["split_core"]

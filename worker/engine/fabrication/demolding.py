@@ -23,8 +23,9 @@ from .solids import to_arrays
 from .visibility import blocked
 
 
-def check_parts(parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any],
-                draft_tolerance_deg: float) -> list[dict[str, Any]]:
+def check_parts(
+    parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any], draft_tolerance_deg: float
+) -> list[dict[str, Any]]:
     """Fill each part's `check` (and return them): draft and line-of-sight figures, `demoldable`."""
     cavity_vertices, cavity_faces = to_arrays(cavity)
     limit = np.sin(np.radians(draft_tolerance_deg))
@@ -45,25 +46,32 @@ def check_parts(parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any],
         undercut = on_cavity & opposing & ~tiny
         # The sheet test casts one ray per undercut face; the core's many (the skin peels off it)
         # would make it slow and they decide nothing, so it runs for the rigid parts only.
-        sheets = (_zero_thickness(vertices, faces, centers, normal, undercut) if part.role != "core"
-                  else np.zeros(len(faces), dtype=bool))
+        sheets = (
+            _zero_thickness(vertices, faces, centers, normal, undercut)
+            if part.role != "core"
+            else np.zeros(len(faces), dtype=bool)
+        )
         undercut &= ~sheets
         # Obstacles: the skin and every part removed later.
         obstacle_vertices = [cavity_vertices]
         obstacle_faces = [cavity_faces]
         offset = len(cavity_vertices)
-        for later in parts[index + 1:]:
+        for later in parts[index + 1 :]:
             v, f = to_arrays(later.solid)
             obstacle_vertices.append(v)
             obstacle_faces.append(f + offset)
             offset += len(v)
         obstacles_v, obstacles_f = np.vstack(obstacle_vertices), np.vstack(obstacle_faces)
-        shared = _on_surface(vertices, obstacles_v[len(cavity_vertices):],
-                             obstacles_f[len(cavity_faces):] - len(cavity_vertices))
+        shared = _on_surface(
+            vertices,
+            obstacles_v[len(cavity_vertices) :],
+            obstacles_f[len(cavity_faces) :] - len(cavity_vertices),
+        )
         probes = _probes(vertices, faces, centers, on_cavity & ~tiny, on_cavity, shared, index)
         # Start each ray just ahead so a point lying on an obstacle's surface does not hit it.
-        hits = blocked(probes + tolerances.RAY_OFFSET_MM * d, d, obstacles_v, obstacles_f,
-                       tolerances.RAY_OFFSET_MM)
+        hits = blocked(
+            probes + tolerances.RAY_OFFSET_MM * d, d, obstacles_v, obstacles_f, tolerances.RAY_OFFSET_MM
+        )
         measured = on_cavity & ~tiny
         draft = np.degrees(np.arcsin(np.clip(-(normal[measured] @ d), -1, 1)))
         check = {
@@ -84,8 +92,15 @@ def check_parts(parts: list, cavity: m3d.Manifold, cavity_tags: dict[str, Any],
     return results
 
 
-def _probes(vertices: np.ndarray, faces: np.ndarray, centers: np.ndarray, judged: np.ndarray,
-            on_cavity: np.ndarray, shared: np.ndarray, seed: int) -> np.ndarray:
+def _probes(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    centers: np.ndarray,
+    judged: np.ndarray,
+    on_cavity: np.ndarray,
+    shared: np.ndarray,
+    seed: int,
+) -> np.ndarray:
     """(k, 3) mm: the points whose rays along the pull must run free, at most MAX_RAYS_PER_PART.
 
     judged: (m,) the cavity faces probed at their centroids; shared: (n,) vertices at the position of
@@ -104,8 +119,13 @@ def _probes(vertices: np.ndarray, faces: np.ndarray, centers: np.ndarray, judged
     return probes
 
 
-def rays_blocked_by(part: Any, obstacle: m3d.Manifold, cavity_tags: dict[str, Any],
-                    already: m3d.Manifold | None = None, seed: int = 0) -> int:
+def rays_blocked_by(
+    part: Any,
+    obstacle: m3d.Manifold,
+    cavity_tags: dict[str, Any],
+    already: m3d.Manifold | None = None,
+    seed: int = 0,
+) -> int:
     """How many of the rays `check_parts` casts for the part hit `obstacle` (and, given `already`, hit
     it before that: a ray `already` stops first is not one the obstacle stops): whether a solid left
     in place after the part would stop it."""
@@ -115,11 +135,19 @@ def rays_blocked_by(part: Any, obstacle: m3d.Manifold, cavity_tags: dict[str, An
     obstacle_vertices, obstacle_faces = to_arrays(obstacle)
     shared = _on_surface(vertices, obstacle_vertices, obstacle_faces)
     on_cavity = cavity_triangles(part.solid, cavity_tags)
-    probes = _probes(vertices, faces, tri.mean(axis=1), on_cavity & (area > tolerances.SLIVER_AREA_MM2),
-                     on_cavity, shared, seed)
+    probes = _probes(
+        vertices,
+        faces,
+        tri.mean(axis=1),
+        on_cavity & (area > tolerances.SLIVER_AREA_MM2),
+        on_cavity,
+        shared,
+        seed,
+    )
     d = np.asarray(part.pull_direction, dtype=float)
-    hits = blocked(probes + tolerances.RAY_OFFSET_MM * d, d, obstacle_vertices, obstacle_faces,
-                   tolerances.RAY_OFFSET_MM)
+    hits = blocked(
+        probes + tolerances.RAY_OFFSET_MM * d, d, obstacle_vertices, obstacle_faces, tolerances.RAY_OFFSET_MM
+    )
     if already is not None and hits.any():
         # Only where `already` is met first: behind it the obstacle stops nothing that moves this way.
         starts = probes[hits] + tolerances.RAY_OFFSET_MM * d
@@ -129,8 +157,9 @@ def rays_blocked_by(part: Any, obstacle: m3d.Manifold, cavity_tags: dict[str, An
     return int(hits.sum())
 
 
-def _first_hit_mm(starts: np.ndarray, direction: np.ndarray, vertices: np.ndarray, faces: np.ndarray
-                  ) -> np.ndarray:
+def _first_hit_mm(
+    starts: np.ndarray, direction: np.ndarray, vertices: np.ndarray, faces: np.ndarray
+) -> np.ndarray:
     """(k,) mm: how far along `direction` each ray first meets the surface past RAY_OFFSET_MM (inf: never)."""
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     rays = np.repeat(direction[None, :], len(starts), axis=0)
@@ -153,8 +182,9 @@ def _on_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> 
     low, high = vertices.min(axis=0) - 1e-6, vertices.max(axis=0) + 1e-6
     near = np.flatnonzero(~result & (points >= low).all(axis=1) & (points <= high).all(axis=1))
     if len(near):
-        _, distance, _ = trimesh.proximity.closest_point(trimesh.Trimesh(vertices, faces, process=False),
-                                                         points[near])
+        _, distance, _ = trimesh.proximity.closest_point(
+            trimesh.Trimesh(vertices, faces, process=False), points[near]
+        )
         result[near[distance < tolerances.ON_SURFACE_MM]] = True
     return result
 
@@ -164,8 +194,9 @@ def _position_keys(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(points, dtype=np.float64).view(np.dtype((np.void, 24))).ravel()
 
 
-def _zero_thickness(vertices: np.ndarray, faces: np.ndarray, centers: np.ndarray, normal: np.ndarray,
-                    rows: np.ndarray) -> np.ndarray:
+def _zero_thickness(
+    vertices: np.ndarray, faces: np.ndarray, centers: np.ndarray, normal: np.ndarray, rows: np.ndarray
+) -> np.ndarray:
     """(m,) bool among `rows`: faces behind which the part has no thickness (a sheet, not material).
 
     Where a cutting surface coincides with the skin a Boolean may leave a zero-thickness sheet on
@@ -180,8 +211,9 @@ def _zero_thickness(vertices: np.ndarray, faces: np.ndarray, centers: np.ndarray
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     origins = centers[index] - 1e-7 * normal[index]
     with np.errstate(divide="ignore", invalid="ignore"):  # Boolean slivers of no area among the faces
-        locations, ray_index, triangle = mesh.ray.intersects_location(origins, -normal[index],
-                                                                      multiple_hits=True)
+        locations, ray_index, triangle = mesh.ray.intersects_location(
+            origins, -normal[index], multiple_hits=True
+        )
     depth = np.full(len(index), np.inf)
     for ray, location, hit in zip(ray_index, locations, triangle, strict=True):
         if hit != index[ray]:

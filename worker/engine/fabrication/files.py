@@ -79,32 +79,64 @@ def make_mold(
     if shell is not None and not with_scan:
         # The designed skin itself: the scan on the face side; the tets approximate it (their volume is
         # reported beside the shell's). Their boundary is not needed (nor must it be a manifold).
-        return mold_from_skin(shell, out_dir, params, skin_volume_mm3=shell.volume_mm3(), callback=callback,
-                              source=str(mesh_path), face_side="scan", tet_volume_mm3=skin_volume)
+        return mold_from_skin(
+            shell,
+            out_dir,
+            params,
+            skin_volume_mm3=shell.volume_mm3(),
+            callback=callback,
+            source=str(mesh_path),
+            face_side="scan",
+            tet_volume_mm3=skin_volume,
+        )
     skin = skin_surface_from_tets(points, tets, tags)
     refined_figures = None
     if refined_path is not None:
         region = skin_surface_from_tets(*_read_tet_mesh(refined_path, refined_path.parent))
         skin, figures = merge_refined_region(skin, region)
         refined_figures = {"source": refined_path.name, **figures}
-        report(callback, "mold", message=f"refined region merged: {figures['vertices_moved']} inner vertices "
-                                         f"moved, up to {figures['max_offset_mm']:.2f} mm")
+        report(
+            callback,
+            "mold",
+            message=f"refined region merged: {figures['vertices_moved']} inner vertices "
+            f"moved, up to {figures['max_offset_mm']:.2f} mm",
+        )
     designed = "optim" in mesh_path.name.lower() or refined_path is not None
-    common = {"callback": callback, "source": str(mesh_path), "tet_volume_mm3": skin_volume,
-              "refined": refined_figures}
+    common = {
+        "callback": callback,
+        "source": str(mesh_path),
+        "tet_volume_mm3": skin_volume,
+        "refined": refined_figures,
+    }
     if with_scan:
         # The scan on the face side, the designed skin's inner side inside (scan_face.py): the cast
         # skin's own volume is the silicone's reference, the tets' beside it.
         report(callback, "mold", message="the scan on the face side, the designed inner side inside")
         face, head = _scan_surface(Path(scan))
         cast, figures = scan_face_skin(face, skin, head)
-        side = "scan, refined region merged" if refined_path is not None else (
-            "scan, optimized inner side" if designed else "scan, tet mesh's inner side")
-        return mold_from_skin(cast, out_dir, params, skin_volume_mm3=cast.volume_mm3(), face_side=side,
-                              scan_face={"source": Path(scan).name, **figures}, **common)
+        side = (
+            "scan, refined region merged"
+            if refined_path is not None
+            else ("scan, optimized inner side" if designed else "scan, tet mesh's inner side")
+        )
+        return mold_from_skin(
+            cast,
+            out_dir,
+            params,
+            skin_volume_mm3=cast.volume_mm3(),
+            face_side=side,
+            scan_face={"source": Path(scan).name, **figures},
+            **common,
+        )
     if refined_path is not None:
-        return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin.volume_mm3(),
-                              face_side="skin surface, refined region merged", **common)
+        return mold_from_skin(
+            skin,
+            out_dir,
+            params,
+            skin_volume_mm3=skin.volume_mm3(),
+            face_side="skin surface, refined region merged",
+            **common,
+        )
     return mold_from_skin(skin, out_dir, params, skin_volume_mm3=skin_volume, **common)
 
 
@@ -117,8 +149,10 @@ def _mold_source(source: Path, refined: str | Path | None) -> tuple[Path, Path |
     if refined_path is None and source.is_dir() and (source / REFINED_MESH).is_file():
         refined_path = source / REFINED_MESH
         if not (source / COARSE_MESH).is_file():
-            raise InputError(f"{source.name}: a refine result without {COARSE_MESH}; give the optimize "
-                             f"result folder as the source and this folder with --refined")
+            raise InputError(
+                f"{source.name}: a refine result without {COARSE_MESH}; give the optimize "
+                f"result folder as the source and this folder with --refined"
+            )
         source = source / COARSE_MESH
     return source, refined_path
 
@@ -142,8 +176,10 @@ def _read_skin(source: Path, params: MoldParameters, refined_path: Path | None, 
             mesh_bundle(_bundle_root(source_dir), Path(scratch) / "mesh")
             mesh_path = Path(scratch) / "mesh" / "skin.vtu"
         if mesh_path is None:
-            raise InputError(f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
-                             "project.json to mesh one from")
+            raise InputError(
+                f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
+                "project.json to mesh one from"
+            )
         arrays = _read_tet_mesh(mesh_path, source_dir)
         shell = _scan_shell(mesh_path) if params.face_from_scan and refined_path is None else None
     return mesh_path, arrays, shell
@@ -167,18 +203,23 @@ def _scan_shell(mesh_path: Path) -> SkinSurface | None:
     Its outer side is the scan, vertex for vertex; an optimized skin's inner side is not the shell's.
     """
     folder = mesh_path.parent
-    if "optim" in mesh_path.name.lower() or not (folder / "shell.ply").is_file() or not (
-            folder / "shell_labels.npy").is_file():
+    if (
+        "optim" in mesh_path.name.lower()
+        or not (folder / "shell.ply").is_file()
+        or not (folder / "shell_labels.npy").is_file()
+    ):
         return None
     import trimesh
 
     mesh = trimesh.load(folder / "shell.ply", process=False)
     labels = np.load(folder / "shell_labels.npy")
     if len(labels) != len(mesh.faces):
-        raise InputError(f"{folder.name}: shell_labels.npy has {len(labels)} labels for "
-                         f"{len(mesh.faces)} shell faces")
-    return SkinSurface(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64),
-                       labels.astype(np.int8))
+        raise InputError(
+            f"{folder.name}: shell_labels.npy has {len(labels)} labels for {len(mesh.faces)} shell faces"
+        )
+    return SkinSurface(
+        np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64), labels.astype(np.int8)
+    )
 
 
 def mold_from_skin(
@@ -231,16 +272,22 @@ def mold_from_skin(
         # Every wall under the minimum lies where the skin's own gap is narrower than it.
         "walls_thin_only_at_skin_gaps": all(row["walls"]["ok_but_skin_gaps"] for row in part_rows),
         "walls_thin_where_skin_gap_mm2": sum(row["walls"]["thin_where_skin_gap_mm2"] for row in part_rows),
-        "outer_parts_demoldable": all(row["demolding"]["demoldable"] for row in part_rows
-                                      if row["role"] == "outer"),
-        "core_pieces_demoldable": all(row["demolding"]["demoldable"] for row in part_rows
-                                      if row["role"] == "core_piece"),
+        "outer_parts_demoldable": all(
+            row["demolding"]["demoldable"] for row in part_rows if row["role"] == "outer"
+        ),
+        "core_pieces_demoldable": all(
+            row["demolding"]["demoldable"] for row in part_rows if row["role"] == "core_piece"
+        ),
         # Every core piece has a registration pin (core_split.seat_pieces; peel.splits[].pinned_to).
-        "core_pieces_pinned": all(target is not None for split in splits if split["split"]
-                                  for target in split.get("pinned_to", {}).values()),
+        "core_pieces_pinned": all(
+            target is not None
+            for split in splits
+            if split["split"]
+            for target in split.get("pinned_to", {}).values()
+        ),
         "core_note": "the skin is flexible and is peeled off the core; the core's undercuts are where "
-                     "it stretches (see `peel`); where it would stretch past the silicone's limit the core "
-                     "is split (`peel.splits`) and the pieces (role core_piece) come out last, rigidly",
+        "it stretches (see `peel`); where it would stretch past the silicone's limit the core "
+        "is split (`peel.splits`) and the pieces (role core_piece) come out last, rigidly",
         "peel": _core_peel(mold, skin, params, splits),
         **_air_figures(mold, skin),
         "front_axis": [float(x) for x in mold.front],
@@ -265,30 +312,36 @@ def _write_parts(mold: Any, out: Path, params: MoldParameters) -> list[dict[str,
         vertices, faces = to_arrays(part.solid)
         file_name = f"{part.name}.stl"
         write_stl(out / file_name, vertices, faces)
-        rows.append({
-            "name": part.name,
-            "role": part.role,
-            "removal_order": part.order,
-            "pull_direction": [float(x) for x in part.pull_direction],
-            "volume_mm3": float(part.solid.volume()),
-            "watertight": _is_watertight(vertices, faces),
-            "manifold_status": part.solid.status().name,
-            "pieces": len(part.solid.decompose()),
-            "bounding_box_mm": _bounding_box(vertices),
-            "demolding": part.check,
-            "walls": wall_figures(part.solid, params.min_wall_mm, seed=index, skin=skin_arrays),
-            "file": file_name,
-        })
+        rows.append(
+            {
+                "name": part.name,
+                "role": part.role,
+                "removal_order": part.order,
+                "pull_direction": [float(x) for x in part.pull_direction],
+                "volume_mm3": float(part.solid.volume()),
+                "watertight": _is_watertight(vertices, faces),
+                "manifold_status": part.solid.status().name,
+                "pieces": len(part.solid.decompose()),
+                "bounding_box_mm": _bounding_box(vertices),
+                "demolding": part.check,
+                "walls": wall_figures(part.solid, params.min_wall_mm, seed=index, skin=skin_arrays),
+                "file": file_name,
+            }
+        )
     return rows
 
 
 def _core_peel(mold: Any, skin: SkinSurface, params: MoldParameters, splits: list[dict[str, Any]]) -> dict:
     """The peel table of the core as it is cast: a region cut off with a piece is no longer on it."""
     core = mold.parts[0]
-    peel = peel_table(skin.vertices_mm, skin.faces,
-                      core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces),
-                                      skin.face_normals()[1]),
-                      core.pull_direction, params.elongation_at_break, params.draft_tolerance_deg)
+    peel = peel_table(
+        skin.vertices_mm,
+        skin.faces,
+        core_skin_faces(core.solid, mold.cavity_tags["cavity"], len(skin.faces), skin.face_normals()[1]),
+        core.pull_direction,
+        params.elongation_at_break,
+        params.draft_tolerance_deg,
+    )
     peel["core_split"] = any(split["split"] for split in splits)
     peel["splits"] = splits
     return peel
@@ -316,8 +369,9 @@ def _volume_figures(mold: Any, part_rows: list[dict[str, Any]], reference_mm3: f
         "silicone_volume_ml": silicone_mm3 / 1000.0,
         "silicone_vs_skin_relative_error": silicone_error,
         "silicone_ok": silicone_error <= tolerances.SILICONE_RELATIVE_TOLERANCE,
-        "cavity_check": cavity_check([part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity,
-                                     reference_mm3),
+        "cavity_check": cavity_check(
+            [part.solid for part in mold.parts], mold.block, mold.voids, mold.cavity, reference_mm3
+        ),
     }
 
 
@@ -325,24 +379,37 @@ def _air_figures(mold: Any, skin: SkinSurface) -> dict[str, Any]:
     """The pour, the injection port and the vents, each channel checked open on the finished parts."""
     solids = [part.solid for part in mold.parts]
     port_channel = channel_open(solids, mold.block, mold.port_mm, -mold.pour_up, None)
-    vents = [{**_json_vent(vent), "channel": channel_open(solids, mold.block, np.asarray(vent["point_mm"]),
-                                                          np.asarray(vent["direction"]),
-                                                          vent["into_cavity_after_mm"])}
-             for vent in mold.vents]
+    vents = [
+        {
+            **_json_vent(vent),
+            "channel": channel_open(
+                solids,
+                mold.block,
+                np.asarray(vent["point_mm"]),
+                np.asarray(vent["direction"]),
+                vent["into_cavity_after_mm"],
+            ),
+        }
+        for vent in mold.vents
+    ]
     return {
         "pour": _pour(mold),
         "injection_port_mm": [float(x) for x in mold.port_mm],
         "injection_port_opening_mm2": float(mold.port_opening_mm2),
         # Above the cavity's lowest point where the port was moved onto a parting plane (vents.py).
-        "injection_port_above_lowest_mm": float(mold.port_mm @ mold.pour_up
-                                                - (skin.vertices_mm @ mold.pour_up).min()),
+        "injection_port_above_lowest_mm": float(
+            mold.port_mm @ mold.pour_up - (skin.vertices_mm @ mold.pour_up).min()
+        ),
         "injection_port_channel": port_channel,
         "vent_mm": [float(x) for x in mold.vent_mm],
         "vents": vents,
         # Every channel opens onto the cavity and its axis runs free of the parts to the outside (or, for
         # a vent that ends in the cavity above, to there): validate.channel_open on the finished parts.
-        "air_channels_open": bool(port_channel["open"] and mold.port_opening_mm2 > 0 and all(
-            vent["channel"]["open"] and vent["opening_mm2"] > 0 for vent in vents)),
+        "air_channels_open": bool(
+            port_channel["open"]
+            and mold.port_opening_mm2 > 0
+            and all(vent["channel"]["open"] and vent["opening_mm2"] > 0 for vent in vents)
+        ),
     }
 
 
@@ -359,31 +426,77 @@ def render_exploded(path: Path, mold: Any) -> Path:
         values.append(np.full(len(v), index + 0.5))
         offset += len(v)
     view = tuple(float(x) for x in mold.front + 0.8 * np.cross(mold.up, mold.front) + 0.5 * mold.up)
-    panels = [Panel(np.vstack(vertices), np.vstack(faces), "mold parts, pulled apart (core: blue)",
-                    np.concatenate(values), view_direction=view, up=tuple(float(x) for x in mold.up))]
+    panels = [
+        Panel(
+            np.vstack(vertices),
+            np.vstack(faces),
+            "mold parts, pulled apart (core: blue)",
+            np.concatenate(values),
+            view_direction=view,
+            up=tuple(float(x) for x in mold.up),
+        )
+    ]
     cavity_vertices, cavity_faces = to_arrays(mold.cavity)
-    markers = [Marker(np.array([mold.port_mm]), "injection port (lowest point) and its channel",
-                      "tab:blue", "v",
-                      segments_mm=_channel_axis(mold.block, mold.port_mm, -mold.pour_up, None)[None]),
-               Marker(np.array([vent["point_mm"] for vent in mold.vents]),
-                      f"vents ({len(mold.vents)}: high points) and their channels", "red", "^",
-                      segments_mm=np.array([
-                          _channel_axis(mold.block, vent["point_mm"], vent["direction"],
-                                        vent["into_cavity_after_mm"]) for vent in mold.vents]))]
+    markers = [
+        Marker(
+            np.array([mold.port_mm]),
+            "injection port (lowest point) and its channel",
+            "tab:blue",
+            "v",
+            segments_mm=_channel_axis(mold.block, mold.port_mm, -mold.pour_up, None)[None],
+        ),
+        Marker(
+            np.array([vent["point_mm"] for vent in mold.vents]),
+            f"vents ({len(mold.vents)}: high points) and their channels",
+            "red",
+            "^",
+            segments_mm=np.array(
+                [
+                    _channel_axis(
+                        mold.block, vent["point_mm"], vent["direction"], vent["into_cavity_after_mm"]
+                    )
+                    for vent in mold.vents
+                ]
+            ),
+        ),
+    ]
     if mold.keys:
-        markers.append(Marker(np.array([key["center_mm"] for key in mold.keys]),
-                              f"registration keys ({len(mold.keys)})", "tab:green", "s"))
+        markers.append(
+            Marker(
+                np.array([key["center_mm"] for key in mold.keys]),
+                f"registration keys ({len(mold.keys)})",
+                "tab:green",
+                "s",
+            )
+        )
     # Seen across the pour's up (it points up on screen), from the side and from the front or, poured
     # face-up, from below the chin.
     standing = abs(float(mold.front @ mold.pour_up)) < 0.9
     across = mold.front if standing else -mold.up
     side = np.cross(mold.pour_up, across)
-    for title, direction in ((f"cavity as poured (up {_fmt3(mold.pour_up)} is up), side", side),
-                             ("cavity as poured, " + ("front" if standing else "from the chin"), across)):
-        panels.append(Panel(cavity_vertices, cavity_faces, title, markers=markers,
-                            view_direction=tuple(float(x) for x in direction)))
-    return render_panels(path, panels, up=tuple(float(x) for x in mold.pour_up), vmin_mm=0.0, vmax_mm=10.0,
-                         colormap="tab10", colorbar_label="part", panel_size_in=6.0)
+    for title, direction in (
+        (f"cavity as poured (up {_fmt3(mold.pour_up)} is up), side", side),
+        ("cavity as poured, " + ("front" if standing else "from the chin"), across),
+    ):
+        panels.append(
+            Panel(
+                cavity_vertices,
+                cavity_faces,
+                title,
+                markers=markers,
+                view_direction=tuple(float(x) for x in direction),
+            )
+        )
+    return render_panels(
+        path,
+        panels,
+        up=tuple(float(x) for x in mold.pour_up),
+        vmin_mm=0.0,
+        vmax_mm=10.0,
+        colormap="tab10",
+        colorbar_label="part",
+        panel_size_in=6.0,
+    )
 
 
 def _channel_axis(block: Any, point: Any, direction: Any, length_mm: float | None) -> np.ndarray:
@@ -397,19 +510,25 @@ def _fmt3(vector: np.ndarray) -> str:
 
 
 def _pour(mold: Any) -> dict[str, Any]:
-    return {"up": [float(x) for x in mold.pour_up],
-            "note": "stand the assembled mold with `up` pointing up (unless set, the mold's up: +y made "
-                    "perpendicular to the front axis, the block on its bottom face), inject at the port "
-                    "(the cavity's lowest point) until silicone rises in every vent"}
+    return {
+        "up": [float(x) for x in mold.pour_up],
+        "note": "stand the assembled mold with `up` pointing up (unless set, the mold's up: +y made "
+        "perpendicular to the front axis, the block on its bottom face), inject at the port "
+        "(the cavity's lowest point) until silicone rises in every vent",
+    }
 
 
 def _json_vent(vent: dict[str, Any]) -> dict[str, Any]:
-    return {"point_mm": [float(x) for x in vent["point_mm"]],
-            "direction": [float(x) for x in vent["direction"]],
-            "prominence_mm": float(vent["prominence_mm"]), "surface": vent["surface"],
-            "opening_mm2": float(vent["opening_mm2"]),
-            "into_cavity_after_mm": None if vent["into_cavity_after_mm"] is None else float(
-                vent["into_cavity_after_mm"])}
+    return {
+        "point_mm": [float(x) for x in vent["point_mm"]],
+        "direction": [float(x) for x in vent["direction"]],
+        "prominence_mm": float(vent["prominence_mm"]),
+        "surface": vent["surface"],
+        "opening_mm2": float(vent["opening_mm2"]),
+        "into_cavity_after_mm": None
+        if vent["into_cavity_after_mm"] is None
+        else float(vent["into_cavity_after_mm"]),
+    }
 
 
 def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
@@ -418,8 +537,14 @@ def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
 
     merged = trimesh.Trimesh(vertices, faces, process=True)
     try:
-        check_watertight(SkinSurface(np.asarray(merged.vertices), np.asarray(merged.faces),
-                                     np.zeros(len(merged.faces), dtype=np.int8)), "part")
+        check_watertight(
+            SkinSurface(
+                np.asarray(merged.vertices),
+                np.asarray(merged.faces),
+                np.zeros(len(merged.faces), dtype=np.int8),
+            ),
+            "part",
+        )
     except InputError:
         return False
     return True
@@ -434,8 +559,11 @@ def _refined_mesh(path: Path) -> Path:
     """The refined local skin of a refine result folder, or the mesh file given."""
     mesh = path / REFINED_MESH if path.is_dir() else path
     if not mesh.is_file():
-        raise InputError(f"refined region {path}: no such file" if not path.is_dir()
-                         else f"refined region {path.name}: no {REFINED_MESH} (not a refine result folder)")
+        raise InputError(
+            f"refined region {path}: no such file"
+            if not path.is_dir()
+            else f"refined region {path.name}: no {REFINED_MESH} (not a refine result folder)"
+        )
     return mesh
 
 

@@ -73,8 +73,15 @@ class MoldParameters:
     def validate(self) -> None:
         if not 1 <= self.parts <= 16:
             raise InputError(f"parts: {self.parts} outer parts requested, need 1 to 16")
-        for name in ("wall_mm", "port_diameter_mm", "vent_diameter_mm", "key_radius_mm", "key_length_mm",
-                     "elongation_at_break", "min_wall_mm"):
+        for name in (
+            "wall_mm",
+            "port_diameter_mm",
+            "vent_diameter_mm",
+            "key_radius_mm",
+            "key_length_mm",
+            "elongation_at_break",
+            "min_wall_mm",
+        ):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name} must be positive, got {getattr(self, name)}")
         if self.clearance_mm < 0 or not 0 <= self.draft_tolerance_deg < 45:
@@ -140,8 +147,9 @@ def sector_directions(parts: int, tilt_deg: float) -> list[np.ndarray]:
     directions = [np.array([0.0, 0.0, 1.0])]
     for k in range(parts - 1):
         angle = np.pi / 2 + 2 * np.pi * k / (parts - 1)
-        directions.append(np.array([np.sin(tilt) * np.cos(angle), np.sin(tilt) * np.sin(angle),
-                                    np.cos(tilt)]))
+        directions.append(
+            np.array([np.sin(tilt) * np.cos(angle), np.sin(tilt) * np.sin(angle), np.cos(tilt)])
+        )
     return directions
 
 
@@ -154,8 +162,9 @@ def _sector_of(points_xy: np.ndarray, parts: int) -> np.ndarray:
     return 1 + (np.floor(np.mod(angle, 2 * np.pi) / width).astype(int) % (parts - 1))
 
 
-def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
-               callback: ProgressCallback | None = None) -> Mold:
+def build_mold(
+    skin: SkinSurface, parameters: MoldParameters | None = None, callback: ProgressCallback | None = None
+) -> Mold:
     """Core + outer parts for the skin (see the module docstring for the construction)."""
     params = parameters or MoldParameters()
     params.validate()
@@ -173,8 +182,9 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
     report(callback, "mold", message="front region")
     pour_up = up if params.pour_up is None else np.asarray(params.pour_up, dtype=float)
     pour_up = pour_up / np.linalg.norm(pour_up)
-    solids, keys, voids, cavity, block, air, directions, cavity_tags = _build_local(local, params,
-                                                                                    rotation @ pour_up)
+    solids, keys, voids, cavity, block, air, directions, cavity_tags = _build_local(
+        local, params, rotation @ pour_up
+    )
     to_world = np.hstack([rotation.T, origin[:, None]]).tolist()
     repairs = cavity_tags.pop("repairs")
     # In the frame the STL files are written in: a pinch is judged at their float32 positions.
@@ -182,17 +192,42 @@ def build_mold(skin: SkinSurface, parameters: MoldParameters | None = None,
     parts = []
     for k, solid in enumerate(world):
         direction = rotation.T @ (np.array([0.0, 0.0, -1.0]) if k == 0 else directions[k - 1])
-        parts.append(MoldPart(name="core" if k == 0 else ("outer_1_front" if k == 1 else f"outer_{k}"),
-                              solid=solid, pull_direction=direction, role="core" if k == 0 else "outer",
-                              order=k))
+        parts.append(
+            MoldPart(
+                name="core" if k == 0 else ("outer_1_front" if k == 1 else f"outer_{k}"),
+                solid=solid,
+                pull_direction=direction,
+                role="core" if k == 0 else "outer",
+                order=k,
+            )
+        )
     for key in keys:
         key["center_mm"] = (rotation.T @ np.asarray(key["center_mm"]) + origin).tolist()
         key["axis"] = (rotation.T @ np.asarray(key["axis"])).tolist()
-    vents = [{**vent, "point_mm": (rotation.T @ vent["point_mm"] + origin).tolist(),
-              "direction": (rotation.T @ vent["direction"]).tolist()} for vent in air.vents]
-    return Mold(parts, block.transform(to_world), cavity.transform(to_world),
-                voids.transform(to_world) + reliefs, front, up, pour_up, rotation.T @ air.port_mm + origin,
-                np.asarray(vents[0]["point_mm"]), keys, cavity_tags, repairs, vents, air.port_opening_mm2)
+    vents = [
+        {
+            **vent,
+            "point_mm": (rotation.T @ vent["point_mm"] + origin).tolist(),
+            "direction": (rotation.T @ vent["direction"]).tolist(),
+        }
+        for vent in air.vents
+    ]
+    return Mold(
+        parts,
+        block.transform(to_world),
+        cavity.transform(to_world),
+        voids.transform(to_world) + reliefs,
+        front,
+        up,
+        pour_up,
+        rotation.T @ air.port_mm + origin,
+        np.asarray(vents[0]["point_mm"]),
+        keys,
+        cavity_tags,
+        repairs,
+        vents,
+        air.port_opening_mm2,
+    )
 
 
 def _build_local(skin: SkinSurface, params: MoldParameters, pour_up: np.ndarray):
@@ -263,9 +298,21 @@ def _build_local(skin: SkinSurface, params: MoldParameters, pour_up: np.ndarray)
         if solid.is_empty() or solid.volume() <= 0:
             raise InputError(f"mold: part {k} came out empty; use fewer parts")
 
-    air = air_channels(skin.vertices_mm, skin.faces, skin.labels, pour_up, block, cavity, run_id(cavity),
-                       reach, params.port_diameter_mm / 2, params.vent_diameter_mm / 2,
-                       params.vent_min_prominence_mm, _parting_planes(params.parts), params.min_wall_mm)
+    air = air_channels(
+        skin.vertices_mm,
+        skin.faces,
+        skin.labels,
+        pour_up,
+        block,
+        cavity,
+        run_id(cavity),
+        reach,
+        params.port_diameter_mm / 2,
+        params.vent_diameter_mm / 2,
+        params.vent_min_prominence_mm,
+        _parting_planes(params.parts),
+        params.min_wall_mm,
+    )
     channels = air.solid
     solids = [_without_slivers(solid - channels) for solid in solids]
     repairs = {"stray_pieces_to_core": 0, "pinch_reliefs": 0}
@@ -322,8 +369,9 @@ def pinched_edges(solid: m3d.Manifold) -> np.ndarray:
     return positions[unique[counts != 2]].astype(np.float64)
 
 
-def _relieve_pinches(solids: list[m3d.Manifold], repairs: dict[str, int], only: list[int] | None = None
-                     ) -> tuple[list[m3d.Manifold], m3d.Manifold]:
+def _relieve_pinches(
+    solids: list[m3d.Manifold], repairs: dict[str, int], only: list[int] | None = None
+) -> tuple[list[m3d.Manifold], m3d.Manifold]:
     """Open every pinched edge of every part (or of the parts `only` names) by a thin relief (a void of
     PINCH_RELIEF_MM radius around it, taken from all parts), so each part reads back as a closed
     2-manifold. Returns the parts and the reliefs (voids: the reassembly check counts them; a few
@@ -348,8 +396,9 @@ def _relieve_pinches(solids: list[m3d.Manifold], repairs: dict[str, int], only: 
     return solids, reliefs
 
 
-def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray,
-                  direction: np.ndarray) -> np.ndarray:
+def _unobstructed(
+    skin: SkinSurface, normals: np.ndarray, mask: np.ndarray, direction: np.ndarray
+) -> np.ndarray:
     """(m,) bool: the whole triangle (centroid and points near its corners) sees out along direction."""
     result = np.zeros(len(skin.faces), dtype=bool)
     rows = np.flatnonzero(mask)
@@ -359,12 +408,20 @@ def _unobstructed(skin: SkinSurface, normals: np.ndarray, mask: np.ndarray,
     center = tri.mean(axis=1)
     # Centroid, corners and edge midpoints (pulled in a hair): a triangle half under an overhang
     # would put a sliver of mold under it.
-    samples = [center] + [center + 0.999 * (tri[:, k] - center) for k in range(3)] + [
-        center + 0.999 * (0.5 * (tri[:, k] + tri[:, (k + 1) % 3]) - center) for k in range(3)]
+    samples = (
+        [center]
+        + [center + 0.999 * (tri[:, k] - center) for k in range(3)]
+        + [center + 0.999 * (0.5 * (tri[:, k] + tri[:, (k + 1) % 3]) - center) for k in range(3)]
+    )
     free = np.ones(len(rows), dtype=bool)
     for points in samples:
-        free &= ~blocked(points + tolerances.RAY_OFFSET_MM * normals[rows], direction, skin.vertices_mm,
-                         skin.faces, tolerances.RAY_OFFSET_MM)
+        free &= ~blocked(
+            points + tolerances.RAY_OFFSET_MM * normals[rows],
+            direction,
+            skin.vertices_mm,
+            skin.faces,
+            tolerances.RAY_OFFSET_MM,
+        )
     result[rows] = free
     return result
 
@@ -399,8 +456,9 @@ def _without_bowties(faces: np.ndarray, mask: np.ndarray, areas: np.ndarray) -> 
     raise InputError("mold: the visible part of the skin could not be made a manifold patch")
 
 
-def _without_steep_edge(faces: np.ndarray, mask: np.ndarray, facing: np.ndarray, areas: np.ndarray,
-                        vertices_mm: np.ndarray) -> np.ndarray:
+def _without_steep_edge(
+    faces: np.ndarray, mask: np.ndarray, facing: np.ndarray, areas: np.ndarray, vertices_mm: np.ndarray
+) -> np.ndarray:
     """The patch less the near-vertical faces along its outline, peeled until its outline is clear.
 
     The shelf's wall rises vertically from the patch's outline; a swept face there that is nearly
@@ -484,8 +542,7 @@ def _border_loops(faces: np.ndarray, vertices_mm: np.ndarray) -> list[np.ndarray
     return loops
 
 
-def _hole_columns(skin: SkinSurface, visible: np.ndarray, outline: np.ndarray,
-                  reach: float) -> m3d.Manifold:
+def _hole_columns(skin: SkinSurface, visible: np.ndarray, outline: np.ndarray, reach: float) -> m3d.Manifold:
     """The room above the skin (every point whose ray along +z meets no skin) over each hole of the
     swept patch, above the upper hull of the hole's own border. The hole's outline is grown by
     OUTLINE_INSET_MM so that the column's walls lie inside the front sweep rather than on its walls
@@ -504,8 +561,9 @@ def _hole_columns(skin: SkinSurface, visible: np.ndarray, outline: np.ndarray,
         if section.area() <= 0:
             continue
         (x0, y0), (x1, y1) = section.bounds()[:2], section.bounds()[2:]
-        under = np.flatnonzero((high_xy[:, 0] >= x0) & (low_xy[:, 0] <= x1) & (high_xy[:, 1] >= y0)
-                               & (low_xy[:, 1] <= y1))
+        under = np.flatnonzero(
+            (high_xy[:, 0] >= x0) & (low_xy[:, 0] <= x1) & (high_xy[:, 1] >= y0) & (low_xy[:, 1] <= y1)
+        )
         floor = float(tri[under, :, 2].min()) - 1.0
         column = m3d.Manifold.extrude(section, reach).translate([0.0, 0.0, floor])
         shadow = prism_union(vertices, skin.faces[under], np.array([0.0, 0.0, -1.0]), reach)
@@ -520,8 +578,9 @@ def _hole_columns(skin: SkinSurface, visible: np.ndarray, outline: np.ndarray,
     return m3d.Manifold.batch_boolean(columns, m3d.OpType.Add) if columns else m3d.Manifold()
 
 
-def _shelf_sweep(outline_xy: np.ndarray, z: float, low: np.ndarray, high: np.ndarray,
-                 reach: float) -> m3d.Manifold:
+def _shelf_sweep(
+    outline_xy: np.ndarray, z: float, low: np.ndarray, high: np.ndarray, reach: float
+) -> m3d.Manifold:
     """Prism along +z, from height z, over the block's rectangle less the outline inset by
     OUTLINE_INSET_MM (the inset may split a narrow outline into several holes)."""
     contour = outline_xy if _signed_area(outline_xy) > 0 else outline_xy[::-1]  # outer contours wind CCW
@@ -535,8 +594,14 @@ def _signed_area(contour: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
-def _front_radius(skin: SkinSurface, normals: np.ndarray, centers: np.ndarray, visible: np.ndarray,
-                  directions: list[np.ndarray], params: MoldParameters) -> float:
+def _front_radius(
+    skin: SkinSurface,
+    normals: np.ndarray,
+    centers: np.ndarray,
+    visible: np.ndarray,
+    directions: list[np.ndarray],
+    params: MoldParameters,
+) -> float:
     """Radius of the front part's cylinder: enclose every cavity face no sector can release."""
     if params.parts == 1:
         return 1e6
@@ -577,8 +642,9 @@ def _parting_planes(parts: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(np.array([-np.sin(a), np.cos(a), 0.0]), np.array([np.cos(a), np.sin(a), 0.0])) for a in angles]
 
 
-def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray,
-                reach: float) -> tuple[m3d.Manifold, bool]:
+def _sweep_cell(
+    vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray, reach: float
+) -> tuple[m3d.Manifold, bool]:
     """Sweep of a patch along a direction (and True), or per-triangle prisms (and False) where the
     one-piece sweep is invalid."""
     try:
@@ -594,8 +660,9 @@ def _sweep_cell(vertices: np.ndarray, faces: np.ndarray, direction: np.ndarray,
     return prism_union(vertices, faces, direction, reach), False
 
 
-def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out: m3d.Manifold,
-              params: MoldParameters) -> tuple[list[m3d.Manifold], list[dict[str, Any]], m3d.Manifold]:
+def _add_keys(
+    solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out: m3d.Manifold, params: MoldParameters
+) -> tuple[list[m3d.Manifold], list[dict[str, Any]], m3d.Manifold]:
     """One tapered pin per pair of touching parts where their interface faces the earlier part's pull.
 
     The pin's axis is the earlier part's pull direction d and it narrows along d, so when that part
@@ -620,8 +687,15 @@ def _add_keys(solids: list[m3d.Manifold], directions: list[np.ndarray], keep_out
                 continue
             solids[i], solids[j], clearance, center = placed
             clearances = clearances + clearance
-            keys.append({"between": [i, j], "center_mm": center.tolist(), "axis": direction.tolist(),
-                         "radius_mm": radius, "length_mm": length})
+            keys.append(
+                {
+                    "between": [i, j],
+                    "center_mm": center.tolist(),
+                    "axis": direction.tolist(),
+                    "radius_mm": radius,
+                    "length_mm": length,
+                }
+            )
     return solids, keys, clearances
 
 
@@ -632,8 +706,9 @@ def _mesh_of(solid: m3d.Manifold) -> Any:
     return trimesh.Trimesh(vertices, faces, process=False)
 
 
-def interface_samples(solid: m3d.Manifold, direction: np.ndarray, keep_mesh: Any, reach_mm: float,
-                      rng: np.random.Generator) -> np.ndarray | None:
+def interface_samples(
+    solid: m3d.Manifold, direction: np.ndarray, keep_mesh: Any, reach_mm: float, rng: np.random.Generator
+) -> np.ndarray | None:
     """(k, 3) mm: up to 400 points on the faces of `solid` whose outward normal points against
     `direction` (the solid lies on its +d side there), farther than `reach_mm` + 1 mm from
     `keep_mesh` (the cavity and channels); None when no face faces so."""
@@ -652,15 +727,24 @@ def interface_samples(solid: m3d.Manifold, direction: np.ndarray, keep_mesh: Any
     u, v = rng.random((2, len(picks)))
     flip = u + v > 1
     u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    samples = tri[picks, 0] + u[:, None] * (tri[picks, 1] - tri[picks, 0]) + v[:, None] * (
-        tri[picks, 2] - tri[picks, 0])
+    samples = (
+        tri[picks, 0]
+        + u[:, None] * (tri[picks, 1] - tri[picks, 0])
+        + v[:, None] * (tri[picks, 2] - tri[picks, 0])
+    )
     _, clearance_to_cavity, _ = trimesh.proximity.closest_point(keep_mesh, samples)
     return samples[clearance_to_cavity > reach_mm + 1.0]
 
 
-def place_pin(solid_i: m3d.Manifold, solid_j: m3d.Manifold, samples: np.ndarray, direction: np.ndarray,
-              radius: float, length: float, clearance_mm: float
-              ) -> tuple[m3d.Manifold, m3d.Manifold, m3d.Manifold, np.ndarray] | None:
+def place_pin(
+    solid_i: m3d.Manifold,
+    solid_j: m3d.Manifold,
+    samples: np.ndarray,
+    direction: np.ndarray,
+    radius: float,
+    length: float,
+    clearance_mm: float,
+) -> tuple[m3d.Manifold, m3d.Manifold, m3d.Manifold, np.ndarray] | None:
     """A pin fixed in `solid_j` whose hole is in `solid_i` (removed first, along `direction`), at the
     first of `samples` where both lie wholly inside the two parts and the pin straddles their interface:
     (solid_i with the hole, solid_j with the pin, the clearance void, the pin's centre), or None."""
@@ -676,15 +760,17 @@ def place_pin(solid_i: m3d.Manifold, solid_j: m3d.Manifold, samples: np.ndarray,
     both = solid_i + solid_j
     for center in samples[inside_j][:25]:
         pin = frustum(center, direction, length, radius, tip)
-        hole = frustum(center, direction, length + 2 * clearance_mm, radius + clearance_mm,
-                       tip + clearance_mm)
+        hole = frustum(
+            center, direction, length + 2 * clearance_mm, radius + clearance_mm, tip + clearance_mm
+        )
         if (hole - both).volume() > 1e-6 * hole.volume():
             continue
         # The pin must straddle a face of the interface: lower half in part j, upper in part i,
         # or part i would hold on under the pin's shoulder.
         above, below = hole.split_by_plane(list(map(float, direction)), float(center @ direction))
         if (below - solid_j).volume() > 1e-6 * hole.volume() or (
-                above - solid_i).volume() > 1e-6 * hole.volume():
+            above - solid_i
+        ).volume() > 1e-6 * hole.volume():
             continue
         hole_in_i = hole ^ solid_i
         return solid_i - hole, solid_j + pin, hole_in_i - pin, center

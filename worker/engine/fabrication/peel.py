@@ -36,8 +36,9 @@ from . import tolerances
 from .visibility import frame_along
 
 
-def core_skin_faces(core: m3d.Manifold, cavity_run_id: int, n_skin_faces: int,
-                    skin_areas_mm2: np.ndarray | None = None) -> np.ndarray:
+def core_skin_faces(
+    core: m3d.Manifold, cavity_run_id: int, n_skin_faces: int, skin_areas_mm2: np.ndarray | None = None
+) -> np.ndarray:
     """(m,) bool over the skin's faces: those that lie on the core, by provenance; with the skin's face
     areas, only those of which more than half lies on it (a cut across a face leaves a strip of it on
     the other side, which holds nothing)."""
@@ -56,17 +57,23 @@ def core_skin_faces(core: m3d.Manifold, cavity_run_id: int, n_skin_faces: int,
     return on_core > 0.5 * np.asarray(skin_areas_mm2)
 
 
-def peel_table(vertices_mm: np.ndarray, faces: np.ndarray, on_core: np.ndarray, pull: np.ndarray,
-               elongation_at_break: float, draft_tolerance_deg: float = tolerances.DRAFT_TOLERANCE_DEG
-               ) -> dict[str, Any]:
+def peel_table(
+    vertices_mm: np.ndarray,
+    faces: np.ndarray,
+    on_core: np.ndarray,
+    pull: np.ndarray,
+    elongation_at_break: float,
+    draft_tolerance_deg: float = tolerances.DRAFT_TOLERANCE_DEG,
+) -> dict[str, Any]:
     """The core's undercut regions and whether the skin peels over each (see the module docstring).
 
     vertices_mm: (n, 3) mm; faces: (m, 3) outward skin triangles; on_core: (m,) bool; pull: (3,) the
     core's pull direction. Returns the table (`regions`, largest strain first) and its summary.
     """
     pull = np.asarray(pull, dtype=float) / np.linalg.norm(pull)
-    judged, small, undercut_area = judged_regions(vertices_mm, faces, on_core, pull, elongation_at_break,
-                                                  draft_tolerance_deg)
+    judged, small, undercut_area = judged_regions(
+        vertices_mm, faces, on_core, pull, elongation_at_break, draft_tolerance_deg
+    )
     regions = [region for region, _ in judged]
     allowed = elongation_at_break / tolerances.PEEL_SAFETY_FACTOR
     return {
@@ -82,14 +89,19 @@ def peel_table(vertices_mm: np.ndarray, faces: np.ndarray, on_core: np.ndarray, 
         "core_split": False,
         "splits": [],
         "note": "strain estimated from the geometry of each undercut region (no FEM); where a region does "
-                "not peel the core is split there (core_split.py, `splits`) into pieces that come out "
-                "rigidly; a region no straight pull frees stays, and needs a silicone that stretches further",
+        "not peel the core is split there (core_split.py, `splits`) into pieces that come out "
+        "rigidly; a region no straight pull frees stays, and needs a silicone that stretches further",
     }
 
 
-def judged_regions(vertices_mm: np.ndarray, faces: np.ndarray, on_core: np.ndarray, pull: np.ndarray,
-                   elongation_at_break: float, draft_tolerance_deg: float = tolerances.DRAFT_TOLERANCE_DEG
-                   ) -> tuple[list[tuple[dict[str, Any], np.ndarray]], int, float]:
+def judged_regions(
+    vertices_mm: np.ndarray,
+    faces: np.ndarray,
+    on_core: np.ndarray,
+    pull: np.ndarray,
+    elongation_at_break: float,
+    draft_tolerance_deg: float = tolerances.DRAFT_TOLERANCE_DEG,
+) -> tuple[list[tuple[dict[str, Any], np.ndarray]], int, float]:
     """The core's undercut regions, largest strain first, each as (figures, rows of `faces`); the count
     of regions too small to judge; the undercut area (mm²)."""
     vertices = np.asarray(vertices_mm, dtype=float)
@@ -134,8 +146,9 @@ def _without_pinholes(faces: np.ndarray, mask: np.ndarray) -> np.ndarray:
     pairs = _face_pairs(faces)
     other = ~mask
     inside = other[pairs[:, 0]] & other[pairs[:, 1]]
-    graph = sp.coo_matrix((np.ones(int(inside.sum())), (pairs[inside, 0], pairs[inside, 1])),
-                          shape=(len(faces), len(faces)))
+    graph = sp.coo_matrix(
+        (np.ones(int(inside.sum())), (pairs[inside, 0], pairs[inside, 1])), shape=(len(faces), len(faces))
+    )
     _, label = connected_components(graph, directed=False)
     # A component of the other faces is bounded by the mask all round (else it would reach further).
     sizes = np.bincount(label[other], minlength=label.max() + 1)
@@ -151,10 +164,12 @@ def _regions(faces: np.ndarray, mask: np.ndarray) -> list[np.ndarray]:
     owner = np.repeat(np.arange(len(rows)), 3)
     _, edge_id = np.unique(edges, axis=0, return_inverse=True)
     # Faces sharing an edge: each edge joins its owners through an edge node of a bipartite graph.
-    graph = sp.coo_matrix((np.ones(len(owner)), (owner, len(rows) + edge_id.ravel())),
-                          shape=(len(rows) + edge_id.max() + 1,) * 2)
+    graph = sp.coo_matrix(
+        (np.ones(len(owner)), (owner, len(rows) + edge_id.ravel())),
+        shape=(len(rows) + edge_id.max() + 1,) * 2,
+    )
     _, label = connected_components(graph, directed=False)
-    label = label[:len(rows)]
+    label = label[: len(rows)]
     return [rows[label == k] for k in np.unique(label)]
 
 
@@ -162,12 +177,15 @@ def _measure(vertices: np.ndarray, faces: np.ndarray, pull: np.ndarray) -> dict[
     """Depth and strain of one region from its projection across the pull."""
     frame = frame_along(pull)
     flat = (vertices @ frame[:2].T)[faces]  # (k, 3, 2)
-    signed = 0.5 * ((flat[:, 1, 0] - flat[:, 0, 0]) * (flat[:, 2, 1] - flat[:, 0, 1])
-                    - (flat[:, 2, 0] - flat[:, 0, 0]) * (flat[:, 1, 1] - flat[:, 0, 1]))
+    signed = 0.5 * (
+        (flat[:, 1, 0] - flat[:, 0, 0]) * (flat[:, 2, 1] - flat[:, 0, 1])
+        - (flat[:, 2, 0] - flat[:, 0, 0]) * (flat[:, 1, 1] - flat[:, 0, 1])
+    )
     flat[signed < 0] = flat[signed < 0][:, ::-1]  # every triangle counter-clockwise for the union
     keep = np.abs(signed) > 1e-12
-    shadow = m3d.CrossSection.batch_boolean([m3d.CrossSection([t.tolist()]) for t in flat[keep]],
-                                            m3d.OpType.Add)
+    shadow = m3d.CrossSection.batch_boolean(
+        [m3d.CrossSection([t.tolist()]) for t in flat[keep]], m3d.OpType.Add
+    )
     contours = [np.asarray(c) for c in shadow.to_polygons() if len(c) >= 3]
     projected_area = float(shadow.area())
     perimeters = [float(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1).sum()) for c in contours]
@@ -181,8 +199,12 @@ def _measure(vertices: np.ndarray, faces: np.ndarray, pull: np.ndarray) -> dict[
     else:
         length = max(total / 2 - depth, depth)
         strain = float(np.sqrt(1.0 + (2 * depth / length) ** 2) - 1.0)
-    return {"depth_mm": float(depth), "strain": float(max(strain, 0.0)), "closed_lip": bool(holes),
-            "projected_area_mm2": projected_area}
+    return {
+        "depth_mm": float(depth),
+        "strain": float(max(strain, 0.0)),
+        "closed_lip": bool(holes),
+        "projected_area_mm2": projected_area,
+    }
 
 
 def _signed_area(contour: np.ndarray) -> float:

@@ -44,8 +44,10 @@ def merge_refined_region(coarse: SkinSurface, refined: SkinSurface) -> tuple[Ski
     normals = vertex_normals(coarse.vertices_mm, coarse.faces[coarse.labels == INNER])[inner_vertices]
     closest, covered = _along_normals(mesh, points, normals)
     if not covered.any():
-        raise InputError("refined skin: its region covers no part of the coarse skin's inner side (is it a "
-                         "refine result of this optimize result?)")
+        raise InputError(
+            "refined skin: its region covers no part of the coarse skin's inner side (is it a "
+            "refine result of this optimize result?)"
+        )
     vertices = coarse.vertices_mm.copy()
     vertices[inner_vertices[covered]] = closest[covered]
     merged = SkinSurface(vertices, coarse.faces, coarse.labels, coarse.opened_pinch_vertices)
@@ -64,8 +66,9 @@ def merge_refined_region(coarse: SkinSurface, refined: SkinSurface) -> tuple[Ski
     }
 
 
-def _along_normals(mesh: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def _along_normals(
+    mesh: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Where the line through each point along its normal meets the patch nearest to the point, within
     REFINED_MAX_OFFSET_MM on a face turned the same way: ((k, 3) positions, (k,) bool found).
 

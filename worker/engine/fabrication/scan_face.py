@@ -37,8 +37,9 @@ from . import tolerances
 from .skin import INNER, SkinSurface, check_watertight
 
 
-def scan_face_skin(scan: Surface, designed: SkinSurface, head_mm: np.ndarray | None = None
-                   ) -> tuple[SkinSurface, dict[str, Any]]:
+def scan_face_skin(
+    scan: Surface, designed: SkinSurface, head_mm: np.ndarray | None = None
+) -> tuple[SkinSurface, dict[str, Any]]:
     """The skin to cast: `scan` (the neutral face, an open surface, mm) as its outer side and the
     designed skin's inner side (`designed`: a closed labelled skin, e.g. an optimized tet mesh's
     boundary) as its inner side (module docstring). `head_mm` (n, 3): the head surface under each scan
@@ -53,8 +54,11 @@ def scan_face_skin(scan: Surface, designed: SkinSurface, head_mm: np.ndarray | N
         raise InputError("designed skin: no inner-side triangles (node tags missing?)")
     inner, hit = _project(scan, designed, head_mm)
     shell = build_shell(scan, inner)
-    skin = SkinSurface(np.asarray(shell.vertices_mm, dtype=float), np.asarray(shell.faces, dtype=np.int64),
-                       np.asarray(shell.labels, dtype=np.int8))
+    skin = SkinSurface(
+        np.asarray(shell.vertices_mm, dtype=float),
+        np.asarray(shell.faces, dtype=np.int64),
+        np.asarray(shell.labels, dtype=np.int8),
+    )
     check_watertight(skin, "cast skin (scan face, designed inner side)")
     return skin, {
         "scan_vertices": int(scan.n_vertices),
@@ -62,8 +66,9 @@ def scan_face_skin(scan: Surface, designed: SkinSurface, head_mm: np.ndarray | N
         # Projected onto the designed inner side; the others (at the openings) by the filled thickness.
         "inner_vertices_projected": int(hit.sum()),
         "inner_vertices_filled": int((~hit).sum()),
-        "inner_side_max_distance_mm": _max_distance_mm(skin, scan.n_vertices, hit, designed.vertices_mm,
-                                                       patch),
+        "inner_side_max_distance_mm": _max_distance_mm(
+            skin, scan.n_vertices, hit, designed.vertices_mm, patch
+        ),
         "shell_trimmed_inner_triangles": int(shell.trimmed_inner_triangles),
         "shell_cores": int(shell.cores),
         "shell_folded_triangles": int(shell.folded_triangles),
@@ -71,8 +76,9 @@ def scan_face_skin(scan: Surface, designed: SkinSurface, head_mm: np.ndarray | N
     }
 
 
-def _project(scan: Surface, designed: SkinSurface, head: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
+def _project(
+    scan: Surface, designed: SkinSurface, head: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Inner vertices (n, 3) mm, one per scan vertex, and (n,) bool: projected onto the designed
     skin's inner side, else at the thickness filled in from the projected ones (module docstring).
 
@@ -105,8 +111,10 @@ def _project(scan: Surface, designed: SkinSurface, head: np.ndarray | None = Non
         head_depth = np.einsum("ij,ij->i", head - scan.vertices_mm, inward)
         hit &= depth <= head_depth + tolerances.SCAN_FACE_ENVELOPE_MM
     if not hit.any():
-        raise InputError("designed skin: its inner side lies under none of the scan (is the scan the "
-                         "bundle's this skin was designed from?)")
+        raise InputError(
+            "designed skin: its inner side lies under none of the scan (is the scan the "
+            "bundle's this skin was designed from?)"
+        )
     outer_normals, _ = face_normals(scan.vertices_mm, scan.faces)
     base = scan.vertices_mm if head is None else head
     field = depth if head is None else depth - head_depth  # along the inward normal from `base`
@@ -156,8 +164,9 @@ def _harmonic_fill(values: np.ndarray, known: np.ndarray, faces: np.ndarray) -> 
     return result
 
 
-def _max_distance_mm(skin: SkinSurface, n_scan: int, hit: np.ndarray, vertices_mm: np.ndarray,
-                     patch: np.ndarray) -> float:
+def _max_distance_mm(
+    skin: SkinSurface, n_scan: int, hit: np.ndarray, vertices_mm: np.ndarray, patch: np.ndarray
+) -> float:
     """Largest distance (mm) of the cast skin's projected inner vertices (one per scan vertex whose
     line met the designed inner side; a core's apex, behind it, is not one) from that side."""
     used = np.unique(skin.faces[skin.labels == INNER])

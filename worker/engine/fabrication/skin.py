@@ -108,13 +108,16 @@ def skin_surface_from_tets(
     check_watertight(skin)
     pieces = _count_pieces(compact, len(used))
     if pieces > 1:
-        raise InputError(f"skin mesh is in {pieces} pieces (its tets meet only along edges or at points); "
-                         "a skin must be one piece")
+        raise InputError(
+            f"skin mesh is in {pieces} pieces (its tets meet only along edges or at points); "
+            "a skin must be one piece"
+        )
     return skin
 
 
-def _open_pinches(points: np.ndarray, tets: np.ndarray, faces: np.ndarray,
-                  owner: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def _open_pinches(
+    points: np.ndarray, tets: np.ndarray, faces: np.ndarray, owner: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Split the boundary where it touches itself; returns (points, faces, node copies made).
 
     Corners (triangle, vertex) of the boundary are joined across every edge the two triangles share
@@ -173,8 +176,9 @@ def _open_pinches(points: np.ndarray, tets: np.ndarray, faces: np.ndarray,
     return np.vstack(new_points), faces, next_id - len(points)
 
 
-def _pairs_by_tet_fan(tets: np.ndarray, v: int, w: int, rows: np.ndarray,
-                      owner: np.ndarray) -> list[tuple[int, int]]:
+def _pairs_by_tet_fan(
+    tets: np.ndarray, v: int, w: int, rows: np.ndarray, owner: np.ndarray
+) -> list[tuple[int, int]]:
     """Pair the boundary triangles on edge (v, w) that bound the same fan of face-adjacent tets."""
     around = np.flatnonzero((tets == v).any(axis=1) & (tets == w).any(axis=1))
     fan = {int(t): int(t) for t in around}
@@ -221,12 +225,15 @@ def check_watertight(skin: SkinSurface, name: str = "skin") -> None:
     if (counts == 1).any():
         raise InputError(f"{name} is not watertight: {int((counts == 1).sum())} edges border a hole")
     if (counts > 2).any():
-        raise InputError(f"{name} is not manifold: {int((counts > 2).sum())} edges are shared by "
-                         "3+ triangles")
+        raise InputError(
+            f"{name} is not manifold: {int((counts > 2).sum())} edges are shared by 3+ triangles"
+        )
     _, directed_counts = np.unique(directed, axis=0, return_counts=True)
     if (directed_counts > 1).any():
-        raise InputError(f"{name} is not consistently oriented: {int((directed_counts > 1).sum())} edges "
-                         "are traversed twice in the same direction")
+        raise InputError(
+            f"{name} is not consistently oriented: {int((directed_counts > 1).sum())} edges "
+            "are traversed twice in the same direction"
+        )
     if not skin.volume_mm3() > 0:
         raise InputError(f"{name} encloses no positive volume (inside out?)")
 

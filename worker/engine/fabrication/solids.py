@@ -20,9 +20,11 @@ def to_manifold(vertices_mm: np.ndarray, faces: np.ndarray, what: str = "solid")
     Each triangle's face id is its index, so products of Booleans tell which input triangle each of
     their triangles came from (`run_id` names the input).
     """
-    mesh = m3d.Mesh64(vert_properties=np.ascontiguousarray(vertices_mm, dtype=np.float64),
-                      tri_verts=np.ascontiguousarray(faces, dtype=np.uint64),
-                      face_id=np.arange(len(faces), dtype=np.uint64))
+    mesh = m3d.Mesh64(
+        vert_properties=np.ascontiguousarray(vertices_mm, dtype=np.float64),
+        tri_verts=np.ascontiguousarray(faces, dtype=np.uint64),
+        face_id=np.arange(len(faces), dtype=np.uint64),
+    )
     solid = m3d.Manifold(mesh)
     if solid.status() != m3d.Error.NoError or solid.is_empty():
         raise InputError(f"{what}: not a closed oriented 2-manifold ({solid.status().name})")
@@ -43,11 +45,13 @@ def to_arrays(solid: m3d.Manifold) -> tuple[np.ndarray, np.ndarray]:
 def box(low: np.ndarray, high: np.ndarray) -> m3d.Manifold:
     """Axis-aligned box between two corners."""
     return m3d.Manifold.cube(list(map(float, np.asarray(high) - np.asarray(low)))).translate(
-        list(map(float, low)))
+        list(map(float, low))
+    )
 
 
-def sweep(vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarray,
-          length_mm: float) -> m3d.Manifold:
+def sweep(
+    vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarray, length_mm: float
+) -> m3d.Manifold:
     """Solid swept by the patch `faces` (outward normals roughly along `direction`) over `length_mm`."""
     faces = np.asarray(faces, dtype=np.int64)
     used, local = np.unique(faces, return_inverse=True)
@@ -66,8 +70,9 @@ def sweep(vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarray,
     return to_manifold(np.vstack([base, top]), triangles, "sweep")
 
 
-def prism_union(vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarray,
-                length_mm: float) -> m3d.Manifold:
+def prism_union(
+    vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarray, length_mm: float
+) -> m3d.Manifold:
     """The same sweep as a union of one prism per triangle (robust where the patch self-occludes)."""
     vertices = np.asarray(vertices_mm, dtype=float)
     offset = length_mm * np.asarray(direction, dtype=float)
@@ -78,8 +83,9 @@ def prism_union(vertices_mm: np.ndarray, faces: np.ndarray, direction: np.ndarra
     return m3d.Manifold.batch_boolean(prisms, m3d.OpType.Add)
 
 
-def cylinder_between(start: np.ndarray, end: np.ndarray, radius_mm: float,
-                     segments: int = 24) -> m3d.Manifold:
+def cylinder_between(
+    start: np.ndarray, end: np.ndarray, radius_mm: float, segments: int = 24
+) -> m3d.Manifold:
     """Solid cylinder from `start` to `end` (mm)."""
     start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
     axis = end - start
@@ -87,12 +93,19 @@ def cylinder_between(start: np.ndarray, end: np.ndarray, radius_mm: float,
     return _along(m3d.Manifold.cylinder(length, radius_mm, radius_mm, segments), start, axis / length)
 
 
-def frustum(center: np.ndarray, axis: np.ndarray, length_mm: float, base_radius_mm: float,
-            top_radius_mm: float, segments: int = 24) -> m3d.Manifold:
+def frustum(
+    center: np.ndarray,
+    axis: np.ndarray,
+    length_mm: float,
+    base_radius_mm: float,
+    top_radius_mm: float,
+    segments: int = 24,
+) -> m3d.Manifold:
     """Truncated cone centred at `center`, along unit `axis`, narrowing towards +axis."""
     axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
     cone = m3d.Manifold.cylinder(length_mm, base_radius_mm, top_radius_mm, segments).translate(
-        [0.0, 0.0, -length_mm / 2])
+        [0.0, 0.0, -length_mm / 2]
+    )
     return _along(cone, np.asarray(center, dtype=float), axis)
 
 

@@ -20,8 +20,13 @@ from . import tolerances
 from .solids import to_arrays
 
 
-def cavity_check(parts: list[m3d.Manifold], block: m3d.Manifold, voids: m3d.Manifold,
-                 cavity: m3d.Manifold, skin_volume_mm3: float) -> dict[str, Any]:
+def cavity_check(
+    parts: list[m3d.Manifold],
+    block: m3d.Manifold,
+    voids: m3d.Manifold,
+    cavity: m3d.Manifold,
+    skin_volume_mm3: float,
+) -> dict[str, Any]:
     """block - union(parts) - (voids - cavity) against the cavity, the parts' overlap, and the cast volume.
 
     Returns `symmetric_difference_mm3` (of what the parts leave and the cavity), `parts_overlap_mm3`
@@ -43,13 +48,21 @@ def cavity_check(parts: list[m3d.Manifold], block: m3d.Manifold, voids: m3d.Mani
         "relative_to_cavity": float(max(difference, abs(overlap)) / cavity_volume),
         "cast_volume_mm3": float(cast),
         "cast_vs_skin_relative_error": float(cast_error),
-        "ok": bool(difference <= limit and abs(overlap) <= limit
-                   and cast_error <= tolerances.SILICONE_RELATIVE_TOLERANCE),
+        "ok": bool(
+            difference <= limit
+            and abs(overlap) <= limit
+            and cast_error <= tolerances.SILICONE_RELATIVE_TOLERANCE
+        ),
     }
 
 
-def channel_open(parts: list[m3d.Manifold], block: m3d.Manifold, start_mm: np.ndarray, direction: np.ndarray,
-                 length_mm: float | None) -> dict[str, Any]:
+def channel_open(
+    parts: list[m3d.Manifold],
+    block: m3d.Manifold,
+    start_mm: np.ndarray,
+    direction: np.ndarray,
+    length_mm: float | None,
+) -> dict[str, Any]:
     """Whether a port's or vent's channel is open on the finished parts: its axis, from the cavity point
     to where it leaves the block (or, `length_mm` given, to where it ends in the cavity above), passes
     through no part. Sampled every CHANNEL_SAMPLE_MM; returns `open`, `ends` ("outside" / "cavity") and
@@ -67,12 +80,16 @@ def channel_open(parts: list[m3d.Manifold], block: m3d.Manifold, start_mm: np.nd
         if inside.any():
             blocked_at = samples[int(np.argmax(inside))].tolist()
             break
-    return {"open": blocked_at is None, "ends": "outside" if length_mm is None else "cavity",
-            "blocked_at_mm": blocked_at}
+    return {
+        "open": blocked_at is None,
+        "ends": "outside" if length_mm is None else "cavity",
+        "blocked_at_mm": blocked_at,
+    }
 
 
-def channel_length_mm(block: m3d.Manifold, start_mm: np.ndarray, direction: np.ndarray,
-                      length_mm: float | None) -> float:
+def channel_length_mm(
+    block: m3d.Manifold, start_mm: np.ndarray, direction: np.ndarray, length_mm: float | None
+) -> float:
     """How far a channel's axis runs from its cavity point: `length_mm` when it ends in the cavity above,
     else to where it leaves the block (a box: the nearest exit over its three slabs)."""
     if length_mm is not None:

@@ -44,8 +44,12 @@ class HighPoint:
     prominence_mm: float
 
 
-def high_points(vertices_mm: np.ndarray, faces: np.ndarray, up: np.ndarray,
-                min_prominence_mm: float = tolerances.VENT_MIN_PROMINENCE_MM) -> list[HighPoint]:
+def high_points(
+    vertices_mm: np.ndarray,
+    faces: np.ndarray,
+    up: np.ndarray,
+    min_prominence_mm: float = tolerances.VENT_MIN_PROMINENCE_MM,
+) -> list[HighPoint]:
     """The ceiling's local high points of a closed outward surface, highest first.
 
     vertices_mm: (n, 3) float, mm; faces: (m, 3) int, outward; up: (3,) unit vector (against gravity).
@@ -80,7 +84,7 @@ def _prominence(height: np.ndarray, graph: sp.csr_matrix) -> np.ndarray:
 
     indptr, indices = graph.indptr, graph.indices
     for v in order.tolist():
-        roots = {root(int(u)) for u in indices[indptr[v]:indptr[v + 1]] if parent[u] >= 0}
+        roots = {root(int(u)) for u in indices[indptr[v] : indptr[v + 1]] if parent[u] >= 0}
         if not roots:
             parent[v] = v
             continue
@@ -94,8 +98,9 @@ def _prominence(height: np.ndarray, graph: sp.csr_matrix) -> np.ndarray:
     return prominence
 
 
-def vent_path(point_mm: np.ndarray, up: np.ndarray, radius_mm: float, vertices_mm: np.ndarray,
-              faces: np.ndarray) -> tuple[np.ndarray, float | None]:
+def vent_path(
+    point_mm: np.ndarray, up: np.ndarray, radius_mm: float, vertices_mm: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, float | None]:
     """Direction of the vent from a high point, and its length (mm) when it must end in the cavity.
 
     Straight up when the channel's centre line and four lines on its wall miss the skin, else the least
@@ -109,8 +114,9 @@ def vent_path(point_mm: np.ndarray, up: np.ndarray, radius_mm: float, vertices_m
     candidates = [up]
     for tilt in np.radians(tolerances.VENT_TILTS_DEG):
         for azimuth in np.linspace(0.0, 2 * np.pi, 12, endpoint=False):
-            candidates.append(np.cos(tilt) * up + np.sin(tilt) * (np.cos(azimuth) * side
-                                                                   + np.sin(azimuth) * other))
+            candidates.append(
+                np.cos(tilt) * up + np.sin(tilt) * (np.cos(azimuth) * side + np.sin(azimuth) * other)
+            )
     for direction in candidates:
         if _channel_clear(point_mm, direction, radius_mm, vertices_mm, faces):
             return direction, None
@@ -125,8 +131,9 @@ def _across(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, np.cross(direction, a)
 
 
-def _first_hit_mm(point_mm: np.ndarray, direction: np.ndarray, vertices_mm: np.ndarray,
-                  faces: np.ndarray) -> float:
+def _first_hit_mm(
+    point_mm: np.ndarray, direction: np.ndarray, vertices_mm: np.ndarray, faces: np.ndarray
+) -> float:
     """Distance from the point along `direction` to the next skin triangle beyond its own surface."""
     mesh = trimesh.Trimesh(vertices_mm, faces, process=False)
     locations, _, _ = mesh.ray.intersects_location([point_mm], [direction], multiple_hits=True)
@@ -135,20 +142,27 @@ def _first_hit_mm(point_mm: np.ndarray, direction: np.ndarray, vertices_mm: np.n
     return float(ahead.min()) if len(ahead) else 0.0
 
 
-def _channel_clear(point_mm: np.ndarray, direction: np.ndarray, radius_mm: float, vertices_mm: np.ndarray,
-                   faces: np.ndarray) -> bool:
+def _channel_clear(
+    point_mm: np.ndarray, direction: np.ndarray, radius_mm: float, vertices_mm: np.ndarray, faces: np.ndarray
+) -> bool:
     """True when lines along `direction` from the point and from four points on the channel's wall,
     started clear of the high point's own neighbourhood, hit no skin triangle."""
     a, b = _across(direction)
     # Start one channel diameter along the channel: the skin around the high point is below that.
     start = point_mm + 2 * radius_mm * direction
-    starts = np.array([start] + [start + radius_mm * (np.cos(t) * a + np.sin(t) * b)
-                                 for t in np.linspace(0, 2 * np.pi, 4, endpoint=False)])
+    starts = np.array(
+        [start]
+        + [
+            start + radius_mm * (np.cos(t) * a + np.sin(t) * b)
+            for t in np.linspace(0, 2 * np.pi, 4, endpoint=False)
+        ]
+    )
     return not blocked(starts, direction, vertices_mm, faces, tolerances.RAY_OFFSET_MM).any()
 
 
-def channel(point_mm: np.ndarray, direction: np.ndarray, radius_mm: float, length_mm: float,
-            block: m3d.Manifold) -> m3d.Manifold:
+def channel(
+    point_mm: np.ndarray, direction: np.ndarray, radius_mm: float, length_mm: float, block: m3d.Manifold
+) -> m3d.Manifold:
     """The channel from a cavity point along `direction` out of the block.
 
     It starts `CHANNEL_SINK_MM` inside the cavity: a cylinder starting at the point itself would meet
@@ -172,7 +186,7 @@ def opening_area_mm2(channel_solid: m3d.Manifold, cavity: m3d.Manifold, cavity_r
     total = 0.0
     for run, original in enumerate(np.asarray(mesh.run_original_id)):
         if original == cavity_run_id:
-            total += float(area[run_index[run]:run_index[run + 1]].sum())
+            total += float(area[run_index[run] : run_index[run + 1]].sum())
     return total
 
 
@@ -202,9 +216,15 @@ def _lowest_point(vertices: np.ndarray, up: np.ndarray) -> np.ndarray:
     return vertices[lowest[np.argmin(np.linalg.norm(vertices[lowest] - middle, axis=1))]].copy()
 
 
-def _port_on_parting_plane(point: np.ndarray, up: np.ndarray, radius_mm: float, min_wall_mm: float,
-                           planes: list[tuple[np.ndarray, np.ndarray]], vertices: np.ndarray,
-                           faces: np.ndarray) -> np.ndarray:
+def _port_on_parting_plane(
+    point: np.ndarray,
+    up: np.ndarray,
+    radius_mm: float,
+    min_wall_mm: float,
+    planes: list[tuple[np.ndarray, np.ndarray]],
+    vertices: np.ndarray,
+    faces: np.ndarray,
+) -> np.ndarray:
     """The port's point moved onto a parting plane its channel would run beside.
 
     A channel along a plane between two parts, its wall less than `min_wall_mm` from the plane, leaves
@@ -232,30 +252,57 @@ def _port_on_parting_plane(point: np.ndarray, up: np.ndarray, radius_mm: float, 
     return point
 
 
-def air_channels(vertices_mm: np.ndarray, faces: np.ndarray, labels: np.ndarray, up: np.ndarray,
-                 block: m3d.Manifold, cavity: m3d.Manifold, cavity_run_id: int, reach_mm: float,
-                 port_radius_mm: float, vent_radius_mm: float,
-                 min_prominence_mm: float = tolerances.VENT_MIN_PROMINENCE_MM,
-                 parting_planes: list[tuple[np.ndarray, np.ndarray]] | None = None,
-                 min_wall_mm: float = tolerances.MIN_WALL_MM) -> AirChannels:
+def air_channels(
+    vertices_mm: np.ndarray,
+    faces: np.ndarray,
+    labels: np.ndarray,
+    up: np.ndarray,
+    block: m3d.Manifold,
+    cavity: m3d.Manifold,
+    cavity_run_id: int,
+    reach_mm: float,
+    port_radius_mm: float,
+    vent_radius_mm: float,
+    min_prominence_mm: float = tolerances.VENT_MIN_PROMINENCE_MM,
+    parting_planes: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    min_wall_mm: float = tolerances.MIN_WALL_MM,
+) -> AirChannels:
     """Port (from the lowest point straight down; onto a parting plane within `min_wall_mm` of its
     wall, see `_port_on_parting_plane`) and one vent per high point (see `high_points`)."""
     vertices = np.asarray(vertices_mm, dtype=float)
     up = np.asarray(up, dtype=float)
-    port_point = _port_on_parting_plane(_lowest_point(vertices, up), up, port_radius_mm, min_wall_mm,
-                                        parting_planes or [], vertices, np.asarray(faces))
+    port_point = _port_on_parting_plane(
+        _lowest_point(vertices, up),
+        up,
+        port_radius_mm,
+        min_wall_mm,
+        parting_planes or [],
+        vertices,
+        np.asarray(faces),
+    )
     port = channel(port_point, -up, port_radius_mm, reach_mm, block)
     solids = [port]
     vents = []
     for high in high_points(vertices, faces, up, min_prominence_mm):
         direction, length = vent_path(high.point_mm, up, vent_radius_mm, vertices, faces)
-        vent = channel(high.point_mm, direction, vent_radius_mm, reach_mm if length is None else length,
-                       block)
+        vent = channel(
+            high.point_mm, direction, vent_radius_mm, reach_mm if length is None else length, block
+        )
         solids.append(vent)
         around = labels[(np.asarray(faces) == high.vertex).any(axis=1)]
-        vents.append({"point_mm": high.point_mm, "direction": direction, "prominence_mm": high.prominence_mm,
-                      "surface": LABEL_NAMES[int(np.bincount(around).argmax())],
-                      "opening_mm2": opening_area_mm2(vent, cavity, cavity_run_id),
-                      "into_cavity_after_mm": length})
-    return AirChannels(port_point, opening_area_mm2(port, cavity, cavity_run_id), vents,
-                       m3d.Manifold.batch_boolean(solids, m3d.OpType.Add))
+        vents.append(
+            {
+                "point_mm": high.point_mm,
+                "direction": direction,
+                "prominence_mm": high.prominence_mm,
+                "surface": LABEL_NAMES[int(np.bincount(around).argmax())],
+                "opening_mm2": opening_area_mm2(vent, cavity, cavity_run_id),
+                "into_cavity_after_mm": length,
+            }
+        )
+    return AirChannels(
+        port_point,
+        opening_area_mm2(port, cavity, cavity_run_id),
+        vents,
+        m3d.Manifold.batch_boolean(solids, m3d.OpType.Add),
+    )

@@ -23,8 +23,13 @@ def frame_along(direction: np.ndarray) -> np.ndarray:
     return np.array([e1, np.cross(d, e1), d])
 
 
-def blocked(points_mm: np.ndarray, direction: np.ndarray, vertices_mm: np.ndarray, faces: np.ndarray,
-            min_ahead_mm: float = 1e-6) -> np.ndarray:
+def blocked(
+    points_mm: np.ndarray,
+    direction: np.ndarray,
+    vertices_mm: np.ndarray,
+    faces: np.ndarray,
+    min_ahead_mm: float = 1e-6,
+) -> np.ndarray:
     """(k,) bool: the ray from each point along `direction` hits a triangle more than min_ahead ahead."""
     points = np.asarray(points_mm, dtype=float)
     if len(points) == 0 or len(faces) == 0:
@@ -46,8 +51,9 @@ def blocked(points_mm: np.ndarray, direction: np.ndarray, vertices_mm: np.ndarra
     cells = max(1, int(np.sqrt(len(triangles) / 4.0)))
     size = (high - low) / cells
     starts, items = _bin(triangles, low, size, cells)
-    return _query(np.ascontiguousarray(local_points), triangles, low, size, cells, starts, items,
-                  min_ahead_mm)
+    return _query(
+        np.ascontiguousarray(local_points), triangles, low, size, cells, starts, items, min_ahead_mm
+    )
 
 
 @numba.njit(cache=True)

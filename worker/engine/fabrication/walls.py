@@ -23,8 +23,9 @@ from . import tolerances
 from .solids import to_arrays
 
 
-def wall_figures(solid: m3d.Manifold, min_wall_mm: float, seed: int = 0,
-                 skin: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+def wall_figures(
+    solid: m3d.Manifold, min_wall_mm: float, seed: int = 0, skin: tuple[np.ndarray, np.ndarray] | None = None
+) -> dict[str, Any]:
     """The part's wall figures: the thinnest wall found (mm, None when every wall is thicker than
     `measured_to_mm`) and where, the area of the faces whose wall is under `min_wall_mm` (mm², estimated
     from the probes), the faces probed, and `ok` (no such face).
@@ -53,9 +54,11 @@ def wall_figures(solid: m3d.Manifold, min_wall_mm: float, seed: int = 0,
     if skin is not None:
         rows = probed[thin]
         gap = skin_gap_mm(skin[0], skin[1], tri[rows].mean(axis=1), normal[rows], min_wall_mm) < min_wall_mm
-        gap_figures = {"thin_where_skin_gap_mm2": float(area[rows[gap]].sum() * scale),
-                       "thin_elsewhere_mm2": float(area[rows[~gap]].sum() * scale),
-                       "ok_but_skin_gaps": not bool((~gap).any())}
+        gap_figures = {
+            "thin_where_skin_gap_mm2": float(area[rows[gap]].sum() * scale),
+            "thin_elsewhere_mm2": float(area[rows[~gap]].sum() * scale),
+            "ok_but_skin_gaps": not bool((~gap).any()),
+        }
     return {
         "min_wall_mm": float(thickness[thinnest]) if thinnest is not None else None,
         "thinnest_at_mm": tri[probed[thinnest]].mean(axis=0).tolist() if thinnest is not None else None,
@@ -69,8 +72,14 @@ def wall_figures(solid: m3d.Manifold, min_wall_mm: float, seed: int = 0,
     }
 
 
-def wall_thickness_mm(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarray, centers: np.ndarray,
-                      rows: np.ndarray, reach_mm: float) -> np.ndarray:
+def wall_thickness_mm(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    normal: np.ndarray,
+    centers: np.ndarray,
+    rows: np.ndarray,
+    reach_mm: float,
+) -> np.ndarray:
     """(k,) mm: the wall behind each face of `rows` (module docstring); inf where the ray crosses a
     corner or leaves the part nowhere within `reach_mm`."""
     result = np.full(len(rows), np.inf)
@@ -92,14 +101,15 @@ def wall_thickness_mm(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarra
     found = exit_of >= 0
     facing = np.zeros(len(rows), dtype=bool)
     facing[found] = np.einsum("ij,ij->i", normal[exit_of[found]], normal[rows][found]) < -np.cos(
-        np.radians(tolerances.WALL_OPPOSITE_DEG))
+        np.radians(tolerances.WALL_OPPOSITE_DEG)
+    )
     result[facing] = first[facing] + tolerances.RAY_OFFSET_MM
     return result
 
 
-
-def skin_gap_mm(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
-                reach_mm: float) -> np.ndarray:
+def skin_gap_mm(
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray, reach_mm: float
+) -> np.ndarray:
     """(k,) mm: the skin's gap through each point, the distance between the first skin faces a line
     through it meets on either side: across its unit normal for a point on the skin (which counts its
     own face, at 0); for a point off it (an interface between parts, a core insert's top) the least
@@ -120,23 +130,26 @@ def skin_gap_mm(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, nor
     return gap
 
 
-def _line_gap(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, directions: np.ndarray,
-              reach_mm: float) -> list[np.ndarray]:
+def _line_gap(
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, directions: np.ndarray, reach_mm: float
+) -> list[np.ndarray]:
     """Distance from each point to the first skin face along +direction and along -direction."""
     offset = tolerances.RAY_OFFSET_MM
     nearest = []
     for sign in (1.0, -1.0):
         direction = sign * directions
-        ray, _, along = _segment_hits(vertices, faces, points - offset * direction, direction,
-                                      reach_mm + offset)
+        ray, _, along = _segment_hits(
+            vertices, faces, points - offset * direction, direction, reach_mm + offset
+        )
         first = np.full(len(points), np.inf)
         np.minimum.at(first, ray, along - offset)
         nearest.append(np.maximum(first, 0.0))
     return nearest
 
 
-def _segment_hits(vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, directions: np.ndarray,
-                  length_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _segment_hits(
+    vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, directions: np.ndarray, length_mm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (segment, triangle, distance along) where the segment from each origin along its unit
     direction, `length_mm` long, crosses a triangle (Möller–Trumbore; edges count for both triangles).
     Candidates from the triangles' bounding boxes (an R-tree) around each segment's box: a whole ray's
@@ -144,8 +157,9 @@ def _segment_hits(vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, 
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     ends = origins + length_mm * directions
     pad = 1e-6
-    ids, counts = mesh.triangles_tree.intersection_v(np.minimum(origins, ends) - pad,
-                                                     np.maximum(origins, ends) + pad)
+    ids, counts = mesh.triangles_tree.intersection_v(
+        np.minimum(origins, ends) - pad, np.maximum(origins, ends) + pad
+    )
     ray = np.repeat(np.arange(len(origins)), np.asarray(counts, dtype=np.int64))
     tri = np.asarray(ids, dtype=np.int64)
     if not len(tri):

@@ -36,15 +36,23 @@ def shear_bulk_from_youngs_poisson(youngs_modulus_pa: float, poisson_ratio: floa
     return e / (2.0 * (1.0 + nu)), e / (3.0 * (1.0 - 2.0 * nu))
 
 
-def shear_bulk_stderr_pa(youngs_modulus_pa: float, poisson_ratio: float, youngs_modulus_stderr_pa: float,
-                         poisson_ratio_stderr: float = 0.0) -> tuple[float, float]:
+def shear_bulk_stderr_pa(
+    youngs_modulus_pa: float,
+    poisson_ratio: float,
+    youngs_modulus_stderr_pa: float,
+    poisson_ratio_stderr: float = 0.0,
+) -> tuple[float, float]:
     """Standard errors of (μ, κ) in Pa from those of E and ν, independent (the delta method on the
     relation above: ∂μ/∂E = 1/(2(1+ν)), ∂μ/∂ν = −μ/(1+ν), ∂κ/∂E = 1/(3(1−2ν)), ∂κ/∂ν = 2κ/(1−2ν))."""
     mu, kappa = shear_bulk_from_youngs_poisson(youngs_modulus_pa, poisson_ratio)
     nu = float(poisson_ratio)
-    return (math.hypot(youngs_modulus_stderr_pa / (2.0 * (1.0 + nu)), mu / (1.0 + nu) * poisson_ratio_stderr),
-            math.hypot(youngs_modulus_stderr_pa / (3.0 * (1.0 - 2.0 * nu)),
-                       2.0 * kappa / (1.0 - 2.0 * nu) * poisson_ratio_stderr))
+    return (
+        math.hypot(youngs_modulus_stderr_pa / (2.0 * (1.0 + nu)), mu / (1.0 + nu) * poisson_ratio_stderr),
+        math.hypot(
+            youngs_modulus_stderr_pa / (3.0 * (1.0 - 2.0 * nu)),
+            2.0 * kappa / (1.0 - 2.0 * nu) * poisson_ratio_stderr,
+        ),
+    )
 
 
 def youngs_poisson_from_shear_bulk(shear_modulus_pa: float, bulk_modulus_pa: float) -> tuple[float, float]:

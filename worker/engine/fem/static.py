@@ -253,16 +253,24 @@ def solve_static(
         raise InputError(f"load_steps must be a positive integer, got {load_steps!r}")
     if definiteness_fix not in DEFINITENESS_FIXES:
         raise ValueError(f"definiteness_fix must be one of {DEFINITENESS_FIXES}")
-    return _LoadPath(body, constraints, x0, callback, tolerances or DEFAULT_NEWTON,
-                     solver or SparseSPDSolver(), definiteness_fix).run(load_steps)
+    return _LoadPath(
+        body,
+        constraints,
+        x0,
+        callback,
+        tolerances or DEFAULT_NEWTON,
+        solver or SparseSPDSolver(),
+        definiteness_fix,
+    ).run(load_steps)
 
 
 class _Stiffness:
     """The factorization of the free-free block of the stiffness at hand, with the definiteness fix
     when Cholesky fails, and the solves with it."""
 
-    def __init__(self, body: ElasticBody, free: np.ndarray, solver: SparseSPDSolver,
-                 definiteness_fix: str) -> None:
+    def __init__(
+        self, body: ElasticBody, free: np.ndarray, solver: SparseSPDSolver, definiteness_fix: str
+    ) -> None:
         self.body, self.free, self.solver, self.definiteness_fix = body, free, solver, definiteness_fix
         self.reduced = _ReducedSystem(body, free)
         self.factorizations = self.fixes = 0
@@ -331,24 +339,38 @@ class _LoadPath:
     Between steps it keeps the last equilibrium (`x_prev` at `t_prev`), the gradient `g` there and the
     last factored tangent `K`, which the next predictor works with."""
 
-    def __init__(self, body: ElasticBody, constraints: list[Dirichlet], x0: np.ndarray | None,
-                 callback: ProgressCallback | None, tol: NewtonTolerances, solver: SparseSPDSolver,
-                 definiteness_fix: str) -> None:
+    def __init__(
+        self,
+        body: ElasticBody,
+        constraints: list[Dirichlet],
+        x0: np.ndarray | None,
+        callback: ProgressCallback | None,
+        tol: NewtonTolerances,
+        solver: SparseSPDSolver,
+        definiteness_fix: str,
+    ) -> None:
         self.started = time.perf_counter()
         self.body, self.constraints, self.callback, self.tol = body, constraints, callback, tol
         self.rest = body.rest_points_mm
         self.fixed = _constraint_layout(body, constraints)
         self.free = ~self.fixed
-        self.x_prev = (self.rest if x0 is None else np.asarray(x0, dtype=np.float64).reshape(
-            self.rest.shape)).ravel().copy()
+        self.x_prev = (
+            (self.rest if x0 is None else np.asarray(x0, dtype=np.float64).reshape(self.rest.shape))
+            .ravel()
+            .copy()
+        )
         if not np.all(np.isfinite(self.x_prev)):
             raise InputError("x0 contains NaN or infinite values")
         self.stiffness = _Stiffness(body, self.free, solver, definiteness_fix)
         moduli = body.material.shear_modulus_mpa + body.material.bulk_modulus_mpa
         self.edge_mm = mean_edge_length_mm(self.rest, body.mesh.tets)
         # the residual below which an equilibrium is reached whatever the step's first residual
-        self.floor = tol.absolute_residual_factor * moduli * self.edge_mm**2 * np.sqrt(
-            max(self.stiffness.reduced.n, 1))
+        self.floor = (
+            tol.absolute_residual_factor
+            * moduli
+            * self.edge_mm**2
+            * np.sqrt(max(self.stiffness.reduced.n, 1))
+        )
         self.t_prev = 0.0
         self.earlier: tuple[np.ndarray, float, np.ndarray] | None = None  # equilibrium before x_prev, dx/dt
         self.history: list[dict[str, Any]] = []
@@ -391,12 +413,19 @@ class _LoadPath:
                     x = self.x_prev
                 break
             cuts += 1
-            log.info("load step to t=%.6g failed (first residual %.3g N, last %.3g N after %d iterations, "
-                     "reactions %.3g N); halving the increment", t, first_residual, residual, iterations_here,
-                     float(np.linalg.norm(self.g[fixed])))
+            log.info(
+                "load step to t=%.6g failed (first residual %.3g N, last %.3g N after %d iterations, "
+                "reactions %.3g N); halving the increment",
+                t,
+                first_residual,
+                residual,
+                iterations_here,
+                float(np.linalg.norm(self.g[fixed])),
+            )
             pending.insert(0, halfway)
-            _, self.g, self.K = body.energy_gradient_hessian(self.x_prev.reshape(-1, 3),
-                                                             load_factor=self.t_prev)
+            _, self.g, self.K = body.energy_gradient_hessian(
+                self.x_prev.reshape(-1, 3), load_factor=self.t_prev
+            )
             self.stiffness.factor(self.K, self.x_prev)
 
         final_t = 1.0 if converged else self.t_prev
@@ -405,8 +434,9 @@ class _LoadPath:
         reactions = np.zeros((len(self.constraints), 3))
         g_nodes = g_final.reshape(-1, 3)
         for index, constraint in enumerate(self.constraints):
-            reactions[index] = np.where(constraint.constrained_axes, g_nodes[constraint.nodes].sum(axis=0),
-                                        0.0)
+            reactions[index] = np.where(
+                constraint.constrained_axes, g_nodes[constraint.nodes].sum(axis=0), 0.0
+            )
         return StaticResult(
             x_mm=x_final,
             converged=converged,
@@ -439,7 +469,8 @@ class _LoadPath:
         refined_solve = self.stiffness.refined_solve
         if self.earlier is not None or more_to_come:
             velocity[fixed] = (self.targets(t_prev + TANGENT_DT) - self.targets(t_prev - TANGENT_DT)) / (
-                2 * TANGENT_DT)
+                2 * TANGENT_DT
+            )
             both = refined_solve(K, np.column_stack([rhs, load_ext[free] - (K @ velocity)[free]]))
             correction, velocity[free] = both[:, 0], both[:, 1]
         else:
@@ -451,12 +482,31 @@ class _LoadPath:
             # = 0 with D²g[v, v] by a central second difference of the forces (two gradient
             # evaluations and one solve with the factor at hand, against an extra Newton iteration)
             quadratic = _second_order_start(
-                self.body, free, fixed, x_prev, t_prev, t, self.g, K, velocity, self.targets, refined_solve,
+                self.body,
+                free,
+                fixed,
+                x_prev,
+                t_prev,
+                t,
+                self.g,
+                K,
+                velocity,
+                self.targets,
+                refined_solve,
                 self.edge_mm,
             )
         x = _predict(
-            self.body, free, t, x_prev, t_prev, velocity, self.earlier, increment, correction,
-            self.tol.max_halvings, quadratic,
+            self.body,
+            free,
+            t,
+            x_prev,
+            t_prev,
+            velocity,
+            self.earlier,
+            increment,
+            correction,
+            self.tol.max_halvings,
+            quadratic,
         )
         if x is None:
             return x, False, first_residual, float(np.linalg.norm(self.g[free])), 0
@@ -531,8 +581,9 @@ class _LoadPath:
             x = trial
         return x, False, residual, iterations_here
 
-    def _line_search(self, x: np.ndarray, d: np.ndarray, energy: float, slope: float, residual: float,
-                     t: float) -> tuple[float, np.ndarray | None]:
+    def _line_search(
+        self, x: np.ndarray, d: np.ndarray, energy: float, slope: float, residual: float, t: float
+    ) -> tuple[float, np.ndarray | None]:
         """Backtracking on the energy (Armijo) along d: (step length, trial), (0, None) if none found."""
         body, tol, free = self.body, self.tol, self.free
         alpha = 1.0

@@ -40,8 +40,11 @@ def random_device_is_seeded() -> bool:
     import ctypes
     import os
 
-    preloaded = [path for path in os.environ.get("LD_PRELOAD", "").split(os.pathsep)
-                 if path.endswith(".so") and "_seeded_random" in os.path.basename(path)]
+    preloaded = [
+        path
+        for path in os.environ.get("LD_PRELOAD", "").split(os.pathsep)
+        if path.endswith(".so") and "_seeded_random" in os.path.basename(path)
+    ]
     if not preloaded:
         return False
     try:
@@ -60,15 +63,23 @@ def main(in_path: str, out_path: str) -> None:
 
     data = np.load(in_path)
     points, tets = pytetwild.tetrahedralize(
-        data["vertices"], data["faces"].astype(np.int32),
-        edge_length_abs=float(data["edge_mm"]), epsilon=float(data["epsilon_rel"]),
-        num_opt_iter=int(data["num_opt_iter"]), stop_energy=float(data["stop_energy"]),
+        data["vertices"],
+        data["faces"].astype(np.int32),
+        edge_length_abs=float(data["edge_mm"]),
+        epsilon=float(data["epsilon_rel"]),
+        num_opt_iter=int(data["num_opt_iter"]),
+        stop_energy=float(data["stop_energy"]),
         num_threads=int(data["num_threads"]),
         # fTetWild's native ordering gives negatively oriented tets; VTK ordering gives positive volume.
-        vtk_ordering=True, quiet=True,
+        vtk_ordering=True,
+        quiet=True,
     )
-    np.savez(out_path, points=np.asarray(points, dtype=np.float64), tets=np.asarray(tets, dtype=np.int64),
-             seeded=random_device_is_seeded())
+    np.savez(
+        out_path,
+        points=np.asarray(points, dtype=np.float64),
+        tets=np.asarray(tets, dtype=np.int64),
+        seeded=random_device_is_seeded(),
+    )
 
 
 if __name__ == "__main__":

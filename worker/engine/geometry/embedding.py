@@ -44,9 +44,11 @@ class Embedding:
         return np.asarray(self.S @ np.asarray(x_mm).reshape(-1, 3))
 
     def summary(self) -> dict[str, float]:
-        return {"embedding_error_rest_max_mm": float(self.rest_error_mm.max()),
-                "embedded_outside_max_mm": float(self.outside_mm.max()),
-                "embedded_outside_mean_mm": float(self.outside_mm.mean())}
+        return {
+            "embedding_error_rest_max_mm": float(self.rest_error_mm.max()),
+            "embedded_outside_max_mm": float(self.outside_mm.max()),
+            "embedded_outside_mean_mm": float(self.outside_mm.mean()),
+        }
 
 
 def barycentric(points_mm: np.ndarray, tet_points: np.ndarray) -> np.ndarray:
@@ -56,12 +58,14 @@ def barycentric(points_mm: np.ndarray, tet_points: np.ndarray) -> np.ndarray:
     return np.concatenate([1.0 - local.sum(axis=1, keepdims=True), local], axis=1)
 
 
-def embed_surface(nodes_mm: np.ndarray, tets: np.ndarray, vertices_mm: np.ndarray,
-                  faces: np.ndarray, **options) -> Embedding:
+def embed_surface(
+    nodes_mm: np.ndarray, tets: np.ndarray, vertices_mm: np.ndarray, faces: np.ndarray, **options
+) -> Embedding:
     """S for the vertices of a surface (vertices_mm (q, 3), faces (f, 3)), each embedded on its own
     side (`embed_points` with the surface's vertex normals)."""
-    return embed_points(nodes_mm, tets, vertices_mm,
-                        point_normals=vertex_normals(vertices_mm, faces), **options)
+    return embed_points(
+        nodes_mm, tets, vertices_mm, point_normals=vertex_normals(vertices_mm, faces), **options
+    )
 
 
 def boundary_faces_with_tets(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,15 +74,18 @@ def boundary_faces_with_tets(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
     faces = tets[:, local].reshape(-1, 3)
     owner = np.repeat(np.arange(len(tets)), 4)
-    _, inverse, counts = np.unique(np.sort(faces, axis=1), axis=0, return_inverse=True,
-                                   return_counts=True)
+    _, inverse, counts = np.unique(np.sort(faces, axis=1), axis=0, return_inverse=True, return_counts=True)
     single = counts[inverse.ravel()] == 1
     return faces[single], owner[single]
 
 
-def tets_by_side(nodes_mm: np.ndarray, tets: np.ndarray, points_mm: np.ndarray,
-                 point_normals: np.ndarray,
-                 candidates: int = tol.EMBED_CANDIDATE_FACES) -> np.ndarray:
+def tets_by_side(
+    nodes_mm: np.ndarray,
+    tets: np.ndarray,
+    points_mm: np.ndarray,
+    point_normals: np.ndarray,
+    candidates: int = tol.EMBED_CANDIDATE_FACES,
+) -> np.ndarray:
     """Per point (q, 3) with unit normal (q, 3): the tet under the nearest boundary face whose outward
     normal is within 90 degrees of the point's; -1 where no candidate face faces its way."""
     import trimesh
@@ -102,10 +109,14 @@ def tets_by_side(nodes_mm: np.ndarray, tets: np.ndarray, points_mm: np.ndarray,
     return np.where(best_face >= 0, owner[np.maximum(best_face, 0)], -1)
 
 
-def embed_points(nodes_mm: np.ndarray, tets: np.ndarray, points_mm: np.ndarray,
-                 candidates: int = tol.EMBED_CANDIDATE_TETS,
-                 max_outside_mm: float = tol.EMBED_MAX_OUTSIDE_MM,
-                 point_normals: np.ndarray | None = None) -> Embedding:
+def embed_points(
+    nodes_mm: np.ndarray,
+    tets: np.ndarray,
+    points_mm: np.ndarray,
+    candidates: int = tol.EMBED_CANDIDATE_TETS,
+    max_outside_mm: float = tol.EMBED_MAX_OUTSIDE_MM,
+    point_normals: np.ndarray | None = None,
+) -> Embedding:
     """Build S for `points_mm` (q, 3) embedded in the tet mesh (nodes_mm (n, 3), tets (m, 4)).
 
     With `point_normals` (q, 3; unit outward normals of the surface the points lie on), each point
@@ -142,10 +153,13 @@ def embed_points(nodes_mm: np.ndarray, tets: np.ndarray, points_mm: np.ndarray,
     outside[best_score >= 0] = 0.0
     if outside.max() > max_outside_mm:
         worst = int(np.argmax(outside))
-        raise InputError(f"scan vertex {worst} lies {outside[worst]:.2f} mm outside the tet mesh "
-                         f"(more than {max_outside_mm} mm): the mesh does not cover the scan")
+        raise InputError(
+            f"scan vertex {worst} lies {outside[worst]:.2f} mm outside the tet mesh "
+            f"(more than {max_outside_mm} mm): the mesh does not cover the scan"
+        )
     rows = np.repeat(np.arange(len(points_mm)), 4)
-    S = sp.csr_matrix((best_weights.ravel(), (rows, tets[best_tet].ravel())),
-                      shape=(len(points_mm), len(nodes_mm)))
+    S = sp.csr_matrix(
+        (best_weights.ravel(), (rows, tets[best_tet].ravel())), shape=(len(points_mm), len(nodes_mm))
+    )
     rest_error = np.linalg.norm(S @ nodes_mm - points_mm, axis=1)
     return Embedding(S, best_tet, outside, rest_error)

@@ -74,7 +74,7 @@ class Shell:
 
     @property
     def inner_vertices_mm(self) -> np.ndarray:
-        return self.vertices_mm[self.n_outer: 2 * self.n_outer]
+        return self.vertices_mm[self.n_outer : 2 * self.n_outer]
 
     def thickness_mm(self) -> np.ndarray:
         """Per outer vertex distance to its inner counterpart (n,) mm."""
@@ -106,10 +106,12 @@ def build_shell(outer: Surface, inner_vertices_mm: np.ndarray, max_folded_fracti
     flipped = np.einsum("ij,ij->i", outer_normals, inner_normals) <= 0.0
     if flipped.mean() > max_folded_fraction:
         where = inner_vertices_mm[outer.faces[np.flatnonzero(flipped)[0]]].mean(axis=0)
-        raise InputError(f"inner surface folds over: {int(flipped.sum())} triangles face backwards, "
-                         "e.g. "
-                         f"near ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm; reduce the "
-                         "thickness there")
+        raise InputError(
+            f"inner surface folds over: {int(flipped.sum())} triangles face backwards, "
+            "e.g. "
+            f"near ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm; reduce the "
+            "thickness there"
+        )
 
     shell = replace(_ShellBuilder(outer, inner_vertices_mm).repaired(), folded_triangles=int(flipped.sum()))
     if shell.enclosed_volume_mm3() <= 0.0:
@@ -202,8 +204,9 @@ class _ShellBuilder:
         (a triangle with two trimmed edges) or bow-tie vertices."""
         faces, n = self.faces, self.n
         directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)
-        key = np.minimum(directed[..., 0], directed[..., 1]) * n + np.maximum(directed[..., 0],
-                                                                               directed[..., 1])
+        key = np.minimum(directed[..., 0], directed[..., 1]) * n + np.maximum(
+            directed[..., 0], directed[..., 1]
+        )
         order = np.argsort(key.ravel())
         sorted_key = key.ravel()[order]
         # The face across each edge (-1 on the face's own boundary).
@@ -292,8 +295,13 @@ class _ShellBuilder:
             parts.append(fan)
             part.append(np.full(len(fan), len(loops) + k))
             labels.append(np.full(len(fan), INNER))
-        return (np.concatenate(vertices), np.concatenate(parts).astype(np.int64),
-                np.concatenate(labels).astype(np.int8), np.concatenate(part), owner)
+        return (
+            np.concatenate(vertices),
+            np.concatenate(parts).astype(np.int64),
+            np.concatenate(labels).astype(np.int8),
+            np.concatenate(part),
+            owner,
+        )
 
     def _inner_loop_of(self, inner_loops, used, owner, index) -> int:
         """The trimmed inner edge that replaces outer loop `index`: the unused inner loop that borders
@@ -314,10 +322,15 @@ class _ShellBuilder:
         if scores[k] <= 0:
             where = self.outer.vertices_mm[self.loops[index]].mean(axis=0)
             shared = any(used[j] and hole[q].any() for j, q in enumerate(inner_loops))
-            reason = ("its trimmed region has joined another opening's; the skin is too thin to close them "
-                      "apart" if shared else "no trimmed inner edge found")
-            raise InputError(f"skin shell: opening near ({where[0]:.0f}, {where[1]:.0f}, {where[2]:.0f}) mm: "
-                             f"{reason}; make the skin thicker there")
+            reason = (
+                "its trimmed region has joined another opening's; the skin is too thin to close them apart"
+                if shared
+                else "no trimmed inner edge found"
+            )
+            raise InputError(
+                f"skin shell: opening near ({where[0]:.0f}, {where[1]:.0f}, {where[2]:.0f}) mm: "
+                f"{reason}; make the skin thicker there"
+            )
         return k
 
     def _trimmed_components(self, trimmed: np.ndarray) -> np.ndarray:
@@ -343,10 +356,18 @@ class _ShellBuilder:
             pairs = self_intersecting_pairs(vertices, faces)
             used = np.zeros(self.n, dtype=bool)
             used[faces[part == -2].ravel() - self.n] = True
-            shell = Shell(vertices, faces, labels, self.n, tuple(self.loops), crossing_pairs=len(pairs),
-                          inner_in_shell=used, trimmed_inner_triangles=int(np.sum(owner >= 0)),
-                          over_core=np.isin(np.arange(self.n), self.faces[owner == self.pocket]) & ~used,
-                          cores=len(vertices) - 2 * self.n)
+            shell = Shell(
+                vertices,
+                faces,
+                labels,
+                self.n,
+                tuple(self.loops),
+                crossing_pairs=len(pairs),
+                inner_in_shell=used,
+                trimmed_inner_triangles=int(np.sum(owner >= 0)),
+                over_core=np.isin(np.arange(self.n), self.faces[owner == self.pocket]) & ~used,
+                cores=len(vertices) - 2 * self.n,
+            )
             thin = self._thin_over_core(vertices, faces, part, owner)
             if best is None or (shell.crossing_pairs, thin) < best[1:]:
                 best = (shell, shell.crossing_pairs, thin)
@@ -365,8 +386,9 @@ class _ShellBuilder:
         import trimesh
 
         over = np.unique(self.faces[owner == self.pocket])
-        _, distance, _ = trimesh.proximity.closest_point(trimesh.Trimesh(vertices, cores, process=False),
-                                                         self.outer.vertices_mm[over])
+        _, distance, _ = trimesh.proximity.closest_point(
+            trimesh.Trimesh(vertices, cores, process=False), self.outer.vertices_mm[over]
+        )
         return int(np.sum(distance < tol.SHELL_CORE_CLEARANCE_MM))
 
     def _grow(self, vertices, faces, part, pairs, thin: int = 0) -> bool:

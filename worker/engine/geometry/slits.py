@@ -44,12 +44,15 @@ def slit_gaps_mm(vertices_mm: np.ndarray, faces: np.ndarray, reach_mm: float) ->
     return gaps
 
 
-def slit_report(vertices_mm: np.ndarray, faces: np.ndarray,
-                envelope_mm: float) -> dict[str, float | int | None]:
+def slit_report(
+    vertices_mm: np.ndarray, faces: np.ndarray, envelope_mm: float
+) -> dict[str, float | int | None]:
     """How much of the surface lies across a slit narrower than twice the envelope (mm): the vertices
     a mesh may weld to the other side, and the narrowest slit found (None when none is that narrow)."""
     gaps = slit_gaps_mm(vertices_mm, faces, reach_mm=2.0 * envelope_mm)
     at_risk = np.isfinite(gaps)
-    return {"envelope_mm": float(envelope_mm),
-            "slit_vertices_within_twice_envelope": int(np.count_nonzero(at_risk)),
-            "narrowest_slit_mm": float(gaps[at_risk].min()) if at_risk.any() else None}
+    return {
+        "envelope_mm": float(envelope_mm),
+        "slit_vertices_within_twice_envelope": int(np.count_nonzero(at_risk)),
+        "narrowest_slit_mm": float(gaps[at_risk].min()) if at_risk.any() else None,
+    }

@@ -116,8 +116,10 @@ def smooth_vertex_field(values: np.ndarray, faces: np.ndarray, iterations: int) 
 
 def face_normals(vertices_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit face normals (m, 3) and face areas (m,) in mm²."""
-    cross = np.cross(vertices_mm[faces[:, 1]] - vertices_mm[faces[:, 0]],
-                     vertices_mm[faces[:, 2]] - vertices_mm[faces[:, 0]])
+    cross = np.cross(
+        vertices_mm[faces[:, 1]] - vertices_mm[faces[:, 0]],
+        vertices_mm[faces[:, 2]] - vertices_mm[faces[:, 0]],
+    )
     double_area = np.linalg.norm(cross, axis=1)
     return cross / np.maximum(double_area, 1e-300)[:, None], 0.5 * double_area
 
@@ -132,8 +134,9 @@ def vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-300)[:, None]
 
 
-def smoothed_vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray,
-                            radius_mm: float = tol.NORMAL_SMOOTHING_RADIUS_MM) -> np.ndarray:
+def smoothed_vertex_normals(
+    vertices_mm: np.ndarray, faces: np.ndarray, radius_mm: float = tol.NORMAL_SMOOTHING_RADIUS_MM
+) -> np.ndarray:
     """Vertex normals (n, 3) averaged over a Gaussian neighbourhood of `radius_mm` (σ) in space.
 
     Each vertex gets the area-weighted sum of face normals within 3σ, weighted by exp(-d²/2σ²), then
@@ -144,13 +147,18 @@ def smoothed_vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray,
     """
     from scipy.spatial import cKDTree
 
-    cross = np.cross(vertices_mm[faces[:, 1]] - vertices_mm[faces[:, 0]],
-                     vertices_mm[faces[:, 2]] - vertices_mm[faces[:, 0]])
+    cross = np.cross(
+        vertices_mm[faces[:, 1]] - vertices_mm[faces[:, 0]],
+        vertices_mm[faces[:, 2]] - vertices_mm[faces[:, 0]],
+    )
     centroids = vertices_mm[faces].mean(axis=1)
-    distances = cKDTree(vertices_mm).sparse_distance_matrix(cKDTree(centroids), 3.0 * radius_mm,
-                                                            output_type="coo_matrix")
-    weights = sp.csr_matrix((np.exp(-distances.data ** 2 / (2.0 * radius_mm ** 2)),
-                             (distances.row, distances.col)), shape=(len(vertices_mm), len(faces)))
+    distances = cKDTree(vertices_mm).sparse_distance_matrix(
+        cKDTree(centroids), 3.0 * radius_mm, output_type="coo_matrix"
+    )
+    weights = sp.csr_matrix(
+        (np.exp(-(distances.data**2) / (2.0 * radius_mm**2)), (distances.row, distances.col)),
+        shape=(len(vertices_mm), len(faces)),
+    )
     normals = weights @ cross
     # A vertex farther than 3σ from every face centroid (never on a real surface) keeps its own normal.
     lonely = np.linalg.norm(normals, axis=1) == 0
@@ -162,8 +170,9 @@ def smoothed_vertex_normals(vertices_mm: np.ndarray, faces: np.ndarray,
     return normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
 
 
-def offset_inward(surface: Surface, thickness_mm: np.ndarray | float,
-                  radius_mm: float = tol.NORMAL_SMOOTHING_RADIUS_MM) -> np.ndarray:
+def offset_inward(
+    surface: Surface, thickness_mm: np.ndarray | float, radius_mm: float = tol.NORMAL_SMOOTHING_RADIUS_MM
+) -> np.ndarray:
     """Inner surface vertices (n, 3) mm: each vertex moved by thickness_mm (scalar or (n,)) against the
     smoothed outward normal. The inner surface shares the outer's faces (same topology)."""
     thickness = np.broadcast_to(np.asarray(thickness_mm, dtype=np.float64), (surface.n_vertices,))
@@ -179,8 +188,9 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     (a non-manifold "bow-tie" vertex), where loops are ambiguous.
     """
     directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    key = np.minimum(directed[:, 0], directed[:, 1]) * (faces.max() + 1) + np.maximum(directed[:, 0],
-                                                                                        directed[:, 1])
+    key = np.minimum(directed[:, 0], directed[:, 1]) * (faces.max() + 1) + np.maximum(
+        directed[:, 0], directed[:, 1]
+    )
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     boundary = directed[counts[inverse] == 1]
     successor: dict[int, int] = {}
@@ -220,16 +230,22 @@ def check_manifold(surface: Surface, name: str) -> None:
     undirected = np.minimum(directed[:, 0], directed[:, 1]) * n + np.maximum(directed[:, 0], directed[:, 1])
     _, counts = np.unique(undirected, return_counts=True)
     if counts.max() > 2:
-        raise InputError(f"{name}: non-manifold surface ({int(np.sum(counts > 2))} edges shared by "
-                         "more than two triangles)")
+        raise InputError(
+            f"{name}: non-manifold surface ({int(np.sum(counts > 2))} edges shared by "
+            "more than two triangles)"
+        )
     _, directed_counts = np.unique(directed[:, 0] * n + directed[:, 1], return_counts=True)
     if directed_counts.max() > 1:
-        raise InputError(f"{name}: inconsistently oriented triangles ({int(np.sum(directed_counts > 1))} "
-                         "edges traversed twice in the same direction)")
+        raise InputError(
+            f"{name}: inconsistently oriented triangles ({int(np.sum(directed_counts > 1))} "
+            "edges traversed twice in the same direction)"
+        )
     _, areas = face_normals(surface.vertices_mm, faces)
     if np.any(areas <= tol.DEGENERATE_AREA_FRACTION * np.median(areas)):
-        raise InputError(f"{name}: {int(np.sum(areas <= tol.DEGENERATE_AREA_FRACTION * np.median(areas)))} "
-                         "degenerate (zero-area) triangles")
+        raise InputError(
+            f"{name}: {int(np.sum(areas <= tol.DEGENERATE_AREA_FRACTION * np.median(areas)))} "
+            "degenerate (zero-area) triangles"
+        )
 
 
 def self_intersecting_pairs(vertices_mm: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -289,5 +305,7 @@ def check_no_self_intersections(surface: Surface, name: str) -> None:
     pairs = self_intersecting_pairs(surface.vertices_mm, surface.faces)
     if len(pairs):
         where = surface.vertices_mm[surface.faces[pairs[0, 0]]].mean(axis=0)
-        raise InputError(f"{name}: self-intersecting surface ({len(np.unique(pairs))} triangles cross, "
-                         f"e.g. near ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm)")
+        raise InputError(
+            f"{name}: self-intersecting surface ({len(np.unique(pairs))} triangles cross, "
+            f"e.g. near ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm)"
+        )

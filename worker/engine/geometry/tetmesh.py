@@ -93,10 +93,17 @@ def min_dihedral_angles_deg(points_mm: np.ndarray, tets: np.ndarray) -> np.ndarr
     return np.degrees(smallest)
 
 
-def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
-                         epsilon_rel: float = tol.TETWILD_EPSILON_REL, num_opt_iter: int = 20,
-                         stop_energy: float = 20.0, num_threads: int = 0, seed: int = 0,
-                         callback: ProgressCallback | None = None) -> SkinMesh:
+def tetrahedralize_shell(
+    shell: Shell,
+    target_edge_mm: float,
+    *,
+    epsilon_rel: float = tol.TETWILD_EPSILON_REL,
+    num_opt_iter: int = 20,
+    stop_energy: float = 20.0,
+    num_threads: int = 0,
+    seed: int = 0,
+    callback: ProgressCallback | None = None,
+) -> SkinMesh:
     """Mesh the shell with fTetWild at `target_edge_mm` and tag the boundary nodes.
 
     fTetWild runs in a child process inside a private temporary directory (it writes
@@ -112,20 +119,40 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
         # Only the vertices the shell's faces use: trimmed inner points stay on the Shell (one per face
         # vertex) but are no part of the surface fTetWild must mesh.
         used, faces = np.unique(shell.faces, return_inverse=True)
-        np.savez(in_path, vertices=shell.vertices_mm[used], faces=faces.reshape(-1, 3),
-                 edge_mm=target_edge_mm, epsilon_rel=epsilon_rel, num_opt_iter=num_opt_iter,
-                 stop_energy=stop_energy,
-                 num_threads=num_threads)
+        np.savez(
+            in_path,
+            vertices=shell.vertices_mm[used],
+            faces=faces.reshape(-1, 3),
+            edge_mm=target_edge_mm,
+            epsilon_rel=epsilon_rel,
+            num_opt_iter=num_opt_iter,
+            stop_energy=stop_energy,
+            num_threads=num_threads,
+        )
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path), **seeded_random_env(seed))
         process = subprocess.Popen(
-            [sys.executable, "-m", "worker.engine.geometry._tetwild_job", str(in_path), str(out_path),
-             str(os.getpid())],
-            cwd=work, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            [
+                sys.executable,
+                "-m",
+                "worker.engine.geometry._tetwild_job",
+                str(in_path),
+                str(out_path),
+                str(os.getpid()),
+            ],
+            cwd=work,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         try:
             while process.poll() is None:
                 time.sleep(1.0)
-                report(callback, "tetrahedralize", message="fTetWild running",
-                       extra={"elapsed_s": time.perf_counter() - started})
+                report(
+                    callback,
+                    "tetrahedralize",
+                    message="fTetWild running",
+                    extra={"elapsed_s": time.perf_counter() - started},
+                )
         except BaseException:
             process.kill()
             process.wait()
@@ -150,10 +177,22 @@ def tetrahedralize_shell(shell: Shell, target_edge_mm: float, *,
     used_mm = shell.vertices_mm[used]
     envelope_mm = epsilon_rel * float(np.linalg.norm(used_mm.max(axis=0) - used_mm.min(axis=0)))
     slits = slit_report(used_mm, faces.reshape(-1, 3), envelope_mm)
-    return SkinMesh(points, tets, outer, inner, rim,
-                    info={"tetwild_wall_s": wall_s, "target_edge_mm": float(target_edge_mm),
-                          "epsilon_rel": float(epsilon_rel), "seed": int(seed),
-                          "deterministic": deterministic, "debris_tets_dropped": debris, **slits})
+    return SkinMesh(
+        points,
+        tets,
+        outer,
+        inner,
+        rim,
+        info={
+            "tetwild_wall_s": wall_s,
+            "target_edge_mm": float(target_edge_mm),
+            "epsilon_rel": float(epsilon_rel),
+            "seed": int(seed),
+            "deterministic": deterministic,
+            "debris_tets_dropped": debris,
+            **slits,
+        },
+    )
 
 
 def seeded_random_library() -> Path | None:
@@ -171,8 +210,9 @@ def seeded_random_env(seed: int) -> dict[str, str]:
     return env
 
 
-def check_mesher_settings(target_edge_mm: float, epsilon_rel: float | None = None,
-                          num_opt_iter: int | None = None, seed: int = 0) -> None:
+def check_mesher_settings(
+    target_edge_mm: float, epsilon_rel: float | None = None, num_opt_iter: int | None = None, seed: int = 0
+) -> None:
     """Refuse settings fTetWild cannot use, with one InputError naming the first bad one (callers run
     this before they write anything); None: the default, which is valid."""
     if not target_edge_mm > 0:
@@ -244,8 +284,9 @@ def _drop_unused_nodes(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray
     return points[used], remap[tets]
 
 
-def tag_boundary_nodes(points_mm: np.ndarray, tets: np.ndarray, shell: Shell,
-                       target_edge_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def tag_boundary_nodes(
+    points_mm: np.ndarray, tets: np.ndarray, shell: Shell, target_edge_mm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Classify boundary faces by the label of the shell triangle nearest to their centroid and tag the
     nodes of each class: returns (outer, inner, rim) boolean masks over the nodes."""
     import trimesh
@@ -301,10 +342,18 @@ def write_skin_vtu(path: str | Path, mesh: SkinMesh) -> None:
     """Write the tet mesh as VTU with point data `outer`, `inner`, `rim` (uint8 0/1)."""
     import meshio
 
-    meshio.write(str(path), meshio.Mesh(
-        mesh.points_mm, [("tetra", mesh.tets)],
-        point_data={"outer": mesh.outer.astype(np.uint8), "inner": mesh.inner.astype(np.uint8),
-                    "rim": mesh.rim.astype(np.uint8)}))
+    meshio.write(
+        str(path),
+        meshio.Mesh(
+            mesh.points_mm,
+            [("tetra", mesh.tets)],
+            point_data={
+                "outer": mesh.outer.astype(np.uint8),
+                "inner": mesh.inner.astype(np.uint8),
+                "rim": mesh.rim.astype(np.uint8),
+            },
+        ),
+    )
 
 
 def read_skin_vtu(path: str | Path) -> SkinMesh:
@@ -329,6 +378,8 @@ def read_skin_vtu(path: str | Path) -> SkinMesh:
     tets_array = np.concatenate(tets).astype(np.int64)
     points = np.asarray(data.points, dtype=np.float64)
     if np.any(tet_volumes_mm3(points, tets_array) <= 0):
-        raise InputError(f"{path.name}: {int(np.sum(tet_volumes_mm3(points, tets_array) <= 0))} "
-                         "inverted or degenerate tets")
+        raise InputError(
+            f"{path.name}: {int(np.sum(tet_volumes_mm3(points, tets_array) <= 0))} "
+            "inverted or degenerate tets"
+        )
     return SkinMesh(points, tets_array, tags["outer"], tags["inner"], tags["rim"])

@@ -56,4 +56,3 @@ SHELL_REPAIR_ITERATIONS = 40
 # The least silicone between the face (a nostril pocket) and a core under it (mm); the pocket's trim grows
 # until no face vertex over the core is closer.
 SHELL_CORE_CLEARANCE_MM = 3.0
-

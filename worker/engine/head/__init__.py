@@ -8,8 +8,20 @@ from .mapping import POSE_COORDS, QuadraticMap, matrix_to_pose, pose_to_matrix
 from .simulate import PoseModel, build_pose_model, simulate_pose
 
 __all__ = [
-    "Actuator", "check_actuation", "clamp_actuation", "parse_actuation", "rest_actuation",
-    "link_constraints", "scan_vertex_under", "select_link_nodes", "select_region", "POSE_COORDS",
+    "Actuator",
+    "check_actuation",
+    "clamp_actuation",
+    "parse_actuation",
+    "rest_actuation",
+    "link_constraints",
+    "scan_vertex_under",
+    "select_link_nodes",
+    "select_region",
+    "POSE_COORDS",
     "QuadraticMap",
-    "matrix_to_pose", "pose_to_matrix", "PoseModel", "build_pose_model", "simulate_pose",
+    "matrix_to_pose",
+    "pose_to_matrix",
+    "PoseModel",
+    "build_pose_model",
+    "simulate_pose",
 ]

@@ -39,21 +39,26 @@ def clamp_actuation(values: np.ndarray, actuators: Sequence[Actuator]) -> np.nda
     return np.clip(np.asarray(values, dtype=np.float64), low, high)
 
 
-def check_actuation(values: Sequence[float] | np.ndarray, actuators: Sequence[Actuator],
-                    where: str = "actuation") -> np.ndarray:
+def check_actuation(
+    values: Sequence[float] | np.ndarray, actuators: Sequence[Actuator], where: str = "actuation"
+) -> np.ndarray:
     """Return values as a float array, or raise InputError naming the wrong length, a non-finite value or
     the first actuator out of range."""
     array = np.asarray(values, dtype=np.float64).ravel()
     if array.size != len(actuators):
-        raise InputError(f"{where}: {array.size} values given, the head has {len(actuators)} actuators "
-                         f"({', '.join(a.name for a in actuators)})")
+        raise InputError(
+            f"{where}: {array.size} values given, the head has {len(actuators)} actuators "
+            f"({', '.join(a.name for a in actuators)})"
+        )
     for value, actuator in zip(array, actuators, strict=True):
         span = max(abs(actuator.max - actuator.min), 1.0)
         if not np.isfinite(value):
             raise InputError(f"{where}: {actuator.name} is not a finite number")
         if value < actuator.min - tol.RANGE_SLACK * span or value > actuator.max + tol.RANGE_SLACK * span:
-            raise InputError(f"{where}: {actuator.name} = {value:g} is outside its range "
-                             f"[{actuator.min:g}, {actuator.max:g}] {actuator.unit}".rstrip())
+            raise InputError(
+                f"{where}: {actuator.name} = {value:g} is outside its range "
+                f"[{actuator.min:g}, {actuator.max:g}] {actuator.unit}".rstrip()
+            )
     return array
 
 

@@ -65,12 +65,18 @@ def build_drives(motion: FaceMotion, pads: list[Pad], weights: np.ndarray) -> Dr
             values.append(field.ravel())
             pad_of.append(index)
             direction_of.append(d)
-    fields = sp.csc_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(columns))),
-                           shape=(3 * n, len(pad_of)))
+    fields = sp.csc_matrix(
+        (np.concatenate(values), (np.concatenate(rows), np.concatenate(columns))), shape=(3 * n, len(pad_of))
+    )
     targets = (motion.displacements_mm * area_root[None, :, None]).reshape(len(motion.names), -1).T
     gram = (fields.T @ fields).toarray()
-    return Drives(np.array(pad_of), np.array(direction_of), gram, np.asarray(fields.T @ targets),
-                  np.sum(targets ** 2, axis=0))
+    return Drives(
+        np.array(pad_of),
+        np.array(direction_of),
+        gram,
+        np.asarray(fields.T @ targets),
+        np.sum(targets**2, axis=0),
+    )
 
 
 @dataclass
@@ -93,9 +99,13 @@ def _fit(drives: Drives, chosen: list[int]) -> tuple[np.ndarray, np.ndarray]:
     return values, residual
 
 
-def select_drives(drives: Drives, pads: list[Pad], count: int,
-                  min_spacing_mm: float = tol.MIN_ANCHOR_SPACING_MM,
-                  min_gain: float = tol.MIN_DRIVE_GAIN) -> Selection:
+def select_drives(
+    drives: Drives,
+    pads: list[Pad],
+    count: int,
+    min_spacing_mm: float = tol.MIN_ANCHOR_SPACING_MM,
+    min_gain: float = tol.MIN_DRIVE_GAIN,
+) -> Selection:
     """Greedy (simultaneous OMP) choice of up to `count` drives, each step the one that raises the mean
     reach over the expressions most; it stops early when no admissible drive adds min_gain."""
     if count < 1:
@@ -117,7 +127,7 @@ def select_drives(drives: Drives, pads: list[Pad], count: int,
             remaining, independent = drives.correlation, diagonal.copy()
         # Each expression counts by its share reached (mean reach), so small motions (a blink) weigh as
         # much as the jaw's.
-        gain = (remaining ** 2 @ weight) / np.maximum(independent, 1e-300)
+        gain = (remaining**2 @ weight) / np.maximum(independent, 1e-300)
         gain[~_admissible(drives, pads, chosen, centroids, min_spacing_mm)] = -np.inf
         gain[independent < 1e-6 * diagonal] = -np.inf  # a drive the layout already has
         best = int(np.argmax(gain))
@@ -132,8 +142,9 @@ def select_drives(drives: Drives, pads: list[Pad], count: int,
     return Selection(chosen, values, reach, gains)
 
 
-def _admissible(drives: Drives, pads: list[Pad], chosen: list[int], centroids: np.ndarray,
-                min_spacing_mm: float) -> np.ndarray:
+def _admissible(
+    drives: Drives, pads: list[Pad], chosen: list[int], centroids: np.ndarray, min_spacing_mm: float
+) -> np.ndarray:
     """(D,) bool: drives on a chosen pad, or on a pad at least min_spacing_mm from every chosen pad."""
     ok = np.ones(len(drives.pad_of), dtype=bool)
     for drive in chosen:
@@ -163,8 +174,9 @@ def _coupling(values: np.ndarray) -> np.ndarray:
     return ratio / ratio[np.argmax(np.abs(ratio))]
 
 
-def _grouped_fit(gram: np.ndarray, correlation: np.ndarray, energy: np.ndarray, groups: list[list[int]],
-                 ratio: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _grouped_fit(
+    gram: np.ndarray, correlation: np.ndarray, energy: np.ndarray, groups: list[list[int]], ratio: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Actuator values (G, K) and reach (K,) of a grouping (gram (M, M), correlation (M, K) of the drives)."""
     coupling = np.zeros((len(ratio), len(groups)))
     for column, group in enumerate(groups):

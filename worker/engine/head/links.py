@@ -18,8 +18,7 @@ from scipy.spatial import cKDTree
 from worker.engine.errors import InputError
 
 
-def scan_vertex_under(points_mm: np.ndarray, outer_mm: np.ndarray,
-                      inner_mm: np.ndarray | None) -> np.ndarray:
+def scan_vertex_under(points_mm: np.ndarray, outer_mm: np.ndarray, inner_mm: np.ndarray | None) -> np.ndarray:
     """For each point (k, 3) near the head side of the skin, the index of the outer-scan vertex it lies
     under: the vertex whose inner-surface counterpart (inner_mm, same order as outer_mm) or whose own
     position, whichever is nearer, is closest. Without an inner surface, the nearest scan vertex."""
@@ -29,8 +28,12 @@ def scan_vertex_under(points_mm: np.ndarray, outer_mm: np.ndarray,
     return nearest % n
 
 
-def select_region(region: dict[str, Any], candidate_ids: np.ndarray, candidate_mm: np.ndarray,
-                  candidate_scan_vertex: np.ndarray) -> np.ndarray:
+def select_region(
+    region: dict[str, Any],
+    candidate_ids: np.ndarray,
+    candidate_mm: np.ndarray,
+    candidate_scan_vertex: np.ndarray,
+) -> np.ndarray:
     """Ids (subset of candidate_ids) that a region selects. candidate_mm: (k, 3) positions of the
     candidates; candidate_scan_vertex: (k,) the scan vertex each candidate lies under."""
     if "inner_nodes" in region:
@@ -45,9 +48,14 @@ def select_region(region: dict[str, Any], candidate_ids: np.ndarray, candidate_m
     return candidate_ids[distance <= region["distance_mm"]]
 
 
-def select_link_nodes(links: Sequence[Any], inner_ids: np.ndarray, rim_ids: np.ndarray,
-                      points_mm: np.ndarray, scan_vertex: np.ndarray,
-                      nearest_reference_mm: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def select_link_nodes(
+    links: Sequence[Any],
+    inner_ids: np.ndarray,
+    rim_ids: np.ndarray,
+    points_mm: np.ndarray,
+    scan_vertex: np.ndarray,
+    nearest_reference_mm: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """Node ids per link name. links: LinkSpec-like objects (name, kind, region). inner_ids / rim_ids:
     candidate node ids on the head surface and on the rim walls (rim nodes only for regions with
     include_rim). scan_vertex: (n_points,) the scan vertex each point lies under (`scan_vertex_under`).
@@ -63,23 +71,29 @@ def select_link_nodes(links: Sequence[Any], inner_ids: np.ndarray, rim_ids: np.n
         candidates = np.union1d(inner_ids, rim_ids) if link.region.get("include_rim") else inner_ids
         candidates = candidates[~taken[candidates]]
         nodes = select_region(link.region, candidates, points_mm[candidates], scan_vertex[candidates])
-        if nodes.size == 0 and nearest_reference_mm is not None and "scan_vertices" in link.region \
-                and candidates.size:
+        if (
+            nodes.size == 0
+            and nearest_reference_mm is not None
+            and "scan_vertices" in link.region
+            and candidates.size
+        ):
             n = len(nearest_reference_mm) // 2
             region = np.asarray(link.region["scan_vertices"])
             anchors = nearest_reference_mm[np.concatenate([region, region + n])]
             distance, _ = cKDTree(anchors).query(points_mm[candidates])
             nodes = candidates[distance <= 1.5 * distance.min()]
         if nodes.size == 0:
-            raise InputError(f"project.json: head.links[{index}] ({link.name}): region selects no "
-                             "inner-surface node")
+            raise InputError(
+                f"project.json: head.links[{index}] ({link.name}): region selects no inner-surface node"
+            )
         taken[nodes] = True
         selected[link.name] = nodes
     return selected
 
 
-def release_crushed_elements(links: Sequence[Any], nodes: dict[str, np.ndarray],
-                             tets: np.ndarray) -> tuple[dict[str, np.ndarray], int]:
+def release_crushed_elements(
+    links: Sequence[Any], nodes: dict[str, np.ndarray], tets: np.ndarray
+) -> tuple[dict[str, np.ndarray], int]:
     """Free the link nodes that would crush an element: a tet whose four nodes all belong to links
     that move differently (the jaw's and a static link's, where their regions meet within one element)
     is prescribed a deformation that no free node can relieve, so its energy grows without bound as
@@ -105,14 +119,17 @@ def release_crushed_elements(links: Sequence[Any], nodes: dict[str, np.ndarray],
     for index, link in enumerate(links):
         kept[link.name] = nodes[link.name][~released[nodes[link.name]]]
         if kept[link.name].size == 0:
-            raise InputError(f"project.json: head.links[{index}] ({link.name}): every node of the region "
-                             "shares an element with another link's; give the link a larger region or "
-                             "mesh the skin finer")
+            raise InputError(
+                f"project.json: head.links[{index}] ({link.name}): every node of the region "
+                "shares an element with another link's; give the link a larger region or "
+                "mesh the skin finer"
+            )
     return kept, int(released.sum())
 
 
-def link_constraints(links: Sequence[Any], nodes: dict[str, np.ndarray],
-                     transforms: dict[str, np.ndarray]) -> list[Any]:
+def link_constraints(
+    links: Sequence[Any], nodes: dict[str, np.ndarray], transforms: dict[str, np.ndarray]
+) -> list[Any]:
     """FEM constraints: a rigid transform (4x4) for each moving link, rest positions for each static
     link, in link order."""
     from worker.engine.fem import Dirichlet
@@ -124,8 +141,11 @@ def link_constraints(links: Sequence[Any], nodes: dict[str, np.ndarray],
     return constraints
 
 
-def link_paths(links: Sequence[Any], nodes: dict[str, np.ndarray],
-               transforms_at: Callable[[float], dict[str, np.ndarray]]) -> list[Any]:
+def link_paths(
+    links: Sequence[Any],
+    nodes: dict[str, np.ndarray],
+    transforms_at: Callable[[float], dict[str, np.ndarray]],
+) -> list[Any]:
     """Constraints that move every moving link along `transforms_at(t)` (a dict of 4x4 per moving
     link for load fraction t) and hold every static link, in link order. A jaw driven this way turns
     about its hinge, where a ramp of its final transform swings its nodes' centroid along a chord."""
@@ -135,6 +155,7 @@ def link_paths(links: Sequence[Any], nodes: dict[str, np.ndarray],
         def positions_at(t: float, rest_mm: np.ndarray) -> np.ndarray:
             matrix = transforms_at(t)[name]
             return rest_mm @ matrix[:3, :3].T + matrix[:3, 3]
+
         return positions_at
 
     constraints: list[Any] = []

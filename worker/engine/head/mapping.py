@@ -51,8 +51,8 @@ def _screw_matrix(rotvecs: np.ndarray) -> np.ndarray:
     theta = np.linalg.norm(rotvecs, axis=1)
     small = theta < 1e-6
     safe = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5 - theta ** 2 / 24.0, (1.0 - np.cos(safe)) / safe ** 2)
-    b = np.where(small, 1.0 / 6.0 - theta ** 2 / 120.0, (safe - np.sin(safe)) / safe ** 3)
+    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (safe - np.sin(safe)) / safe**3)
     w = np.zeros((len(rotvecs), 3, 3))
     w[:, 0, 1], w[:, 0, 2], w[:, 1, 2] = -rotvecs[:, 2], rotvecs[:, 1], -rotvecs[:, 0]
     w -= np.transpose(w, (0, 2, 1))
@@ -123,13 +123,22 @@ class QuadraticMap:
     def transforms(self, actuation: np.ndarray) -> dict[str, np.ndarray]:
         """4x4 rigid transform per moving link name for one actuation vector (clamped to range)."""
         poses = self.poses(actuation)
-        return {link.name: pose_to_matrix(pose, link.origin_mm)
-                for link, pose in zip(self.links, poses, strict=True)}
+        return {
+            link.name: pose_to_matrix(pose, link.origin_mm)
+            for link, pose in zip(self.links, poses, strict=True)
+        }
 
     @classmethod
-    def fit(cls, actuators: Sequence[Actuator], link_names: Sequence[str], origins_mm: np.ndarray,
-            actuations: np.ndarray, poses: np.ndarray,
-            declared: dict[str, list[str]] | None = None, folds: int = tol.VALIDATION_FOLDS) -> QuadraticMap:
+    def fit(
+        cls,
+        actuators: Sequence[Actuator],
+        link_names: Sequence[str],
+        origins_mm: np.ndarray,
+        actuations: np.ndarray,
+        poses: np.ndarray,
+        declared: dict[str, list[str]] | None = None,
+        folds: int = tol.VALIDATION_FOLDS,
+    ) -> QuadraticMap:
         """Fit the map from samples: actuations (N, a), poses (N, L, 6) in link order.
 
         `declared` maps a link name to the actuator names that drive it; links not in it have their
@@ -154,8 +163,10 @@ class QuadraticMap:
                 chosen = screen_actuators(scaled, poses[:, index])
             features = quadratic_features(scaled[:, chosen])
             if features.shape[0] < 2 * features.shape[1]:
-                raise InputError(f"calibration: link {name} depends on {len(chosen)} actuators and needs at "
-                                 f"least {2 * features.shape[1]} samples, the file has {features.shape[0]}")
+                raise InputError(
+                    f"calibration: link {name} depends on {len(chosen)} actuators and needs at "
+                    f"least {2 * features.shape[1]} samples, the file has {features.shape[0]}"
+                )
             coefficients, *_ = np.linalg.lstsq(features, poses[:, index], rcond=None)
             links.append(LinkFit(name, np.asarray(origins_mm[index], dtype=np.float64), chosen, coefficients))
         fitted = cls(actuators, links)
@@ -163,13 +174,15 @@ class QuadraticMap:
             "samples": int(len(actuations)),
             "links": {link.name: {"actuators": [names[i] for i in link.actuators]} for link in links},
             "fit_residual": _residual_summary(fitted.poses_batch(actuations) - poses, link_names),
-            "validation": fitted._validate(actuations, poses, folds, declared_sets={
-                link.name: link.actuators for link in links}),
+            "validation": fitted._validate(
+                actuations, poses, folds, declared_sets={link.name: link.actuators for link in links}
+            ),
         }
         return fitted
 
-    def _validate(self, actuations: np.ndarray, poses: np.ndarray, folds: int,
-                  declared_sets: dict[str, list[int]]) -> dict[str, Any]:
+    def _validate(
+        self, actuations: np.ndarray, poses: np.ndarray, folds: int, declared_sets: dict[str, list[int]]
+    ) -> dict[str, Any]:
         """k-fold leave-out: refit each link on the other folds (same actuator sets) and predict the held
         out samples."""
         n = len(actuations)
@@ -181,8 +194,9 @@ class QuadraticMap:
             train = np.setdiff1d(order, test)
             for index, link in enumerate(self.links):
                 chosen = declared_sets[link.name]
-                coefficients, *_ = np.linalg.lstsq(quadratic_features(scaled[train][:, chosen]),
-                                                   poses[train, index], rcond=None)
+                coefficients, *_ = np.linalg.lstsq(
+                    quadratic_features(scaled[train][:, chosen]), poses[train, index], rcond=None
+                )
                 predicted[test, index] = quadratic_features(scaled[test][:, chosen]) @ coefficients
         summary = _residual_summary(predicted - poses, [link.name for link in self.links])
         summary["folds"] = folds
@@ -199,17 +213,19 @@ def screen_actuators(scaled: np.ndarray, pose: np.ndarray) -> list[int]:
     coordinate by more than the thresholds.
     """
     n, a = scaled.shape
-    features = np.concatenate([np.ones((n, 1)), scaled, scaled ** 2], axis=1)
+    features = np.concatenate([np.ones((n, 1)), scaled, scaled**2], axis=1)
     if n < 2 * features.shape[1]:
-        raise InputError(f"calibration: {n} samples are too few to find which of {a} actuators move each "
-                         f"link (need {2 * features.shape[1]}, or declare the link's actuators)")
+        raise InputError(
+            f"calibration: {n} samples are too few to find which of {a} actuators move each "
+            f"link (need {2 * features.shape[1]}, or declare the link's actuators)"
+        )
     coefficients, *_ = np.linalg.lstsq(features, pose, rcond=None)
     grid = np.linspace(-1.0, 1.0, 21)
     thresholds = np.array([tol.AFFECT_TRANSLATION_MM] * 3 + [tol.AFFECT_ROTATION_RAD] * 3)
     chosen = []
     effect = {}
     for k in range(a):
-        contribution = np.outer(grid, coefficients[1 + k]) + np.outer(grid ** 2, coefficients[1 + a + k])
+        contribution = np.outer(grid, coefficients[1 + k]) + np.outer(grid**2, coefficients[1 + a + k])
         effect[k] = float(np.max(np.ptp(contribution, axis=0) / thresholds))
         if effect[k] > 1.0:
             chosen.append(k)
@@ -231,14 +247,20 @@ def _residual_summary(residual: np.ndarray, link_names: Sequence[str]) -> dict[s
     """RMS / max of per-sample translation error norms (mm) and rotation error norms (rad)."""
     translation = np.linalg.norm(residual[:, :, :3], axis=2)
     rotation = np.linalg.norm(residual[:, :, 3:], axis=2)
-    per_link = {name: {"translation_rms_mm": float(np.sqrt(np.mean(translation[:, i] ** 2))),
-                       "translation_max_mm": float(translation[:, i].max()),
-                       "rotation_rms_rad": float(np.sqrt(np.mean(rotation[:, i] ** 2))),
-                       "rotation_max_rad": float(rotation[:, i].max())}
-                for i, name in enumerate(link_names)}
-    return {"translation_rms_mm": float(np.sqrt(np.mean(translation ** 2))),
-            "translation_max_mm": float(translation.max()),
-            "translation_component_rms_mm": float(np.sqrt(np.mean(residual[:, :, :3] ** 2))),
-            "rotation_rms_rad": float(np.sqrt(np.mean(rotation ** 2))),
-            "rotation_max_rad": float(rotation.max()),
-            "per_link": per_link}
+    per_link = {
+        name: {
+            "translation_rms_mm": float(np.sqrt(np.mean(translation[:, i] ** 2))),
+            "translation_max_mm": float(translation[:, i].max()),
+            "rotation_rms_rad": float(np.sqrt(np.mean(rotation[:, i] ** 2))),
+            "rotation_max_rad": float(rotation[:, i].max()),
+        }
+        for i, name in enumerate(link_names)
+    }
+    return {
+        "translation_rms_mm": float(np.sqrt(np.mean(translation**2))),
+        "translation_max_mm": float(translation.max()),
+        "translation_component_rms_mm": float(np.sqrt(np.mean(residual[:, :, :3] ** 2))),
+        "rotation_rms_rad": float(np.sqrt(np.mean(rotation**2))),
+        "rotation_max_rad": float(rotation.max()),
+        "per_link": per_link,
+    }

@@ -43,7 +43,7 @@ class FaceMotion:
     @property
     def rms_motion_mm(self) -> np.ndarray:
         """(n,) mm: RMS over the expressions of each vertex's displacement."""
-        return np.sqrt(np.mean(np.sum(self.displacements_mm ** 2, axis=2), axis=0))
+        return np.sqrt(np.mean(np.sum(self.displacements_mm**2, axis=2), axis=0))
 
     def edge_graph(self) -> sp.csr_matrix:
         """(n, n) sparse edge lengths mm of the neutral surface (for geodesic distances)."""
@@ -74,8 +74,9 @@ class Pad:
     direction_shares: np.ndarray
 
 
-def weighted_kabsch(points_mm: np.ndarray, moved_mm: np.ndarray, weights: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def weighted_kabsch(
+    points_mm: np.ndarray, moved_mm: np.ndarray, weights: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rigid motions best mapping points (p, 3) to each moved set (K, p, 3), weighted (p,).
 
     Returns centroid (3,) mm of the points (the origin), twists (K, 6) about it (`mapping.pose_to_twist`:
@@ -110,8 +111,9 @@ def twist_jacobian(points_mm: np.ndarray, origin_mm: np.ndarray) -> np.ndarray:
     return jacobian
 
 
-def principal_directions(twists: np.ndarray, jacobian: np.ndarray, weights: np.ndarray,
-                         count: int) -> tuple[np.ndarray, np.ndarray]:
+def principal_directions(
+    twists: np.ndarray, jacobian: np.ndarray, weights: np.ndarray, count: int
+) -> tuple[np.ndarray, np.ndarray]:
     """The `count` principal twists (count, 6) of twists (K, 6) in the metric of the pad displacement
     they cause (jacobian (p, 3, 6), weights (p,)), each scaled to 1 mm RMS over the pad and signed so
     that the expressions' largest projection is positive; and their shares (count,) of the motion."""
@@ -123,7 +125,7 @@ def principal_directions(twists: np.ndarray, jacobian: np.ndarray, weights: np.n
     directions = np.linalg.solve(root.T, vt[:count].T).T
     projections = twists @ metric @ directions.T
     signs = np.sign(projections[np.argmax(np.abs(projections), axis=0), np.arange(len(directions))])
-    shares = singular[:count] ** 2 / max(float(np.sum(singular ** 2)), 1e-300)
+    shares = singular[:count] ** 2 / max(float(np.sum(singular**2)), 1e-300)
     return directions * np.where(signs == 0, 1.0, signs)[:, None], shares
 
 
@@ -143,9 +145,13 @@ def candidate_seeds(motion: FaceMotion, spacing_mm: float, moving_rms_mm: float)
     return moving[np.array(chosen, dtype=np.int64)]
 
 
-def candidate_pads(motion: FaceMotion, distances_mm: np.ndarray, seeds: np.ndarray,
-                   pad_radius_mm: float = tol.PAD_RADIUS_MM,
-                   directions: int = tol.DIRECTIONS_PER_PAD) -> list[Pad]:
+def candidate_pads(
+    motion: FaceMotion,
+    distances_mm: np.ndarray,
+    seeds: np.ndarray,
+    pad_radius_mm: float = tol.PAD_RADIUS_MM,
+    directions: int = tol.DIRECTIONS_PER_PAD,
+) -> list[Pad]:
     """One Pad per seed: the vertices within pad_radius_mm geodesically (distances_mm: (c, n) from each
     seed; at least the MIN_PAD_VERTICES nearest), their rigid fits to every expression and principal
     directions."""
@@ -155,7 +161,7 @@ def candidate_pads(motion: FaceMotion, distances_mm: np.ndarray, seeds: np.ndarr
     for row, seed in enumerate(seeds):
         vertices = np.flatnonzero(distances_mm[row] <= pad_radius_mm)
         if vertices.size < tol.MIN_PAD_VERTICES:
-            vertices = np.argsort(distances_mm[row])[:tol.MIN_PAD_VERTICES]
+            vertices = np.argsort(distances_mm[row])[: tol.MIN_PAD_VERTICES]
         weights = area[vertices]
         points = motion.neutral_mm[vertices]
         centroid, twists, residual = weighted_kabsch(points, expressions[:, vertices], weights)
@@ -163,8 +169,19 @@ def candidate_pads(motion: FaceMotion, distances_mm: np.ndarray, seeds: np.ndarr
         jacobian = twist_jacobian(points, centroid)
         principal, shares = principal_directions(twists, jacobian, weights, min(directions, len(twists)))
         rigid_share = 1.0 - float(residual.sum()) / max(motion_mm2, 1e-300)
-        pads.append(Pad(int(seed), vertices, float(weights.sum()), centroid, twists, motion_mm2, rigid_share,
-                        principal, shares))
+        pads.append(
+            Pad(
+                int(seed),
+                vertices,
+                float(weights.sum()),
+                centroid,
+                twists,
+                motion_mm2,
+                rigid_share,
+                principal,
+                shares,
+            )
+        )
     return pads
 
 

@@ -96,11 +96,12 @@ class Proposal:
     @property
     def overall_reach(self) -> float:
         """Share of all the expressions' area-weighted squared motion the layout reaches."""
-        energy = np.einsum("n,kni->k", self.motion.vertex_area_mm2, self.motion.displacements_mm ** 2)
+        energy = np.einsum("n,kni->k", self.motion.vertex_area_mm2, self.motion.displacements_mm**2)
         return float(1.0 - np.sum((1.0 - self.reach) * energy) / max(float(energy.sum()), 1e-300))
 
-    def calibration(self, count: int = tol.PROPOSAL_CALIBRATION_SAMPLES, seed: int = 0
-                    ) -> tuple[np.ndarray, np.ndarray]:
+    def calibration(
+        self, count: int = tol.PROPOSAL_CALIBRATION_SAMPLES, seed: int = 0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Samples of the mechanism: actuations (N, a) — rest, each actuator alone at its limits, then
         uniform random combinations — and poses (N, L, 6)."""
         low = np.array([a.min for a in self.actuators])
@@ -129,8 +130,9 @@ def actuator_range(values: np.ndarray, margin: float = tol.RANGE_MARGIN) -> tupl
     return float(np.floor(low * 100.0) / 100.0), float(np.ceil(high * 100.0) / 100.0)
 
 
-def _mechanism(pads: list[Pad], drives: Drives, selection: Selection, grouping: Grouping
-               ) -> tuple[list[ProposedLink], list[ProposedActuator]]:
+def _mechanism(
+    pads: list[Pad], drives: Drives, selection: Selection, grouping: Grouping
+) -> tuple[list[ProposedLink], list[ProposedActuator]]:
     """Links (one per chosen pad) and actuators (one per group) of a grouped selection."""
     links: dict[int, ProposedLink] = {}
     for drive in selection.drives:
@@ -143,13 +145,16 @@ def _mechanism(pads: list[Pad], drives: Drives, selection: Selection, grouping: 
         for position in group:
             drive = selection.drives[position]
             link = links[int(drives.pad_of[drive])]
-            twist = grouping.ratio[position] * pads[int(drives.pad_of[drive])].directions[
-                drives.direction_of[drive]]
+            twist = (
+                grouping.ratio[position]
+                * pads[int(drives.pad_of[drive])].directions[drives.direction_of[drive]]
+            )
             link.twists[name] = link.twists.get(name, np.zeros(6)) + twist
             driven.append(link.name)
         low, high = actuator_range(grouping.values[number - 1])
-        actuators.append(ProposedActuator(name, low, high, grouping.values[number - 1],
-                                          list(dict.fromkeys(driven))))
+        actuators.append(
+            ProposedActuator(name, low, high, grouping.values[number - 1], list(dict.fromkeys(driven)))
+        )
     return list(links.values()), actuators
 
 
@@ -166,15 +171,21 @@ def _still_rim(motion: FaceMotion, taken: np.ndarray, band_mm: float) -> np.ndar
     return np.flatnonzero(rim)
 
 
-def propose_layout(motion: FaceMotion, n_actuators: int, callback: ProgressCallback | None = None,
-                   pad_radius_mm: float = tol.PAD_RADIUS_MM) -> Proposal:
+def propose_layout(
+    motion: FaceMotion,
+    n_actuators: int,
+    callback: ProgressCallback | None = None,
+    pad_radius_mm: float = tol.PAD_RADIUS_MM,
+) -> Proposal:
     """The layout of n_actuators for a face's motion with pads of pad_radius_mm (see the module
     docstring)."""
     if n_actuators < 1:
         raise InputError(f"--actuators: need at least 1, got {n_actuators}")
     if not 0.0 < pad_radius_mm < tol.MIN_ANCHOR_SPACING_MM / 2.0:
-        raise InputError(f"--pad-radius: must be in (0, {tol.MIN_ANCHOR_SPACING_MM / 2.0:g}) mm (anchors "
-                         f"keep {tol.MIN_ANCHOR_SPACING_MM:g} mm apart), got {pad_radius_mm:g}")
+        raise InputError(
+            f"--pad-radius: must be in (0, {tol.MIN_ANCHOR_SPACING_MM / 2.0:g}) mm (anchors "
+            f"keep {tol.MIN_ANCHOR_SPACING_MM:g} mm apart), got {pad_radius_mm:g}"
+        )
     seeds = candidate_seeds(motion, tol.CANDIDATE_SPACING_MM, tol.MOVING_RMS_MM)
     if seeds.size == 0:
         raise InputError(f"the expressions move no vertex by {tol.MOVING_RMS_MM} mm RMS: nothing to drive")
@@ -185,37 +196,59 @@ def propose_layout(motion: FaceMotion, n_actuators: int, callback: ProgressCallb
     drives = build_drives(motion, pads, influence_weights(distances, pad_radius_mm, tol.INFLUENCE_MM))
     report(callback, "propose", message=f"{len(drives.pad_of)} drives; choosing {n_actuators}")
     selection = select_drives(drives, pads, tol.DRIVES_PER_ACTUATOR * n_actuators)
-    report(callback, "propose", message=f"{len(selection.drives)} anchor drives; coupling into "
-                                        f"{n_actuators} actuators")
+    report(
+        callback,
+        "propose",
+        message=f"{len(selection.drives)} anchor drives; coupling into {n_actuators} actuators",
+    )
     grouping = group_drives(drives, selection, n_actuators)
     links, actuators = _mechanism(pads, drives, selection, grouping)
     taken = np.concatenate([link.pad.vertices for link in links])
     still = _still_rim(motion, taken, band_mm=tol.STILL_RIM_BAND_MM)
-    return Proposal(motion, links, actuators, still, grouping.reach, list(np.cumsum(selection.gains)),
-                    selection.reach, pads, n_actuators, pad_radius_mm)
+    return Proposal(
+        motion,
+        links,
+        actuators,
+        still,
+        grouping.reach,
+        list(np.cumsum(selection.gains)),
+        selection.reach,
+        pads,
+        n_actuators,
+        pad_radius_mm,
+    )
 
 
 def _link_summary(link: ProposedLink, actuators: dict[str, ProposedActuator]) -> dict[str, Any]:
     motions = []
     for name, twist in link.twists.items():
         actuator = actuators[name]
-        motions.append({
-            "actuator": name,
-            # The twist per actuator unit: the origin's velocity and the rotation.
-            "anchor_motion_per_unit_mm": twist[:3].round(5).tolist(),
-            "rotation_per_unit_deg": np.degrees(twist[3:]).round(5).tolist(),
-            "origin_travel_at_min_max_mm": [twist_to_pose(twist * value)[0, :3].round(3).tolist()
-                                            for value in (actuator.min, actuator.max)]})
-    return {"name": link.name, "origin_mm": link.origin_mm.round(3).tolist(),
-            "pad_vertices": int(link.pad.vertices.size), "rigid_share": round(link.pad.rigid_share, 5),
-            "motions": motions}
+        motions.append(
+            {
+                "actuator": name,
+                # The twist per actuator unit: the origin's velocity and the rotation.
+                "anchor_motion_per_unit_mm": twist[:3].round(5).tolist(),
+                "rotation_per_unit_deg": np.degrees(twist[3:]).round(5).tolist(),
+                "origin_travel_at_min_max_mm": [
+                    twist_to_pose(twist * value)[0, :3].round(3).tolist()
+                    for value in (actuator.min, actuator.max)
+                ],
+            }
+        )
+    return {
+        "name": link.name,
+        "origin_mm": link.origin_mm.round(3).tolist(),
+        "pad_vertices": int(link.pad.vertices.size),
+        "rigid_share": round(link.pad.rigid_share, 5),
+        "motions": motions,
+    }
 
 
 def proposal_summary(proposal: Proposal) -> dict[str, Any]:
     """The JSON summary (`proposal.json`): reach per expression and overall, every actuator and anchor."""
     motion = proposal.motion
     area = motion.vertex_area_mm2
-    energy = np.einsum("n,kni->k", area, motion.displacements_mm ** 2)
+    energy = np.einsum("n,kni->k", area, motion.displacements_mm**2)
     by_name = {a.name: a for a in proposal.actuators}
     names = motion.names
 
@@ -223,27 +256,49 @@ def proposal_summary(proposal: Proposal) -> dict[str, Any]:
         return dict(zip(names, np.round(values, digits).tolist(), strict=True))
 
     return {
-        "actuators": [{"name": a.name, "unit": "mm", "min": a.min, "max": a.max, "links": a.links,
-                       "expression_values": per_expression(a.values, 4)} for a in proposal.actuators],
+        "actuators": [
+            {
+                "name": a.name,
+                "unit": "mm",
+                "min": a.min,
+                "max": a.max,
+                "links": a.links,
+                "expression_values": per_expression(a.values, 4),
+            }
+            for a in proposal.actuators
+        ],
         "links": [_link_summary(link, by_name) for link in proposal.links],
-        "candidates": len(proposal.candidates), "actuators_requested": proposal.requested,
-        "reach": {"overall": round(proposal.overall_reach, 5), "mean": round(float(proposal.reach.mean()), 5),
-                  "per_expression": per_expression(proposal.reach),
-                  "uncoupled_per_expression": per_expression(proposal.reach_uncoupled),
-                  "mean_by_drive_count": [round(float(v), 5) for v in proposal.reach_by_drive]},
+        "candidates": len(proposal.candidates),
+        "actuators_requested": proposal.requested,
+        "reach": {
+            "overall": round(proposal.overall_reach, 5),
+            "mean": round(float(proposal.reach.mean()), 5),
+            "per_expression": per_expression(proposal.reach),
+            "uncoupled_per_expression": per_expression(proposal.reach_uncoupled),
+            "mean_by_drive_count": [round(float(v), 5) for v in proposal.reach_by_drive],
+        },
         "expression_rms_mm": per_expression(np.sqrt(energy / area.sum()), 4),
         "still_rim_vertices": int(proposal.still_rim.size),
-        "settings": {"pad_radius_mm": proposal.pad_radius_mm,
-                     "candidate_spacing_mm": tol.CANDIDATE_SPACING_MM,
-                     "min_anchor_spacing_mm": tol.MIN_ANCHOR_SPACING_MM, "influence_mm": tol.INFLUENCE_MM,
-                     "moving_rms_mm": tol.MOVING_RMS_MM, "range_margin": tol.RANGE_MARGIN,
-                     "drives_per_actuator": tol.DRIVES_PER_ACTUATOR},
+        "settings": {
+            "pad_radius_mm": proposal.pad_radius_mm,
+            "candidate_spacing_mm": tol.CANDIDATE_SPACING_MM,
+            "min_anchor_spacing_mm": tol.MIN_ANCHOR_SPACING_MM,
+            "influence_mm": tol.INFLUENCE_MM,
+            "moving_rms_mm": tol.MOVING_RMS_MM,
+            "range_margin": tol.RANGE_MARGIN,
+            "drives_per_actuator": tol.DRIVES_PER_ACTUATOR,
+        },
     }
 
 
-def propose_head(source: str | Path, out_dir: str | Path, expressions: list[str] | None = None,
-                 n_actuators: int = 13, callback: ProgressCallback | None = None,
-                 pad_radius_mm: float = tol.PAD_RADIUS_MM) -> dict[str, Any]:
+def propose_head(
+    source: str | Path,
+    out_dir: str | Path,
+    expressions: list[str] | None = None,
+    n_actuators: int = 13,
+    callback: ProgressCallback | None = None,
+    pad_radius_mm: float = tol.PAD_RADIUS_MM,
+) -> dict[str, Any]:
     """The `facecloning head propose` entry point: read the face (a bundle, or a folder with neutral.obj
     and expression OBJs), propose n_actuators, write the bundle, proposal.json and anchors.png under
     out_dir; return the summary. Raises InputError on bad input."""

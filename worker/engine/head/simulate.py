@@ -64,8 +64,14 @@ class PoseModel:
 
         return link_paths(self.links, self.link_nodes, lambda t: transforms_at(float(t)))
 
-    def solve(self, actuation: np.ndarray, load_steps: int = 10, x0: np.ndarray | None = None,
-              callback: ProgressCallback | None = None, body: Any = None) -> tuple[Any, np.ndarray]:
+    def solve(
+        self,
+        actuation: np.ndarray,
+        load_steps: int = 10,
+        x0: np.ndarray | None = None,
+        callback: ProgressCallback | None = None,
+        body: Any = None,
+    ) -> tuple[Any, np.ndarray]:
         """Equilibrium for `actuation`: (fem.StaticResult, deformed outer scan (q, 3) mm). body: an
         fem.ElasticBody on another rest shape of the same mesh (a thickness design) instead of ours.
 
@@ -76,12 +82,14 @@ class PoseModel:
         from worker.engine.fem import solve_static
 
         body = body if body is not None else self.body
-        result = solve_static(body, self.constraints(actuation), load_steps=load_steps, x0=x0,
-                              callback=callback)
+        result = solve_static(
+            body, self.constraints(actuation), load_steps=load_steps, x0=x0, callback=callback
+        )
         if not result.converged and x0 is None:
             report(callback, "simulate", message="no equilibrium by the rigid ramp; following the actuators")
-            result = solve_static(body, self.path_constraints(actuation), load_steps=2 * load_steps,
-                                  callback=callback)
+            result = solve_static(
+                body, self.path_constraints(actuation), load_steps=2 * load_steps, callback=callback
+            )
         return result, self.embedding.apply(result.x_mm)
 
 
@@ -97,23 +105,42 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
     report(callback, "setup", message="links, actuator map, embedding")
     moving = bundle.moving_links
     head_map = QuadraticMap.fit(
-        bundle.actuators, [link.name for link in moving], np.array([link.origin_mm for link in moving]),
-        bundle.calibration_actuations, bundle.calibration_poses,
-        declared={link.name: link.actuators for link in moving if link.actuators})
+        bundle.actuators,
+        [link.name for link in moving],
+        np.array([link.origin_mm for link in moving]),
+        bundle.calibration_actuations,
+        bundle.calibration_poses,
+        declared={link.name: link.actuators for link in moving if link.actuators},
+    )
     from worker.engine.bundle.meshing import inner_surface_vertices
 
     has_head = bundle.inner_path is not None or bundle.thickness_mm is not None
     inner_surface = inner_surface_vertices(bundle) if has_head else None
     scan_vertex = scan_vertex_under(mesh.points_mm, bundle.outer.vertices_mm, inner_surface)
     reference = None if inner_surface is None else np.concatenate([bundle.outer.vertices_mm, inner_surface])
-    link_nodes = select_link_nodes(bundle.links, np.flatnonzero(mesh.inner), np.flatnonzero(mesh.rim),
-                                   mesh.points_mm, scan_vertex, nearest_reference_mm=reference)
+    link_nodes = select_link_nodes(
+        bundle.links,
+        np.flatnonzero(mesh.inner),
+        np.flatnonzero(mesh.rim),
+        mesh.points_mm,
+        scan_vertex,
+        nearest_reference_mm=reference,
+    )
     link_nodes, released = release_crushed_elements(bundle.links, link_nodes, mesh.tets)
     material = NeoHookean(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
     body = ElasticBody(TetMesh(mesh.points_mm, mesh.tets), material)
     embedding = embed_surface(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm, bundle.outer.faces)
-    return PoseModel(bundle, mesh, body, list(bundle.links), link_nodes, head_map, embedding,
-                     bundle.outer.faces, released_link_nodes=released)
+    return PoseModel(
+        bundle,
+        mesh,
+        body,
+        list(bundle.links),
+        link_nodes,
+        head_map,
+        embedding,
+        bundle.outer.faces,
+        released_link_nodes=released,
+    )
 
 
 def target_error_mm(deformed_scan_mm: np.ndarray, target: Any) -> np.ndarray:
@@ -135,16 +162,30 @@ def write_pose_outputs(out: Path, model: PoseModel, result: Any, deformed_scan: 
     from worker.engine.geometry import save_surface
 
     mesh = model.mesh
-    meshio.write(str(out / "deformed.vtu"), meshio.Mesh(
-        result.x_mm, [("tetra", mesh.tets)],
-        point_data={"displacement_mm": result.x_mm - mesh.points_mm, "outer": mesh.outer.astype(np.uint8),
-                    "inner": mesh.inner.astype(np.uint8), "rim": mesh.rim.astype(np.uint8)}))
+    meshio.write(
+        str(out / "deformed.vtu"),
+        meshio.Mesh(
+            result.x_mm,
+            [("tetra", mesh.tets)],
+            point_data={
+                "displacement_mm": result.x_mm - mesh.points_mm,
+                "outer": mesh.outer.astype(np.uint8),
+                "inner": mesh.inner.astype(np.uint8),
+                "rim": mesh.rim.astype(np.uint8),
+            },
+        ),
+    )
     save_surface(out / "deformed_outer.ply", deformed_scan, model.scan_faces)
 
 
-def simulate_pose(bundle_path: str | Path, out_dir: str | Path, actuation: Any = None,
-                  target: str | None = None, callback: ProgressCallback | None = None,
-                  load_steps: int = 10) -> dict[str, Any]:
+def simulate_pose(
+    bundle_path: str | Path,
+    out_dir: str | Path,
+    actuation: Any = None,
+    target: str | None = None,
+    callback: ProgressCallback | None = None,
+    load_steps: int = 10,
+) -> dict[str, Any]:
     """Simulate the skin for one actuation; write deformed.vtu, deformed_outer.ply and summary.json.
 
     actuation: a sequence of one value per actuator (or None to use the target's hand-set actuation).
@@ -168,23 +209,32 @@ def simulate_pose(bundle_path: str | Path, out_dir: str | Path, actuation: Any =
         write_pose_outputs(out, model, result, deformed_scan)
         summary: dict[str, Any] = {
             "actuation": dict(zip([a.name for a in bundle.actuators], map(float, values), strict=True)),
-            "solver": {"converged": bool(result.converged),
-                       "newton_iterations": int(result.newton_iterations),
-                       "load_steps": int(result.load_steps), "residual_norm_n": float(result.residual_norm_n),
-                       "energy_j": float(result.energy_j), "linear_solver": result.linear_solver,
-                       "wall_seconds": float(result.wall_seconds), "message": result.message},
+            "solver": {
+                "converged": bool(result.converged),
+                "newton_iterations": int(result.newton_iterations),
+                "load_steps": int(result.load_steps),
+                "residual_norm_n": float(result.residual_norm_n),
+                "energy_j": float(result.energy_j),
+                "linear_solver": result.linear_solver,
+                "wall_seconds": float(result.wall_seconds),
+                "message": result.message,
+            },
             "mesh": {"tets": model.mesh.n_tets, "nodes": model.mesh.n_nodes},
-            "links": {name: {"nodes": int(nodes.size),
-                             "reaction_force_n": result.reaction_forces_n[i].tolist()}
-                      for i, (name, nodes) in enumerate(model.link_nodes.items())},
+            "links": {
+                name: {"nodes": int(nodes.size), "reaction_force_n": result.reaction_forces_n[i].tolist()}
+                for i, (name, nodes) in enumerate(model.link_nodes.items())
+            },
             "files": {"skin": "deformed.vtu", "outer": "deformed_outer.ply"},
         }
         if chosen is not None:
             error = target_error_mm(deformed_scan, chosen)
             rest_error = target_error_mm(bundle.outer.vertices_mm, chosen)
-            summary["target"] = {"name": chosen.name, "error_mean_mm": float(error.mean()),
-                                 "error_max_mm": float(error.max()),
-                                 "rest_error_mean_mm": float(rest_error.mean()),
-                                 "rest_error_max_mm": float(rest_error.max())}
+            summary["target"] = {
+                "name": chosen.name,
+                "error_mean_mm": float(error.mean()),
+                "error_max_mm": float(error.max()),
+                "rest_error_mean_mm": float(rest_error.mean()),
+                "rest_error_max_mm": float(rest_error.max()),
+            }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -66,8 +66,11 @@ def solve_pose(pose_model: Any, actuation: np.ndarray) -> np.ndarray | None:
 
 def vertex_error_stats(errors_mm: np.ndarray) -> dict[str, float]:
     """mean, p95 and max of per-vertex errors (any shape) in mm."""
-    return {"mean_mm": float(errors_mm.mean()), "p95_mm": float(np.percentile(errors_mm, 95)),
-            "max_mm": float(errors_mm.max())}
+    return {
+        "mean_mm": float(errors_mm.mean()),
+        "p95_mm": float(np.percentile(errors_mm, 95)),
+        "max_mm": float(errors_mm.max()),
+    }
 
 
 class PreviewBuild:
@@ -83,18 +86,24 @@ class PreviewBuild:
 
     def training_actuations(self, samples: int, seed: int) -> np.ndarray:
         """(samples + 1 + targets, n): the design, the rest pose, the targets' hand-set actuations."""
-        hand_set = [np.asarray(t.actuation, dtype=np.float64) for t in self.bundle.targets
-                    if t.actuation is not None]
+        hand_set = [
+            np.asarray(t.actuation, dtype=np.float64) for t in self.bundle.targets if t.actuation is not None
+        ]
         return np.vstack([design_actuations(self.low, self.high, samples, seed), self.rest[None], *hand_set])
 
     def solve_all(self, actuations: np.ndarray, stage: str) -> tuple[np.ndarray, np.ndarray]:
         """(displacements (p', q, 3) float32 mm, solved (p,) bool) of the poses with an equilibrium."""
         results: list[np.ndarray | None] = []
         for start in range(0, len(actuations), BATCH_POSES):
-            batch = [(a,) for a in actuations[start:start + BATCH_POSES]]
+            batch = [(a,) for a in actuations[start : start + BATCH_POSES]]
             results += self.spread.map(solve_pose, self.pose_model, batch)
-            report(self.callback, stage, iteration=len(results), total=len(actuations),
-                   message=f"{len(results)} of {len(actuations)} FEM poses")
+            report(
+                self.callback,
+                stage,
+                iteration=len(results),
+                total=len(actuations),
+                message=f"{len(results)} of {len(actuations)} FEM poses",
+            )
         solved = np.array([r is not None for r in results], dtype=bool)
         return np.array([r for r in results if r is not None]), solved
 
@@ -112,34 +121,69 @@ class PreviewBuild:
 
     def model(self, pca: Any, coefficients: CoefficientMap) -> PreviewModel:
         mean, basis, _ = pca
-        return PreviewModel(self.names, self.low, self.high, self.rest,
-                            self.pose_model.embedding.apply(self.pose_model.mesh.points_mm),
-                            np.asarray(self.bundle.outer.faces), mean, basis, coefficients)
+        return PreviewModel(
+            self.names,
+            self.low,
+            self.high,
+            self.rest,
+            self.pose_model.embedding.apply(self.pose_model.mesh.points_mm),
+            np.asarray(self.bundle.outer.faces),
+            mean,
+            basis,
+            coefficients,
+        )
 
-    def held_out_report(self, model: PreviewModel, actuations: np.ndarray,
-                        truth: np.ndarray) -> dict[str, Any]:
+    def held_out_report(
+        self, model: PreviewModel, actuations: np.ndarray, truth: np.ndarray
+    ) -> dict[str, Any]:
         """The held-out vertex errors overall, by reach quartile and by dominant actuator."""
         errors = np.linalg.norm(model.displacements_mm(actuations) - truth, axis=2)  # (p, q)
         reaches = reach(actuations, self.low, self.high, self.rest)
         edges = np.quantile(reaches, np.linspace(0, 1, REACH_BINS + 1))
         bins = np.clip(np.searchsorted(edges, reaches, side="right") - 1, 0, REACH_BINS - 1)
-        by_reach = [{"reach": [float(edges[b]), float(edges[b + 1])], "poses": int(np.sum(bins == b)),
-                     **vertex_error_stats(errors[bins == b])} for b in range(REACH_BINS) if np.any(bins == b)]
+        by_reach = [
+            {
+                "reach": [float(edges[b]), float(edges[b + 1])],
+                "poses": int(np.sum(bins == b)),
+                **vertex_error_stats(errors[bins == b]),
+            }
+            for b in range(REACH_BINS)
+            if np.any(bins == b)
+        ]
         u = np.abs(normalize(actuations, self.low, self.high) - normalize(self.rest, self.low, self.high))
         dominant = np.argmax(u, axis=1)
-        by_actuator = {self.names[j]: {"poses": int(np.sum(dominant == j)),
-                                       **vertex_error_stats(errors[dominant == j])}
-                       for j in range(len(self.names)) if np.any(dominant == j)}
+        by_actuator = {
+            self.names[j]: {"poses": int(np.sum(dominant == j)), **vertex_error_stats(errors[dominant == j])}
+            for j in range(len(self.names))
+            if np.any(dominant == j)
+        }
         worst = int(np.argmax(errors.max(axis=1)))
-        return {"poses": len(actuations), **vertex_error_stats(errors), "by_reach": by_reach,
-                "by_dominant_actuator": by_actuator, "per_pose_mean_mm": errors.mean(axis=1).tolist(),
-                "worst_pose": {"index": worst, "actuation": actuations[worst].tolist(),
-                               "max_mm": float(errors[worst].max()), "mean_mm": float(errors[worst].mean())}}
+        return {
+            "poses": len(actuations),
+            **vertex_error_stats(errors),
+            "by_reach": by_reach,
+            "by_dominant_actuator": by_actuator,
+            "per_pose_mean_mm": errors.mean(axis=1).tolist(),
+            "worst_pose": {
+                "index": worst,
+                "actuation": actuations[worst].tolist(),
+                "max_mm": float(errors[worst].max()),
+                "mean_mm": float(errors[worst].mean()),
+            },
+        }
 
 
-def build_preview(bundle_path: str | Path, out_dir: str | Path, samples: int = 256, held_out: int = 50,
-                  seed: int = 0, source_dir: str | Path | None = None, workers: int = 1,
-                  spread: Spread | None = None, callback: ProgressCallback | None = None) -> dict[str, Any]:
+def build_preview(
+    bundle_path: str | Path,
+    out_dir: str | Path,
+    samples: int = 256,
+    held_out: int = 50,
+    seed: int = 0,
+    source_dir: str | Path | None = None,
+    workers: int = 1,
+    spread: Spread | None = None,
+    callback: ProgressCallback | None = None,
+) -> dict[str, Any]:
     """Build the reduced model of a bundle's skin; write out_dir/preview.npz and preview.json (the
     summary, returned) and the worst held-out pose as worst_fem.ply / worst_preview.ply.
 
@@ -148,8 +192,9 @@ def build_preview(bundle_path: str | Path, out_dir: str | Path, samples: int = 2
     optimized_skin.vtu rest shape (its thickness design) replaces the bundle's skin; spread: where the
     per-pose solves run (default: here, or in `workers` local processes)."""
     if samples < MIN_SAMPLES or held_out < 1:
-        raise InputError(f"preview needs at least {MIN_SAMPLES} samples and 1 held-out pose "
-                         f"(got {samples} and {held_out})")
+        raise InputError(
+            f"preview needs at least {MIN_SAMPLES} samples and 1 held-out pose (got {samples} and {held_out})"
+        )
     started = time.perf_counter()
     out = Path(out_dir)
     mesh = _optimized_mesh(source_dir)
@@ -178,8 +223,9 @@ def _optimized_mesh(source_dir: str | Path | None) -> Any:
     return read_skin_vtu(path)
 
 
-def _build(build: PreviewBuild, out: Path, samples: int, held_out: int, seed: int,
-           started: float) -> dict[str, Any]:
+def _build(
+    build: PreviewBuild, out: Path, samples: int, held_out: int, seed: int, started: float
+) -> dict[str, Any]:
     train = build.training_actuations(samples, seed)
     test = held_out_actuations(build.low, build.high, held_out, seed)
     displacements, solved = build.solve_all(train, "solve")
@@ -202,21 +248,44 @@ def _build(build: PreviewBuild, out: Path, samples: int, held_out: int, seed: in
     floor = _basis_floor(pca, truth)
     q = len(chosen.rest_outer_mm)
     return {
-        "format": 1, "file": FILE_NAME, "bytes": size, "actuators": build.names,
-        "low": build.low.tolist(), "high": build.high.tolist(), "rest": build.rest.tolist(),
-        "vertices": int(chosen.rest_outer_mm.shape[0]), "seed": seed,
-        "samples": {"design": samples, "training": len(train), "solved": int(solved.sum()),
-                    "failed": train[~solved].tolist()},
+        "format": 1,
+        "file": FILE_NAME,
+        "bytes": size,
+        "actuators": build.names,
+        "low": build.low.tolist(),
+        "high": build.high.tolist(),
+        "rest": build.rest.tolist(),
+        "vertices": int(chosen.rest_outer_mm.shape[0]),
+        "seed": seed,
+        "samples": {
+            "design": samples,
+            "training": len(train),
+            "solved": int(solved.sum()),
+            "failed": train[~solved].tolist(),
+        },
         "held_out": {"requested": held_out, "solved": int(test_solved.sum())},
-        "basis": {"modes": int(len(pca[1])), "energy_fraction": pca[2],
-                  "energy_fraction_asked": ENERGY_FRACTION, "held_out_floor": floor},
-        "model": {"map": candidates[0].name, "parameter": candidates[0].parameter,
-                  "loo_vertex_rms_mm": candidates[0].loo_rms / np.sqrt(q),
-                  "numbers": candidates[0].n_numbers},
-        "candidates": [{"map": c.name, "loo_vertex_rms_mm": c.loo_rms / np.sqrt(q), "parameter": c.parameter,
-                        "numbers": c.n_numbers,
-                        "held_out": {k: r[k] for k in ("mean_mm", "p95_mm", "max_mm")}}
-                       for c, r in zip(candidates, reports, strict=True)],
+        "basis": {
+            "modes": int(len(pca[1])),
+            "energy_fraction": pca[2],
+            "energy_fraction_asked": ENERGY_FRACTION,
+            "held_out_floor": floor,
+        },
+        "model": {
+            "map": candidates[0].name,
+            "parameter": candidates[0].parameter,
+            "loo_vertex_rms_mm": candidates[0].loo_rms / np.sqrt(q),
+            "numbers": candidates[0].n_numbers,
+        },
+        "candidates": [
+            {
+                "map": c.name,
+                "loo_vertex_rms_mm": c.loo_rms / np.sqrt(q),
+                "parameter": c.parameter,
+                "numbers": c.n_numbers,
+                "held_out": {k: r[k] for k in ("mean_mm", "p95_mm", "max_mm")},
+            }
+            for c, r in zip(candidates, reports, strict=True)
+        ],
         "held_out_error": reports[0],
         "wall_seconds": {"solves": solve_seconds, "total": time.perf_counter() - started},
         "files": {"model": FILE_NAME, "worst_fem": "worst_fem.ply", "worst_preview": "worst_preview.ply"},

@@ -60,8 +60,9 @@ def normalize(actuation: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nd
     return 2.0 * (np.asarray(actuation, dtype=np.float64) - low) / (high - low) - 1.0
 
 
-def pca_basis(displacements: np.ndarray, energy_fraction: float = ENERGY_FRACTION,
-              max_modes: int = MAX_MODES) -> tuple[np.ndarray, np.ndarray, float]:
+def pca_basis(
+    displacements: np.ndarray, energy_fraction: float = ENERGY_FRACTION, max_modes: int = MAX_MODES
+) -> tuple[np.ndarray, np.ndarray, float]:
     """(mean (d,), basis (k, d) orthonormal rows, kept energy fraction) of displacements (p, d): the
     fewest modes keeping `energy_fraction` of the energy about the mean, at most `max_modes`."""
     mean = displacements.mean(axis=0)
@@ -95,8 +96,9 @@ def kernel(u: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return r**3
 
 
-def fit_polynomial(u: np.ndarray, coefficients: np.ndarray, degree: int,
-                   ridges: np.ndarray = RIDGE_GRID) -> CoefficientMap:
+def fit_polynomial(
+    u: np.ndarray, coefficients: np.ndarray, degree: int, ridges: np.ndarray = RIDGE_GRID
+) -> CoefficientMap:
     """Ridge least squares of coefficients (p, k) on the monomials of u (p, n) up to `degree`, the
     ridge (relative to the largest squared singular value) chosen by leave-one-out error."""
     exponents = monomial_exponents(u.shape[1], degree)
@@ -115,12 +117,20 @@ def fit_polynomial(u: np.ndarray, coefficients: np.ndarray, degree: int,
             best = (rms, ridge, (vt.T * (singular / (singular**2 + lam))) @ projected)
     rms, ridge, weights = best
     n = u.shape[1]
-    return CoefficientMap(f"poly{degree}", np.zeros((0, n)), np.zeros((0, coefficients.shape[1])),
-                          exponents, weights, rms, float(ridge))
+    return CoefficientMap(
+        f"poly{degree}",
+        np.zeros((0, n)),
+        np.zeros((0, coefficients.shape[1])),
+        exponents,
+        weights,
+        rms,
+        float(ridge),
+    )
 
 
-def fit_rbf(u: np.ndarray, coefficients: np.ndarray, tail_degree: int,
-            smoothings: np.ndarray = SMOOTHING_GRID) -> CoefficientMap:
+def fit_rbf(
+    u: np.ndarray, coefficients: np.ndarray, tail_degree: int, smoothings: np.ndarray = SMOOTHING_GRID
+) -> CoefficientMap:
     """Cubic RBF interpolant of coefficients (p, k) at u (p, n) with a polynomial tail of
     `tail_degree`, the smoothing chosen by Rippa's leave-one-out error (e_i = (M^-1 y)_i / (M^-1)_ii)."""
     exponents = monomial_exponents(u.shape[1], tail_degree)
@@ -139,5 +149,6 @@ def fit_rbf(u: np.ndarray, coefficients: np.ndarray, tail_degree: int,
         if best is None or rms < best[0]:
             best = (rms, smoothing, solution)
     rms, smoothing, solution = best
-    return CoefficientMap(f"rbf-cubic+poly{tail_degree}", u.copy(), solution[:p], exponents, solution[p:],
-                          rms, float(smoothing))
+    return CoefficientMap(
+        f"rbf-cubic+poly{tail_degree}", u.copy(), solution[:p], exponents, solution[p:], rms, float(smoothing)
+    )

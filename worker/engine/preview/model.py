@@ -54,8 +54,10 @@ class PreviewModel:
 
     @property
     def actuators(self) -> list[Actuator]:
-        return [Actuator(name, float(lo), float(hi), float(r)) for name, lo, hi, r
-                in zip(self.names, self.low, self.high, self.rest, strict=True)]
+        return [
+            Actuator(name, float(lo), float(hi), float(r))
+            for name, lo, hi, r in zip(self.names, self.low, self.high, self.rest, strict=True)
+        ]
 
     def save(self, path: Path) -> int:
         """Write the model as float32 arrays (indices as int32, exponents as uint8); returns the bytes.
@@ -64,13 +66,24 @@ class PreviewModel:
         (frontend/src/preview.js)."""
         c = self.coefficients
         np.savez(
-            path, format=np.int32(FORMAT), names=np.array(self.names).astype("U64"), low=_f32(self.low),
-            high=_f32(self.high), rest=_f32(self.rest), rest_outer_mm=_f32(self.rest_outer_mm),
-            faces=np.ascontiguousarray(self.faces, dtype=np.int32), mean_mm=_f32(self.mean_mm),
-            basis=_f32(self.basis), centers=_f32(c.centers), rbf_weights=_f32(c.rbf_weights),
+            path,
+            format=np.int32(FORMAT),
+            names=np.array(self.names).astype("U64"),
+            low=_f32(self.low),
+            high=_f32(self.high),
+            rest=_f32(self.rest),
+            rest_outer_mm=_f32(self.rest_outer_mm),
+            faces=np.ascontiguousarray(self.faces, dtype=np.int32),
+            mean_mm=_f32(self.mean_mm),
+            basis=_f32(self.basis),
+            centers=_f32(c.centers),
+            rbf_weights=_f32(c.rbf_weights),
             exponents=np.ascontiguousarray(c.exponents, dtype=np.uint8),
-            poly_weights=_f32(c.poly_weights), map_name=np.array(c.name),
-            map_parameter=np.float64(c.parameter), map_loo_rms=np.float64(c.loo_rms))
+            poly_weights=_f32(c.poly_weights),
+            map_name=np.array(c.name),
+            map_parameter=np.float64(c.parameter),
+            map_loo_rms=np.float64(c.loo_rms),
+        )
         return Path(path).stat().st_size
 
 
@@ -85,21 +98,47 @@ def load_preview(path: str | Path) -> PreviewModel:
         data = np.load(path, allow_pickle=False)
         if int(data["format"]) != FORMAT:
             raise InputError(f"{path}: preview format {int(data['format'])}, this engine reads {FORMAT}")
-        f64 = {key: data[key].astype(np.float64) for key in
-               ("low", "high", "rest", "rest_outer_mm", "mean_mm", "basis", "centers", "rbf_weights",
-                "poly_weights")}
-        coefficients = CoefficientMap(str(data["map_name"]), f64["centers"], f64["rbf_weights"],
-                                      data["exponents"].astype(np.int64), f64["poly_weights"],
-                                      float(data["map_loo_rms"]), float(data["map_parameter"]))
-        return PreviewModel([str(n) for n in data["names"]], f64["low"], f64["high"], f64["rest"],
-                            f64["rest_outer_mm"], data["faces"].astype(np.int64), f64["mean_mm"],
-                            f64["basis"], coefficients)
+        f64 = {
+            key: data[key].astype(np.float64)
+            for key in (
+                "low",
+                "high",
+                "rest",
+                "rest_outer_mm",
+                "mean_mm",
+                "basis",
+                "centers",
+                "rbf_weights",
+                "poly_weights",
+            )
+        }
+        coefficients = CoefficientMap(
+            str(data["map_name"]),
+            f64["centers"],
+            f64["rbf_weights"],
+            data["exponents"].astype(np.int64),
+            f64["poly_weights"],
+            float(data["map_loo_rms"]),
+            float(data["map_parameter"]),
+        )
+        return PreviewModel(
+            [str(n) for n in data["names"]],
+            f64["low"],
+            f64["high"],
+            f64["rest"],
+            f64["rest_outer_mm"],
+            data["faces"].astype(np.int64),
+            f64["mean_mm"],
+            f64["basis"],
+            coefficients,
+        )
     except (KeyError, ValueError, OSError) as error:
         raise InputError(f"{path}: not a readable preview model ({error})") from None
 
 
-def evaluate_preview(preview_path: str | Path, actuation: Sequence[float] | np.ndarray,
-                     out_path: str | Path) -> dict[str, Any]:
+def evaluate_preview(
+    preview_path: str | Path, actuation: Sequence[float] | np.ndarray, out_path: str | Path
+) -> dict[str, Any]:
     """Write the predicted outer surface for `actuation` (one value per actuator, checked against the
     ranges) to out_path (.ply, the scan's vertex order, as simulate-pose's deformed_outer.ply);
     returns {"actuation": {name: value}, "vertices", "displacement_max_mm", "file"}."""
@@ -110,8 +149,12 @@ def evaluate_preview(preview_path: str | Path, actuation: Sequence[float] | np.n
     out.parent.mkdir(parents=True, exist_ok=True)
     save_surface(out, outer, model.faces)
     moved = np.linalg.norm(outer - model.rest_outer_mm, axis=1)
-    return {"actuation": dict(zip(model.names, map(float, values), strict=True)), "vertices": len(outer),
-            "displacement_max_mm": float(moved.max()), "file": str(out)}
+    return {
+        "actuation": dict(zip(model.names, map(float, values), strict=True)),
+        "vertices": len(outer),
+        "displacement_max_mm": float(moved.max()),
+        "file": str(out),
+    }
 
 
 def _f32(array: np.ndarray) -> np.ndarray:
