@@ -50,9 +50,12 @@ BENCH_STANDALONE := bench_fem bench_material_fit bench_skin_mesh bench_service b
 bench: install
 	for name in $(BENCH_STANDALONE); do $(BIN)/python benchmarks/$$name.py || exit 1; done
 
-## make lint: ruff on the Python, ESLint and Prettier on the browser app (`make test` runs it first).
+## make lint: ruff (checks and format) on the Python, ESLint and Prettier on the browser app (`make test` runs it
+## first). `.venv/bin/ruff format $(PYTHON_SOURCES)` and `npx prettier --write .` in frontend/ fix the formatting.
+PYTHON_SOURCES := worker backend hardware_gateway tests benchmarks scripts
 lint: install
-	$(BIN)/ruff check worker backend hardware_gateway tests benchmarks
+	$(BIN)/ruff check $(PYTHON_SOURCES)
+	$(BIN)/ruff format --check $(PYTHON_SOURCES)
 	@if [ -f frontend/package.json ]; then bash scripts/lint_frontend.sh; fi
 
 clean:
