@@ -259,3 +259,23 @@ def test_an_element_crushed_by_its_constraints_fails_cleanly():
     result = solve_static(body, [Dirichlet.positions([0, 1, 2, 3], pushed)], load_steps=4)
     assert not result.converged
     assert "failed" in result.message
+
+
+@pytest.mark.parametrize("amplitude_mm", [1e-1, 1e-2, 1e-3])
+def test_a_faint_motion_converges_in_a_few_newton_steps_at_a_tight_tolerance(amplitude_mm):
+    # Under a small motion the total energy is tiny, but its rounding is set by its O(μ V) terms: the
+    # line search once took that rounding for a rise in energy, refused the exact Newton step and
+    # halved it (0.1 mm here: 174 iterations where 4 reach the equilibrium).
+    mesh = box_tet_mesh((60.0, 20.0, 10.0), (12, 4, 2))
+    body = ElasticBody(mesh, NeoHookean(78_000.0, 0.47))
+    x = mesh.points_mm
+    left, right = np.flatnonzero(x[:, 0] < 1e-9), np.flatnonzero(x[:, 0] > 60.0 - 1e-9)
+    target = x[right] + [0.0, amplitude_mm, 0.3 * amplitude_mm]
+    result = solve_static(
+        body,
+        [Dirichlet.positions(np.r_[left, right], np.r_[x[left], target])],
+        load_steps=4,
+        tolerances=NewtonTolerances(relative_residual=1e-11, max_iterations_per_step=60),
+    )
+    assert result.converged
+    assert result.newton_iterations <= 8

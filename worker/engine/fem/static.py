@@ -371,6 +371,11 @@ class _LoadPath:
             * self.edge_mm**2
             * np.sqrt(max(self.stiffness.reduced.n, 1))
         )
+        # The energy's round-off is set by its terms, not its total: an element's μ/2 (J^(-2/3) I₁ − 3)
+        # is a difference of O(μ V) quantities, so under a small motion the sum is tiny while its
+        # rounding stays ~1e-16 μ V. Judged against the total alone, an exact Newton step whose
+        # gain is below that rounding was refused and the step cut again and again.
+        self.energy_scale_nmm = body.material.shear_modulus_mpa * float(body.rest_volumes_mm3.sum())
         self.t_prev = 0.0
         self.earlier: tuple[np.ndarray, float, np.ndarray] | None = None  # equilibrium before x_prev, dx/dt
         self.history: list[dict[str, Any]] = []
@@ -594,7 +599,8 @@ class _LoadPath:
             if np.isfinite(trial_energy):
                 if trial_energy <= energy + tol.armijo * alpha * slope:
                     return alpha, trial
-                flat = tol.energy_roundoff_relative * max(abs(energy), abs(trial_energy))
+                scale = max(abs(energy), abs(trial_energy), self.energy_scale_nmm)
+                flat = tol.energy_roundoff_relative * scale
                 if abs(trial_energy - energy) <= flat:
                     # energy is flat to round-off here: judge the step by the residual
                     if np.linalg.norm(body.gradient_n(trial, load_factor=t)[free]) < residual:

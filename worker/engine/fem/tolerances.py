@@ -41,7 +41,8 @@ class NewtonTolerances:
     # line search: Armijo sufficient decrease, halving, at most this many halvings
     armijo: float = 1e-4
     max_halvings: int = 30
-    # below this relative energy change the energy difference is round-off and the line search
+    # below this change, relative to the larger of the two energies and the body's energy scale
+    # (shear modulus × rest volume), the energy difference is round-off and the line search
     # compares residual norms instead (near the solution energy is flat to machine precision)
     energy_roundoff_relative: float = 1e-12
     # how often a failing load step may be halved before solve_static gives up
