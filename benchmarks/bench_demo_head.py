@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from worker.engine.demo.headline import headline_rows, headline_table
-from worker.engine.design import optimize_bundle
+from worker.engine.design import optimize_design
 
 
 def main() -> None:
@@ -50,7 +50,7 @@ def main() -> None:
         poses = [p.strip() for p in args.poses.split(",") if p.strip()]
     else:
         poses = [t["name"] for t in json.loads((bundle / "project.json").read_text())["targets"]]
-    summary = optimize_bundle(
+    summary = optimize_design(
         bundle,
         out / "fit",
         what="actuation",

@@ -5,7 +5,7 @@
       alpha / actuation error, matching error, iterations, wall time -> DIR/validation.json + table.
   python benchmarks/bench_design.py demo BUNDLE [--fit-pose smile] [--thickness-poses a,b,...]
           [--actuation-from RESULT.json] [--max-iterations N] [--stages actuation,thickness] [--out DIR]
-      optimize_bundle on a (meshed) bundle: one actuation fit (of --fit-pose) and the thickness
+      optimize_design on a (meshed) bundle: one actuation fit (of --fit-pose) and the thickness
       optimization over --thickness-poses (from the actuations of --actuation-from, e.g. an earlier
       fit), penalty vs adjoint, 1 vs 2 worker processes; wall time and peak memory of each run, run
       one after another in their own processes, so the rows share the machine's state.
@@ -69,8 +69,8 @@ def _validate(args) -> None:
 
 
 def _one(args) -> None:
-    """Child process: one optimize_bundle run; prints wall time and peak RSS."""
-    from worker.engine.design import optimize_bundle
+    """Child process: one optimize_design run; prints wall time and peak RSS."""
+    from worker.engine.design import optimize_design
     from worker.engine.design import tolerances as tol
     from worker.engine.design.results import read_result_actuation, read_result_states
 
@@ -78,7 +78,7 @@ def _one(args) -> None:
     start = read_result_actuation(args.actuation_from) if args.actuation_from else None
     states = read_result_states(args.actuation_from) if args.actuation_from else None
     t0 = time.perf_counter()
-    s = optimize_bundle(
+    s = optimize_design(
         args.bundle,
         args.out,
         method=args.method,

@@ -115,7 +115,7 @@ def _rerun(out: Path, args) -> None:
     """The optimization of an earlier run, again, on its own meshes; result.json as the command's."""
     import numpy as np
 
-    from worker.engine.design import optimize_bundle
+    from worker.engine.design import optimize_design
     from worker.engine.design.face_recovery import FaceRecovery, _surface_vertices
 
     earlier = json.loads((out / "result.json").read_text())
@@ -147,7 +147,7 @@ def _rerun(out: Path, args) -> None:
             flush=True,
         )
 
-    optimized = optimize_bundle(
+    optimized = optimize_design(
         meshes[2],
         run.out / "optimize",
         what="thickness",

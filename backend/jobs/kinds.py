@@ -362,7 +362,7 @@ KINDS: dict[str, JobKind] = {
         JobKind(
             "fit-actuation",
             "design",
-            "optimize_bundle",
+            "optimize_design",
             FitActuationParams,
             {"bundle": "bundle"},
             _plan_targets,
@@ -371,7 +371,7 @@ KINDS: dict[str, JobKind] = {
         JobKind(
             "optimize",
             "design",
-            "optimize_bundle",
+            "optimize_design",
             OptimizeParams,
             {"bundle": "bundle"},
             _plan_optimize,

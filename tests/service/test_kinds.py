@@ -394,7 +394,7 @@ def test_optimize_shares_its_poses_with_another_worker(
     the poses (its share is counted in the summary), and the result is the engine's on its own."""
     import shutil
 
-    from worker.engine.design import optimize_bundle
+    from worker.engine.design import optimize_design
 
     data = json.loads((bundle_dir / "project.json").read_text())
     [target] = data["targets"]
@@ -417,7 +417,7 @@ def test_optimize_shares_its_poses_with_another_worker(
     alone_bundle = tmp_path / "bundle"
     shutil.copytree(bundle_dir, alone_bundle)
     (alone_bundle / "project.json").write_text(json.dumps({**data, "targets": targets}))
-    alone = optimize_bundle(alone_bundle, tmp_path / "out", what="thickness", max_iterations=2)
+    alone = optimize_design(alone_bundle, tmp_path / "out", what="thickness", max_iterations=2)
     assert job["summary"]["iterations"] == alone["iterations"]
     np.testing.assert_allclose(job["summary"]["thickness"]["alpha"], alone["thickness"]["alpha"], rtol=1e-6)
     for shared, own in zip(job["summary"]["poses"], alone["poses"], strict=True):

@@ -24,7 +24,7 @@ import json
 import pytest
 
 from worker.engine.demo.headline import headline_rows
-from worker.engine.design import optimize_bundle
+from worker.engine.design import optimize_design
 
 P95_RATIO_MAX = 0.85  # fitted p95 / neutral p95, every design-set expression
 MEAN_RATIO_MAX = 1.0  # fitted mean / neutral mean, every design-set expression
@@ -36,7 +36,7 @@ FIT_ITERATIONS = 4
 def rows(meshed_bundle, tmp_path_factory):
     out = tmp_path_factory.mktemp("demo-head-reach")
     # No poses named: the bundle's design set.
-    optimize_bundle(meshed_bundle, out, what="actuation", workers=2, max_iterations=FIT_ITERATIONS)
+    optimize_design(meshed_bundle, out, what="actuation", workers=2, max_iterations=FIT_ITERATIONS)
     return headline_rows(meshed_bundle, out)
 
 

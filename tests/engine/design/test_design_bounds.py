@@ -15,6 +15,7 @@ from worker.engine.design.penalty import optimize_penalty
 from worker.engine.design.problem import DesignProblem, FixedRig, Pose
 from worker.engine.design.thickness import build_thickness_field, thin_spots
 from worker.engine.design.validation import build_recovery_problem
+from worker.engine.fem import NeoHookean
 
 
 def _thicker_targets(seed: int):
@@ -88,7 +89,7 @@ def test_a_minimum_the_head_cannot_give_is_reported_not_penalized():
     field = build_thickness_field(
         points, body.outer_triangles, links, body.inner_nodes, 6, taper_radius_mm=5.5
     )
-    model = ElasticModel(body.tets, len(points), 0.03, 0.4)
+    model = ElasticModel(body.tets, len(points), NeoHookean.from_moduli(30e3, 400e3))
     pose = Pose(
         "rest", FixedRig(links, points[links]), np.zeros(0), np.zeros((0, 3 * len(points))), np.zeros((0, 3))
     )

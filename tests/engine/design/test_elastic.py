@@ -1,8 +1,11 @@
-"""The design package's element kernels: gradient, Hessian and the mixed derivative d(dW/dx)/dX against
-central finite differences at rest and at small random states, frame invariance, PSD projection, and
-agreement with the FEM package's ElasticBody (the same energy, written independently)."""
+"""W(x, X) as the design optimizers see it (the FEM's ElasticBody moved to the rest shape each call
+names): gradient, Hessian and the mixed derivative d(dW/dx)/dX against central finite differences
+with the rest shape an argument, frame invariance, PSD projection, a rest shape that alternates
+between calls, an inverted rest shape, and what a worker process is sent."""
 
 from __future__ import annotations
+
+import pickle
 
 import numpy as np
 import pytest
@@ -10,14 +13,15 @@ import pytest
 from worker.engine.design import shapes
 from worker.engine.design.elastic import ElasticModel
 from worker.engine.design.problem import rotation_matrix
+from worker.engine.fem import NeoHookean
 
-MU, KAPPA = 0.0265, 0.433  # MPa: E = 78 kPa, nu = 0.47
+MATERIAL = NeoHookean(78_000.0, 0.47)
 
 
 @pytest.fixture(scope="module")
 def small():
     body = shapes.block(4.0, 3.0, 2.0, cells=(2, 1, 1))
-    return body.points_mm, ElasticModel(body.tets, len(body.points_mm), MU, KAPPA)
+    return body.points_mm, ElasticModel(body.tets, len(body.points_mm), MATERIAL)
 
 
 def _central(fun, x, h=1e-6):
@@ -79,13 +83,32 @@ def test_psd_projection(small):
     assert np.linalg.eigvalsh(hp).min() > -1e-10 * np.abs(hp).max()
 
 
-def test_agrees_with_fem_package(small):
-    from worker.engine.fem import ElasticBody, NeoHookean, TetMesh
-
+def test_the_rest_shape_of_each_call_is_the_one_used(small):
+    # The regularizer's reference and the current design alternate between calls on one model.
     rest, model = small
-    material = NeoHookean.from_moduli(MU * 1e6, KAPPA * 1e6)
-    body = ElasticBody(TetMesh(rest, model.tets), material)
+    other = rest * [1.05, 1.0, 0.97]
     x = rest + 0.05 * np.random.default_rng(3).normal(size=rest.shape)
-    assert body.energy_nmm(x) == pytest.approx(model.energy_nmm(x, rest), rel=1e-10)
-    assert np.allclose(body.gradient_n(x), model.gradient_n(x, rest), atol=1e-12)
-    assert np.allclose(body.hessian(x).toarray(), model.hessian(x, rest).toarray(), atol=1e-10)
+    first = (model.energy_nmm(x, rest), model.gradient_n(x, rest))
+    second = (model.energy_nmm(x, other), model.gradient_n(x, other))
+    assert first[0] != pytest.approx(second[0])
+    again = (model.energy_nmm(x, rest), model.gradient_n(x, rest))
+    assert again[0] == first[0] and np.array_equal(again[1], first[1])
+
+
+def test_an_inverted_rest_shape_has_infinite_energy_and_keeps_the_model_usable(small):
+    rest, model = small
+    flipped = rest.copy()
+    flipped[:, 2] *= -1
+    x = rest + 0.02
+    before = model.energy_nmm(x, rest)
+    assert model.energy_nmm(x, flipped) == np.inf
+    assert model.energy_nmm(x, rest) == before
+
+
+def test_a_worker_is_sent_the_mesh_and_material_not_the_buffers(small):
+    rest, model = small
+    model.hessian(rest, rest)  # the body and its per-element buffers exist here
+    copy = pickle.loads(pickle.dumps(model))
+    assert copy._body is None and copy.material == MATERIAL
+    x = rest + 0.05
+    assert copy.energy_nmm(x, rest) == model.energy_nmm(x, rest)

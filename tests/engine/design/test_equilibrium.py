@@ -9,8 +9,9 @@ from worker.engine.design import shapes
 from worker.engine.design.elastic import ElasticModel
 from worker.engine.design.equilibrium import solve_equilibrium, warm_ramp
 from worker.engine.design.problem import rotation_matrix
+from worker.engine.fem import NeoHookean
 
-MU, KAPPA = 0.0265, 0.433  # MPa: E = 78 kPa, nu = 0.47
+MATERIAL = NeoHookean(78_000.0, 0.47)
 
 
 def _twisted(body, degrees: float) -> np.ndarray:
@@ -31,7 +32,7 @@ def test_the_warm_ramp_starts_at_the_warm_start():
 
 def test_a_long_warm_jump_reaches_the_equilibrium_from_rest():
     body = shapes.block(60.0, 20.0, 10.0, cells=(12, 4, 2))
-    model = ElasticModel(body.tets, len(body.points_mm), MU, KAPPA)
+    model = ElasticModel(body.tets, len(body.points_mm), MATERIAL)
     fixed = np.concatenate([body.link_a, body.link_b])
 
     def positions(degrees):

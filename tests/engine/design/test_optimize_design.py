@@ -1,4 +1,4 @@
-"""`optimize_bundle` on the coarse demo bundle: the actuation fit lowers every selected expression's error
+"""`optimize_design` on the coarse demo bundle: the actuation fit lowers every selected expression's error
 from its hand-set actuation, keeps p_act within the actuators' ranges, writes the promised files, and the
 bad settings are refused with InputError."""
 
@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 
-from worker.engine.design import optimize_bundle
+from worker.engine.design import optimize_design
 from worker.engine.errors import InputError
 
 POSES = ["jaw_open", "smile"]
@@ -17,7 +17,7 @@ POSES = ["jaw_open", "smile"]
 
 @pytest.mark.slow
 def test_actuation_fit_on_demo(meshed_bundle, tmp_path):
-    summary = optimize_bundle(meshed_bundle, tmp_path, what="actuation", poses=POSES, max_iterations=8)
+    summary = optimize_design(meshed_bundle, tmp_path, what="actuation", poses=POSES, max_iterations=8)
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["method"] == "adjoint" and [p["name"] for p in result["poses"]] == POSES
     project = json.loads((meshed_bundle / "project.json").read_text())
@@ -40,19 +40,19 @@ def test_actuation_fit_on_demo(meshed_bundle, tmp_path):
 
 def test_bad_settings(meshed_bundle, tmp_path):
     with pytest.raises(InputError, match="no target named"):
-        optimize_bundle(meshed_bundle, tmp_path, poses=["no_such_expression"])
+        optimize_design(meshed_bundle, tmp_path, poses=["no_such_expression"])
     with pytest.raises(InputError, match="unknown method"):
-        optimize_bundle(meshed_bundle, tmp_path, method="newton")
+        optimize_design(meshed_bundle, tmp_path, method="newton")
     with pytest.raises(InputError, match="pose selection chooses a thickness set"):
-        optimize_bundle(meshed_bundle, tmp_path, what="actuation", select_poses=1)
+        optimize_design(meshed_bundle, tmp_path, what="actuation", select_poses=1)
     with pytest.raises(InputError, match="cannot select 3 poses from 2 candidate targets"):
-        optimize_bundle(meshed_bundle, tmp_path, what="thickness", poses=POSES, select_poses=3)
+        optimize_design(meshed_bundle, tmp_path, what="thickness", poses=POSES, select_poses=3)
     bundle = shutil.copytree(meshed_bundle, tmp_path / "b")
     project = json.loads((bundle / "project.json").read_text())
     project["design"]["min_thickness_mm"] = 500.0
     (bundle / "project.json").write_text(json.dumps(project))
     with pytest.raises(InputError, match="above the available gap"):
-        optimize_bundle(bundle, tmp_path / "o", what="thickness", poses=POSES[:1])
+        optimize_design(bundle, tmp_path / "o", what="thickness", poses=POSES[:1])
 
 
 @pytest.mark.slow
@@ -62,8 +62,8 @@ def test_actuation_fits_in_worker_processes_match_the_serial_ones(meshed_bundle,
     # bit for bit: the worker processes run numba on one thread, the serial run on the machine's, so
     # sums are taken in another order (a CI run differed by 1.008e-9 in one actuation value).
     settings = {"what": "actuation", "poses": POSES, "max_iterations": 2}
-    serial = optimize_bundle(meshed_bundle, tmp_path / "one", **settings)
-    parallel = optimize_bundle(meshed_bundle, tmp_path / "two", workers=2, **settings)
+    serial = optimize_design(meshed_bundle, tmp_path / "one", **settings)
+    parallel = optimize_design(meshed_bundle, tmp_path / "two", workers=2, **settings)
     assert [p["name"] for p in parallel["poses"]] == POSES
     for a, b in zip(serial["poses"], parallel["poses"], strict=True):
         assert a["actuation"] == pytest.approx(b["actuation"], abs=1e-7)
@@ -76,13 +76,13 @@ def test_actuation_fits_in_worker_processes_match_the_serial_ones(meshed_bundle,
 def test_thickness_from_fitted_actuation_reports_every_expression(meshed_bundle, tmp_path):
     # Fit once, then optimize the thickness on a subset from those actuations: the run starts where
     # the fit ended (its "before" is the fit's "after") and also reports the expressions left out.
-    fit = optimize_bundle(meshed_bundle, tmp_path / "fit", what="actuation", poses=POSES, max_iterations=2)
+    fit = optimize_design(meshed_bundle, tmp_path / "fit", what="actuation", poses=POSES, max_iterations=2)
     from worker.engine.design.results import read_result_actuation, read_result_states
 
     start = read_result_actuation(str(tmp_path / "fit" / "result.json"))
     states = read_result_states(str(tmp_path / "fit" / "result.json"))
     assert sorted(states) == sorted(POSES) and all(x.shape == (fit["n_nodes"], 3) for x in states.values())
-    thick = optimize_bundle(
+    thick = optimize_design(
         meshed_bundle,
         tmp_path / "thk",
         what="thickness",
@@ -108,11 +108,11 @@ def test_bad_start_actuation(meshed_bundle, tmp_path, capsys):
     from worker.cli.main import main
 
     with pytest.raises(InputError, match="the bundle has no target 'yawn'"):
-        optimize_bundle(meshed_bundle, tmp_path, what="thickness", start_actuation={"yawn": [0.0]})
+        optimize_design(meshed_bundle, tmp_path, what="thickness", start_actuation={"yawn": [0.0]})
     with pytest.raises(InputError, match="start actuation of smile: 1 values given"):
-        optimize_bundle(meshed_bundle, tmp_path, what="thickness", start_actuation={"smile": [0.0]})
+        optimize_design(meshed_bundle, tmp_path, what="thickness", start_actuation={"smile": [0.0]})
     with pytest.raises(InputError, match="start actuation of smile: missing .*; unknown tail"):
-        optimize_bundle(meshed_bundle, tmp_path, what="thickness", start_actuation={"smile": {"tail": 1}})
+        optimize_design(meshed_bundle, tmp_path, what="thickness", start_actuation={"smile": {"tail": 1}})
     (tmp_path / "bad.json").write_text('{"poses": 3}')
     for path, message in (
         (tmp_path / "none.json", "does not exist"),
@@ -132,14 +132,14 @@ def test_a_penalty_run_too_large_is_refused_before_any_simulation(
     # that, the run must end with one line naming the limit, before a single forward simulation (at
     # 60k and the real limit, those came first and ran 10 minutes to 9 GB).
     from worker.cli.main import main
-    from worker.engine.design import bundle as design_bundle
+    from worker.engine.design import optimize as design_optimize
     from worker.engine.design import tolerances as tol
 
     def no_simulation(*args, **kwargs):
         raise AssertionError("a forward simulation ran before the penalty method's size check")
 
     monkeypatch.setattr(tol, "PENALTY_MAX_STATE_UNKNOWNS", 20_000)
-    monkeypatch.setattr(design_bundle, "_solve_all", no_simulation)
+    monkeypatch.setattr(design_optimize, "forward_solve_all", no_simulation)
     code = main(
         [
             "optimize",
@@ -158,4 +158,4 @@ def test_a_penalty_run_too_large_is_refused_before_any_simulation(
     assert code == 2 and len(err) == 1 and "state unknowns" in err[0] and "adjoint" in err[0]
     # the adjoint method is not refused (it is stopped here by the stand-in, after the check)
     with pytest.raises(AssertionError, match="forward simulation ran"):
-        optimize_bundle(meshed_bundle, tmp_path / "a", what="thickness", poses=POSES)
+        optimize_design(meshed_bundle, tmp_path / "a", what="thickness", poses=POSES)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from worker.cli.main import main
-from worker.engine.design import optimize_bundle
+from worker.engine.design import optimize_design
 from worker.engine.design.refine import refine_region, region_vertices
 from worker.engine.errors import InputError
 
@@ -20,7 +20,7 @@ FOREHEAD = {"box_mm": [[-60.0, 55.0, 0.0], [60.0, 200.0, 200.0]]}
 @pytest.fixture(scope="module")
 def coarse(meshed_bundle, tmp_path_factory):
     out = tmp_path_factory.mktemp("coarse")
-    optimize_bundle(meshed_bundle, out, what="thickness", poses=["brow_raise"], max_iterations=1)
+    optimize_design(meshed_bundle, out, what="thickness", poses=["brow_raise"], max_iterations=1)
     return out
 
 

@@ -13,6 +13,7 @@ from worker.engine.design.elastic import ElasticModel
 from worker.engine.design.problem import DesignProblem, FixedRig, Pose, embedding_matrix
 from worker.engine.design.thickness import build_thickness_field, mls_weights, place_samples
 from worker.engine.errors import InputError
+from worker.engine.fem import NeoHookean
 
 
 def test_mls_warp_stays_between_its_samples():
@@ -125,7 +126,7 @@ def test_bad_settings_are_refused():
     field = build_thickness_field(
         body.points_mm, body.outer_triangles, links, body.inner_nodes, 6, taper_radius_mm=5.5
     )
-    model = ElasticModel(body.tets, len(body.points_mm), 0.03, 0.4)
+    model = ElasticModel(body.tets, len(body.points_mm), NeoHookean.from_moduli(30e3, 400e3))
     s = embedding_matrix(body.points_mm[body.outer_nodes], body.points_mm, body.tets)
     pose = Pose("p", FixedRig(links, body.points_mm[links]), np.zeros(0), s, body.points_mm[body.outer_nodes])
     with pytest.raises(InputError, match="above the available gap"):

@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[3]
 PARENT = """
 import multiprocessing, os, time
 from concurrent.futures import ProcessPoolExecutor
-from worker.engine.design.adjoint import exit_with_parent
+from worker.engine.design.spread import exit_with_parent
 
 def init():
     exit_with_parent(poll_s=0.1)

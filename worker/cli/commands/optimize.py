@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from worker.engine.design import optimize_bundle
+    from worker.engine.design import optimize_design
     from worker.engine.design import tolerances as tol
     from worker.engine.design.results import read_result_actuation, read_result_states
     from worker.engine.errors import InputError
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     poses = [p.strip() for p in args.poses.split(",") if p.strip()] if args.poses else None
     if args.poses is not None and not poses:
         raise InputError("--poses names no target")
-    summary = optimize_bundle(
+    summary = optimize_design(
         args.bundle,
         args.out,
         method=args.method,

@@ -72,7 +72,11 @@ def check_bundle(path: str | Path) -> dict[str, Any]:
                 "triangles": int(len(bundle.outer.faces)),
             },
             "skin": {"kind": bundle.skin_kind, "target_edge_mm": bundle.target_edge_mm},
-            "material": bundle.material,
+            "material": {
+                "youngs_modulus_pa": bundle.material.youngs_modulus_pa,
+                "poisson_ratio": bundle.material.poisson_ratio,
+                "density_kg_m3": bundle.density_kg_m3,
+            },
             "actuators": [a.name for a in bundle.actuators],
             "links": {
                 link.name: {"kind": link.kind, "nodes": int(nodes[link.name].size)} for link in bundle.links

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.fem import NeoHookean
 from worker.engine.geometry import Surface, check_manifold, check_no_self_intersections, load_surface
 from worker.engine.head.actuators import Actuator, check_actuation
 from worker.engine.head.mapping import POSE_COORDS
@@ -70,7 +71,8 @@ class Bundle:
     thickness_mm: np.ndarray | None
     mesh_path: Path | None
     target_edge_mm: float
-    material: dict[str, float]
+    material: NeoHookean  # the skin's silicone, parsed once from `material`
+    density_kg_m3: float
     actuators: list[Actuator]
     links: list[LinkSpec]
     calibration_actuations: np.ndarray
@@ -215,7 +217,7 @@ def load_bundle(root: str | Path) -> Bundle:
         skin_kind, mesh_path = "mesh", _file(root, skin["mesh"], "skin.mesh")
     target_edge = _number(skin, "target_edge_mm", "skin.", positive=True) if "target_edge_mm" in skin else 4.0
 
-    material = _material(root, data.get("material"))
+    material, density_kg_m3 = _material(root, data.get("material"))
     head = _field(data, "head", "", dict)
     actuators = _actuators(_field(head, "actuators", "head.", list))
     links = _links(root, _field(head, "links", "head.", list), outer, actuators)
@@ -238,6 +240,7 @@ def load_bundle(root: str | Path) -> Bundle:
         mesh_path,
         target_edge,
         material,
+        density_kg_m3,
         actuators,
         links,
         actuations,
@@ -291,9 +294,10 @@ def _indices(values: list[Any], limit: int, where: str) -> np.ndarray:
     return array
 
 
-def _material(root: Path, spec: Any) -> dict[str, float]:
+def _material(root: Path, spec: Any) -> tuple[NeoHookean, float]:
     """material: {youngs_modulus_pa, poisson_ratio, density_kg_m3} or the name of a JSON file with those
-    keys (a `facecloning fit-material` result)."""
+    keys (a `facecloning fit-material` result); returns the law and the density in kg/m^3 (1070, a
+    platinum silicone's, when not given)."""
     where = "material."
     if isinstance(spec, str):
         path = _file(root, spec, "material")
@@ -305,18 +309,14 @@ def _material(root: Path, spec: Any) -> dict[str, float]:
         where = f"material ({path.name})."
     if not isinstance(spec, dict):
         raise InputError(f"{PROJECT_FILE}: material: expected an object or a fit file name")
-    material = {
-        "youngs_modulus_pa": _number(spec, "youngs_modulus_pa", where, positive=True),
-        "poisson_ratio": _number(spec, "poisson_ratio", where),
-    }
-    if not 0.0 <= material["poisson_ratio"] < 0.5:
-        raise InputError(
-            f"{PROJECT_FILE}: {where}poisson_ratio: must be in [0, 0.5), got {material['poisson_ratio']}"
-        )
-    material["density_kg_m3"] = (
+    youngs_modulus_pa = _number(spec, "youngs_modulus_pa", where, positive=True)
+    poisson_ratio = _number(spec, "poisson_ratio", where)
+    if not 0.0 <= poisson_ratio < 0.5:
+        raise InputError(f"{PROJECT_FILE}: {where}poisson_ratio: must be in [0, 0.5), got {poisson_ratio}")
+    density_kg_m3 = (
         _number(spec, "density_kg_m3", where, positive=True) if "density_kg_m3" in spec else 1070.0
     )
-    return material
+    return NeoHookean(youngs_modulus_pa, poisson_ratio), density_kg_m3
 
 
 def _actuators(items: list[Any]) -> list[Actuator]:

@@ -39,7 +39,8 @@ def headline_rows(bundle_path: str | Path, result_dir: str | Path) -> list[dict[
     for pose in result["poses"]:
         name = pose["name"]
         target = bundle.target(name)
-        # Weighted by the target's vertex areas, as the error maps are (design.bundle.write_pose_error_maps).
+        # Weighted by the target's vertex areas, as the error maps are
+        # (design.optimize.write_pose_error_maps).
         vertex_area = vertex_areas_mm2(target.surface.vertices_mm, bundle.outer.faces)
         neutral = error_statistics(
             np.linalg.norm(target.surface.vertices_mm - bundle.outer.vertices_mm, axis=1), vertex_area

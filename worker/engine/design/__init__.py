@@ -2,15 +2,16 @@
 expressions, by the paper's penalty method or by the adjoint method with exact equilibria.
 
 Entry points: `validate_thickness_recovery` (the Sec. 9 validation, `facecloning validate`) and
-`optimize_bundle` (`facecloning optimize`). The building blocks are the element kernels with the mixed
-derivative d(dW/dx)/dX (`elastic`), the thickness parameterization and MLS warp (`thickness`), the
-problem description (`problem`), the two optimizers (`adjoint`, `penalty`) and the choice of the most
-informative poses for the thickness (`selection`).
+`optimize_design` (`facecloning optimize`). The building blocks are W(x, X) with its mixed derivative
+d(dW/dx)/dX on the FEM's neo-Hookean body (`elastic`), the head's links and targets (`head_poses`),
+the thickness parameterization and MLS warp (`thickness`), the problem description (`problem`), the
+two optimizers (`adjoint`, `penalty`) and the choice of the most informative poses for the thickness
+(`selection`).
 """
 
 from .adjoint import DesignResult, optimize_adjoint
-from .bundle import optimize_bundle
 from .elastic import ElasticModel
+from .optimize import optimize_design
 from .penalty import optimize_penalty
 from .problem import DesignProblem, FixedRig, Pose, TransformRig, embedding_matrix
 from .selection import PoseSelection, select_poses
@@ -32,7 +33,7 @@ __all__ = [
     "mls_weights",
     "place_samples",
     "validate_thickness_recovery",
-    "optimize_bundle",
+    "optimize_design",
     "PoseSelection",
     "select_poses",
 ]

@@ -21,6 +21,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sl
 import scipy.optimize as so
 import scipy.sparse as sp
 
@@ -30,7 +31,7 @@ from . import tolerances as tol
 from .equilibrium import free_dofs, solve_equilibrium
 from .problem import DesignProblem, point_errors_mm
 from .record import Checkpoint, ConvergenceRecord
-from .spread import Spread
+from .spread import Spread, start_pool_worker
 
 
 @dataclass
@@ -101,29 +102,9 @@ def evaluate_pose(problem: DesignProblem, i: int, z: np.ndarray, x0: np.ndarray 
 _WORKER_PROBLEM: DesignProblem | None = None
 
 
-def exit_with_parent(poll_s: float = 1.0) -> None:
-    """In a pool worker: end this process once its parent is gone. A pool's workers notice a dead
-    parent only between tasks, and one pose can compute for minutes; a killed CLI or worker job must
-    not leave them running."""
-    import os
-    import threading
-
-    parent = os.getppid()
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(poll_s)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
 def _init_worker(problem: DesignProblem) -> None:
     global _WORKER_PROBLEM
-    import numba
-
-    exit_with_parent()
-    numba.set_num_threads(1)  # processes already use the cores
+    start_pool_worker()
     _WORKER_PROBLEM = problem
 
 
@@ -314,8 +295,6 @@ def box_qp_step(
     |L^T u + L^-1 g_u|^2 with L L^T = H_u + damping I (scipy's BVLS). The result is compared with
     the model's Cauchy point (its minimizer along the projected scaled gradient), and the better of
     the two is returned, so a step always gains at least what the gradient promises."""
-    import scipy.linalg as sl
-
     diag = np.diag(h).copy() if scale is None else np.asarray(scale, dtype=np.float64)
     scale = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
     d = np.sqrt(scale)

@@ -2,7 +2,7 @@
 
 Solves dW/dx(x, X) = 0 over the free degrees of freedom with the FEM package's `solve_static`
 (Newton, incremental loading with predictors, an energy line search that never accepts an inverted
-element; paper eq. 6) on an `ElasticBody` kept per design model and moved to each rest shape X(alpha),
+element; paper eq. 6) on the design model's `ElasticBody`, moved to each rest shape X(alpha),
 to a far tighter tolerance than a forward simulation needs (the reduced gradient is only as exact as
 the equilibrium). It returns, besides x, the stiffness and the factorization of its free-free block
 at the solution: the adjoint method reuses that factor for its extra solve per pose and for the
@@ -11,12 +11,16 @@ Gauss-Newton Jacobian.
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+
+from worker.engine.errors import InputError
+from worker.engine.fem import Dirichlet, PathConstraint, SparseSPDSolver, solve_static
+from worker.engine.fem.linear_solver import NotPositiveDefinite
+from worker.engine.fem.tolerances import NewtonTolerances
 
 from . import tolerances as tol
 from .elastic import ElasticModel
@@ -36,9 +40,6 @@ class Factor:
     def __init__(self, matrix: sp.spmatrix):
         self._spd = None
         if matrix.shape[0] >= PARDISO_MIN_DOFS:
-            from worker.engine.fem import SparseSPDSolver
-            from worker.engine.fem.linear_solver import NotPositiveDefinite
-
             solver = SparseSPDSolver()
             try:
                 solver.factor(sp.csr_matrix(matrix))
@@ -79,26 +80,6 @@ def free_dofs(n_nodes: int, fixed_nodes: np.ndarray) -> np.ndarray:
     return (3 * np.flatnonzero(mask)[:, None] + np.arange(3)).ravel()
 
 
-def _fem_body(model: ElasticModel, rest: np.ndarray):
-    """The FEM package's ElasticBody for this model (same energy: a test pins the kernels to each
-    other), built once per model and moved to `rest` when the rest shape changes. Its assembly is
-    several times faster than the design kernels, and its static solver keeps one symbolic
-    factorization and starts every load step from a predictor."""
-    from worker.engine.fem import ElasticBody, NeoHookean, TetMesh
-
-    body = _FEM_BODIES.get(model)
-    if body is None:
-        material = NeoHookean.from_moduli(model.mu * 1e6, model.kappa * 1e6)  # MPa -> Pa
-        body = ElasticBody(TetMesh(rest, model.tets), material)
-        _FEM_BODIES[model] = body
-    elif not np.array_equal(body.rest_points_mm, rest):
-        body.set_rest_points(rest)
-    return body
-
-
-_FEM_BODIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 # load steps of a warm start whose single jump failed
 WARM_START_STEPS = 4
 
@@ -106,8 +87,6 @@ WARM_START_STEPS = 4
 def warm_ramp(nodes: np.ndarray, start_mm: np.ndarray, end_mm: np.ndarray):
     """The fixed nodes moved in straight lines from where a warm start has them (t = 0) to their
     targets (t = 1); a Dirichlet's ramps start at rest instead."""
-    from worker.engine.fem import PathConstraint
-
     start_mm, end_mm = np.asarray(start_mm, dtype=np.float64), np.asarray(end_mm, dtype=np.float64)
     return PathConstraint(np.asarray(nodes), lambda t, _rest: start_mm + t * (end_mm - start_mm))
 
@@ -130,16 +109,13 @@ def solve_equilibrium(
     rest, a wide-open jaw costs many times the Newton iterations. A rest shape with inverted or
     degenerate elements (a warp too strong) has no equilibrium: `converged` is False.
     """
-    from worker.engine.errors import InputError
-    from worker.engine.fem import Dirichlet, solve_static
-    from worker.engine.fem.tolerances import NewtonTolerances
-
     rest = np.ascontiguousarray(rest_mm, dtype=np.float64).reshape(-1, 3)
     free = free_dofs(model.n_nodes, fixed_nodes)
     try:
-        body = _fem_body(model, rest)
-    except InputError:
-        return Equilibrium(rest.copy(), None, model.hessian(rest, rest), False, 0, float("inf"))
+        body = model.body_at(rest)
+    except InputError:  # an inverted or flat element: no equilibrium, no stiffness
+        n = 3 * model.n_nodes
+        return Equilibrium(rest.copy(), None, sp.csr_matrix((n, n)), False, 0, float("inf"))
     constraints = [Dirichlet.positions(np.asarray(fixed_nodes), fixed_positions_mm)]
     tight = NewtonTolerances(
         relative_residual=tol.EQUILIBRIUM_RESIDUAL_REL, max_iterations_per_step=tol.EQUILIBRIUM_MAX_NEWTON

@@ -8,7 +8,7 @@ to A, somewhere, and equal to A where it is fixed to the head. The warp alpha in
 so A's skin is within reach of B's optimizer. A and B are meshed independently (the mesher's seed);
 A's expressions, simulated at the bundle's hand-set actuations on A's mesh, are B's targets. What no
 optimizer can remove is the remeshing floor: the same expressions simulated on A meshed with another
-seed, compared with A's. `optimize_bundle` (what "thickness") then runs on B, and result.json says how
+seed, compared with A's. `optimize_design` (what "thickness") then runs on B, and result.json says how
 much of the gap between the start (B unoptimized) and that floor it closed, over the vertices each
 expression moves by more than 1 mm, and how close the recovered thickness came to A's.
 """
@@ -36,7 +36,7 @@ from worker.engine.head import build_pose_model
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
-from .bundle import METHODS, optimize_bundle
+from .optimize import METHODS, optimize_design
 
 DEFAULT_EXPRESSIONS = ("jaw_open", "smile", "brow_raise", "cheek_puff")
 MOVING_MM = 1.0  # a vertex "moves" in an expression when A's simulation moves it further than this
@@ -51,7 +51,7 @@ TAPER_END_MM = 14.0
 BUMPS = 12  # Gaussian bumps of the random field: enough to cover the free cheeks, forehead and chin
 BUMP_WIDTH_MM = 25.0  # their width: smooth at the scale of the MLS samples (about 15 mm apart at 200)
 PERTURBED_EXCESS_MM = 1.0  # scan vertices where B is this much thicker than A count as "perturbed"
-LOAD_STEPS = 8  # as optimize_bundle's own forward simulations
+LOAD_STEPS = 8  # as optimize_design's own forward simulations
 
 
 def perturbation_field(
@@ -172,7 +172,7 @@ class FaceRecovery:
         remeshed = self._simulate(mesh_a2, "remeshed")
         self._write_targets(targets)
         report(self.callback, "optimize", message=f"thickness of B over {len(self.expressions)} expressions")
-        optimized = optimize_bundle(
+        optimized = optimize_design(
             mesh_b,
             self.out / "optimize",
             method=self.method,
@@ -311,7 +311,7 @@ class FaceRecovery:
         rows, all_start, all_opt, all_floor = [], [], [], []
         for name, target in targets.items():
             moving = np.linalg.norm(target - neutral, axis=1) > MOVING_MM
-            # optimize_bundle's own surfaces: the unoptimized one of its error maps, the optimized one
+            # optimize_design's own surfaces: the unoptimized one of its error maps, the optimized one
             start = np.linalg.norm(
                 _surface_vertices(opt_dir / "errors" / f"{name}_before.ply") - target, axis=1
             )

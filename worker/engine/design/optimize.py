@@ -1,4 +1,4 @@
-"""`optimize_bundle`: actuation per expression and skin thickness over many expressions for a bundle
+"""`optimize_design`: actuation per expression and skin thickness over many expressions for a bundle
 (the `facecloning optimize` entry point).
 
 It builds the head's pose model (links, fitted quadratic actuation map m(p_act), embedding of the
@@ -16,88 +16,56 @@ including those left out of the thickness set, over all scan vertices.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+import meshio
 import numpy as np
-import scipy.sparse as sp
+import trimesh
 
 from worker.engine.bundle.format import open_bundle
-from worker.engine.errors import InputError, NotConverged
+from worker.engine.errors import InputError
+from worker.engine.evaluate import (
+    Panel,
+    correspondence_distances,
+    error_colors,
+    error_statistics,
+    render_panels,
+    render_thickness_comparison,
+    vertex_areas_mm2,
+    write_scalar_ply,
+)
 from worker.engine.geometry import save_surface
-from worker.engine.head import build_pose_model, check_actuation, pose_to_matrix, rest_actuation
+from worker.engine.head import build_pose_model, rest_actuation
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
+from .adjoint import optimize_adjoint
 from .elastic import ElasticModel
-from .penalty import check_penalty_size
-from .problem import DesignProblem, Pose, Rig, point_errors_mm
+from .head_poses import (
+    TAPER_RADIUS_MM,
+    HeadRig,
+    forward_solve_all,
+    matching_matrix,
+    outer_triangles,
+    selected_targets,
+    start_actuations,
+)
+from .penalty import check_penalty_size, optimize_penalty
+from .problem import DesignProblem, Pose, point_errors_mm
 from .record import ConvergenceRecord
 from .selection import select_poses as choose_poses
+from .spread import start_pool_worker
 from .thickness import build_thickness_field, check_min_thickness, thin_spots
-from .validation import moduli_mpa
 
 WHATS = ("actuation", "thickness", "both")
 METHODS = ("adjoint", "penalty")
 MATCH_POINTS_MAX = 1500  # scan vertices used in E_match (evenly subsampled); errors use all
-TAPER_RADIUS_MM = 5.0  # the thickness blends into a held link's over this distance
 DEFAULT_SAMPLES = 60
-
-
-class HeadRig(Rig):
-    """Link nodes of the head: moving links follow m(p_act) (unclamped inside the optimizer, which
-    keeps p_act within range itself), static links stay at rest."""
-
-    def __init__(self, pose_model: Any):
-        self.head_map = pose_model.head_map
-        self.links = pose_model.links
-        self.groups = [np.asarray(pose_model.link_nodes[link.name], dtype=np.int64) for link in self.links]
-        self.fixed_nodes = np.concatenate(self.groups)
-        self._rest = pose_model.mesh.points_mm[self.fixed_nodes]
-        self.lower = np.array([a.min for a in self.head_map.actuators], dtype=np.float64)
-        self.upper = np.array([a.max for a in self.head_map.actuators], dtype=np.float64)
-
-    def positions(self, p: np.ndarray) -> np.ndarray:
-        poses = self.head_map.poses_batch(np.asarray(p, dtype=np.float64)[None, :])[0]
-        matrices = {
-            fit.name: pose_to_matrix(pose, fit.origin_mm)
-            for fit, pose in zip(self.head_map.links, poses, strict=True)
-        }
-        out, start = self._rest.copy(), 0
-        for link, group in zip(self.links, self.groups, strict=True):
-            if link.kind == "moving":
-                m = matrices[link.name]
-                out[start : start + len(group)] = (
-                    self._rest[start : start + len(group)] @ m[:3, :3].T + m[:3, 3]
-                )
-            start += len(group)
-        return out
-
-
-def _matching(embedding_s: sp.csr_matrix, rows: np.ndarray) -> sp.csr_matrix:
-    """Per-coordinate matching matrix (3k x 3n) of the selected scan vertices from S (q x n)."""
-    return sp.kron(embedding_s[rows], sp.identity(3), format="csr")
-
-
-def _outer_triangles(mesh: Any) -> np.ndarray:
-    faces = mesh.boundary_faces()
-    return faces[mesh.outer[faces].all(1)]
-
-
-def _select(bundle: Any, poses: list[str] | None) -> list[Any]:
-    """The targets named by poses (None: all of them)."""
-    if not bundle.targets:
-        raise InputError("the bundle has no targets to optimize for")
-    names = [t.name for t in bundle.targets] if poses is None else list(poses)
-    chosen = [bundle.target(name) for name in names]
-    for target in chosen:
-        if not target.dense:
-            raise InputError(
-                f"target '{target.name}' has no vertex correspondence with the outer scan "
-                "and no matching rule is configured"
-            )
-    return chosen
 
 
 def _errors(pose_model, x_mm, target) -> dict[str, float]:
@@ -105,7 +73,7 @@ def _errors(pose_model, x_mm, target) -> dict[str, float]:
     return {"mean": float(e.mean()), "max": float(e.max())}
 
 
-def optimize_bundle(
+def optimize_design(
     bundle_path,
     out_dir,
     method: str = "adjoint",
@@ -149,11 +117,11 @@ def optimize_bundle(
     out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
         # Without named poses, the bundle's design set (`design.poses`; every target when absent).
-        chosen = _select(bundle, poses if poses is not None else (bundle.design or {}).get("poses"))
+        chosen = selected_targets(bundle, poses if poses is not None else (bundle.design or {}).get("poses"))
         if select_poses is not None and not 1 <= select_poses <= len(chosen):
             raise InputError(f"cannot select {select_poses} poses from {len(chosen)} candidate targets")
         # "both": p_act for every target (so left-out expressions are reported too), thickness on `poses`.
-        all_targets = chosen if what == "actuation" else _select(bundle, None)
+        all_targets = chosen if what == "actuation" else selected_targets(bundle, None)
         run = _DesignRun(
             bundle,
             bundle_path,
@@ -182,7 +150,7 @@ def optimize_bundle(
 
 
 class _DesignRun:
-    """One `optimize_bundle` run: the skin's pose model and elastic model, the matching points, the
+    """One `optimize_design` run: the skin's pose model and elastic model, the matching points, the
     thickness field, each target's actuation and its equilibrium at the current rest shape, and what
     each stage recorded (convergence rows, iterations, how it ended)."""
 
@@ -205,14 +173,13 @@ class _DesignRun:
         self.max_iterations, self.spread = max_iterations, spread
         report(callback, "setup", message="pose model")
         pm = self.pm = build_pose_model(bundle, callback=callback)
-        mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
-        self.model = ElasticModel(pm.mesh.tets, pm.mesh.n_nodes, mu, kappa)
+        self.model = ElasticModel(pm.mesh.tets, pm.mesh.n_nodes, bundle.material)
         self.rig = HeadRig(pm)
         if method == "penalty" and what != "actuation":
             check_penalty_size(pm.mesh.n_nodes - len(self.rig.fixed_nodes), thickness_poses)
         n_scan = pm.embedding.S.shape[0]
         self.rows = np.unique(np.linspace(0, n_scan - 1, min(MATCH_POINTS_MAX, n_scan)).astype(np.int64))
-        self.s = _matching(pm.embedding.S, self.rows)
+        self.s = matching_matrix(pm.embedding.S, self.rows)
         self.rest_p = rest_actuation(bundle.actuators)
         self.design = bundle.design or {}
         self.min_thickness = float(self.design.get("min_thickness_mm", 0.0))
@@ -221,7 +188,7 @@ class _DesignRun:
             n_samples = int(self.design.get("thickness_samples", DEFAULT_SAMPLES))
             self.field = build_thickness_field(
                 pm.mesh.points_mm,
-                _outer_triangles(pm.mesh),
+                outer_triangles(pm.mesh),
                 self.rig.fixed_nodes,
                 np.flatnonzero(pm.mesh.inner),
                 n_samples,
@@ -243,13 +210,13 @@ class _DesignRun:
         """Every target's starting actuation and its equilibrium on the unwarped skin (the "before")."""
         pm, targets = self.pm, self.all_targets
         self.actuation = {t.name: (t.actuation if t.actuation is not None else self.rest_p) for t in targets}
-        self.actuation.update(_start_actuation(start_actuation or {}, self.bundle, {t.name for t in targets}))
+        self.actuation.update(start_actuations(start_actuation or {}, self.bundle, {t.name for t in targets}))
         states = {
             name: np.asarray(x, dtype=np.float64)
             for name, x in (start_states or {}).items()
             if np.shape(x) == (pm.mesh.n_nodes, 3)
         }
-        starts = _solve_all(
+        starts = forward_solve_all(
             self.spread,
             self.model,
             self.rest0,
@@ -288,7 +255,7 @@ class _DesignRun:
         # those left out of the thickness set start from a forward simulation
         missing = [t for t in self.all_targets if t.name not in self.equilibria]
         self.equilibria.update(
-            _solve_all(
+            forward_solve_all(
                 self.spread,
                 self.model,
                 rest_now,
@@ -412,7 +379,7 @@ class _DesignRun:
         (out / "poses").mkdir(exist_ok=True)
         (out / "states").mkdir(exist_ok=True)
         self.equilibria.update(
-            _solve_all(
+            forward_solve_all(
                 self.spread,
                 self.model,
                 rest,
@@ -517,29 +484,6 @@ def _below_minimum(field, alpha: np.ndarray, min_thickness_mm: float) -> dict:
     }
 
 
-def _start_actuation(given: dict[str, Any], bundle, wanted: set[str]) -> dict[str, np.ndarray]:
-    """Validated start values for the targets in `wanted` (others are ignored: a result may cover
-    more targets than this run); a name the bundle lacks is an InputError."""
-    names = [a.name for a in bundle.actuators]
-    known = {t.name for t in bundle.targets}
-    out = {}
-    for target, values in given.items():
-        if target not in known:
-            raise InputError(f"start actuation: the bundle has no target {target!r}")
-        if isinstance(values, dict):
-            missing = [n for n in names if n not in values]
-            unknown = sorted(set(values) - set(names))
-            if missing or unknown:
-                raise InputError(
-                    f"start actuation of {target}: missing {', '.join(missing) or 'none'}; "
-                    f"unknown {', '.join(unknown) or 'none'}"
-                )
-            values = [values[n] for n in names]
-        if target in wanted:
-            out[target] = check_actuation(values, bundle.actuators, where=f"start actuation of {target}")
-    return out
-
-
 def write_pose_error_maps(
     out_dir: Path,
     name: str,
@@ -553,18 +497,6 @@ def write_pose_error_maps(
     topology. Writes NAME_before.ply / NAME_after.ply (colours on the 0-4 mm scale, signed
     `error_mm`), NAME.png (target | unoptimized error | optimized error) and NAME.json (area-weighted
     statistics of both); returns the JSON's content."""
-    import trimesh
-
-    from worker.engine.evaluate import (
-        Panel,
-        correspondence_distances,
-        error_colors,
-        error_statistics,
-        render_panels,
-        vertex_areas_mm2,
-        write_scalar_ply,
-    )
-
     out_dir.mkdir(parents=True, exist_ok=True)
     area = vertex_areas_mm2(target_mm, faces)
     summary: dict[str, Any] = {"name": name, "files": {"png": f"{name}.png"}}
@@ -601,8 +533,6 @@ def _write_error_maps_all(spread, out_dir: Path, faces: np.ndarray, wanted) -> d
 
 def _error_map_files(faces, name, target_mm, before_mm, after_mm) -> tuple[dict[str, Any], dict[str, bytes]]:
     """One expression's error maps, rendered wherever `spread` runs this, returned as file contents."""
-    import tempfile
-
     with tempfile.TemporaryDirectory() as folder:
         summary = write_pose_error_maps(Path(folder), name, faces, target_mm, before_mm, after_mm)
         return summary, {path.name: path.read_bytes() for path in Path(folder).iterdir()}
@@ -611,10 +541,6 @@ def _error_map_files(faces, name, target_mm, before_mm, after_mm) -> tuple[dict[
 def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -> dict[str, Any]:
     """The paper's Fig. 10 b-c: the inner side of the unoptimized and the optimized skin coloured by
     thickness (thickness.png); returns both thickness summaries."""
-    import trimesh
-
-    from worker.engine.evaluate import render_thickness_comparison
-
     faces = mesh.boundary_faces()
     inner, outer = faces[mesh.inner[faces].all(1)], faces[mesh.outer[faces].all(1)]
 
@@ -629,46 +555,6 @@ def _write_thickness_map(out: Path, mesh, rest0: np.ndarray, rest: np.ndarray) -
     ]
     summaries = render_thickness_comparison(out / "thickness.png", skins)
     return {"png": "thickness.png", "skins": summaries}
-
-
-def _solve_all(spread, model, rest, pose_model, wanted) -> dict[str, np.ndarray]:
-    """`_solve` for every (name, actuation, start state) of `wanted`, through `spread` when given."""
-    if spread is None or len(wanted) < 2:
-        return {name: _solve(model, rest, pose_model, p, x0) for name, p, x0 in wanted}
-    states = spread.map(_solve_shared, (model, rest, pose_model), [(p, x0) for _, p, x0 in wanted])
-    return {name: x for (name, _, _), x in zip(wanted, states, strict=True)}
-
-
-def _solve_shared(shared, p, x0_mm):
-    model, rest, pose_model = shared
-    return _solve(model, rest, pose_model, p, x0_mm)
-
-
-def _solve(model, rest, pose_model, p, x0_mm=None):
-    """Forward simulation for the report, as `simulate-pose` does it (`PoseModel.solve`: the moving
-    links ramped along their rigid motion, else along the actuators' path; a straight-line ramp of
-    the link nodes would squeeze the skin between a turning jaw and the static links half-way), at
-    the FEM's default tolerance (1e-8 relative, far below what a distance in mm shows; the
-    optimizers' own equilibria are solved much tighter). x0_mm: a state to try first (an earlier
-    run's equilibrium for this actuation): one Newton solve from it instead of a ramp from rest."""
-    from .equilibrium import _fem_body
-
-    p = np.asarray(p, dtype=np.float64)
-    body = _fem_body(model, rest)
-    result = None
-    if x0_mm is not None:
-        try:
-            result, _ = pose_model.solve(p, load_steps=1, x0=x0_mm, body=body)
-        except InputError:  # the state inverts an element of this rest shape
-            result = None
-    if result is None or not result.converged:
-        result, _ = pose_model.solve(p, load_steps=8, body=body)
-    if not result.converged:
-        values = np.round(np.asarray(p, dtype=np.float64), 3).tolist()
-        raise NotConverged(
-            f"the forward simulation of actuation {values} found no equilibrium from rest ({result.message})"
-        )
-    return result.x_mm
 
 
 def _fit_one(model, pose, rest_mm, method, checkpoint_dir, max_iterations, stage, signature, callback=None):
@@ -691,12 +577,7 @@ _FIT_MODEL = None
 
 def _init_fit_worker(model) -> None:
     global _FIT_MODEL
-    import numba
-
-    from .adjoint import exit_with_parent
-
-    exit_with_parent()
-    numba.set_num_threads(1)  # the processes already share out the cores
+    start_pool_worker()
     _FIT_MODEL = model
 
 
@@ -714,9 +595,6 @@ def _fit_each(model, jobs, workers, callback, stage):
             results[i] = _fit_one(model, *job, callback=callback)  # its iterations can be cancelled
             report(callback, stage, iteration=i + 1, total=len(jobs), message=f"{job[0].name} fitted")
         return results
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
     with ProcessPoolExecutor(
         max_workers=min(workers, len(jobs)),
         initializer=_init_fit_worker,
@@ -762,8 +640,6 @@ def _combined_history(histories: list[list[dict]]) -> list[dict]:
 
 def _run(problem, method, workers, callback, checkpoint_dir, max_iterations, stage, spread=None):
     if method == "adjoint":
-        from .adjoint import optimize_adjoint
-
         return optimize_adjoint(
             problem,
             workers=workers,
@@ -773,17 +649,12 @@ def _run(problem, method, workers, callback, checkpoint_dir, max_iterations, sta
             stage=stage,
             spread=spread,
         )
-    from .penalty import optimize_penalty
-
     return optimize_penalty(
         problem, callback=callback, checkpoint_dir=checkpoint_dir, max_iterations=max_iterations, stage=stage
     )
 
 
 def _write_skin(out: Path, mesh, rest, field, alpha) -> None:
-    import meshio
-    import trimesh
-
     point_data = {
         "outer": mesh.outer.astype(np.uint8),
         "inner": mesh.inner.astype(np.uint8),
@@ -800,4 +671,4 @@ def _write_skin(out: Path, mesh, rest, field, alpha) -> None:
     trimesh.Trimesh(rest, inner, process=False).export(str(out / "inner_surface.stl"))
 
 
-__all__ = ["optimize_bundle", "HeadRig", "point_errors_mm"]
+__all__ = ["optimize_design", "point_errors_mm"]

@@ -60,6 +60,8 @@ class ConvergenceRecord:
         path_json = out_dir / f"{stem}.json"
         path_json.write_text(json.dumps(self.rows, indent=1))
         path_png = out_dir / f"{stem}.png"
+        # matplotlib only where a record is drawn (a second's import the optimizers never need), and
+        # its file-only backend chosen before pyplot loads (no display on a worker).
         import matplotlib
 
         matplotlib.use("Agg")

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import meshio
 import numpy as np
 
 from worker.engine.bundle.format import open_bundle
@@ -41,14 +42,20 @@ from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
 from .adjoint import optimize_adjoint
-from .bundle import TAPER_RADIUS_MM, _matching, _outer_triangles, _select, _solve, _start_actuation
 from .elastic import ElasticModel
 from .equilibrium import solve_equilibrium
+from .head_poses import (
+    TAPER_RADIUS_MM,
+    forward_solve,
+    matching_matrix,
+    outer_triangles,
+    selected_targets,
+    start_actuations,
+)
 from .problem import DesignProblem, FixedRig, Pose
 from .record import ConvergenceRecord
 from .results import read_result_actuation
 from .thickness import build_thickness_field
-from .validation import moduli_mpa
 
 REFINE_SAMPLES = 60  # thickness samples of the local field
 MATCH_POINTS_MAX = 1500  # region scan vertices in E_match (evenly subsampled; errors use all)
@@ -103,25 +110,25 @@ def refine_region(
     fitted = _coarse_actuation(coarse_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open_bundle(bundle_path) as bundle:
-        targets = _select(bundle, poses)
+        targets = selected_targets(bundle, poses)
         missing = [t.name for t in targets if t.name not in fitted]
         if missing:
             raise InputError(f"{coarse_dir}/result.json has no actuation for {', '.join(missing)}")
-        actuation = _start_actuation(fitted, bundle, {t.name for t in targets})
+        actuation = start_actuations(fitted, bundle, {t.name for t in targets})
 
         report(callback, "setup", message="coarse skin and its equilibria")
         coarse_mesh = read_skin_vtu(coarse_dir / "optimized_skin.vtu")
         coarse = build_pose_model(bundle, mesh=coarse_mesh)
-        mu, kappa = moduli_mpa(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
-        coarse_model = ElasticModel(coarse_mesh.tets, coarse_mesh.n_nodes, mu, kappa)
+        coarse_model = ElasticModel(coarse_mesh.tets, coarse_mesh.n_nodes, bundle.material)
         coarse_x = {
-            t.name: _solve(coarse_model, coarse_mesh.points_mm, coarse, actuation[t.name]) for t in targets
+            t.name: forward_solve(coarse_model, coarse_mesh.points_mm, coarse, actuation[t.name])
+            for t in targets
         }
 
         report(callback, "mesh", message="local shell and mesh")
         local = _LocalSkin.build(bundle.outer, region, coarse_mesh, target_edge_mm, callback)
         fine_mesh, used = local.mesh, local.used
-        fine_model = ElasticModel(fine_mesh.tets, fine_mesh.n_nodes, mu, kappa)
+        fine_model = ElasticModel(fine_mesh.tets, fine_mesh.n_nodes, bundle.material)
         walls, link_groups = _held_nodes(bundle, local)
         held = np.concatenate([walls] + [m for _, m in link_groups])
 
@@ -135,7 +142,7 @@ def refine_region(
         fine_embedding = embed_points(
             fine_mesh.points_mm, fine_mesh.tets, scan.vertices_mm[used], point_normals=scan_normals
         )
-        s = _matching(fine_embedding.S, local.local_of[matching_ids])
+        s = matching_matrix(fine_embedding.S, local.local_of[matching_ids])
         pose_list = [
             _held_pose(
                 t,
@@ -200,7 +207,7 @@ def _thickness_problem(
     walls and links, the bundle's minimum thickness."""
     field = build_thickness_field(
         mesh.points_mm,
-        _outer_triangles(mesh),
+        outer_triangles(mesh),
         held,
         np.flatnonzero(mesh.inner),
         samples,
@@ -348,8 +355,6 @@ def _equilibrium_or_start(model, rest_mm, pose) -> np.ndarray:
 
 
 def _write_local_skin(path: Path, mesh, rest_mm: np.ndarray) -> None:
-    import meshio
-
     meshio.write(
         path,
         meshio.Mesh(

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .elastic import orient_positive
+from worker.engine.fem.mesh import TetMesh, orient_positive
 
 # The six tetrahedra of a unit cube sharing the diagonal 0-7 (corner index = i + 2 j + 4 k).
 _KUHN = np.array([[0, 1, 3, 7], [0, 3, 2, 7], [0, 2, 6, 7], [0, 6, 4, 7], [0, 4, 5, 7], [0, 5, 1, 7]])
@@ -58,7 +58,7 @@ def _top_triangles(idx: np.ndarray) -> np.ndarray:
 
 def _body(points, idx, tets, ijk, pivot):
     nx = idx.shape[0] - 1
-    tets = orient_positive(points, tets)
+    tets = orient_positive(TetMesh(points, tets)).tets
     return TestBody(
         points_mm=points,
         tets=tets,

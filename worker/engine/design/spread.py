@@ -11,9 +11,14 @@ always did; `LocalSpread` is that local default as a `Spread`.
 from __future__ import annotations
 
 import multiprocessing
+import os
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Protocol, TypeVar
+
+import numba
 
 T = TypeVar("T")
 
@@ -70,15 +75,31 @@ _LOCAL_SHARED: Any = None
 
 def _init_local_worker(shared: Any) -> None:
     global _LOCAL_SHARED
-    import numba
-
-    from .adjoint import exit_with_parent
-
-    exit_with_parent()
-    numba.set_num_threads(1)  # the processes already use the cores
+    start_pool_worker()
     _LOCAL_SHARED = shared
 
 
 def _call_local(job: tuple[Callable[..., Any], tuple]) -> Any:
     function, item = job
     return function(_LOCAL_SHARED, *item)
+
+
+def start_pool_worker() -> None:
+    """What every pool worker of the design code does first: end with its parent, and compute on one
+    thread (the processes already share out the cores)."""
+    exit_with_parent()
+    numba.set_num_threads(1)
+
+
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """In a pool worker: end this process once its parent is gone. A pool's workers notice a dead
+    parent only between tasks, and one pose can compute for minutes; a killed CLI or worker job must
+    not leave them running."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()

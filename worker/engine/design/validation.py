@@ -18,13 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from worker.engine.errors import InputError
-from worker.engine.fem.material import NeoHookean
+from worker.engine.fem import NeoHookean
 from worker.engine.progress import ProgressCallback
 
 from . import shapes
+from .adjoint import optimize_adjoint
 from .elastic import ElasticModel
 from .equilibrium import solve_equilibrium
+from .penalty import optimize_penalty
 from .problem import DesignProblem, FixedRig, Pose, TransformRig, embedding_matrix, point_errors_mm, rigid
+from .record import ConvergenceRecord
 from .thickness import build_thickness_field
 
 # Silicone of the paper's fabricated skin: E = 78 kPa, nu = 0.47.
@@ -37,12 +40,6 @@ MATCH_ERROR_MM = 0.01
 ACTUATION_ERROR = 1e-3  # in the parameters' own units (deg, mm)
 METHODS = ("adjoint", "penalty")
 WHATS = ("thickness", "actuation", "both")
-
-
-def moduli_mpa(youngs_modulus_pa: float = YOUNGS_MODULUS_PA, poisson_ratio: float = POISSON_RATIO):
-    """(shear, bulk) modulus in MPa from E (Pa) and nu (paper eq. 2), the FEM's own law."""
-    material = NeoHookean(youngs_modulus_pa, poisson_ratio)
-    return material.shear_modulus_mpa, material.bulk_modulus_mpa
 
 
 # Actuations of the end link b (rotation vector rad, translation mm) for the targets.
@@ -100,8 +97,7 @@ def build_recovery_problem(
     actuation = what != "thickness"
     body = _body(shape)
     rng = np.random.default_rng(seed)
-    mu, kappa = moduli_mpa()
-    model = ElasticModel(body.tets, len(body.points_mm), mu, kappa)
+    model = ElasticModel(body.tets, len(body.points_mm), NeoHookean(YOUNGS_MODULUS_PA, POISSON_RATIO))
     if n_samples is None:
         n_samples = {"block": 6, "shell": 6, "bar": 5}[shape]
     field = build_thickness_field(
@@ -154,12 +150,8 @@ def build_recovery_problem(
 def run_recovery(problem: DesignProblem, method: str, workers: int = 1, callback=None, checkpoint_dir=None):
     """Run one of the two optimizers on a design problem."""
     if method == "adjoint":
-        from .adjoint import optimize_adjoint
-
         return optimize_adjoint(problem, workers=workers, callback=callback, checkpoint_dir=checkpoint_dir)
     if method == "penalty":
-        from .penalty import optimize_penalty
-
         return optimize_penalty(problem, callback=callback, checkpoint_dir=checkpoint_dir)
     raise InputError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
 
@@ -240,8 +232,6 @@ def validate_thickness_recovery(
     if actuation:
         ok = ok and summary["actuation_error_max"] <= ACTUATION_ERROR
     summary["converged"] = bool(ok)
-    from .record import ConvergenceRecord
-
     ConvergenceRecord(result.history).save(out)
     (out / "result.json").write_text(json.dumps(summary, indent=1))
     return summary

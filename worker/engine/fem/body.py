@@ -156,9 +156,10 @@ class ElasticBody:
         return x
 
     def _run(self, x: np.ndarray, mode: int, project_psd: bool = False) -> None:
-        if mode == kernels.HESSIAN and self._stiffness is None:
+        full = mode in (kernels.HESSIAN, kernels.REST_DERIVATIVE)  # a 12×12 per element
+        if full and self._stiffness is None:
             self._stiffness = np.empty((self.mesh.n_tets, 12, 12))
-        stiffness = self._stiffness if mode == kernels.HESSIAN else np.empty((1, 12, 12))
+        stiffness = self._stiffness if full else np.empty((1, 12, 12))
         with _threads(self._threads):
             self.last_projected_elements = int(
                 kernels.element_kernel(
@@ -228,6 +229,18 @@ class ElasticBody:
         clamped to zero); `last_projected_elements` says how many needed it."""
         x = self._positions(x)
         self._run(x, kernels.HESSIAN, project_psd)
+        return self._assembled_hessian()
+
+    def rest_derivative(self, x: np.ndarray) -> sp.csr_matrix:
+        """∂(dE/dx)/∂X (3n×3n) in N/mm at positions x: row i = force component i, column j = rest
+        coordinate j — how the equilibrium's forces change when the rest shape moves (the design
+        optimizers' force sensitivity). CSR with the stiffness's fixed pattern; for a body
+        without gravity (whose load would move with the rest volumes)."""
+        if self.density_kg_m3 is not None:
+            raise ValueError(
+                "rest_derivative: the gravity load's dependence on the rest shape is not modelled"
+            )
+        self._run(self._positions(x), kernels.REST_DERIVATIVE)
         return self._assembled_hessian()
 
     def energy_gradient_hessian(

@@ -21,8 +21,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-# mode flags of element_kernel
-ENERGY, GRADIENT, HESSIAN = 0, 1, 2
+# mode flags of element_kernel (REST_DERIVATIVE: ∂f/∂X in place of the stiffness, see `_rest_derivative`)
+ENERGY, GRADIENT, HESSIAN, REST_DERIVATIVE = 0, 1, 2, 3
 
 
 @njit(cache=True, inline="always")
@@ -91,7 +91,8 @@ def element_kernel(
     """Per-element energy (m,), forces (m,4,3) and stiffness (m,12,12), in N·mm, N, N/mm.
 
     x: (n,3) mm. energies[e] = inf for J ≤ 0 (forces/stiffness of such an element are left zero).
-    mode: ENERGY / GRADIENT / HESSIAN. Returns the number of elements whose stiffness was projected.
+    mode: ENERGY / GRADIENT / HESSIAN / REST_DERIVATIVE (the last writes ∂f/∂X, N/mm, where the
+    stiffness goes). Returns the number of elements whose stiffness was projected.
     """
     m = tets.shape[0]
     n_chunks = (m + CHUNK - 1) // CHUNK
@@ -102,6 +103,8 @@ def element_kernel(
         B = np.empty((4, 3))
         u = np.empty((4, 3))
         v = np.empty((4, 3))
+        row = np.empty(3)
+        element_mode = HESSIAN if mode == REST_DERIVATIVE else mode
         for e in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
             projected[chunk] += _element(
                 e,
@@ -111,8 +114,8 @@ def element_kernel(
                 volumes,
                 mu,
                 kappa,
-                mode,
-                project_psd,
+                element_mode,
+                project_psd and mode != REST_DERIVATIVE,
                 psd_shift,
                 energies,
                 forces,
@@ -123,7 +126,30 @@ def element_kernel(
                 u,
                 v,
             )
+            if mode == REST_DERIVATIVE and energies[e] < np.inf:
+                _rest_derivative(stiffness[e], forces[e], F, B, row)
     return projected.sum()
+
+
+@njit(cache=True, inline="always")
+def _rest_derivative(K, f, F, B, row) -> None:
+    """Turn an element's stiffness K = ∂f/∂x (12×12, unprojected) into ∂f/∂X in place.
+
+    f_b = V P B_b; moving rest node n along c changes V by V B_nc, B_b by −B_bc B_n and F by
+    −F e_c B_nᵀ, so ∂f_bd/∂X_nc = B_nc f_bd − B_bc f_nd − Σ_k F_kc K[(b,d),(n,k)] (docs/design.md).
+    Not called for an inverted element (its K and f stay zero).
+    """
+    for b in range(4):
+        for d in range(3):
+            p = 3 * b + d
+            for n in range(4):
+                for c in range(3):
+                    s = B[n, c] * f[b, d] - B[b, c] * f[n, d]
+                    for k in range(3):
+                        s -= F[k, c] * K[p, 3 * n + k]
+                    row[c] = s
+                for c in range(3):
+                    K[p, 3 * n + c] = row[c]
 
 
 @njit(cache=True, inline="always")

@@ -25,6 +25,7 @@ from ctypes.util import find_library
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.linalg import splu
 
 log = logging.getLogger(__name__)
 
@@ -216,7 +217,7 @@ class _Cholmod:
     name = "cholmod (scikit-sparse supernodal Cholesky)"
 
     def __init__(self) -> None:
-        from sksparse import cholmod
+        from sksparse import cholmod  # optional: the project does not install scikit-sparse
 
         self._cholmod = cholmod
         self._factor = None
@@ -258,8 +259,6 @@ class _SuperLU:
         self._pattern = pattern
 
     def factor(self, data: np.ndarray) -> None:
-        from scipy.sparse.linalg import splu
-
         n = self._pattern.shape[0]
         upper = sp.csr_matrix((data, self._pattern.indices, self._pattern.indptr), shape=(n, n))
         full = (upper + sp.triu(upper, k=1).T).tocsc()

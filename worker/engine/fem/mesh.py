@@ -13,6 +13,7 @@ import io
 from dataclasses import dataclass
 from pathlib import Path
 
+import meshio
 import numpy as np
 
 from worker.engine.errors import InputError
@@ -111,8 +112,6 @@ def read_tet_mesh(path: str | Path, max_tets: int | None = None) -> TetMesh:
     """Read the tetrahedra of any mesh file meshio understands (VTU, MSH, MEDIT, ...). Points keep
     the file's order (constraints name nodes by index); other cell types are ignored. A mesh of more
     than `max_tets` tetrahedra (when given) is refused with InputError."""
-    import meshio
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"mesh file not found: {path.name}")

@@ -97,7 +97,7 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
     """PoseModel for a loaded bundle (bundle.format.Bundle). mesh: a geometry.SkinMesh to use instead of
     the bundle's own (`skin.mesh`, or meshed now at `skin.target_edge_mm`)."""
     from worker.engine.bundle.meshing import skin_mesh_for
-    from worker.engine.fem import ElasticBody, NeoHookean, TetMesh
+    from worker.engine.fem import ElasticBody, TetMesh
     from worker.engine.geometry import embed_surface
 
     if mesh is None:
@@ -127,8 +127,7 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
         nearest_reference_mm=reference,
     )
     link_nodes, released = release_crushed_elements(bundle.links, link_nodes, mesh.tets)
-    material = NeoHookean(bundle.material["youngs_modulus_pa"], bundle.material["poisson_ratio"])
-    body = ElasticBody(TetMesh(mesh.points_mm, mesh.tets), material)
+    body = ElasticBody(TetMesh(mesh.points_mm, mesh.tets), bundle.material)
     embedding = embed_surface(mesh.points_mm, mesh.tets, bundle.outer.vertices_mm, bundle.outer.faces)
     return PoseModel(
         bundle,
