@@ -59,7 +59,7 @@ def test_an_optimize_folder_replaces_the_skin(bundle, tmp_path):
     source.mkdir()
     shutil.copyfile(bundle / "skin.vtu", source / "optimized_skin.vtu")  # the same rest shape
     summary = build_preview(bundle, tmp_path / "out", samples=4, held_out=1, source_dir=source)
-    assert summary["source"] == str(source)
+    assert summary["source"] == "opt"  # the folder by name: preview.json travels without it
     with pytest.raises(InputError, match="optimized_skin.vtu is missing"):
         build_preview(bundle, tmp_path / "bad", samples=4, held_out=1, source_dir=tmp_path)
 

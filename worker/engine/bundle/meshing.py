@@ -34,6 +34,7 @@ from worker.engine.geometry import (
     tetrahedralize_shell,
     write_skin_vtu,
 )
+from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
 from .format import Bundle, open_bundle
@@ -168,7 +169,7 @@ def mesh_bundle(
         write_skin_vtu(out / "skin.vtu", mesh)
         save_embedding(out / "embedding.npz", embedding.S)
         summary = {
-            "bundle": str(bundle_path),
+            "bundle": recorded_path(bundle_path, out),
             "mesh": quality,
             "embedding": embedding.summary(),
             "files": {

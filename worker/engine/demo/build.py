@@ -26,6 +26,7 @@ from worker.engine.bundle.format import write_calibration
 from worker.engine.geometry import boundary_loops, load_surface, offset_inward, save_surface
 from worker.engine.head.pads import FaceMotion, geodesic_distances
 from worker.engine.head.tolerances import MIN_PAD_VERTICES
+from worker.engine.paths import recorded_path
 
 from . import mechanism
 from .data import RECIPES, ict_face_dir
@@ -171,7 +172,7 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
     }
     (out / "project.json").write_text(json.dumps(project, indent=1))
     return {
-        "bundle": str(out),
+        "bundle": recorded_path(out),  # its name: the caller knows where it put it
         "vertices": outer.n_vertices,
         "skull_depth_min_mm": float(depth.min()),
         "skull_depth_max_mm": float(depth.max()),

@@ -19,6 +19,7 @@ import numpy as np
 import trimesh
 
 from worker.engine.errors import InputError
+from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
@@ -97,8 +98,8 @@ def error_map_files(
         transform=matrix.tolist(),
         transform_rotation_deg=rotation_angle_deg(matrix),
         alignment=alignment_info,
-        surface_a=str(surface_a),
-        surface_b=str(surface_b),
+        surface_a=recorded_path(surface_a),  # the inputs by name: errors.json travels without them
+        surface_b=recorded_path(surface_b),
     )
     _write_json(Path(out_dir) / "errors.json", summary)
     return summary

@@ -72,6 +72,8 @@ def make_mold(
     params.parts = parts
     params.validate()
     source, refined_path = _mold_source(Path(source), refined)
+    # mold.json names the skin mesh by its name: wherever it was read from (the caller's folder, a
+    # zip extracted to scratch, a mesh made here) is no path a reader of the results can open.
     mesh_path, (points, tets, tags), shell = _read_skin(source, params, refined_path, callback)
     report(callback, "mold", message=f"skin mesh {mesh_path.name}: {len(tets)} tets")
     skin_volume = float(np.abs(tet_volumes_mm3(points, tets)).sum())
@@ -85,7 +87,7 @@ def make_mold(
             params,
             skin_volume_mm3=shell.volume_mm3(),
             callback=callback,
-            source=str(mesh_path),
+            source=mesh_path.name,
             face_side="scan",
             tet_volume_mm3=skin_volume,
         )
@@ -104,7 +106,7 @@ def make_mold(
     designed = "optim" in mesh_path.name.lower() or refined_path is not None
     common = {
         "callback": callback,
-        "source": str(mesh_path),
+        "source": mesh_path.name,
         "tet_volume_mm3": skin_volume,
         "refined": refined_figures,
     }
@@ -237,7 +239,8 @@ def mold_from_skin(
 ) -> dict[str, Any]:
     """Build, check and write the mold of a closed labelled skin surface (see `make_mold`).
 
-    With `render`, also `mold.png`: the parts pulled apart along their directions (exploded view).
+    source: the skin's name as mold.json records it (a file name, not a path). With `render`, also
+    `mold.png`: the parts pulled apart along their directions (exploded view).
     """
     params = parameters or MoldParameters()
     check_watertight(skin)

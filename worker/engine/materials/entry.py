@@ -19,6 +19,7 @@ import numpy as np
 
 from worker.engine.errors import InputError
 from worker.engine.fem.material import check_poisson_ratio
+from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
 from .experiments import VirtualExperiment
@@ -185,7 +186,7 @@ def fit_material_files(
         {
             "strain_range": list(_strain_range(strain_range)),
             "test": test,
-            "inputs": [str(p) for p in sources],
+            "inputs": [recorded_path(p) for p in sources],  # by name, as each curve's "source"
             "specimens": {
                 x.specimen.test: {
                     "specimen": x.specimen.describe(),

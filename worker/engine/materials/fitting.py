@@ -28,6 +28,7 @@ from scipy.optimize import dual_annealing, minimize_scalar
 
 from worker.engine.errors import InputError
 from worker.engine.fem.material import shear_bulk_from_youngs_poisson, shear_bulk_stderr_pa
+from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
@@ -321,7 +322,7 @@ def fit(
     per_curve = [
         {
             "label": o.curve.label,
-            "source": o.curve.source,
+            "source": recorded_path(o.curve.source),  # the CSV by name: fit.json travels without it
             "test": o.curve.test,
             "specimen": o.experiment.specimen.describe(),
             "points_used": int(len(o.strain)),

@@ -23,6 +23,7 @@ from worker.engine.design.spread import LocalSpread, Spread
 from worker.engine.errors import InputError, NotConverged
 from worker.engine.geometry import read_skin_vtu, save_surface
 from worker.engine.head import build_pose_model
+from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
 from .fit import ENERGY_FRACTION, CoefficientMap, fit_polynomial, fit_rbf, normalize, pca_basis
@@ -189,8 +190,9 @@ def build_preview(
 
     samples: Sobol training actuations (the rest pose and the targets' hand-set actuations are added);
     held_out: FEM poses for the error report; source_dir: an optimize result folder whose
-    optimized_skin.vtu rest shape (its thickness design) replaces the bundle's skin; spread: where the
-    per-pose solves run (default: here, or in `workers` local processes)."""
+    optimized_skin.vtu rest shape (its thickness design) replaces the bundle's skin (the summary's
+    "source" names the folder); spread: where the per-pose solves run (default: here, or in `workers`
+    local processes)."""
     if samples < MIN_SAMPLES or held_out < 1:
         raise InputError(
             f"preview needs at least {MIN_SAMPLES} samples and 1 held-out pose (got {samples} and {held_out})"
@@ -209,7 +211,7 @@ def build_preview(
     finally:
         if own_spread:
             spread.close()
-    summary["source"] = None if source_dir is None else str(source_dir)
+    summary["source"] = None if source_dir is None else recorded_path(source_dir)
     (out / "preview.json").write_text(json.dumps(summary, indent=1))
     return summary
 

@@ -141,7 +141,7 @@ def evaluate_preview(
 ) -> dict[str, Any]:
     """Write the predicted outer surface for `actuation` (one value per actuator, checked against the
     ranges) to out_path (.ply, the scan's vertex order, as simulate-pose's deformed_outer.ply);
-    returns {"actuation": {name: value}, "vertices", "displacement_max_mm", "file"}."""
+    returns {"actuation": {name: value}, "vertices", "displacement_max_mm", "file" (its name)}."""
     model = load_preview(preview_path)
     values = check_actuation(actuation, model.actuators)
     outer = model.predict_outer_mm(values)
@@ -153,7 +153,7 @@ def evaluate_preview(
         "actuation": dict(zip(model.names, map(float, values), strict=True)),
         "vertices": len(outer),
         "displacement_max_mm": float(moved.max()),
-        "file": str(out),
+        "file": out.name,
     }
 
 
