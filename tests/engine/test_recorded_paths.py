@@ -18,6 +18,8 @@ import pytest
 
 from tests.service import small_bundle
 from worker.engine.bundle import mesh_bundle
+from worker.engine.design import optimize_bundle
+from worker.engine.design.spread import LocalSpread
 from worker.engine.evaluate import error_map_files
 from worker.engine.fabrication import make_mold
 from worker.engine.materials import fit_material_files
@@ -97,3 +99,37 @@ def test_recorded_path() -> None:
     assert recorded_path(out / "poses" / "a.ply", out) == "poses/a.ply"
     assert recorded_path("/data/job/inputs/a.ply", out) == "a.ply"
     assert recorded_path("/data/job/inputs/bundle/", None) == "bundle"
+
+
+class CountingSpread(LocalSpread):
+    """A local spread that keeps count as the service's does (everything runs here)."""
+
+    def __init__(self) -> None:
+        super().__init__(workers=1)
+        self.here = 0
+
+    def map(self, function, shared, items):
+        self.here += len(items)
+        return super().map(function, shared, items)
+
+    def counts(self) -> dict[str, float]:
+        return {"here": self.here, "elsewhere": 0, "waited_s": 0.0}
+
+
+def test_result_json_records_how_the_poses_were_shared(inputs: Path, tmp_path: Path) -> None:
+    """The spread's counts land in result.json and the summary alike; without a counting spread, in
+    neither (the CLI's result.json is unchanged)."""
+    bundle = tmp_path / "bundle"
+    shutil.copytree(inputs / "bundle", bundle)
+    project = json.loads((bundle / "project.json").read_text())
+    [target] = project["targets"]
+    project["targets"] = [target, {**target, "name": "lift_twin", "actuation": [2.0]}]
+    (bundle / "project.json").write_text(json.dumps(project))
+    spread = CountingSpread()
+    shared = optimize_bundle(bundle, tmp_path / "shared", what="actuation", max_iterations=1, spread=spread)
+    result = json.loads((tmp_path / "shared" / "result.json").read_text())
+    assert shared["pose_evaluations"] == result["pose_evaluations"] == spread.counts()
+    assert spread.here > 0
+    alone = optimize_bundle(bundle, tmp_path / "alone", what="actuation", max_iterations=1)
+    assert "pose_evaluations" not in alone
+    assert "pose_evaluations" not in json.loads((tmp_path / "alone" / "result.json").read_text())

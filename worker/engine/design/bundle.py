@@ -35,6 +35,7 @@ from .penalty import check_penalty_size
 from .problem import DesignProblem, Pose, Rig, point_errors_mm
 from .record import ConvergenceRecord
 from .selection import select_poses as choose_poses
+from .spread import pose_evaluations
 from .thickness import build_thickness_field, check_min_thickness, thin_spots
 from .validation import moduli_mpa
 
@@ -132,7 +133,8 @@ def optimize_bundle(
     forward simulation from rest; states of another mesh are ignored. Each target's final
     equilibrium is written to states/NAME.npy. spread: a `spread.Spread` that takes the per-pose
     work (the adjoint thickness stage's evaluations, the expressions' forward simulations and error
-    maps) beyond this process (the service's workers).
+    maps) beyond this process (the service's workers); how a `spread.CountingSpread` shared it goes into
+    result.json as "pose_evaluations".
 
     Every target is reported: with what "actuation" those of `poses`, otherwise all of them, so the
     expressions left out of the thickness set show what the new skin does to them."""
@@ -404,6 +406,9 @@ class _DesignRun:
             summary["thickness"]["map"] = _write_thickness_map(out, pm.mesh, self.rest0, rest)
         for stage, rows_ in self.records.items():
             ConvergenceRecord(rows_).save(out, f"convergence_{stage}")
+        shared = pose_evaluations(self.spread)  # every spread batch has run by now
+        if shared is not None:
+            summary["pose_evaluations"] = shared
         (out / "result.json").write_text(json.dumps(summary, indent=1))
         return summary
 

@@ -5,7 +5,8 @@ expression's forward simulation and error maps for the report) is independent fr
 Given a `Spread`, the design code hands such a batch to it instead of running it here; the service's
 workers implement one (worker/tasks/spread.py) so that idle workers, on this machine or others, take
 a share. Without one, the batch runs here (or in the optimizer's own `workers` processes), as it
-always did; `LocalSpread` is that local default as a `Spread`.
+always did; `LocalSpread` is that local default as a `Spread`. A `CountingSpread` also says how it
+shared the work, and the results record it (`pose_evaluations`).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 T = TypeVar("T")
 
@@ -26,6 +27,23 @@ class Spread(Protocol):
     would raise it."""
 
     def map(self, function: Callable[..., T], shared: Any, items: list[tuple]) -> list[T]: ...
+
+
+@runtime_checkable
+class CountingSpread(Spread, Protocol):
+    """A `Spread` that counts where its items ran: `counts()` gives {"here": items computed in this
+    process, "elsewhere": by others, "waited_s": time spent waiting for them}."""
+
+    def counts(self) -> dict[str, float]: ...
+
+
+def pose_evaluations(spread: Spread | None) -> dict[str, float] | None:
+    """How `spread` shared the per-pose work, for a result's `pose_evaluations`: its counts when it
+    keeps them and computed anything, else None (no spread, or one that runs everything here)."""
+    if not isinstance(spread, CountingSpread):
+        return None
+    counts = spread.counts()
+    return counts if counts["here"] + counts["elsewhere"] > 0 else None
 
 
 class LocalSpread:

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from worker.engine.bundle.format import open_bundle
-from worker.engine.design.spread import LocalSpread, Spread
+from worker.engine.design.spread import LocalSpread, Spread, pose_evaluations
 from worker.engine.errors import InputError, NotConverged
 from worker.engine.geometry import read_skin_vtu, save_surface
 from worker.engine.head import build_pose_model
@@ -192,7 +192,7 @@ def build_preview(
     held_out: FEM poses for the error report; source_dir: an optimize result folder whose
     optimized_skin.vtu rest shape (its thickness design) replaces the bundle's skin (the summary's
     "source" names the folder); spread: where the per-pose solves run (default: here, or in `workers`
-    local processes)."""
+    local processes; a `CountingSpread`'s counts go into the summary as "pose_evaluations")."""
     if samples < MIN_SAMPLES or held_out < 1:
         raise InputError(
             f"preview needs at least {MIN_SAMPLES} samples and 1 held-out pose (got {samples} and {held_out})"
@@ -212,6 +212,9 @@ def build_preview(
         if own_spread:
             spread.close()
     summary["source"] = None if source_dir is None else recorded_path(source_dir)
+    shared = pose_evaluations(spread)
+    if shared is not None:
+        summary["pose_evaluations"] = shared
     (out / "preview.json").write_text(json.dumps(summary, indent=1))
     return summary
 
