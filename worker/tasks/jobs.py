@@ -44,7 +44,7 @@ from backend.storage import BlobStore, disk_full
 from worker.celery_app import app
 from worker.engine.errors import Cancelled, InputError, NotConverged
 from worker.engine.progress import Progress
-from worker.tasks.kinds import RUNNERS, StepContext, scrub_json_files, summary_json
+from worker.tasks.kinds import RUNNERS, StepContext, summary_json
 
 TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
 
@@ -224,8 +224,7 @@ def run_step(self: Any, step_id: int) -> None:
                 name=f"{job_id}-{key}",
                 max_tets=settings.max_tets,
             )
-            summary = summary_json(RUNNERS[kind.name](function, context), work_dir)
-            scrub_json_files(out_dir, work_dir)
+            summary = summary_json(RUNNERS[kind.name](function, context))
             run.done.set()
             if store_outputs(run, store, out_dir, kind.fan_out, summary):  # False: no longer ours
                 # A finished step is never rerun: its checkpoints are of no more use.

@@ -134,7 +134,8 @@ def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
         start = _fitted_start(ctx.source_dir, int(p["actuation_from"]))
     spread = CelerySpread(name=ctx.name)  # per-pose work shared with whichever workers are free
     try:
-        summary = _call(
+        # the engine records how the spread shared the work (result.json's "pose_evaluations")
+        return _call(
             function,
             ctx,
             str(ctx.inputs[p["bundle"]]),
@@ -149,15 +150,6 @@ def _run_optimize(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
         )
     finally:
         spread.close()
-    if spread.batch:
-        # how the per-pose work was shared: computed by this step, by other workers
-        summary["pose_evaluations"] = spread.counts()
-        written = ctx.out_dir / "result.json"
-        if written.is_file():
-            data = json.loads(written.read_text())
-            data["pose_evaluations"] = summary["pose_evaluations"]
-            written.write_text(json.dumps(data, indent=1))
-    return summary
 
 
 def _fitted_start(source_dir: Path | None, job_id: int) -> dict[str, Any]:
@@ -217,17 +209,7 @@ def _run_mold(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict
         source = ctx.inputs[p["bundle"]]
     else:
         raise InputError("mold params: give either 'bundle' or 'source_job'")
-    summary = _call(function, ctx, str(source), str(ctx.out_dir), parts=int(p.get("parts", 6)))
-    if isinstance(summary.get("source"), str):
-        # The mesh's path in the worker's scratch folder says nothing to a client (and should not
-        # reach one); its name does. mold.json carries the same summary.
-        summary["source"] = Path(summary["source"]).name
-        written = ctx.out_dir / "mold.json"
-        if written.is_file():
-            data = json.loads(written.read_text())
-            data["source"] = summary["source"]
-            written.write_text(json.dumps(data, indent=2) + "\n")
-    return summary
+    return _call(function, ctx, str(source), str(ctx.out_dir), parts=int(p.get("parts", 6)))
 
 
 def _run_preview(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
@@ -238,7 +220,7 @@ def _run_preview(function: Callable[..., dict[str, Any]], ctx: StepContext) -> d
         raise InputError(f"preview params.source_job: job {p['source_job']} left no results")
     spread = CelerySpread(name=ctx.name)  # the FEM poses shared with whichever workers are free
     try:
-        summary = _call(
+        return _call(
             function,
             ctx,
             str(ctx.inputs[p["bundle"]]),
@@ -251,9 +233,6 @@ def _run_preview(function: Callable[..., dict[str, Any]], ctx: StepContext) -> d
         )
     finally:
         spread.close()
-    if spread.batch:
-        summary["pose_evaluations"] = spread.counts()
-    return summary
 
 
 def _run_face_recovery(function: Callable[..., dict[str, Any]], ctx: StepContext) -> dict[str, Any]:
@@ -262,7 +241,7 @@ def _run_face_recovery(function: Callable[..., dict[str, Any]], ctx: StepContext
     p = ctx.params
     spread = CelerySpread(name=ctx.name)  # the optimization's per-pose work, as optimize's
     try:
-        summary = _call(
+        return _call(
             function,
             ctx,
             str(ctx.out_dir),
@@ -278,7 +257,6 @@ def _run_face_recovery(function: Callable[..., dict[str, Any]], ctx: StepContext
         )
     finally:
         spread.close()
-    return summary
 
 
 RUNNERS: dict[str, Runner] = {
@@ -296,21 +274,10 @@ RUNNERS: dict[str, Runner] = {
 }
 
 
-def scrub_json_files(out_dir: Path, work_dir: Path, limit_bytes: int = 20 * 2**20) -> None:
-    """Cut the worker's scratch folder out of the paths in the JSON files a step wrote (the engine
-    records its input paths, e.g. a mesh summary's "bundle"), as `summary_json` does for the summary."""
-    prefix = json.dumps(str(work_dir) + "/")[1:-1]
-    for path in out_dir.rglob("*.json"):
-        if path.is_file() and path.stat().st_size <= limit_bytes:
-            text = path.read_text(errors="surrogateescape")
-            if prefix in text:
-                path.write_text(text.replace(prefix, ""), errors="surrogateescape")
-
-
-def summary_json(summary: dict[str, Any], work_dir: Path | None = None) -> dict[str, Any]:
-    """A summary made JSON-safe (numpy scalars, paths) for the database, with the worker's scratch
-    folder cut out of any path in it (clients see names relative to the job's inputs and outputs)."""
-    text = json.dumps(summary, default=lambda value: value.item() if hasattr(value, "item") else str(value))
-    if work_dir is not None:
-        text = text.replace(json.dumps(str(work_dir) + "/")[1:-1], "")
-    return json.loads(text)
+def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
+    """A summary made JSON-safe (numpy scalars, paths) for the database. The engine names files
+    relative to its output folder or by their names (worker/engine/paths.py), so nothing of the
+    worker's scratch folder is in it to cut out."""
+    return json.loads(
+        json.dumps(summary, default=lambda value: value.item() if hasattr(value, "item") else str(value))
+    )
