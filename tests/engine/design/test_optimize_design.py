@@ -159,3 +159,24 @@ def test_a_penalty_run_too_large_is_refused_before_any_simulation(
     # the adjoint method is not refused (it is stopped here by the stand-in, after the check)
     with pytest.raises(AssertionError, match="forward simulation ran"):
         optimize_design(meshed_bundle, tmp_path / "a", what="thickness", poses=POSES)
+
+
+def test_a_checkpoint_is_found_wherever_the_same_bundle_is_read_from(meshed_bundle, tmp_path):
+    # A service step's every attempt reads its bundle from a scratch folder of its own: a checkpoint
+    # keyed by the bundle's path was never found again, so a restarted optimization began anew.
+    checkpoints = tmp_path / "checkpoints"
+    settings = dict(what="actuation", poses=["smile"], max_iterations=1, checkpoint_dir=checkpoints)
+    first = shutil.copytree(meshed_bundle, tmp_path / "attempt-1" / "bundle")
+    optimize_design(first, tmp_path / "out-1", **settings)
+    written = sorted(p.name for p in checkpoints.iterdir())
+    assert written
+    second = shutil.copytree(meshed_bundle, tmp_path / "attempt-2" / "bundle")
+    optimize_design(second, tmp_path / "out-2", **settings)
+    assert sorted(p.name for p in checkpoints.iterdir()) == written
+    # Another bundle is another problem: its state is not taken for this one's.
+    changed = shutil.copytree(meshed_bundle, tmp_path / "changed")
+    project = json.loads((changed / "project.json").read_text())
+    project["material"]["youngs_modulus_pa"] *= 1.5
+    (changed / "project.json").write_text(json.dumps(project))
+    optimize_design(changed, tmp_path / "out-3", **settings)
+    assert len(list(checkpoints.iterdir())) > len(written)

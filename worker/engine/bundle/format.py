@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import json
 import shutil
 import tempfile
@@ -124,6 +125,22 @@ def open_bundle(path: str | Path) -> Iterator[Bundle]:
         yield load_bundle(candidates[0].parent)
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def bundle_digest(path: str | Path) -> str:
+    """A bundle's identity by its content: the SHA-256 of a .zip's bytes, or of a folder's files (each
+    relative name and its bytes, in name order). For keys that must hold wherever the bundle is kept,
+    e.g. a checkpoint's: a service step's every attempt reads its bundle from a folder of its own."""
+    path = Path(path)
+    digest = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    for file in files:
+        if file != path:
+            digest.update(file.relative_to(path).as_posix().encode() + b"\0")
+        with file.open("rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
 
 
 def _field(data: dict[str, Any], key: str, where: str, kinds: type | tuple[type, ...]) -> Any:

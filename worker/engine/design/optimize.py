@@ -15,6 +15,7 @@ including those left out of the thickness set, over all scan vertices.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing
 import tempfile
@@ -27,7 +28,7 @@ import meshio
 import numpy as np
 import trimesh
 
-from worker.engine.bundle.format import open_bundle
+from worker.engine.bundle.format import bundle_digest, open_bundle
 from worker.engine.errors import InputError
 from worker.engine.evaluate import (
     Panel,
@@ -198,7 +199,15 @@ class _DesignRun:
                 held_link_nodes=held_link_nodes(pm, self.design),
             )
             check_min_thickness(self.field, self.min_thickness)
-        self.signature = {"bundle": str(Path(bundle_path).resolve()), "what": what, "method": method}
+        # The bundle and the skin's mesh by content, not by path: a resumed run may read the same
+        # bundle from elsewhere (each attempt of a service step has a scratch folder of its own), and
+        # its state is only of use on the very mesh it was computed on.
+        self.signature = {
+            "bundle": bundle_digest(bundle_path),
+            "mesh": _mesh_digest(pm.mesh),
+            "what": what,
+            "method": method,
+        }
         self.records: dict[str, Any] = {}
         self.iterations, self.converged = 0, True
         self.stages: dict[str, Any] = {}  # how each stage ended: iterations, converged, its message
@@ -449,6 +458,12 @@ class _DesignRun:
             "held_links": held_link_names(pm, self.design),
             "samples_uv": field.samples_uv.tolist(),
         }
+
+
+def _mesh_digest(mesh) -> str:
+    digest = hashlib.sha256(np.ascontiguousarray(mesh.points_mm, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(mesh.tets, dtype=np.int64).tobytes())
+    return digest.hexdigest()
 
 
 def held_link_names(pm: Any, design: dict) -> list[str]:
