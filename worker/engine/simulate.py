@@ -17,9 +17,11 @@ import time
 from pathlib import Path, PurePath
 from typing import Any
 
+import meshio
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.fem import Dirichlet, ElasticBody, NeoHookean, read_tet_mesh, solve_static
 from worker.engine.progress import ProgressCallback
 
 TOP_KEYS = {"mesh", "material", "density_kg_m3", "gravity_m_s2", "constraints", "load_steps"}
@@ -82,8 +84,6 @@ def _mesh_path(problem_path: Path, mesh: Any) -> Path:
 
 
 def _material(spec: Any):
-    from worker.engine.fem import NeoHookean
-
     if not isinstance(spec, dict):
         raise InputError("material must be an object {youngs_modulus_pa, poisson_ratio}")
     unknown = sorted(set(spec) - MATERIAL_KEYS)
@@ -99,8 +99,6 @@ def _material(spec: Any):
 
 
 def _constraints(spec: Any) -> list:
-    from worker.engine.fem import Dirichlet
-
     if not isinstance(spec, list) or not spec:
         raise InputError("constraints must be a non-empty list (an unconstrained body can move rigidly)")
     constraints = []
@@ -131,10 +129,6 @@ def simulate_problem(
 ) -> dict[str, Any]:
     """Solve PROBLEM.json, write result.vtu and summary.json under out_dir, return the summary.
     A mesh of more than `max_tets` tetrahedra (when given) is refused before anything is solved."""
-    import meshio
-
-    from worker.engine.fem import ElasticBody, read_tet_mesh, solve_static
-
     started = time.perf_counter()
     problem_path = Path(problem_json_path)
     problem = _load_problem(problem_path)

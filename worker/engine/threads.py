@@ -21,6 +21,8 @@ from __future__ import annotations
 import os
 import sys
 
+from threadpoolctl import ThreadpoolController
+
 ENVIRONMENT = {
     "KMP_BLOCKTIME": "0",  # Intel OpenMP (MKL PARDISO): sleep right after a parallel region
     "OMP_WAIT_POLICY": "PASSIVE",  # every OpenMP runtime, numba's libgomp included
@@ -35,7 +37,6 @@ def configure_thread_pools() -> None:
         os.environ.setdefault(name, value)
     if "numpy" not in sys.modules:
         return  # OpenBLAS is not loaded yet; it will read the environment
-    from threadpoolctl import ThreadpoolController
 
     threads = int(os.environ["OPENBLAS_NUM_THREADS"])
     ThreadpoolController().select(internal_api="openblas").limit(limits=threads)

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from worker.engine.geometry import boundary_loops, read_skin_vtu
 from worker.engine.head.links import scan_vertex_under, select_link_nodes
 from worker.engine.head.mapping import QuadraticMap
 
@@ -23,8 +24,6 @@ from .meshing import inner_surface_vertices
 def check_bundle(path: str | Path) -> dict[str, Any]:
     """Validate the bundle at `path` (folder or .zip); return its summary. Raises InputError on the
     first problem, naming file and field."""
-    from worker.engine.geometry import read_skin_vtu
-
     with open_bundle(path) as bundle:
         n = bundle.outer.n_vertices
         if bundle.skin_kind == "mesh":
@@ -36,8 +35,6 @@ def check_bundle(path: str | Path) -> dict[str, Any]:
             inner = inner_surface_vertices(bundle)
             # Candidates: the inner surface's vertices stand in for the inner nodes of the future mesh;
             # rim candidates are the inner copies of the boundary-loop vertices.
-            from worker.engine.geometry import boundary_loops
-
             points = inner
             inner_ids = np.arange(n)
             rim_ids = np.unique(np.concatenate(boundary_loops(bundle.outer.faces)))

@@ -24,6 +24,8 @@ import numpy as np
 
 from worker.engine.errors import InputError
 from worker.engine.geometry import Surface, check_manifold, check_no_self_intersections, load_surface
+from worker.engine.geometry.surface import smooth_vertex_field
+from worker.engine.geometry.tolerances import THICKNESS_SMOOTHING_ITERATIONS
 from worker.engine.head.actuators import Actuator, check_actuation
 from worker.engine.head.mapping import POSE_COORDS
 
@@ -265,9 +267,6 @@ def _thickness(root: Path, spec: Any, outer: Surface) -> np.ndarray:
                 f"{path.name} (skin.thickness_mm): {values.size} values, the outer surface has {n} vertices"
             )
     elif isinstance(spec, dict):
-        from worker.engine.geometry.surface import smooth_vertex_field
-        from worker.engine.geometry.tolerances import THICKNESS_SMOOTHING_ITERATIONS
-
         values = np.full(n, _number(spec, "default", "skin.thickness_mm."))
         for index, region in enumerate(spec.get("regions", [])):
             where = f"skin.thickness_mm.regions[{index}]."

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 
 from worker.engine.errors import InputError
 from worker.engine.geometry import (
@@ -58,8 +59,6 @@ def inner_surface_vertices(bundle: Bundle) -> np.ndarray:
 def project_onto_head(outer: Any, head_vertices_mm: np.ndarray, head_faces: np.ndarray) -> np.ndarray:
     """Per outer vertex (outer: a Surface) the head-surface point along its smoothed inward normal
     (n, 3) mm; near the rim, where the head may end before the face does, the closest head point."""
-    import trimesh
-
     mesh = trimesh.Trimesh(head_vertices_mm, head_faces, process=False)
     inward = -smoothed_vertex_normals(outer.vertices_mm, outer.faces)
     locations, ray_ids, _ = mesh.ray.intersects_location(outer.vertices_mm, inward, multiple_hits=False)

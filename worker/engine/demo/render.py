@@ -17,6 +17,7 @@ VIEWS = {"front": (0, 1, 2), "side": (2, 1, 0)}  # (screen x axis, screen y axis
 def _draw(
     ax, vertices: np.ndarray, faces: np.ndarray, view: str, field: np.ndarray | None = None, vmax: float = 4.0
 ) -> None:
+    # Here, not at the top: only renders pay for matplotlib (0.4 s to import with pyplot).
     import matplotlib.cm as cm
     from matplotlib.collections import PolyCollection
 
@@ -53,6 +54,7 @@ def render_comparison(
     error_max_mm: float = 4.0,
 ) -> None:
     """One PNG: target and simulated (front and side) and the error map (blue 0 mm → red error_max_mm)."""
+    # Here, not at the top: pyplot needs the Agg backend chosen first, and only renders pay its 0.4 s import.
     import matplotlib
 
     matplotlib.use("Agg")
@@ -80,6 +82,7 @@ def render_sheet(
     path: str | Path, faces: np.ndarray, shapes: list[tuple[str, np.ndarray]], columns: int = 5
 ) -> None:
     """A contact sheet of shaded front views, one per (title, vertices)."""
+    # Here, not at the top: pyplot needs the Agg backend chosen first, and only renders pay its 0.4 s import.
     import matplotlib
 
     matplotlib.use("Agg")

@@ -14,9 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from worker.engine.bundle import load_bundle, mesh_bundle
+from worker.engine.geometry import read_skin_vtu, save_surface
+from worker.engine.head.simulate import build_pose_model, target_error_mm
 from worker.engine.progress import ProgressCallback, report
 
 from .build import build_demo_bundle
+from .render import render_comparison, render_sheet
 
 
 def run_demo(
@@ -29,12 +33,6 @@ def run_demo(
     epsilon_rel: float | None = None,
 ) -> dict[str, Any]:
     """Run the demo; `echo` (e.g. print) receives one line per step. Returns the summary it writes."""
-    from worker.engine.bundle import load_bundle, mesh_bundle
-    from worker.engine.geometry import read_skin_vtu, save_surface
-    from worker.engine.head.simulate import build_pose_model, target_error_mm
-
-    from .render import render_comparison, render_sheet
-
     say = echo or (lambda line: None)
     started = time.perf_counter()
     out = Path(out_dir)

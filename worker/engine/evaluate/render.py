@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
 
 from . import tolerances
 from .output import error_colors
@@ -58,6 +61,7 @@ def view_basis(view_direction: np.ndarray, up: np.ndarray) -> np.ndarray:
 def draw_panel(axis, panel: Panel, basis: np.ndarray, vmin: float, vmax: float, colormap: str) -> None:
     """Draw one panel into a matplotlib axis, seen along basis (from `view_basis`); values on the
     colour scale [vmin, vmax] of `colormap`."""
+    # Here, not at the top: only renders pay for matplotlib's drawing modules (0.3 s to import).
     from matplotlib.collections import PolyCollection
 
     vertices = np.asarray(panel.vertices_mm, dtype=float)
@@ -126,10 +130,8 @@ def render_panels(
     dpi: int = 110,
 ) -> Path:
     """Render panels left to right into one PNG, with a colour bar when any panel carries values."""
-    # A bare Figure renders through Agg without pyplot: no global backend state, no display.
-    from matplotlib import colormaps
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
+    # A bare Figure renders through Agg without pyplot: no global backend state, no display. Imported
+    # here, not at the top: only renders pay for matplotlib's drawing modules (0.3 s to import).
     from matplotlib.figure import Figure
 
     figure = Figure(figsize=(panel_size_in * len(panels) + 0.9, panel_size_in * 1.2), dpi=dpi)

@@ -202,8 +202,6 @@ def _zero_thickness(
     Where a cutting surface coincides with the skin a Boolean may leave a zero-thickness sheet on
     the cavity; it cannot grip anything. Measured by a ray from the face into the part.
     """
-    import trimesh
-
     result = np.zeros(len(faces), dtype=bool)
     index = np.flatnonzero(rows)
     if len(index) == 0:

@@ -24,7 +24,9 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import meshio
 import numpy as np
+import trimesh
 
 from worker.engine.bundle import mesh_bundle
 from worker.engine.bundle.format import open_bundle
@@ -209,7 +211,6 @@ def _scan_shell(mesh_path: Path) -> SkinSurface | None:
         or not (folder / "shell_labels.npy").is_file()
     ):
         return None
-    import trimesh
 
     mesh = trimesh.load(folder / "shell.ply", process=False)
     labels = np.load(folder / "shell_labels.npy")
@@ -533,8 +534,6 @@ def _json_vent(vent: dict[str, Any]) -> dict[str, Any]:
 
 def _is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
     """Closed and manifold as a slicer sees the STL: after merging vertices that share a position."""
-    import trimesh
-
     merged = trimesh.Trimesh(vertices, faces, process=True)
     try:
         check_watertight(
@@ -591,8 +590,6 @@ def _find_skin_mesh(folder: Path) -> Path | None:
 
 
 def _read_tet_mesh(path: Path, folder: Path | None) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    import meshio
-
     try:
         mesh = meshio.read(path)
     except Exception as error:  # meshio raises many types for unreadable files

@@ -30,6 +30,7 @@ from typing import Any
 
 import manifold3d as m3d
 import numpy as np
+import trimesh
 
 from worker.engine.errors import InputError
 from worker.engine.progress import ProgressCallback, report
@@ -700,8 +701,6 @@ def _add_keys(
 
 
 def _mesh_of(solid: m3d.Manifold) -> Any:
-    import trimesh
-
     vertices, faces = to_arrays(solid)
     return trimesh.Trimesh(vertices, faces, process=False)
 
@@ -712,8 +711,6 @@ def interface_samples(
     """(k, 3) mm: up to 400 points on the faces of `solid` whose outward normal points against
     `direction` (the solid lies on its +d side there), farther than `reach_mm` + 1 mm from
     `keep_mesh` (the cavity and channels); None when no face faces so."""
-    import trimesh
-
     vertices, faces = to_arrays(solid)
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -748,8 +745,6 @@ def place_pin(
     """A pin fixed in `solid_j` whose hole is in `solid_i` (removed first, along `direction`), at the
     first of `samples` where both lie wholly inside the two parts and the pin straddles their interface:
     (solid_i with the hole, solid_j with the pin, the clearance void, the pin's centre), or None."""
-    import trimesh
-
     tip = max(radius - np.tan(np.radians(tolerances.KEY_DRAFT_DEG)) * length, 0.5 * radius)
     vertices_j, faces_j = to_arrays(solid_j)
     with np.errstate(divide="ignore", invalid="ignore"):  # degenerate slivers in contains()

@@ -19,6 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
+import trimesh
+from scipy.sparse.csgraph import connected_components
 
 from worker.engine.errors import InputError
 
@@ -208,9 +211,6 @@ def _pairs_by_tet_fan(
 
 def _count_pieces(faces: np.ndarray, n_vertices: int) -> int:
     """Connected pieces of a triangle surface (vertices joined by edges)."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
     edges = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
     return int(connected_components(graph, directed=False)[0])
@@ -240,8 +240,6 @@ def check_watertight(skin: SkinSurface, name: str = "skin") -> None:
 
 def write_stl(path: str | Path, vertices_mm: np.ndarray, faces: np.ndarray) -> Path:
     """Binary STL (mm) of a triangle surface."""
-    import trimesh
-
     path = Path(path)
     trimesh.Trimesh(np.asarray(vertices_mm, float), np.asarray(faces), process=False).export(path)
     return path

@@ -11,19 +11,19 @@ Usage: python -m worker.engine.geometry._tetwild_job IN.npz OUT.npz [PARENT_PID]
 
 from __future__ import annotations
 
+import ctypes
+import os
+import signal
 import sys
 
 import numpy as np
+import pytetwild
 
 PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent(parent_pid: int) -> None:
     """SIGKILL this process when the parent goes (Linux prctl); exit now if it is already gone."""
-    import ctypes
-    import os
-    import signal
-
     try:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
     except (OSError, AttributeError):  # not Linux: the parent's kill on cancel still applies
@@ -37,9 +37,6 @@ GETVAL = "_ZNSt13random_device9_M_getvalEv"  # std::random_device::_M_getval(), 
 
 def random_device_is_seeded() -> bool:
     """True when the process-wide std::random_device draw resolves to the preloaded seeded library."""
-    import ctypes
-    import os
-
     preloaded = [
         path
         for path in os.environ.get("LD_PRELOAD", "").split(os.pathsep)
@@ -49,9 +46,7 @@ def random_device_is_seeded() -> bool:
         return False
     try:
         seeded = ctypes.cast(getattr(ctypes.CDLL(preloaded[0]), GETVAL), ctypes.c_void_p).value
-        # pytetwild loads libstdc++; the global lookup then finds the first definition in load order.
-        import pytetwild  # noqa: F401
-
+        # The global lookup finds the first definition in load order (pytetwild has loaded libstdc++).
         active = ctypes.cast(getattr(ctypes.CDLL(None), GETVAL), ctypes.c_void_p).value
     except (OSError, AttributeError):
         return False
@@ -59,8 +54,6 @@ def random_device_is_seeded() -> bool:
 
 
 def main(in_path: str, out_path: str) -> None:
-    import pytetwild
-
     data = np.load(in_path)
     points, tets = pytetwild.tetrahedralize(
         data["vertices"],

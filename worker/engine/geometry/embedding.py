@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 from scipy.spatial import cKDTree
 
 from worker.engine.errors import InputError
@@ -88,8 +89,6 @@ def tets_by_side(
 ) -> np.ndarray:
     """Per point (q, 3) with unit normal (q, 3): the tet under the nearest boundary face whose outward
     normal is within 90 degrees of the point's; -1 where no candidate face faces its way."""
-    import trimesh
-
     faces, owner = boundary_faces_with_tets(tets)
     normals, _ = face_normals(nodes_mm, faces)
     triangles = nodes_mm[faces]

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
@@ -383,7 +384,6 @@ class _ShellBuilder:
         cores = faces[part >= len(self.loops)]
         if not len(cores):
             return 0
-        import trimesh
 
         over = np.unique(self.faces[owner == self.pocket])
         _, distance, _ = trimesh.proximity.closest_point(

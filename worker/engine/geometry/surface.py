@@ -14,7 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import rtree
 import scipy.sparse as sp
+import trimesh
+from scipy.spatial import cKDTree
 
 from worker.engine.errors import InputError
 
@@ -39,8 +42,6 @@ def load_surface(path: str | Path) -> Surface:
 
     Raises InputError naming the file when it cannot be read or holds no triangles.
     """
-    import trimesh
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path.name}: file not found")
@@ -88,8 +89,6 @@ def _read_simple_obj(path: Path) -> Surface | None:
 
 def save_surface(path: str | Path, vertices_mm: np.ndarray, faces: np.ndarray) -> None:
     """Write a surface as OBJ or PLY (by suffix), keeping vertex order."""
-    import trimesh
-
     mesh = trimesh.Trimesh(np.asarray(vertices_mm), np.asarray(faces), process=False)
     mesh.export(str(path))
 
@@ -145,8 +144,6 @@ def smoothed_vertex_normals(
     that offsetting along it behaves like a local translation: small folds (eyelid margins, lip line)
     move as a whole instead of folding onto themselves.
     """
-    from scipy.spatial import cKDTree
-
     cross = np.cross(
         vertices_mm[faces[:, 1]] - vertices_mm[faces[:, 0]],
         vertices_mm[faces[:, 2]] - vertices_mm[faces[:, 0]],
@@ -255,8 +252,6 @@ def self_intersecting_pairs(vertices_mm: np.ndarray, faces: np.ndarray) -> np.nd
     the other triangle (Möller–Trumbore), so crossing triangles are found in general position. Pairs that
     share a vertex are adjacent in the mesh and are skipped (folds there show up as flipped normals).
     """
-    import rtree
-
     triangles = vertices_mm[faces]
     mins, maxs = triangles.min(axis=1), triangles.max(axis=1)
     pad = 1e-9 * float(np.ptp(vertices_mm, axis=0).max())

@@ -23,7 +23,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import meshio
 import numpy as np
+import scipy.sparse as sp
+import trimesh
 
 from worker.engine.errors import InputError
 from worker.engine.progress import ProgressCallback, report
@@ -258,8 +261,6 @@ def without_debris(points_mm: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray,
     touching the rest along an edge; a skin in two pieces cannot be simulated as one body or cast.
     Returns (kept tets, number dropped); a second piece of real size is kept (and refused downstream).
     """
-    import scipy.sparse as sp
-
     local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
     _, face_id = np.unique(np.sort(tets[:, local].reshape(-1, 3), axis=1), axis=0, return_inverse=True)
     face_id = face_id.ravel()
@@ -289,8 +290,6 @@ def tag_boundary_nodes(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Classify boundary faces by the label of the shell triangle nearest to their centroid and tag the
     nodes of each class: returns (outer, inner, rim) boolean masks over the nodes."""
-    import trimesh
-
     faces = boundary_faces(tets)
     shell_mesh = trimesh.Trimesh(shell.vertices_mm, shell.faces, process=False)
     centroids = points_mm[faces].mean(axis=1)
@@ -307,8 +306,6 @@ def tag_boundary_nodes(
 def quality_report(mesh: SkinMesh, scan_vertices_mm: np.ndarray, scan_faces: np.ndarray) -> dict[str, Any]:
     """Mesh figures: tets, nodes, volume, dihedral angles, inverted/degenerate counts, node tag counts and
     the Hausdorff distance between the meshed outer boundary and the scan (both directions, mm)."""
-    import trimesh
-
     volumes = tet_volumes_mm3(mesh.points_mm, mesh.tets)
     dihedral = min_dihedral_angles_deg(mesh.points_mm, mesh.tets)
     faces = mesh.boundary_faces()
@@ -340,8 +337,6 @@ def quality_report(mesh: SkinMesh, scan_vertices_mm: np.ndarray, scan_faces: np.
 
 def write_skin_vtu(path: str | Path, mesh: SkinMesh) -> None:
     """Write the tet mesh as VTU with point data `outer`, `inner`, `rim` (uint8 0/1)."""
-    import meshio
-
     meshio.write(
         str(path),
         meshio.Mesh(
@@ -358,8 +353,6 @@ def write_skin_vtu(path: str | Path, mesh: SkinMesh) -> None:
 
 def read_skin_vtu(path: str | Path) -> SkinMesh:
     """Read a tet mesh with node tags `outer`, `inner`, `rim`; raises InputError naming what is missing."""
-    import meshio
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path.name}: file not found")

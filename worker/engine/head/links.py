@@ -13,9 +13,11 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+import trimesh
 from scipy.spatial import cKDTree
 
 from worker.engine.errors import InputError
+from worker.engine.fem import Dirichlet, PathConstraint
 
 
 def scan_vertex_under(points_mm: np.ndarray, outer_mm: np.ndarray, inner_mm: np.ndarray | None) -> np.ndarray:
@@ -40,7 +42,6 @@ def select_region(
         return np.intersect1d(candidate_ids, region["inner_nodes"])
     if "scan_vertices" in region:
         return candidate_ids[np.isin(candidate_scan_vertex, region["scan_vertices"])]
-    import trimesh
 
     surface = region["surface"]
     mesh = trimesh.Trimesh(surface.vertices_mm, surface.faces, process=False)
@@ -132,8 +133,6 @@ def link_constraints(
 ) -> list[Any]:
     """FEM constraints: a rigid transform (4x4) for each moving link, rest positions for each static
     link, in link order."""
-    from worker.engine.fem import Dirichlet
-
     constraints = []
     for link in links:
         matrix = transforms[link.name] if link.kind == "moving" else np.eye(4)
@@ -149,7 +148,6 @@ def link_paths(
     """Constraints that move every moving link along `transforms_at(t)` (a dict of 4x4 per moving
     link for load fraction t) and hold every static link, in link order. A jaw driven this way turns
     about its hinge, where a ramp of its final transform swings its nodes' centroid along a chord."""
-    from worker.engine.fem import Dirichlet, PathConstraint
 
     def carried(name: str):
         def positions_at(t: float, rest_mm: np.ndarray) -> np.ndarray:

@@ -22,6 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import colormaps
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
 
 from worker.engine.bundle.format import PROJECT_FILE, open_bundle, write_calibration
 from worker.engine.errors import InputError
@@ -270,9 +273,7 @@ def render_anchors(path: Path, proposal: Any) -> None:
     """anchors.png: the face shaded by its RMS motion over the expressions; the still rim; each anchor's
     pad and number; per actuator that drives it an arrow of its origin's travel (colour: the actuator,
     listed)."""
-    from matplotlib import colormaps
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
+    # Here, not at the top: only this picture pays for matplotlib's drawing modules (0.3 s to import).
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 

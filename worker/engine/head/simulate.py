@@ -15,9 +15,16 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+import meshio
 import numpy as np
+import trimesh
 
+# No cycle: the bundle modules import head's links, mapping and actuators, never this module.
+from worker.engine.bundle.format import open_bundle
+from worker.engine.bundle.meshing import inner_surface_vertices, skin_mesh_for
 from worker.engine.errors import InputError
+from worker.engine.fem import ElasticBody, NeoHookean, TetMesh, solve_static
+from worker.engine.geometry import embed_surface, save_surface
 from worker.engine.progress import ProgressCallback, report
 
 from .actuators import check_actuation, clamp_actuation, rest_actuation
@@ -79,8 +86,6 @@ class PoseModel:
         equilibrium (a wide-open jaw: the ramp's straight chord drags the chin through a path the
         skin cannot follow) the solve starts again and follows the actuators' own path, with twice
         the load steps."""
-        from worker.engine.fem import solve_static
-
         body = body if body is not None else self.body
         result = solve_static(
             body, self.constraints(actuation), load_steps=load_steps, x0=x0, callback=callback
@@ -96,10 +101,6 @@ class PoseModel:
 def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback | None = None) -> PoseModel:
     """PoseModel for a loaded bundle (bundle.format.Bundle). mesh: a geometry.SkinMesh to use instead of
     the bundle's own (`skin.mesh`, or meshed now at `skin.target_edge_mm`)."""
-    from worker.engine.bundle.meshing import skin_mesh_for
-    from worker.engine.fem import ElasticBody, NeoHookean, TetMesh
-    from worker.engine.geometry import embed_surface
-
     if mesh is None:
         mesh = skin_mesh_for(bundle, callback=callback)
     report(callback, "setup", message="links, actuator map, embedding")
@@ -112,7 +113,6 @@ def build_pose_model(bundle: Any, mesh: Any = None, callback: ProgressCallback |
         bundle.calibration_poses,
         declared={link.name: link.actuators for link in moving if link.actuators},
     )
-    from worker.engine.bundle.meshing import inner_surface_vertices
 
     has_head = bundle.inner_path is not None or bundle.thickness_mm is not None
     inner_surface = inner_surface_vertices(bundle) if has_head else None
@@ -148,7 +148,6 @@ def target_error_mm(deformed_scan_mm: np.ndarray, target: Any) -> np.ndarray:
     to the closest point of the target surface."""
     if target.dense:
         return np.linalg.norm(deformed_scan_mm - target.surface.vertices_mm, axis=1)
-    import trimesh
 
     mesh = trimesh.Trimesh(target.surface.vertices_mm, target.surface.faces, process=False)
     _, distance, _ = trimesh.proximity.closest_point(mesh, deformed_scan_mm)
@@ -157,10 +156,6 @@ def target_error_mm(deformed_scan_mm: np.ndarray, target: Any) -> np.ndarray:
 
 def write_pose_outputs(out: Path, model: PoseModel, result: Any, deformed_scan: np.ndarray) -> None:
     """deformed.vtu (tags + displacement) and deformed_outer.ply (scan topology, neutral vertex order)."""
-    import meshio
-
-    from worker.engine.geometry import save_surface
-
     mesh = model.mesh
     meshio.write(
         str(out / "deformed.vtu"),
@@ -192,8 +187,6 @@ def simulate_pose(
     target: a target name; its per-vertex error (mean/max mm) goes into the summary. Raises InputError on
     a wrong-length or out-of-range actuation or an unknown target.
     """
-    from worker.engine.bundle.format import open_bundle
-
     out = Path(out_dir)
     with open_bundle(bundle_path) as bundle:
         chosen = bundle.target(target) if target is not None else None

@@ -14,10 +14,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.interpolate import CubicSpline
 
 from worker.engine.errors import InputError
+from worker.engine.fem import Dirichlet, ElasticBody, NeoHookean, SparseSPDSolver, TetMesh, solve_static
 
 from . import tolerances
 from .specimens import Specimen, SpecimenMesh, mesh_specimen
@@ -126,8 +128,6 @@ class VirtualExperiment:
         Every node gets one constraint at most (nodes are grouped by the set of components they fix),
         so symmetry planes and grips never prescribe the same component twice.
         """
-        from worker.engine.fem import Dirichlet
-
         mesh, axis = self.mesh, self.specimen.axis
         n = mesh.n_nodes
         fixed = np.zeros((n, 3), dtype=bool)
@@ -154,8 +154,6 @@ class VirtualExperiment:
         return constraints
 
     def _run(self, poisson_ratio: float) -> Sweep:
-        import numba
-
         # Specimen meshes have a few thousand tets: the kernels' thread start-up costs more than it
         # saves (5x slower on a loaded 2-core machine), so sweeps run the kernels on this thread only.
         # numba's thread count is per calling thread, so nothing else is affected.
@@ -167,8 +165,6 @@ class VirtualExperiment:
             numba.set_num_threads(threads)
 
     def _run_sweep(self, poisson_ratio: float) -> Sweep:
-        from worker.engine.fem import ElasticBody, NeoHookean, SparseSPDSolver, TetMesh, solve_static
-
         started = time.perf_counter()
         if self._fem_mesh is None:
             self._fem_mesh = TetMesh(self.mesh.points_mm, self.mesh.tets)

@@ -12,6 +12,7 @@ import numpy as np
 
 
 def _pyplot():
+    # Here, not at the top: pyplot needs the Agg backend chosen first, and only renders pay its 0.4 s import.
     import matplotlib
 
     matplotlib.use("Agg")
