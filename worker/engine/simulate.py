@@ -22,6 +22,7 @@ import numpy as np
 
 from worker.engine.errors import InputError
 from worker.engine.fem import Dirichlet, ElasticBody, NeoHookean, read_tet_mesh, solve_static
+from worker.engine.fem.material import check_poisson_ratio
 from worker.engine.progress import ProgressCallback
 
 TOP_KEYS = {"mesh", "material", "density_kg_m3", "gravity_m_s2", "constraints", "load_steps"}
@@ -92,10 +93,16 @@ def _material(spec: Any):
     missing = sorted(MATERIAL_KEYS - set(spec))
     if missing:
         raise InputError(f"material lacks {missing[0]!r}")
-    return NeoHookean(
-        _number(spec["youngs_modulus_pa"], "youngs_modulus_pa"),
-        _number(spec["poisson_ratio"], "poisson_ratio"),
-    )
+    youngs_modulus_pa = _number(spec["youngs_modulus_pa"], "youngs_modulus_pa")
+    poisson_ratio = _number(spec["poisson_ratio"], "poisson_ratio")
+    # The law refuses bad values in its own words; the user needs the key of the problem file too.
+    if not youngs_modulus_pa > 0:
+        raise InputError(f"material.youngs_modulus_pa must be positive (Pa), got {youngs_modulus_pa}")
+    try:
+        check_poisson_ratio(poisson_ratio)
+    except InputError as error:
+        raise InputError(f"material.poisson_ratio: {error}") from None
+    return NeoHookean(youngs_modulus_pa, poisson_ratio)
 
 
 def _constraints(spec: Any) -> list:

@@ -25,16 +25,12 @@ def _documented_actuators(repo_root, heading: str) -> list[tuple[str, str, float
 
 
 def test_actuators_are_the_documented_ones(demo_bundle, repo_root):
+    # One table is the contract of the bundle, the gateway's default register map and the browser.
     project = json.loads((demo_bundle / "project.json").read_text())
     actuators = [(a["name"], a["unit"], a["min"], a["max"], a["rest"]) for a in project["head"]["actuators"]]
-    assert actuators == _documented_actuators(repo_root, "## The demo bundle's head: 18 actuators")
-    # The first 13 are the gateway's contract: the same names, units, rest and order; ranges that
-    # contain the contract's.
-    contract = _documented_actuators(repo_root, "## The demo head's 13 actuators")
-    assert len(contract) == 13
-    for actuator, (name, unit, low, high, rest) in zip(actuators, contract, strict=False):
-        assert actuator[:2] == (name, unit) and actuator[4] == rest
-        assert actuator[2] <= low and actuator[3] >= high
+    documented = _documented_actuators(repo_root, "## The demo head's 18 actuators")
+    assert len(documented) == 18
+    assert actuators == documented
 
 
 def test_licence_ships_with_the_bundle(demo_bundle, ict_face_dir):
