@@ -1,26 +1,25 @@
 """The gateway's control core: what the head is commanded to do, and the loops that keep it safe.
 
 `GatewayController` owns the requested target pose, the last command written (`output`), the e-stop
-latch, the sequence player and four asyncio tasks: a supervisor that connects to the head and
-reconnects with exponential backoff (never a busy loop), a heartbeat writer at the register map's
-fixed period (the head's watchdog drops to its safe state when it stops, e.g. when this process
-dies), a control loop that moves `output` toward `target` under the slew limit at `control_period_s`,
-and a poller that reads actual positions, status and faults and latches the e-stop when the head
-reports one. Every command passes `safety` and is written to the audit log, accepted or refused.
-Losing the link stops any sequence; it is not resumed after the reconnect.
+latch, the sequence being played (`sequence.py` checks and plays it) and four asyncio tasks: a
+supervisor that connects to the head and reconnects with exponential backoff (never a busy loop), a
+heartbeat writer at the register map's fixed period (the head's watchdog drops to its safe state when
+it stops, e.g. when this process dies), a control loop that moves `output` toward `target` under the
+slew limit at `control_period_s`, and a poller that reads actual positions, status and faults and
+latches the e-stop when the head reports one. Every command passes `safety` and is written to the
+audit log, accepted or refused. Losing the link stops any sequence; it is not resumed after the
+reconnect.
 """
 
 from __future__ import annotations
 
 import asyncio
-import bisect
 import contextlib
 import itertools
 import logging
-import math
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from pymodbus.exceptions import ModbusException
@@ -30,14 +29,8 @@ from hardware_gateway.audit import AuditLog, jsonable
 from hardware_gateway.head_client import HeadClient, HeadReading, HeadReplyError
 from hardware_gateway.latch import PersistedLatch
 from hardware_gateway.limits import SequenceLimits
-from hardware_gateway.safety import (
-    ClampedPose,
-    CommandRejected,
-    check_fresh,
-    slew_step,
-    validate_frames,
-    validate_pose,
-)
+from hardware_gateway.safety import ClampedPose, CommandRejected, check_fresh, slew_step, validate_pose
+from hardware_gateway.sequence import Sequence, plan_sequence, play
 
 log = logging.getLogger("hardware_gateway")
 
@@ -52,38 +45,6 @@ class ControllerTiming:
     reconnect_min_s: float = 0.1
     reconnect_max_s: float = 2.0
     reset_timeout_s: float = 1.0
-
-
-@dataclass
-class Sequence:
-    """A timed pose sequence being played: frame i is due at `start_s + times_s[i]` (monotonic)."""
-
-    id: int
-    names: list[str]
-    poses: list[ClampedPose]
-    times_s: list[float]
-    start_s: float
-    state: str = "scheduled"  # scheduled -> playing -> finished | stopped | aborted
-    frame: int = 0  # the last frame sent
-    written: int = 0  # frames sent to the head
-    skipped: int = 0  # frames superseded by a later due frame while a write was in flight
-    reason: str = ""
-    task: asyncio.Task[None] | None = None
-    # Set when the sequence ends early. The player waits on it between frames instead of being
-    # cancelled: cancelling a pymodbus request mid-flight would leave its reply to confuse the next.
-    ended: asyncio.Event = field(default_factory=asyncio.Event)
-
-    def as_json(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "state": self.state,
-            "frame": self.frame,
-            "frames": len(self.poses),
-            "written": self.written,
-            "skipped": self.skipped,
-            "duration_s": self.times_s[-1],
-            "reason": self.reason,
-        }
 
 
 class GatewayController:
@@ -321,7 +282,7 @@ class GatewayController:
             check_fresh(issued_at_s, time.time(), self.timing.stale_after_s)
             pose = validate_pose(self.map, values)
             self._refuse_unless_ready()
-            if self.sequence is not None and self.sequence.state in ("scheduled", "playing"):
+            if self.sequence is not None and self.sequence.live:
                 raise CommandRejected("sequence_playing", "a sequence is playing; POST /api/stop first")
         except CommandRejected as error:
             self.audit.record("pose", source, False, code=error.code, detail=error.detail, requested=values)
@@ -348,117 +309,51 @@ class GatewayController:
         source: str,
     ) -> dict[str, Any]:
         """Schedule a timed sequence: frames at `rate_hz` or at `times_s`, from `start_at_s` (Unix)."""
-        names = list(names) if names is not None else self.map.names
         try:
-            unknown = sorted(set(names) - set(self.map.names))
-            if unknown:
-                raise CommandRejected("unknown_actuator", f"unknown actuator(s): {', '.join(unknown)}")
-            if len(set(names)) != len(names):
-                raise CommandRejected("duplicate_actuator", "an actuator is named twice in 'actuators'")
-            # Counted before any frame is validated: the count alone decides a hopeless request.
-            if isinstance(frames, list) and len(frames) > self.limits.max_frames:
-                raise CommandRejected(
-                    "too_many_frames",
-                    f"{len(frames)} frames, more than the {self.limits.max_frames} one sequence may hold",
-                )
-            poses = validate_frames(self.map, names, frames)
-            times = self._frame_times(len(poses), rate_hz, times_s)
-            if times and times[-1] > self.limits.max_duration_s:
-                raise CommandRejected(
-                    "too_long",
-                    f"the sequence lasts {times[-1]:g} s, longer than {self.limits.max_duration_s:g} s",
-                )
-            start_s = time.monotonic() + ((start_at_s - time.time()) if start_at_s is not None else 0.0)
-            check_fresh(start_at_s, time.time(), self.timing.stale_after_s)
-            if start_at_s is not None and start_at_s - time.time() > self.limits.max_start_ahead_s:
-                raise CommandRejected(
-                    "too_far_ahead",
-                    f"start_at_s lies {start_at_s - time.time():.0f} s "
-                    f"ahead, more than {self.limits.max_start_ahead_s:g} s",
-                )
+            plan = plan_sequence(
+                self.map, self.limits, self.timing.stale_after_s, names, frames, rate_hz, times_s, start_at_s
+            )
             self._refuse_unless_ready()
-            if self.sequence is not None and self.sequence.state in ("scheduled", "playing"):
+            if self.sequence is not None and self.sequence.live:
                 raise CommandRejected(
                     "sequence_playing", "a sequence is already playing; POST /api/stop first"
                 )
         except CommandRejected as error:
             self.audit.record("sequence", source, False, code=error.code, detail=error.detail)
             raise
-        sequence = Sequence(next(self._sequence_ids), names, poses, times, start_s)
-        sequence.task = asyncio.create_task(self._play(sequence), name=f"gateway-sequence-{sequence.id}")
+        sequence = Sequence(next(self._sequence_ids), plan.names, plan.poses, plan.times_s, plan.start_s)
+        sequence.task = asyncio.create_task(
+            play(sequence, self._send_frame, self._abort_sequence, self.timing.stale_after_s),
+            name=f"gateway-sequence-{sequence.id}",
+        )
         self.sequence = sequence
-        clamped = sorted({name for pose in poses for name in pose.clamped})
+        clamped = sorted({name for pose in plan.poses for name in pose.clamped})
         self.audit.record(
             "sequence",
             source,
             True,
             id=sequence.id,
-            frames=len(poses),
-            actuators=names,
-            duration_s=times[-1],
+            frames=len(plan.poses),
+            actuators=plan.names,
+            duration_s=plan.times_s[-1],
             clamped=clamped,
         )
         return {**sequence.as_json(), "clamped": clamped}
 
-    @staticmethod
-    def _frame_times(count: int, rate_hz: float | None, times_s: list[float] | None) -> list[float]:
-        if (rate_hz is None) == (times_s is None):
-            raise CommandRejected("bad_timing", "give exactly one of 'rate_hz' and 'times_s'")
-        if times_s is not None:
-            if len(times_s) != count:
-                raise CommandRejected(
-                    "wrong_length", f"'times_s' has {len(times_s)} entries for {count} frames"
-                )
-            if not all(math.isfinite(t) for t in times_s):
-                raise CommandRejected("not_finite", "'times_s' holds a value that is not finite")
-            if any(b <= a for a, b in itertools.pairwise(times_s)) or times_s[0] < 0:
-                raise CommandRejected("bad_timing", "'times_s' must start at >= 0 and increase strictly")
-            return [float(t) for t in times_s]
-        assert rate_hz is not None
-        if not 0 < rate_hz <= 1000:
-            raise CommandRejected("bad_timing", f"rate_hz {rate_hz} is outside (0, 1000]")
-        return [i / rate_hz for i in range(count)]
-
-    async def _play(self, sequence: Sequence) -> None:
-        index, count = 0, len(sequence.poses)
-        while index < count:
-            due_s = sequence.start_s + sequence.times_s[index]
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(sequence.ended.wait(), max(0.0, due_s - time.monotonic()))
-            if sequence.state not in ("scheduled", "playing"):
-                return
-            sequence.state = "playing"
-            now_s = time.monotonic()
-            # Real-time playback: when the writes fell behind, send the latest frame that is due and
-            # skip the ones it supersedes, rather than replaying the past slower than it was captured.
-            latest = bisect.bisect_right(sequence.times_s, now_s - sequence.start_s) - 1
-            if latest > index:
-                sequence.skipped += latest - index
-                index = latest
-            late_s = now_s - (sequence.start_s + sequence.times_s[index])
-            if late_s > self.timing.stale_after_s:
-                self._abort_sequence(f"frame {index} is stale: {late_s:.3f} s late")
-                return
-            self.target.update(sequence.poses[index].values)
-            sequence.frame = index
-            await self._step()
-            if sequence.state != "playing":  # aborted while writing (link lost, e-stop)
-                return
-            sequence.written += 1
-            index += 1
-        sequence.state = "finished"
+    async def _send_frame(self, pose: ClampedPose) -> None:
+        self.target.update(pose.values)
+        await self._step()
 
     def _abort_sequence(self, reason: str, state: str = "aborted") -> None:
         sequence = self.sequence
-        if sequence is None or sequence.state not in ("scheduled", "playing"):
+        if sequence is None or not sequence.live:
             return
-        sequence.state, sequence.reason = state, reason
-        sequence.ended.set()
+        sequence.end(state, reason)
         # Hold where the head was last commanded instead of finishing the move to the last frame.
         self.target = dict(self.output)
 
     async def stop_sequence(self, source: str) -> dict[str, Any]:
-        playing = self.sequence is not None and self.sequence.state in ("scheduled", "playing")
+        playing = self.sequence is not None and self.sequence.live
         async with self._step_lock:  # so a write in flight cannot move the head past the hold
             self._abort_sequence(f"stopped by {source}", state="stopped")
             self.target = dict(self.output)
