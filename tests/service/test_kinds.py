@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import tempfile
 import zipfile
 from collections.abc import Iterator
@@ -110,6 +111,9 @@ def failed(client: httpx.Client, project: int, kind: str, params: dict[str, Any]
     job = run_job(client, project, kind, params)
     assert job["state"] == "failed"
     assert "internal error" not in job["error"], job["error"]
+    # The engine names the file, not the worker's scratch folder it read it from (the service cuts a
+    # path to its last part, which would still show a message naming the folder itself: "attempt-1").
+    assert not re.search(r"scratch|attempt-\d", job["error"]), job["error"]
     for fragment in fragments:
         assert fragment in job["error"], (fragment, job["error"])
     assert client.get(f"/api/jobs/{job['id']}/artifacts").json() == []
@@ -588,6 +592,10 @@ def test_fit_material_job(stack: Stack, user: httpx.Client, project: int, materi
     refused(user, project, "fit-material", {**params, "samples": []}, "samples")
     failed(user, project, "fit-material", {**params, "strain_range": [0.1, 0.5]}, "main: ", "strain range")
     failed(user, project, "fit-material", {**params, "specimen": "plate:1x2"}, "main: ")
+    bad = upload(
+        user, project, "material", "bad.csv", material_csv.replace(b"1.09084", b"n/a", 1), "text/csv"
+    )
+    failed(user, project, "fit-material", {**params, "samples": [bad]}, "bad.csv: line 3, column 'stretch'")
 
 
 def test_face_recovery_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:

@@ -162,9 +162,9 @@ def _fitted_start(source_dir: Path | None, job_id: int) -> dict[str, Any]:
         raise InputError(f"optimize params.actuation_from: job {job_id} left no result.json")
     actuation: dict[str, Any] = {}
     states: dict[str, Any] = {}
+    where = f"optimize params.actuation_from (job {job_id})"
     for path in results:
-        where = f"optimize params.actuation_from: job {job_id}'s {path.relative_to(source_dir)}"
-        actuation.update(read_result_actuation(str(path), where=where))
+        actuation.update(read_result_actuation(str(path), where=where, folder=source_dir))
         states.update(read_result_states(str(path)))
     return {"start_actuation": actuation, "start_states": states}
 

@@ -72,7 +72,10 @@ def test_region_specs_are_checked():
 
 def test_bad_refine_inputs_exit_2_with_one_line(meshed_bundle, coarse, tmp_path, capsys):
     cases = [
-        (["--from", str(tmp_path), "--region", json.dumps(FOREHEAD)], "no readable optimize result.json"),
+        (
+            ["--from", str(tmp_path), "--region", json.dumps(FOREHEAD)],
+            "the optimize result has no result.json",
+        ),
         (["--from", str(coarse), "--region", "{box"], "not JSON"),
         (["--from", str(coarse), "--region", "@" + str(tmp_path / "none.json")], "cannot read"),
         (["--from", str(coarse), "--region", json.dumps(FOREHEAD), "--poses", "yawn"], "no target named"),

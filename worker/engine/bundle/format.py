@@ -28,6 +28,7 @@ from worker.engine.fem import NeoHookean
 from worker.engine.geometry import Surface, check_manifold, check_no_self_intersections, load_surface
 from worker.engine.head.actuators import Actuator, check_actuation
 from worker.engine.head.mapping import POSE_COORDS
+from worker.engine.paths import recorded_path
 
 FORMAT_VERSION = 1
 PROJECT_FILE = "project.json"
@@ -105,7 +106,7 @@ def open_bundle(path: str | Path) -> Iterator[Bundle]:
     the `with` block."""
     path = Path(path)
     if not path.exists():
-        raise InputError(f"{path}: bundle not found")
+        raise InputError(f"{recorded_path(path)}: bundle not found")
     if path.is_dir():
         yield load_bundle(path)
         return

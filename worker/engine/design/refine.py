@@ -113,7 +113,7 @@ def refine_region(
         targets = selected_targets(bundle, poses)
         missing = [t.name for t in targets if t.name not in fitted]
         if missing:
-            raise InputError(f"{coarse_dir}/result.json has no actuation for {', '.join(missing)}")
+            raise InputError(f"result.json in the optimize result has no actuation for {', '.join(missing)}")
         actuation = start_actuations(fitted, bundle, {t.name for t in targets})
 
         report(callback, "setup", message="coarse skin and its equilibria")
@@ -227,10 +227,12 @@ def _thickness_problem(
 def _coarse_actuation(coarse_dir: Path) -> dict[str, Any]:
     """The fitted actuation of an optimize result folder, which must hold its optimized skin."""
     if not (coarse_dir / "result.json").is_file():
-        raise InputError(f"{coarse_dir}: no readable optimize result.json (not an optimize result folder)")
+        raise InputError("the optimize result has no result.json (not an optimize result folder)")
     fitted = read_result_actuation(str(coarse_dir / "result.json"), where="--from")
     if not (coarse_dir / "optimized_skin.vtu").is_file():
-        raise InputError(f"{coarse_dir}: optimized_skin.vtu is missing (not an optimize result folder)")
+        raise InputError(
+            "optimized_skin.vtu is missing from the optimize result (not an optimize result folder)"
+        )
     return fitted
 
 

@@ -9,22 +9,29 @@ from pathlib import Path
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.paths import error_reason, recorded_path
 
 
-def read_result_actuation(path: str, where: str = "--actuation-from") -> dict:
-    """target name -> {actuator: value} from an optimize result.json."""
+def read_result_actuation(
+    path: str, where: str = "--actuation-from", folder: str | Path | None = None
+) -> dict:
+    """target name -> {actuator: value} from an optimize result.json. Errors say `where` and name the
+    file by its path relative to `folder`, or by its name when None (`recorded_path`)."""
+    name = recorded_path(path, folder)
     try:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
-        raise InputError(f"{where}: {path} does not exist") from None
+        raise InputError(f"{where}: {name} does not exist") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"{where}: {path} is not a readable JSON file ({error})") from None
+        raise InputError(
+            f"{where}: {name} is not a readable JSON file ({error_reason(error, path)})"
+        ) from None
     poses = data.get("poses") if isinstance(data, dict) else None
     if not isinstance(poses, list) or not all(
         isinstance(p, dict) and isinstance(p.get("name"), str) and isinstance(p.get("actuation"), dict)
         for p in poses
     ):
-        raise InputError(f"{where}: {path} is not an optimize result (no poses[] with name and actuation)")
+        raise InputError(f"{where}: {name} is not an optimize result (no poses[] with name and actuation)")
     return {p["name"]: p["actuation"] for p in poses}
 
 

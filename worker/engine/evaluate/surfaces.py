@@ -14,17 +14,20 @@ import numpy as np
 import trimesh
 
 from worker.engine.errors import InputError
+from worker.engine.paths import error_reason
 
 
 def load_surface(path: str | Path, name: str = "surface") -> trimesh.Trimesh:
     """Read a triangle surface (OBJ, PLY, STL, OFF, ...) keeping vertex order; check it is usable."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{name} {path}: no such file")
+        raise InputError(f"{name} {path.name}: no such file")
     try:
         loaded = trimesh.load(path, process=False, maintain_order=True, force="mesh")
     except Exception as error:  # trimesh raises many types for unreadable files
-        raise InputError(f"{name} {path.name}: cannot read as a triangle mesh ({error})") from None
+        raise InputError(
+            f"{name} {path.name}: cannot read as a triangle mesh ({error_reason(error, path)})"
+        ) from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise InputError(f"{name} {path.name}: contains no triangles")
     check_surface(loaded, f"{name} {path.name}")

@@ -32,6 +32,7 @@ from worker.engine.bundle.meshing import inner_surface_vertices
 from worker.engine.errors import InputError
 from worker.engine.evaluate.render import Marker, Panel, render_panels
 from worker.engine.geometry import Surface, load_surface
+from worker.engine.paths import error_reason, recorded_path
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances
@@ -146,7 +147,7 @@ def _mold_source(source: Path, refined: str | Path | None) -> tuple[Path, Path |
     """The skin to cast and the refined region to merge into it: a refine folder given as the source
     holds the coarse skin its region belongs to, and molds on its own."""
     if not source.exists():
-        raise InputError(f"mold source {source}: no such file or folder")
+        raise InputError(f"mold source {recorded_path(source)}: no such file or folder")
     refined_path = _refined_mesh(Path(refined)) if refined is not None else None
     if refined_path is None and source.is_dir() and (source / REFINED_MESH).is_file():
         refined_path = source / REFINED_MESH
@@ -179,8 +180,8 @@ def _read_skin(source: Path, params: MoldParameters, refined_path: Path | None, 
             mesh_path = Path(scratch) / "mesh" / "skin.vtu"
         if mesh_path is None:
             raise InputError(
-                f"{source}: no tetrahedral skin mesh ({', '.join(MESH_SUFFIXES)}) and no "
-                "project.json to mesh one from"
+                f"mold source {recorded_path(source)}: no tetrahedral skin mesh "
+                f"({', '.join(MESH_SUFFIXES)}) and no project.json to mesh one from"
             )
         arrays = _read_tet_mesh(mesh_path, source_dir)
         shell = _scan_shell(mesh_path) if params.face_from_scan and refined_path is None else None
@@ -563,7 +564,7 @@ def _refined_mesh(path: Path) -> Path:
     mesh = path / REFINED_MESH if path.is_dir() else path
     if not mesh.is_file():
         raise InputError(
-            f"refined region {path}: no such file"
+            f"refined region {path.name}: no such file"
             if not path.is_dir()
             else f"refined region {path.name}: no {REFINED_MESH} (not a refine result folder)"
         )
@@ -599,7 +600,7 @@ def _read_tet_mesh(path: Path, folder: Path | None) -> tuple[np.ndarray, np.ndar
     try:
         mesh = meshio.read(path)
     except Exception as error:  # meshio raises many types for unreadable files
-        raise InputError(f"skin mesh {path.name}: cannot read ({error})") from None
+        raise InputError(f"skin mesh {path.name}: cannot read ({error_reason(error, path)})") from None
     tets = [block.data for block in mesh.cells if block.type == "tetra"]
     if not tets:
         raise InputError(f"skin mesh {path.name}: contains no tetrahedra")

@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from worker.engine.errors import InputError
+from worker.engine.paths import error_reason
 
 from . import tolerances as tol
 
@@ -50,7 +51,7 @@ def load_surface(path: str | Path) -> Surface:
     try:
         mesh = trimesh.load(path, process=False, maintain_order=True, force="mesh")
     except Exception as error:  # trimesh raises many types for unreadable files
-        raise InputError(f"{path.name}: cannot read surface ({error})") from error
+        raise InputError(f"{path.name}: cannot read surface ({error_reason(error, path)})") from error
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:

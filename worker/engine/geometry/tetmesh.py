@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from worker.engine.errors import InputError
+from worker.engine.paths import error_reason
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
@@ -366,7 +367,7 @@ def read_skin_vtu(path: str | Path) -> SkinMesh:
     try:
         data = meshio.read(str(path))
     except Exception as error:
-        raise InputError(f"{path.name}: cannot read tet mesh ({error})") from error
+        raise InputError(f"{path.name}: cannot read tet mesh ({error_reason(error, path)})") from error
     tets = [block.data for block in data.cells if block.type == "tetra"]
     if not tets:
         raise InputError(f"{path.name}: no tetra cells")

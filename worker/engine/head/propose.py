@@ -27,6 +27,7 @@ import numpy as np
 
 from worker.engine.errors import InputError
 from worker.engine.geometry import boundary_loops
+from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
@@ -305,7 +306,7 @@ def propose_head(
     out = Path(out_dir)
     with read_face_motion(source, expressions) as (motion, origin):
         if out.resolve() == origin.root.resolve():
-            raise InputError(f"--out: {out} is the input itself; write the proposal elsewhere")
+            raise InputError(f"--out: {recorded_path(out)} is the input itself; write the proposal elsewhere")
         proposal = propose_layout(motion, n_actuators, callback=callback, pad_radius_mm=pad_radius_mm)
         summary = proposal_summary(proposal)
         out.mkdir(parents=True, exist_ok=True)

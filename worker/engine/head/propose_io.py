@@ -27,6 +27,7 @@ from worker.engine.bundle.format import PROJECT_FILE, open_bundle, write_calibra
 from worker.engine.errors import InputError
 from worker.engine.evaluate.render import Panel, draw_panel, view_basis
 from worker.engine.geometry import load_surface
+from worker.engine.paths import recorded_path
 
 from .mapping import twist_to_pose
 from .pads import FaceMotion, Pad
@@ -84,7 +85,9 @@ def read_face_motion(
     the `with` block (a zipped bundle lives in a temporary folder until it ends)."""
     path = Path(source)
     if not path.exists():
-        raise InputError(f"{path}: not found (give a bundle, or a folder with neutral.obj and expressions)")
+        raise InputError(
+            f"{recorded_path(path)}: not found (give a bundle, or a folder with neutral.obj and expressions)"
+        )
     if path.is_file() or (path / PROJECT_FILE).is_file():
         with open_bundle(path) as bundle:
             dense = {t.name: t.path for t in bundle.targets if t.dense}
@@ -99,7 +102,9 @@ def read_face_motion(
         return
     neutral_path = path / "neutral.obj"
     if not neutral_path.is_file():
-        raise InputError(f"{path}: neither a bundle (no {PROJECT_FILE}) nor a face folder (no neutral.obj)")
+        raise InputError(
+            f"{recorded_path(path)}: neither a bundle (no {PROJECT_FILE}) nor a face folder (no neutral.obj)"
+        )
     available = {
         EXPRESSION_PREFIX.sub("", p.stem): p for p in sorted(path.glob("*.obj")) if p != neutral_path
     }

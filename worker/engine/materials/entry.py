@@ -97,13 +97,16 @@ def build_problem(
             for curve in found:
                 if curve.n_points < 2:
                     raise InputError(
-                        f"{path}: the {curve.test} curve has {curve.n_points} point; at least 2 needed"
+                        f"{recorded_path(path)}: the {curve.test} curve has {curve.n_points} point; "
+                        "at least 2 needed"
                     )
             curves.extend(found)
     if test != "auto":
         for item in [*curves, *fields]:
             if item.test != test:
-                raise InputError(f"{item.source}: contains {item.test} data but --test is {test} (use auto)")
+                raise InputError(
+                    f"{recorded_path(item.source)}: contains {item.test} data but --test is {test} (use auto)"
+                )
     strains: dict[str, list[float]] = {"tension": [], "compression": []}
     for curve in curves:
         spec = specimens[curve.test]
@@ -120,7 +123,8 @@ def build_problem(
             s = item.grip_displacement_mm / specimens[item.test].gauge_length_mm
             if not lo <= s <= hi:
                 raise InputError(
-                    f"{item.source}: field strain {s:.3f} lies outside the strain range {lo}..{hi}"
+                    f"{recorded_path(item.source)}: field strain {s:.3f} lies outside the strain range "
+                    f"{lo}..{hi}"
                 )
             field_strains[item.test].append(s)
     experiments: dict[str, VirtualExperiment] = {}

@@ -74,20 +74,20 @@ class DisplacementField:
 
 def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
     if not path.is_file():
-        raise InputError(f"{path}: no such file")
+        raise InputError(f"{path.name}: no such file")
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text CSV file") from None
+        raise InputError(f"{path.name}: not a UTF-8 text CSV file") from None
     rows = [row for row in csv.reader(text.splitlines()) if any(cell.strip() for cell in row)]
     if not rows:
-        raise InputError(f"{path}: empty file (expected a header and data rows)")
+        raise InputError(f"{path.name}: empty file (expected a header and data rows)")
     header = [cell.strip().lower() for cell in rows[0]]
     if len(set(header)) != len(header):
-        raise InputError(f"{path}: duplicate column names in the header {rows[0]}")
+        raise InputError(f"{path.name}: duplicate column names in the header {rows[0]}")
     for number, row in enumerate(rows[1:], start=2):
         if len(row) != len(header):
-            raise InputError(f"{path}: line {number} has {len(row)} cells, the header has {len(header)}")
+            raise InputError(f"{path.name}: line {number} has {len(row)} cells, the header has {len(header)}")
     return header, rows[1:]
 
 
@@ -99,10 +99,10 @@ def _numeric(path: Path, header: list[str], rows: list[list[str]], column: str) 
             values[number - 2] = float(row[index])
         except ValueError:
             raise InputError(
-                f"{path}: line {number}, column {column!r}: {row[index]!r} is not a number"
+                f"{path.name}: line {number}, column {column!r}: {row[index]!r} is not a number"
             ) from None
         if not math.isfinite(values[number - 2]):
-            raise InputError(f"{path}: line {number}, column {column!r}: {row[index]!r} is not finite")
+            raise InputError(f"{path.name}: line {number}, column {column!r}: {row[index]!r} is not finite")
     return values
 
 
@@ -117,10 +117,10 @@ def _stress_column(path: Path, header: list[str]) -> tuple[str | None, float]:
         unit = candidates[0][len("nominal_stress") :].lstrip("_")
         if not unit:
             raise InputError(
-                f"{path}: column 'nominal_stress' has no unit; name it nominal_stress_pa, _kpa or _mpa"
+                f"{path.name}: column 'nominal_stress' has no unit; name it nominal_stress_pa, _kpa or _mpa"
             )
         raise InputError(
-            f"{path}: unknown stress unit {unit!r} in column {candidates[0]!r} (use pa, kpa or mpa)"
+            f"{path.name}: unknown stress unit {unit!r} in column {candidates[0]!r} (use pa, kpa or mpa)"
         )
     return None, 1.0
 
@@ -136,25 +136,25 @@ def read_curves(path: str | Path) -> list[Curve]:
     path = Path(path)
     header, rows = _read_table(path)
     if not rows:
-        raise InputError(f"{path}: no data rows after the header")
+        raise InputError(f"{path.name}: no data rows after the header")
     stress_column, factor = _stress_column(path, header)
     has_raw = "displacement_mm" in header or "force_n" in header
     if has_raw and stress_column is not None:
         raise InputError(
-            f"{path}: both displacement_mm/force_n and stretch/nominal_stress columns; keep one pair"
+            f"{path.name}: both displacement_mm/force_n and stretch/nominal_stress columns; keep one pair"
         )
     if has_raw:
         for needed in ("displacement_mm", "force_n"):
             if needed not in header:
                 raise InputError(
-                    f"{path}: column {needed!r} missing (raw curves need displacement_mm and force_n)"
+                    f"{path.name}: column {needed!r} missing (raw curves need displacement_mm and force_n)"
                 )
         used = {"displacement_mm", "force_n"}
     else:
         if "stretch" not in header or stress_column is None:
             missing = "stretch" if "stretch" not in header else "nominal_stress_<pa|kpa|mpa>"
             raise InputError(
-                f"{path}: column {missing!r} missing; a curve needs displacement_mm,force_n or "
+                f"{path.name}: column {missing!r} missing; a curve needs displacement_mm,force_n or "
                 "stretch,nominal_stress_<pa|kpa|mpa>"
             )
         used = {"stretch", stress_column}
@@ -163,7 +163,7 @@ def read_curves(path: str | Path) -> list[Curve]:
             continue
         if column.startswith("nominal_stress") or column.startswith("true_stress"):
             continue
-        raise InputError(f"{path}: unknown column {column!r}")
+        raise InputError(f"{path.name}: unknown column {column!r}")
 
     if has_raw:
         displacement = _numeric(path, header, rows, "displacement_mm")
@@ -173,14 +173,16 @@ def read_curves(path: str | Path) -> list[Curve]:
         stretch = _numeric(path, header, rows, "stretch")
         stress = _numeric(path, header, rows, stress_column) * factor
         if np.any(stretch <= 0):
-            raise InputError(f"{path}: stretch must be positive (line {int(np.argmax(stretch <= 0)) + 2})")
+            raise InputError(
+                f"{path.name}: stretch must be positive (line {int(np.argmax(stretch <= 0)) + 2})"
+            )
         strain = stretch - 1.0
     if "mode" in header:
         for number, row in enumerate(rows, start=2):
             mode = row[header.index("mode")].strip().lower()
             if mode not in UNIAXIAL_MODES:
                 raise InputError(
-                    f"{path}: line {number}: mode {mode!r} is not a uniaxial tension/compression test"
+                    f"{path.name}: line {number}: mode {mode!r} is not a uniaxial tension/compression test"
                 )
     ids = [row[header.index("curve")].strip() for row in rows] if "curve" in header else [""] * len(rows)
     sign_source = displacement if has_raw else strain
@@ -219,22 +221,25 @@ def read_displacement_fields(path: str | Path) -> list[DisplacementField]:
     for needed in FIELD_COLUMNS:
         if needed not in header:
             raise InputError(
-                f"{path}: column {needed!r} missing (a displacement field needs {', '.join(FIELD_COLUMNS)})"
+                f"{path.name}: column {needed!r} missing (a displacement field needs "
+                f"{', '.join(FIELD_COLUMNS)})"
             )
     loads = [c for c in ("grip_displacement_mm", "force_n") if c in header]
     if len(loads) != 1:
-        raise InputError(f"{path}: a displacement field needs exactly one of grip_displacement_mm or force_n")
+        raise InputError(
+            f"{path.name}: a displacement field needs exactly one of grip_displacement_mm or force_n"
+        )
     for column in header:
         if column not in FIELD_COLUMNS and column != loads[0]:
-            raise InputError(f"{path}: unknown column {column!r}")
+            raise InputError(f"{path.name}: unknown column {column!r}")
     if not rows:
-        raise InputError(f"{path}: no data rows after the header")
+        raise InputError(f"{path.name}: no data rows after the header")
     values = np.stack([_numeric(path, header, rows, c) for c in FIELD_COLUMNS], axis=1)
     load = _numeric(path, header, rows, loads[0])
     fields = []
     for value in dict.fromkeys(load.tolist()):
         if value == 0.0:
-            raise InputError(f"{path}: a displacement field at zero load carries no information")
+            raise InputError(f"{path.name}: a displacement field at zero load carries no information")
         pick = load == value
         test = "tension" if value > 0 else "compression"
         label = f"{path.stem} @ {value:g} {'mm' if loads[0] == 'grip_displacement_mm' else 'N'}"

@@ -224,7 +224,9 @@ def _optimized_mesh(source_dir: str | Path | None) -> Any:
         return None
     path = Path(source_dir) / "optimized_skin.vtu"
     if not path.is_file():
-        raise InputError(f"{source_dir}: optimized_skin.vtu is missing (not an optimize result folder)")
+        raise InputError(
+            "optimized_skin.vtu is missing from the optimize result (not an optimize result folder)"
+        )
     return read_skin_vtu(path)
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from worker.engine.errors import InputError
 from worker.engine.geometry import save_surface
 from worker.engine.head import Actuator, check_actuation
+from worker.engine.paths import error_reason, recorded_path
 
 from .fit import CoefficientMap, normalize
 
@@ -89,15 +90,15 @@ class PreviewModel:
 
 def load_preview(path: str | Path) -> PreviewModel:
     """Read a preview.npz (or the folder holding one); InputError when it is missing or not one."""
-    path = Path(path)
+    given, path = recorded_path(path), Path(path)
     if path.is_dir():
         path = path / FILE_NAME
     if not path.is_file():
-        raise InputError(f"{path}: no {FILE_NAME} (not a `preview build` output)")
+        raise InputError(f"{given}: no {FILE_NAME} (not a `preview build` output)")
     try:
         data = np.load(path, allow_pickle=False)
         if int(data["format"]) != FORMAT:
-            raise InputError(f"{path}: preview format {int(data['format'])}, this engine reads {FORMAT}")
+            raise InputError(f"{path.name}: preview format {int(data['format'])}, this engine reads {FORMAT}")
         f64 = {
             key: data[key].astype(np.float64)
             for key in (
@@ -133,7 +134,7 @@ def load_preview(path: str | Path) -> PreviewModel:
             coefficients,
         )
     except (KeyError, ValueError, OSError) as error:
-        raise InputError(f"{path}: not a readable preview model ({error})") from None
+        raise InputError(f"{path.name}: not a readable preview model ({error_reason(error, path)})") from None
 
 
 def evaluate_preview(
