@@ -196,7 +196,7 @@ def test_mesh_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Pa
     assert np.abs(inner_r - head_r).max() < 0.6
     written = json.loads(download(user, names["summary.json"]))
     assert written["mesh"]["tets"] == quality["tets"]
-    assert written["bundle"] == f"{bundle}-small.zip", "the bundle by its name, no scratch folder"
+    assert written["bundle"] == "small.zip", "the bundle by the name it was uploaded as, no scratch folder"
 
 
 def test_simulate_pose_job(stack: Stack, user: httpx.Client, project: int, bundle_dir: Path) -> None:

@@ -150,7 +150,9 @@ def materialize(
     inputs: dict[int, Path] = {}
     for file_id in kind.file_ids(params):
         row = session.get(File, file_id)
-        inputs[file_id] = store.copy_to(row.sha256, work_dir / "inputs" / f"{file_id}-{row.name}")
+        # A folder per file, so the engine (which names an input by its file name) says the user's own
+        # name in its messages and results, and two files of one name stay apart.
+        inputs[file_id] = store.copy_to(row.sha256, work_dir / "inputs" / str(file_id) / row.name)
     source_dir = None
     source_job = kind.source_job(params)
     if source_job is not None:

@@ -57,7 +57,7 @@ def _run_simulate(function: Callable[..., dict[str, Any]], ctx: StepContext) -> 
     source = ctx.inputs[ctx.params["problem"]]
     problem_dir = ctx.work_dir / "problem"
     if source.suffix != ".zip":
-        raise InputError(f"simulate: problem file {source.name.split('-', 1)[-1]!r} is not a zip")
+        raise InputError(f"simulate: problem file {source.name!r} is not a zip")
     with zipfile.ZipFile(source) as archive:  # its names and sizes were checked at upload
         archive.extractall(problem_dir)
     # Counted at upload only for VTU meshes (from their headers): every format is counted here.
