@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent / "demo"))
+sys.path.insert(0, str(Path(__file__).parent / "design"))  # shell_cases, shared by design tests
 import demo_skin  # noqa: E402
 
 

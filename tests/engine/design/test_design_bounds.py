@@ -6,15 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from shell_cases import shell_on_rich_thickness
 
 from worker.engine.design import shapes
 from worker.engine.design.adjoint import optimize_adjoint
 from worker.engine.design.elastic import ElasticModel
-from worker.engine.design.equilibrium import solve_equilibrium
 from worker.engine.design.penalty import optimize_penalty
 from worker.engine.design.problem import DesignProblem, FixedRig, Pose
 from worker.engine.design.thickness import build_thickness_field, thin_spots
-from worker.engine.design.validation import build_recovery_problem
 from worker.engine.fem import NeoHookean
 
 
@@ -22,24 +21,9 @@ def _thicker_targets(seed: int):
     """The shell's recovery problem with targets simulated on a skin that is thicker than the gap over
     part of it (a richer 20-sample warp up to 1.5) and thinner elsewhere: the unconstrained optimum
     puts silicone inside the head."""
-    problem, _, _ = build_recovery_problem("shell", seed)
-    body = shapes.shell()
-    truth = build_thickness_field(
-        body.points_mm,
-        body.outer_triangles,
-        np.r_[body.link_a, body.link_b],
-        body.inner_nodes,
-        20,
-        seed=seed + 7,
-        taper_radius_mm=5.5,
-    )
-    alpha_true = np.where(np.arange(20) % 2 == 0, 1.5, 0.5)
-    rest_true = truth.rest(alpha_true)
+    problem, equilibria = shell_on_rich_thickness(seed, np.where(np.arange(20) % 2 == 0, 1.5, 0.5))
     poses = []
-    for pose in problem.poses:
-        eq = solve_equilibrium(
-            problem.model, rest_true, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0))
-        )
+    for pose, eq in zip(problem.poses, equilibria, strict=True):
         assert eq.converged
         poses.append(
             Pose(

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from shell_cases import shell_on_rich_thickness
 
 from worker.engine.design.adjoint import assemble_objective, evaluate_pose, optimize_adjoint
 from worker.engine.design.penalty import PenaltyObjective, optimize_penalty
@@ -137,29 +138,12 @@ def _unreachable_shell_problem(seed=2, noise_mm=4.0):
     """A small face-like case: the shell's poses with targets the head cannot reach, as on the face (a
     richer thickness than the 6-sample field can represent, plus a smooth 4 mm displacement no skin
     makes) and a 2 mm minimum thickness: a local minimum with a large residual."""
-    from worker.engine.design import shapes
-    from worker.engine.design.equilibrium import solve_equilibrium
     from worker.engine.design.problem import DesignProblem, Pose
-    from worker.engine.design.thickness import build_thickness_field
 
-    problem, _, _ = build_recovery_problem("shell", seed)
-    body = shapes.shell()
     rng = np.random.default_rng(seed)
-    truth = build_thickness_field(
-        body.points_mm,
-        body.outer_triangles,
-        np.r_[body.link_a, body.link_b],
-        body.inner_nodes,
-        20,
-        seed=seed + 7,
-        taper_radius_mm=5.5,
-    )
-    rest_true = truth.rest(rng.uniform(0.3, 1.0, 20))
+    problem, equilibria = shell_on_rich_thickness(seed, rng.uniform(0.3, 1.0, 20))
     poses = []
-    for pose in problem.poses:
-        eq = solve_equilibrium(
-            problem.model, rest_true, pose.rig.fixed_nodes, pose.rig.positions(np.zeros(0))
-        )
+    for pose, eq in zip(problem.poses, equilibria, strict=True):
         targets = (pose.matching @ eq.x_mm.ravel()).reshape(-1, 3)
         targets = targets + noise_mm * np.sin(targets / 7.0 + rng.uniform(0, 6, 3))
         poses.append(Pose(pose.name, pose.rig, pose.actuation, pose.matching, targets))
