@@ -323,5 +323,11 @@ def test_a_fold_under_one_parameter_does_not_hold_back_the_others():
     )
     assert np.abs(result.x[1:] - 0.25).max() < 1e-6
     assert 0.9 < result.x[0] < 0.9 + 1e-3  # at the fold, not through it
+    # ... and the run ends there on the criterion, the fold counted as a constraint. Before, the cheap
+    # fold trials used up the budget meant for equilibrium trials (213 of 240 trials folded) and the
+    # run ended "no decrease possible" at 0.87 of the start's optimality, as the 60k demo run did
+    # (439 of 480) after 34 iterations.
+    assert result.success, result.message
+    assert "1 parameters held where the rest shape folds" in result.message
     objective = [row["objective"] for row in result.history]
     assert all(b <= a for a, b in zip(objective, objective[1:], strict=False))

@@ -141,3 +141,40 @@ def test_embedding_reproduces_points():
     pts = np.einsum("qk,qkd->qd", w, body.points_mm[tets])
     s = embedding_matrix(pts, body.points_mm, body.tets)
     assert np.allclose((s @ body.points_mm.ravel()).reshape(-1, 3), pts, atol=1e-10)
+
+
+def test_thinning_leaves_each_node_its_share_of_the_thickness_to_the_face():
+    # A "nose": a block whose outer side rises in a bump twice the block's height, the free region
+    # thinned to a share s of its thickness (10 smoothing iterations, as the optimizer builds its
+    # field). The gap is the distance to the face side itself, and thinning to s leaves every inner
+    # node s times that from it. Offsets to the smoothed outer surface, which lies well inside the
+    # bump, moved the nodes above it inward and those below it outward, onto it: the gap read up to
+    # 9 mm off the thickness, and the nose collapsed (on the demo's test mesh a uniform s = 0.2 folded
+    # 370 rest tets, 43 now; s = 0.5 folded 39, 9 now; what is left folds beside the links).
+    import trimesh
+
+    from worker.engine.design.adjoint import tet_volumes_mm3
+
+    body = shapes.block(length_mm=60.0, width_mm=40.0, cells=(24, 12, 4))
+    x, y, z = body.points_mm.T
+    points = np.c_[x, y, z * (1.0 + 1.0 * np.exp(-((x - 30.0) ** 2 + (y - 20.0) ** 2) / 10.0**2))]
+    links = np.r_[body.link_a, body.link_b]
+    field = build_thickness_field(
+        points,
+        body.outer_triangles,
+        links,
+        body.inner_nodes,
+        12,
+        smoothing_iterations=10,
+        taper_radius_mm=5.0,
+    )
+    outer = trimesh.Trimesh(points, body.outer_triangles, process=False)
+    inner = body.inner_nodes
+    assert np.allclose(field.gap_mm, trimesh.proximity.closest_point(outer, points[inner])[1], atol=1e-9)
+    free = field.taper[inner] >= 1.0
+    for share in (0.5, 0.3):
+        warped = field.rest(np.full(12, share))
+        distance = trimesh.proximity.closest_point(outer, warped[inner])[1]
+        assert np.allclose(distance[free], share * field.gap_mm[free], atol=1e-6)
+    halved = tet_volumes_mm3(field.rest(np.full(12, 0.5)), body.tets)
+    assert np.all(halved > 0.05 * tet_volumes_mm3(points, body.tets))

@@ -461,13 +461,16 @@ def _gauss_newton(
         if lm.opt <= max(tol.OPTIMALITY_REL * lm.opt0, tol.OPTIMIZER_GRADIENT_TOL) and (
             predicted <= tol.OPTIMIZER_DECREASE_REL * lm.f
         ):
+            held = int(lm.held_at_fold().sum())
             message = (
-                f"first-order optimal (optimality {lm.opt:.3g} <= {tol.OPTIMALITY_REL:g} of the start's)"
+                f"first-order optimal (optimality {lm.opt:.3g} <= {tol.OPTIMALITY_REL:g} of the "
+                f"start's {lm.opt0:.3g}"
+                + (f"; {held} parameters held where the rest shape folds)" if held else ")")
             )
             success = True
             break
-        lm.trials += 1
         if predicted <= 0.0 or not np.any(step):
+            lm.trials += 1
             lm.damp()
             continue
         if lm.try_step(step, predicted):
@@ -515,12 +518,23 @@ class _LevenbergMarquardt:
             self.secant, self.damping = np.asarray(state["secant"]), float(state["damping"])
             if np.shape(state.get("radius")) == self.radius.shape:
                 self.radius = np.asarray(state["radius"], dtype=np.float64)
-        self.trials = self.folds = 0
+        # Each parameter's nearest value known to fold the rest shape (NaN: none): the fold is a
+        # constraint the box does not know, and a parameter at it is held there, not free.
+        self.fold_at = np.full(len(z), np.nan)
+        if state is not None and np.shape(state.get("fold_at")) == self.fold_at.shape:
+            self.fold_at = np.asarray(state["fold_at"], dtype=np.float64)
+        self.opt = self.optimality()
+        self.trials = self.folds = self.folds_in_a_row = 0
 
     def stop_reason(self, max_iterations: int) -> tuple[str, bool] | None:
         """(message, success) when the run must end before another trial, else None."""
         if _match(self.evals) <= tol.OPTIMIZER_OBJECTIVE_FLOOR_MM2 * max(1, len(_errors(self.evals))):
             return "matching energy at floor", True
+        if self.folds_in_a_row >= tol.LM_MAX_FOLDS_IN_A_ROW:
+            return (
+                f"no step keeps the rest shape unfolded ({self.folds_in_a_row} trial steps in a row folded "
+                f"it; optimality {self.opt:.3g}, {self.opt / max(self.opt0, 1e-300):.2g} of the start's)"
+            ), False
         if (
             self.damping > tol.LM_DAMPING_MAX
             or self.trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations
@@ -561,6 +575,18 @@ class _LevenbergMarquardt:
             step = model.step(self.damping, lo_s, hi_s)
         return step, model.decrease(step)
 
+    def held_at_fold(self) -> np.ndarray:
+        """(n,) bool: the parameters within FOLD_HELD_REL of their range from a value known to fold the
+        rest shape, whose gradient points that way: held by the fold as by a bound."""
+        gap = self.fold_at - self.z
+        near = np.isfinite(gap) & (np.abs(np.nan_to_num(gap)) <= tol.FOLD_HELD_REL * (self.hi - self.lo))
+        return near & (-self.g * np.nan_to_num(gap) > 0)
+
+    def optimality(self) -> float:
+        """The projected gradient's norm (`optimality`), less the components of parameters held by a
+        fold of the rest shape: the KKT residual of the bounds and the folds."""
+        return optimality(self.z, np.where(self.held_at_fold(), 0.0, self.g), self.lo, self.hi)
+
     def damp(self) -> None:
         self.damping, self.growth = self.damping * self.growth, self.growth * 2
 
@@ -575,8 +601,15 @@ class _LevenbergMarquardt:
         folding = folding_parameters(problem, z, trial - z)
         if folding is not None:
             self.radius[folding] = np.maximum(np.abs(trial - z)[folding] / 4, 1e-12)
+            known = self.fold_at[folding]
+            nearer = ~np.isfinite(known) | (np.abs(trial[folding] - z[folding]) < np.abs(known - z[folding]))
+            self.fold_at[folding[nearer]] = trial[folding[nearer]]
+            # Cheap (no equilibrium is solved), so not counted against the trials' budget; a run of
+            # them with no accepted step between has its own limit.
             self.folds += 1
+            self.folds_in_a_row += 1
             return False
+        self.trials += 1
         trial_evals = self.evaluator(trial, [e["x"] for e in self.evals], "jacobian")
         ratio = -np.inf
         if all(e["converged"] for e in trial_evals):
@@ -604,7 +637,8 @@ class _LevenbergMarquardt:
         self.radius[near] = 2 * self.radius[near]
         self.radius[self.radius >= (hi - lo)] = np.inf
         self.step_size = float(dz.max())
-        self.opt = optimality(self.z, self.g, lo, hi)
+        self.folds_in_a_row = 0
+        self.opt = self.optimality()
         self.iteration += 1
         return True
 
@@ -629,6 +663,7 @@ class _LevenbergMarquardt:
             secant=self.secant,
             damping=self.damping,
             radius=self.radius,
+            fold_at=self.fold_at,
         )
         report(
             callback,

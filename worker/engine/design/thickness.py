@@ -12,9 +12,12 @@ the box bounds on the samples are exact bounds on every node's thickness (w h <=
 
 The outer surface is low-pass filtered (umbrella smoothing) and flattened to uv by projection on its
 best-fitting plane (the paper used "standard uv-mapping software"; a roughly area-preserving map is
-enough, and a face mask or a shell projects without folds). Every node gets the foot point r_a of its
-closest point on the filtered surface, the offset d_a = X_a - r_a (= h_a n_a) and the uv of the foot,
-so X'(1) reproduces the input mesh exactly. Outer-surface nodes and the attachment links' nodes are
+enough, and a face mask or a shell projects without folds). Every node gets the uv of its closest
+point on the filtered surface (a smooth parameterization for the warp), and the foot point r_a of its
+closest point on the skin's own outer surface, the offset d_a = X_a - r_a (= h_a n_a): h is the
+distance to the face side, the skin's thickness at an inner node, and X'(1) reproduces the input mesh
+exactly. (Offsets to the filtered surface, which lies inside every convex feature, collapsed the nose
+onto it as the skin thinned; see `outer_foot_points`.) Outer-surface nodes and the attachment links' nodes are
 frozen (their rows of dX/dalpha are zero): the outer surface never moves and the skin keeps its
 thickness where it is fixed to the head. Around the links the warp is tapered, not masked: w =
 1 + t (w_MLS - 1) with t a smoothstep of the distance to the link, 0 on it and 1 beyond the taper
@@ -74,6 +77,18 @@ def mls_weights(query_uv: np.ndarray, samples_uv: np.ndarray, kernel_width: floa
     # Shifted by each row's nearest sample: far from every sample the Gaussians would underflow to 0/0.
     theta = np.exp(-(d2 - d2.min(1, keepdims=True)))
     return theta / theta.sum(1, keepdims=True)
+
+
+def outer_foot_points(points_mm: np.ndarray, outer_nodes: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Each point's closest point (n, 3) on the skin's own outer surface (triangles index outer_nodes);
+    an outer node is its own foot. The warp scales the offset to it: measured from a smoothed copy of
+    the surface instead, which lies inside every convex feature, a node between the two moved outward
+    and one outside it inward, and thinning collapsed the nose onto the smoothed surface (on the demo's
+    test mesh a uniform w = 0.5 folded 39 rest tets, 0.2 folded 370, nearly all in the nose)."""
+    surface = trimesh.Trimesh(points_mm[outer_nodes], triangles, process=False)
+    foot = trimesh.proximity.closest_point(surface, points_mm)[0]
+    foot[outer_nodes] = points_mm[outer_nodes]
+    return foot
 
 
 def link_taper(points_mm: np.ndarray, link_nodes: np.ndarray, radius_mm: float) -> np.ndarray:
@@ -196,10 +211,10 @@ def build_thickness_field(
     tris = np.searchsorted(outer_nodes, outer_triangles)
     surface = trimesh.Trimesh(outer_pts, tris, process=False)
     uv_outer, _, _ = planar_uv(outer_pts)
-    foot, _, tri_id = trimesh.proximity.closest_point(surface, points)
-    bary = trimesh.triangles.points_to_barycentric(surface.triangles[tri_id], foot)
+    smooth_foot, _, tri_id = trimesh.proximity.closest_point(surface, points)
+    bary = trimesh.triangles.points_to_barycentric(surface.triangles[tri_id], smooth_foot)
     node_uv = np.einsum("qk,qkd->qd", bary, uv_outer[tris[tri_id]])
-    offset = points - foot
+    offset = points - outer_foot_points(points, outer_nodes, tris)
 
     spacing_mm = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1])) if n > 1 else 0.0
     taper = np.minimum(link_taper(points, held, taper_radius_mm), link_taper(points, link_nodes, spacing_mm))

@@ -35,6 +35,12 @@ LM_MAX_TRIALS_PER_ITERATION = 8  # bounds the equilibrium work of rejected trial
 # REST_FOLD_SHARE of the folded volume's loss, before any equilibrium is solved.
 REST_FOLD_VOLUME_REL = 1e-3
 REST_FOLD_SHARE = 0.9
+# A parameter within this share of its range of a value that folded the rest shape, its gradient
+# pointing there, is held by the fold (a constraint of the rest mesh, as a bound is one of the box).
+FOLD_HELD_REL = 1e-3
+# Fold trials solve no equilibrium and do not count against LM_MAX_TRIALS_PER_ITERATION; this many in a
+# row with no accepted step between ends the run (each quarters the folding parameters' radius).
+LM_MAX_FOLDS_IN_A_ROW = 60
 GN_RESIDUAL_CURVATURE = True  # add NL2SOL's secant estimate of sum_i r_i d2 r_i to the model
 LINE_SEARCH_SHRINK = 0.5
 LINE_SEARCH_MAX = 30
