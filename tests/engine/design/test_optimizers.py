@@ -321,13 +321,20 @@ def test_a_fold_under_one_parameter_does_not_hold_back_the_others():
         "thickness",
         0,
     )
-    assert np.abs(result.x[1:] - 0.25).max() < 1e-6
-    assert 0.9 < result.x[0] < 0.9 + 1e-3  # at the fold, not through it
+    # the free five at their optimum to the criterion (|g| <= 1e-4 of the start's 0.75)
+    assert np.abs(result.x[1:] - 0.25).max() < 1e-4
+    # parameter 0 at the fold's margin, not through it: the model keeps a folding tet at
+    # FOLD_MARGIN_REL of its volume, to first order (exact here, where the volume is linear in z_0),
+    # less a slack of FOLD_SLACK_REL of that
+    from worker.engine.design import tolerances as tol
+
+    margin = 0.1 * tol.FOLD_MARGIN_REL  # z_0 - 0.9 at that volume
+    assert 0.9 + margin * (1 - tol.FOLD_SLACK_REL) - 1e-12 <= result.x[0] <= 0.9 + margin + 1e-12
     # ... and the run ends there on the criterion, the fold counted as a constraint. Before, the cheap
     # fold trials used up the budget meant for equilibrium trials (213 of 240 trials folded) and the
     # run ended "no decrease possible" at 0.87 of the start's optimality, as the 60k demo run did
     # (439 of 480) after 34 iterations.
     assert result.success, result.message
-    assert "1 parameters held where the rest shape folds" in result.message
+    assert "held by 1 rest tets at their fold" in result.message
     objective = [row["objective"] for row in result.history]
     assert all(b <= a for a, b in zip(objective, objective[1:], strict=False))

@@ -330,7 +330,13 @@ class LocalModel:
     carried exactly: m(s) = g.s + 1/2 s H s + gamma |max(c - A (z + s), 0)|^2 - (its value at 0),
     with g and H the objective's derivatives less the hinge's. A model that only knew the hinges
     active at z would promise thinning that the next node's penalty takes back, and every such
-    step would be rejected."""
+    step would be rejected.
+
+    folds: (A_f, b_f) linear constraints A_f s >= b_f on the step (the linearized rest volumes of tets
+    that a trial folded, `_LevenbergMarquardt.fold_constraints`), carried as hinges stiff enough to
+    hold them (FOLD_HINGE_STIFFNESS times H's largest diagonal per unit row); they are no part of
+    the objective, and b_f <= 0 keeps them inactive at s = 0, so the decrease predicted for a step
+    that keeps them is the objective's."""
 
     def __init__(
         self,
@@ -339,24 +345,43 @@ class LocalModel:
         g: np.ndarray,
         h: np.ndarray,
         scale: np.ndarray | None = None,
+        folds: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.g, self.h = g, h
         self.scale = np.diag(h).copy() if scale is None else scale
-        self.hinge = problem.thickness_hinge()
-        if self.hinge is not None:
-            a, c, gamma = self.hinge
+        hinge = problem.thickness_hinge()
+        self.objective_rows = 0
+        if hinge is not None:
+            a, c, gamma = hinge
             self.q0 = c - a @ z  # hinge argument at s = 0; active where positive
             act = self.q0 > 0
             self.g = g + 2 * gamma * a[act].T @ self.q0[act]
             self.h = h - 2 * gamma * a[act].T @ a[act]
+            hinge = (a, np.full(len(a), float(gamma)))
+            self.objective_rows = len(a)
+        if folds is not None and len(folds[0]):
+            a_f, b_f = folds
+            norm = np.maximum(np.linalg.norm(a_f, axis=1), 1e-300)
+            a_f, b_f = a_f / norm[:, None], b_f / norm  # hinge argument q = b_f - a_f s, violated where > 0
+            stiff = np.full(len(a_f), tol.FOLD_HINGE_STIFFNESS * max(float(np.abs(np.diag(h)).max()), 1e-12))
+            q0 = np.minimum(b_f, 0.0)
+            if hinge is None:
+                hinge, self.q0 = (a_f, stiff), q0
+            else:
+                hinge = (np.vstack([hinge[0], a_f]), np.r_[hinge[1], stiff])
+                self.q0 = np.r_[self.q0, q0]
+        self.hinge = hinge
 
-    def decrease(self, s: np.ndarray) -> float:
-        """m(0) - m(s): the decrease the model predicts for step s."""
+    def decrease(self, s: np.ndarray, objective_only: bool = False) -> float:
+        """m(0) - m(s): the decrease the model predicts for step s (objective_only: without the
+        fold hinges, which are not part of the objective)."""
         out = -float(self.g @ s + 0.5 * s @ self.h @ s)
         if self.hinge is not None:
-            a, _, gamma = self.hinge
-            q = np.maximum(self.q0 - a @ s, 0.0)
-            out += gamma * (float(np.maximum(self.q0, 0) @ np.maximum(self.q0, 0)) - float(q @ q))
+            a, gamma = self.hinge
+            rows = slice(0, self.objective_rows if objective_only else len(a))
+            q0 = np.maximum(self.q0[rows], 0)
+            q = np.maximum(self.q0[rows] - a[rows] @ s, 0.0)
+            out += float(gamma[rows] @ (q0 * q0)) - float(gamma[rows] @ (q * q))
         return out
 
     def step(self, damping: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -364,12 +389,12 @@ class LocalModel:
         iteration: minimize with the hinges active at the last iterate, until the set repeats."""
         if self.hinge is None:
             return box_qp_step(self.g, self.h, damping, lo, hi, self.scale)
-        a, _, gamma = self.hinge
+        a, gamma = self.hinge
         act = self.q0 > 0
         best, best_value = np.zeros_like(self.g), 0.0
         for _ in range(30):
-            g = self.g - 2 * gamma * a[act].T @ self.q0[act]
-            h = self.h + 2 * gamma * a[act].T @ a[act]
+            g = self.g - 2 * a[act].T @ (gamma[act] * self.q0[act])
+            h = self.h + 2 * (a[act] * gamma[act, None]).T @ a[act]
             s = box_qp_step(g, h, damping, lo, hi, self.scale)
             damped = self.decrease(s) - 0.5 * damping * float(s @ (self.scale * s))
             if damped > best_value:
@@ -387,12 +412,41 @@ def tet_volumes_mm3(points_mm: np.ndarray, tets: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
 
 
-def folding_parameters(problem: DesignProblem, z: np.ndarray, step: np.ndarray) -> np.ndarray | None:
-    """The parameters to hold back when the step folds the rest shape X(z + step); None when it does
-    not. A tet folds when its rest volume falls below REST_FOLD_VOLUME_REL of the unwarped one: no
-    equilibrium exists there (the FEM refuses such a rest shape). Held back are the parameters whose
-    share of the folding tets' volume loss, to first order at z, makes up REST_FOLD_SHARE of it: the
-    few samples that thin around the fold, not the 200 that thin elsewhere."""
+def _meet_fold_constraints(
+    step: np.ndarray, a: np.ndarray, least: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """The step scaled back onto a s >= least (least <= 0: the zero step meets it, and the box): the
+    stiff hinges leave a violation of order |g| / stiffness, and left alone the iterate would creep
+    past a fold's floor by that much at every step."""
+    along = a @ step
+    short = along < least
+    if short.any():
+        step = step * float(np.clip(np.min(least[short] / np.minimum(along[short], -1e-300)), 0.0, 1.0))
+    return step
+
+
+def rest_volume_gradients(problem: DesignProblem, z: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """d(rest volume)/d(alpha) (k, n_alpha) of the tets (k, 4) at X(z), mm^3 per unit of alpha."""
+    x = problem.rest(z)
+    a, b, c, d = (x[tets[:, k]] for k in range(4))
+    grad = np.empty((len(tets), 4, 3))  # dV/dX of each tet's four nodes
+    grad[:, 3] = np.cross(b - a, c - a) / 6.0
+    grad[:, 2] = np.cross(d - a, b - a) / 6.0
+    grad[:, 1] = np.cross(c - a, d - a) / 6.0
+    grad[:, 0] = -grad[:, 1:].sum(axis=1)
+    rows = (3 * tets[:, :, None] + np.arange(3)).reshape(len(tets), -1)
+    jac = problem.field.jacobian
+    return np.stack([grad[e].ravel() @ jac[rows[e]] for e in range(len(tets))]).reshape(len(tets), -1)
+
+
+def folding_parameters(
+    problem: DesignProblem, z: np.ndarray, step: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The parameters to hold back when the step folds the rest shape X(z + step), and the tets it
+    folds; None when it folds none. A tet folds when its rest volume falls below REST_FOLD_VOLUME_REL
+    of the unwarped one: no equilibrium exists there (the FEM refuses such a rest shape). Held back are
+    the parameters whose share of the folding tets' volume loss, to first order at z, makes up
+    REST_FOLD_SHARE of it: the few samples that thin around the fold, not the 200 that thin elsewhere."""
     if problem.field is None or not problem.n_alpha:
         return None
     tets = problem.model.tets
@@ -402,24 +456,16 @@ def folding_parameters(problem: DesignProblem, z: np.ndarray, step: np.ndarray) 
     )
     if not len(folded):
         return None
-    x = problem.rest(z)
-    a, b, c, d = (x[tets[folded, k]] for k in range(4))
-    grad = np.empty((len(folded), 4, 3))  # dV/dX of each folded tet's four nodes
-    grad[:, 3] = np.cross(b - a, c - a) / 6.0
-    grad[:, 2] = np.cross(d - a, b - a) / 6.0
-    grad[:, 1] = np.cross(c - a, d - a) / 6.0
-    grad[:, 0] = -grad[:, 1:].sum(axis=1)
-    rows = (3 * tets[folded][:, :, None] + np.arange(3)).reshape(len(folded), -1)
-    jac = problem.field.jacobian
     loss = np.zeros(problem.n_params)  # each parameter's first-order change of the folded volumes
-    for e in range(len(folded)):
-        loss[: problem.n_alpha] += (grad[e].ravel() @ jac[rows[e]]) * step[: problem.n_alpha]
+    loss[: problem.n_alpha] = (
+        rest_volume_gradients(problem, z, tets[folded]).sum(axis=0) * step[: problem.n_alpha]
+    )
     shrinking = np.flatnonzero(loss < 0)
     if not len(shrinking):
-        return np.flatnonzero(step)
+        return np.flatnonzero(step), folded
     order = shrinking[np.argsort(loss[shrinking])]
     share = np.cumsum(loss[order]) / loss[order].sum()
-    return order[: int(np.searchsorted(share, tol.REST_FOLD_SHARE)) + 1]
+    return order[: int(np.searchsorted(share, tol.REST_FOLD_SHARE)) + 1], folded
 
 
 def _gauss_newton(
@@ -461,11 +507,10 @@ def _gauss_newton(
         if lm.opt <= max(tol.OPTIMALITY_REL * lm.opt0, tol.OPTIMIZER_GRADIENT_TOL) and (
             predicted <= tol.OPTIMIZER_DECREASE_REL * lm.f
         ):
-            held = int(lm.held_at_fold().sum())
+            held = lm.folds_held
             message = (
                 f"first-order optimal (optimality {lm.opt:.3g} <= {tol.OPTIMALITY_REL:g} of the "
-                f"start's {lm.opt0:.3g}"
-                + (f"; {held} parameters held where the rest shape folds)" if held else ")")
+                f"start's {lm.opt0:.3g}" + (f"; held by {held} rest tets at their fold)" if held else ")")
             )
             success = True
             break
@@ -518,11 +563,16 @@ class _LevenbergMarquardt:
             self.secant, self.damping = np.asarray(state["secant"]), float(state["damping"])
             if np.shape(state.get("radius")) == self.radius.shape:
                 self.radius = np.asarray(state["radius"], dtype=np.float64)
-        # Each parameter's nearest value known to fold the rest shape (NaN: none): the fold is a
-        # constraint the box does not know, and a parameter at it is held there, not free.
-        self.fold_at = np.full(len(z), np.nan)
-        if state is not None and np.shape(state.get("fold_at")) == self.fold_at.shape:
-            self.fold_at = np.asarray(state["fold_at"], dtype=np.float64)
+        # The rest tets that some trial step folded: a fold is a constraint of the rest mesh that the
+        # box does not know, and at a fold the optimum is a KKT point of the bounds and the folds.
+        # Each such tet's floor (mm^3): FOLD_MARGIN_REL of its unwarped volume, or its volume when it
+        # first folded where that was less; fixed, so that steps cannot creep below it.
+        self.fold_tets = np.zeros(0, dtype=np.int64)
+        self.fold_floor = np.zeros(0)
+        if state is not None and state.get("fold_tets") is not None:
+            self.fold_tets = np.asarray(state["fold_tets"], dtype=np.int64)
+            self.fold_floor = np.asarray(state["fold_floor"], dtype=np.float64)
+        self.folds_held = 0
         self.opt = self.optimality()
         self.trials = self.folds = self.folds_in_a_row = 0
 
@@ -561,31 +611,87 @@ class _LevenbergMarquardt:
         # jumps to its bound - on the face a full thinning that inverts tets.
         z = self.z
         lo_s, hi_s = np.maximum(self.lo - z, -self.radius), np.minimum(self.hi - z, self.radius)
+        folds = self.fold_constraints()
         model, step = None, None
         if self.secant is not None and tol.GN_RESIDUAL_CURVATURE:
             try:
                 model = LocalModel(
-                    self.problem, z, self.g, self.h + self.secant, scale=np.diag(self.h).copy()
+                    self.problem,
+                    z,
+                    self.g,
+                    self.h + self.secant,
+                    scale=np.diag(self.h).copy(),
+                    folds=folds and folds[:2],
                 )
                 step = model.step(self.damping, lo_s, hi_s)
             except np.linalg.LinAlgError:  # the secant term made the model indefinite: plain GN
                 model = None
         if model is None:
-            model = LocalModel(self.problem, z, self.g, self.h)
+            model = LocalModel(self.problem, z, self.g, self.h, folds=folds and folds[:2])
             step = model.step(self.damping, lo_s, hi_s)
-        return step, model.decrease(step)
+        if folds is not None:
+            step = _meet_fold_constraints(step, folds[0], folds[2], lo_s, hi_s)
+        return step, model.decrease(step, objective_only=True)
 
-    def held_at_fold(self) -> np.ndarray:
-        """(n,) bool: the parameters within FOLD_HELD_REL of their range from a value known to fold the
-        rest shape, whose gradient points that way: held by the fold as by a bound."""
-        gap = self.fold_at - self.z
-        near = np.isfinite(gap) & (np.abs(np.nan_to_num(gap)) <= tol.FOLD_HELD_REL * (self.hi - self.lo))
-        return near & (-self.g * np.nan_to_num(gap) > 0)
+    def add_fold_tets(self, folded: np.ndarray) -> None:
+        """Constrain the tets a trial folded from here on (`fold_constraints`), with their floors."""
+        new = np.setdiff1d(folded, self.fold_tets)
+        if not len(new):
+            return
+        problem = self.problem
+        tets = problem.model.tets[new]
+        volume = tet_volumes_mm3(problem.rest(self.z), tets)
+        floor = np.minimum(tol.FOLD_MARGIN_REL * np.abs(tet_volumes_mm3(problem.rest1, tets)), volume)
+        order = np.argsort(np.r_[self.fold_tets, new])
+        self.fold_tets = np.r_[self.fold_tets, new][order]
+        self.fold_floor = np.r_[self.fold_floor, floor][order]
+
+    def fold_constraints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(A, b, least): the step's linear constraints A s >= b that keep each tet a trial folded at
+        its floor (`add_fold_tets`), to first order, and the least A s that a step may have (b less a
+        slack: the hinges that carry the constraints are stiff, not rigid); None when no trial folded
+        a tet."""
+        problem = self.problem
+        if not len(self.fold_tets) or problem.field is None:
+            return None
+        tets = problem.model.tets[self.fold_tets]
+        volume = tet_volumes_mm3(problem.rest(self.z), tets)
+        floor = self.fold_floor
+        a = np.zeros((len(tets), problem.n_params))
+        a[:, : problem.n_alpha] = rest_volume_gradients(problem, self.z, tets)
+        # What the hinges may leave unmet: a share of the floor, far above their softness. A tet that
+        # an accepted step took below its floor (the volume is cubic in the step, the constraint
+        # linear) may lose only FOLD_CREEP_REL of that per step, and is not pushed back up.
+        slack = tol.FOLD_SLACK_REL * tol.FOLD_MARGIN_REL * np.abs(tet_volumes_mm3(problem.rest1, tets))
+        above = volume - floor
+        least = np.where(above >= 0, -above - slack, -tol.FOLD_CREEP_REL * slack)
+        return a, np.minimum(-above, 0.0), least
 
     def optimality(self) -> float:
-        """The projected gradient's norm (`optimality`), less the components of parameters held by a
-        fold of the rest shape: the KKT residual of the bounds and the folds."""
-        return optimality(self.z, np.where(self.held_at_fold(), 0.0, self.g), self.lo, self.hi)
+        """The KKT residual of the bounds and the folds: the projected gradient (`optimality`) of
+        g - A^T mu, A the rest-volume gradients of the tets a trial folded that are now within
+        FOLD_ACTIVE_REL of their unwarped volume, mu >= 0 their multipliers (non-negative least
+        squares, with the multipliers of the bounds at which z sits). Without such tets,
+        `optimality` itself."""
+        self.folds_held = 0
+        problem = self.problem
+        if not len(self.fold_tets) or problem.field is None:
+            return optimality(self.z, self.g, self.lo, self.hi)
+        tets = problem.model.tets[self.fold_tets]
+        unwarped = np.abs(tet_volumes_mm3(problem.rest1, tets))
+        active = tet_volumes_mm3(problem.rest(self.z), tets) <= tol.FOLD_ACTIVE_REL * unwarped
+        if not active.any():
+            return optimality(self.z, self.g, self.lo, self.hi)
+        a = np.zeros((int(active.sum()), problem.n_params))
+        a[:, : problem.n_alpha] = rest_volume_gradients(problem, self.z, tets[active])
+        a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-300)
+        # g = A^T mu + nu_lo - nu_hi, every multiplier >= 0 (the bounds' only where z is at them)
+        at_lo, at_hi = at_bounds(self.z, self.lo, self.hi)
+        eye = np.eye(len(self.z))
+        columns = np.hstack([a.T, eye[:, at_lo], -eye[:, at_hi]])
+        mu = so.nnls(columns, self.g)[0][: len(a)]
+        self.folds_held = int((mu > 0).sum())
+        return optimality(self.z, self.g - a.T @ mu, self.lo, self.hi)
 
     def damp(self) -> None:
         self.damping, self.growth = self.damping * self.growth, self.growth * 2
@@ -600,10 +706,12 @@ class _LevenbergMarquardt:
         # radius did, the face's 200 samples crept on at the step one fold allowed (1e-5).
         folding = folding_parameters(problem, z, trial - z)
         if folding is not None:
-            self.radius[folding] = np.maximum(np.abs(trial - z)[folding] / 4, 1e-12)
-            known = self.fold_at[folding]
-            nearer = ~np.isfinite(known) | (np.abs(trial[folding] - z[folding]) < np.abs(known - z[folding]))
-            self.fold_at[folding[nearer]] = trial[folding[nearer]]
+            folding, folded_tets = folding
+            if np.isin(folded_tets, self.fold_tets).all():
+                # folded although the model kept these tets' linearized volumes: the step is too long
+                # for the linearization, so it is shortened in the parameters that fold them
+                self.radius[folding] = np.maximum(np.abs(trial - z)[folding] / 4, 1e-12)
+            self.add_fold_tets(folded_tets)
             # Cheap (no equilibrium is solved), so not counted against the trials' budget; a run of
             # them with no accepted step between has its own limit.
             self.folds += 1
@@ -663,7 +771,8 @@ class _LevenbergMarquardt:
             secant=self.secant,
             damping=self.damping,
             radius=self.radius,
-            fold_at=self.fold_at,
+            fold_tets=self.fold_tets,
+            fold_floor=self.fold_floor,
         )
         report(
             callback,

@@ -35,9 +35,19 @@ LM_MAX_TRIALS_PER_ITERATION = 8  # bounds the equilibrium work of rejected trial
 # REST_FOLD_SHARE of the folded volume's loss, before any equilibrium is solved.
 REST_FOLD_VOLUME_REL = 1e-3
 REST_FOLD_SHARE = 0.9
-# A parameter within this share of its range of a value that folded the rest shape, its gradient
-# pointing there, is held by the fold (a constraint of the rest mesh, as a bound is one of the box).
-FOLD_HELD_REL = 1e-3
+# A rest tet that a trial step folded and that is now under this share of its unwarped volume is at its
+# fold: a constraint of the rest mesh (as a bound is one of the box), with a multiplier in the KKT
+# residual that the optimizer stops on.
+FOLD_ACTIVE_REL = 0.1
+# The model step keeps every tet that a trial folded at this share of its unwarped volume or more (to
+# first order), by a hinge this many times the Gauss-Newton Hessian's largest diagonal.
+FOLD_MARGIN_REL = 0.05
+FOLD_HINGE_STIFFNESS = 1e6
+FOLD_SLACK_REL = 1e-3  # a step may miss a fold's floor by this share of it (the hinges' softness is far less)
+# ... and a tet already under its floor may lose this share of that slack per step: none at all, and the
+# hinges' softness alone stopped every step on the face; the slack itself, and steps crept along a
+# fold forever, each gaining more than OPTIMIZER_DECREASE_REL.
+FOLD_CREEP_REL = 1e-4
 # Fold trials solve no equilibrium and do not count against LM_MAX_TRIALS_PER_ITERATION; this many in a
 # row with no accepted step between ends the run (each quarters the folding parameters' radius).
 LM_MAX_FOLDS_IN_A_ROW = 60
