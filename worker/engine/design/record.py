@@ -83,7 +83,7 @@ class ConvergenceRecord:
             axes[3].semilogy(
                 [r["iteration"] for r in rows], [max(r["optimality"], 1e-30) for r in rows], "o-"
             )
-            axes[3].set_title("optimality (projected gradient)")
+            axes[3].set_title("optimality (KKT residual)")
         for ax in axes:
             ax.set_xlabel("iteration")
         fig.tight_layout()
