@@ -589,11 +589,11 @@ class _LevenbergMarquardt:
             self.damping > tol.LM_DAMPING_MAX
             or self.trials >= tol.LM_MAX_TRIALS_PER_ITERATION * max_iterations
         ):
-            # Even a tiny step along the scaled gradient did not decrease the objective: the
-            # objective's rounding floor (its decrease is below what the equilibria resolve), or
-            # the rest shape's folds, which the model does not know, stop every step that descends.
+            # Even a tiny step along the scaled gradient did not decrease the objective (the
+            # objective's rounding floor: its decrease is below what the equilibria resolve), or the
+            # trials' budget is spent. Fold trials are not among the solved trials.
             where = (
-                f"{self.folds} of {self.trials} trial steps folded the rest shape"
+                f"{self.trials} trial steps solved, {self.folds} more folded the rest shape"
                 if self.folds
                 else "at the equilibria's precision"
             )
