@@ -412,9 +412,7 @@ def tet_volumes_mm3(points_mm: np.ndarray, tets: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
 
 
-def _meet_fold_constraints(
-    step: np.ndarray, a: np.ndarray, least: np.ndarray, lo: np.ndarray, hi: np.ndarray
-) -> np.ndarray:
+def _meet_fold_constraints(step: np.ndarray, a: np.ndarray, least: np.ndarray) -> np.ndarray:
     """The step scaled back onto a s >= least (least <= 0: the zero step meets it, and the box): the
     stiff hinges leave a violation of order |g| / stiffness, and left alone the iterate would creep
     past a fold's floor by that much at every step."""
@@ -630,7 +628,7 @@ class _LevenbergMarquardt:
             model = LocalModel(self.problem, z, self.g, self.h, folds=folds and folds[:2])
             step = model.step(self.damping, lo_s, hi_s)
         if folds is not None:
-            step = _meet_fold_constraints(step, folds[0], folds[2], lo_s, hi_s)
+            step = _meet_fold_constraints(step, folds[0], folds[2])
         return step, model.decrease(step, objective_only=True)
 
     def add_fold_tets(self, folded: np.ndarray) -> None:
