@@ -3,7 +3,7 @@ mesher seeds (each an equally valid mesh), every target simulated at its hand-se
 simulated faces compared per scan vertex over the vertices the expression moves by more than 1 mm.
 
   python benchmarks/bench_mesh_independence.py [--seeds 0,1,2] [--edge 7.5] [--epsilon 5e-3]
-         [--iterations 10] [--out DIR]
+         [--iterations 10] [--link-edge MM] [--out DIR]
 
 Prints, per expression and pair of meshes, the mean / max distance (mm) and the scan vertex of the max;
 writes DIR/independence.json. Defaults are the test settings (~10k tets); the ~60k mesh is --edge 4.2
@@ -43,8 +43,11 @@ def _simulate_targets(bundle_dir: Path) -> tuple[dict[str, np.ndarray], np.ndarr
         faces = {}
         for target in bundle.targets:
             result, scan = model.solve(target.actuation)
-            if not result.converged:
-                raise SystemExit(f"{target.name}: the forward simulation did not converge")
+            if not result.converged:  # reported, and left out of the comparison
+                print(
+                    f"{bundle_dir.name}: {target.name}: the forward simulation did not converge", flush=True
+                )
+                continue
             faces[target.name] = np.asarray(scan)
         return faces, bundle.outer.vertices_mm, model.mesh.n_tets
 
@@ -57,6 +60,12 @@ def main() -> None:
     parser.add_argument("--edge", type=float, default=7.5)
     parser.add_argument("--epsilon", type=float, default=5e-3)
     parser.add_argument("--iterations", type=int, default=10)
+    parser.add_argument(
+        "--link-edge",
+        type=float,
+        default=None,
+        help="refine at the links to this edge (default: the bundle's)",
+    )
     parser.add_argument("--out", default="bench-mesh-independence")
     args = parser.parse_args()
     from worker.engine.bundle import mesh_bundle
@@ -78,12 +87,17 @@ def main() -> None:
                 epsilon_rel=args.epsilon,
                 num_opt_iter=args.iterations,
                 seed=seed,
+                link_edge_mm=args.link_edge,
             )
         meshed = _meshed_bundle(bundle, mesh_dir, out / f"b{seed}")
         faces[seed], neutral, tets[seed] = _simulate_targets(meshed)
     print("tets:", tets)
     report = {"settings": vars(args), "n_tets": tets, "expressions": {}}
-    for name in faces[seeds[0]]:
+    names = list(dict.fromkeys(name for seed in seeds for name in faces[seed]))
+    for name in names:
+        if not all(name in faces[seed] for seed in seeds):
+            report["expressions"][name] = {"not_converged_on": [s for s in seeds if name not in faces[s]]}
+            continue
         moving = np.linalg.norm(faces[seeds[0]][name] - neutral, axis=1) > MOVING_MM
         rows = {}
         for a, b in itertools.combinations(seeds, 2):

@@ -188,6 +188,8 @@ def test_written_calibration_reads_back(tmp_path):
         (["--epsilon", "0"], "epsilon_rel must lie"),
         (["--optimization-iterations", "-5"], "num_opt_iter must lie"),
         (["--edge", "-3"], "target_edge_mm must be positive"),
+        (["--link-edge", "0.2"], "link edge 0.2 mm: must be at least 1 mm"),
+        (["--link-edge", "nan"], "link edge nan mm: must be at least 1 mm"),
     ],
 )
 def test_bad_mesher_settings_exit_2_and_write_nothing(demo_bundle, tmp_path, capsys, flags, message):

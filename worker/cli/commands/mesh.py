@@ -34,6 +34,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="fTetWild's mesh-improvement iterations (default 20; the tests use 10)",
     )
     parser.add_argument(
+        "--link-edge",
+        type=float,
+        default=None,
+        help="refine the mesh to this edge in mm at the head's links (default: the bundle's "
+        "skin.link_edge_mm; none: not refined)",
+    )
+    parser.add_argument(
         "--seed",
         type=int,
         default=0,
@@ -52,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         epsilon_rel=args.epsilon,
         num_opt_iter=args.optimization_iterations,
         seed=args.seed,
+        link_edge_mm=args.link_edge,
     )
     q = summary["mesh"]
     embedding = summary["embedding"]

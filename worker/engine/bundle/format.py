@@ -83,6 +83,7 @@ class Bundle:
     calibration_poses: np.ndarray  # (N, L_moving, 6)
     targets: list[TargetSpec] = field(default_factory=list)
     design: dict[str, Any] = field(default_factory=dict)
+    link_edge_mm: float | None = None  # the mesh refined to this edge at the links (None: not refined)
 
     @property
     def moving_links(self) -> list[LinkSpec]:
@@ -236,6 +237,7 @@ def load_bundle(root: str | Path) -> Bundle:
     if "mesh" in skin:
         skin_kind, mesh_path = "mesh", _file(root, skin["mesh"], "skin.mesh")
     target_edge = _number(skin, "target_edge_mm", "skin.", positive=True) if "target_edge_mm" in skin else 4.0
+    link_edge = _number(skin, "link_edge_mm", "skin.", positive=True) if "link_edge_mm" in skin else None
 
     material, density_kg_m3 = _material(root, data.get("material"))
     head = _field(data, "head", "", dict)
@@ -267,6 +269,7 @@ def load_bundle(root: str | Path) -> Bundle:
         poses,
         targets,
         design,
+        link_edge,
     )
     return bundle
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 import trimesh
+from scipy.spatial import cKDTree
 
 from worker.engine.errors import InputError
 from worker.engine.geometry import (
@@ -35,6 +36,8 @@ from worker.engine.geometry import (
     tetrahedralize_shell,
     write_skin_vtu,
 )
+from worker.engine.geometry.bisection import refine_to_size
+from worker.engine.geometry.tetmesh import tag_boundary_nodes
 from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
@@ -42,6 +45,10 @@ from .format import Bundle, open_bundle
 
 # How far along the inward normal a head surface is searched for (mm); farther means "no head here".
 MAX_HEAD_DEPTH_MM = 80.0
+# Away from the links the wanted edge grows by this many mm per mm, up to the target edge; a link
+# edge under MIN_LINK_EDGE_MM is refused.
+LINK_EDGE_GRADE = 2.0
+MIN_LINK_EDGE_MM = 1.0
 
 
 def inner_surface_vertices(bundle: Bundle) -> np.ndarray:
@@ -88,11 +95,13 @@ def skin_mesh_for(
     num_opt_iter: int | None = None,
     shell: Shell | None = None,
     seed: int = 0,
+    link_edge_mm: float | None = None,
 ) -> SkinMesh:
     """The bundle's tet mesh: read from `skin.mesh`, or meshed now at target_edge_mm (default: the
     bundle's `skin.target_edge_mm`) with fTetWild's envelope epsilon_rel (default: geometry's), from
-    `shell` when the caller already built the bundle's shell. The same inputs and `seed` give the same
-    mesh; another seed gives an independent mesh of the same skin."""
+    `shell` when the caller already built the bundle's shell, then refined at the links to
+    link_edge_mm (default: the bundle's `skin.link_edge_mm`; None: not refined). The same inputs and
+    `seed` give the same mesh; another seed gives an independent mesh of the same skin."""
     if bundle.skin_kind == "mesh":
         return read_skin_vtu(bundle.mesh_path)
     report(callback, "shell", message="building the skin shell")
@@ -103,6 +112,10 @@ def skin_mesh_for(
     if num_opt_iter is not None:
         options["num_opt_iter"] = num_opt_iter
     mesh = tetrahedralize_shell(shell, target_edge_mm or bundle.target_edge_mm, callback=callback, **options)
+    link_edge_mm = link_edge_mm if link_edge_mm is not None else bundle.link_edge_mm
+    if link_edge_mm is not None:
+        report(callback, "refine", message=f"refining at the links to {link_edge_mm:g} mm edges")
+        mesh = refine_at_links(mesh, bundle, shell, link_edge_mm)
     mesh.info.update(
         {
             "shell_crossing_pairs": shell.crossing_pairs,
@@ -118,6 +131,46 @@ def skin_mesh_for(
     return mesh
 
 
+def check_link_edge(link_edge_mm: float | None) -> None:
+    """InputError unless link_edge_mm is None or a finite number of at least MIN_LINK_EDGE_MM."""
+    if link_edge_mm is None:
+        return
+    if not np.isfinite(link_edge_mm) or link_edge_mm < MIN_LINK_EDGE_MM:
+        raise InputError(
+            f"link edge {link_edge_mm:g} mm: must be at least {MIN_LINK_EDGE_MM:g} mm "
+            "(finer, the refinement at the links would make millions of tets)"
+        )
+
+
+def refine_at_links(mesh: SkinMesh, bundle: Bundle, shell: Shell, link_edge_mm: float) -> SkinMesh:
+    """The mesh bisected (geometry/bisection.py) until its edges are at most link_edge_mm at the links'
+    regions on the head side, growing by LINK_EDGE_GRADE mm per mm away from them up to the mesh's
+    own; nodes re-tagged from the shell.
+
+    A link holds the nodes that lie under its scan vertices. At a 7.5 mm edge a 9 mm pad held 3-7
+    nodes, and the area their faces cover changed from mesh to mesh by 2x: each mesh dragged a
+    different patch of skin, the largest difference between two meshes of the same skin after the
+    lips'. With the links' outlines resolved, the pad holds the same area on every mesh."""
+    inner = inner_surface_vertices(bundle)
+    regions = [
+        inner[np.asarray(link.region["scan_vertices"])]
+        for link in bundle.links
+        if "scan_vertices" in link.region
+    ]
+    if not regions:
+        return mesh
+    tree = cKDTree(np.concatenate(regions))
+
+    def wanted(centroids_mm: np.ndarray) -> np.ndarray:
+        distance, _ = tree.query(centroids_mm)
+        return link_edge_mm + LINK_EDGE_GRADE * distance
+
+    points, tets = refine_to_size(mesh.points_mm, mesh.tets, wanted)
+    outer, inner_mask, rim = tag_boundary_nodes(points, tets, shell, mesh.info.get("target_edge_mm", 0.0))
+    info = dict(mesh.info, link_edge_mm=float(link_edge_mm), tets_before_link_refinement=int(len(mesh.tets)))
+    return SkinMesh(points, tets, outer, inner_mask, rim, info=info)
+
+
 def save_embedding(path: Path, S: sp.csr_matrix) -> None:
     sp.save_npz(path, S.tocsr())
 
@@ -131,6 +184,7 @@ def mesh_bundle(
     num_opt_iter: int | None = None,
     seed: int = 0,
     max_tets: int | None = None,
+    link_edge_mm: float | None = None,
 ) -> dict[str, Any]:
     """Mesh a bundle's skin (fTetWild seeded by `seed`: reproducible) and write skin.vtu, embedding.npz,
     shell.ply (with shell_labels.npy: outer / inner / rim per face) and summary.json under out_dir.
@@ -145,6 +199,7 @@ def mesh_bundle(
     with open_bundle(bundle_path) as bundle:
         if bundle.skin_kind != "mesh":  # bad settings refused before anything is written
             check_mesher_settings(target_edge_mm or bundle.target_edge_mm, epsilon_rel, num_opt_iter, seed)
+            check_link_edge(link_edge_mm)
         shell = None if bundle.skin_kind == "mesh" else bundle_shell(bundle)
         if shell is not None:
             check_tet_bound(shell.enclosed_volume_mm3(), target_edge_mm or bundle.target_edge_mm, max_tets)
@@ -155,7 +210,14 @@ def mesh_bundle(
             # the scan at its own resolution (the tet mesh's boundary lies up to a few mm off it).
             np.save(out / "shell_labels.npy", np.asarray(shell.labels, dtype=np.int8))
         mesh = skin_mesh_for(
-            bundle, target_edge_mm, callback, epsilon_rel, num_opt_iter, shell=shell, seed=seed
+            bundle,
+            target_edge_mm,
+            callback,
+            epsilon_rel,
+            num_opt_iter,
+            shell=shell,
+            seed=seed,
+            link_edge_mm=link_edge_mm,
         )
         if max_tets is not None and len(mesh.tets) > max_tets:
             raise InputError(

@@ -33,6 +33,9 @@ from .data import RECIPES, ict_face_dir
 
 CALIBRATION_SAMPLES = 240
 DEMO_TARGET_EDGE_MM = 4.2  # ~60k tets on the demo face (benchmarks/bench_skin_mesh.py)
+# The skin refined to this edge at the pads (bundle/meshing.py): on the test mesh (7.5 mm) it takes
+# 10.4k tets to ~19k; the ~60k mesh is already nearly that fine there (+0.5 %).
+DEMO_LINK_EDGE_MM = 3.5
 
 
 def face_motion(source: Path, outer: Any) -> FaceMotion:
@@ -50,7 +53,8 @@ def expression_name(stem: str) -> str:
 
 def pad_vertices(motion: FaceMotion) -> dict[str, np.ndarray]:
     """Scan vertices (p,) of each anchor pad: within PAD_RADIUS_MM along the skin of the vertex nearest
-    its anchor (at least MIN_PAD_VERTICES where the scan is coarse)."""
+    its anchor (at least MIN_PAD_VERTICES where the scan is coarse), less those within PAD_GAP_MM of
+    an earlier pad's."""
     designs = mechanism.PADS + mechanism.STATIC_PADS
     seeds = np.array(
         [
@@ -59,11 +63,19 @@ def pad_vertices(motion: FaceMotion) -> dict[str, np.ndarray]:
         ]
     )
     distances = geodesic_distances(motion, seeds, mechanism.PAD_RADIUS_MM)
-    pads = {}
+    pads: dict[str, np.ndarray] = {}
     for design, row in zip(designs, distances, strict=True):
         vertices = np.flatnonzero(row <= mechanism.PAD_RADIUS_MM)
         if vertices.size < MIN_PAD_VERTICES:
             vertices = np.argsort(row)[:MIN_PAD_VERTICES]
+        # Free skin between neighbouring pads: two pads that move apart or together across less than
+        # a scan edge crush (or tear) the skin between them, once the mesh is fine enough to hold
+        # each pad's whole area (bundle/meshing.py refines the skin at the links).
+        if pads:
+            taken = np.concatenate(list(pads.values()))
+            gap, _ = cKDTree(motion.neutral_mm[taken]).query(motion.neutral_mm[vertices])
+            if np.count_nonzero(gap >= mechanism.PAD_GAP_MM) >= MIN_PAD_VERTICES:
+                vertices = vertices[gap >= mechanism.PAD_GAP_MM]
         pads[design.name] = vertices
     return pads
 
@@ -152,7 +164,12 @@ def build_demo_bundle(out_dir: str | Path, data_dir: str | Path | None = None) -
         "units": "mm",
         "name": f"demo: ICT-FaceKit face on a {len(mechanism.ACTUATORS)}-actuator head",
         "licence": "LICENSE.txt (face data: ICT-FaceKit, MIT)",
-        "skin": {"outer": "neutral.obj", "inner": "head.obj", "target_edge_mm": DEMO_TARGET_EDGE_MM},
+        "skin": {
+            "outer": "neutral.obj",
+            "inner": "head.obj",
+            "target_edge_mm": DEMO_TARGET_EDGE_MM,
+            "link_edge_mm": DEMO_LINK_EDGE_MM,
+        },
         "material": {"youngs_modulus_pa": 78000.0, "poisson_ratio": 0.47, "density_kg_m3": 1070.0},
         "head": {
             "actuators": [

@@ -59,6 +59,10 @@ INDEX = {a.name: i for i, a in enumerate(ACTUATORS)}
 # the shell trims the head surface back along the mouth slit), so a pad is a patch, not one node whose
 # neighbourhood changes with every mesh; at 8 mm three pads held 2-3 nodes and the lower lip 1.
 PAD_RADIUS_MM = 9.0
+# The least distance between two pads' scan vertices. The lower cheek's and the jaw's side pads came
+# within 4.0 mm (one scan edge there): on a mesh refined at the links, the skin between them is one
+# element wide, and frown, which lowers the one and not the other, crushed it (no equilibrium).
+PAD_GAP_MM = 6.0
 JAW_HINGE_MM = np.array([0.0, 10.0, 15.0])  # axis along x through this point (in front of the ears)
 JAW_ACTUATOR = "jaw_open"
 TRACKING_NOISE_MM = 0.1
