@@ -43,3 +43,25 @@ def test_a_long_warm_jump_reaches_the_equilibrium_from_rest():
     cold = solve_equilibrium(model, body.points_mm, fixed, positions(150.0), load_steps=12)
     assert near.converged and warm.converged and cold.converged
     assert np.max(np.linalg.norm(warm.x_mm - cold.x_mm, axis=1)) < 1e-6
+
+
+def test_the_predicted_start_reaches_the_same_equilibrium_in_fewer_newton_iterations():
+    from worker.engine.design.adjoint import evaluate_pose, predicted_start
+    from worker.engine.design.validation import build_recovery_problem
+
+    problem, _, _ = build_recovery_problem("shell", 0)
+    z = np.ones(problem.n_params)
+    at_z = evaluate_pose(problem, 0, z, None, "jacobian")
+    step = np.zeros(problem.n_params)
+    step[: problem.n_alpha] = -np.linspace(0.05, 0.3, problem.n_alpha)  # thinner, unevenly
+    start = predicted_start(problem, 0, at_z, step)
+    assert isinstance(start, tuple)  # (the old equilibrium, the prediction)
+    rest, pose = problem.rest(z + step), problem.poses[0]
+    positions = pose.rig.positions(problem.actuation(z + step, 0))
+    plain = solve_equilibrium(problem.model, rest, pose.rig.fixed_nodes, positions, at_z["x"])
+    predicted = solve_equilibrium(
+        problem.model, rest, pose.rig.fixed_nodes, positions, start[0], predicted_mm=start[1]
+    )
+    assert plain.converged and predicted.converged
+    assert np.max(np.linalg.norm(predicted.x_mm - plain.x_mm, axis=1)) < 1e-8
+    assert predicted.iterations < plain.iterations, (predicted.iterations, plain.iterations)

@@ -25,6 +25,7 @@ import scipy.linalg as sl
 import scipy.optimize as so
 import scipy.sparse as sp
 
+from worker.engine.fem.mesh import signed_volumes_mm3
 from worker.engine.progress import ProgressCallback, report
 
 from . import tolerances as tol
@@ -53,15 +54,18 @@ class DesignResult:
 
 def evaluate_pose(problem: DesignProblem, i: int, z: np.ndarray, x0: np.ndarray | None, mode: str) -> dict:
     """Equilibrium of pose i at parameters z; mode 'value', 'gradient' (adjoint) or 'jacobian'.
+    x0: the warm start (n, 3) or None, or a pair (warm start, predicted equilibrium or None).
 
     Returns x (n, 3), r (3q,), residual_norm_n, converged, and for 'gradient' `grad` (n_alpha + n_p_i,)
-    of 1/2|r|^2, for 'jacobian' `jacobian` (3q, n_alpha + n_p_i) of r.
+    of 1/2|r|^2, for 'jacobian' `jacobian` (3q, n_alpha + n_p_i) of r and `dx_dalpha` (n_free,
+    n_alpha) float32, the equilibrium's free coordinates' derivative in the thickness parameters.
     """
     model, pose = problem.model, problem.poses[i]
     rest = problem.rest(z)
     p = problem.actuation(z, i)
     fixed = pose.rig.fixed_nodes
-    eq = solve_equilibrium(model, rest, fixed, pose.rig.positions(p), x0)
+    x0, predicted = x0 if isinstance(x0, tuple) else (x0, None)
+    eq = solve_equilibrium(model, rest, fixed, pose.rig.positions(p), x0, predicted_mm=predicted)
     r = pose.residual(eq.x_mm)
     out = {
         "x": eq.x_mm,
@@ -93,10 +97,40 @@ def evaluate_pose(problem: DesignProblem, i: int, z: np.ndarray, x0: np.ndarray 
     else:
         dx = -eq.factor.solve(dg.toarray())
         jac = np.asarray(s_f @ dx)
+        if problem.n_alpha:
+            # How the equilibrium moves with the thickness: the next trial's Newton starts from
+            # x + dx/dalpha · dalpha instead of x (single precision: a start needs no more).
+            out["dx_dalpha"] = dx[:, : problem.n_alpha].astype(np.float32)
         if jd is not None:
             jac[:, problem.n_alpha :] += s_d @ jd
         out["jacobian"] = jac
     return out
+
+
+# Shares of the predicted move tried, in order, until one leaves every element right side out.
+PREDICTOR_SHARES = (1.0, 0.5, 0.25)
+
+
+def predicted_start(problem: DesignProblem, i: int, evaluation: dict, dz: np.ndarray):
+    """Warm start of pose i for parameters z + dz from its evaluation at z: the pair (equilibrium at
+    z, that equilibrium moved to first order in the thickness parameters). The prediction is left
+    out where there is no derivative or where it would invert an element; Newton then starts at z's.
+    From the old equilibrium alone, Newton spent 9-16 iterations per trial on the 60k face."""
+    x, dx = evaluation["x"], evaluation.get("dx_dalpha")
+    if dx is None or not problem.n_alpha:
+        return x
+    free = free_dofs(problem.model.n_nodes, problem.poses[i].rig.fixed_nodes)
+    move = dx @ dz[: problem.n_alpha].astype(np.float32)
+    # A long step's linear prediction may turn an element inside out; part of it is still nearer.
+    for share in PREDICTOR_SHARES:
+        predicted = x.copy().reshape(-1)
+        predicted[free] += share * move
+        predicted = predicted.reshape(-1, 3)
+        if np.all(signed_volumes_mm3(predicted, problem.model.tets) > 0):
+            if __import__("os").environ.get("DEBUG_PRED"):
+                print("PRED share", share, flush=True)
+            return (x, predicted)
+    return x
 
 
 _WORKER_PROBLEM: DesignProblem | None = None
@@ -573,6 +607,7 @@ class _LevenbergMarquardt:
         self.folds_held = 0
         self.opt = self.optimality()
         self.trials = self.folds = self.folds_in_a_row = 0
+        self.reported = (0, 0)  # trials and folds when the last iterate was reported
 
     def stop_reason(self, max_iterations: int) -> tuple[str, bool] | None:
         """(message, success) when the run must end before another trial, else None."""
@@ -716,7 +751,8 @@ class _LevenbergMarquardt:
             self.folds_in_a_row += 1
             return False
         self.trials += 1
-        trial_evals = self.evaluator(trial, [e["x"] for e in self.evals], "jacobian")
+        starts = [predicted_start(problem, i, e, trial - z) for i, e in enumerate(self.evals)]
+        trial_evals = self.evaluator(trial, starts, "jacobian")
         ratio = -np.inf
         if all(e["converged"] for e in trial_evals):
             f_t, g_t, h_t = assemble_objective(problem, trial, trial_evals, "jacobian")
@@ -761,6 +797,10 @@ class _LevenbergMarquardt:
             damping=self.damping,
             radius=float(self.radius.min()),
         )
+        # What the iterate cost: equilibrium trials (the accepted one included) and fold trials
+        # (no equilibrium solved) since the previous one.
+        row["trials"], row["fold_trials"] = self.trials - self.reported[0], self.folds - self.reported[1]
+        self.reported = (self.trials, self.folds)
         checkpoint.save(
             self.record.rows,
             z=self.z,

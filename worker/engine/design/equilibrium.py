@@ -98,6 +98,7 @@ def solve_equilibrium(
     fixed_positions_mm: np.ndarray,
     x0_mm: np.ndarray | None = None,
     load_steps: int = tol.EQUILIBRIUM_LOAD_STEPS,
+    predicted_mm: np.ndarray | None = None,
 ) -> Equilibrium:
     """Equilibrium with nodes `fixed_nodes` (k,) at `fixed_positions_mm` (k, 3).
 
@@ -108,6 +109,9 @@ def solve_equilibrium(
     halves a failing step). A line search's long trial step is the usual case for the split: from
     rest, a wide-open jaw costs many times the Newton iterations. A rest shape with inverted or
     degenerate elements (a warp too strong) has no equilibrium: `converged` is False.
+
+    predicted_mm: a better warm start than x0_mm when there is one (the optimizer's first-order
+    prediction of the equilibrium on this rest shape), tried first; x0_mm is the fallback.
     """
     rest = np.ascontiguousarray(rest_mm, dtype=np.float64).reshape(-1, 3)
     free = free_dofs(model.n_nodes, fixed_nodes)
@@ -121,8 +125,9 @@ def solve_equilibrium(
         relative_residual=tol.EQUILIBRIUM_RESIDUAL_REL, max_iterations_per_step=tol.EQUILIBRIUM_MAX_NEWTON
     )
     result, total = None, 0
-    if x0_mm is not None:
-        start = np.asarray(x0_mm, dtype=np.float64).reshape(-1, 3)
+    starts = [x for x in (predicted_mm, x0_mm) if x is not None]
+    for start in starts:
+        start = np.asarray(start, dtype=np.float64).reshape(-1, 3)
         ramp = [warm_ramp(fixed_nodes, start[fixed_nodes], fixed_positions_mm)]
         for steps in (1, WARM_START_STEPS):
             try:
@@ -133,6 +138,8 @@ def solve_equilibrium(
             total += result.newton_iterations
             if result.converged:
                 break
+        if result is not None and result.converged:
+            break
     if result is None or not result.converged:
         result = solve_static(body, constraints, load_steps=max(int(load_steps), 1), tolerances=tight)
         total += result.newton_iterations

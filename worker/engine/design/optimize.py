@@ -212,6 +212,7 @@ class _DesignRun:
         self.iterations, self.converged = 0, True
         self.stages: dict[str, Any] = {}  # how each stage ended: iterations, converged, its message
         self.equilibria: dict[str, np.ndarray] = {}  # target -> equilibrium at the current rest and p_act
+        self.start_states: dict[str, np.ndarray] = {}  # target -> equilibrium on the unwarped skin
         self.rest0 = pm.mesh.points_mm
 
     def start(
@@ -234,6 +235,7 @@ class _DesignRun:
             [(t.name, self.actuation[t.name], states.get(t.name)) for t in targets],
         )
         self.before, self.before_surfaces = {}, {}
+        self.start_states = dict(starts)
         for t in targets:
             x0 = starts[t.name]
             self.equilibria[t.name] = x0
@@ -397,7 +399,13 @@ class _DesignRun:
                 self.model,
                 rest,
                 pm,
-                [(t.name, self.actuation[t.name], None) for t in targets if t.name not in self.equilibria],
+                # the left-out targets start from their equilibrium on the unwarped skin: one Newton
+                # solve where it holds on the new rest shape, instead of a ramp from rest
+                [
+                    (t.name, self.actuation[t.name], self.start_states.get(t.name))
+                    for t in targets
+                    if t.name not in self.equilibria
+                ],
             )
         )
         after_surfaces = {t.name: pm.embedding.apply(self.equilibria[t.name]) for t in targets}
