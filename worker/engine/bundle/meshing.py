@@ -144,8 +144,9 @@ def check_link_edge(link_edge_mm: float | None) -> None:
 
 def refine_at_links(mesh: SkinMesh, bundle: Bundle, shell: Shell, link_edge_mm: float) -> SkinMesh:
     """The mesh bisected (geometry/bisection.py) until its edges are at most link_edge_mm at the links'
-    regions on the head side, growing by LINK_EDGE_GRADE mm per mm away from them up to the mesh's
-    own; nodes re-tagged from the shell.
+    regions on the head side (those given as scan vertices; node-id and surface regions are left),
+    growing by LINK_EDGE_GRADE mm per mm away from them up to the mesh's own; nodes re-tagged from
+    the shell.
 
     A link holds the nodes that lie under its scan vertices. At a 7.5 mm edge a 9 mm pad held 3-7
     nodes, and the area their faces cover changed from mesh to mesh by 2x: each mesh dragged a
