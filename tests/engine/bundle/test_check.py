@@ -65,6 +65,13 @@ def test_missing_field(demo_bundle, tmp_path, capsys):
     _check_fails(bundle, capsys, "project.json: material.youngs_modulus_pa: missing")
 
 
+@pytest.mark.parametrize("value, fragment", [(0.2, "must be at least 1 mm"), (-3, "must be a positive finite number")])
+def test_a_link_edge_too_fine_for_any_mesh_is_refused(demo_bundle, tmp_path, capsys, value, fragment):
+    bundle = copy_bundle(tmp_path / "b", demo_bundle)
+    _edit(bundle, lambda p: p["skin"].update(link_edge_mm=value))
+    _check_fails(bundle, capsys, "project.json: skin.link_edge_mm", fragment)
+
+
 def test_target_vertex_count_mismatch(demo_bundle, tmp_path, capsys):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     lines = (bundle / "expressions" / "expr_02_jaw_open.obj").read_text().splitlines()

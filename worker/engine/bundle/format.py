@@ -35,6 +35,9 @@ from worker.engine.paths import recorded_path
 FORMAT_VERSION = 1
 PROJECT_FILE = "project.json"
 REGION_KINDS = ("scan_vertices", "inner_nodes", "surface")
+# The finest `skin.link_edge_mm` (and `mesh --link-edge`) taken: finer, the bisection at the links
+# would make millions of tets.
+MIN_LINK_EDGE_MM = 1.0
 
 
 @dataclass
@@ -238,6 +241,11 @@ def load_bundle(root: str | Path) -> Bundle:
         skin_kind, mesh_path = "mesh", _file(root, skin["mesh"], "skin.mesh")
     target_edge = _number(skin, "target_edge_mm", "skin.", positive=True) if "target_edge_mm" in skin else 4.0
     link_edge = _number(skin, "link_edge_mm", "skin.", positive=True) if "link_edge_mm" in skin else None
+    if link_edge is not None and link_edge < MIN_LINK_EDGE_MM:
+        raise InputError(
+            f"{PROJECT_FILE}: skin.link_edge_mm: {link_edge:g} mm; must be at least {MIN_LINK_EDGE_MM:g} mm "
+            "(finer, the refinement at the links would make millions of tets)"
+        )
 
     material, density_kg_m3 = _material(root, data.get("material"))
     head = _field(data, "head", "", dict)

@@ -41,14 +41,12 @@ from worker.engine.geometry.tetmesh import tag_boundary_nodes
 from worker.engine.paths import recorded_path
 from worker.engine.progress import ProgressCallback, report
 
-from .format import Bundle, open_bundle
+from .format import MIN_LINK_EDGE_MM, Bundle, open_bundle
 
 # How far along the inward normal a head surface is searched for (mm); farther means "no head here".
 MAX_HEAD_DEPTH_MM = 80.0
-# Away from the links the wanted edge grows by this many mm per mm, up to the target edge; a link
-# edge under MIN_LINK_EDGE_MM is refused.
+# Away from the links the wanted edge grows by this many mm per mm, up to the target edge.
 LINK_EDGE_GRADE = 2.0
-MIN_LINK_EDGE_MM = 1.0
 
 
 def inner_surface_vertices(bundle: Bundle) -> np.ndarray:

@@ -127,8 +127,6 @@ def predicted_start(problem: DesignProblem, i: int, evaluation: dict, dz: np.nda
         predicted[free] += share * move
         predicted = predicted.reshape(-1, 3)
         if np.all(signed_volumes_mm3(predicted, problem.model.tets) > 0):
-            if __import__("os").environ.get("DEBUG_PRED"):
-                print("PRED share", share, flush=True)
             return (x, predicted)
     return x
 
