@@ -65,7 +65,9 @@ def test_missing_field(demo_bundle, tmp_path, capsys):
     _check_fails(bundle, capsys, "project.json: material.youngs_modulus_pa: missing")
 
 
-@pytest.mark.parametrize("value, fragment", [(0.2, "must be at least 1 mm"), (-3, "must be a positive finite number")])
+@pytest.mark.parametrize(
+    "value, fragment", [(0.2, "must be at least 1 mm"), (-3, "must be a positive finite number")]
+)
 def test_a_link_edge_too_fine_for_any_mesh_is_refused(demo_bundle, tmp_path, capsys, value, fragment):
     bundle = copy_bundle(tmp_path / "b", demo_bundle)
     _edit(bundle, lambda p: p["skin"].update(link_edge_mm=value))
